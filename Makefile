@@ -1,0 +1,56 @@
+# SAC+HER on FetchReach: every stage of the study has a target here. `make help` lists them.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+KERNEL := sac-her
+STUDY ?= full
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+NAME ?= per
+
+help: ## list the targets
+	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}'
+	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), NAME=<variant> for ablation"
+
+# The venv is rebuilt from the lock file whenever the lock file or pyproject.toml changes.
+# torch==2.13.0 goes first so that nothing can pull a CUDA build.
+$(STAMP): requirements.lock pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check torch==2.13.0
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.lock
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
+	$(PY) -m ipykernel install --sys-prefix --name $(KERNEL) --display-name "Python ($(KERNEL))" >/dev/null
+	@touch $@
+
+install: $(STAMP) ## create .venv from requirements.lock (done by every target that needs it)
+
+test: $(STAMP) ## run the test suite (the command CI runs)
+	$(PY) -m pytest -q
+
+test-slow: $(STAMP) ## run the slow "it learns" test (core seed 42 reaches 0.9 within 500 episodes)
+	$(PY) -m pytest -q -m slow
+
+study: $(STAMP) ## train every missing or stale run of the design (STUDY=full|smoke), then build the report
+	$(PY) -m study study --design $(STUDY) --jobs $(JOBS)
+
+ablation: $(STAMP) ## run one ablation notebook: NAME=<variant> across the design's seeds, next to core
+	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS)
+
+report: $(STAMP) ## rebuild the report from the existing run outputs only (no training)
+	$(PY) -m study report --design $(STUDY)
+
+lint: $(STAMP) ## ruff lint and format check
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+
+format: $(STAMP) ## apply ruff format and autofixes
+	$(PY) -m ruff format .
+	$(PY) -m ruff check --fix .
+
+clean-smoke: ## delete the smoke study's outputs (results-smoke/) and its checkpoints
+	rm -rf results-smoke .cache/checkpoints/smoke
+
+.PHONY: help install test test-slow study ablation report lint format clean-smoke

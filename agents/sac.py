@@ -1,0 +1,189 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018) for goal-conditioned inputs, with an importable update.
+
+The update reads like the paper: critics regress on ``r + gamma * (min_i Q_target_i(s', a') - alpha * log pi(a'|s'))``
+(no terminal mask: FetchReach episodes end only by the time limit), the actor minimises
+``alpha * log pi(a|s) - min_i Q_i(s, a)``, the temperature minimises ``-alpha * (log pi + target_entropy)``,
+then the target critics move by Polyak averaging. A fixed temperature is the same code path with
+``learn_alpha=False``: ``log_alpha`` is then a constant and no temperature optimizer exists.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import torch
+
+from agents.networks import Actor, TwinCritic
+
+DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "mean_q")
+"""Names of the per-update diagnostics returned by :meth:`SAC.update`, in order."""
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """Hyperparameters of the agent (PROTOCOL.md ``core`` by default)."""
+
+    obs_dim: int
+    goal_dim: int
+    act_dim: int
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    alpha_init: float = 0.2
+    learn_alpha: bool = True
+
+
+def _adam(params: list[torch.nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam in fused mode where the device supports it, foreach otherwise (same maths, fewer kernels)."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, ValueError, TypeError):  # pragma: no cover - depends on the torch build
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+def polyak_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float) -> None:
+    """In place: ``target <- tau * source + (1 - tau) * target`` for every tensor pair."""
+    with torch.no_grad():
+        torch._foreach_lerp_(target, source, tau)
+
+
+def pick_device(requested: str = "auto") -> torch.device:
+    """CUDA when it is available (or asked for), the CPU otherwise."""
+    if requested == "cuda" or (requested == "auto" and torch.cuda.is_available()):
+        if not torch.cuda.is_available():
+            raise RuntimeError("device 'cuda' was requested but torch sees no CUDA device; use device=auto")
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
+class SAC:
+    """Actor, twin critics, target critics, temperature and their optimizers."""
+
+    def __init__(
+        self,
+        cfg: SACConfig,
+        action_low: list[float] | torch.Tensor,
+        action_high: list[float] | torch.Tensor,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.cfg = cfg
+        self.device = torch.device(device)
+        in_dim = cfg.obs_dim + cfg.goal_dim
+        self.actor = Actor(in_dim, cfg.act_dim, cfg.hidden_sizes, action_low, action_high).to(self.device)
+        self.critic = TwinCritic(in_dim, cfg.act_dim, cfg.hidden_sizes).to(self.device)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.target_entropy = -float(cfg.act_dim)
+        self.log_alpha = torch.tensor(
+            math.log(cfg.alpha_init), device=self.device, requires_grad=cfg.learn_alpha
+        )
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic.parameters())
+        self.target_params = list(self.critic_target.parameters())
+        self.actor_optimizer = _adam(self.actor_params, cfg.actor_lr, self.device)
+        self.critic_optimizer = _adam(self.critic_params, cfg.critic_lr, self.device)
+        self.alpha_optimizer = _adam([self.log_alpha], cfg.alpha_lr, self.device) if cfg.learn_alpha else None
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        """The current temperature (0-d tensor, no gradient)."""
+        return self.log_alpha.detach().exp()
+
+    @torch.no_grad()
+    def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """Actions ``(B, act_dim)`` for inputs ``(B, obs_dim + goal_dim)``."""
+        if deterministic:
+            return self.actor.deterministic(x)
+        return self.actor.sample(x)[0]
+
+    def update(
+        self,
+        x: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_x: torch.Tensor,
+        weights: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One gradient step of critics, actor and temperature, then the target update.
+
+        Args:
+            x: ``(B, obs_dim + goal_dim)`` observation and goal at t.
+            action: ``(B, act_dim)``.
+            reward: ``(B,)``.
+            next_x: ``(B, obs_dim + goal_dim)`` observation at t+1 with the same goal.
+            weights: optional ``(B,)`` importance weights applied to the critic loss (prioritized replay).
+
+        Returns:
+            ``diagnostics``: a ``(len(DIAGNOSTICS),)`` tensor (no host sync), and ``td``: the ``(2, B)``
+            TD errors ``Q_i(s, a) - y`` of both critics, detached.
+        """
+        alpha = self.alpha
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor.sample(next_x)
+            min_qf_next_target = self.critic_target(next_x, next_action).min(0).values
+            next_q_value = reward + self.cfg.gamma * (min_qf_next_target - alpha * next_log_prob)
+
+        qf = self.critic(x, action)  # (2, B)
+        td = qf - next_q_value
+        sq = td.pow(2)
+        if weights is not None:
+            sq = sq * weights
+        qf_loss = sq.mean(1).sum()  # the sum of the two critics' (weighted) mean squared errors
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        qf_loss.backward()
+        self.critic_optimizer.step()
+
+        pi, log_prob = self.actor.sample(x)
+        min_qf_pi = self.critic(x, pi).min(0).values
+        actor_loss = (alpha * log_prob - min_qf_pi).mean()
+        # gradients for the actor only: the critics' weight gradients are never computed here
+        grads = torch.autograd.grad(actor_loss, self.actor_params)
+        for p, g in zip(self.actor_params, grads, strict=True):
+            p.grad = g
+        self.actor_optimizer.step()
+
+        log_prob = log_prob.detach()
+        if self.alpha_optimizer is not None:
+            alpha_loss = (-self.log_alpha.exp() * (log_prob + self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+            alpha_loss = alpha_loss.detach()
+        else:
+            alpha_loss = torch.zeros((), device=self.device)
+
+        polyak_update(self.target_params, self.critic_params, self.cfg.tau)
+        diagnostics = torch.stack(
+            [qf_loss.detach(), actor_loss.detach(), alpha, alpha_loss, -log_prob.mean(), qf.detach().mean()]
+        )
+        return diagnostics, td.detach()
+
+    # -- state for checkpoints and shipped policies -------------------------------------------------------
+    def state_dict(self) -> dict[str, object]:
+        """Everything needed to resume training exactly (tensors and plain containers only)."""
+        state: dict[str, object] = {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+        }
+        if self.alpha_optimizer is not None:
+            state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])

@@ -1,0 +1,1 @@
+"""The SAC+HER FetchReach study: config, environments, training, run outputs, scheduling and analysis."""

@@ -1,0 +1,97 @@
+"""Command line: ``python -m study train | variants`` (later issues add study, report, play)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from study import design
+from study.config import ConfigError, load_config, parse_override, read_variant_file
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"seed must be a non-negative integer, got {value}")
+    return value
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m study", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train one (variant, seed) run and write its run folder")
+    t.add_argument("--variant", default=design.BASE_VARIANT, help="a file name in ablations/ (default: core)")
+    t.add_argument("--seed", type=_seed, default=42, help="run seed (default: 42)")
+    t.add_argument("--episodes", type=_positive, default=None, help="training episodes (default: the protocol's)")
+    t.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config key, e.g. --set eval_episodes=10 (repeatable)",
+    )
+    t.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help=f"results root (default: {design.FULL.results_root.relative_to(design.REPO_ROOT)}/)",
+    )
+    t.add_argument("--out", type=Path, default=None, help="write the run folder here instead")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    sub.add_parser("variants", help="list the variants with their one-line descriptions")
+    return p
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from study.train import train_run
+
+    overrides = dict(parse_override(o) for o in args.overrides)
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    cfg = load_config(args.variant, args.seed, overrides)
+    out = args.out or design.run_dir(args.results or design.FULL.results_root, cfg.variant, cfg.seed)
+    result = train_run(cfg, out, progress=not args.no_progress)
+    last = result.evals[-1]
+    print(
+        f"{cfg.variant} seed {cfg.seed}: final success {last['success_rate']:.2f} after {last['episode']} "
+        f"episodes, {result.wall_s:.0f} s -> {out}"
+    )
+    return 0
+
+
+def cmd_variants(_: argparse.Namespace) -> int:
+    names = design.available_variants()
+    width = max(map(len, names))
+    for name in names:
+        desc = read_variant_file(design.variant_file(name)).get("description", "(no description)")
+        print(f"{name:<{width}}  {desc}")
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "variants": cmd_variants}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2

@@ -1,0 +1,298 @@
+"""The run config: one dataclass whose defaults are PROTOCOL.md's, loaded from ``ablations/*.toml``.
+
+A variant file states only what differs from ``ablations/core.toml``. Resolution order (later wins):
+dataclass defaults -> ``core.toml`` -> ``<variant>.toml`` -> design overrides -> command-line overrides.
+Every step is validated: unknown keys, wrong types, values out of range and key combinations that make no
+sense raise :class:`ConfigError` with a message that names the source, the key and the fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import tomllib
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from study import design
+
+TRAINING_CODE_VERSION = 1
+"""Bump when a change alters what training computes: finished runs with another version become stale."""
+
+HER_MODES = ("none", "final", "future")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+class ConfigError(ValueError):
+    """A config value or file that cannot be used; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that decides what one training run computes. Defaults are the protocol's ``core``."""
+
+    variant: str = "core"
+    """Name of the variant file in ``ablations/`` this config was loaded from."""
+    description: str = ""
+    """One line on what the variant changes (not hashed: editing it never retrains)."""
+    seed: int = 42
+    """Run seed; torch, numpy, environment and action-space seeds all derive from it."""
+    episodes: int = 500
+    """Training episodes."""
+    max_episode_steps: int = 100
+    """Steps per episode (the paper's 100; the env default is 50)."""
+    updates_per_episode: int = 100
+    """Gradient updates after each episode, once the buffer holds one batch."""
+    batch_size: int = 64
+    """Transitions per gradient update."""
+    buffer_size: int = 10_000
+    """Replay capacity in entries; relabeled copies count against it."""
+    her: str = "final"
+    """Hindsight relabeling: 'none', 'final' (the paper's: store a copy with the final achieved goal) or
+    'future' (relabel at sampling time with a later achieved goal of the same episode)."""
+    her_k: int = 4
+    """Future-k: a sampled transition is relabeled with probability 1 - 1/(k+1). Only with her='future'."""
+    prioritized: bool = False
+    """Prioritized replay (Schaul et al. 2016) over the buffer's entries."""
+    per_alpha: float = 0.6
+    """PER priority exponent. Only with prioritized=true."""
+    per_beta_start: float = 0.4
+    """PER importance-sampling exponent at the first update, annealed linearly. Only with prioritized=true."""
+    per_beta_end: float = 1.0
+    """PER importance-sampling exponent at the last update. Only with prioritized=true."""
+    per_eps: float = 1e-6
+    """Added to abs(TD error) so that no entry has zero priority. Only with prioritized=true."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target critics."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the twin critics."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of log(alpha)."""
+    alpha_init: float = 0.2
+    """Initial temperature (the fixed value when learn_alpha=false)."""
+    learn_alpha: bool = True
+    """Automatic temperature with target entropy -dim(A); false keeps alpha at alpha_init."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of actor and critics."""
+    eval_interval: int = 20
+    """Evaluate at episode 0 and every this many episodes."""
+    eval_episodes: int = 100
+    """Test episodes per evaluation (a fixed set of goals per run)."""
+    checkpoint_every: int = 50
+    """Write a resumable checkpoint every this many episodes (0: never)."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 keeps runs byte-reproducible and lets runs share the cores)."""
+    device: str = "auto"
+    """'auto' (CUDA when available), 'cpu' or 'cuda'."""
+
+    @property
+    def total_updates(self) -> int:
+        """Planned gradient updates of the whole run (the PER beta schedule spans them)."""
+        return self.episodes * self.updates_per_episode
+
+    @property
+    def n_evaluations(self) -> int:
+        """Evaluations of a complete run: episode 0 and every ``eval_interval`` episodes."""
+        return self.episodes // self.eval_interval + 1
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden_sizes"] = list(self.hidden_sizes)
+        return d
+
+    def config_hash(self) -> str:
+        """Short sha256 of everything that changes what training computes (not the description)."""
+        d = self.to_dict()
+        d.pop("description")
+        blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
+_HINTS = typing.get_type_hints(RunConfig)
+PER_KEYS = ("per_alpha", "per_beta_start", "per_beta_end", "per_eps")
+
+_RANGES: dict[str, tuple[str, typing.Callable[[Any], bool]]] = {
+    "episodes": ("an integer >= 1", lambda v: v >= 1),
+    "max_episode_steps": ("an integer >= 2", lambda v: v >= 2),
+    "updates_per_episode": ("an integer >= 0", lambda v: v >= 0),
+    "batch_size": ("an integer >= 1", lambda v: v >= 1),
+    "buffer_size": ("an integer >= 2", lambda v: v >= 2),
+    "her_k": ("an integer >= 1", lambda v: v >= 1),
+    "per_alpha": ("a number >= 0", lambda v: v >= 0),
+    "per_beta_start": ("a number in [0, 1]", lambda v: 0 <= v <= 1),
+    "per_beta_end": ("a number in [0, 1]", lambda v: 0 <= v <= 1),
+    "per_eps": ("a number > 0", lambda v: v > 0),
+    "gamma": ("a number in [0, 1]", lambda v: 0 <= v <= 1),
+    "tau": ("a number in (0, 1]", lambda v: 0 < v <= 1),
+    "actor_lr": ("a number > 0", lambda v: v > 0),
+    "critic_lr": ("a number > 0", lambda v: v > 0),
+    "alpha_lr": ("a number > 0", lambda v: v > 0),
+    "alpha_init": ("a number > 0", lambda v: v > 0),
+    "hidden_sizes": ("a non-empty list of integers >= 1", lambda v: len(v) > 0 and min(v) >= 1),
+    "eval_interval": ("an integer >= 1", lambda v: v >= 1),
+    "eval_episodes": ("an integer >= 1", lambda v: v >= 1),
+    "checkpoint_every": ("an integer >= 0", lambda v: v >= 0),
+    "torch_threads": ("an integer >= 1", lambda v: v >= 1),
+    "her": (f"one of {list(HER_MODES)}", lambda v: v in HER_MODES),
+    "device": (f"one of {list(DEVICES)}", lambda v: v in DEVICES),
+}
+
+
+def _type_name(tp: Any) -> str:
+    if tp is bool:
+        return "true or false"
+    if tp is int:
+        return "an integer"
+    if tp is float:
+        return "a number"
+    if tp is str:
+        return "a string"
+    return "a list of integers"
+
+
+def _coerce(key: str, value: Any, source: str) -> Any:
+    """Check ``value`` against the type of field ``key``; return it in the field's type."""
+    tp = _HINTS[key]
+    ok: bool
+    if tp is bool:
+        ok = isinstance(value, bool)
+    elif tp is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif tp is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif tp is str:
+        ok = isinstance(value, str)
+    else:  # tuple[int, ...]
+        ok = isinstance(value, list | tuple) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        )
+        value = tuple(value) if ok else value
+    if not ok:
+        raise ConfigError(
+            f"{source}: key {key!r} must be {_type_name(tp)}, got {value!r} ({type(value).__name__})"
+        )
+    if key in _RANGES:
+        allowed, check = _RANGES[key]
+        if not check(value):
+            raise ConfigError(f"{source}: key {key!r} must be {allowed}, got {value!r}")
+    return value
+
+
+def _check_keys(values: dict[str, Any], source: str) -> None:
+    for key in values:
+        if key not in FIELDS or key in ("variant", "seed"):
+            close = difflib.get_close_matches(key, FIELDS, n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ConfigError(
+                f"{source}: unknown key {key!r}. {hint}Allowed keys: {', '.join(sorted(FIELDS))} "
+                "(variant and seed come from the file name and the command line)"
+            )
+
+
+def read_variant_file(path: Path) -> dict[str, Any]:
+    """The validated key/value pairs of one variant file (types checked, nothing merged yet)."""
+    if not path.exists():
+        known = ", ".join(design.available_variants())
+        raise ConfigError(f"unknown variant {path.stem!r}: no file {path}. Known variants: {known}")
+    try:
+        with path.open("rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e}); fix the syntax of that file") from None
+    _check_keys(raw, str(path))
+    return {k: _coerce(k, v, str(path)) for k, v in raw.items()}
+
+
+def _check_combinations(cfg: RunConfig, explicit: dict[str, str]) -> None:
+    """Reject keys set explicitly (``explicit`` maps key -> source) that the config does not use."""
+    if not cfg.prioritized:
+        for key in PER_KEYS:
+            if key in explicit:
+                raise ConfigError(
+                    f"{explicit[key]}: key {key!r} only applies to a prioritized buffer, but prioritized is "
+                    f"false. Remove {key!r}, or set prioritized = true"
+                )
+    if cfg.her != "future" and "her_k" in explicit:
+        raise ConfigError(
+            f"{explicit['her_k']}: key 'her_k' only applies to her = \"future\", but her is {cfg.her!r}. "
+            "Remove 'her_k', or set her = \"future\""
+        )
+    if cfg.learn_alpha is False and "alpha_lr" in explicit:
+        raise ConfigError(
+            f"{explicit['alpha_lr']}: key 'alpha_lr' has no effect with learn_alpha = false (the "
+            "temperature has no optimizer). Remove 'alpha_lr', or set learn_alpha = true"
+        )
+    if cfg.batch_size > cfg.buffer_size:
+        raise ConfigError(
+            f"batch_size ({cfg.batch_size}) is larger than buffer_size ({cfg.buffer_size}); "
+            "lower batch_size or raise buffer_size"
+        )
+    if cfg.episodes < cfg.eval_interval:
+        raise ConfigError(
+            f"episodes ({cfg.episodes}) is below one evaluation interval ({cfg.eval_interval}): the run "
+            f"would evaluate only the untrained policy. Use episodes >= {cfg.eval_interval} "
+            "or lower eval_interval"
+        )
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse a command-line ``key=value`` (the value in TOML syntax: 3, 0.1, true, "final", [64, 64])."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like key=value, e.g. batch_size=128")
+    key, _, raw = text.partition("=")
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word such as her=future is a string
+    return key, value
+
+
+def load_config(
+    variant: str = design.BASE_VARIANT,
+    seed: int = 42,
+    overrides: dict[str, Any] | None = None,
+    design_overrides: dict[str, Any] | None = None,
+) -> RunConfig:
+    """Resolve the config of one run: core.toml, the variant's file, then design and CLI overrides."""
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"seed must be an integer, got {seed!r}")
+    if seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {seed}")
+    values: dict[str, Any] = {}
+    explicit: dict[str, str] = {}
+    files = [design.variant_file(design.BASE_VARIANT)]
+    if variant != design.BASE_VARIANT:
+        files.append(design.variant_file(variant))
+    for i, path in enumerate(files):
+        layer = read_variant_file(path)
+        if i == 0:
+            layer.pop("description", None)
+        values.update(layer)
+        explicit.update({k: str(path) for k in layer})
+    for source, layer in (("design override", design_overrides), ("command-line override", overrides)):
+        layer = dict(layer or {})
+        _check_keys(layer, source)
+        layer = {k: _coerce(k, v, source) for k, v in layer.items()}
+        values.update(layer)
+        explicit.update({k: source for k in layer})
+    cfg = RunConfig(variant=variant, seed=seed, **values)
+    _check_combinations(cfg, explicit)
+    return cfg
+
+
+def config_from_dict(d: dict[str, Any]) -> RunConfig:
+    """Rebuild a :class:`RunConfig` from ``RunConfig.to_dict()`` (e.g. a run.json), validating types."""
+    _check_keys({k: v for k, v in d.items() if k not in ("variant", "seed")}, "run.json config")
+    vals = {k: _coerce(k, v, "run.json config") for k, v in d.items() if k not in ("variant", "seed")}
+    return RunConfig(variant=d["variant"], seed=d["seed"], **vals)

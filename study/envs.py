@@ -1,0 +1,127 @@
+"""FetchReach factory and the batched deterministic evaluation.
+
+``make_env`` builds gymnasium-robotics ``FetchReach-v4`` with the protocol's 100-step episodes. The option
+``initial_slide`` moves the robot base to another initial slide position (the paper's "fix" was
+``(-0.2, 0.2, 0.0)``); it exists only for the reachability check and is never used in training.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import gymnasium_robotics
+import numpy as np
+from gymnasium_robotics.envs.fetch import MujocoFetchEnv
+from gymnasium_robotics.envs.fetch.reach import MODEL_XML_PATH
+
+gym.register_envs(gymnasium_robotics)
+
+ENV_ID = "FetchReach-v4"
+STOCK_SLIDE = (0.4049, 0.48, 0.0)
+PAPER_SLIDE = (-0.2, 0.2, 0.0)
+
+
+class _SlideFetchReach(MujocoFetchEnv):
+    """FetchReach-v4 with the robot's initial slide joints set to ``slide`` (everything else stock)."""
+
+    def __init__(self, slide: Sequence[float], **kwargs: object) -> None:
+        initial_qpos = {f"robot0:slide{i}": float(v) for i, v in enumerate(slide)}
+        super().__init__(
+            model_path=MODEL_XML_PATH,
+            has_object=False,
+            block_gripper=True,
+            n_substeps=20,
+            gripper_extra_height=0.2,
+            target_in_the_air=True,
+            target_offset=0.0,
+            obj_range=0.15,
+            target_range=0.15,
+            distance_threshold=0.05,
+            initial_qpos=initial_qpos,
+            reward_type="sparse",
+            **kwargs,
+        )
+
+
+def make_env(max_episode_steps: int = 100, initial_slide: Sequence[float] | None = None) -> gym.Env:
+    """A FetchReach-v4 env whose episodes end by the time limit after ``max_episode_steps`` steps."""
+    if initial_slide is None:
+        return gym.make(ENV_ID, max_episode_steps=max_episode_steps)
+    return gym.wrappers.TimeLimit(_SlideFetchReach(initial_slide), max_episode_steps=max_episode_steps)
+
+
+def reward_fn(env: gym.Env) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The env's own ``compute_reward`` as ``f(achieved_goal (n, 3), desired_goal (n, 3)) -> (n,)``."""
+    compute_reward = env.unwrapped.compute_reward
+
+    def f(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+        return compute_reward(achieved_goal, desired_goal, None)
+
+    return f
+
+
+def test_seeds(run_seed: int, n: int) -> list[int]:
+    """The reset seeds of a run's ``n`` fixed test episodes, derived from the run seed (not the train env)."""
+    return [int(s) for s in np.random.SeedSequence([run_seed, 0xE7A1]).generate_state(n)]
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Outcome of one evaluation over ``n`` test episodes."""
+
+    success_rate: float
+    """Fraction of episodes with ``info['is_success']`` at their final step, in [0, 1]."""
+    mean_final_distance: float
+    """Mean distance (m) between achieved and desired goal at the final step."""
+    successes: np.ndarray
+    """(n,) bool per-episode success."""
+    final_distances: np.ndarray
+    """(n,) float final distances."""
+
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+"""A batched deterministic policy: ``(n, obs_dim + goal_dim)`` float32 inputs -> ``(n, act_dim)`` actions."""
+
+
+class EvalEnvs:
+    """``n`` FetchReach envs stepped together, reset to the same fixed goals at every evaluation.
+
+    One batched policy call per step serves all ``n`` episodes.
+    """
+
+    def __init__(
+        self, seeds: Sequence[int], max_episode_steps: int = 100, initial_slide: Sequence[float] | None = None
+    ) -> None:
+        self.seeds = list(seeds)
+        self.max_episode_steps = max_episode_steps
+        self.envs = [make_env(max_episode_steps, initial_slide) for _ in self.seeds]
+
+    def __len__(self) -> int:
+        return len(self.envs)
+
+    def reset(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reset every env to its fixed test seed: ``(obs (n, 10), achieved (n, 3), desired (n, 3))``."""
+        obs = [env.reset(seed=s)[0] for env, s in zip(self.envs, self.seeds, strict=True)]
+        return tuple(np.stack([o[k] for o in obs]) for k in ("observation", "achieved_goal", "desired_goal"))
+
+    def run(self, policy: PolicyFn, frames: Callable[[int, list[gym.Env]], None] | None = None) -> EvalResult:
+        """Run one test episode in every env with ``policy``; return success rate and final distances."""
+        obs, achieved, desired = self.reset()
+        success = np.zeros(len(self), bool)
+        for t in range(self.max_episode_steps):
+            actions = policy(np.concatenate([obs, desired], axis=1).astype(np.float32))
+            for i, env in enumerate(self.envs):
+                o, _, _, _, info = env.step(actions[i])
+                obs[i], achieved[i] = o["observation"], o["achieved_goal"]
+                if t == self.max_episode_steps - 1:
+                    success[i] = bool(info["is_success"])
+            if frames is not None:
+                frames(t, self.envs)
+        dist = np.linalg.norm(achieved - desired, axis=1)
+        return EvalResult(float(success.mean()), float(dist.mean()), success, dist)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

@@ -1,0 +1,303 @@
+"""The paper's Algorithm 1 for one (variant, seed) run, writing a run folder.
+
+Per episode: collect 100 steps with the stochastic policy, store the episode in the buffer (HER as the
+variant says), then ``updates_per_episode`` SAC updates once the buffer holds one batch. Evaluation at
+episode 0 and every ``eval_interval`` episodes: ``eval_episodes`` deterministic test episodes on the run's
+fixed test goals, stepped together with one batched policy call per step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import save as safetensors_bytes
+from tqdm.auto import tqdm
+
+from agents import DIAGNOSTICS, SAC, ReplayBuffer, SACConfig, pick_device
+from study import envs
+from study.config import TRAINING_CODE_VERSION, RunConfig
+from study.runs import (
+    EVAL_COLUMNS,
+    TRAIN_COLUMNS,
+    RunFolder,
+    atomic_write_bytes,
+    code_commit,
+    csv_bytes,
+    machine,
+    package_versions,
+)
+
+
+def derive_seeds(seed: int) -> dict[str, int]:
+    """Independent seeds for torch, the buffer sampler, the train env and its action space."""
+    names = ("torch", "buffer", "env", "action_space")
+    states = np.random.SeedSequence(seed).generate_state(len(names))
+    return {n: int(s) for n, s in zip(names, states, strict=True)}
+
+
+def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, reward, rng) -> ReplayBuffer:
+    """The replay buffer the variant asks for."""
+    return ReplayBuffer(cfg.buffer_size, obs_dim, goal_dim, act_dim, reward, relabel=cfg.her, rng=rng)
+
+
+def batch_diagnostics(batch, episode: int) -> dict[str, float]:
+    """Replay-composition (H1) and relabeling (H2) figures of one sampled batch.
+
+    Ages are in episodes: ``episode - stored_episode`` (0 = collected in the current episode).
+    Relabel figures are NaN when the batch holds no relabeled row.
+    """
+    age = episode - batch.stored_episode
+    rel = batch.relabeled
+    out = {
+        "sample_age_mean": float(age.mean()),
+        "sample_age_p90": float(np.percentile(age, 90)),
+        "relabeled_frac": float(rel.mean()),
+        "relabeled_reward0_frac": math.nan,
+        "relabel_goal_dist": math.nan,
+    }
+    if rel.any():
+        out["relabeled_reward0_frac"] = float((batch.reward[rel] == 0).mean())
+        out["relabel_goal_dist"] = float(np.linalg.norm(batch.goal[rel] - batch.desired_goal[rel], axis=1).mean())
+    if batch.weights is not None:
+        out["per_weight_mean"] = float(batch.weights.mean())
+        out["per_weight_max"] = float(batch.weights.max())
+    return out
+
+
+@dataclass
+class RunResult:
+    """What a finished run returns besides its files."""
+
+    evals: list[dict[str, Any]]
+    train: list[dict[str, Any]]
+    wall_s: float
+    path: Path | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class Trainer:
+    """State and steps of one training run (env, eval envs, agent, buffer, logs, counters)."""
+
+    def __init__(self, cfg: RunConfig, device: torch.device | None = None) -> None:
+        self.cfg = cfg
+        self.seeds = derive_seeds(cfg.seed)
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(self.seeds["torch"])
+        self.device = device if device is not None else pick_device(cfg.device)
+        self.env = envs.make_env(cfg.max_episode_steps)
+        self.env.action_space.seed(self.seeds["action_space"])
+        self.reward = envs.reward_fn(self.env)
+        spaces = self.env.observation_space
+        self.obs_dim = spaces["observation"].shape[0]
+        self.goal_dim = spaces["desired_goal"].shape[0]
+        act = self.env.action_space
+        self.act_dim = act.shape[0]
+        self.agent = SAC(
+            SACConfig(
+                obs_dim=self.obs_dim,
+                goal_dim=self.goal_dim,
+                act_dim=self.act_dim,
+                hidden_sizes=cfg.hidden_sizes,
+                gamma=cfg.gamma,
+                tau=cfg.tau,
+                actor_lr=cfg.actor_lr,
+                critic_lr=cfg.critic_lr,
+                alpha_lr=cfg.alpha_lr,
+                alpha_init=cfg.alpha_init,
+                learn_alpha=cfg.learn_alpha,
+            ),
+            action_low=act.low.tolist(),
+            action_high=act.high.tolist(),
+            device=self.device,
+        )
+        rng = np.random.default_rng(self.seeds["buffer"])
+        self.buffer = make_buffer(cfg, self.obs_dim, self.goal_dim, self.act_dim, self.reward, rng)
+        self.eval_envs = envs.EvalEnvs(envs.test_seeds(cfg.seed, cfg.eval_episodes), cfg.max_episode_steps)
+        self.episode = 0
+        self.updates = 0
+        self.env_steps = 0
+        self.evals: list[dict[str, Any]] = []
+        self.train_rows: list[dict[str, Any]] = []
+        self.eval_wall_s: list[float] = []
+        self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
+        self._env_seeded = False
+
+    # -- the three steps of Algorithm 1 -------------------------------------------------------------------
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).to(self.device)
+
+    def collect_episode(self) -> dict[str, float]:
+        """One episode with the stochastic policy, stored in the buffer; returns success and return."""
+        T = self.cfg.max_episode_steps
+        if self._env_seeded:
+            o, _ = self.env.reset()
+        else:
+            o, _ = self.env.reset(seed=self.seeds["env"])
+            self._env_seeded = True
+        obs = np.empty((T + 1, self.obs_dim), np.float32)
+        ag = np.empty((T + 1, self.goal_dim), np.float32)
+        actions = np.empty((T, self.act_dim), np.float32)
+        goal = o["desired_goal"].astype(np.float32)
+        obs[0], ag[0] = o["observation"], o["achieved_goal"]
+        ret, info = 0.0, {}
+        for t in range(T):
+            x = self._tensor(np.concatenate([obs[t], goal]))[None]
+            a = self.agent.act(x)[0].cpu().numpy()
+            o, r, _, _, info = self.env.step(a)
+            actions[t] = a
+            obs[t + 1], ag[t + 1] = o["observation"], o["achieved_goal"]
+            ret += float(r)
+        self.episode += 1
+        self.env_steps += T
+        self.buffer.add_episode(obs, ag, goal, actions, self.episode)
+        return {"train_success": float(info["is_success"]), "episode_return": ret}
+
+    def train_episode(self) -> dict[str, float]:
+        """``updates_per_episode`` SAC updates (none until the buffer holds one batch).
+
+        Diagnostics stay tensors during the loop and reach the host once: means over the episode's updates
+        (alpha: its value after the last update); replay figures from the last batch.
+        """
+        cfg = self.cfg
+        if len(self.buffer) < cfg.batch_size or cfg.updates_per_episode == 0:
+            return {}
+        diags = []
+        batch = None
+        for _ in range(cfg.updates_per_episode):
+            batch = self.buffer.sample(cfg.batch_size)
+            x = self._tensor(np.concatenate([batch.obs, batch.goal], axis=1))
+            nx = self._tensor(np.concatenate([batch.next_obs, batch.goal], axis=1))
+            w = None if batch.weights is None else self._tensor(batch.weights)
+            d, td = self.agent.update(x, self._tensor(batch.action), self._tensor(batch.reward), nx, w)
+            self.after_update(batch, td)
+            diags.append(d)
+            self.updates += 1
+        values = torch.stack(diags).cpu().numpy()
+        out = dict(zip(DIAGNOSTICS, values.mean(0).tolist(), strict=True))
+        out["alpha"] = float(values[-1, DIAGNOSTICS.index("alpha")])
+        out.update(batch_diagnostics(batch, self.episode))
+        return out
+
+    def after_update(self, batch, td: torch.Tensor) -> None:
+        """Hook after each update (prioritized replay refreshes priorities here)."""
+
+    def evaluate(self) -> dict[str, Any]:
+        """Deterministic evaluation on the run's fixed test goals; appends and returns the evals row."""
+        agent = self.agent
+
+        def policy(x: np.ndarray) -> np.ndarray:
+            return agent.act(self._tensor(x), deterministic=True).cpu().numpy()
+
+        res = self.eval_envs.run(policy)
+        row = {
+            "episode": self.episode,
+            "env_steps": self.env_steps,
+            "success_rate": res.success_rate,
+            "mean_final_distance": res.mean_final_distance,
+        }
+        self.evals.append(row)
+        return row
+
+    # -- the loop -----------------------------------------------------------------------------------------
+    def step_episode(self) -> None:
+        """Collect one episode, update, and evaluate when the schedule says so."""
+        t0 = time.perf_counter()
+        row: dict[str, Any] = self.collect_episode()
+        t1 = time.perf_counter()
+        row.update(self.train_episode())
+        t2 = time.perf_counter()
+        row.update(
+            episode=self.episode, env_steps=self.env_steps, updates=self.updates, buffer_fill=len(self.buffer)
+        )
+        self.train_rows.append(row)
+        self.timings["collect_s"] += t1 - t0
+        self.timings["update_s"] += t2 - t1
+        if self.episode % self.cfg.eval_interval == 0:
+            self.timed_evaluate()
+
+    def timed_evaluate(self) -> None:
+        t = time.perf_counter()
+        self.evaluate()
+        dt = time.perf_counter() - t
+        self.timings["eval_s"] += dt
+        self.eval_wall_s.append(round(dt, 3))
+
+    def evals_bytes(self) -> bytes:
+        return csv_bytes(self.evals, EVAL_COLUMNS)
+
+    def train_bytes(self) -> bytes:
+        return csv_bytes(self.train_rows, TRAIN_COLUMNS)
+
+
+def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
+    """The contents of run.json. ``complete`` is true only for a finished run."""
+    meta = {
+        "variant": cfg.variant,
+        "seed": cfg.seed,
+        "config": cfg.to_dict(),
+        "config_hash": cfg.config_hash(),
+        "code_version": TRAINING_CODE_VERSION,
+        "commit": code_commit(),
+        "packages": package_versions(),
+        "machine": machine(),
+        "device": str(trainer.device),
+        "status": status,
+        "wall_s": round(wall_s, 3),
+        "timings": {k: round(v, 3) for k, v in trainer.timings.items()} | {"eval_wall_s": trainer.eval_wall_s},
+        "episodes_done": trainer.episode,
+        "complete": status == "complete",
+    }
+    meta.update(extra)
+    return meta
+
+
+def train_run(cfg: RunConfig, out_dir: Path | None = None, progress: bool = True) -> RunResult:
+    """Train one run of ``cfg``; when ``out_dir`` is given, write its run folder there (atomically).
+
+    evals.csv and train.csv are rewritten at every evaluation so that progress is visible; run.json says
+    ``complete: false`` until the last write.
+    """
+    start = time.perf_counter()
+    trainer = Trainer(cfg)
+    folder = RunFolder(Path(out_dir)) if out_dir is not None else None
+    if folder is not None:
+        folder.write_meta(run_meta(cfg, trainer, "running", 0.0))
+    trainer.timed_evaluate()
+    bar = tqdm(
+        total=cfg.episodes,
+        desc=f"{cfg.variant} seed {cfg.seed}",
+        disable=not progress,
+        unit="ep",
+        dynamic_ncols=True,
+    )
+    with bar:
+        while trainer.episode < cfg.episodes:
+            trainer.step_episode()
+            last = trainer.train_rows[-1]
+            bar.update(1)
+            bar.set_postfix(
+                success=f"{trainer.evals[-1]['success_rate']:.2f}",
+                alpha=f"{last.get('alpha', float('nan')):.3g}",
+                refresh=False,
+            )
+            if folder is not None and trainer.episode % cfg.eval_interval == 0:
+                _write_csvs(folder, trainer)
+    wall = time.perf_counter() - start
+    if folder is not None:
+        _write_csvs(folder, trainer)
+        weights = {k: v.contiguous().cpu() for k, v in trainer.agent.actor.state_dict().items()}
+        atomic_write_bytes(folder.actor_file, safetensors_bytes(weights))
+        folder.write_meta(run_meta(cfg, trainer, "complete", wall))
+    trainer.eval_envs.close()
+    return RunResult(trainer.evals, trainer.train_rows, wall, folder.path if folder else None, trainer.timings)
+
+
+def _write_csvs(folder: RunFolder, trainer: Trainer) -> None:
+    atomic_write_bytes(folder.evals_csv, trainer.evals_bytes())
+    atomic_write_bytes(folder.train_csv, trainer.train_bytes())
