@@ -78,9 +78,7 @@ class SAC:
         self.critic = TwinCritic(in_dim, cfg.act_dim, cfg.hidden_sizes).to(self.device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.target_entropy = -float(cfg.act_dim)
-        self.log_alpha = torch.tensor(
-            math.log(cfg.alpha_init), device=self.device, requires_grad=cfg.learn_alpha
-        )
+        self.log_alpha = torch.tensor(math.log(cfg.alpha_init), device=self.device, requires_grad=cfg.learn_alpha)
         self.actor_params = list(self.actor.parameters())
         self.critic_params = list(self.critic.parameters())
         self.target_params = list(self.critic_target.parameters())

@@ -173,14 +173,10 @@ def _coerce(key: str, value: Any, source: str) -> Any:
     elif tp is str:
         ok = isinstance(value, str)
     else:  # tuple[int, ...]
-        ok = isinstance(value, list | tuple) and all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value
-        )
+        ok = isinstance(value, list | tuple) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
         value = tuple(value) if ok else value
     if not ok:
-        raise ConfigError(
-            f"{source}: key {key!r} must be {_type_name(tp)}, got {value!r} ({type(value).__name__})"
-        )
+        raise ConfigError(f"{source}: key {key!r} must be {_type_name(tp)}, got {value!r} ({type(value).__name__})")
     if key in _RANGES:
         allowed, check = _RANGES[key]
         if not check(value):

@@ -212,9 +212,7 @@ class Trainer:
         t1 = time.perf_counter()
         row.update(self.train_episode())
         t2 = time.perf_counter()
-        row.update(
-            episode=self.episode, env_steps=self.env_steps, updates=self.updates, buffer_fill=len(self.buffer)
-        )
+        row.update(episode=self.episode, env_steps=self.env_steps, updates=self.updates, buffer_fill=len(self.buffer))
         self.train_rows.append(row)
         self.timings["collect_s"] += t1 - t0
         self.timings["update_s"] += t2 - t1
