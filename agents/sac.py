@@ -85,10 +85,13 @@ class SAC:
         self.actor_optimizer = _adam(self.actor_params, cfg.actor_lr, self.device)
         self.critic_optimizer = _adam(self.critic_params, cfg.critic_lr, self.device)
         self.alpha_optimizer = _adam([self.log_alpha], cfg.alpha_lr, self.device) if cfg.learn_alpha else None
+        self._fixed_alpha = torch.tensor(cfg.alpha_init, device=self.device)
 
     @property
     def alpha(self) -> torch.Tensor:
-        """The current temperature (0-d tensor, no gradient)."""
+        """The current temperature (0-d tensor, no gradient); exactly ``alpha_init`` when it is not learned."""
+        if self.alpha_optimizer is None:
+            return self._fixed_alpha
         return self.log_alpha.detach().exp()
 
     @torch.no_grad()

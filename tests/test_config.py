@@ -1,0 +1,83 @@
+"""Config loading and validation."""
+
+import dataclasses
+import tomllib
+
+import pytest
+
+from study import design
+from study.config import ConfigError, RunConfig, load_config, parse_override
+
+
+def test_core_toml_states_the_protocol_defaults():
+    with design.variant_file("core").open("rb") as f:
+        core = tomllib.load(f)
+    defaults = RunConfig()
+    for key, value in core.items():
+        if key == "description":
+            continue
+        expected = getattr(defaults, key)
+        assert (list(expected) if isinstance(expected, tuple) else expected) == value, key
+    cfg = load_config("core", 42)
+    assert cfg.config_hash() == dataclasses.replace(defaults, variant="core").config_hash()
+    assert (cfg.episodes, cfg.batch_size, cfg.buffer_size, cfg.her) == (500, 64, 10_000, "final")
+    assert cfg.n_evaluations == 26
+
+
+def test_overrides_apply_and_change_the_hash():
+    a = load_config("core", 42)
+    b = load_config("core", 42, {"batch_size": 128})
+    assert b.batch_size == 128 and a.config_hash() != b.config_hash()
+    assert load_config("core", 3).config_hash() != a.config_hash()  # the seed is part of the run's identity
+
+
+def test_description_is_not_hashed():
+    a = load_config("core", 42)
+    assert dataclasses.replace(a, description="edited").config_hash() == a.config_hash()
+
+
+@pytest.mark.parametrize(
+    "overrides,needle",
+    [
+        ({"batch_sise": 64}, "unknown key 'batch_sise'. did you mean 'batch_size'?"),
+        ({"batch_size": -64}, "'batch_size' must be an integer >= 1, got -64"),
+        ({"batch_size": 6.4}, "'batch_size' must be an integer"),
+        ({"gamma": "high"}, "'gamma' must be a number"),
+        ({"her": "sometimes"}, "'her' must be one of ['none', 'final', 'future']"),
+        ({"learn_alpha": 1}, "'learn_alpha' must be true or false"),
+        ({"per_alpha": 0.5}, "only applies to a prioritized buffer"),
+        ({"her_k": 8}, 'only applies to her = "future"'),
+        ({"episodes": 5}, "below one evaluation interval"),
+    ],
+)
+def test_bad_values_fail_with_a_message_naming_the_key(overrides, needle):
+    with pytest.raises(ConfigError) as e:
+        load_config("core", 42, overrides)
+    assert needle in str(e.value)
+
+
+def test_unknown_variant_lists_the_known_ones():
+    with pytest.raises(ConfigError, match=r"unknown variant 'nope'.*Known variants: core"):
+        load_config("nope", 42)
+
+
+def test_misspelled_key_in_a_variant_file_names_the_file(tmp_path, monkeypatch):
+    (tmp_path / "core.toml").write_text(design.variant_file("core").read_text())
+    (tmp_path / "oops.toml").write_text('description = "x"\nbuffer_sizee = 5\n')
+    monkeypatch.setattr(design, "ABLATIONS_DIR", tmp_path)
+    with pytest.raises(ConfigError, match=r"oops\.toml: unknown key 'buffer_sizee'. did you mean 'buffer_size'"):
+        load_config("oops", 1)
+
+
+def test_bad_seed():
+    with pytest.raises(ConfigError, match="seed must be an integer"):
+        load_config("core", "42")  # type: ignore[arg-type]
+
+
+def test_parse_override_uses_toml_values():
+    assert parse_override("batch_size=128") == ("batch_size", 128)
+    assert parse_override("learn_alpha=false") == ("learn_alpha", False)
+    assert parse_override("her=future") == ("her", "future")
+    assert parse_override("hidden_sizes=[64, 64]") == ("hidden_sizes", [64, 64])
+    with pytest.raises(ConfigError, match="key=value"):
+        parse_override("batch_size")
