@@ -5,6 +5,10 @@ scheme: every transition of an episode is stored twice, once with the episode's 
 achieved goal of the episode's final step; ``relabel="none"`` stores the originals only. Rewards of every
 stored entry come from one batched call of the environment's own ``compute_reward``.
 
+``FutureReplayBuffer`` stores whole episodes (originals only) and relabels at sampling time with HER
+"future"; ``PrioritizedReplayBuffer`` adds proportional prioritized replay (a sum-tree) to the final/none
+store. Every buffer's ``state_dict`` holds plain numpy arrays, ints, floats and the RNG state.
+
 The buffer knows nothing about files or FetchReach: it takes arrays and a reward function
 ``compute_reward(achieved_goal (n, G), desired_goal (n, G)) -> (n,)``.
 """
@@ -15,6 +19,8 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
+
+from agents.sumtree import SumTree
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 RELABEL_MODES = ("none", "final")
@@ -183,3 +189,238 @@ class ReplayBuffer:
         self.pos = int(state["pos"])  # type: ignore[arg-type]
         self.size = int(state["size"])  # type: ignore[arg-type]
         self.rng.bit_generator.state = state["rng"]
+
+
+class FutureReplayBuffer(ReplayBuffer):
+    """HER 'future' with ratio k (Andrychowicz et al. 2017), relabeled at sampling time.
+
+    Storage: the original transitions only, each whole episode written contiguously (modulo the circular
+    wrap) with per-entry episode metadata: ``ep_uid`` (a buffer-internal episode counter, never reused),
+    ``ep_start`` (position of the episode's first entry), ``ep_len`` (T) and ``step`` (t in 0..T-1).
+
+    Sampling: a transition is drawn uniformly from the intact entries; with probability
+    ``1 - 1/(k+1)`` (0.8 for k = 4) its goal is replaced by ``g' = ag_{t'}`` with ``t'`` uniform on
+    ``{t+1, ..., T}``, i.e. the achieved goal *after* the current step counts as "future": it is
+    ``next_achieved_goal`` of one of the transitions ``t, ..., T-1`` of the same episode. This is the index set
+    of both reference implementations once their conventions are aligned: SB3 draws a transition index from
+    ``[t, T)`` and takes its ``next_achieved_goal`` (so it "includes the current step"), OpenAI baselines takes
+    ``ag[t + 1 + offset]`` with ``offset`` in ``[0, T - t)`` over the ``T + 1`` achieved goals (so it "starts
+    after t"); both give ``ag_{t+1}..ag_T``. We keep it because the last transition (t = T-1) can then still
+    be relabeled (with ag_T), and because ``g' = ag_{t+1}`` is the one relabel whose reward is 0 by
+    construction, the positive signal HER exists to provide. The rewards of the relabeled rows are
+    recomputed in one batched ``compute_reward(ag_{t+1}, g')`` call.
+
+    Overwrites: writes are sequential, so the circular buffer overwrites the oldest episode from its first
+    entry on; an episode is intact iff its first entry still carries its ``ep_uid``. At most one episode is
+    partly overwritten at a time: its surviving entries are the ``n_stale`` positions starting at the write
+    position, and they are never sampled (neither as transitions nor as future goals).
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        goal_dim: int,
+        act_dim: int,
+        compute_reward: RewardFn,
+        k: int = 4,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        super().__init__(capacity, obs_dim, goal_dim, act_dim, compute_reward, relabel="none", rng=rng)
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        self.relabel = "future"
+        self.k = int(k)
+        self.future_p = 1.0 - 1.0 / (self.k + 1)
+        n = self.capacity
+        self.ep_uid = np.full(n, -1, np.int64)
+        self.ep_start = np.zeros(n, np.int64)
+        self.ep_len = np.zeros(n, np.int64)
+        self.step = np.zeros(n, np.int64)
+        self.next_uid = 0
+        self.n_stale = 0
+
+    def add_episode(
+        self,
+        obs: np.ndarray,
+        achieved_goal: np.ndarray,
+        desired_goal: np.ndarray,
+        action: np.ndarray,
+        episode: int,
+    ) -> np.ndarray:
+        """Store one episode's originals contiguously (shapes as in :meth:`episode_entries`)."""
+        entries = self.episode_entries(obs, achieved_goal, desired_goal, action, episode)
+        T = len(action)
+        entries.update(
+            ep_uid=np.full(T, self.next_uid, np.int64),
+            ep_start=np.full(T, self.pos, np.int64),
+            ep_len=np.full(T, T, np.int64),
+            step=np.arange(T, dtype=np.int64),
+        )
+        idx = self._write(**entries)
+        self.next_uid += 1
+        self.n_stale = self._count_stale()
+        return idx
+
+    def intact(self, idx: np.ndarray) -> np.ndarray:
+        """``(n,)`` bool: the entries at ``idx`` belong to an episode whose first entry is not overwritten."""
+        return (self.ep_uid[idx] >= 0) & (self.ep_uid[self.ep_start[idx]] == self.ep_uid[idx])
+
+    def _count_stale(self) -> int:
+        """Surviving entries of the partly overwritten episode (they start at the write position)."""
+        if self.size < self.capacity or self.intact(np.array([self.pos]))[0]:
+            return 0
+        start, length = self.ep_start[self.pos], self.ep_len[self.pos]
+        return int((start + length - self.pos) % self.capacity)
+
+    def __len__(self) -> int:
+        return self.size - self.n_stale
+
+    def sample_indices(self, batch_size: int) -> np.ndarray:
+        """``(batch_size,)`` positions drawn uniformly with replacement from the intact entries."""
+        n_valid = self.size - self.n_stale
+        if n_valid <= 0:
+            raise ValueError("cannot sample from an empty buffer")
+        u = self.rng.integers(0, n_valid, size=batch_size)
+        if self.size < self.capacity:
+            return u
+        return (self.pos + self.n_stale + u) % self.capacity  # skip [pos, pos + n_stale)
+
+    def sample(self, batch_size: int) -> Batch:
+        """A uniform mini-batch, 'future'-relabeled with probability ``1 - 1/(k+1)`` per row."""
+        idx = self.sample_indices(batch_size)
+        batch = self.gather(idx)
+        relabel = self.rng.random(batch_size) < self.future_p
+        t, length = self.step[idx], self.ep_len[idx]
+        future_t = self.rng.integers(t, length)  # transition index in [t, T): its next achieved goal
+        future_pos = (self.ep_start[idx] + future_t) % self.capacity
+        goal = batch.goal.copy()
+        reward = batch.reward.copy()
+        if relabel.any():
+            goal[relabel] = self.next_achieved_goal[future_pos[relabel]]
+            r = self.compute_reward(self.next_achieved_goal[idx[relabel]], goal[relabel])  # one batched call
+            reward[relabel] = np.asarray(r, np.float32).reshape(-1)
+        return batch._replace(goal=goal, reward=reward, relabeled=relabel)
+
+    def state_dict(self) -> dict[str, object]:
+        state = super().state_dict()
+        state.update(next_uid=self.next_uid, n_stale=self.n_stale)
+        return state
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        super().load_state_dict(state)
+        self.next_uid = int(state["next_uid"])  # type: ignore[arg-type]
+        self.n_stale = int(state["n_stale"])  # type: ignore[arg-type]
+
+
+def linear_beta(update: int, total_updates: int, start: float, end: float) -> float:
+    """PER's importance exponent at update ``update`` (0-based): ``start`` at 0, ``end`` at ``total - 1``.
+
+    Linear in between and held at ``end`` afterwards (a resumed or extended run never exceeds it).
+    """
+    frac = min(1.0, update / max(1, total_updates - 1))
+    return float(start + (end - start) * frac)
+
+
+class PrioritizedReplayBuffer(ReplayBuffer):
+    """Proportional prioritized replay (Schaul et al. 2016) over the entries of a 'final' or 'none' buffer.
+
+    - Priorities: ``p_i = (|delta_i| + eps) ** alpha`` kept in a :class:`~agents.sumtree.SumTree`;
+      ``P(i) = p_i / sum_j p_j``. ``|delta_i|`` is the **mean** of the two critics' absolute TD errors: both
+      critics regress on the same target and the critic loss is the sum of their squared errors, so an entry
+      matters through both; the max would track whichever critic is momentarily worst and inflate priorities
+      with single-critic outliers.
+    - New entries (and entries that overwrite old ones) get the current maximum priority
+      ``max_seen(|delta| + eps) ** alpha`` (1.0 before any update), so each is replayed at least once soon.
+    - Sampling: ``B`` i.i.d. draws with replacement, ``prefix ~ U[0, total)``, one vectorized sum-tree
+      descent for the whole batch.
+    - Importance weights ``w_i = (N * P(i)) ** -beta`` with ``N`` the filled size, normalized by their
+      **batch** maximum (Schaul et al.'s Algorithm 1, line 10; Dopamine does the same): weights are <= 1 and
+      the largest in every batch is exactly 1, so they only ever scale the critic's step down, and no
+      min-tree over all priorities is needed. Hence ``per_weight_max`` is always 1; ``per_weight_mean`` carries
+      the spread.
+    - ``beta`` is annealed linearly from ``beta_start`` to ``beta_end`` over ``total_updates`` samples
+      (:func:`linear_beta`); the count of batches sampled so far is part of the state.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        goal_dim: int,
+        act_dim: int,
+        compute_reward: RewardFn,
+        relabel: str = "final",
+        rng: np.random.Generator | None = None,
+        alpha: float = 0.6,
+        beta_start: float = 0.4,
+        beta_end: float = 1.0,
+        eps: float = 1e-6,
+        total_updates: int = 1,
+    ) -> None:
+        super().__init__(capacity, obs_dim, goal_dim, act_dim, compute_reward, relabel=relabel, rng=rng)
+        if eps <= 0:
+            raise ValueError(f"eps must be > 0, got {eps}")
+        self.alpha = float(alpha)
+        self.beta_start = float(beta_start)
+        self.beta_end = float(beta_end)
+        self.eps = float(eps)
+        self.total_updates = int(total_updates)
+        self.tree = SumTree(self.capacity)
+        self.max_priority = 1.0
+        """Largest ``|delta| + eps`` seen so far (before the exponent alpha)."""
+        self.n_sampled = 0
+        self.beta = self.beta_start
+        """The beta of the most recent batch."""
+
+    def _write(self, **fields: np.ndarray) -> np.ndarray:
+        idx = super()._write(**fields)
+        self.tree.update(idx, self.max_priority**self.alpha)
+        return idx
+
+    def probabilities(self, idx: np.ndarray) -> np.ndarray:
+        """``(n,)`` sampling probabilities ``P(i)`` of the entries at ``idx``."""
+        return self.tree[idx] / self.tree.total
+
+    def sample_indices(self, batch_size: int) -> np.ndarray:
+        """``(batch_size,)`` positions drawn with replacement with probability ``P(i)``."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty buffer")
+        return self.tree.find_prefixsum(self.rng.random(batch_size) * self.tree.total)
+
+    def importance_weights(self, idx: np.ndarray, beta: float) -> np.ndarray:
+        """``(n,)`` float32 ``(N * P(i)) ** -beta`` divided by the maximum over ``idx``."""
+        w = (self.size * self.probabilities(idx)) ** -beta
+        return (w / w.max()).astype(np.float32)
+
+    def sample(self, batch_size: int) -> Batch:
+        """A prioritized mini-batch with ``weights`` set; advances the beta schedule by one batch."""
+        self.beta = linear_beta(self.n_sampled, self.total_updates, self.beta_start, self.beta_end)
+        idx = self.sample_indices(batch_size)
+        self.n_sampled += 1
+        return self.gather(idx)._replace(weights=self.importance_weights(idx, self.beta))
+
+    def update_priorities(self, idx: np.ndarray, td: np.ndarray) -> None:
+        """Set the priorities of ``idx (B,)`` from TD errors ``td``: ``(n_critics, B)`` or ``(B,)``.
+
+        ``|delta| = mean over critics of |td|``; ``p = (|delta| + eps) ** alpha``. Repeated indices: the last wins.
+        """
+        td = np.abs(np.asarray(td, np.float64))
+        delta = td.mean(0) if td.ndim == 2 else td
+        raw = delta + self.eps
+        self.tree.update(idx, raw**self.alpha)
+        self.max_priority = max(self.max_priority, float(raw.max()))
+
+    def state_dict(self) -> dict[str, object]:
+        state = super().state_dict()
+        state.update(
+            tree=self.tree.state_dict(), max_priority=self.max_priority, n_sampled=self.n_sampled, beta=self.beta
+        )
+        return state
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        super().load_state_dict(state)
+        self.tree.load_state_dict(state["tree"])  # type: ignore[arg-type]
+        self.max_priority = float(state["max_priority"])  # type: ignore[arg-type]
+        self.n_sampled = int(state["n_sampled"])  # type: ignore[arg-type]
+        self.beta = float(state["beta"])  # type: ignore[arg-type]

@@ -228,14 +228,31 @@ def _check_combinations(cfg: RunConfig, explicit: dict[str, str]) -> None:
             f"{explicit['alpha_lr']}: key 'alpha_lr' has no effect with learn_alpha = false (the "
             "temperature has no optimizer). Remove 'alpha_lr', or set learn_alpha = true"
         )
-    if cfg.batch_size > cfg.buffer_size:
+    if cfg.prioritized and cfg.her == "future":
+        src = explicit.get("prioritized") or explicit.get("her") or "config"
         raise ConfigError(
-            f"batch_size ({cfg.batch_size}) is larger than buffer_size ({cfg.buffer_size}); "
+            f"{src}: key 'prioritized' = true is not supported with her = \"future\": priorities belong to "
+            "stored entries, but a future goal is drawn anew at every sampling, so an entry's TD error depends on "
+            'the goal it happens to get. Set her = "final" or "none", or prioritized = false'
+        )
+    entries_per_episode = cfg.max_episode_steps * (2 if cfg.her == "final" else 1)
+    if cfg.buffer_size < entries_per_episode:
+        src = explicit.get("buffer_size") or explicit.get("max_episode_steps") or "config"
+        raise ConfigError(
+            f"{src}: key 'buffer_size' ({cfg.buffer_size}) cannot hold one episode ({entries_per_episode} "
+            f"entries with max_episode_steps = {cfg.max_episode_steps} and her = {cfg.her!r}). "
+            f"Raise buffer_size to at least {entries_per_episode} or lower max_episode_steps"
+        )
+    if cfg.batch_size > cfg.buffer_size:
+        src = explicit.get("batch_size") or explicit.get("buffer_size") or "config"
+        raise ConfigError(
+            f"{src}: key 'batch_size' ({cfg.batch_size}) is larger than buffer_size ({cfg.buffer_size}); "
             "lower batch_size or raise buffer_size"
         )
     if cfg.episodes < cfg.eval_interval:
+        src = explicit.get("episodes") or explicit.get("eval_interval") or "config"
         raise ConfigError(
-            f"episodes ({cfg.episodes}) is below one evaluation interval ({cfg.eval_interval}): the run "
+            f"{src}: key 'episodes' ({cfg.episodes}) is below one evaluation interval ({cfg.eval_interval}): the run "
             f"would evaluate only the untrained policy. Use episodes >= {cfg.eval_interval} "
             "or lower eval_interval"
         )
@@ -275,7 +292,8 @@ def load_config(
         if i == 0:
             layer.pop("description", None)
         values.update(layer)
-        explicit.update({k: str(path) for k in layer})
+        if i == len(files) - 1:  # keys a variant inherits from core.toml are not its own choice
+            explicit.update({k: str(path) for k in layer})
     for source, layer in (("design override", design_overrides), ("command-line override", overrides)):
         layer = dict(layer or {})
         _check_keys(layer, source)

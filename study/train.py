@@ -19,7 +19,7 @@ import torch
 from safetensors.torch import save as safetensors_bytes
 from tqdm.auto import tqdm
 
-from agents import DIAGNOSTICS, SAC, ReplayBuffer, SACConfig, pick_device
+from agents import DIAGNOSTICS, SAC, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer, SACConfig, pick_device
 from study import envs
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
@@ -42,7 +42,24 @@ def derive_seeds(seed: int) -> dict[str, int]:
 
 
 def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, reward, rng) -> ReplayBuffer:
-    """The replay buffer the variant asks for."""
+    """The replay buffer the variant asks for: HER 'future' (sampling-time relabel), prioritized, or uniform."""
+    if cfg.her == "future":
+        return FutureReplayBuffer(cfg.buffer_size, obs_dim, goal_dim, act_dim, reward, k=cfg.her_k, rng=rng)
+    if cfg.prioritized:
+        return PrioritizedReplayBuffer(
+            cfg.buffer_size,
+            obs_dim,
+            goal_dim,
+            act_dim,
+            reward,
+            relabel=cfg.her,
+            rng=rng,
+            alpha=cfg.per_alpha,
+            beta_start=cfg.per_beta_start,
+            beta_end=cfg.per_beta_end,
+            eps=cfg.per_eps,
+            total_updates=cfg.total_updates,
+        )
     return ReplayBuffer(cfg.buffer_size, obs_dim, goal_dim, act_dim, reward, relabel=cfg.her, rng=rng)
 
 
@@ -182,10 +199,14 @@ class Trainer:
         out = dict(zip(DIAGNOSTICS, values.mean(0).tolist(), strict=True))
         out["alpha"] = float(values[-1, DIAGNOSTICS.index("alpha")])
         out.update(batch_diagnostics(batch, self.episode))
+        if isinstance(self.buffer, PrioritizedReplayBuffer):
+            out["per_beta"] = self.buffer.beta  # the beta of the last batch
         return out
 
     def after_update(self, batch, td: torch.Tensor) -> None:
-        """Hook after each update (prioritized replay refreshes priorities here)."""
+        """Hook after each update: prioritized replay refreshes the batch's priorities from ``td (2, B)``."""
+        if isinstance(self.buffer, PrioritizedReplayBuffer):
+            self.buffer.update_priorities(batch.indices, td.cpu().numpy())  # one host transfer per update
 
     def evaluate(self) -> dict[str, Any]:
         """Deterministic evaluation on the run's fixed test goals; appends and returns the evals row."""
