@@ -1,0 +1,140 @@
+"""A fast step for FetchReach: the env's own step and observation, without the per-step name look-ups.
+
+gymnasium-robotics computes every observation by name: ``robot_get_obs`` calls ``mj_name2id`` for each of the
+15 robot joints (twice: qpos and qvel), ``get_site_xpos`` / ``get_site_xvelp`` look the grip site up, the
+step callback looks the two finger joints up, and the call passes three gymnasium wrappers
+(TimeLimit, OrderEnforcing, PassiveEnvChecker) and builds three dicts. :class:`FastFetch` resolves every id and
+address once and then performs the same numpy and MuJoCo operations, in the same order and dtypes, on the same
+``MjModel`` / ``MjData``:
+
+1. ``np.clip`` of the action to the action space (``BaseRobotEnv.step``);
+2. ``_set_action``: ``pos_ctrl = action[:3] * 0.05`` in the action's dtype, the fixed quaternion
+   ``(1, 0, 1, 0)``, the blocked gripper; the mocap is reset to its welded body and moved by the delta
+   (``mocap_set_action``); the model has no actuators, so ``ctrl_set_action`` writes nothing;
+3. ``mj_step`` with the env's ``n_substeps``;
+4. ``_step_callback``: both finger joints' qpos set to 0, then ``mj_forward``;
+5. ``_get_obs``: grip position, the last two robot joints' qpos, the grip site's linear velocity
+   ``(jacp @ qvel) * dt`` and the last two joints' qvel ``* dt``.
+
+Success and reward come from the env's own ``_is_success`` and ``compute_reward`` (unchanged semantics).
+``tests/test_fastpath.py`` proves the observations bit-identical (``np.array_equal``) to ``env.step`` over many
+steps and resets. Resets go through the wrapped env's ``reset`` (its seeding and goal sampling are kept).
+:func:`supports` says whether an env is one this path reproduces; callers fall back to ``env.step`` otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium_robotics.envs.fetch import MujocoFetchEnv
+
+_GRIP_SITE = "robot0:grip"
+_FINGERS = ("robot0:l_gripper_finger_joint", "robot0:r_gripper_finger_joint")
+_ROT_CTRL = [1.0, 0.0, 1.0, 0.0]  # the env's fixed end-effector quaternion delta
+
+
+def supports(env: gym.Env) -> bool:
+    """True for a MuJoCo Fetch env without object, with blocked gripper, no actuators and no human rendering."""
+    u = env.unwrapped
+    return (
+        isinstance(u, MujocoFetchEnv)
+        and not u.has_object
+        and bool(u.block_gripper)
+        and u.model.nu == 0
+        and u.model.nmocap == 1
+        and u.render_mode != "human"
+    )
+
+
+class FastFetch:
+    """Steps one FetchReach env like ``env.step`` does, returning arrays instead of dicts.
+
+    ``step(action)`` returns ``(observation (10,), achieved_goal (3,), reward, is_success)``, all float64 arrays
+    or numpy scalars exactly as the env computes them (fresh arrays, never views into ``MjData``).
+    """
+
+    def __init__(self, env: gym.Env, max_episode_steps: int | None = None) -> None:
+        if not supports(env):
+            raise ValueError(f"FastFetch does not reproduce {env}; use env.step")
+        self.env = env
+        u = self.u = env.unwrapped
+        self.model, self.data = u.model, u.data
+        m = self.model
+        self.max_episode_steps = max_episode_steps
+        self.elapsed = 0
+        self.low, self.high = u.action_space.low, u.action_space.high
+        self.act_shape = u.action_space.shape
+        self.n_substeps = u.n_substeps
+        self.dt = u.n_substeps * m.opt.timestep  # as generate_mujoco_observations computes it
+        self.grip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, _GRIP_SITE)
+        robot = [n for n in u._model_names.joint_names if n.startswith("robot")]
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot]
+        one_dof = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
+        if len(ids) < 2 or any(m.jnt_type[i] not in one_dof for i in ids):
+            raise ValueError("FastFetch expects one-dof robot joints")
+        # robot_get_obs returns every robot joint; _get_obs keeps only the last two (the fingers' state)
+        self.state_qpos = np.array([m.jnt_qposadr[i] for i in ids[-2:]])
+        self.state_qvel = np.array([m.jnt_dofadr[i] for i in ids[-2:]])
+        fingers = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in _FINGERS]
+        self.finger_qpos = [int(m.jnt_qposadr[i]) for i in fingers]
+        self.welds = []  # (mocap id, welded body id), as reset_mocap2body_xpos pairs them
+        for eq_type, a, b in zip(m.eq_type, m.eq_obj1id, m.eq_obj2id, strict=True):
+            if eq_type != mujoco.mjtEq.mjEQ_WELD:
+                continue
+            mocap = m.body_mocapid[a]
+            self.welds.append((int(mocap), int(b)) if mocap != -1 else (int(m.body_mocapid[b]), int(a)))
+        self.jacp = np.zeros((3, m.nv))
+
+    # -- the env's computations, name look-ups resolved ------------------------------------------------------
+    def observation(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(observation (10,), achieved_goal (3,))`` equal to ``env.unwrapped._get_obs()``."""
+        d = self.data
+        grip_pos = d.site_xpos[self.grip]
+        mujoco.mj_jacSite(self.model, d, self.jacp, None, self.grip)
+        grip_velp = (self.jacp @ d.qvel) * self.dt
+        obs = np.concatenate([grip_pos, d.qpos[self.state_qpos], grip_velp, d.qvel[self.state_qvel] * self.dt])
+        return obs, grip_pos.copy()
+
+    def _set_action(self, action: np.ndarray) -> None:
+        pos_ctrl = action[:3].copy()
+        pos_ctrl *= 0.05  # in the action's dtype, as the env does it in place
+        delta = np.concatenate([pos_ctrl, _ROT_CTRL])  # float64, as the env's concatenation promotes
+        d = self.data
+        for mocap, body in self.welds:
+            d.mocap_pos[mocap][:] = d.xpos[body]
+            d.mocap_quat[mocap][:] = d.xquat[body]
+        d.mocap_pos[:] = d.mocap_pos + delta[:3]
+        d.mocap_quat[:] = d.mocap_quat + delta[3:7]
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The wrapped env's reset: ``(observation, achieved_goal, desired_goal)``."""
+        o, _ = self.env.reset(seed=seed)
+        self.elapsed = 0
+        return o["observation"], o["achieved_goal"], o["desired_goal"]
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any, Any]:
+        """One env step: ``(observation, achieved_goal, reward, is_success)`` as ``env.step`` computes them."""
+        if np.shape(action) != self.act_shape:
+            raise ValueError("Action dimension mismatch")
+        action = np.clip(action, self.low, self.high)
+        self._set_action(action)
+        m, d = self.model, self.data
+        mujoco.mj_step(m, d, nstep=self.n_substeps)
+        qpos = d.qpos
+        for adr in self.finger_qpos:  # _step_callback: the gripper is blocked
+            qpos[adr] = 0.0
+        mujoco.mj_forward(m, d)
+        obs, achieved = self.observation()
+        u = self.u
+        success = u._is_success(achieved, u.goal)
+        reward = u.compute_reward(achieved, u.goal, {"is_success": success})
+        self.elapsed += 1
+        return obs, achieved, reward, success
+
+    @property
+    def truncated(self) -> bool:
+        """Whether the episode has reached ``max_episode_steps`` (the TimeLimit wrapper's rule)."""
+        return self.max_episode_steps is not None and self.elapsed >= self.max_episode_steps

@@ -1,0 +1,72 @@
+"""The fast FetchReach step is bit-identical to the env's own step and observation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from study.envs import PAPER_SLIDE, make_env
+from study.fastobs import FastFetch, supports
+
+
+def _lockstep(slide=None, episodes: int = 6, steps: int = 100, dtype=np.float32, seed: int = 0) -> int:
+    """Step a stock env and a fast env side by side with the same actions; return the steps compared."""
+    ref, env = make_env(steps, slide), make_env(steps, slide)
+    fast = FastFetch(env, steps)
+    rng = np.random.default_rng(seed)
+    compared = 0
+    for ep in range(episodes):
+        o, _ = ref.reset(seed=1000 + ep)
+        fo, fag, fdg = fast.reset(seed=1000 + ep)
+        assert np.array_equal(o["observation"], fo)
+        assert np.array_equal(o["achieved_goal"], fag)
+        assert np.array_equal(o["desired_goal"], fdg)
+        for t in range(steps):
+            # actions beyond the bounds too, so that the clip is exercised
+            a = rng.uniform(-1.3, 1.3, 4).astype(dtype)
+            o, r, term, trunc, info = ref.step(a)
+            fo, fag, fr, fs = fast.step(a)
+            assert np.array_equal(o["observation"], fo), (ep, t)
+            assert np.array_equal(o["achieved_goal"], fag), (ep, t)
+            assert fo.dtype == o["observation"].dtype and fag.dtype == o["achieved_goal"].dtype
+            assert r == fr and type(r) is type(fr)
+            assert info["is_success"] == fs
+            assert trunc == fast.truncated and not term
+            # the env's own observation function agrees on the fast env's state
+            own = env.unwrapped._get_obs()
+            assert np.array_equal(own["observation"], fo)
+            compared += 1
+        # the simulator states themselves agree, not just what the observation shows
+        assert np.array_equal(ref.unwrapped.data.qpos, env.unwrapped.data.qpos)
+        assert np.array_equal(ref.unwrapped.data.qvel, env.unwrapped.data.qvel)
+        assert np.array_equal(ref.unwrapped.data.mocap_pos, env.unwrapped.data.mocap_pos)
+    return compared
+
+
+def test_fast_step_is_bit_identical_over_steps_and_resets():
+    assert _lockstep(episodes=8) == 800
+
+
+def test_fast_step_with_float64_actions():
+    _lockstep(episodes=2, dtype=np.float64, seed=1)
+
+
+def test_fast_step_on_the_paper_slide_env():
+    _lockstep(PAPER_SLIDE, episodes=2, seed=2)
+
+
+def test_fast_step_rejects_wrong_action_shape():
+    fast = FastFetch(make_env(10), 10)
+    fast.reset(seed=0)
+    with pytest.raises(ValueError):
+        fast.step(np.zeros(3, np.float32))
+
+
+def test_supports_only_what_it_reproduces():
+    import gymnasium as gym
+
+    assert supports(make_env(10))
+    push = gym.make("FetchPush-v4")
+    assert not supports(push)
+    with pytest.raises(ValueError):
+        FastFetch(push)
