@@ -16,6 +16,8 @@ import numpy as np
 from gymnasium_robotics.envs.fetch import MujocoFetchEnv
 from gymnasium_robotics.envs.fetch.reach import MODEL_XML_PATH
 
+from study import fastobs
+
 gym.register_envs(gymnasium_robotics)
 
 ENV_ID = "FetchReach-v4"
@@ -110,13 +112,13 @@ class EvalEnvs:
         """Run one test episode in every env with ``policy``; return success rate and final distances."""
         obs, achieved, desired = self.reset()
         success = np.zeros(len(self), bool)
+        steps = [fastobs.stepper(env) for env in self.envs]  # env.step's numbers, ids resolved once
         for t in range(self.max_episode_steps):
             actions = policy(np.concatenate([obs, desired], axis=1).astype(np.float32))
-            for i, env in enumerate(self.envs):
-                o, _, _, _, info = env.step(actions[i])
-                obs[i], achieved[i] = o["observation"], o["achieved_goal"]
+            for i, step in enumerate(steps):
+                obs[i], achieved[i], _, is_success = step(actions[i])
                 if t == self.max_episode_steps - 1:
-                    success[i] = bool(info["is_success"])
+                    success[i] = bool(is_success)
             if frames is not None:
                 frames(t, self.envs)
         dist = np.linalg.norm(achieved - desired, axis=1)

@@ -24,6 +24,7 @@ steps and resets. Resets go through the wrapped env's ``reset`` (its seeding and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -138,3 +139,25 @@ class FastFetch:
     def truncated(self) -> bool:
         """Whether the episode has reached ``max_episode_steps`` (the TimeLimit wrapper's rule)."""
         return self.max_episode_steps is not None and self.elapsed >= self.max_episode_steps
+
+
+ENABLED = True
+"""Training and evaluation use :class:`FastFetch` where :func:`supports` allows (set False to compare)."""
+
+StepFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, Any, Any]]
+"""``step(action) -> (observation, achieved_goal, reward, is_success)``."""
+
+
+def stepper(env: gym.Env) -> StepFn:
+    """The fast step of ``env`` where it is supported (and :data:`ENABLED`), ``env.step`` unpacked otherwise.
+
+    Both give the same numbers; the episode's resets stay with the caller (``env.reset``).
+    """
+    if ENABLED and supports(env):
+        return FastFetch(env).step
+
+    def step(action: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any, Any]:
+        o, r, _, _, info = env.step(action)
+        return o["observation"], o["achieved_goal"], r, info["is_success"]
+
+    return step

@@ -20,7 +20,7 @@ from safetensors.torch import save as safetensors_bytes
 from tqdm.auto import tqdm
 
 from agents import DIAGNOSTICS, SAC, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer, SACConfig, pick_device
-from study import envs
+from study import envs, fastobs
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
     EVAL_COLUMNS,
@@ -162,18 +162,18 @@ class Trainer:
         actions = np.empty((T, self.act_dim), np.float32)
         goal = o["desired_goal"].astype(np.float32)
         obs[0], ag[0] = o["observation"], o["achieved_goal"]
-        ret, info = 0.0, {}
+        ret, success = 0.0, 0.0
+        step = fastobs.stepper(self.env)  # env.step's numbers without its per-step name look-ups
         for t in range(T):
             x = self._tensor(np.concatenate([obs[t], goal]))[None]
             a = self.agent.act(x)[0].cpu().numpy()
-            o, r, _, _, info = self.env.step(a)
+            obs[t + 1], ag[t + 1], r, success = step(a)
             actions[t] = a
-            obs[t + 1], ag[t + 1] = o["observation"], o["achieved_goal"]
             ret += float(r)
         self.episode += 1
         self.env_steps += T
         self.buffer.add_episode(obs, ag, goal, actions, self.episode)
-        return {"train_success": float(info["is_success"]), "episode_return": ret}
+        return {"train_success": float(success), "episode_return": ret}
 
     def train_episode(self) -> dict[str, float]:
         """``updates_per_episode`` SAC updates (none until the buffer holds one batch).

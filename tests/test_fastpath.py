@@ -70,3 +70,18 @@ def test_supports_only_what_it_reproduces():
     assert not supports(push)
     with pytest.raises(ValueError):
         FastFetch(push)
+
+
+def test_training_and_evaluation_identical_with_and_without_the_fast_path(tmp_path, monkeypatch):
+    from study import fastobs
+    from study.config import load_config
+    from study.train import train_run
+
+    tiny = {"episodes": 3, "eval_episodes": 4, "eval_interval": 1, "max_episode_steps": 30, "updates_per_episode": 5}
+    outs = {}
+    for enabled in (True, False):
+        monkeypatch.setattr(fastobs, "ENABLED", enabled)
+        outs[enabled] = tmp_path / str(enabled)
+        train_run(load_config("core", 5, tiny), outs[enabled], progress=False)
+    for name in ("evals.csv", "train.csv", "actor.safetensors"):
+        assert (outs[True] / name).read_bytes() == (outs[False] / name).read_bytes(), name
