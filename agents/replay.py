@@ -373,6 +373,11 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self.beta = self.beta_start
         """The beta of the most recent batch."""
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the preallocated storage, the sum-tree included."""
+        return super().nbytes + self.tree.tree.nbytes
+
     def _write(self, **fields: np.ndarray) -> np.ndarray:
         idx = super()._write(**fields)
         self.tree.update(idx, self.max_priority**self.alpha)
