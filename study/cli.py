@@ -60,12 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from study.train import train_run
-
     overrides = dict(parse_override(o) for o in args.overrides)
     if args.episodes is not None:
         overrides["episodes"] = args.episodes
     cfg = load_config(args.variant, args.seed, overrides)
+    from study.train import train_run  # after the config checks: a typo is reported without importing torch
+
     out = args.out or design.run_dir(args.results or design.FULL.results_root, cfg.variant, cfg.seed)
     result = train_run(cfg, out, progress=not args.no_progress)
     last = result.evals[-1]
@@ -95,3 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:
+        # imported here so that the CLI starts without torch; both are raised only after training began
+        from study.guard import NonFiniteError
+        from study.runs import RunWriteError
+
+        if isinstance(e, RunWriteError | NonFiniteError):
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        raise

@@ -6,13 +6,15 @@ It imports nothing of ours, so every other module can depend on it.
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-ABLATIONS_DIR = REPO_ROOT / "ablations"
+# STUDY_ABLATIONS points at another set of variant files (the pipeline tests edit a copy).
+ABLATIONS_DIR = Path(os.environ.get("STUDY_ABLATIONS", REPO_ROOT / "ablations"))
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
 # Checkpoints and other regenerable state: never committed (see .gitignore).
 CACHE_ROOT = Path(os.environ.get("STUDY_CACHE", REPO_ROOT / ".cache"))
@@ -99,6 +101,23 @@ def get_design(name: str) -> Design:
         return DESIGNS[name]
     except KeyError:
         raise ValueError(f"unknown study design {name!r}; choose one of {sorted(DESIGNS)}") from None
+
+
+def checkpoint_dir(out_dir: Path) -> Path:
+    """The folder holding the resumable checkpoint of the run written to ``out_dir`` (never under results/).
+
+    A run of a design goes to ``<design.checkpoints_dir>/<variant>/seed-<seed>``; any other folder (``--out``)
+    to ``CACHE_ROOT/checkpoints/other/<sha256 of its absolute path, 16 hex>``.
+    """
+    out = Path(out_dir).resolve()
+    for d in DESIGNS.values():
+        try:
+            rel = out.relative_to(d.runs_dir.resolve())
+        except ValueError:
+            continue
+        return d.checkpoints_dir / rel
+    digest = hashlib.sha256(str(out).encode()).hexdigest()[:16]
+    return CACHE_ROOT / "checkpoints" / "other" / digest
 
 
 def variant_file(variant: str) -> Path:

@@ -25,6 +25,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from study import design
@@ -193,3 +194,159 @@ class RunFolder:
             and self.evals_csv.exists()
             and self.train_csv.exists()
         )
+
+
+# -- validation of a finished run folder (the report builder reads nothing that fails it) ----------------------
+LOSS_COLUMNS = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "mean_q")
+"""train.csv columns that must be finite in every episode that ran gradient updates."""
+COUNTER_COLUMNS = ("episode", "env_steps", "updates", "buffer_fill")
+
+
+def _csv_structure(path: Path, columns: tuple[str, ...]) -> str | None:
+    """Why ``path`` is not a whole CSV written by :func:`csv_bytes` with ``columns``; None when it is."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        return f"{path.name} cannot be read ({e})"
+    if not text.endswith("\n"):
+        return f"{path.name} is truncated (it does not end with a complete line)"
+    lines = text[:-1].split("\n")
+    header = tuple(lines[0].split(","))
+    if header != columns:
+        missing = [c for c in columns if c not in header]
+        extra = [c for c in header if c not in columns]
+        what = (f"lacks columns {missing}" if missing else "") + (
+            f"{' and ' if missing else ''}has unexpected columns {extra}" if extra else ""
+        )
+        return f"{path.name} {what or 'has its columns in another order'} (expected {list(columns)})"
+    n = len(columns)
+    for i, line in enumerate(lines[1:], start=2):
+        if line.count(",") != n - 1:
+            return f"{path.name} line {i} has {line.count(',') + 1} fields, expected {n} (a truncated or edited file)"
+    return None
+
+
+def _numeric(df: pd.DataFrame, name: str, problems: list[str]) -> bool:
+    bad = [c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c])]
+    if bad:
+        problems.append(f"{name} has non-numeric values in columns {bad}")
+    return not bad
+
+
+def _integers(df: pd.DataFrame, columns: tuple[str, ...], name: str, problems: list[str]) -> bool:
+    for c in columns:
+        v = df[c].to_numpy(float)
+        if not (np.isfinite(v).all() and (v == np.round(v)).all()):
+            problems.append(f"{name} column {c!r} must hold whole numbers in every row")
+            return False
+    return True
+
+
+def validate_run(folder: Path, expected_config_hash: str | None, expected_evals: int | None) -> list[str]:
+    """Every reason why the run folder ``folder`` must not be aggregated; an empty list when it is usable.
+
+    Checks, each with its own message (the caller names the run): run.json readable, ``complete: true`` and
+    status ``complete``; the training-code version is the current one; the recorded config hash is the hash of
+    the recorded config (an edited run.json is caught) and equals ``expected_config_hash`` (the design's: the
+    results of another design or an edited variant file are caught); evals.csv and train.csv are whole files
+    (ending with a full line, every line with one field per column) with exactly the expected columns, numeric
+    values, finite counters; ``expected_evals`` evaluations at episodes 0, eval_interval, ...; success rates
+    finite and in [0, 1]; final distances finite and >= 0; one train.csv row per episode; train success in
+    [0, 1]; no infinite value anywhere; finite losses in every episode that ran gradient updates.
+    """
+    from study.config import TRAINING_CODE_VERSION, ConfigError, config_from_dict  # config imports nothing of runs
+
+    run = RunFolder(Path(folder))
+    if not run.path.is_dir():
+        return [f"no run folder at {run.path}"]
+    meta = run.read_meta()
+    if not isinstance(meta, dict):
+        return ["run.json is missing or not valid JSON (an unfinished or damaged run: rerun it)"]
+    problems: list[str] = []
+    if meta.get("complete") is not True or meta.get("status") != "complete":
+        reason = f": {meta['reason']}" if meta.get("reason") else ""
+        problems.append(
+            f"not complete (status {meta.get('status')!r}{reason}; {meta.get('episodes_done')} episodes done); "
+            "resume or rerun it with `make study`"
+        )
+    if meta.get("code_version") != TRAINING_CODE_VERSION:
+        problems.append(
+            f"trained with training-code version {meta.get('code_version')!r}, the current one is "
+            f"{TRAINING_CODE_VERSION}: retrain it"
+        )
+    cfg = None
+    try:
+        cfg = config_from_dict(dict(meta.get("config") or {}))
+    except (ConfigError, KeyError, TypeError) as e:
+        problems.append(f"run.json config is not a valid run config ({e})")
+    if cfg is not None and cfg.config_hash() != meta.get("config_hash"):
+        problems.append(
+            f"run.json config was edited after training: it hashes to {cfg.config_hash()!r}, the run recorded "
+            f"{meta.get('config_hash')!r}"
+        )
+    if expected_config_hash is not None and meta.get("config_hash") != expected_config_hash:
+        problems.append(
+            f"config hash {meta.get('config_hash')!r} differs from the design's {expected_config_hash!r}: trained "
+            "with another config or design (e.g. smoke results, or the variant file changed since); retrain it"
+        )
+    problems += _validate_evals(run, cfg, expected_evals)
+    problems += _validate_train(run, cfg)
+    return problems
+
+
+def _validate_evals(run: RunFolder, cfg: Any, expected_evals: int | None) -> list[str]:
+    problems: list[str] = []
+    if not run.evals_csv.exists():
+        return ["evals.csv is missing"]
+    why = _csv_structure(run.evals_csv, EVAL_COLUMNS)
+    if why:
+        return [why]
+    df = pd.read_csv(run.evals_csv)
+    if not _numeric(df, "evals.csv", problems):
+        return problems
+    if expected_evals is not None and len(df) != expected_evals:
+        problems.append(f"evals.csv has {len(df)} evaluations, the design expects {expected_evals}")
+    if _integers(df, ("episode", "env_steps"), "evals.csv", problems) and cfg is not None:
+        want = np.arange(len(df)) * cfg.eval_interval
+        if not np.array_equal(df["episode"].to_numpy(), want):
+            problems.append(f"evals.csv episodes are not 0, {cfg.eval_interval}, {2 * cfg.eval_interval}, ...")
+    sr = df["success_rate"].to_numpy(float)
+    if not (np.isfinite(sr).all() and ((sr >= 0) & (sr <= 1)).all()):
+        problems.append("evals.csv success_rate has values that are not finite numbers in [0, 1]")
+    dist = df["mean_final_distance"].to_numpy(float)
+    if not (np.isfinite(dist).all() and (dist >= 0).all()):
+        problems.append("evals.csv mean_final_distance has values that are not finite numbers >= 0")
+    return problems
+
+
+def _validate_train(run: RunFolder, cfg: Any) -> list[str]:
+    problems: list[str] = []
+    if not run.train_csv.exists():
+        return ["train.csv is missing"]
+    why = _csv_structure(run.train_csv, TRAIN_COLUMNS)
+    if why:
+        return [why]
+    df = pd.read_csv(run.train_csv)
+    if not _numeric(df, "train.csv", problems):
+        return problems
+    if cfg is not None and len(df) != cfg.episodes:
+        problems.append(f"train.csv has {len(df)} rows, the run has {cfg.episodes} episodes")
+    values = df.to_numpy(float)
+    if np.isinf(values).any():
+        cols = [c for c in df.columns if np.isinf(df[c].to_numpy(float)).any()]
+        problems.append(f"train.csv has infinite values in columns {cols}")
+    if not _integers(df, COUNTER_COLUMNS, "train.csv", problems):
+        return problems
+    if not np.array_equal(df["episode"].to_numpy(), np.arange(1, len(df) + 1)):
+        problems.append("train.csv episodes are not 1, 2, 3, ...")
+    ts = df["train_success"].to_numpy(float)
+    if not (np.isfinite(ts).all() and ((ts >= 0) & (ts <= 1)).all()):
+        problems.append("train.csv train_success has values that are not finite numbers in [0, 1]")
+    if not np.isfinite(df["episode_return"].to_numpy(float)).all():
+        problems.append("train.csv episode_return has values that are not finite")
+    updated = np.diff(df["updates"].to_numpy(float), prepend=0.0) > 0
+    losses = df.loc[updated, list(LOSS_COLUMNS)].to_numpy(float)
+    if not np.isfinite(losses).all():
+        cols = [c for c in LOSS_COLUMNS if not np.isfinite(df.loc[updated, c].to_numpy(float)).all()]
+        problems.append(f"train.csv has missing or non-finite {cols} in episodes that ran gradient updates")
+    return problems

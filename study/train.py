@@ -20,12 +20,13 @@ from safetensors.torch import save as safetensors_bytes
 from tqdm.auto import tqdm
 
 from agents import DIAGNOSTICS, SAC, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer, SACConfig, pick_device
-from study import envs, fastobs
+from study import checkpoint, envs, fastobs, guard
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
     EVAL_COLUMNS,
     TRAIN_COLUMNS,
     RunFolder,
+    RunWriteError,
     atomic_write_bytes,
     code_commit,
     csv_bytes,
@@ -196,6 +197,7 @@ class Trainer:
             diags.append(d)
             self.updates += 1
         values = torch.stack(diags).cpu().numpy()
+        guard.check_episode(self.agent, values, self.episode, self.updates)  # once per episode, one host sync
         out = dict(zip(DIAGNOSTICS, values.mean(0).tolist(), strict=True))
         out["alpha"] = float(values[-1, DIAGNOSTICS.index("alpha")])
         out.update(batch_diagnostics(batch, self.episode))
@@ -276,43 +278,68 @@ def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **ext
     return meta
 
 
-def train_run(cfg: RunConfig, out_dir: Path | None = None, progress: bool = True) -> RunResult:
+def train_run(cfg: RunConfig, out_dir: Path | None = None, progress: bool = True, resume: bool = True) -> RunResult:
     """Train one run of ``cfg``; when ``out_dir`` is given, write its run folder there (atomically).
 
     evals.csv and train.csv are rewritten at every evaluation so that progress is visible; run.json says
-    ``complete: false`` until the last write.
+    ``complete: false`` until the last write. With ``out_dir``, a checkpoint is written every
+    ``cfg.checkpoint_every`` episodes (:mod:`study.checkpoint`) and removed when the run completes; with
+    ``resume`` (the default) a checkpoint of the same config is picked up, so a run killed at any point and
+    started again ends with the same evals.csv and train.csv, byte for byte, as an uninterrupted one.
+    A run that raises (e.g. :class:`study.guard.NonFiniteError`) is marked ``failed`` with the reason in run.json.
     """
     start = time.perf_counter()
     trainer = Trainer(cfg)
     folder = RunFolder(Path(out_dir)) if out_dir is not None else None
+    ckpt = checkpoint.path_for(folder.path) if folder is not None and cfg.checkpoint_every > 0 else None
+    if folder is not None:  # a run killed during an atomic write leaves its temporary file behind
+        checkpoint.remove_partial_files(folder.path, *([ckpt.parent] if ckpt is not None else []))
+    resumed = checkpoint.resume(trainer, ckpt) if ckpt is not None and resume else None
+    resumed_from = resumed.resumed_from if resumed is not None else []
+    extra: dict[str, Any] = {"resumed_from": resumed_from} if resumed_from else {}
+    if resumed is not None:
+        start -= resumed.wall_s  # wall_s in run.json counts the time before the interruption too
     if folder is not None:
-        folder.write_meta(run_meta(cfg, trainer, "running", 0.0))
-    trainer.timed_evaluate()
+        folder.write_meta(run_meta(cfg, trainer, "running", time.perf_counter() - start, **extra))
+    if resumed is None:
+        trainer.timed_evaluate()
     bar = tqdm(
+        initial=trainer.episode,
         total=cfg.episodes,
         desc=f"{cfg.variant} seed {cfg.seed}",
         disable=not progress,
         unit="ep",
         dynamic_ncols=True,
     )
-    with bar:
-        while trainer.episode < cfg.episodes:
-            trainer.step_episode()
-            last = trainer.train_rows[-1]
-            bar.update(1)
-            bar.set_postfix(
-                success=f"{trainer.evals[-1]['success_rate']:.2f}",
-                alpha=f"{last.get('alpha', float('nan')):.3g}",
-                refresh=False,
-            )
-            if folder is not None and trainer.episode % cfg.eval_interval == 0:
-                _write_csvs(folder, trainer)
+    try:
+        with bar:
+            while trainer.episode < cfg.episodes:
+                trainer.step_episode()
+                last = trainer.train_rows[-1]
+                bar.update(1)
+                bar.set_postfix(
+                    success=f"{trainer.evals[-1]['success_rate']:.2f}",
+                    alpha=f"{last.get('alpha', float('nan')):.3g}",
+                    refresh=False,
+                )
+                if folder is not None and trainer.episode % cfg.eval_interval == 0:
+                    _write_csvs(folder, trainer)
+                if ckpt is not None and trainer.episode % cfg.checkpoint_every == 0 and trainer.episode < cfg.episodes:
+                    checkpoint.save(trainer, ckpt, time.perf_counter() - start, resumed_from)
+    except RunWriteError:
+        raise  # nothing more can be written; earlier files stay as they were
+    except Exception as e:
+        if folder is not None:
+            _mark_failed(folder, cfg, trainer, e, time.perf_counter() - start, extra)
+        raise
     wall = time.perf_counter() - start
     if folder is not None:
         _write_csvs(folder, trainer)
         weights = {k: v.contiguous().cpu() for k, v in trainer.agent.actor.state_dict().items()}
         atomic_write_bytes(folder.actor_file, safetensors_bytes(weights))
-        folder.write_meta(run_meta(cfg, trainer, "complete", wall))
+        folder.write_meta(run_meta(cfg, trainer, "complete", wall, **extra))
+    if ckpt is not None:
+        checkpoint.remove(ckpt)  # only after the complete run.json is on disk
     trainer.eval_envs.close()
     return RunResult(trainer.evals, trainer.train_rows, wall, folder.path if folder else None, trainer.timings)
 
@@ -320,3 +347,15 @@ def train_run(cfg: RunConfig, out_dir: Path | None = None, progress: bool = True
 def _write_csvs(folder: RunFolder, trainer: Trainer) -> None:
     atomic_write_bytes(folder.evals_csv, trainer.evals_bytes())
     atomic_write_bytes(folder.train_csv, trainer.train_bytes())
+
+
+def _mark_failed(
+    folder: RunFolder, cfg: RunConfig, trainer: Trainer, error: Exception, wall_s: float, extra: dict[str, Any]
+) -> None:
+    """Write the logs so far and a run.json with ``status: failed`` and the reason (never complete)."""
+    reason = str(error) or type(error).__name__
+    try:
+        _write_csvs(folder, trainer)
+        folder.write_meta(run_meta(cfg, trainer, "failed", wall_s, reason=reason, **extra))
+    except RunWriteError:
+        pass  # the original error is the one to report

@@ -1,0 +1,212 @@
+"""Checkpoints and resume: a run killed with SIGKILL and started again equals the uninterrupted run, byte for byte.
+
+The kill-and-resume test drives the real CLI (``python -m study train``) in subprocesses and kills one run
+several times at different points; the other tests check the checkpoint itself in-process.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from study import checkpoint, design
+from study.config import load_config
+from study.train import Trainer, train_run
+
+EPISODES = 60
+OVERRIDES = {
+    "max_episode_steps": 10,
+    "eval_episodes": 3,
+    "eval_interval": 3,
+    "updates_per_episode": 5,
+    "checkpoint_every": 2,
+    "batch_size": 16,
+    "hidden_sizes": [32, 32],
+}
+
+
+@pytest.fixture(autouse=True)
+def cache_root(tmp_path, monkeypatch):
+    """Checkpoints of these tests go to a temporary cache, never to the repository's .cache/."""
+    root = tmp_path / "cache"
+    monkeypatch.setattr(design, "CACHE_ROOT", root)
+    monkeypatch.setenv("STUDY_CACHE", str(root))
+    return root
+
+
+def cli_args(out: Path, seed: int = 3) -> list[str]:
+    args = [sys.executable, "-m", "study", "train", "--seed", str(seed), "--episodes", str(EPISODES), "--out", str(out)]
+    for k, v in OVERRIDES.items():
+        args += ["--set", f"{k}={v}".replace(" ", "")]
+    return args
+
+
+def start(out: Path, log: Path) -> subprocess.Popen:
+    return subprocess.Popen(cli_args(out), cwd=design.REPO_ROOT, stdout=subprocess.DEVNULL, stderr=log.open("w"))
+
+
+def wait_for(cond, proc: subprocess.Popen, timeout: float = 60.0) -> bool:
+    """Poll ``cond()`` every 10 ms; False when the process ended first."""
+    t0 = time.monotonic()
+    while not cond():
+        if proc.poll() is not None:
+            return False
+        assert time.monotonic() - t0 < timeout, "the training process made no progress"
+        time.sleep(0.01)
+    return True
+
+
+def file_id(path: Path) -> tuple[int, int] | None:
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_mtime_ns
+
+
+def episodes_reached(log: Path) -> int:
+    """The last episode count the progress bar printed (tqdm writes ``N/EPISODES``)."""
+    found = re.findall(rf"(\d+)/{EPISODES}\b", log.read_text(errors="replace"))
+    return int(found[-1]) if found else 0
+
+
+def test_sigkill_at_several_points_then_resume_is_byte_identical(tmp_path):
+    ref_out, out = tmp_path / "uninterrupted", tmp_path / "killed"
+    ref = subprocess.Popen(cli_args(ref_out), cwd=design.REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    ckpt = checkpoint.path_for(out)
+    rng = random.Random(6)
+    # (name, wait for a checkpoint newer than the one at the start, extra random delay in seconds)
+    kill_points = [
+        ("before the first checkpoint (run.json just written)", False, 0.0),
+        ("as soon as the first checkpoint exists", True, 0.0),
+        *((f"random moment #{i}", True, rng.uniform(0.0, 0.5)) for i in range(1, 4)),
+    ]
+    report = []
+    for i, (name, after_checkpoint, delay) in enumerate(kill_points):
+        log = tmp_path / f"log-{i}.txt"
+        before = file_id(ckpt)
+        proc = start(out, log)
+        if after_checkpoint:
+            ok = wait_for(lambda b=before: file_id(ckpt) not in (None, b), proc)
+        else:
+            ok = wait_for(lambda: (out / "run.json").exists(), proc)
+        time.sleep(delay)
+        assert ok and proc.poll() is None, f"the run ended before kill point {name!r}"
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait() == -signal.SIGKILL
+        saved = checkpoint.read(ckpt)["episode"] if ckpt.exists() else 0
+        reached = episodes_reached(log)
+        report.append(f"{name}: killed at episode ~{reached}, resumed from checkpoint episode {saved}")
+    (out / f".evals.csv.{os.getpid()}.tmp").write_bytes(b"half a file")  # as a kill inside a write leaves it
+    final = subprocess.run(cli_args(out), cwd=design.REPO_ROOT, capture_output=True, text=True, timeout=120)
+    assert final.returncode == 0, final.stderr[-2000:]
+    _, ref_err = ref.communicate(timeout=120)
+    assert ref.returncode == 0, ref_err[-2000:]
+    print("\n".join(report))
+    for name in ("evals.csv", "train.csv"):
+        assert (out / name).read_bytes() == (ref_out / name).read_bytes(), name
+    assert (out / "actor.safetensors").read_bytes() == (ref_out / "actor.safetensors").read_bytes()
+    meta = (out / "run.json").read_text()
+    assert '"complete": true' in meta and '"resumed_from"' in meta
+    assert not ckpt.exists() and not ckpt.parent.exists(), "the checkpoint is removed when the run completes"
+    assert not list(out.glob(".*.tmp")), "temporary files of killed writes are cleaned up"
+
+
+# -- in-process checks of the checkpoint ---------------------------------------------------------------------
+TINY = {**OVERRIDES, "episodes": 8, "eval_interval": 2}
+
+
+def tiny(variant: str = "core", **extra) -> object:
+    return load_config(variant, 5, {**TINY, **extra})
+
+
+def run_bytes(out: Path) -> tuple[bytes, bytes]:
+    return (out / "evals.csv").read_bytes(), (out / "train.csv").read_bytes()
+
+
+@pytest.mark.parametrize("variant", ["core", "no_her", "future_k4", "per", "fixed_alpha"])
+def test_checkpoint_round_trip_continues_identically(variant):
+    """Save after 3 episodes, restore into a fresh trainer: both continue with identical numbers."""
+    a = Trainer(tiny(variant))
+    for _ in range(3):
+        a.step_episode()
+    blob = checkpoint.to_bytes(checkpoint.trainer_state(a, 1.0, []))
+    saved = {k: v.copy() for k, v in a.buffer.state_dict()["arrays"].items()}
+    for _ in range(3):
+        a.step_episode()
+    b = Trainer(tiny(variant))  # after a is done: both use torch's global generator
+    checkpoint.restore(b, checkpoint.from_storable(torch.load(io.BytesIO(blob), weights_only=True)))
+    for k, v in saved.items():
+        np.testing.assert_array_equal(v, b.buffer.state_dict()["arrays"][k], err_msg=k)
+    for _ in range(3):
+        b.step_episode()
+    assert a.evals_bytes() == b.evals_bytes() and a.train_bytes() == b.train_bytes()
+
+
+def test_trimmed_buffer_checkpoint_is_small():
+    """A 1e6-entry buffer holding a few episodes is stored up to its fill level, not at full capacity."""
+    t = Trainer(tiny(buffer_size=1_000_000))
+    t.step_episode()
+    assert len(checkpoint.to_bytes(checkpoint.trainer_state(t, 0.0, []))) < 5_000_000
+
+
+def test_checkpoint_with_code_is_refused(tmp_path, capsys):
+    """A checkpoint that would need unpickling code is not loaded: the run starts from episode 0."""
+    cfg = tiny()
+    out = tmp_path / "run"
+    ckpt = checkpoint.path_for(out)
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"format": checkpoint.FORMAT_VERSION, "payload": Path("/etc/passwd")}, ckpt)  # a non-tensor object
+    train_run(cfg, out, progress=False)
+    assert "cannot be read" in capsys.readouterr().err
+    ref = tmp_path / "ref"
+    train_run(cfg, ref, progress=False)
+    assert run_bytes(out) == run_bytes(ref)
+
+
+def test_checkpoint_of_another_config_is_ignored(tmp_path, capsys, monkeypatch):
+    """A left-over checkpoint written with another config (here: another seed) never leaks into a run."""
+    out = tmp_path / "run"
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint, "remove", lambda path: None)  # keep the checkpoint of the finished run
+        train_run(load_config("core", 9, TINY), out, progress=False)
+    assert checkpoint.path_for(out).exists()
+    cfg = tiny()
+    train_run(cfg, out, progress=False)
+    assert "config_hash" in capsys.readouterr().err
+    ref = tmp_path / "ref"
+    train_run(cfg, ref, progress=False)
+    assert run_bytes(out) == run_bytes(ref)
+
+
+def test_killed_after_completion_before_checkpoint_removal(tmp_path, monkeypatch):
+    """If the process dies between the final run.json and the checkpoint's removal, a rerun gives the same run."""
+    cfg = tiny()
+    out, ref = tmp_path / "run", tmp_path / "ref"
+    train_run(cfg, ref, progress=False)
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint, "remove", lambda path: None)
+        train_run(cfg, out, progress=False)
+    assert checkpoint.read(checkpoint.path_for(out))["episode"] == 6
+    train_run(cfg, out, progress=False)
+    assert run_bytes(out) == run_bytes(ref)
+    assert not checkpoint.path_for(out).exists()
+
+
+def test_checkpoint_location_is_outside_results(tmp_path):
+    p = checkpoint.path_for(design.SMOKE.run_dir("core", 3))
+    assert p == design.SMOKE.checkpoints_dir / "core" / "seed-3" / checkpoint.FILE_NAME
+    q = checkpoint.path_for(tmp_path / "x")
+    assert q.parent.parent == design.CACHE_ROOT / "checkpoints" / "other"
+    assert design.FULL.results_root not in p.parents and design.FULL.results_root not in q.parents
