@@ -53,10 +53,11 @@ class SumTree:
             raise IndexError(f"sum-tree index out of range [0, {self.capacity})")
         nodes = self.leaf_offset + idx
         self.tree[nodes] = values
-        nodes = np.unique(nodes >> 1)
         for _ in range(self.depth):  # one numpy step per level, bottom-up
+            # a parent shared by several updated leaves appears more than once: each copy writes the same sum of
+            # its (already final) children, so no np.unique is needed
+            nodes >>= 1
             self.tree[nodes] = self.tree[2 * nodes] + self.tree[2 * nodes + 1]
-            nodes = np.unique(nodes >> 1)
 
     def find_prefixsum(self, prefix: np.ndarray) -> np.ndarray:
         """For each ``prefix (B,)`` in ``[0, total)``: the smallest leaf ``j`` with ``v_0 + ... + v_j > prefix``.
@@ -68,12 +69,13 @@ class SumTree:
         """
         prefix = np.array(prefix, np.float64, copy=True).reshape(-1)
         nodes = np.ones(prefix.shape, np.int64)
+        tree = self.tree
         for _ in range(self.depth):  # one numpy step per level, top-down
-            left = 2 * nodes
-            left_sum = self.tree[left]
-            right = (prefix >= left_sum) & (self.tree[left + 1] > 0)
-            prefix = np.where(right, prefix - left_sum, prefix)
-            nodes = left + right
+            nodes <<= 1  # the left child
+            left_sum = tree[nodes]
+            right = (prefix >= left_sum) & (tree[nodes + 1] > 0)
+            prefix -= left_sum * right
+            nodes += right
         return nodes - self.leaf_offset
 
     # -- checkpoints ---------------------------------------------------------------------------------------
