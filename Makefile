@@ -10,10 +10,11 @@ KERNEL := sac-her
 STUDY ?= full
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 NAME ?= per
+EXECUTOR ?= local
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}'
-	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), NAME=<variant> for ablation"
+	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), NAME=<variant> for ablation, EXECUTOR=local"
 
 # The venv is rebuilt from the lock file whenever the lock file or pyproject.toml changes.
 # torch==2.13.0 goes first so that nothing can pull a CUDA build.
@@ -34,10 +35,10 @@ test-slow: $(STAMP) ## run the slow "it learns" test (core seed 42 reaches 0.9 w
 	$(PY) -m pytest -q -m slow
 
 study: $(STAMP) ## train every missing or stale run of the design (STUDY=full|smoke), then build the report
-	$(PY) -m study study --design $(STUDY) --jobs $(JOBS)
+	$(PY) -m study study --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR)
 
 ablation: $(STAMP) ## run one ablation notebook: NAME=<variant> across the design's seeds, next to core
-	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS)
+	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR)
 
 report: $(STAMP) ## rebuild the report from the existing run outputs only (no training)
 	$(PY) -m study report --design $(STUDY)

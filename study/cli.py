@@ -1,4 +1,4 @@
-"""Command line: ``python -m study train | variants`` (later issues add study, report, play)."""
+"""Command line: ``python -m study train | variants | study | ablation`` (later issues add report, play)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 
 from study import design
 from study.config import ConfigError, load_config, parse_override, read_variant_file
+from study.executors import EXECUTORS
 
 
 def _seed(text: str) -> int:
@@ -56,7 +57,24 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     sub.add_parser("variants", help="list the variants with their one-line descriptions")
+
+    s = sub.add_parser("study", help="train every missing or stale run of a design, then build the report")
+    _pipeline_args(s)
+    a = sub.add_parser("ablation", help="one variant's ablation notebook next to core (trains missing runs)")
+    a.add_argument("variant", help="a file name in ablations/ (not core)")
+    _pipeline_args(a)
     return p
+
+
+def _pipeline_args(p: argparse.ArgumentParser) -> None:
+    """The options shared by ``study`` and ``ablation``."""
+    p.add_argument("--design", choices=sorted(design.DESIGNS), default="full", help="study design (default: full)")
+    p.add_argument("--jobs", type=_positive, default=None, help="parallel runs (default: the number of cores)")
+    p.add_argument(
+        "--executor", choices=sorted(EXECUTORS), default="local", help="where runs execute (default: local processes)"
+    )
+    p.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -85,7 +103,27 @@ def cmd_variants(_: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"train": cmd_train, "variants": cmd_variants}
+def cmd_study(args: argparse.Namespace) -> int:
+    from study import schedule
+
+    d = schedule.resolve_design(args.design, args.results)
+    result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress)
+    print(result.summary())
+    return result.exit_code
+
+
+def cmd_ablation(args: argparse.Namespace) -> int:
+    from study import schedule
+
+    d = schedule.resolve_design(args.design, args.results)
+    result = schedule.run_ablation(d, args.variant, args.jobs, args.executor, progress=not args.no_progress)
+    print(result.summary())
+    if result.exit_code == 0:
+        print(f"ablation notebook: {result.notebooks[0].job.output}")
+    return result.exit_code
+
+
+COMMANDS = {"train": cmd_train, "variants": cmd_variants, "study": cmd_study, "ablation": cmd_ablation}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,366 @@
+"""Which runs of a design are missing or stale, running them in parallel, then the notebooks and the report.
+
+A run is **up to date** when its ``run.json`` says ``complete: true`` and records the config hash of the
+config the design resolves for it today (``ablations/*.toml`` + the design's overrides) and the current
+``TRAINING_CODE_VERSION``; see :meth:`study.runs.RunFolder.is_up_to_date`. Anything else is *missing* (no
+run.json), *incomplete* (interrupted or failed) or *stale* (another config or code version) and is trained
+again (resuming from its checkpoint when an interrupted run left a usable one); a finished, up-to-date run
+is never recomputed.
+
+Every training run is one execution of ``notebooks/train.py`` (its executed copy lands in the run folder, its
+log in ``<results>/logs/<variant>-seed-<seed>.log``). Derived notebooks (``notebooks/ablation.py`` per variant)
+are rebuilt, make-style, when they are missing or older than a run they read or than their source.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from study import design as design_mod
+from study.config import TRAINING_CODE_VERSION, ConfigError, RunConfig, load_config
+from study.design import Design
+from study.executors import Event, Executor, Job, JobResult, make_executor, run_job
+from study.runs import RunFolder
+
+Status = Literal["done", "missing", "incomplete", "stale"]
+RUN_FILES = ("run.json", "evals.csv", "train.csv", "actor.safetensors", "train.ipynb")
+"""The files of a run folder that a rerun from scratch replaces (deleted first, so nothing old survives)."""
+
+
+# -- designs and configs ----------------------------------------------------------------------------------
+def resolve_design(name: str | Design, results_root: str | Path | None = None) -> Design:
+    """The design ``name`` ('full'/'smoke'), optionally writing under another results root.
+
+    With ``results_root`` the report goes to ``<results_root>/report`` too, so that nothing written for a
+    temporary or alternative root ever lands in the real ``report/``.
+    """
+    d = name if isinstance(name, Design) else design_mod.get_design(name)
+    if results_root is None or Path(results_root).resolve() == d.results_root.resolve():
+        return d
+    root = Path(results_root).resolve()
+    return dataclasses.replace(d, results_root=root, report_dir=root / "report")
+
+
+def run_config(d: Design, variant: str, seed: int, episodes: int | None = None) -> RunConfig:
+    """The config of one run of ``d``: the variant file, then the design's overrides (then ``episodes``)."""
+    overrides = {"episodes": episodes} if episodes is not None else None
+    return load_config(variant, seed, overrides=overrides, design_overrides=d.overrides)
+
+
+# -- planning ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunState:
+    """Where one (variant, seed) run of a design stands."""
+
+    variant: str
+    seed: int
+    folder: RunFolder
+    config_hash: str
+    status: Status
+    reason: str = ""
+
+    @property
+    def key(self) -> str:
+        return f"{self.variant}/seed-{self.seed}"
+
+    @property
+    def todo(self) -> bool:
+        return self.status != "done"
+
+
+def run_state(d: Design, variant: str, seed: int) -> RunState:
+    """Classify one run as done, missing, incomplete or stale (with the reason)."""
+    cfg_hash = run_config(d, variant, seed).config_hash()
+    folder = RunFolder(d.run_dir(variant, seed))
+    meta = folder.read_meta()
+    if folder.is_up_to_date(cfg_hash, TRAINING_CODE_VERSION):
+        return RunState(variant, seed, folder, cfg_hash, "done")
+    if meta is None:
+        status, reason = (
+            ("missing", "no run.json") if not folder.run_json.exists() else ("stale", "unreadable run.json")
+        )
+    elif meta.get("config_hash") != cfg_hash:
+        status, reason = "stale", f"config changed ({meta.get('config_hash')} -> {cfg_hash})"
+    elif meta.get("code_version") != TRAINING_CODE_VERSION:
+        status, reason = "stale", f"training code version {meta.get('code_version')} -> {TRAINING_CODE_VERSION}"
+    elif meta.get("complete") is not True:
+        why = f": {meta['reason']}" if meta.get("reason") else ""
+        status, reason = "incomplete", f"status {meta.get('status', '?')!r}{why}"
+    else:
+        status, reason = "incomplete", "evals.csv or train.csv missing"
+    return RunState(variant, seed, folder, cfg_hash, status, reason)
+
+
+def plan(d: Design, variants: Iterable[str] | None = None) -> list[RunState]:
+    """The state of every run of ``d`` (of ``variants`` only, when given), variant-major.
+
+    Resolving every config first means a broken variant file stops the study before anything trains.
+    """
+    names = list(variants) if variants is not None else list(d.variants)
+    return [run_state(d, v, s) for v in names for s in d.seeds]
+
+
+def describe_plan(states: Sequence[RunState]) -> str:
+    """One line of counts, then one line per run that will be trained and why."""
+    counts = {k: sum(s.status == k for s in states) for k in ("done", "missing", "incomplete", "stale")}
+    lines = [f"{len(states)} runs: " + ", ".join(f"{n} {k}" for k, n in counts.items())]
+    lines += [f"  {s.key}: {s.status} ({s.reason})" for s in states if s.todo and s.status != "missing"]
+    return "\n".join(lines)
+
+
+# -- training one run (what notebooks/train.py calls) -------------------------------------------------------
+def prepare_rerun(folder: RunFolder) -> None:
+    """Make a missing, stale or incomplete run folder ready to train again.
+
+    The old outputs are removed so that nothing of an earlier attempt survives next to the new one. Resuming
+    is :func:`study.train.train_run`'s job (``resume=True``, issue 6): a checkpoint written by a run of the
+    same config hash, code version and device holds the evaluations and training rows so far, so an
+    interrupted run continues from it and rewrites its CSVs; any other checkpoint is ignored and the run
+    starts from episode 0.
+    """
+    for name in RUN_FILES:
+        (folder.path / name).unlink(missing_ok=True)
+
+
+def train_one(
+    d: Design, variant: str, seed: int, episodes: int | None = None, progress: bool = False
+) -> tuple[RunFolder, bool]:
+    """Train run (variant, seed) of ``d`` unless it is up to date; returns its folder and whether it trained.
+
+    An up-to-date run is never recomputed (running the train notebook by hand on a finished run only plots);
+    an interrupted one resumes from its checkpoint when it has a usable one (see :func:`prepare_rerun`).
+    """
+    from study.train import train_run
+
+    cfg = run_config(d, variant, seed, episodes)
+    folder = RunFolder(d.run_dir(variant, seed))
+    if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
+        return folder, False
+    prepare_rerun(folder)
+    train_run(cfg, folder.path, progress=progress, resume=True)
+    return folder, True
+
+
+# -- jobs --------------------------------------------------------------------------------------------------
+def log_path(d: Design, variant: str, seed: int) -> Path:
+    return d.logs_dir / f"{variant}-seed-{seed}.log"
+
+
+def train_job(d: Design, variant: str, seed: int) -> Job:
+    """Executing ``notebooks/train.py`` for one run; the executed copy goes into the run folder."""
+    return Job(
+        key=f"{variant}/seed-{seed}",
+        notebook="train",
+        parameters={"variant": variant, "seed": seed, "design": d.name, "results_root": str(d.results_root)},
+        output=RunFolder(d.run_dir(variant, seed)).notebook,
+        log=log_path(d, variant, seed),
+    )
+
+
+def ablation_job(d: Design, variant: str) -> Job:
+    """Executing ``notebooks/ablation.py`` for one variant (next to the base variant)."""
+    return Job(
+        key=f"ablation/{variant}",
+        notebook="ablation",
+        parameters={"variant": variant, "design": d.name, "results_root": str(d.results_root), "jobs": 1},
+        output=d.ablations_dir / f"{variant}.ipynb",
+        log=d.logs_dir / f"ablation-{variant}.log",
+    )
+
+
+def ablation_variants(d: Design) -> list[str]:
+    """The variants that get an ablation notebook: every variant of ``d`` but the base one."""
+    return [v for v in d.variants if v != design_mod.BASE_VARIANT]
+
+
+def ablation_is_stale(d: Design, variant: str) -> bool:
+    """Missing, or older than its source or than a run.json of the runs it shows (make-style)."""
+    out = ablation_job(d, variant).output
+    if not out.exists():
+        return True
+    inputs = [design_mod.NOTEBOOKS_DIR / "ablation.py"]
+    inputs += [d.run_dir(v, s) / "run.json" for v in (design_mod.BASE_VARIANT, variant) for s in d.seeds]
+    mtime = out.stat().st_mtime
+    return any(p.exists() and p.stat().st_mtime > mtime for p in inputs)
+
+
+# -- running jobs with a progress view ---------------------------------------------------------------------
+def default_jobs() -> int:
+    """Parallel jobs when none are asked for: the number of cores."""
+    return os.cpu_count() or 1
+
+
+class Progress:
+    """A tqdm view of a batch of jobs: done / running / left / failed, and tqdm's estimate of time left."""
+
+    def __init__(self, total: int, desc: str, enabled: bool = True) -> None:
+        from tqdm import tqdm
+
+        self.total, self.running, self.done, self.failed = total, 0, 0, 0
+        self.bar = tqdm(total=total, desc=desc, unit="run", disable=not enabled or total == 0, file=sys.stderr)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        left = self.total - self.done - self.running
+        self.bar.set_postfix_str(f"running {self.running}, left {left}, failed {self.failed}", refresh=True)
+
+    def __call__(self, event: Event) -> None:
+        if event.kind == "started":
+            self.running += 1
+        else:
+            self.running -= 1
+            self.done += 1
+            if event.result is not None and not event.result.ok:
+                self.failed += 1
+                self.bar.write(f"FAILED {event.job.key}: {event.result.error} (log: {event.job.log})")
+            self.bar.update(1)
+        self._refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def run_jobs(jobs: Sequence[Job], executor: Executor, desc: str, progress: bool = True) -> list[JobResult]:
+    """Run ``jobs`` on ``executor`` with a progress view; failures come back as results."""
+    if not jobs:
+        return []
+    view = Progress(len(jobs), desc, progress)
+    try:
+        return executor.run(jobs, view)
+    finally:
+        view.close()
+
+
+def train_missing(d: Design, states: Sequence[RunState], executor: Executor, progress: bool = True) -> list[JobResult]:
+    """Train every run of ``states`` that is not done, one train-notebook job each."""
+    jobs = [train_job(d, s.variant, s.seed) for s in states if s.todo]
+    return run_jobs(jobs, executor, f"{d.name}: training", progress)
+
+
+def ensure_runs(
+    d: Design, variants: Iterable[str], jobs: int | None = None, executor: str = "local", progress: bool = False
+) -> list[RunState]:
+    """Train the missing or stale runs of ``variants`` (for notebooks); raise if one fails.
+
+    Returns the final state of every run of those variants.
+    """
+    variants = list(variants)
+    states = plan(d, variants)
+    results = train_missing(d, states, make_executor(executor, jobs or default_jobs()), progress)
+    failed = [r for r in results if not r.ok]
+    if failed:
+        raise RuntimeError("runs failed: " + "; ".join(f"{r.job.key} (log: {r.job.log})" for r in failed))
+    return plan(d, variants)
+
+
+# -- the report --------------------------------------------------------------------------------------------
+def report_job(d: Design, allow_partial: bool = False) -> Job:
+    """Executing ``notebooks/report.py`` (issue 5) for ``d``; its executed copy lands in the report folder."""
+    return Job(
+        key="report",
+        notebook="report",
+        parameters={
+            "design": d.name,
+            "results_root": str(d.results_root),
+            "report_dir": str(d.report_dir),
+            "allow_partial": allow_partial,
+        },
+        output=d.report_dir / "report.ipynb",
+        log=d.logs_dir / "report.log",
+    )
+
+
+def build_report(d: Design, allow_partial: bool = False) -> JobResult | None:
+    """The study's last step: execute the report notebook. None (with a note) while it does not exist yet.
+
+    This is the one place the pipeline builds the report; point it elsewhere here if the report moves.
+    """
+    if not (design_mod.NOTEBOOKS_DIR / "report.py").exists():
+        print("report: notebooks/report.py does not exist yet; skipping the report step", file=sys.stderr)
+        return None
+    return run_job(report_job(d, allow_partial))
+
+
+# -- whole commands ----------------------------------------------------------------------------------------
+@dataclass
+class StudyResult:
+    """What a study (or ablation) command did."""
+
+    states: list[RunState]
+    trained: list[JobResult] = field(default_factory=list)
+    notebooks: list[JobResult] = field(default_factory=list)
+    report: JobResult | None = None
+    wall_s: float = 0.0
+
+    @property
+    def failures(self) -> list[JobResult]:
+        rep = [self.report] if self.report is not None else []
+        return [r for r in [*self.trained, *self.notebooks, *rep] if not r.ok]
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.failures else 0
+
+    def summary(self) -> str:
+        ok = sum(r.ok for r in self.trained)
+        lines = [f"trained {ok}/{len(self.trained)} runs, {len(self.notebooks)} notebooks in {self.wall_s:.0f} s"]
+        if self.failures:
+            lines.append(f"{len(self.failures)} failed:")
+            lines += [f"  {r.job.key}: {r.error}\n    log: {r.job.log}" for r in self.failures]
+        return "\n".join(lines)
+
+
+def run_study(
+    d: Design,
+    jobs: int | None = None,
+    executor: str | Executor = "local",
+    progress: bool = True,
+    report: bool = True,
+) -> StudyResult:
+    """Train every missing or stale run of ``d``, rebuild stale ablation notebooks, then build the report.
+
+    One failing job never stops the others. The report is skipped when a run failed (it would be partial).
+    """
+    start = time.perf_counter()
+    ex = make_executor(executor, jobs or default_jobs()) if isinstance(executor, str) else executor
+    states = plan(d)
+    print(f"study {d.name!r} -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
+    result = StudyResult(states, trained=train_missing(d, states, ex, progress))
+    failed_keys = {r.job.key for r in result.trained if not r.ok}
+    nb_jobs = [
+        ablation_job(d, v)
+        for v in ablation_variants(d)
+        if not any(f"{w}/seed-{s}" in failed_keys for w in (design_mod.BASE_VARIANT, v) for s in d.seeds)
+        and ablation_is_stale(d, v)
+    ]
+    result.notebooks = run_jobs(nb_jobs, ex, f"{d.name}: ablation notebooks", progress)
+    if report and not failed_keys:
+        result.report = build_report(d)
+    elif report:
+        print("report: skipped because runs failed (fix them and rerun; finished runs are kept)", file=sys.stderr)
+    result.wall_s = time.perf_counter() - start
+    return result
+
+
+def run_ablation(
+    d: Design, variant: str, jobs: int | None = None, executor: str | Executor = "local", progress: bool = True
+) -> StudyResult:
+    """Train the missing runs of ``variant`` and the base variant, then execute the variant's notebook."""
+    start = time.perf_counter()
+    if variant == design_mod.BASE_VARIANT:
+        raise ConfigError(f"{variant!r} is the base variant every ablation is compared with; name another one")
+    ex = make_executor(executor, jobs or default_jobs()) if isinstance(executor, str) else executor
+    states = plan(d, [design_mod.BASE_VARIANT, variant])
+    print(f"ablation {variant!r} ({d.name}) -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
+    result = StudyResult(states, trained=train_missing(d, states, ex, progress))
+    if all(r.ok for r in result.trained):
+        result.notebooks = [run_job(ablation_job(d, variant))]
+    result.wall_s = time.perf_counter() - start
+    return result

@@ -1,0 +1,178 @@
+"""The pipeline end to end: the smoke study through the real notebooks, incrementality, failures, papermill.
+
+One smoke study (every variant, two seeds, a few episodes) runs once per session under a temporary results
+root; tests that change things work on a copy of it, so the order of the tests does not matter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from study import design, schedule
+from study.cli import main
+
+JOBS = 2
+
+
+def error_outputs(path: Path) -> list[str]:
+    """The error outputs of an executed notebook (``ename: evalue``), empty when every cell ran."""
+    nb = nbformat.read(path, as_version=4)
+    return [
+        f"{o.get('ename')}: {o.get('evalue')}"
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+        if o.get("output_type") == "error"
+    ]
+
+
+def run_json_bytes(d: design.Design) -> dict[str, bytes]:
+    return {f"{v}/seed-{s}": (d.run_dir(v, s) / "run.json").read_bytes() for v, s in d.runs()}
+
+
+@pytest.fixture(scope="session")
+def smoke(tmp_path_factory) -> tuple[design.Design, schedule.StudyResult]:
+    """The smoke design, run once from an empty results root with two jobs (checkpoints kept in tmp too)."""
+    root = tmp_path_factory.mktemp("smoke")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("STUDY_CACHE", str(root / "cache"))
+        d = schedule.resolve_design("smoke", root / "results")
+        result = schedule.run_study(d, jobs=JOBS, progress=False)
+    return d, result
+
+
+@pytest.fixture
+def smoke_copy(smoke, tmp_path, monkeypatch) -> design.Design:
+    """A private copy of the session's smoke results (mtimes kept), for tests that change things."""
+    d, _ = smoke
+    shutil.copytree(d.results_root, tmp_path / "results")
+    monkeypatch.setenv("STUDY_CACHE", str(tmp_path / "cache"))
+    return schedule.resolve_design("smoke", tmp_path / "results")
+
+
+def test_smoke_study_is_complete(smoke):
+    d, result = smoke
+    assert result.exit_code == 0, result.summary()
+    assert sorted(r.job.key for r in result.trained) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
+    assert all(s.status == "done" for s in schedule.plan(d)), schedule.describe_plan(schedule.plan(d))
+    for v, s in d.runs():
+        folder = schedule.RunFolder(d.run_dir(v, s))
+        assert folder.notebook.exists(), folder.notebook
+        assert error_outputs(folder.notebook) == []
+        assert schedule.log_path(d, v, s).exists()
+        meta = folder.read_meta()
+        assert meta["config"]["episodes"] == design.SMOKE.overrides["episodes"]
+    for v in schedule.ablation_variants(d):
+        nb = d.ablations_dir / f"{v}.ipynb"
+        assert nb.exists(), nb
+        assert error_outputs(nb) == []
+    assert sorted(r.job.key for r in result.notebooks) == sorted(f"ablation/{v}" for v in schedule.ablation_variants(d))
+
+
+def test_smoke_study_builds_the_report(smoke):
+    d, result = smoke
+    spec = importlib.util.find_spec("study.analysis.report")
+    if spec is None or not (design.NOTEBOOKS_DIR / "report.py").exists():
+        pytest.skip("the report builder (issue 5: study.analysis.report, notebooks/report.py) does not exist yet")
+    assert result.report is not None and result.report.ok, result.summary()
+    assert (d.report_dir / "REPORT.md").exists()
+    assert error_outputs(result.report.job.output) == []
+
+
+def test_second_study_trains_nothing(smoke_copy, capsys):
+    before = run_json_bytes(smoke_copy)
+    rc = main(["study", "--design", "smoke", "--results", str(smoke_copy.results_root), "--no-progress"])
+    out = capsys.readouterr()
+    assert rc == 0, out
+    assert "trained 0/0 runs, 0 notebooks" in out.out
+    assert f"{len(smoke_copy.runs())} runs: {len(smoke_copy.runs())} done" in out.err
+    assert run_json_bytes(smoke_copy) == before
+
+
+def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
+    """Editing one variant's file reruns its runs; deleting one run.json reruns that run; nothing else."""
+    ablations = tmp_path / "ablations"
+    shutil.copytree(design.ABLATIONS_DIR, ablations)
+    changed, deleted = "fixed_alpha", ("no_her", 10)
+    text = (ablations / f"{changed}.toml").read_text()
+    assert "tau" not in text
+    (ablations / f"{changed}.toml").write_text(text + "\ntau = 0.01\n")
+    monkeypatch.setenv("STUDY_ABLATIONS", str(ablations))  # the workers and kernels
+    monkeypatch.setattr(design, "ABLATIONS_DIR", ablations)  # this process
+    (smoke_copy.run_dir(*deleted) / "run.json").unlink()
+    others = {
+        k: (smoke_copy.run_dir(*k) / "run.json").read_bytes()
+        for k in smoke_copy.runs()
+        if k[0] != changed and k != deleted
+    }
+
+    result = schedule.run_study(smoke_copy, jobs=JOBS, progress=False, report=False)
+
+    assert result.exit_code == 0, result.summary()
+    expected = {f"{changed}/seed-{s}" for s in smoke_copy.seeds} | {f"{deleted[0]}/seed-{deleted[1]}"}
+    assert {r.job.key for r in result.trained} == expected
+    assert {r.job.key for r in result.notebooks} == {f"ablation/{changed}", f"ablation/{deleted[0]}"}
+    assert all(s.status == "done" for s in schedule.plan(smoke_copy))
+    for s in smoke_copy.seeds:
+        assert json.loads((smoke_copy.run_dir(changed, s) / "run.json").read_text())["config"]["tau"] == 0.01
+    assert {k: (smoke_copy.run_dir(*k) / "run.json").read_bytes() for k in others} == others
+
+
+def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, monkeypatch, capsys):
+    """One run raises inside its notebook: the command names it and its log, exits 1, the other run completes."""
+    monkeypatch.setenv("STUDY_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setitem(design.DESIGNS, "smoke", dataclasses.replace(design.SMOKE, variants=("core",)))
+    real_train_job = schedule.train_job
+
+    def broken_train_job(d, variant, seed):
+        job = real_train_job(d, variant, seed)
+        if seed == 10:  # episodes=0 is rejected by load_config inside the notebook
+            job = dataclasses.replace(job, parameters=job.parameters | {"episodes": 0})
+        return job
+
+    monkeypatch.setattr(schedule, "train_job", broken_train_job)
+    root = tmp_path / "results"
+    rc = main(["study", "--design", "smoke", "--results", str(root), "--jobs", str(JOBS), "--no-progress"])
+    out = capsys.readouterr().out
+    d = schedule.resolve_design("smoke", root)
+    log = schedule.log_path(d, "core", 10)
+    assert rc == 1
+    assert "1 failed" in out and "core/seed-10" in out and str(log) in out
+    assert "ConfigError" in log.read_text() and "episodes" in log.read_text()
+    assert (d.run_dir("core", 10) / "train.failed.ipynb").exists()
+    assert schedule.RunFolder(d.run_dir("core", 3)).is_complete()
+    assert schedule.run_state(d, "core", 10).status == "missing"
+
+
+def test_papermill_injects_parameters(tmp_path):
+    """``papermill ... -p seed 7`` on the converted train notebook writes the run of seed 7."""
+    bin_dir = Path(sys.executable).parent
+    root = tmp_path / "results"
+    out = tmp_path / "train-7.ipynb"
+    convert = subprocess.run(
+        [bin_dir / "jupytext", "--to", "ipynb", "--output", "-", design.NOTEBOOKS_DIR / "train.py"],
+        capture_output=True,
+        check=True,
+    )
+    subprocess.run(
+        [bin_dir / "papermill", "-", out, "-k", "sac-her", "--cwd", design.REPO_ROOT]
+        + ["-p", "seed", "7", "-p", "variant", "no_her", "-p", "design", "smoke", "-p", "results_root", root],
+        input=convert.stdout,
+        capture_output=True,
+        check=True,
+        env={**os.environ, "STUDY_CACHE": str(tmp_path / "cache")},
+    )
+    meta = json.loads((root / "runs" / "no_her" / "seed-7" / "run.json").read_text())
+    assert (meta["seed"], meta["variant"], meta["complete"]) == (7, "no_her", True)
+    assert (root / "runs" / "no_her" / "seed-7" / "evals.csv").exists()
+    assert error_outputs(out) == []

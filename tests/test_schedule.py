@@ -1,0 +1,206 @@
+"""The scheduler without training: run states, jobs, the local executor, staleness of notebooks, the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from study import design, plots, schedule
+from study.cli import build_parser
+from study.config import TRAINING_CODE_VERSION, ConfigError
+from study.executors import Event, Job, JobResult, LocalExecutor, make_executor
+
+
+@pytest.fixture
+def tiny(tmp_path) -> design.Design:
+    """The smoke design under a temporary results root, two variants and three seeds."""
+    d = schedule.resolve_design("smoke", tmp_path / "results")
+    return dataclasses.replace(d, variants=("core", "no_her"), seeds=(3, 10, 42))
+
+
+def fake_run(d: design.Design, variant: str, seed: int, **meta) -> None:
+    """A run folder whose run.json says ``meta`` on top of a complete, up-to-date run."""
+    folder = schedule.RunFolder(d.run_dir(variant, seed))
+    folder.path.mkdir(parents=True, exist_ok=True)
+    full = {
+        "complete": True,
+        "status": "complete",
+        "config_hash": schedule.run_config(d, variant, seed).config_hash(),
+        "code_version": TRAINING_CODE_VERSION,
+    }
+    folder.write_meta(full | meta)
+    folder.evals_csv.write_text("episode,env_steps,success_rate,mean_final_distance\n0,0,0,0.1\n")
+    folder.train_csv.write_text("episode\n1\n")
+
+
+def test_plan_classifies_every_run(tiny):
+    fake_run(tiny, "core", 3)
+    fake_run(tiny, "core", 10, complete=False, status="running")
+    fake_run(tiny, "core", 42, config_hash="0000000000000000")
+    fake_run(tiny, "no_her", 3, code_version=TRAINING_CODE_VERSION - 1)
+    fake_run(tiny, "no_her", 10)
+    (tiny.run_dir("no_her", 10) / "train.csv").unlink()
+    states = {s.key: s for s in schedule.plan(tiny)}
+    assert list(states) == [
+        "core/seed-3",
+        "core/seed-10",
+        "core/seed-42",
+        "no_her/seed-3",
+        "no_her/seed-10",
+        "no_her/seed-42",
+    ]
+    got = {k: s.status for k, s in states.items()}
+    assert got == {
+        "core/seed-3": "done",
+        "core/seed-10": "incomplete",
+        "core/seed-42": "stale",
+        "no_her/seed-3": "stale",
+        "no_her/seed-10": "incomplete",
+        "no_her/seed-42": "missing",
+    }
+    assert "config changed" in states["core/seed-42"].reason
+    assert "code version" in states["no_her/seed-3"].reason
+    assert [s.key for s in schedule.plan(tiny, ["no_her"])] == ["no_her/seed-3", "no_her/seed-10", "no_her/seed-42"]
+    text = schedule.describe_plan(list(states.values()))
+    assert text.splitlines()[0] == "6 runs: 1 done, 1 missing, 2 incomplete, 2 stale"
+
+
+def test_plan_fails_fast_on_an_unknown_variant(tiny):
+    with pytest.raises(ConfigError, match="unknown variant"):
+        schedule.plan(dataclasses.replace(tiny, variants=("core", "no_such_variant")))
+
+
+def test_train_job_paths(tiny):
+    job = schedule.train_job(tiny, "no_her", 42)
+    assert job.notebook == "train"
+    assert job.output == tiny.run_dir("no_her", 42) / "train.ipynb"
+    assert job.log == tiny.logs_dir / "no_her-seed-42.log"
+    assert job.parameters == {
+        "variant": "no_her",
+        "seed": 42,
+        "design": "smoke",
+        "results_root": str(tiny.results_root),
+    }
+
+
+def test_resolve_design_keeps_results_apart(tmp_path):
+    assert schedule.resolve_design("smoke") is design.SMOKE
+    assert design.SMOKE.results_root != design.FULL.results_root
+    d = schedule.resolve_design("full", tmp_path)
+    assert d.results_root == tmp_path.resolve() and d.report_dir == tmp_path.resolve() / "report"
+    assert d.overrides == design.FULL.overrides
+
+
+def test_prepare_rerun_removes_old_outputs_only(tiny):
+    fake_run(tiny, "core", 3, complete=False)
+    folder = schedule.RunFolder(tiny.run_dir("core", 3))
+    (folder.path / "notes.txt").write_text("mine")
+    schedule.prepare_rerun(folder)
+    assert sorted(p.name for p in folder.path.iterdir()) == ["notes.txt"]
+
+
+def test_ablation_notebook_is_rebuilt_when_a_run_changes(tiny):
+    for v in ("core", "no_her"):
+        for s in tiny.seeds:
+            fake_run(tiny, v, s)
+    out = schedule.ablation_job(tiny, "no_her").output
+    assert schedule.ablation_variants(tiny) == ["no_her"]
+    assert schedule.ablation_is_stale(tiny, "no_her")  # missing
+    out.parent.mkdir(parents=True)
+    out.write_text("{}")
+    future = time.time() + 10
+    os.utime(out, (future, future))
+    assert not schedule.ablation_is_stale(tiny, "no_her")
+    run_json = tiny.run_dir("core", 10) / "run.json"
+    os.utime(run_json, (future + 10, future + 10))
+    assert schedule.ablation_is_stale(tiny, "no_her")
+
+
+# -- the local executor (picklable module-level targets) -------------------------------------------------
+def _target(job: Job) -> JobResult:
+    time.sleep(0.2)
+    if job.parameters.get("fail"):
+        raise RuntimeError("boom")
+    if job.parameters.get("die"):
+        os._exit(3)
+    return JobResult(job, True, 0.2)
+
+
+def _jobs(tmp_path, n: int, **special) -> list[Job]:
+    return [
+        Job(f"j{i}", "train", dict(special) if i == 1 else {}, tmp_path / f"j{i}.ipynb", tmp_path / f"j{i}.log")
+        for i in range(n)
+    ]
+
+
+def test_local_executor_runs_in_parallel_and_isolates_failures(tmp_path):
+    events: list[Event] = []
+    results = LocalExecutor(2, target=_target).run(_jobs(tmp_path, 5, fail=True), events.append)
+    assert [r.job.key for r in results] == [f"j{i}" for i in range(5)]
+    assert [r.ok for r in results] == [True, False, True, True, True]
+    assert "boom" in results[1].error
+    running, peak = 0, 0
+    for e in events:
+        running += 1 if e.kind == "started" else -1
+        peak = max(peak, running)
+    assert peak == 2 and running == 0
+    assert sorted(e.job.key for e in events if e.kind == "finished") == [f"j{i}" for i in range(5)]
+
+
+def test_local_executor_survives_a_dead_worker(tmp_path):
+    results = LocalExecutor(1, target=_target).run(_jobs(tmp_path, 3, die=True))
+    assert [r.ok for r in results] == [True, False, True]
+    assert "worker process died" in results[1].error
+
+
+def test_make_executor():
+    assert isinstance(make_executor("local", 3), LocalExecutor)
+    with pytest.raises(ValueError, match="unknown executor"):
+        make_executor("nope", 1)
+
+
+def test_progress_counts(tmp_path):
+    view = schedule.Progress(3, "t", enabled=False)
+    jobs = _jobs(tmp_path, 3)
+    view(Event("started", jobs[0]))
+    view(Event("started", jobs[1]))
+    view(Event("finished", jobs[0], JobResult(jobs[0], False, 1.0, "x")))
+    assert (view.done, view.running, view.failed) == (1, 1, 1)
+    view.close()
+
+
+def test_cli_parses_study_and_ablation():
+    p = build_parser()
+    a = p.parse_args(["study", "--design", "smoke", "--jobs", "3", "--executor", "local"])
+    assert (a.command, a.design, a.jobs, a.executor) == ("study", "smoke", 3, "local")
+    a = p.parse_args(["ablation", "per", "--design", "smoke"])
+    assert (a.command, a.variant, a.jobs) == ("ablation", "per", None)
+    with pytest.raises(SystemExit):
+        p.parse_args(["study", "--executor", "nope"])
+
+
+def test_ablation_of_core_is_refused(tiny):
+    with pytest.raises(ConfigError, match="base variant"):
+        schedule.run_ablation(tiny, "core", progress=False)
+
+
+# -- the notebooks' helpers ------------------------------------------------------------------------------
+def test_score_matrix_and_intervals():
+    evals = pd.DataFrame(
+        [(v, s, e, 0.5 if v == "core" else 1.0) for v in ("core", "per") for s in (3, 10) for e in (0, 2, 4)],
+        columns=["variant", "seed", "episode", "success_rate"],
+    )
+    scores, episodes = plots.score_matrix(evals, "per")
+    assert scores.shape == (2, 1, 3) and list(episodes) == [0, 2, 4]
+    points, intervals = plots.iqm_curves({"core": plots.score_matrix(evals, "core")[0], "per": scores}, reps=20)
+    np.testing.assert_allclose(points["core"], 0.5)
+    np.testing.assert_allclose(intervals["per"], 1.0)
+    final_points, final_intervals = plots.final_aggregates({"per": scores}, reps=20)
+    assert final_points["per"].shape == (2,) and final_intervals["per"].shape == (2, 2)
+    with pytest.raises(ValueError, match="same evaluation episodes"):
+        plots.score_matrix(evals[~((evals.seed == 3) & (evals.episode == 4))], "core")
