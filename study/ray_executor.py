@@ -1,0 +1,330 @@
+"""The study's jobs as Ray tasks: on a Ray cluster (``RAY_ADDRESS``) or on a local Ray instance.
+
+The second implementation of :class:`study.executors.Executor` (``--executor ray``). A training job (the
+``train`` notebook) becomes one Ray task with one CPU (``STUDY_RAY_GPUS`` asks for GPUs). Workers need no
+shared filesystem: the task executes the job in a temporary directory on its worker and returns the run
+folder's files (evals.csv, train.csv, run.json, actor.safetensors, the executed notebook) and the job's log as
+bytes; the driver writes them with :func:`study.runs.atomic_write_bytes` to the paths a local run writes,
+run.json last, so ``results/`` looks the same whichever executor trained it. The temporary directory, the
+run's checkpoints included, is removed when the task ends: a retried task trains its run again from episode 0.
+
+Retries, bounded by ``max_retries`` (``STUDY_RAY_RETRIES``, default 2, so at most 3 attempts): a dead worker
+or node (Ray's own ``max_retries``), a dead notebook kernel, or any error outside the notebook's cells
+(``retry_exceptions``). A cell that raises (e.g. :class:`study.guard.NonFiniteError`) is deterministic for a
+given config and seed and is reported at once, unless ``retry_cell_errors`` is set. After the last attempt the
+job comes back as a failed :class:`JobResult` with its log, exactly as a local failure does.
+
+Jobs of other notebooks (the ablation notebooks) read ``results/`` and run on the driver with
+:class:`study.executors.LocalExecutor`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from study.config import ConfigError
+from study.executors import Event, Job, JobResult, LocalExecutor, OnEvent, run_job
+from study.runs import RunWriteError, atomic_write_bytes, atomic_write_text
+
+INSTALL_HINT = (
+    "the ray executor needs Ray, an optional extra: pip install '.[ray]' "
+    "(in this project: .venv/bin/pip install -c requirements.lock 'ray==2.61.0')"
+)
+REMOTE_NOTEBOOKS = ("train",)
+"""Notebooks whose jobs run as Ray tasks; every other job runs on the driver."""
+RUN_FILES = ("run.json", "evals.csv", "train.csv", "actor.safetensors", "train.ipynb", "train.failed.ipynb")
+"""Files of a run folder a new attempt replaces: removed on the driver before the returned ones are written."""
+CELL_ERROR = "PapermillExecutionError"
+"""How :func:`study.executors.run_job` names a failure inside a notebook cell."""
+
+
+class RayUnavailableError(ConfigError):
+    """``--executor ray`` without Ray installed (a ConfigError: the CLI prints it and exits with status 2)."""
+
+
+def require_ray() -> Any:
+    """The ``ray`` module, or :class:`RayUnavailableError` saying how to install it."""
+    try:
+        import ray
+    except ImportError as e:
+        raise RayUnavailableError(f"{INSTALL_HINT} ({e})") from None
+    return ray
+
+
+# -- what a task returns -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TaskOutcome:
+    """One attempt of a job on a worker: how it ended and the files it produced (paths relative to the root)."""
+
+    ok: bool
+    wall_s: float
+    error: str
+    files: dict[str, bytes]
+    """``runs/<variant>/seed-<s>/<name>`` and ``logs/<name>.log``, relative to the job's results root."""
+    node: str
+
+
+class RetryableJobError(Exception):
+    """Raised by a task whose job failed in a way worth another attempt; carries that attempt's outcome."""
+
+    def __init__(self, outcome: TaskOutcome) -> None:
+        super().__init__(outcome.error)
+        self.outcome = outcome
+
+    def __reduce__(self) -> tuple[Any, ...]:  # pickled with the outcome, not only the message
+        return (type(self), (self.outcome,))
+
+
+def results_root(job: Job) -> Path:
+    """The results root a remote job writes under (its ``results_root`` parameter)."""
+    root = job.parameters.get("results_root")
+    if not root:
+        raise ValueError(f"job {job.key} has no results_root parameter; it cannot run on a worker")
+    return Path(root)
+
+
+def relocate(job: Job, root: Path) -> Job:
+    """``job`` writing under ``root`` instead of its results root (the same relative paths)."""
+    old = results_root(job)
+    return replace(
+        job,
+        parameters={**job.parameters, "results_root": str(root)},
+        output=root / Path(job.output).relative_to(old),
+        log=root / Path(job.log).relative_to(old),
+    )
+
+
+def collect(job: Job, root: Path) -> dict[str, bytes]:
+    """The files of the job's output folder (no hidden temporaries) and its log, keyed relative to ``root``."""
+    files: dict[str, bytes] = {}
+    folder = Path(job.output).parent
+    paths = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")) if folder.is_dir() else []
+    if Path(job.log).is_file():
+        paths.append(Path(job.log))
+    for p in paths:
+        files[p.relative_to(root).as_posix()] = p.read_bytes()
+    return files
+
+
+def _run_attempt(job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool) -> TaskOutcome:
+    """Execute ``job`` in a fresh temporary directory; return its files, or raise RetryableJobError."""
+    tmp = Path(tempfile.mkdtemp(prefix="sac-her-ray-"))
+    saved = {k: os.environ.get(k) for k in ("STUDY_CACHE", "CUDA_VISIBLE_DEVICES")}
+    # Checkpoints go into the same temporary directory (the notebook's kernel reads STUDY_CACHE at import).
+    os.environ["STUDY_CACHE"] = str(tmp / "cache")
+    if not _task_gpu_ids():  # a task that reserved no GPU must not use one (device "auto" would take it)
+        os.environ["CUDA_VISIBLE_DEVICES"] = ""
+    start = time.perf_counter()
+    try:
+        local = relocate(job, tmp / "results")
+        try:
+            result = target(local)
+            ok, error = result.ok, result.error
+        except Exception as e:  # noqa: BLE001 - the target should not raise; if it does, that attempt failed
+            ok, error = False, f"{type(e).__name__}: {e}"
+        outcome = TaskOutcome(ok, time.perf_counter() - start, error, collect(local, tmp / "results"), _node())
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        shutil.rmtree(tmp, ignore_errors=True)
+    if not outcome.ok and (retry_cell_errors or not outcome.error.startswith(CELL_ERROR)):
+        raise RetryableJobError(outcome)
+    return outcome
+
+
+def _task_gpu_ids() -> list[Any]:
+    import ray
+
+    return list(ray.get_gpu_ids()) if ray.is_initialized() else []
+
+
+def _node() -> str:
+    return socket.gethostname()
+
+
+def _remote_job(mailbox: Any, job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool) -> TaskOutcome:
+    """The body of a Ray task: say it started (each attempt), then run the job."""
+    mailbox.post.remote(job.key)
+    return _run_attempt(job, target, retry_cell_errors)
+
+
+class _Mailbox:
+    """Keys of jobs whose task started (once per attempt); the driver takes them to emit "started" events."""
+
+    def __init__(self) -> None:
+        self.keys: list[str] = []
+
+    def post(self, key: str) -> None:
+        self.keys.append(key)
+
+    def take(self) -> list[str]:
+        keys, self.keys = self.keys, []
+        return keys
+
+
+# -- the driver side ----------------------------------------------------------------------------------------
+def write_outcome(job: Job, files: dict[str, bytes]) -> None:
+    """Write a task's files where a local run of ``job`` writes them: old run files removed, run.json last."""
+    root = results_root(job)
+    folder = Path(job.output).parent
+    (folder / "run.json").unlink(missing_ok=True)  # from here on the folder never looks finished
+    for name in RUN_FILES:
+        (folder / name).unlink(missing_ok=True)
+    for rel in sorted(files, key=lambda r: (PurePosixPath(r).name == "run.json", r)):
+        parts = PurePosixPath(rel).parts
+        if not parts or ".." in parts or PurePosixPath(rel).is_absolute():
+            raise RunWriteError(f"a worker returned a file outside the results root: {rel!r}")
+        atomic_write_bytes(root.joinpath(*parts), files[rel])
+
+
+@dataclass
+class RayExecutor:
+    """Training jobs as Ray tasks (one CPU each); other jobs on the driver through :class:`LocalExecutor`.
+
+    Connects to ``address`` (default: ``RAY_ADDRESS``) when set, otherwise starts a local Ray instance with
+    ``local_cpus`` CPUs (so at most that many runs at once) and a small object store, and shuts it down
+    after :meth:`run`. A Ray connection made beforehand (``ray.init`` in a test or a notebook) is used as is.
+    """
+
+    local_cpus: int = field(default_factory=lambda: os.cpu_count() or 1)
+    """CPUs of the local Ray instance (``--jobs``); a cluster has its own."""
+    address: str | None = field(default_factory=lambda: os.environ.get("RAY_ADDRESS") or None)
+    num_gpus: float = field(default_factory=lambda: float(os.environ.get("STUDY_RAY_GPUS", "0")))
+    """GPUs per task (``STUDY_RAY_GPUS``; 0: CPU only, and the task sees no GPU)."""
+    max_retries: int = field(default_factory=lambda: int(os.environ.get("STUDY_RAY_RETRIES", "2")))
+    """Further attempts after a failed one (a dead worker, a dead kernel, an error outside the notebook)."""
+    retry_cell_errors: bool = False
+    """Also retry a job whose notebook cell raised (normally deterministic, so reported after one attempt)."""
+    object_store_mb: int = 200
+    """Object store of a local Ray instance, in MB (a run returns about a megabyte)."""
+    target: Callable[[Job], JobResult] = run_job
+    """What a task runs for one (relocated) job; a test may pass another picklable callable."""
+    poll_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        require_ray()  # fail before anything trains, with the install command
+        if self.max_retries < 0:
+            raise ConfigError(f"STUDY_RAY_RETRIES must be >= 0, got {self.max_retries}")
+
+    def is_remote(self, job: Job) -> bool:
+        return job.notebook in REMOTE_NOTEBOOKS and bool(job.parameters.get("results_root"))
+
+    def run(self, jobs: Sequence[Job], on_event: OnEvent | None = None) -> list[JobResult]:
+        emit = on_event or (lambda _event: None)
+        remote = [(i, j) for i, j in enumerate(jobs) if self.is_remote(j)]
+        local = [(i, j) for i, j in enumerate(jobs) if not self.is_remote(j)]
+        results: dict[int, JobResult] = {}
+        if remote:
+            for (i, _), r in zip(remote, self._run_remote([j for _, j in remote], emit), strict=True):
+                results[i] = r
+        if local:
+            done = LocalExecutor(self.local_cpus).run([j for _, j in local], emit)
+            for (i, _), r in zip(local, done, strict=True):
+                results[i] = r
+        return [results[i] for i in range(len(jobs))]
+
+    def _connect(self) -> bool:
+        """Connect to the cluster or start a local instance; True when this call started the connection."""
+        ray = require_ray()
+        if ray.is_initialized():
+            return False
+        common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        if self.address:
+            ray.init(address=self.address, **common)
+        else:
+            ray.init(
+                address="local",
+                num_cpus=self.local_cpus,
+                num_gpus=None if self.num_gpus else 0,
+                object_store_memory=self.object_store_mb * 1024 * 1024,
+                **common,
+            )
+        return True
+
+    def _run_remote(self, jobs: list[Job], emit: OnEvent) -> list[JobResult]:
+        ray = require_ray()
+        started_here = self._connect()
+        try:
+            mailbox = ray.remote(num_cpus=0)(_Mailbox).remote()
+            task = ray.remote(_remote_job).options(
+                num_cpus=1,
+                num_gpus=self.num_gpus,
+                max_retries=self.max_retries,
+                retry_exceptions=[RetryableJobError],
+            )
+            submitted = time.perf_counter()
+            refs = {task.remote(mailbox, job, self.target, self.retry_cell_errors): i for i, job in enumerate(jobs)}
+            attempts = [0] * len(jobs)
+            first_start: list[float | None] = [None] * len(jobs)
+            by_key = {job.key: i for i, job in enumerate(jobs)}
+            results: dict[int, JobResult] = {}
+            pending = list(refs)
+
+            def take_started() -> None:
+                for key in ray.get(mailbox.take.remote()):
+                    i = by_key[key]
+                    attempts[i] += 1
+                    if first_start[i] is None:
+                        first_start[i] = time.perf_counter()
+                        emit(Event("started", jobs[i]))
+
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1, timeout=self.poll_s)
+                take_started()
+                for ref in ready:
+                    i = refs[ref]
+                    if first_start[i] is None:  # finished before its start was seen
+                        first_start[i] = submitted
+                        attempts[i] = max(attempts[i], 1)
+                        emit(Event("started", jobs[i]))
+                    results[i] = self._finish(jobs[i], ref, attempts[i], time.perf_counter() - first_start[i])
+                    emit(Event("finished", jobs[i], results[i]))
+            ray.kill(mailbox)
+            return [results[i] for i in range(len(jobs))]
+        finally:
+            if started_here:
+                ray.shutdown()
+
+    def _finish(self, job: Job, ref: Any, attempts: int, wall_s: float) -> JobResult:
+        """The result of one finished task, its files written into the results root."""
+        ray = require_ray()
+        tries = f" after {attempts} attempt{'s' if attempts != 1 else ''}" if attempts > 1 else ""
+        try:
+            outcome: TaskOutcome = ray.get(ref)
+        except ray.exceptions.RayTaskError as e:
+            cause = getattr(e, "cause", None)
+            if not isinstance(cause, RetryableJobError):
+                return self._lost(job, f"{type(cause or e).__name__}: {cause or e}{tries}")
+            outcome = cause.outcome
+        except ray.exceptions.RayError as e:  # the worker or its node died, attempts used up
+            return self._lost(job, f"worker died ({type(e).__name__}){tries}: {str(e).strip().splitlines()[0]}")
+        try:
+            write_outcome(job, outcome.files)
+        except RunWriteError as e:
+            return JobResult(job, False, wall_s, f"RunWriteError: {e}")
+        error = f"{outcome.error} (on {outcome.node}{tries})" if not outcome.ok else ""
+        return JobResult(job, outcome.ok, outcome.wall_s if attempts <= 1 else wall_s, error)
+
+    def _lost(self, job: Job, error: str) -> JobResult:
+        """A job whose task returned nothing: the reason goes to its log, as a local failure's would."""
+        try:
+            atomic_write_text(Path(job.log), f"# {job.key}: Ray task failed, no output came back\n{error}\n")
+        except RunWriteError:
+            pass
+        return JobResult(job, False, 0.0, error)
+
+
+def make_ray_executor(workers: int) -> RayExecutor:
+    """The factory behind ``--executor ray`` (``workers``: the local instance's CPUs)."""
+    return RayExecutor(local_cpus=workers)
