@@ -88,9 +88,11 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 
 class EvalEnvs:
-    """``n`` FetchReach envs stepped together, reset to the same fixed goals at every evaluation.
+    """``n`` FetchReach test episodes stepped together, reset to the same fixed goals at every evaluation.
 
-    One batched policy call per step serves all ``n`` episodes.
+    One batched policy call per step serves all ``n`` episodes. Where :func:`study.fastobs.supports` the env,
+    the episodes share one env's model (:class:`study.fastobs.BatchFetch`: one ``MjData`` each, 100x less
+    memory than 100 envs, the same numbers); otherwise, or when ``frames`` are asked for, ``n`` envs.
     """
 
     def __init__(
@@ -98,26 +100,53 @@ class EvalEnvs:
     ) -> None:
         self.seeds = list(seeds)
         self.max_episode_steps = max_episode_steps
-        self.envs = [make_env(max_episode_steps, initial_slide) for _ in self.seeds]
+        self.initial_slide = initial_slide
+        self._envs: list[gym.Env] | None = None
+        first = make_env(max_episode_steps, initial_slide)
+        fast = fastobs.ENABLED and fastobs.supports(first)
+        self._batch = fastobs.BatchFetch(first, len(self.seeds)) if fast else None
+        if not fast:
+            self._envs = [first] + [make_env(max_episode_steps, initial_slide) for _ in self.seeds[1:]]
+
+    @property
+    def envs(self) -> list[gym.Env]:
+        """One env per test episode (built on first use when the batched path serves the evaluations)."""
+        if self._envs is None:
+            self._envs = [make_env(self.max_episode_steps, self.initial_slide) for _ in self.seeds]
+        return self._envs
 
     def __len__(self) -> int:
-        return len(self.envs)
+        return len(self.seeds)
 
     def reset(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Reset every env to its fixed test seed: ``(obs (n, 10), achieved (n, 3), desired (n, 3))``."""
+        """Reset every episode to its fixed test seed: ``(obs (n, 10), achieved (n, 3), desired (n, 3))``."""
+        if self._batch is not None:
+            return self._batch.reset(self.seeds)
+        return self._reset_envs()
+
+    def _reset_envs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         obs = [env.reset(seed=s)[0] for env, s in zip(self.envs, self.seeds, strict=True)]
         return tuple(np.stack([o[k] for o in obs]) for k in ("observation", "achieved_goal", "desired_goal"))
 
     def run(self, policy: PolicyFn, frames: Callable[[int, list[gym.Env]], None] | None = None) -> EvalResult:
         """Run one test episode in every env with ``policy``; return success rate and final distances."""
-        obs, achieved, desired = self.reset()
+        T = self.max_episode_steps
+        if self._batch is not None and frames is None:
+            obs, achieved, desired = self._batch.reset(self.seeds)
+            for _ in range(T):
+                actions = policy(np.concatenate([obs, desired], axis=1).astype(np.float32))
+                obs, achieved, is_success = self._batch.step(actions)
+            success = is_success.astype(bool)
+            dist = np.linalg.norm(achieved - desired, axis=1)
+            return EvalResult(float(success.mean()), float(dist.mean()), success, dist)
+        obs, achieved, desired = self._reset_envs()
         success = np.zeros(len(self), bool)
         steps = [fastobs.stepper(env) for env in self.envs]  # env.step's numbers, ids resolved once
-        for t in range(self.max_episode_steps):
+        for t in range(T):
             actions = policy(np.concatenate([obs, desired], axis=1).astype(np.float32))
             for i, step in enumerate(steps):
                 obs[i], achieved[i], _, is_success = step(actions[i])
-                if t == self.max_episode_steps - 1:
+                if t == T - 1:
                     success[i] = bool(is_success)
             if frames is not None:
                 frames(t, self.envs)
@@ -125,5 +154,7 @@ class EvalEnvs:
         return EvalResult(float(success.mean()), float(dist.mean()), success, dist)
 
     def close(self) -> None:
-        for env in self.envs:
+        if self._batch is not None:
+            self._batch.fast.env.close()
+        for env in self._envs or []:
             env.close()

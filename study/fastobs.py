@@ -24,6 +24,7 @@ steps and resets. Resets go through the wrapped env's ``reset`` (its seeding and
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import Any
 
@@ -90,20 +91,19 @@ class FastFetch:
         self.jacp = np.zeros((3, m.nv))
 
     # -- the env's computations, name look-ups resolved ------------------------------------------------------
-    def observation(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(observation (10,), achieved_goal (3,))`` equal to ``env.unwrapped._get_obs()``."""
-        d = self.data
+    def observation(self, d: mujoco.MjData | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(observation (10,), achieved_goal (3,))`` equal to ``env.unwrapped._get_obs()`` (on ``d``)."""
+        d = self.data if d is None else d
         grip_pos = d.site_xpos[self.grip]
         mujoco.mj_jacSite(self.model, d, self.jacp, None, self.grip)
         grip_velp = (self.jacp @ d.qvel) * self.dt
         obs = np.concatenate([grip_pos, d.qpos[self.state_qpos], grip_velp, d.qvel[self.state_qvel] * self.dt])
         return obs, grip_pos.copy()
 
-    def _set_action(self, action: np.ndarray) -> None:
+    def _set_action(self, action: np.ndarray, d: mujoco.MjData) -> None:
         pos_ctrl = action[:3].copy()
         pos_ctrl *= 0.05  # in the action's dtype, as the env does it in place
         delta = np.concatenate([pos_ctrl, _ROT_CTRL])  # float64, as the env's concatenation promotes
-        d = self.data
         for mocap, body in self.welds:
             d.mocap_pos[mocap][:] = d.xpos[body]
             d.mocap_quat[mocap][:] = d.xquat[body]
@@ -116,19 +116,23 @@ class FastFetch:
         self.elapsed = 0
         return o["observation"], o["achieved_goal"], o["desired_goal"]
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any, Any]:
-        """One env step: ``(observation, achieved_goal, reward, is_success)`` as ``env.step`` computes them."""
+    def physics(self, action: np.ndarray, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """Steps 1-5 of the module docstring on ``d`` (this env's or another of its model's MjData)."""
         if np.shape(action) != self.act_shape:
             raise ValueError("Action dimension mismatch")
         action = np.clip(action, self.low, self.high)
-        self._set_action(action)
-        m, d = self.model, self.data
+        self._set_action(action, d)
+        m = self.model
         mujoco.mj_step(m, d, nstep=self.n_substeps)
         qpos = d.qpos
         for adr in self.finger_qpos:  # _step_callback: the gripper is blocked
             qpos[adr] = 0.0
         mujoco.mj_forward(m, d)
-        obs, achieved = self.observation()
+        return self.observation(d)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any, Any]:
+        """One env step: ``(observation, achieved_goal, reward, is_success)`` as ``env.step`` computes them."""
+        obs, achieved = self.physics(action, self.data)
         u = self.u
         success = u._is_success(achieved, u.goal)
         reward = u.compute_reward(achieved, u.goal, {"is_success": success})
@@ -161,3 +165,45 @@ def stepper(env: gym.Env) -> StepFn:
         return o["observation"], o["achieved_goal"], r, info["is_success"]
 
     return step
+
+
+class BatchFetch:
+    """``n`` FetchReach episodes on one env's model: one ``MjData`` per episode, stepped like :class:`FastFetch`.
+
+    ``n`` separate envs cost one ``MjModel`` each (about 9 MB of meshes and buffers, 15 MB per env in all, so
+    1.5 GB for the 100 test episodes, and a cold cache at every step since each step touches another model).
+    Here each episode is reset by the one env (its seeding and goal sampling, ``env.reset(seed=s)``), its state
+    is copied into the episode's own ``MjData`` (``copy.copy``: every field, warm-start included), and every
+    step applies the same operations to that ``MjData`` on the shared, read-only model. Success is the env's
+    own ``_is_success`` against the episode's goal. ``tests/test_fastpath.py`` proves the results identical to
+    ``n`` separate envs stepped by ``env.step``.
+    """
+
+    def __init__(self, env: gym.Env, n: int) -> None:
+        self.fast = FastFetch(env)
+        self.datas = [self.fast.data] * n  # replaced by copies at every reset
+        self.goals = np.zeros((n, 3))
+
+    def __len__(self) -> int:
+        return len(self.datas)
+
+    def reset(self, seeds: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Episode ``i`` reset with ``seeds[i]``: ``(observation (n, 10), achieved (n, 3), desired (n, 3))``."""
+        out = []
+        f = self.fast
+        for i, s in enumerate(seeds):
+            out.append(f.reset(seed=s))
+            self.datas[i] = copy.copy(f.data)  # MjData.__copy__ is mj_copyData into a new MjData
+        obs, achieved, desired = (np.stack(x) for x in zip(*out, strict=True))
+        self.goals = desired.copy()
+        return obs, achieved, desired
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One step of every episode: ``(observation (n, 10), achieved (n, 3), is_success (n,))``."""
+        n = len(self.datas)
+        obs, achieved, success = np.empty((n, 10)), np.empty((n, 3)), np.empty(n)
+        is_success, physics = self.fast.u._is_success, self.fast.physics
+        for i, d in enumerate(self.datas):
+            obs[i], achieved[i] = physics(actions[i], d)
+            success[i] = is_success(achieved[i], self.goals[i])
+        return obs, achieved, success

@@ -85,3 +85,34 @@ def test_training_and_evaluation_identical_with_and_without_the_fast_path(tmp_pa
         train_run(load_config("core", 5, tiny), outs[enabled], progress=False)
     for name in ("evals.csv", "train.csv", "actor.safetensors"):
         assert (outs[True] / name).read_bytes() == (outs[False] / name).read_bytes(), name
+
+
+def test_batched_evaluation_identical_to_separate_envs(monkeypatch):
+    """BatchFetch (one model, one MjData per episode) sees exactly what 12 stock envs stepped by env.step see."""
+    from study import fastobs
+    from study.envs import EvalEnvs, test_seeds
+
+    w = np.random.default_rng(3).normal(size=(13, 4))
+
+    def recording_policy(log):
+        def policy(x):
+            log.append(x.copy())
+            return np.tanh(x @ w * 3.0).astype(np.float32)  # varied actions, saturating at times
+
+        return policy
+
+    seen, results = {}, {}
+    for enabled in (True, False):
+        monkeypatch.setattr(fastobs, "ENABLED", enabled)
+        ev = EvalEnvs(test_seeds(9, 12), max_episode_steps=60)
+        assert (ev._batch is not None) == enabled
+        seen[enabled] = []
+        results[enabled] = [ev.run(recording_policy(seen[enabled])) for _ in range(2)]  # twice: resets work
+        ev.close()
+    assert len(seen[True]) == len(seen[False]) == 120
+    for a, b in zip(seen[True], seen[False], strict=True):
+        assert np.array_equal(a, b)
+    for a, b in zip(results[True], results[False], strict=True):
+        assert np.array_equal(a.successes, b.successes)
+        assert np.array_equal(a.final_distances, b.final_distances)
+    assert np.array_equal(results[True][0].final_distances, results[True][1].final_distances)
