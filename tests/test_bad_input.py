@@ -1,0 +1,194 @@
+"""Bad input and runs that go wrong: each gets a message naming the problem and the fix, and a non-zero exit.
+
+Config mistakes go through the real CLI in a subprocess (they are caught before torch is imported, so each
+takes a fraction of a second); write failures and divergence run the CLI in-process with a fault injected.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents import DIAGNOSTICS, SAC, SACConfig
+from study import cli, design, guard
+
+TINY = [
+    "--seed",
+    "3",
+    "--episodes",
+    "4",
+    "--set",
+    "max_episode_steps=10",
+    "--set",
+    "eval_episodes=2",
+    "--set",
+    "eval_interval=2",
+    "--set",
+    "updates_per_episode=3",
+    "--set",
+    "batch_size=16",
+    "--set",
+    "hidden_sizes=[16,16]",
+    "--set",
+    "checkpoint_every=0",
+]
+
+
+@pytest.fixture(autouse=True)
+def cache_root(tmp_path, monkeypatch):
+    monkeypatch.setattr(design, "CACHE_ROOT", tmp_path / "cache")
+    monkeypatch.setenv("STUDY_CACHE", str(tmp_path / "cache"))
+
+
+def study_cli(*args: str, cwd: Path = design.REPO_ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "study", *args], cwd=cwd, capture_output=True, text=True, timeout=120)
+
+
+# (what was tried, CLI arguments, exit code, fragments the message must contain)
+BAD_INPUTS = [
+    ("unknown variant", ["train", "--variant", "cor"], 2, ["unknown variant 'cor'", "Known variants: core"]),
+    (
+        "misspelled key",
+        ["train", "--set", "episdoes=30"],
+        2,
+        ["unknown key 'episdoes'", "did you mean 'episodes'?"],
+    ),
+    ("bad type", ["train", "--set", "batch_size=abc"], 2, ["'batch_size' must be an integer, got 'abc'"]),
+    ("bad type (bool)", ["train", "--set", "learn_alpha=1"], 2, ["'learn_alpha' must be true or false"]),
+    ("value out of range", ["train", "--set", "gamma=1.5"], 2, ["'gamma' must be a number in [0, 1]"]),
+    ("seed not an integer", ["train", "--seed", "1.5"], 2, ["seed must be an integer, got '1.5'"]),
+    ("negative seed", ["train", "--seed", "-3"], 2, ["seed must be a non-negative integer"]),
+    (
+        "episodes below one evaluation interval",
+        ["train", "--episodes", "5"],
+        2,
+        ["(5) is below one evaluation interval (20)", "Use episodes >= 20 or lower eval_interval"],
+    ),
+    ("episodes zero", ["train", "--episodes", "0"], 2, ["expected a positive integer, got 0"]),
+    ("override without '='", ["train", "--set", "episodes"], 2, ["must look like key=value"]),
+    (
+        "key of another variant",
+        ["train", "--set", "per_alpha=0.5"],
+        2,
+        ["'per_alpha' only applies to a prioritized buffer", "set prioritized = true"],
+    ),
+    ("unknown study design", ["study", "--design", "ful"], 2, ["invalid choice: 'ful'"]),
+]
+
+
+@pytest.mark.parametrize("case", BAD_INPUTS, ids=[c[0] for c in BAD_INPUTS])
+def test_bad_input_message_and_exit_code(case, tmp_path):
+    _, args, code, fragments = case
+    res = study_cli(*args, "--out", str(tmp_path / "run")) if args[0] == "train" else study_cli(*args)
+    assert res.returncode == code, res.stderr
+    for fragment in fragments:
+        assert fragment in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "run").exists(), "nothing is written for a rejected config"
+
+
+def test_misspelled_key_in_a_variant_file(tmp_path):
+    from study.config import ConfigError, read_variant_file
+
+    bad = tmp_path / "mine.toml"
+    bad.write_text('her = "final"\nbuffer_sise = 100\n')
+    with pytest.raises(ConfigError, match=r"unknown key 'buffer_sise'\. did you mean 'buffer_size'\?"):
+        read_variant_file(bad)
+    bad.write_text("batch_size = 6.5\n")
+    with pytest.raises(ConfigError, match=r"key 'batch_size' must be an integer, got 6\.5"):
+        read_variant_file(bad)
+
+
+# -- runs that go wrong --------------------------------------------------------------------------------------
+def test_unwritable_results_directory(tmp_path):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the results directory should be\n")
+    res = study_cli("train", *TINY, "--no-progress", "--out", str(blocker / "run"))
+    assert res.returncode == 1, res.stderr
+    assert "error: cannot write" in res.stderr and "Traceback" not in res.stderr
+    assert blocker.read_text() == "a file where the results directory should be\n"
+
+
+class _FullDisk:
+    """A file object whose ``write`` fails as on a full disk."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.f.close()
+
+    def write(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_full_disk_keeps_earlier_files(tmp_path, monkeypatch, capsys):
+    """The disk fills up at the second write of train.csv: exit 1, message, every earlier file intact."""
+    out = tmp_path / "run"
+    real_fdopen = os.fdopen
+    seen: dict[str, bytes] = {}
+
+    def fdopen(fd, mode="r", *a, **k):
+        name = os.readlink(f"/proc/self/fd/{fd}")
+        f = real_fdopen(fd, mode, *a, **k)
+        if ".train.csv." in name and (out / "train.csv").exists():
+            seen.update({p.name: p.read_bytes() for p in out.iterdir() if not p.name.endswith(".tmp")})
+            return _FullDisk(f)
+        return f
+
+    monkeypatch.setattr(os, "fdopen", fdopen)
+    code = cli.main(["train", *TINY, "--no-progress", "--out", str(out)])
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "error: cannot write" in err and "No space left on device" in err and "intact" in err
+    assert seen and {p.name: p.read_bytes() for p in out.iterdir()} == seen  # nothing changed, no temp file
+    assert json.loads((out / "run.json").read_text())["complete"] is False
+
+
+def test_non_finite_loss_stops_the_run(tmp_path, monkeypatch, capsys):
+    """A NaN critic loss at update 8 stops the run, names episode, update and diagnostics; run.json: failed."""
+    real_update = SAC.update
+    calls = {"n": 0}
+
+    def update(self, *args, **kwargs):
+        d, td = real_update(self, *args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] >= 8:
+            d = d.clone()
+            d[DIAGNOSTICS.index("critic_loss")] = math.nan
+        return d, td
+
+    monkeypatch.setattr(SAC, "update", update)
+    out = tmp_path / "run"
+    code = cli.main(["train", *TINY, "--no-progress", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1 and "Traceback" not in err
+    # 16-entry batches start after episode 1 (2 x 10 entries); 3 updates per episode: update 8 is in episode 3
+    assert "non-finite critic_loss at episode 3, update 8 of the run (update 2 of the episode)" in err
+    assert "the update before: critic_loss=" in err and "Lower the learning rates" in err
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "failed" and meta["complete"] is False
+    assert "episode 3, update 8" in meta["reason"]
+
+
+def test_non_finite_parameter_is_caught():
+    agent = SAC(SACConfig(obs_dim=10, goal_dim=3, act_dim=4, hidden_sizes=(8,)), [-1.0] * 4, [1.0] * 4)
+    values = np.zeros((3, len(DIAGNOSTICS)), np.float32)
+    guard.check_episode(agent, values, 4, 12)  # finite: nothing happens
+    with torch.no_grad():
+        agent.critic_target.out.weight[0, 0, 0] = math.inf
+    with pytest.raises(guard.NonFiniteError, match=r"non-finite parameters \(critic_target\..*\) after episode 4"):
+        guard.check_episode(agent, values, 4, 12)
