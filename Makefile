@@ -28,6 +28,16 @@ $(STAMP): requirements.lock pyproject.toml
 
 install: $(STAMP) ## create .venv from requirements.lock (done by every target that needs it)
 
+# The benchmark's extra (Stable-Baselines3, pinned in requirements-bench.lock), installed with the main lock as
+# constraints so that torch and the rest stay at their locked versions. Never needed by `make test`.
+BENCH_STAMP := $(VENV)/.bench-stamp
+$(BENCH_STAMP): $(STAMP) requirements-bench.lock
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-bench.lock
+	@touch $@
+
+bench: $(BENCH_STAMP) ## the performance table: floors, Stable-Baselines3, memory (several minutes; BENCH_ARGS=...)
+	$(PY) bench/bench.py $(BENCH_ARGS)
+
 test: $(STAMP) ## run the test suite (the command CI runs)
 	$(PY) -m pytest -q
 
@@ -54,4 +64,4 @@ format: $(STAMP) ## apply ruff format and autofixes
 clean-smoke: ## delete the smoke study's outputs (results-smoke/) and its checkpoints
 	rm -rf results-smoke .cache/checkpoints/smoke
 
-.PHONY: help install test test-slow study ablation report lint format clean-smoke
+.PHONY: help install bench test test-slow study ablation report lint format clean-smoke

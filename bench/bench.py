@@ -1,0 +1,543 @@
+"""The performance benchmark (issue 9): one table of ratios, each side measured in the same invocation.
+
+Run ``make bench`` (installs the ``bench`` extra, Stable-Baselines3) or ``.venv/bin/python bench/bench.py``.
+The machine is shared and noisy: every micro-benchmark interleaves its sides and reports the median of
+``--reps`` repetitions; the protocol runs are single runs (each takes minutes). torch runs with one thread,
+as every study job does (``torch_threads = 1``, two jobs on two cores).
+
+Rows:
+1. env step: our training step (:class:`study.fastobs.FastFetch`) and the stock ``env.step`` vs the physics
+   floor, ``mujoco.mj_step(model, data, nstep=n_substeps)`` on the same model and data.
+2. SAC update at batch 64 vs the floor of its matrix products: the 28 matmuls of the update's forward and
+   backward passes (shapes listed in :func:`matmul_shapes`), each preallocated and timed alone in a loop.
+3. evaluation of 100 test episodes x 100 steps: :class:`study.envs.EvalEnvs` (one batched policy call per step,
+   the fast step) vs a plain loop, one env and one policy call at a time, through ``env.step``.
+4. a scaled protocol run (``--episodes``, same cadence) vs SB3 SAC + HerReplayBuffer, extrapolated to 500.
+5. peak resident memory (``ru_maxrss``) of a core and a large_buffer run, each in its own subprocess.
+6. the study floor: 6 variants x 5 seeds of (physics floor + update floor) / cores vs the extrapolated time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import torch
+
+from agents import SAC, SACConfig
+from study import design, envs, fastobs
+from study.config import load_config
+from study.train import Trainer, train_run
+
+ROOT = Path(__file__).resolve().parents[1]
+B, OBS, GOAL, ACT, H, E = 64, 10, 3, 4, 256, 2
+PROTOCOL_EPISODES = 500
+N_CORES = 2
+
+
+def median_ratio(fn_a: Callable[[], float], fn_b: Callable[[], float], reps: int) -> tuple[float, float, float]:
+    """Interleave ``reps`` timings of a and b; return (median a, median b, median of the per-rep ratios a/b)."""
+    a, b = [], []
+    for _ in range(reps):
+        a.append(fn_a())
+        b.append(fn_b())
+    return statistics.median(a), statistics.median(b), statistics.median(x / y for x, y in zip(a, b, strict=True))
+
+
+# -- 1. environment step -----------------------------------------------------------------------------------
+def bench_env_step(reps: int, n: int = 1000) -> dict[str, float]:
+    env = envs.make_env(100)
+    env.reset(seed=0)
+    fast = fastobs.FastFetch(env, 100)
+    stock = envs.make_env(100)
+    stock.reset(seed=0)
+    u = env.unwrapped
+    actions = np.random.default_rng(0).uniform(-1, 1, (n, ACT)).astype(np.float32)
+
+    def ours() -> float:
+        fast.reset(seed=1)
+        t = time.perf_counter()
+        for i in range(n):
+            fast.step(actions[i])
+            if i % 100 == 99:
+                t_reset = time.perf_counter()
+                fast.reset()
+                t += time.perf_counter() - t_reset  # resets are not steps
+        return (time.perf_counter() - t) / n
+
+    def gym_step() -> float:
+        stock.reset(seed=1)
+        t = time.perf_counter()
+        for i in range(n):
+            stock.step(actions[i])
+            if i % 100 == 99:
+                t_reset = time.perf_counter()
+                stock.reset()
+                t += time.perf_counter() - t_reset
+        return (time.perf_counter() - t) / n
+
+    def floor() -> float:
+        """mj_step alone, on exactly the states of ``ours`` (the rest of each step is done but not timed)."""
+        fast.reset(seed=1)
+        m, d, k = u.model, u.data, u.n_substeps
+        total = 0.0
+        for i in range(n):
+            fast._set_action(np.clip(actions[i], fast.low, fast.high), d)
+            t = time.perf_counter()
+            mujoco.mj_step(m, d, nstep=k)
+            total += time.perf_counter() - t
+            for adr in fast.finger_qpos:
+                d.qpos[adr] = 0.0
+            mujoco.mj_forward(m, d)
+            if i % 100 == 99:
+                fast.reset()
+        return total / n
+
+    stock_s, ours_s, floor_s = [], [], []
+    for _ in range(reps):
+        stock_s.append(gym_step())
+        ours_s.append(ours())
+        floor_s.append(floor())
+    o, s, f = (statistics.median(x) for x in (ours_s, stock_s, floor_s))
+    ratio = statistics.median(a / b for a, b in zip(ours_s, floor_s, strict=True))
+    stock_ratio = statistics.median(a / b for a, b in zip(stock_s, floor_s, strict=True))
+    return {"ours_s": o, "stock_s": s, "floor_s": f, "ratio": ratio, "stock_ratio": stock_ratio}
+
+
+# -- 2. SAC update vs its matmul floor -----------------------------------------------------------------------
+def matmul_shapes() -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
+    """The (a, b) operand shapes of every matrix product of one core update at batch 64.
+
+    Actor: 13 -> 256 -> 256 -> 8 (mean and log-std); critics: both at once, (2, B, 17) -> 256 -> 256 -> 1.
+    """
+    inx, cin = OBS + GOAL, OBS + GOAL + ACT
+    actor_fwd = [((B, inx), (inx, H)), ((B, H), (H, H)), ((B, H), (H, 2 * ACT))]
+    critic_fwd = [((E, B, cin), (E, cin, H)), ((E, B, H), (E, H, H)), ((E, B, H), (E, H, 1))]
+    # critic loss backward: input and weight gradients, no input gradient at the first layer
+    critic_bwd_w = [
+        ((E, B, 1), (E, 1, H)),
+        ((E, H, B), (E, B, 1)),
+        ((E, B, H), (E, H, H)),
+        ((E, H, B), (E, B, H)),
+        ((E, cin, B), (E, B, H)),
+    ]
+    # actor loss backward through the critics: input gradients only (down to the action)
+    critic_bwd_x = [((E, B, 1), (E, 1, H)), ((E, B, H), (E, H, H)), ((E, B, H), (E, H, cin))]
+    actor_bwd = [
+        ((B, 2 * ACT), (2 * ACT, H)),
+        ((H, B), (B, 2 * ACT)),
+        ((B, H), (H, H)),
+        ((H, B), (B, H)),
+        ((inx, B), (B, H)),
+    ]
+    target = actor_fwd + critic_fwd  # next action and target critics, no grad
+    critic_loss = critic_fwd + critic_bwd_w
+    actor_loss = actor_fwd + critic_fwd + critic_bwd_x + actor_bwd
+    return target + critic_loss + actor_loss
+
+
+def matmul_floor(n: int = 200) -> float:
+    """Seconds per update of the update's matmuls alone (preallocated operands and outputs)."""
+    ops = []
+    for sa, sb in matmul_shapes():
+        a, b = torch.randn(sa), torch.randn(sb)
+        out = torch.empty((*sa[:-1], sb[-1]))
+        ops.append((torch.bmm if len(sa) == 3 else torch.mm, a, b, out))
+    for f, a, b, out in ops:  # warm-up
+        f(a, b, out=out)
+    t = time.perf_counter()
+    for _ in range(n):
+        for f, a, b, out in ops:
+            f(a, b, out=out)
+    return (time.perf_counter() - t) / n
+
+
+def make_agent() -> SAC:
+    torch.manual_seed(0)
+    return SAC(SACConfig(obs_dim=OBS, goal_dim=GOAL, act_dim=ACT), [-1.0] * ACT, [1.0] * ACT)
+
+
+def random_batch(seed: int = 0) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(seed)
+    x, nx = torch.randn(B, OBS + GOAL, generator=g), torch.randn(B, OBS + GOAL, generator=g)
+    a = torch.rand(B, ACT, generator=g) * 2 - 1
+    r = -(torch.rand(B, generator=g) > 0.5).float()
+    return x, a, r, nx
+
+
+def time_update(agent: SAC, batch: tuple[torch.Tensor, ...], n: int = 200) -> float:
+    for _ in range(5):
+        agent.update(*batch)
+    t = time.perf_counter()
+    for _ in range(n):
+        agent.update(*batch)
+    return (time.perf_counter() - t) / n
+
+
+def time_train_step(reps_updates: int = 100) -> float:
+    """Seconds per update of ``Trainer.train_episode`` (buffer sampling, tensors, update) on a filled buffer."""
+    trainer = Trainer(load_config("core", 1, {"eval_episodes": 1, "updates_per_episode": reps_updates}))
+    for _ in range(3):
+        trainer.collect_episode()
+    trainer.train_episode()  # warm-up
+    t = time.perf_counter()
+    trainer.train_episode()
+    return (time.perf_counter() - t) / reps_updates
+
+
+def bench_update(reps: int) -> dict[str, float]:
+    agent, batch = make_agent(), random_batch()
+    ours, floor, ratio = median_ratio(lambda: time_update(agent, batch), matmul_floor, reps)
+    step = statistics.median(time_train_step() for _ in range(max(1, reps // 2)))
+    return {"ours_s": ours, "floor_s": floor, "ratio": ratio, "updates_per_s": 1.0 / ours, "train_step_s": step}
+
+
+# -- 3. evaluation --------------------------------------------------------------------------------------------
+def bench_eval(reps: int, n_episodes: int = 100, steps: int = 100) -> dict[str, float]:
+    agent = make_agent()
+    seeds = envs.test_seeds(42, n_episodes)
+    batched = envs.EvalEnvs(seeds, steps)
+    plain_envs = [envs.make_env(steps)]  # one env, reset to each test seed in turn
+
+    def policy(x: np.ndarray) -> np.ndarray:
+        return agent.act(torch.from_numpy(x), deterministic=True).numpy()
+
+    res = {}
+
+    def ours() -> float:
+        t = time.perf_counter()
+        res["ours"] = batched.run(policy)
+        return time.perf_counter() - t
+
+    def plain() -> float:
+        env = plain_envs[0]
+        t = time.perf_counter()
+        succ = np.zeros(n_episodes, bool)
+        for i, s in enumerate(seeds):
+            o, _ = env.reset(seed=s)
+            for _ in range(steps):
+                x = np.concatenate([o["observation"], o["desired_goal"]]).astype(np.float32)[None]
+                o, _, _, _, info = env.step(policy(x)[0])
+            succ[i] = bool(info["is_success"])
+        res["plain"] = succ
+        return time.perf_counter() - t
+
+    o, p, ratio = median_ratio(ours, plain, reps)
+    same = bool(np.array_equal(res["ours"].successes, res["plain"]))
+    return {"ours_s": o, "plain_s": p, "ratio": ratio, "same_successes": same}
+
+
+# -- 4. one scaled protocol run vs Stable-Baselines3 -------------------------------------------------------------
+def run_ours(episodes: int, seed: int) -> dict[str, float]:
+    cfg = load_config("core", seed, {"episodes": episodes})
+    t = time.perf_counter()
+    res = train_run(cfg, None, progress=False)
+    wall = time.perf_counter() - t
+    n_evals = len(res.evals)
+    eval_s = res.timings["eval_s"]
+    per_episode = (wall - eval_s) / episodes
+    return {
+        "wall_s": wall,
+        "success": res.evals[-1]["success_rate"],
+        "extrapolated_s": per_episode * PROTOCOL_EPISODES + eval_s / n_evals * (PROTOCOL_EPISODES // 20 + 1),
+        "eval_s_each": eval_s / n_evals,
+        "update_s": res.timings["update_s"],
+        "collect_s": res.timings["collect_s"],
+    }
+
+
+def run_sb3(episodes: int, seed: int, interval: int = 20, n_test: int = 100) -> dict[str, float]:
+    """SB3 SAC + HER configured like the protocol, with the same deterministic test episodes.
+
+    SB3 relabels at sampling time: ``n_sampled_goal=1`` with ``final`` relabels half of each batch (the
+    protocol's one stored copy per transition); its 10,000-entry buffer holds transitions, not copies.
+    Its policy sees the flattened dict observation (observation, achieved and desired goal: 16 inputs, ours 13).
+    Evaluation: the run's 100 fixed test seeds, one env at a time, ``model.predict(deterministic=True)``.
+    """
+    from stable_baselines3 import SAC as SB3SAC
+    from stable_baselines3 import HerReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    seeds = envs.test_seeds(seed, n_test)
+    t0 = time.perf_counter()
+    env, eval_env = envs.make_env(100), envs.make_env(100)
+    model = SB3SAC(
+        "MultiInputPolicy",
+        env,
+        learning_rate=3e-4,
+        buffer_size=10_000,
+        learning_starts=99,  # train after the first 100-step episode, as ours does
+        batch_size=64,
+        tau=0.005,
+        gamma=0.99,
+        train_freq=(1, "episode"),
+        gradient_steps=100,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs={"n_sampled_goal": 1, "goal_selection_strategy": "final"},
+        ent_coef="auto_0.2",
+        policy_kwargs={"net_arch": [256, 256]},
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+    evals: list[float] = []
+    eval_time = [0.0]
+
+    def evaluate() -> None:
+        t = time.perf_counter()
+        succ = 0
+        for s in seeds:
+            o, _ = eval_env.reset(seed=s)
+            for _ in range(100):
+                a, _ = model.predict(o, deterministic=True)
+                o, _, _, _, info = eval_env.step(a)
+            succ += bool(info["is_success"])
+        evals.append(succ / n_test)
+        eval_time[0] += time.perf_counter() - t
+
+    class EvalEvery(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.rollouts = 0
+
+        def _on_rollout_start(self) -> None:  # after the previous episode's updates
+            if self.rollouts % interval == 0:
+                evaluate()
+            self.rollouts += 1
+
+        def _on_step(self) -> bool:
+            return True
+
+    model.learn(total_timesteps=episodes * 100, callback=EvalEvery())
+    evaluate()  # the final evaluation, after the last episode's updates
+    wall = time.perf_counter() - t0
+    per_episode = (wall - eval_time[0]) / episodes
+    return {
+        "wall_s": wall,
+        "success": evals[-1],
+        "extrapolated_s": per_episode * PROTOCOL_EPISODES
+        + eval_time[0] / len(evals) * (PROTOCOL_EPISODES // interval + 1),
+        "eval_s_each": eval_time[0] / len(evals),
+        "n_evals": len(evals),
+    }
+
+
+# -- 5. peak memory ----------------------------------------------------------------------------------------------
+def memory_child(variant: str, episodes: int) -> None:
+    """In a fresh process: a short run of ``variant``, then every buffer page touched (a full buffer)."""
+    torch.set_num_threads(1)
+    trainer = Trainer(load_config(variant, 1, {"episodes": episodes}))
+    trainer.timed_evaluate()
+    for _ in range(episodes):
+        trainer.step_episode()
+    run_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for a in vars(trainer.buffer).values():
+        if isinstance(a, np.ndarray):
+            a.fill(a.flat[0] if a.size else 0)  # write every page: the buffer as if full
+    full_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"run_kib": run_kib, "full_kib": full_kib, "buffer_bytes": trainer.buffer.nbytes}))
+
+
+def bench_memory(variant: str, episodes: int) -> dict[str, float]:
+    out = subprocess.run(
+        [sys.executable, str(Path(__file__)), "--memory-child", variant, "--episodes", str(episodes)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# -- the table ---------------------------------------------------------------------------------------------------
+def machine() -> str:
+    model = "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()} cores ({model}), no GPU used, torch {torch.__version__}, {platform.python_version()}"
+
+
+def ms(s: float) -> str:
+    return f"{s * 1e3:.3f} ms" if s < 0.01 else f"{s:.1f} s"
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--reps", type=int, default=5, help="repetitions of each micro-benchmark (median)")
+    p.add_argument("--eval-reps", type=int, default=3, help="repetitions of the evaluation benchmark")
+    p.add_argument("--episodes", type=int, default=60, help="episodes of the scaled protocol run")
+    p.add_argument("--seed", type=int, default=42)
+    p.add_argument("--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,memory")
+    p.add_argument("--json", type=Path, help="also write the measurements here")
+    p.add_argument("--memory-child", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.memory_child:
+        memory_child(args.memory_child, args.episodes)
+        return
+    torch.set_num_threads(1)
+    skip = set(filter(None, args.skip.split(",")))
+    r: dict[str, dict] = {}
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    if "env" not in skip:
+        log("env step ...")
+        r["env"] = bench_env_step(args.reps)
+    if "update" not in skip:
+        log("update ...")
+        r["update"] = bench_update(args.reps)
+    if "eval" not in skip:
+        log("evaluation ...")
+        r["eval"] = bench_eval(args.eval_reps)
+    if "protocol" not in skip:
+        log(f"protocol run, {args.episodes} episodes: ours ...")
+        r["ours"] = run_ours(args.episodes, args.seed)
+        log("protocol run: Stable-Baselines3 ...")
+        try:
+            r["sb3"] = run_sb3(args.episodes, args.seed)
+        except ImportError:
+            log("stable-baselines3 is not installed: pip install -c requirements.lock -e '.[bench]'")
+    if "memory" not in skip:
+        log("memory ...")
+        r["mem_core"] = bench_memory("core", 5)
+        r["mem_large"] = bench_memory("large_buffer", 5)
+    if args.json:
+        args.json.write_text(json.dumps(r, indent=2, default=str))
+    print(table(r, args))
+
+
+def table(r: dict[str, dict], args: argparse.Namespace) -> str:
+    rows = [("what", "ours", "reference", "ratio", "target")]
+    if "env" in r:
+        e = r["env"]
+        rows.append(
+            ("env step (FastFetch) vs mj_step x20", ms(e["ours_s"]), ms(e["floor_s"]), f"{e['ratio']:.2f}x", "<= 1.3x")
+        )
+        rows.append(
+            ("  stock gym env.step vs mj_step x20", ms(e["stock_s"]), ms(e["floor_s"]), f"{e['stock_ratio']:.2f}x", "")
+        )
+    if "update" in r:
+        u = r["update"]
+        rows.append(
+            (
+                f"SAC update, batch 64 ({u['updates_per_s']:.0f} updates/s) vs its 28 matmuls",
+                ms(u["ours_s"]),
+                ms(u["floor_s"]),
+                f"{u['ratio']:.2f}x",
+                "<= 2x",
+            )
+        )
+        rows.append(
+            (
+                "  training step incl. replay sampling",
+                ms(u["train_step_s"]),
+                ms(u["floor_s"]),
+                f"{u['train_step_s'] / u['floor_s']:.2f}x",
+                "",
+            )
+        )
+    if "eval" in r:
+        v = r["eval"]
+        same = "same successes" if v["same_successes"] else "successes differ"
+        rows.append(
+            (
+                f"evaluation 100 x 100 steps vs plain loop ({same})",
+                ms(v["ours_s"]),
+                ms(v["plain_s"]),
+                f"{v['ratio']:.2f}x",
+                "",
+            )
+        )
+        if "env" in r:
+            fl = 100 * 100 * r["env"]["floor_s"]
+            rows.append(("  evaluation vs its physics floor", ms(v["ours_s"]), ms(fl), f"{v['ours_s'] / fl:.2f}x", ""))
+    if "ours" in r and "sb3" in r:
+        o, s = r["ours"], r["sb3"]
+        rows.append(
+            (
+                f"protocol run, {args.episodes} episodes vs SB3 SAC+HER",
+                ms(o["wall_s"]),
+                ms(s["wall_s"]),
+                f"{o['wall_s'] / s['wall_s']:.2f}x",
+                "<= 0.4x",
+            )
+        )
+        rows.append(
+            (
+                f"  extrapolated to {PROTOCOL_EPISODES} episodes",
+                ms(o["extrapolated_s"]),
+                ms(s["extrapolated_s"]),
+                f"{o['extrapolated_s'] / s['extrapolated_s']:.2f}x",
+                "",
+            )
+        )
+        rows.append(
+            (
+                f"  success at the last evaluation (episode {args.episodes})",
+                f"{o['success']:.2f}",
+                f"{s['success']:.2f}",
+                "",
+                ">= SB3",
+            )
+        )
+        rows.append(
+            (
+                "  one evaluation (100 episodes)",
+                ms(o["eval_s_each"]),
+                ms(s["eval_s_each"]),
+                f"{o['eval_s_each'] / s['eval_s_each']:.2f}x",
+                "",
+            )
+        )
+    elif "ours" in r:
+        o = r["ours"]
+        rows.append((f"protocol run, {args.episodes} episodes (SB3 not installed)", ms(o["wall_s"]), "", "", ""))
+    for key, name in (("mem_core", "core"), ("mem_large", "large_buffer")):
+        if key in r:
+            m = r[key]
+            gib = m["full_kib"] / 2**20
+            rows.append(
+                (
+                    f"peak RSS, {name} run (buffer full: {m['buffer_bytes'] / 2**20:.0f} MiB)",
+                    f"{gib:.2f} GiB",
+                    f"run {m['run_kib'] / 2**20:.2f} GiB",
+                    "",
+                    "< 1 GiB" if name == "large_buffer" else "",
+                )
+            )
+    if "env" in r and "update" in r and "ours" in r:
+        steps = PROTOCOL_EPISODES * 100 + (PROTOCOL_EPISODES // 20 + 1) * 100 * 100
+        updates = (PROTOCOL_EPISODES - 1) * 100
+        runs = len(design.VARIANTS) * len(design.SEEDS)
+        floor = runs * (steps * r["env"]["floor_s"] + updates * r["update"]["floor_s"]) / N_CORES
+        study = runs * r["ours"]["extrapolated_s"] / N_CORES
+        rows.append(
+            (
+                f"study: {runs} runs on {N_CORES} jobs (extrapolated) vs floor",
+                ms(study),
+                ms(floor),
+                f"{study / floor:.2f}x",
+                "<= 1.3x",
+            )
+        )
+    widths = [max(len(row[i]) for row in rows) for i in range(5)]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |" for row in rows]
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    return f"Machine: {machine()}\n\n" + "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
