@@ -289,7 +289,7 @@ def load_config(
         files.append(design.variant_file(variant))
     for i, path in enumerate(files):
         layer = read_variant_file(path)
-        if i == 0:
+        if i < len(files) - 1:  # a variant's description is its own, never core's
             layer.pop("description", None)
         values.update(layer)
         if i == len(files) - 1:  # keys a variant inherits from core.toml are not its own choice

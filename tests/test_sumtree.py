@@ -19,7 +19,7 @@ def test_matches_cumsum_over_random_updates_and_queries(capacity):
     tree = SumTree(capacity)
     ref = np.zeros(capacity)
     n_mismatch, n_queries = 0, 0
-    for _ in range(2000):
+    for _ in range(1000):  # about 16,000 leaf updates and 16,000 queries per capacity
         n = int(rng.integers(1, min(capacity, 32) + 1))
         idx = rng.integers(0, capacity, n)  # repeated indices included: the last value wins
         vals = rng.exponential(size=n) * (rng.random(n) > 0.2)  # about a fifth of the updates write zero

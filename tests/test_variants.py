@@ -90,6 +90,7 @@ def test_variant_files_state_only_what_differs_and_describe_themselves():
     for path in VARIANT_FILES:
         values = read_toml(path)
         assert isinstance(values.get("description"), str) and values["description"].strip(), path
+        assert load_config(path.stem).description == values["description"]  # its own, core's included
         if path.stem == "core":
             continue
         own = {k: v for k, v in values.items() if k != "description"}
