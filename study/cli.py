@@ -63,6 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("ablation", help="one variant's ablation notebook next to core (trains missing runs)")
     a.add_argument("variant", help="a file name in ablations/ (not core)")
     _pipeline_args(a)
+
+    r = sub.add_parser("report", help="build the report from existing runs (no training), with an HTML rendering")
+    r.add_argument("--design", choices=sorted(design.DESIGNS), default="full", help="study design (default: full)")
+    r.add_argument("--allow-partial", action="store_true", help="build a PARTIAL report when runs are missing")
+    r.add_argument("--reps", type=_positive, default=None, help="bootstrap resamples (default: the design's)")
+    r.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
     return p
 
 
@@ -123,7 +129,28 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
-COMMANDS = {"train": cmd_train, "variants": cmd_variants, "study": cmd_study, "ablation": cmd_ablation}
+def cmd_report(args: argparse.Namespace) -> int:
+    from study import schedule
+    from study.analysis.report import render_notebook
+    from study.analysis.tables import StudyIncomplete
+
+    d = schedule.resolve_design(args.design, args.results)
+    try:
+        notebook, html = render_notebook(d, allow_partial=args.allow_partial, reps=args.reps)
+    except StudyIncomplete as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"report: {d.report_dir / 'REPORT.md'} (notebook {notebook}, HTML {html})")
+    return 0
+
+
+COMMANDS = {
+    "train": cmd_train,
+    "variants": cmd_variants,
+    "study": cmd_study,
+    "ablation": cmd_ablation,
+    "report": cmd_report,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

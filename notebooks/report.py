@@ -1,0 +1,63 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python (sac-her)
+#     language: python
+#     name: sac-her
+# ---
+
+# %% [markdown]
+# # The study's report
+#
+# Builds `report/` (REPORT.md, figures, data) from the run outputs of a design with
+# `study.analysis.report.build_report`, then shows what it wrote. Every number and verdict comes from package
+# code (`study/analysis/`); this notebook only calls and displays. No model is loaded: the report rebuilds from
+# the runs' CSV and JSON files alone.
+
+# %% tags=["parameters"]
+design = "smoke"  # study design: "full" or "smoke"
+results_root = None  # another results root (None: the design's)
+report_dir = None  # another report folder (None: the design's, or <results_root>/report)
+allow_partial = False  # build a PARTIAL report when runs are missing or rejected (else stop with the list)
+reps = None  # bootstrap resamples (None: the design's, 50,000 full / 200 smoke)
+
+# %%
+import dataclasses
+import time
+from pathlib import Path
+
+from IPython.display import Image, Markdown, display
+
+from study import design as design_mod
+from study.analysis.report import build_report
+
+study_design = design_mod.get_design(design)
+if results_root is not None:
+    root = Path(results_root)
+    study_design = dataclasses.replace(study_design, results_root=root, report_dir=root / "report")
+if report_dir is not None:
+    study_design = dataclasses.replace(study_design, report_dir=Path(report_dir))
+t0 = time.perf_counter()
+report = build_report(study_design, allow_partial=allow_partial, reps=reps)
+print(f"built {report} in {time.perf_counter() - t0:.0f} s")
+
+# %% [markdown]
+# ## The report, with its figures
+
+# %%
+import re
+
+chunk: list[str] = []
+for line in report.read_text().splitlines():
+    m = re.fullmatch(r"!\[(.*)\]\((figures/.+\.png)\)", line.strip())
+    if m:
+        display(Markdown("\n".join(chunk)))
+        chunk = []
+        display(Image(filename=str(report.parent / m.group(2)), width=900))
+    else:
+        chunk.append(line)
+display(Markdown("\n".join(chunk)))

@@ -1,0 +1,454 @@
+"""Figures of the report. Each function takes computed tables and returns a Figure; nothing is computed here
+beyond what drawing needs (means of already-selected rows for a line).
+
+Colours are fixed per variant across every figure (:func:`variant_colors`); seeds within a variant are told
+apart by line style and marker. :func:`save` writes PNG (for the Markdown) and PDF (for papers).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import seaborn as sns  # noqa: E402
+from rliable import plot_utils  # noqa: E402
+
+from study.design import VARIANTS  # noqa: E402
+
+WIDTH = 10.0
+"""Figure width in inches: the PNGs are rendered at page width of a code host (1500 px at 150 dpi)."""
+DPI = 150
+SEED_STYLES = ("-", "--", "-.", ":", (0, (3, 1, 1, 1, 1, 1)))
+SEED_MARKERS = ("o", "s", "^", "D", "v")
+VERDICT_COLORS = {"supported": "#1b7837", "not supported": "#b2182b", "inconclusive": "#777777"}
+
+plt.rcParams.update(
+    {
+        "font.size": 11,
+        "axes.titlesize": 12,
+        "axes.labelsize": 11,
+        "legend.fontsize": 10,
+        "xtick.labelsize": 10,
+        "ytick.labelsize": 10,
+        "axes.spines.top": False,
+        "axes.spines.right": False,
+    }
+)
+
+
+def variant_colors(variants: Sequence[str] = VARIANTS) -> dict[str, tuple]:
+    """One colour per variant, the same in every figure (colorblind palette in design order)."""
+    palette = sns.color_palette("colorblind", n_colors=max(len(VARIANTS), 6))
+    base = {v: palette[i] for i, v in enumerate(VARIANTS)}
+    extra = [v for v in variants if v not in base]
+    more = sns.color_palette("dark", n_colors=max(1, len(extra)))
+    return base | {v: more[i] for i, v in enumerate(extra)}
+
+
+def save(fig: plt.Figure, figures_dir: Path, name: str) -> Path:
+    """Write ``<name>.png`` and ``<name>.pdf``; return the PNG path."""
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    png = figures_dir / f"{name}.png"
+    fig.savefig(png, dpi=DPI, bbox_inches="tight")
+    fig.savefig(figures_dir / f"{name}.pdf", bbox_inches="tight")
+    plt.close(fig)
+    return png
+
+
+def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, threshold: float) -> plt.Figure:
+    """IQM success per evaluation with pointwise 95% intervals (rliable's sample-efficiency plot)."""
+    fig, ax = plt.subplots(figsize=(WIDTH, 5.0))
+    points, cis, frames = {}, {}, None
+    for v in variants:
+        c = curve_df[curve_df["variant"] == v].sort_values("episode")
+        frames = c["episode"].to_numpy()
+        points[v] = c["iqm"].to_numpy()
+        lo, hi = c["ci_low"].to_numpy(), c["ci_high"].to_numpy()
+        cis[v] = np.stack([np.where(np.isfinite(lo), lo, points[v]), np.where(np.isfinite(hi), hi, points[v])])
+    plot_utils.plot_sample_efficiency_curve(
+        frames,
+        points,
+        cis,
+        algorithms=list(variants),
+        colors=dict(colors),
+        xlabel="Training episode",
+        ylabel="IQM success rate",
+        ax=ax,
+        labelsize="large",
+        ticklabelsize="medium",
+        marker="o",
+        linewidth=1.8,
+    )
+    ax.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
+    ax.text(frames[0], threshold + 0.01, f"{threshold:g}", color="0.35", fontsize=9, va="bottom")
+    ax.set_ylim(-0.02, 1.04)
+    n = curve_df.groupby("variant")["n_runs"].max()
+    handles = [plt.Line2D([], [], color=colors[v], marker="o", lw=1.8, label=f"{v} ({n[v]} runs)") for v in variants]
+    ax.legend(handles=handles, loc="lower right", frameon=False)
+    ax.set_title("Success rate over training: IQM over seeds, shaded 95% stratified-bootstrap CI")
+    return fig
+
+
+def final(final_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, measure: str = "last5") -> plt.Figure:
+    """IQM, mean, median and optimality gap of final success with 95% intervals (rliable's interval plot)."""
+    names = {"iqm": "IQM", "mean": "Mean", "median": "Median", "optimality_gap": "Optimality gap"}
+    points, cis = {}, {}
+    for v in variants:
+        d = final_df[(final_df["variant"] == v) & (final_df["metric"] == measure)].set_index("aggregate")
+        d = d.loc[list(names)]
+        points[v] = d["value"].to_numpy()
+        lo = np.where(np.isfinite(d["ci_low"]), d["ci_low"], d["value"])
+        hi = np.where(np.isfinite(d["ci_high"]), d["ci_high"], d["value"])
+        cis[v] = np.stack([lo, hi])
+    fig, axes = plot_utils.plot_interval_estimates(
+        points,
+        cis,
+        metric_names=list(names.values()),
+        algorithms=list(variants)[::-1],
+        colors=dict(colors),
+        subfigure_width=WIDTH / 4,
+        row_height=0.55,
+        xlabel="",
+        xlabel_y_coordinate=-0.2,
+    )
+    height = fig.get_size_inches()[1]
+    for j, ax in enumerate(np.atleast_1d(axes)):
+        ax.title.set_fontsize(12)
+        ax.tick_params(labelsize=10)
+        lo = min(c[0, j] for c in cis.values())
+        hi = max(c[1, j] for c in cis.values())
+        pad = max(0.02, 0.1 * (hi - lo))
+        ax.set_xlim(max(-0.01, lo - pad), min(1.01, hi + pad))
+    np.atleast_1d(axes)[0].set_yticklabels(list(variants)[::-1], fontsize=11)
+    label = "mean of the last five evaluations" if measure == "last5" else "last evaluation"
+    fig.suptitle(f"Final success rate ({label}): point estimate and 95% CI over seeds", y=1 + 0.4 / height, fontsize=12)
+    fig.text(0.5, -0.4 / height, "Success rate (optimality gap: 1 - mean of min(score, 1))", ha="center", fontsize=11)
+    return fig
+
+
+def seeds(evals_v: pd.DataFrame, osc_v: pd.DataFrame, variant: str, color, threshold: float, drop: float) -> plt.Figure:
+    """Per-seed success curves of one variant, one panel per seed, with the binomial noise band.
+
+    Around the curve: +-1.96 binomial standard errors sqrt(p(1-p)/n) of each evaluation. After convergence
+    (dotted line): the band p_bar +- 1.96 sqrt(p_bar(1-p_bar)/n) where 95% of evaluations would fall if the
+    true rate were constant at the segment's mean. Triangles: drops of at least ``drop``.
+    """
+    seeds_ = list(dict.fromkeys(evals_v["seed"]))
+    ncol = min(len(seeds_), 3) or 1
+    nrow = int(np.ceil(len(seeds_) / ncol)) or 1
+    fig, axes = plt.subplots(nrow, ncol, figsize=(WIDTH, 2.9 * nrow), sharex=True, sharey=True, squeeze=False)
+    for ax in axes.flat[len(seeds_) :]:
+        ax.set_visible(False)
+    for i, (ax, seed) in enumerate(zip(axes.flat, seeds_, strict=False)):
+        g = evals_v[evals_v["seed"] == seed].sort_values("episode")
+        ep, x = g["episode"].to_numpy(), g["success_rate"].to_numpy(float)
+        n = int(g["eval_episodes"].iloc[0])
+        se = np.sqrt(x * (1 - x) / n)
+        ax.fill_between(ep, np.clip(x - 1.96 * se, 0, 1), np.clip(x + 1.96 * se, 0, 1), color=color, alpha=0.18, lw=0)
+        ax.plot(ep, x, color=color, ls=SEED_STYLES[i % 5], marker=SEED_MARKERS[i % 5], ms=3.5, lw=1.5)
+        o = osc_v[(osc_v["seed"] == seed) & (osc_v["segment"] == "post")]
+        title = f"seed {seed}"
+        if len(o) and np.isfinite(o["start_episode"].iloc[0]):
+            r = o.iloc[0]
+            start = r["start_episode"]
+            ax.axvline(start, color="0.3", ls=":", lw=1)
+            if np.isfinite(r["mean"]):
+                pb = r["mean"]
+                half = 1.96 * np.sqrt(pb * (1 - pb) / n)
+                ax.fill_between(
+                    [start, ep[-1]], [pb - half] * 2, [min(1, pb + half)] * 2, color="0.3", alpha=0.13, lw=0
+                )
+                ax.hlines(pb, start, ep[-1], color="0.3", lw=0.8)
+                pv = r["p_value"]
+                title += (": p < 0.001" if pv < 0.001 else f": p = {pv:.3f}") + (
+                    " (beyond noise)" if r["flagged"] else ""
+                )
+        d = np.flatnonzero(np.diff(x) <= -drop + 1e-9) + 1
+        ax.plot(ep[d], x[d], "v", color="#b2182b", ms=7, ls="none")
+        ax.axhline(threshold, color="0.6", lw=0.6, ls="--", zorder=0)
+        ax.set_title(title, fontsize=11)
+        ax.set_ylim(-0.03, 1.05)
+        if i % ncol == 0:
+            ax.set_ylabel("Success rate")
+        if i >= len(seeds_) - ncol:
+            ax.set_xlabel("Training episode")
+            ax.xaxis.set_tick_params(labelbottom=True)
+    n = int(evals_v["eval_episodes"].iloc[0]) if len(evals_v) else 0
+    fig.suptitle(
+        f"{variant}: success rate per seed ({n} test episodes per evaluation; p: dispersion test against "
+        "binomial noise)",
+        fontsize=11.5,
+    )
+    handles = [
+        plt.Rectangle((0, 0), 1, 1, color=color, alpha=0.25, label="95% binomial band of each evaluation"),
+        plt.Rectangle((0, 0), 1, 1, color="0.3", alpha=0.2, label="95% band of a constant rate at the mean"),
+        plt.Line2D([], [], color="0.3", ls=":", label=f"first evaluation >= {threshold:g}"),
+        plt.Line2D([], [], color="#b2182b", marker="v", ls="none", ms=7, label=f"drop of >= {100 * drop:.0f} points"),
+    ]
+    fig.tight_layout(rect=(0, 0.07 / nrow, 1, 1))
+    fig.legend(
+        handles=handles, loc="lower center", ncol=2, frameon=False, fontsize=9.5, bbox_to_anchor=(0.5, -0.1 / nrow)
+    )
+    return fig
+
+
+def profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Mapping) -> plt.Figure:
+    """rliable performance profiles (score distributions) of final success with 95% bands."""
+    fig, ax = plt.subplots(figsize=(WIDTH, 4.5))
+    clean = {
+        v: np.stack([np.where(np.isfinite(c[0]), c[0], profiles_[v]), np.where(np.isfinite(c[1]), c[1], profiles_[v])])
+        for v, c in cis.items()
+    }
+    plot_utils.plot_performance_profiles(
+        dict(profiles_),
+        taus,
+        performance_profile_cis=clean,
+        colors=dict(colors),
+        xlabel=r"Final success rate $\tau$ (mean of the last five evaluations)",
+        ylabel=r"Fraction of runs with score > $\tau$",
+        ax=ax,
+        labelsize="large",
+        ticklabelsize="medium",
+    )
+    ax.legend(frameon=False, loc="lower left")
+    ax.set_title("Score distributions over runs, shaded 95% CI")
+    return fig
+
+
+def improvement(poi: pd.DataFrame, colors: Mapping) -> plt.Figure:
+    """Probability of improvement of each variant over the baseline with 95% intervals."""
+    fig, ax = plt.subplots(figsize=(WIDTH, 0.55 * max(len(poi), 1) + 1.2))
+    for i, (_, r) in enumerate(poi.iloc[::-1].iterrows()):
+        lo = r["ci_low"] if np.isfinite(r["ci_low"]) else r["probability"]
+        hi = r["ci_high"] if np.isfinite(r["ci_high"]) else r["probability"]
+        ax.barh(i, max(hi - lo, 0.004), left=lo, height=0.6, color=colors[r["variant"]], alpha=0.75)
+        ax.plot(r["probability"], i, "o", color=colors[r["variant"]], mec="k", ms=7, zorder=3)
+    ax.axvline(0.5, color="0.4", ls="--", lw=1)
+    ax.text(0.5, len(poi) - 0.45, "no difference", ha="center", va="bottom", fontsize=9, color="0.35")
+    ax.set_yticks(range(len(poi)))
+    ax.set_yticklabels([f"{v} > {b}" for v, b in zip(poi["variant"][::-1], poi["baseline"][::-1], strict=True)])
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.6, len(poi) - 0.1)
+    ax.set_xlabel("P(a run of the variant has higher final success than a run of core), 95% CI")
+    ax.set_title("Probability of improvement over core (final success, mean of the last five evaluations)")
+    return fig
+
+
+OSC_PANELS = {
+    "short_term_risk": "Short-term risk\n(CVaR of drops)",
+    "long_term_risk": "Long-term risk\n(CVaR of drawdown)",
+    "dispersion_iqr": "Dispersion\n(IQR of differences)",
+    "std": "Standard deviation",
+    "n_drops": "Drops >= 10 points\n(count)",
+    "noise_share": "Share of variance\nexplained by noise",
+}
+
+
+def oscillation(agg: pd.DataFrame, variants: Sequence[str], colors: Mapping, segment: str = "post") -> plt.Figure:
+    """Oscillation metrics per variant (mean over runs, 95% interval), one panel per metric."""
+    fig, axes = plt.subplots(1, len(OSC_PANELS), figsize=(WIDTH * 1.25, 0.42 * len(variants) + 1.6), sharey=True)
+    a = agg[agg["segment"] == segment]
+    for ax, (metric, title) in zip(axes, OSC_PANELS.items(), strict=True):
+        for i, v in enumerate(variants[::-1]):
+            r = a[(a["variant"] == v) & (a["metric"] == metric)]
+            if r.empty or not np.isfinite(r["value"].iloc[0]):
+                ax.text(0.5, i, "n/a", transform=ax.get_yaxis_transform(), ha="center", va="center", color="0.5")
+                continue
+            r = r.iloc[0]
+            if np.isfinite(r["ci_low"]):
+                ax.plot([r["ci_low"], r["ci_high"]], [i, i], color=colors[v], lw=5, alpha=0.6, solid_capstyle="butt")
+            ax.plot(r["value"], i, "o", color=colors[v], mec="k", ms=6)
+        ax.set_title(title, fontsize=10.5)
+        ax.grid(True, axis="x", alpha=0.3)
+        ax.tick_params(labelsize=9)
+    axes[0].set_yticks(range(len(variants)))
+    axes[0].set_yticklabels(list(variants)[::-1])
+    label = "after each run first reaches 0.9" if segment == "post" else "over the whole curve"
+    fig.suptitle(f"Oscillation metrics {label}: mean over runs, bar = 95% CI", fontsize=12)
+    fig.tight_layout()
+    return fig
+
+
+def noise(per_run: pd.DataFrame, variants: Sequence[str], colors: Mapping) -> plt.Figure:
+    """Observed standard deviation after convergence against the binomial noise floor, one point per run."""
+    fig, ax = plt.subplots(figsize=(WIDTH * 0.75, 5.0))
+    p = per_run[(per_run["segment"] == "post") & np.isfinite(per_run["observed_var"].astype(float))]
+    xmax, ymax = 0.0, 0.0
+    handles = []
+    for v in variants:
+        d = p[p["variant"] == v]
+        if d.empty:
+            continue
+        xs, ys = np.sqrt(d["noise_var"].astype(float)), np.sqrt(d["observed_var"].astype(float))
+        xmax, ymax = max(xmax, xs.max()), max(ymax, ys.max())
+        flag = d["flagged"].to_numpy(bool)
+        ax.scatter(xs[flag], ys[flag], color=colors[v], s=50, edgecolor="k", zorder=3)
+        ax.scatter(xs[~flag], ys[~flag], facecolor="white", edgecolor=colors[v], s=50, lw=1.8, zorder=3)
+        handles.append(plt.Line2D([], [], color=colors[v], marker="o", ls="none", ms=7, label=v))
+    handles += [
+        plt.Line2D([], [], color="0.3", marker="o", mec="k", ls="none", ms=7, label="filled: p < 0.05 (beyond noise)"),
+        plt.Line2D([], [], color="0.3", marker="o", mfc="white", ls="none", ms=7, label="open: p >= 0.05"),
+        plt.Line2D([], [], color="0.4", ls="--", label="observed = noise"),
+    ]
+    xmax, ymax = (xmax * 1.25 or 0.1), (max(ymax, xmax) * 1.1 or 0.1)
+    grid = np.linspace(0, xmax, 10)
+    ax.plot(grid, grid, color="0.4", ls="--", lw=1)
+    ax.set_xlim(0, xmax)
+    ax.set_ylim(0, ymax)
+    ax.set_xlabel(r"Binomial noise SD $\sqrt{\bar p(1-\bar p)/n}$ after convergence")
+    ax.set_ylabel("Observed SD of success after convergence")
+    ax.set_title("Is the oscillation more than evaluation noise? One point per run")
+    ax.legend(handles=handles, frameon=False, fontsize=9, loc="upper left")
+    return fig
+
+
+def hypotheses(hyp: pd.DataFrame) -> plt.Figure:
+    """Difference variant - core of each oscillation metric with 95% CI, margin band, verdict colours."""
+    metrics = list(dict.fromkeys(hyp["metric"]))
+    keys = list(dict.fromkeys(hyp["hypothesis"]))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(WIDTH * 1.1, 0.55 * len(keys) + 1.6), sharey=True)
+    for ax, m in zip(np.atleast_1d(axes), metrics, strict=True):
+        d = hyp[hyp["metric"] == m]
+        margin = float(d["margin"].iloc[0])
+        ax.axvspan(-margin, margin, color="0.85", zorder=0)
+        ax.axvline(0, color="0.3", lw=0.8)
+        for i, k in enumerate(keys[::-1]):
+            r = d[d["hypothesis"] == k].iloc[0]
+            c = VERDICT_COLORS[r["verdict"]]
+            if np.isfinite(r["ci_low"]):
+                ax.plot([r["ci_low"], r["ci_high"]], [i, i], color=c, lw=5, alpha=0.7, solid_capstyle="butt")
+            if np.isfinite(r["difference"]):
+                ax.plot(r["difference"], i, "o", color=c, mec="k", ms=6)
+            else:
+                ax.text(0, i, "no data", ha="center", va="center", color="0.4", fontsize=9)
+        title = m.replace("_", " ") + (" (primary)" if d["primary"].iloc[0] else "")
+        ax.set_title(title, fontsize=10.5)
+        ax.tick_params(labelsize=9)
+    labels = [f"{k}: {hyp.loc[hyp['hypothesis'] == k, 'variant'].iloc[0]} - core" for k in keys[::-1]]
+    ax0 = np.atleast_1d(axes)[0]
+    ax0.set_yticks(range(len(keys)))
+    ax0.set_yticklabels(labels)
+    handles = [plt.Line2D([], [], color=c, lw=5, label=v) for v, c in VERDICT_COLORS.items()]
+    handles.append(plt.Rectangle((0, 0), 1, 1, color="0.85", label="equivalence margin"))
+    fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False, bbox_to_anchor=(0.5, -0.08))
+    fig.suptitle("Hypotheses: difference of post-convergence means (variant - core), 95% CI", fontsize=12)
+    fig.tight_layout()
+    return fig
+
+
+EVENT_TITLES = {
+    "alpha": "Temperature alpha",
+    "entropy": "Policy entropy",
+    "critic_loss": "Critic loss",
+    "mean_q": "Mean Q",
+    "sample_age_mean": "Sampled entry age (episodes)",
+    "relabel_goal_dist": "Relabeled-goal distance (m)",
+}
+
+
+def events(windows: pd.DataFrame, variant: str, interval: int, color) -> plt.Figure:
+    """Event-aligned means (z-scored within run) of the diagnostics around drops vs evaluations without one."""
+    diags = [d for d in EVENT_TITLES if d in set(windows["diagnostic"])]
+    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.0), sharex=True, squeeze=False)
+    w = windows[windows["variant"] == variant]
+    n_drop = w.loc[w["is_drop"], ["seed", "eval_episode"]].drop_duplicates().shape[0]
+    n_none = w.loc[~w["is_drop"], ["seed", "eval_episode"]].drop_duplicates().shape[0]
+    for ax, diag in zip(axes.flat, diags, strict=False):
+        d = w[w["diagnostic"] == diag]
+        for is_drop, c, label in (
+            (True, "#b2182b", f"drop of >= 10 points ({n_drop})"),
+            (False, color, f"no drop ({n_none})"),
+        ):
+            s = d[d["is_drop"] == is_drop].groupby("lag")["z"]
+            m, se, k = s.mean(), s.std(ddof=1), s.count()
+            if m.empty or not np.isfinite(m).any():
+                continue
+            half = 1.96 * (se / np.sqrt(k)).fillna(0)
+            ax.plot(m.index, m.to_numpy(), color=c, lw=1.6, label=label)
+            ax.fill_between(m.index, (m - half).to_numpy(), (m + half).to_numpy(), color=c, alpha=0.2, lw=0)
+        ax.axvline(0, color="0.3", lw=0.8)
+        ax.axvspan(-interval + 1, 0, color="0.9", zorder=0)
+        ax.set_title(EVENT_TITLES[diag], fontsize=10.5)
+        ax.tick_params(labelsize=9)
+    for ax in axes.flat[len(diags) :]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("Episodes relative to the evaluation")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("z (within run)")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, frameon=False, bbox_to_anchor=(0.5, -0.04))
+    fig.suptitle(
+        f"{variant}: training diagnostics around evaluations after convergence (mean, 95% band over events);\n"
+        "grey: the training episodes that produced the evaluated policy",
+        fontsize=11,
+    )
+    fig.tight_layout()
+    return fig
+
+
+TRAIN_PANELS = {
+    "alpha": ("Temperature alpha", "log"),
+    "entropy": ("Policy entropy estimate", "linear"),
+    "critic_loss": ("Critic loss", "log"),
+    "actor_loss": ("Actor (policy) loss", "linear"),
+    "mean_q": ("Mean Q", "linear"),
+    "sample_age_mean": ("Sampled entry age (episodes)", "linear"),
+}
+
+
+def training(train: pd.DataFrame, variants: Sequence[str], colors: Mapping, smooth: int = 10) -> plt.Figure:
+    """Training diagnostics per variant: mean over seeds per episode, rolling mean over ``smooth`` episodes."""
+    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.0), sharex=True)
+    for ax, (col, (title, scale)) in zip(axes.flat, TRAIN_PANELS.items(), strict=True):
+        for v in variants:
+            d = train[train["variant"] == v]
+            m = d.groupby("episode")[col].mean().rolling(smooth, min_periods=1).mean()
+            if m.notna().any():
+                ax.plot(m.index, m.to_numpy(), color=colors[v], lw=1.4, label=v)
+        ax.set_title(title, fontsize=10.5)
+        if scale == "log":
+            ax.set_yscale("log")
+        ax.tick_params(labelsize=9)
+    for ax in axes[-1]:
+        ax.set_xlabel("Training episode")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(variants), frameon=False, bbox_to_anchor=(0.5, -0.04))
+    fig.suptitle(f"Training diagnostics: mean over seeds, rolling mean over {smooth} episodes", fontsize=12)
+    fig.tight_layout()
+    return fig
+
+
+def reachability(goals: pd.DataFrame) -> plt.Figure:
+    """Sampled goals (top view) reached or not by the scripted controller, stock env and paper slide."""
+    fig, axes = plt.subplots(1, 2, figsize=(WIDTH, 4.4))
+    for ax, (cfg, title) in zip(
+        axes, (("stock", "stock FetchReach-v4"), ("paper_slide", "paper's slide [-0.2, 0.2, 0]")), strict=True
+    ):
+        g = goals[goals["config"] == cfg]
+        ok = g["reached"].astype(bool)
+        ax.scatter(
+            g.loc[ok, "goal_x"], g.loc[ok, "goal_y"], s=6, color="#2166ac", alpha=0.5, label=f"reached ({ok.sum()})"
+        )
+        ax.scatter(
+            g.loc[~ok, "goal_x"],
+            g.loc[~ok, "goal_y"],
+            s=18,
+            color="#b2182b",
+            marker="x",
+            label=f"not reached ({(~ok).sum()})",
+        )
+        ax.set_title(title)
+        ax.set_xlabel("goal x (m, world frame)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(frameon=False, loc="upper right", fontsize=9)
+    axes[0].set_ylabel("goal y (m)")
+    fig.suptitle("Reachability: a proportional controller on sampled goals (top view)", fontsize=12)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,209 @@
+"""Run folders of a design -> tidy DataFrames, with every missing or rejected run and the reason.
+
+One function, :func:`check_run`, decides whether a run folder can be used; :func:`load_study` applies it to
+every (variant, seed) of a design. By default any problem stops the build with a message naming the run;
+with ``allow_partial`` the usable runs are returned with the list of problems, so that the report can say
+PARTIAL and name what is missing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from study.config import ConfigError, load_config
+from study.design import Design
+from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, validate_run
+
+
+class StudyIncomplete(RuntimeError):
+    """Some runs of the design are missing or unusable (and the caller did not allow a partial report)."""
+
+
+@dataclass(frozen=True)
+class ExpectedRun:
+    """What a run folder of the design must contain, resolved from the design's config."""
+
+    variant: str
+    seed: int
+    config_hash: str | None
+    """``load_config(variant, seed, design_overrides=design.overrides).config_hash()``; None if unresolvable."""
+    n_evaluations: int | None
+    """Evaluations of a complete run (episode 0 and every ``eval_interval`` episodes)."""
+    config_error: str | None = None
+    """Why the config could not be resolved (e.g. the variant file does not exist yet)."""
+
+
+def expected_run(design: Design, variant: str, seed: int) -> ExpectedRun:
+    """Resolve the config a run of ``design`` must have been trained with."""
+    try:
+        cfg = load_config(variant, seed, design_overrides=design.overrides)
+    except ConfigError as e:
+        return ExpectedRun(variant, seed, None, None, config_error=str(e))
+    return ExpectedRun(variant, seed, cfg.config_hash(), cfg.n_evaluations)
+
+
+@dataclass(frozen=True)
+class RunProblem:
+    """A run of the design that is not in the tables, and why."""
+
+    variant: str
+    seed: int
+    status: str
+    """'missing' (no folder or no run.json) or 'rejected' (present but fails a check)."""
+    reasons: tuple[str, ...]
+
+    def __str__(self) -> str:
+        return f"{self.variant} seed {self.seed} {self.status}: {'; '.join(self.reasons)}"
+
+
+def _read_csv(path: Path, columns: tuple[str, ...], problems: list[str]) -> pd.DataFrame | None:
+    if not path.exists():
+        problems.append(f"{path.name} is missing")
+        return None
+    try:
+        df = pd.read_csv(path)
+    except (OSError, ValueError) as e:
+        problems.append(f"{path.name} cannot be read ({e})")
+        return None
+    absent = [c for c in columns if c not in df.columns]
+    if absent:
+        problems.append(f"{path.name} lacks columns {absent}")
+        return None
+    return df
+
+
+def check_run(folder: Path, expected: ExpectedRun) -> list[str]:
+    """Every reason why the run folder ``folder`` cannot be used for ``expected``; empty when it is fine.
+
+    Checks: the design's config resolves; run.json readable with the design's variant and seed; then
+    :func:`study.runs.validate_run` (complete flag, training-code version, config hash recorded and the
+    design's, whole CSVs with the expected columns and numeric types, the expected evaluations, finite values,
+    success rates in [0, 1], one train.csv row per episode).
+    """
+    problems: list[str] = []
+    run = RunFolder(Path(folder))
+    if expected.config_error:
+        problems.append(f"the design's config cannot be resolved: {expected.config_error}")
+    if not run.path.is_dir():
+        return problems + [f"no run folder at {run.path}"]
+    meta = run.read_meta()
+    if meta is None:
+        return problems + ["run.json is missing or not valid JSON"]
+    for key in ("variant", "seed"):
+        want = getattr(expected, key)
+        if meta.get(key) != want:
+            problems.append(f"run.json {key} is {meta.get(key)!r}, expected {want!r}")
+    # complete flag, code version, config hash (recorded and the design's), CSV structure, types and values
+    problems.extend(validate_run(run.path, expected.config_hash, expected.n_evaluations))
+    return problems
+
+
+@dataclass
+class StudyData:
+    """The usable runs of a design as tidy tables, and the runs left out."""
+
+    design: Design
+    evals: pd.DataFrame
+    """One row per evaluation: variant, seed, episode, env_steps, success_rate, mean_final_distance,
+    eval_episodes (test episodes behind each success rate)."""
+    train: pd.DataFrame
+    """One row per training episode: variant, seed and every column of ``TRAIN_COLUMNS``."""
+    runs: pd.DataFrame
+    """One row per usable run: variant, seed and provenance from run.json (see ``RUN_FIELDS``)."""
+    problems: list[RunProblem] = field(default_factory=list)
+
+    @property
+    def partial(self) -> bool:
+        return bool(self.problems)
+
+    @property
+    def variants(self) -> list[str]:
+        """The design's variants that have at least one usable run, in design order."""
+        present = set(self.evals["variant"])
+        return [v for v in self.design.variants if v in present]
+
+    def seeds(self, variant: str) -> list[int]:
+        """Seeds of ``variant`` with a usable run, in design order."""
+        present = set(self.runs.loc[self.runs["variant"] == variant, "seed"])
+        return [s for s in self.design.seeds if s in present]
+
+
+RUN_FIELDS = ("config_hash", "code_version", "commit", "device", "wall_s", "episodes_done", "status")
+
+
+def _run_row(variant: str, seed: int, meta: dict[str, Any]) -> dict[str, Any]:
+    cfg = meta.get("config", {})
+    row: dict[str, Any] = {"variant": variant, "seed": seed}
+    row.update({k: meta.get(k) for k in RUN_FIELDS})
+    row["eval_episodes"] = cfg.get("eval_episodes")
+    row["episodes"] = cfg.get("episodes")
+    row["eval_interval"] = cfg.get("eval_interval")
+    row["max_episode_steps"] = cfg.get("max_episode_steps")
+    mach = meta.get("machine", {})
+    row["platform"] = mach.get("platform")
+    row["cpus"] = mach.get("cpus")
+    pk = meta.get("packages", {})
+    row["packages"] = json.dumps(pk, sort_keys=True)
+    return row
+
+
+def load_study(design: Design, allow_partial: bool = False) -> StudyData:
+    """Read every run folder of ``design``; raise :class:`StudyIncomplete` on any problem unless allowed.
+
+    The returned tables hold only runs that pass :func:`check_run`; ``problems`` lists the others.
+    """
+    evals, train, runs, problems = [], [], [], []
+    for variant, seed in design.runs():
+        folder = design.run_dir(variant, seed)
+        expected = expected_run(design, variant, seed)
+        reasons = check_run(folder, expected)
+        if reasons:
+            missing = not RunFolder(folder).run_json.exists()
+            problems.append(RunProblem(variant, seed, "missing" if missing else "rejected", tuple(reasons)))
+            continue
+        rf = RunFolder(folder)
+        meta = rf.read_meta() or {}
+        n_eval = int(meta.get("config", {}).get("eval_episodes", 0)) or math.nan
+        e = pd.read_csv(rf.evals_csv)[list(EVAL_COLUMNS)]
+        e.insert(0, "seed", seed)
+        e.insert(0, "variant", variant)
+        e["eval_episodes"] = n_eval
+        t = pd.read_csv(rf.train_csv)[list(TRAIN_COLUMNS)]
+        t.insert(0, "seed", seed)
+        t.insert(0, "variant", variant)
+        evals.append(e)
+        train.append(t)
+        runs.append(_run_row(variant, seed, meta))
+    if problems and not allow_partial:
+        lines = "\n  ".join(str(p) for p in problems)
+        raise StudyIncomplete(
+            f"{len(problems)} of {len(design.runs())} runs of the {design.name!r} design cannot be used:\n  {lines}\n"
+            "Train them (python -m study study --design "
+            f"{design.name}) or build a partial report with --allow-partial."
+        )
+    eval_cols = ["variant", "seed", *EVAL_COLUMNS, "eval_episodes"]
+    train_cols = ["variant", "seed", *TRAIN_COLUMNS]
+    return StudyData(
+        design=design,
+        evals=pd.concat(evals, ignore_index=True) if evals else pd.DataFrame(columns=eval_cols),
+        train=pd.concat(train, ignore_index=True) if train else pd.DataFrame(columns=train_cols),
+        runs=pd.DataFrame(runs) if runs else pd.DataFrame(columns=["variant", "seed", *RUN_FIELDS, "eval_episodes"]),
+        problems=problems,
+    )
+
+
+def curve_array(evals: pd.DataFrame, variant: str, column: str = "success_rate") -> tuple[np.ndarray, np.ndarray]:
+    """``(episodes (E,), scores (runs, 1, E))`` of one variant, runs in seed order (rliable's layout).
+
+    Only evaluation episodes that every run of the variant has are kept (all of them for validated runs).
+    """
+    sub = evals[evals["variant"] == variant]
+    wide = sub.pivot(index="seed", columns="episode", values=column).dropna(axis=1)
+    return wide.columns.to_numpy(), wide.to_numpy(float)[:, None, :]
