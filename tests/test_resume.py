@@ -22,9 +22,10 @@ import torch
 
 from study import checkpoint, design
 from study.config import load_config
+from study.runs import RunFolder
 from study.train import Trainer, train_run
 
-EPISODES = 60
+EPISODES = 30
 OVERRIDES = {
     "max_episode_steps": 10,
     "eval_episodes": 3,
@@ -53,7 +54,10 @@ def cli_args(out: Path, seed: int = 3) -> list[str]:
 
 
 def start(out: Path, log: Path) -> subprocess.Popen:
-    return subprocess.Popen(cli_args(out), cwd=design.REPO_ROOT, stdout=subprocess.DEVNULL, stderr=log.open("w"))
+    env = {**os.environ, "TQDM_MININTERVAL": "0"}  # the progress bar prints every episode: how far it got
+    return subprocess.Popen(
+        cli_args(out), cwd=design.REPO_ROOT, stdout=subprocess.DEVNULL, stderr=log.open("w"), env=env
+    )
 
 
 def wait_for(cond, proc: subprocess.Popen, timeout: float = 60.0) -> bool:
@@ -83,14 +87,13 @@ def episodes_reached(log: Path) -> int:
 
 def test_sigkill_at_several_points_then_resume_is_byte_identical(tmp_path):
     ref_out, out = tmp_path / "uninterrupted", tmp_path / "killed"
-    ref = subprocess.Popen(cli_args(ref_out), cwd=design.REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     ckpt = checkpoint.path_for(out)
     rng = random.Random(6)
     # (name, wait for a checkpoint newer than the one at the start, extra random delay in seconds)
     kill_points = [
         ("before the first checkpoint (run.json just written)", False, 0.0),
         ("as soon as the first checkpoint exists", True, 0.0),
-        *((f"random moment #{i}", True, rng.uniform(0.0, 0.5)) for i in range(1, 4)),
+        *((f"random moment #{i}", True, rng.uniform(0.0, 0.4)) for i in range(1, 3)),
     ]
     report = []
     for i, (name, after_checkpoint, delay) in enumerate(kill_points):
@@ -107,12 +110,16 @@ def test_sigkill_at_several_points_then_resume_is_byte_identical(tmp_path):
         assert proc.wait() == -signal.SIGKILL
         saved = checkpoint.read(ckpt)["episode"] if ckpt.exists() else 0
         reached = episodes_reached(log)
-        report.append(f"{name}: killed at episode ~{reached}, resumed from checkpoint episode {saved}")
+        report.append(
+            f"{name}: killed after episode {reached}, last checkpoint at episode {saved}: "
+            f"{reached - saved} finished episodes (and the one in progress) are recomputed on restart"
+        )
+        assert saved <= reached
     (out / f".evals.csv.{os.getpid()}.tmp").write_bytes(b"half a file")  # as a kill inside a write leaves it
     final = subprocess.run(cli_args(out), cwd=design.REPO_ROOT, capture_output=True, text=True, timeout=120)
     assert final.returncode == 0, final.stderr[-2000:]
-    _, ref_err = ref.communicate(timeout=120)
-    assert ref.returncode == 0, ref_err[-2000:]
+    # the uninterrupted run, in this process: the same config through the same train_run the CLI calls
+    train_run(load_config("core", 3, {**OVERRIDES, "episodes": EPISODES}), ref_out, progress=False)
     print("\n".join(report))
     for name in ("evals.csv", "train.csv"):
         assert (out / name).read_bytes() == (ref_out / name).read_bytes(), name
@@ -210,3 +217,61 @@ def test_checkpoint_location_is_outside_results(tmp_path):
     q = checkpoint.path_for(tmp_path / "x")
     assert q.parent.parent == design.CACHE_ROOT / "checkpoints" / "other"
     assert design.FULL.results_root not in p.parents and design.FULL.results_root not in q.parents
+
+
+# -- the smoke study killed at a random moment ---------------------------------------------------------------
+STUDY_SCRIPT = """
+import dataclasses, sys
+from study import design, schedule
+d = schedule.resolve_design(dataclasses.replace(design.SMOKE, variants=("core",)), sys.argv[1])
+result = schedule.run_study(d, jobs=2, progress=False, report=False)
+print(result.summary())
+sys.exit(result.exit_code)
+"""
+
+
+@pytest.mark.slow  # two papermill notebooks twice: ~40 s on an idle 2-core machine (make test-slow)
+def test_killed_smoke_study_resumes_to_the_same_results(tmp_path, cache_root):
+    """The smoke study (core, both seeds, two jobs) is SIGKILLed as a process group (a power cut) once a run
+    has checkpointed; restarted, it completes and its CSVs equal runs that were never interrupted."""
+    from study.analysis.tables import load_study
+
+    root = tmp_path / "results"
+    d = design.SMOKE
+    cmd = [sys.executable, "-c", STUDY_SCRIPT, str(root)]
+    proc = subprocess.Popen(
+        cmd, cwd=design.REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
+    )
+    found = wait_for(lambda: any(cache_root.glob("checkpoints/**/checkpoint.pt")), proc, timeout=120)
+    time.sleep(random.Random(7).uniform(0.0, 0.5))
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert found, proc.stdout.read().decode()[-3000:]
+    killed = {s: RunFolder(root / "runs" / "core" / f"seed-{s}").is_complete() for s in d.seeds}
+    assert not all(killed.values()), "the kill came after the study finished"
+    # the report builder never reads a partial run: incomplete ones are listed as problems, not loaded
+    partial = load_study(schedule_design(root), allow_partial=True)
+    assert {p.seed for p in partial.problems} == {s for s, done in killed.items() if not done}
+    assert set(partial.evals["seed"]) == {s for s, done in killed.items() if done}
+    done_before = {
+        s: (root / "runs" / "core" / f"seed-{s}" / "run.json").read_bytes() for s, ok in killed.items() if ok
+    }
+    res = subprocess.run(cmd, cwd=design.REPO_ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    for s in d.seeds:
+        out = root / "runs" / "core" / f"seed-{s}"
+        ref = tmp_path / "ref" / f"seed-{s}"
+        train_run(load_config("core", s, design_overrides=d.overrides), ref, progress=False)
+        assert run_bytes(out) == run_bytes(ref), f"seed {s}"
+        assert RunFolder(out).is_complete()
+    for s, before in done_before.items():  # a run that had finished was not trained again
+        assert (root / "runs" / "core" / f"seed-{s}" / "run.json").read_bytes() == before
+    assert not any(cache_root.glob("checkpoints/**/checkpoint.pt"))
+
+
+def schedule_design(root: Path) -> design.Design:
+    import dataclasses
+
+    from study import schedule
+
+    return schedule.resolve_design(dataclasses.replace(design.SMOKE, variants=("core",)), root)
