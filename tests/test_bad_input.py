@@ -109,12 +109,13 @@ def test_misspelled_key_in_a_variant_file(tmp_path):
 
 
 # -- runs that go wrong --------------------------------------------------------------------------------------
-def test_unwritable_results_directory(tmp_path):
+def test_unwritable_results_directory(tmp_path, capsys):
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("a file where the results directory should be\n")
-    res = study_cli("train", *TINY, "--no-progress", "--out", str(blocker / "run"))
-    assert res.returncode == 1, res.stderr
-    assert "error: cannot write" in res.stderr and "Traceback" not in res.stderr
+    code = cli.main(["train", *TINY, "--no-progress", "--out", str(blocker / "run")])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "error: cannot write" in err and "Not a directory" in err and "Traceback" not in err
     assert blocker.read_text() == "a file where the results directory should be\n"
 
 
