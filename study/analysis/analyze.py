@@ -120,6 +120,9 @@ def analyze(data: StudyData, reps: int, random_state: int = REPORT_SEED) -> Resu
     t = res.tables
     ev = data.evals.copy()
     ev["binomial_se"] = np.sqrt(ev["success_rate"] * (1 - ev["success_rate"]) / ev["eval_episodes"])
+    ev["wilson_low"], ev["wilson_high"] = reach.wilson_arrays(
+        ev["success_rate"].to_numpy(float), ev["eval_episodes"].to_numpy(float)
+    )
     t["evaluations"] = ev
     curves, episodes = {}, {}
     for v in data.variants:
@@ -171,8 +174,8 @@ def analyze(data: StudyData, reps: int, random_state: int = REPORT_SEED) -> Resu
     trends = cl.training_trends(data.train, data.evals)
     t["training_trends"] = trends
     rows = []
-    rows += cl.claim_final(per_run, t["final_performance"])
-    rows += cl.claim_speed(per_run, t["curves"])
+    rows += cl.claim_final(per_run, t["final_performance"], data.design.seeds)
+    rows += cl.claim_speed(per_run, t["curves"], data.design.seeds)
     rows += cl.claim_oscillation(o)
     rows += cl.claim_dynamics(trends, reps, rng)
     rows += cl.claim_causes(t["hypotheses"])

@@ -46,39 +46,49 @@ def _row(claim, text, measured, value, lo, hi, verdict, rule) -> dict:
     return dict(zip(COLUMNS, (claim, text, measured, value, lo, hi, verdict, rule), strict=True))
 
 
-def claim_final(per_run: pd.DataFrame, final: pd.DataFrame) -> list[dict]:
-    """Claim 1: all five seeds reach 90-95% final success (core, mean of the last five evaluations)."""
+def claim_final(per_run: pd.DataFrame, final: pd.DataFrame, seeds: tuple[int, ...] = ()) -> list[dict]:
+    """Claim 1: all five seeds reach 90-95% final success (core, mean of the last five evaluations).
+
+    ``seeds``: the seeds the claim is about (the design's); while one is missing the claim cannot be
+    supported.
+    """
     core = per_run[per_run["variant"] == BASE_VARIANT]
     agg = final[(final["variant"] == BASE_VARIANT) & (final["metric"] == "last5") & (final["aggregate"] == "iqm")]
     text = "All five seeds reach 90-95% final success."
     rule = (
-        f"supported if every core seed's mean success over its last five evaluations is >= {THRESHOLD:g}; "
-        f"not supported if the upper end of the IQM's 95% CI is below {THRESHOLD:g}; inconclusive otherwise"
+        f"supported if every core seed of the design is present and its mean success over its last five "
+        f"evaluations is >= {THRESHOLD:g}; not supported if a seed's is below {THRESHOLD:g} and the upper end of "
+        f"the IQM's 95% CI is below {THRESHOLD:g}; inconclusive otherwise"
     )
     if core.empty or agg.empty:
         return [_row("1", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule)]
     a = agg.iloc[0]
-    seeds = ", ".join(f"{int(s)}: {_pct(v)}" for s, v in zip(core["seed"], core["final_last5"], strict=True))
+    per_seed = ", ".join(f"{int(s)}: {_pct(v)}" for s, v in zip(core["seed"], core["final_last5"], strict=True))
     lo_seed = float(core["final_last5"].min())
+    missing = [s for s in seeds if s not in set(core["seed"])]
     if lo_seed >= THRESHOLD - 1e-9:
-        v = SUPPORTED
+        v = INCONCLUSIVE if missing else SUPPORTED
     elif a["ci_high"] < THRESHOLD:
         v = NOT_SUPPORTED
     else:
         v = INCONCLUSIVE
     measured = (
         f"IQM of the last-five mean over {int(a['n_runs'])} seeds {_pct(a['value'])}, "
-        f"{_ci(a['ci_low'], a['ci_high'])}; per seed {seeds}"
+        f"{_ci(a['ci_low'], a['ci_high'])}; per seed {per_seed}"
+        + (f"; seeds {', '.join(map(str, missing))} not yet run" if missing else "")
     )
     return [_row("1", text, measured, a["value"], a["ci_low"], a["ci_high"], v, rule)]
 
 
-def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame) -> list[dict]:
-    """Claim 2: high success after ~200 episodes (seed 42), ~300 (seed 1000); mean above 90% after ~250."""
+def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: tuple[int, ...] = ()) -> list[dict]:
+    """Claim 2: high success after ~200 episodes (seed 42), ~300 (seed 1000); mean above 90% after ~250.
+
+    The mean over seeds is judged only when every seed in ``seeds`` (the design's) is present.
+    """
     rule = (
         f"supported if the first evaluation at >= {THRESHOLD:g} comes no later than the stated episode + "
-        f"{TIME_TOLERANCE} (three evaluation intervals); not supported if later or never; inconclusive if the "
-        "run is missing"
+        f"{TIME_TOLERANCE} (three evaluation intervals); not supported if later or never; inconclusive if a "
+        "run it needs is missing"
     )
     rows = []
     core = per_run[per_run["variant"] == BASE_VARIANT].set_index("seed")
@@ -99,6 +109,9 @@ def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame) -> list[dict]:
     above = c[c["mean"] >= THRESHOLD - 1e-9]
     ep = float(above["episode"].iloc[0]) if len(above) else math.nan
     v = SUPPORTED if math.isfinite(ep) and ep <= 250 + TIME_TOLERANCE else NOT_SUPPORTED
+    missing = [s for s in seeds if s not in set(core.index)]
+    if missing:
+        v = INCONCLUSIVE
     if math.isfinite(ep):
         r = above.iloc[0]
         m = (
@@ -107,6 +120,8 @@ def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame) -> list[dict]:
         )
     else:
         m = f"the mean over seeds never reaches {THRESHOLD:g}"
+    if missing:
+        m += f"; seeds {', '.join(map(str, missing))} not yet run"
     rows.append(_row("2 (mean)", text, m, ep, math.nan, math.nan, v, rule))
     return rows
 
@@ -295,7 +310,9 @@ def claim_reachability(summary: pd.DataFrame) -> list[dict]:
         v = INCONCLUSIVE
     m = (
         f"paper slide: {int(p['n_reached'])}/{int(p['n_goals'])} goals reached "
-        f"({_ci(p['ci_low'], p['ci_high'])}); stock v4: {int(st['n_reached'])}/{int(st['n_goals'])} "
-        f"({_ci(st['ci_low'], st['ci_high'])})"
+        f"({_ci(p['ci_low'], p['ci_high'], pct=False, fmt='.3f')}); stock v4: "
+        f"{int(st['n_reached'])}/{int(st['n_goals'])} ({_ci(st['ci_low'], st['ci_high'], pct=False, fmt='.3f')})"
     )
+    if st["fraction"] >= REACH_FRACTION:
+        m += ". The stock v4 env already reaches them: on v4 the slide fix is not needed (v4 fixed the v3 bug)"
     return [_row("6", text, m, p["fraction"], p["ci_low"], p["ci_high"], v, rule)]

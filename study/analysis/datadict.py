@@ -34,6 +34,8 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             ),
             "eval_episodes": ("episodes", "test episodes behind each success rate (n), from run.json"),
             "binomial_se": ("fraction", "sqrt(p(1-p)/n): binomial standard error of the success rate"),
+            "wilson_low": ("fraction", "Wilson 95% interval of the success rate from n test episodes, lower end"),
+            "wilson_high": ("fraction", "Wilson 95% interval, upper end (drawn as the band on the per-seed curves)"),
         },
     ),
     "per_run.csv": (

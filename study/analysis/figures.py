@@ -135,7 +135,7 @@ def final(final_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, meas
 def seeds(evals_v: pd.DataFrame, osc_v: pd.DataFrame, variant: str, color, threshold: float, drop: float) -> plt.Figure:
     """Per-seed success curves of one variant, one panel per seed, with the binomial noise band.
 
-    Around the curve: +-1.96 binomial standard errors sqrt(p(1-p)/n) of each evaluation. After convergence
+    Around the curve: the Wilson 95% interval of each evaluation (n test episodes). After convergence
     (dotted line): the band p_bar +- 1.96 sqrt(p_bar(1-p_bar)/n) where 95% of evaluations would fall if the
     true rate were constant at the segment's mean. Triangles: drops of at least ``drop``.
     """
@@ -149,8 +149,7 @@ def seeds(evals_v: pd.DataFrame, osc_v: pd.DataFrame, variant: str, color, thres
         g = evals_v[evals_v["seed"] == seed].sort_values("episode")
         ep, x = g["episode"].to_numpy(), g["success_rate"].to_numpy(float)
         n = int(g["eval_episodes"].iloc[0])
-        se = np.sqrt(x * (1 - x) / n)
-        ax.fill_between(ep, np.clip(x - 1.96 * se, 0, 1), np.clip(x + 1.96 * se, 0, 1), color=color, alpha=0.18, lw=0)
+        ax.fill_between(ep, g["wilson_low"], g["wilson_high"], color=color, alpha=0.2, lw=0)
         ax.plot(ep, x, color=color, ls=SEED_STYLES[i % 5], marker=SEED_MARKERS[i % 5], ms=3.5, lw=1.5)
         o = osc_v[(osc_v["seed"] == seed) & (osc_v["segment"] == "post")]
         title = f"seed {seed}"
@@ -186,7 +185,7 @@ def seeds(evals_v: pd.DataFrame, osc_v: pd.DataFrame, variant: str, color, thres
         fontsize=11.5,
     )
     handles = [
-        plt.Rectangle((0, 0), 1, 1, color=color, alpha=0.25, label="95% binomial band of each evaluation"),
+        plt.Rectangle((0, 0), 1, 1, color=color, alpha=0.25, label="95% binomial (Wilson) band of each evaluation"),
         plt.Rectangle((0, 0), 1, 1, color="0.3", alpha=0.2, label="95% band of a constant rate at the mean"),
         plt.Line2D([], [], color="0.3", ls=":", label=f"first evaluation >= {threshold:g}"),
         plt.Line2D([], [], color="#b2182b", marker="v", ls="none", ms=7, label=f"drop of >= {100 * drop:.0f} points"),
@@ -447,7 +446,7 @@ def reachability(goals: pd.DataFrame) -> plt.Figure:
         ax.set_title(title)
         ax.set_xlabel("goal x (m, world frame)")
         ax.set_aspect("equal", adjustable="datalim")
-        ax.legend(frameon=False, loc="upper right", fontsize=9)
+        ax.legend(frameon=False, loc="upper center", fontsize=9.5, ncol=2, bbox_to_anchor=(0.5, -0.16))
     axes[0].set_ylabel("goal y (m)")
     fig.suptitle("Reachability: a proportional controller on sampled goals (top view)", fontsize=12)
     fig.tight_layout()

@@ -132,7 +132,10 @@ def evaluate_hypotheses(osc_per_run: pd.DataFrame, reps: int, random_state: Rand
             row["verdict"] = verdict(row["ci_low"], row["ci_high"], h.direction, margin)
             if not len(x) or not len(y):
                 who = h.variant if not len(x) else BASE_VARIANT
-                row["reason"] = f"no {who} run reached {THRESHOLD:g}: nothing to compare after convergence"
+                if not (osc_per_run["variant"] == who).any():
+                    row["reason"] = f"no usable {who} runs yet"
+                else:
+                    row["reason"] = f"no {who} run reached {THRESHOLD:g}: nothing to compare after convergence"
             elif min(len(x), len(y)) < 2:
                 row["reason"] = "fewer than two runs on a side: no interval"
             else:

@@ -86,6 +86,15 @@ def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     return max(0.0, mid - half), min(1.0, mid + half)
 
 
+def wilson_arrays(p: np.ndarray, n: np.ndarray, z: float = 1.959963984540054) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorized Wilson 95% interval of proportions ``p`` measured on ``n`` trials each."""
+    p, n = np.asarray(p, float), np.asarray(n, float)
+    den = 1 + z**2 / n
+    mid = (p + z**2 / (2 * n)) / den
+    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / den
+    return np.clip(mid - half, 0, 1), np.clip(mid + half, 0, 1)
+
+
 def summarize(goals: pd.DataFrame) -> pd.DataFrame:
     """Per config: n_goals, n_reached, fraction, ci_low, ci_high (Wilson), median steps to reach."""
     rows = []

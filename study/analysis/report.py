@@ -293,29 +293,40 @@ def _results(L: list[str], data: StudyData, res: Results) -> None:
     _few_runs(L, data, res)
 
 
+_WORDS = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight", 9: "nine", 10: "ten"}
+
+
 def _few_runs(L: list[str], data: StudyData, res: Results) -> None:
-    n = max((len(data.seeds(v)) for v in res.variants), default=0)
-    if n == 0:
-        return
+    n = len(data.design.seeds)
+    have = max((len(data.seeds(v)) for v in res.variants), default=0)
+    word = _WORDS.get(n, str(n))
     rng = np.random.default_rng(REPORT_SEED + 1)
-    cov = bootstrap_coverage(n, rng) if n >= 2 else math.nan
     cut = int(0.25 * n)
     miss = 0.9**n
-    L += [
-        "### How few runs five seeds are" if n == 5 else f"### How few runs {n} seeds are",
-        "",
-        f"Each variant has at most {n} runs. The IQM of {n} runs drops the {cut} lowest and {cut} highest and "
-        f"averages the middle {n - 2 * cut}. A run-level event with probability 10% (a seed that fails, say) is "
-        f"absent from all {n} seeds with probability {100 * miss:.0f}%, so 'no seed failed' says little about "
-        f"how often seeds fail. The probability of improvement between two variants of {n} runs can only take "
-        f"multiples of 1/{2 * n * n} (ties count half). The percentile bootstrap is optimistic with so few runs: "
-        f"in a simulation with {n} normal runs (code: `bootstrap_coverage`), its nominal 95% interval for the "
-        f"mean covered the true mean {100 * cov:.0f}% of the time. Read the intervals here as honest about the "
-        "spread of these seeds, but narrower than a 95% interval should be: they can show large differences "
-        "between variants, not rule out small ones, and a variant that looks equal to core may differ by as much "
-        "as its interval is wide.",
-        "",
-    ]
+    L += [f"### How few runs {word} seeds are", ""]
+    text = (
+        f"The design has {word} seeds per variant"
+        + (f" ({have} present so far)" if have < n else "")
+        + f". The IQM of {n} runs drops the {cut} lowest and {cut} highest and averages the middle "
+        f"{n - 2 * cut}. A run-level event with probability 10% (a seed that fails, say) is absent from all {n} "
+        f"seeds with probability {100 * miss:.0f}%, so 'no seed failed' says little about how often seeds fail. "
+        f"The probability of improvement between two variants of {n} runs can only take multiples of "
+        f"1/{2 * n * n} (ties count half)."
+    )
+    if n >= 2:
+        cov = bootstrap_coverage(n, rng)
+        text += (
+            f" The percentile bootstrap is optimistic with so few runs: in a simulation with {n} normal runs "
+            f"(code: `bootstrap_coverage`), its nominal 95% interval for the mean covered the true mean "
+            f"{100 * cov:.0f}% of the time."
+        )
+    text += (
+        " Read the intervals as honest about the spread of these seeds but narrower than a 95% interval should "
+        "be: they can show large differences between variants, not rule out small ones, and a variant that "
+        "looks equal to core may differ from it by as much as its interval is wide. An interval from a single "
+        "run is not shown at all."
+    )
+    L += [text, ""]
 
 
 def _oscillations(L: list[str], res: Results) -> None:
