@@ -246,6 +246,7 @@ def resume(trainer: Trainer, path: Path) -> Resumed | None:
         return None
     restore(trainer, state)
     episode = trainer.episode
+    print(f"note: resuming from the checkpoint at episode {episode} ({path})", file=sys.stderr)
     return Resumed(episode, float(state["wall_s"]), [*state["resumed_from"], episode])
 
 
