@@ -173,3 +173,28 @@ def test_missing_run_is_named(tmp_path):
     with pytest.raises(StudyIncomplete, match=r"core seed 3 missing: no run folder"):
         load_study(d)
     assert RunFolder(d.run_dir("core", 3)).read_meta() is None
+
+
+def test_report_command_refuses_a_corrupted_run(tmp_path, monkeypatch):
+    """Through the real CLI: ``python -m study report`` exits 1 naming the damaged run and the missing ones."""
+    import subprocess
+    import sys
+
+    from study.train import train_run
+
+    monkeypatch.setattr(design, "CACHE_ROOT", tmp_path / "cache")
+    root = tmp_path / "results"
+    folder = design.run_dir(root, "core", 3)
+    train_run(load_config("core", 3, design_overrides=design.SMOKE.overrides), folder, progress=False)
+    set_cell("success_rate", 2, "nan")(folder)
+    res = subprocess.run(
+        [sys.executable, "-m", "study", "report", "--design", "smoke", "--results", str(root)],
+        cwd=design.REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 1, res.stderr[-2000:]
+    assert "core seed 3 rejected: evals.csv success_rate has values that are not finite" in res.stderr
+    assert "no_her seed 3 missing" in res.stderr and "Traceback" not in res.stderr
+    assert not (root / "report" / "REPORT.md").exists()
