@@ -172,3 +172,13 @@ def test_check_run_reasons(ablations):
 def test_analysis_never_imports_torch():
     code = "import sys, study.analysis.report, study.analysis.tables; assert 'torch' not in sys.modules, 'torch'"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=design_mod.REPO_ROOT)
+
+
+def test_citation_file_names_the_csvs():
+    import yaml
+
+    cff = yaml.safe_load((design_mod.REPO_ROOT / "CITATION.cff").read_text())
+    assert cff["cff-version"] == "1.2.0" and cff["title"] and cff["authors"]
+    for name in ("final_performance.csv", "oscillation_per_run.csv", "claims.csv"):
+        assert name in cff["message"]
+        assert name in datadict.FILES
