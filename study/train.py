@@ -193,8 +193,12 @@ class Trainer:
             nx = self._tensor(np.concatenate([batch.next_obs, batch.goal], axis=1))
             w = None if batch.weights is None else self._tensor(batch.weights)
             d, td = self.agent.update(x, self._tensor(batch.action), self._tensor(batch.reward), nx, w)
-            self.after_update(batch, td)
             diags.append(d)
+            try:
+                self.after_update(batch, td)
+            except ValueError:  # e.g. the sum-tree refuses a NaN priority: name the divergence, not the symptom
+                guard.check_episode(self.agent, torch.stack(diags).cpu().numpy(), self.episode, self.updates + 1)
+                raise
             self.updates += 1
         values = torch.stack(diags).cpu().numpy()
         guard.check_episode(self.agent, values, self.episode, self.updates)  # once per episode, one host sync

@@ -159,7 +159,8 @@ def test_full_disk_keeps_earlier_files(tmp_path, monkeypatch, capsys):
     assert json.loads((out / "run.json").read_text())["complete"] is False
 
 
-def test_non_finite_loss_stops_the_run(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("variant", ["core", "per"])  # per: the NaN TD error reaches the sum-tree first
+def test_non_finite_loss_stops_the_run(variant, tmp_path, monkeypatch, capsys):
     """A NaN critic loss at update 8 stops the run, names episode, update and diagnostics; run.json: failed."""
     real_update = SAC.update
     calls = {"n": 0}
@@ -170,11 +171,12 @@ def test_non_finite_loss_stops_the_run(tmp_path, monkeypatch, capsys):
         if calls["n"] >= 8:
             d = d.clone()
             d[DIAGNOSTICS.index("critic_loss")] = math.nan
+            td = td * math.nan
         return d, td
 
     monkeypatch.setattr(SAC, "update", update)
     out = tmp_path / "run"
-    code = cli.main(["train", *TINY, "--no-progress", "--out", str(out)])
+    code = cli.main(["train", "--variant", variant, *TINY, "--no-progress", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 1 and "Traceback" not in err
     # 16-entry batches start after episode 1 (2 x 10 entries); 3 updates per episode: update 8 is in episode 3
