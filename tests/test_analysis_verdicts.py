@@ -75,7 +75,7 @@ def test_hypothesis_without_runs_is_inconclusive_with_a_reason():
     df = _osc({"core": [0.05, 0.06, 0.04]})
     h = hy.evaluate_hypotheses(df, reps=100, random_state=0)
     assert (h.verdict == INCONCLUSIVE).all()
-    assert h.reason.str.contains("no large_buffer run").any()
+    assert h.reason.str.contains("no usable large_buffer runs").any()
 
 
 def test_claim_final_rule():

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from study.analysis.oscillation import DROP, post_convergence
-from study.analysis.stats import THRESHOLD, RandomState, difference_of_means
+from study.analysis.stats import THRESHOLD, RandomState, difference_of_means_nan
 from study.design import BASE_VARIANT
 
 SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE = "supported", "not supported", "inconclusive"
@@ -105,11 +105,14 @@ def evaluate_hypotheses(osc_per_run: pd.DataFrame, reps: int, random_state: Rand
     interval and the verdict. Columns: hypothesis, variant, baseline, metric, primary, direction, margin,
     variant_mean, baseline_mean, difference, ci_low, ci_high, n_runs, n_runs_baseline, verdict, reason."""
     post = osc_per_run[osc_per_run["segment"] == "post"]
+    metrics = list(METRIC_MARGINS)
+    y_all = post.loc[post["variant"] == BASE_VARIANT, metrics].to_numpy(float)
     rows = []
     for h in HYPOTHESES:
-        for metric, margin in METRIC_MARGINS.items():
-            x = post.loc[post["variant"] == h.variant, metric].to_numpy(float)
-            y = post.loc[post["variant"] == BASE_VARIANT, metric].to_numpy(float)
+        x_all = post.loc[post["variant"] == h.variant, metrics].to_numpy(float)
+        d, ci, nx, ny = difference_of_means_nan(x_all, y_all, reps, random_state)
+        for j, (metric, margin) in enumerate(METRIC_MARGINS.items()):
+            x, y = x_all[:, j], y_all[:, j]
             x, y = x[np.isfinite(x)], y[np.isfinite(y)]
             row = {
                 "hypothesis": h.key,
@@ -121,14 +124,12 @@ def evaluate_hypotheses(osc_per_run: pd.DataFrame, reps: int, random_state: Rand
                 "margin": margin,
                 "variant_mean": float(x.mean()) if len(x) else math.nan,
                 "baseline_mean": float(y.mean()) if len(y) else math.nan,
-                "n_runs": len(x),
-                "n_runs_baseline": len(y),
+                "n_runs": int(nx[j]),
+                "n_runs_baseline": int(ny[j]),
+                "difference": float(d[j]),
+                "ci_low": float(ci[0, j]),
+                "ci_high": float(ci[1, j]),
             }
-            if len(x) and len(y):
-                d, ci = difference_of_means(x[:, None], y[:, None], reps, random_state)
-                row.update(difference=float(d[0]), ci_low=float(ci[0][0]), ci_high=float(ci[1][0]))
-            else:
-                row.update(difference=math.nan, ci_low=math.nan, ci_high=math.nan)
             row["verdict"] = verdict(row["ci_low"], row["ci_high"], h.direction, margin)
             if not len(x) or not len(y):
                 who = h.variant if not len(x) else BASE_VARIANT
@@ -223,25 +224,31 @@ def event_effects(windows: pd.DataFrame, interval: int, reps: int, random_state:
         .reset_index()
     )
     rows = []
-    for (variant, diag), g in per_event.groupby(["variant", "diagnostic"], sort=False):
-        d = g[g["is_drop"]].dropna(subset=["z"])
-        nd = g[~g["is_drop"]].dropna(subset=["z"])
-        row = {
-            "variant": variant,
-            "diagnostic": diag,
-            "n_drop": len(d),
-            "n_no_drop": len(nd),
-            "drop_value": float(d["value"].mean()) if len(d) else math.nan,
-            "no_drop_value": float(nd["value"].mean()) if len(nd) else math.nan,
-            "drop_z": float(d["z"].mean()) if len(d) else math.nan,
-            "no_drop_z": float(nd["z"].mean()) if len(nd) else math.nan,
-        }
-        if len(d) and len(nd):
-            diff, ci = difference_of_means(d[["z"]].to_numpy(float), nd[["z"]].to_numpy(float), reps, random_state)
-            row.update(difference_z=float(diff[0]), ci_low=float(ci[0][0]), ci_high=float(ci[1][0]))
-        else:
-            row.update(difference_z=math.nan, ci_low=math.nan, ci_high=math.nan)
-        rows.append(row)
+    for variant, gv in per_event.groupby("variant", sort=False):
+        wide = gv.pivot_table(index=["seed", "eval_episode", "is_drop"], columns="diagnostic", values=["value", "z"])
+        diags = [d for d in dict.fromkeys(gv["diagnostic"])]
+        is_drop = wide.index.get_level_values("is_drop").to_numpy(bool)
+        z = wide["z"].reindex(columns=diags).to_numpy(float)
+        val = wide["value"].reindex(columns=diags).to_numpy(float)
+        diff, ci, n_d, n_nd = difference_of_means_nan(z[is_drop], z[~is_drop], reps, random_state)
+        for j, diag in enumerate(diags):
+            zd, zn = z[is_drop, j], z[~is_drop, j]
+            vd, vn = val[is_drop, j], val[~is_drop, j]
+            rows.append(
+                {
+                    "variant": variant,
+                    "diagnostic": diag,
+                    "n_drop": int(n_d[j]),
+                    "n_no_drop": int(n_nd[j]),
+                    "drop_value": float(np.nanmean(vd)) if np.isfinite(vd).any() else math.nan,
+                    "no_drop_value": float(np.nanmean(vn)) if np.isfinite(vn).any() else math.nan,
+                    "drop_z": float(np.nanmean(zd)) if np.isfinite(zd).any() else math.nan,
+                    "no_drop_z": float(np.nanmean(zn)) if np.isfinite(zn).any() else math.nan,
+                    "difference_z": float(diff[j]),
+                    "ci_low": float(ci[0, j]),
+                    "ci_high": float(ci[1, j]),
+                }
+            )
     return pd.DataFrame(rows, columns=cols)
 
 

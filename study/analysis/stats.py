@@ -256,6 +256,31 @@ def difference_of_means(
     return p["d"], c["d"]
 
 
+def difference_of_means_nan(
+    x: np.ndarray, y: np.ndarray, reps: int, random_state: RandomState
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`difference_of_means` per column, leaving out NaN rows column by column.
+
+    Columns with the same rows present share one bootstrap (a stratified bootstrap resamples every column
+    independently, so each column's interval is the one it would get alone). ``(n, k), (m, k) ->``
+    point (k,), interval (2, k), rows used of x (k,), rows used of y (k,). NaN where a side has no rows.
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    k = x.shape[1]
+    point, ci = np.full(k, np.nan), np.full((2, k), np.nan)
+    fx, fy = np.isfinite(x), np.isfinite(y)
+    groups: dict[tuple, list[int]] = {}
+    for j in range(k):
+        groups.setdefault((tuple(fx[:, j]), tuple(fy[:, j])), []).append(j)
+    for (mx, my), cols in groups.items():
+        mx, my = np.asarray(mx, bool), np.asarray(my, bool)
+        if not mx.any() or not my.any():
+            continue
+        d, c = difference_of_means(x[mx][:, cols], y[my][:, cols], reps, random_state)
+        point[cols], ci[:, cols] = d, c
+    return point, ci, fx.sum(0), fy.sum(0)
+
+
 def probability_of_improvement(
     scores: Mapping[str, np.ndarray], baseline: str, reps: int, random_state: RandomState
 ) -> pd.DataFrame:
