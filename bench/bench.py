@@ -203,6 +203,34 @@ def bench_update(reps: int) -> dict[str, float]:
     return {"ours_s": ours, "floor_s": floor, "ratio": ratio, "updates_per_s": 1.0 / ours, "train_step_s": step}
 
 
+def bench_ensemble(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float]:
+    """Per-seed time of one update of ``n_seeds`` seeds batched (:class:`agents.ensemble.EnsembleSAC`)."""
+    from agents.ensemble import EnsembleSAC
+
+    ens = EnsembleSAC(
+        SACConfig(obs_dim=OBS, goal_dim=GOAL, act_dim=ACT), list(range(n_seeds)), [-1.0] * ACT, [1.0] * ACT
+    )
+    g = torch.Generator().manual_seed(0)
+    S = n_seeds
+    batch = (
+        torch.randn(S, B, OBS + GOAL, generator=g),
+        torch.rand(S, B, ACT, generator=g) * 2 - 1,
+        -(torch.rand(S, B, generator=g) > 0.5).float(),
+        torch.randn(S, B, OBS + GOAL, generator=g),
+    )
+    for _ in range(5):
+        ens.update(*batch)
+
+    def per_seed() -> float:
+        t = time.perf_counter()
+        for _ in range(n):
+            ens.update(*batch)
+        return (time.perf_counter() - t) / n / S
+
+    ours, floor, ratio = median_ratio(per_seed, matmul_floor, reps)
+    return {"per_seed_s": ours, "floor_s": floor, "ratio": ratio, "n_seeds": S}
+
+
 # -- 3. evaluation --------------------------------------------------------------------------------------------
 def bench_eval(reps: int, n_episodes: int = 100, steps: int = 100) -> dict[str, float]:
     agent = make_agent()
@@ -239,8 +267,8 @@ def bench_eval(reps: int, n_episodes: int = 100, steps: int = 100) -> dict[str, 
 
 
 # -- 4. one scaled protocol run vs Stable-Baselines3 -------------------------------------------------------------
-def run_ours(episodes: int, seed: int) -> dict[str, float]:
-    cfg = load_config("core", seed, {"episodes": episodes})
+def run_ours(episodes: int, seed: int, interval: int = 20) -> dict[str, float]:
+    cfg = load_config("core", seed, {"episodes": episodes, "eval_interval": interval})
     t = time.perf_counter()
     res = train_run(cfg, None, progress=False)
     wall = time.perf_counter() - t
@@ -251,6 +279,7 @@ def run_ours(episodes: int, seed: int) -> dict[str, float]:
         "wall_s": wall,
         "success": res.evals[-1]["success_rate"],
         "extrapolated_s": per_episode * PROTOCOL_EPISODES + eval_s / n_evals * (PROTOCOL_EPISODES // 20 + 1),
+        "n_evals": n_evals,
         "eval_s_each": eval_s / n_evals,
         "update_s": res.timings["update_s"],
         "collect_s": res.timings["collect_s"],
@@ -326,8 +355,7 @@ def run_sb3(episodes: int, seed: int, interval: int = 20, n_test: int = 100) -> 
     return {
         "wall_s": wall,
         "success": evals[-1],
-        "extrapolated_s": per_episode * PROTOCOL_EPISODES
-        + eval_time[0] / len(evals) * (PROTOCOL_EPISODES // interval + 1),
+        "extrapolated_s": per_episode * PROTOCOL_EPISODES + eval_time[0] / len(evals) * (PROTOCOL_EPISODES // 20 + 1),
         "eval_s_each": eval_time[0] / len(evals),
         "n_evals": len(evals),
     }
@@ -335,9 +363,14 @@ def run_sb3(episodes: int, seed: int, interval: int = 20, n_test: int = 100) -> 
 
 # -- 5. peak memory ----------------------------------------------------------------------------------------------
 def memory_child(variant: str, episodes: int) -> None:
-    """In a fresh process: a short run of ``variant``, then every buffer page touched (a full buffer)."""
+    """In a fresh process: a short run of ``variant``, then every buffer page touched (a full buffer).
+
+    ``<variant>:stock`` evaluates on 100 separate envs (fast path off), the layout before BatchFetch.
+    """
     torch.set_num_threads(1)
-    trainer = Trainer(load_config(variant, 1, {"episodes": episodes}))
+    variant, _, stock = variant.partition(":")
+    fastobs.ENABLED = not stock
+    trainer = Trainer(load_config(variant, 1, {"episodes": episodes, "eval_interval": episodes}))
     trainer.timed_evaluate()
     for _ in range(episodes):
         trainer.step_episode()
@@ -381,6 +414,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--reps", type=int, default=5, help="repetitions of each micro-benchmark (median)")
     p.add_argument("--eval-reps", type=int, default=3, help="repetitions of the evaluation benchmark")
     p.add_argument("--episodes", type=int, default=60, help="episodes of the scaled protocol run")
+    p.add_argument("--eval-interval", type=int, default=20, help="evaluation cadence of the protocol runs")
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,memory")
     p.add_argument("--json", type=Path, help="also write the measurements here")
@@ -393,146 +427,120 @@ def main(argv: list[str] | None = None) -> None:
     skip = set(filter(None, args.skip.split(",")))
     r: dict[str, dict] = {}
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+
+    def save() -> None:  # after every row, so that a long run that fails keeps what it measured
+        if args.json:
+            args.json.write_text(json.dumps(r, indent=2, default=str))
+
     if "env" not in skip:
         log("env step ...")
         r["env"] = bench_env_step(args.reps)
+        save()
     if "update" not in skip:
         log("update ...")
         r["update"] = bench_update(args.reps)
+        save()
+        r["ensemble"] = bench_ensemble(args.reps)
+        save()
     if "eval" not in skip:
         log("evaluation ...")
         r["eval"] = bench_eval(args.eval_reps)
+        save()
     if "protocol" not in skip:
         log(f"protocol run, {args.episodes} episodes: ours ...")
-        r["ours"] = run_ours(args.episodes, args.seed)
+        r["ours"] = run_ours(args.episodes, args.seed, args.eval_interval)
+        save()
         log("protocol run: Stable-Baselines3 ...")
         try:
-            r["sb3"] = run_sb3(args.episodes, args.seed)
+            r["sb3"] = run_sb3(args.episodes, args.seed, args.eval_interval)
+            save()
         except ImportError:
             log("stable-baselines3 is not installed: pip install -c requirements.lock -e '.[bench]'")
     if "memory" not in skip:
         log("memory ...")
         r["mem_core"] = bench_memory("core", 5)
         r["mem_large"] = bench_memory("large_buffer", 5)
-    if args.json:
-        args.json.write_text(json.dumps(r, indent=2, default=str))
+        r["mem_stock"] = bench_memory("core:stock", 5)
+        save()
     print(table(r, args))
 
 
 def table(r: dict[str, dict], args: argparse.Namespace) -> str:
     rows = [("what", "ours", "reference", "ratio", "target")]
+    add = rows.append
     if "env" in r:
         e = r["env"]
-        rows.append(
-            ("env step (FastFetch) vs mj_step x20", ms(e["ours_s"]), ms(e["floor_s"]), f"{e['ratio']:.2f}x", "<= 1.3x")
-        )
-        rows.append(
-            ("  stock gym env.step vs mj_step x20", ms(e["stock_s"]), ms(e["floor_s"]), f"{e['stock_ratio']:.2f}x", "")
-        )
+        add(("env step (FastFetch) vs mj_step x20", ms(e["ours_s"]), ms(e["floor_s"]), f"{e['ratio']:.2f}x", "<= 1.3x"))
+        add(("  stock gym env.step vs mj_step x20", ms(e["stock_s"]), ms(e["floor_s"]), f"{e['stock_ratio']:.2f}x", ""))
     if "update" in r:
         u = r["update"]
-        rows.append(
-            (
-                f"SAC update, batch 64 ({u['updates_per_s']:.0f} updates/s) vs its 28 matmuls",
-                ms(u["ours_s"]),
-                ms(u["floor_s"]),
-                f"{u['ratio']:.2f}x",
-                "<= 2x",
-            )
-        )
-        rows.append(
-            (
-                "  training step incl. replay sampling",
-                ms(u["train_step_s"]),
-                ms(u["floor_s"]),
-                f"{u['train_step_s'] / u['floor_s']:.2f}x",
-                "",
-            )
-        )
+        what = f"SAC update, batch 64 ({u['updates_per_s']:.0f} updates/s) vs its 28 matmuls"
+        add((what, ms(u["ours_s"]), ms(u["floor_s"]), f"{u['ratio']:.2f}x", "<= 2x"))
+        ratio = f"{u['train_step_s'] / u['floor_s']:.2f}x"
+        add(("  training step incl. replay sampling", ms(u["train_step_s"]), ms(u["floor_s"]), ratio, ""))
+    if "ensemble" in r:
+        en = r["ensemble"]
+        what = f"  batched seed ensemble ({en['n_seeds']} seeds, not yet in training), per seed"
+        add((what, ms(en["per_seed_s"]), ms(en["floor_s"]), f"{en['ratio']:.2f}x", "<= 2x"))
     if "eval" in r:
         v = r["eval"]
         same = "same successes" if v["same_successes"] else "successes differ"
-        rows.append(
-            (
-                f"evaluation 100 x 100 steps vs plain loop ({same})",
-                ms(v["ours_s"]),
-                ms(v["plain_s"]),
-                f"{v['ratio']:.2f}x",
-                "",
-            )
-        )
+        what = f"evaluation 100 x 100 steps vs plain loop ({same})"
+        add((what, ms(v["ours_s"]), ms(v["plain_s"]), f"{v['ratio']:.2f}x", ""))
         if "env" in r:
             fl = 100 * 100 * r["env"]["floor_s"]
-            rows.append(("  evaluation vs its physics floor", ms(v["ours_s"]), ms(fl), f"{v['ours_s'] / fl:.2f}x", ""))
+            add(("  evaluation vs its physics floor", ms(v["ours_s"]), ms(fl), f"{v['ours_s'] / fl:.2f}x", ""))
     if "ours" in r and "sb3" in r:
         o, s = r["ours"], r["sb3"]
-        rows.append(
+        n = args.episodes
+        add(
             (
-                f"protocol run, {args.episodes} episodes vs SB3 SAC+HER",
+                f"protocol run, {n} episodes vs SB3 SAC+HER",
                 ms(o["wall_s"]),
                 ms(s["wall_s"]),
                 f"{o['wall_s'] / s['wall_s']:.2f}x",
                 "<= 0.4x",
             )
         )
-        rows.append(
+        ratio = f"{o['extrapolated_s'] / s['extrapolated_s']:.2f}x"
+        add(
             (
                 f"  extrapolated to {PROTOCOL_EPISODES} episodes",
                 ms(o["extrapolated_s"]),
                 ms(s["extrapolated_s"]),
-                f"{o['extrapolated_s'] / s['extrapolated_s']:.2f}x",
+                ratio,
                 "",
             )
         )
-        rows.append(
+        add(
             (
-                f"  success at the last evaluation (episode {args.episodes})",
+                f"  success at the last evaluation (episode {n})",
                 f"{o['success']:.2f}",
                 f"{s['success']:.2f}",
                 "",
                 ">= SB3",
             )
         )
-        rows.append(
-            (
-                "  one evaluation (100 episodes)",
-                ms(o["eval_s_each"]),
-                ms(s["eval_s_each"]),
-                f"{o['eval_s_each'] / s['eval_s_each']:.2f}x",
-                "",
-            )
-        )
+        ratio = f"{o['eval_s_each'] / s['eval_s_each']:.2f}x"
+        add(("  one evaluation (100 episodes)", ms(o["eval_s_each"]), ms(s["eval_s_each"]), ratio, ""))
     elif "ours" in r:
-        o = r["ours"]
-        rows.append((f"protocol run, {args.episodes} episodes (SB3 not installed)", ms(o["wall_s"]), "", "", ""))
+        add((f"protocol run, {args.episodes} episodes (SB3 not installed)", ms(r["ours"]["wall_s"]), "", "", ""))
+    stock = r.get("mem_stock")
     for key, name in (("mem_core", "core"), ("mem_large", "large_buffer")):
         if key in r:
             m = r[key]
-            gib = m["full_kib"] / 2**20
-            rows.append(
-                (
-                    f"peak RSS, {name} run (buffer full: {m['buffer_bytes'] / 2**20:.0f} MiB)",
-                    f"{gib:.2f} GiB",
-                    f"run {m['run_kib'] / 2**20:.2f} GiB",
-                    "",
-                    "< 1 GiB" if name == "large_buffer" else "",
-                )
-            )
+            what = f"peak RSS, {name} run, buffer full ({m['buffer_bytes'] / 2**20:.0f} MiB)"
+            ref = f"{stock['full_kib'] / 2**20:.2f} GiB (core, 100 eval envs)" if stock else ""
+            ratio = f"{m['full_kib'] / stock['full_kib']:.2f}x" if stock else ""
+            add((what, f"{m['full_kib'] / 2**20:.2f} GiB", ref, ratio, "< 1 GiB" if name == "large_buffer" else ""))
     if "env" in r and "update" in r and "ours" in r:
         steps = PROTOCOL_EPISODES * 100 + (PROTOCOL_EPISODES // 20 + 1) * 100 * 100
         updates = (PROTOCOL_EPISODES - 1) * 100
         runs = len(design.VARIANTS) * len(design.SEEDS)
         floor = runs * (steps * r["env"]["floor_s"] + updates * r["update"]["floor_s"]) / N_CORES
         study = runs * r["ours"]["extrapolated_s"] / N_CORES
-        rows.append(
-            (
-                f"study: {runs} runs on {N_CORES} jobs (extrapolated) vs floor",
-                ms(study),
-                ms(floor),
-                f"{study / floor:.2f}x",
-                "<= 1.3x",
-            )
-        )
+        what = f"study: {runs} runs on {N_CORES} jobs (extrapolated) vs floor"
+        add((what, ms(study), ms(floor), f"{study / floor:.2f}x", "<= 1.3x"))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |" for row in rows]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
