@@ -14,7 +14,7 @@ EXECUTOR ?= local
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}'
-	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), NAME=<variant> for ablation, EXECUTOR=local"
+	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), NAME=<variant> for ablation, EXECUTOR=local|ray (ray: Ray tasks on RAY_ADDRESS or a local instance)"
 
 # The venv is rebuilt from the lock file whenever the lock file or pyproject.toml changes.
 # torch==2.13.0 goes first so that nothing can pull a CUDA build.

@@ -5,8 +5,13 @@ The second implementation of :class:`study.executors.Executor` (``--executor ray
 shared filesystem: the task executes the job in a temporary directory on its worker and returns the run
 folder's files (evals.csv, train.csv, run.json, actor.safetensors, the executed notebook) and the job's log as
 bytes; the driver writes them with :func:`study.runs.atomic_write_bytes` to the paths a local run writes,
-run.json last, so ``results/`` looks the same whichever executor trained it. The temporary directory, the
-run's checkpoints included, is removed when the task ends: a retried task trains its run again from episode 0.
+run.json last, so ``results/`` looks the same whichever executor trained it. Paths in the executed notebook and
+the log are rewritten from the worker's directory to the results root.
+
+Checkpoints stay on the worker. By default a task trains in a temporary directory removed when it ends, its
+checkpoints included, so a retried task trains its run again from episode 0. With ``STUDY_RAY_STORAGE`` (a
+directory on every worker, or a shared one) runs train and checkpoint there and a retried task resumes from
+the run's last checkpoint (on the same node, or on any node when the directory is shared), as a local run does.
 
 Retries, bounded by ``max_retries`` (``STUDY_RAY_RETRIES``, default 2, so at most 3 attempts): a dead worker
 or node (Ray's own ``max_retries``), a dead notebook kernel, or any error outside the notebook's cells
@@ -20,6 +25,7 @@ Jobs of other notebooks (the ablation notebooks) read ``results/`` and run on th
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import socket
@@ -42,6 +48,8 @@ REMOTE_NOTEBOOKS = ("train",)
 """Notebooks whose jobs run as Ray tasks; every other job runs on the driver."""
 RUN_FILES = ("run.json", "evals.csv", "train.csv", "actor.safetensors", "train.ipynb", "train.failed.ipynb")
 """Files of a run folder a new attempt replaces: removed on the driver before the returned ones are written."""
+TEXT_SUFFIXES = (".ipynb", ".log")
+"""Returned files whose paths are rewritten from the worker's temporary root to the driver's results root."""
 CELL_ERROR = "PapermillExecutionError"
 """How :func:`study.executors.run_job` names a failure inside a notebook cell."""
 
@@ -114,30 +122,54 @@ def collect(job: Job, root: Path) -> dict[str, bytes]:
     return files
 
 
-def _run_attempt(job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool) -> TaskOutcome:
-    """Execute ``job`` in a fresh temporary directory; return its files, or raise RetryableJobError."""
-    tmp = Path(tempfile.mkdtemp(prefix="sac-her-ray-"))
+def workspace(job: Job, storage: str | None) -> tuple[Path, Path, Path | None]:
+    """Where an attempt of ``job`` runs on its worker: (results root, checkpoint cache, folder to delete after).
+
+    Without ``storage``: a fresh temporary directory, deleted with its checkpoints when the attempt ends. With
+    it: ``<storage>/<16 hex of the driver's results root>/results`` and ``<storage>/cache``, the same for every
+    attempt, so that a retried task (on the same node, or any node when ``storage`` is shared) resumes from the
+    run's last checkpoint; only the run's folder and log are deleted after each attempt.
+    """
+    if storage is None:
+        tmp = Path(tempfile.mkdtemp(prefix="sac-her-ray-"))
+        return tmp / "results", tmp / "cache", tmp
+    digest = hashlib.sha256(str(results_root(job)).encode()).hexdigest()[:16]
+    return Path(storage) / digest / "results", Path(storage) / "cache", None
+
+
+def _run_attempt(
+    job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool, storage: str | None = None
+) -> TaskOutcome:
+    """Execute ``job`` in its worker workspace; return its files, or raise RetryableJobError."""
+    root, cache, scratch = workspace(job, storage)
     saved = {k: os.environ.get(k) for k in ("STUDY_CACHE", "CUDA_VISIBLE_DEVICES")}
-    # Checkpoints go into the same temporary directory (the notebook's kernel reads STUDY_CACHE at import).
-    os.environ["STUDY_CACHE"] = str(tmp / "cache")
+    os.environ["STUDY_CACHE"] = str(cache)  # the notebook's kernel reads it at import: checkpoints go there
     if not _task_gpu_ids():  # a task that reserved no GPU must not use one (device "auto" would take it)
         os.environ["CUDA_VISIBLE_DEVICES"] = ""
     start = time.perf_counter()
+    local = relocate(job, root)
     try:
-        local = relocate(job, tmp / "results")
         try:
             result = target(local)
             ok, error = result.ok, result.error
         except Exception as e:  # noqa: BLE001 - the target should not raise; if it does, that attempt failed
             ok, error = False, f"{type(e).__name__}: {e}"
-        outcome = TaskOutcome(ok, time.perf_counter() - start, error, collect(local, tmp / "results"), _node())
+        files = collect(local, root)
+        # The executed notebook and the log name the worker's directory; name the driver's results root instead.
+        here, there = str(root).encode(), str(results_root(job)).encode()
+        files = {k: v.replace(here, there) if k.endswith(TEXT_SUFFIXES) else v for k, v in files.items()}
+        outcome = TaskOutcome(ok, time.perf_counter() - start, error, files, _node())
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-        shutil.rmtree(tmp, ignore_errors=True)
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+        else:  # the checkpoint (under cache) stays until the run completes; the run's files are on their way
+            shutil.rmtree(Path(local.output).parent, ignore_errors=True)
+            Path(local.log).unlink(missing_ok=True)
     if not outcome.ok and (retry_cell_errors or not outcome.error.startswith(CELL_ERROR)):
         raise RetryableJobError(outcome)
     return outcome
@@ -153,10 +185,12 @@ def _node() -> str:
     return socket.gethostname()
 
 
-def _remote_job(mailbox: Any, job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool) -> TaskOutcome:
+def _remote_job(
+    mailbox: Any, job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool, storage: str | None
+) -> TaskOutcome:
     """The body of a Ray task: say it started (each attempt), then run the job."""
     mailbox.post.remote(job.key)
-    return _run_attempt(job, target, retry_cell_errors)
+    return _run_attempt(job, target, retry_cell_errors, storage)
 
 
 class _Mailbox:
@@ -174,13 +208,19 @@ class _Mailbox:
 
 
 # -- the driver side ----------------------------------------------------------------------------------------
+def clear_outputs(job: Job) -> None:
+    """Remove what an earlier attempt of ``job`` left on the driver (a local run does the same as it starts)."""
+    folder = Path(job.output).parent
+    (folder / "run.json").unlink(missing_ok=True)  # first: from here on the folder never looks finished
+    for name in RUN_FILES:
+        (folder / name).unlink(missing_ok=True)
+    Path(job.log).unlink(missing_ok=True)
+
+
 def write_outcome(job: Job, files: dict[str, bytes]) -> None:
     """Write a task's files where a local run of ``job`` writes them: old run files removed, run.json last."""
     root = results_root(job)
-    folder = Path(job.output).parent
-    (folder / "run.json").unlink(missing_ok=True)  # from here on the folder never looks finished
-    for name in RUN_FILES:
-        (folder / name).unlink(missing_ok=True)
+    clear_outputs(job)
     for rel in sorted(files, key=lambda r: (PurePosixPath(r).name == "run.json", r)):
         parts = PurePosixPath(rel).parts
         if not parts or ".." in parts or PurePosixPath(rel).is_absolute():
@@ -200,10 +240,13 @@ class RayExecutor:
     local_cpus: int = field(default_factory=lambda: os.cpu_count() or 1)
     """CPUs of the local Ray instance (``--jobs``); a cluster has its own."""
     address: str | None = field(default_factory=lambda: os.environ.get("RAY_ADDRESS") or None)
-    num_gpus: float = field(default_factory=lambda: float(os.environ.get("STUDY_RAY_GPUS", "0")))
+    num_gpus: float = field(default_factory=lambda: _env_number("STUDY_RAY_GPUS", "0", float))
     """GPUs per task (``STUDY_RAY_GPUS``; 0: CPU only, and the task sees no GPU)."""
-    max_retries: int = field(default_factory=lambda: int(os.environ.get("STUDY_RAY_RETRIES", "2")))
+    max_retries: int = field(default_factory=lambda: _env_number("STUDY_RAY_RETRIES", "2", int))
     """Further attempts after a failed one (a dead worker, a dead kernel, an error outside the notebook)."""
+    storage: str | None = field(default_factory=lambda: os.environ.get("STUDY_RAY_STORAGE") or None)
+    """A directory on the workers (``STUDY_RAY_STORAGE``) where runs train and keep their checkpoints, so that a
+    retried task resumes; None: a temporary directory per attempt, a retry starts from episode 0."""
     retry_cell_errors: bool = False
     """Also retry a job whose notebook cell raised (normally deterministic, so reported after one attempt)."""
     object_store_mb: int = 200
@@ -214,8 +257,10 @@ class RayExecutor:
 
     def __post_init__(self) -> None:
         require_ray()  # fail before anything trains, with the install command
-        if self.max_retries < 0:
-            raise ConfigError(f"STUDY_RAY_RETRIES must be >= 0, got {self.max_retries}")
+        if self.max_retries < 0 or self.num_gpus < 0:
+            raise ConfigError(
+                f"STUDY_RAY_RETRIES and STUDY_RAY_GPUS must be >= 0, got {self.max_retries}, {self.num_gpus}"
+            )
 
     def is_remote(self, job: Job) -> bool:
         return job.notebook in REMOTE_NOTEBOOKS and bool(job.parameters.get("results_root"))
@@ -241,7 +286,13 @@ class RayExecutor:
             return False
         common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if self.address:
-            ray.init(address=self.address, **common)
+            try:
+                ray.init(address=self.address, **common)
+            except (ConnectionError, RuntimeError, ValueError) as e:
+                raise ConfigError(
+                    f"cannot connect to the Ray cluster at RAY_ADDRESS={self.address} ({e}); start it with "
+                    "`ray start --head` or unset RAY_ADDRESS to run on a local Ray instance"
+                ) from None
         else:
             ray.init(
                 address="local",
@@ -255,16 +306,18 @@ class RayExecutor:
     def _run_remote(self, jobs: list[Job], emit: OnEvent) -> list[JobResult]:
         ray = require_ray()
         started_here = self._connect()
+        mailbox = None
         try:
             mailbox = ray.remote(num_cpus=0)(_Mailbox).remote()
             task = ray.remote(_remote_job).options(
                 num_cpus=1,
                 num_gpus=self.num_gpus,
                 max_retries=self.max_retries,
-                retry_exceptions=[RetryableJobError],
+                retry_exceptions=True,  # a failed cell is returned, not raised: only the retryable ones raise
             )
             submitted = time.perf_counter()
-            refs = {task.remote(mailbox, job, self.target, self.retry_cell_errors): i for i, job in enumerate(jobs)}
+            args = (self.target, self.retry_cell_errors, self.storage)
+            refs = {task.remote(mailbox, job, *args): i for i, job in enumerate(jobs)}
             attempts = [0] * len(jobs)
             first_start: list[float | None] = [None] * len(jobs)
             by_key = {job.key: i for i, job in enumerate(jobs)}
@@ -290,11 +343,12 @@ class RayExecutor:
                         emit(Event("started", jobs[i]))
                     results[i] = self._finish(jobs[i], ref, attempts[i], time.perf_counter() - first_start[i])
                     emit(Event("finished", jobs[i], results[i]))
-            ray.kill(mailbox)
             return [results[i] for i in range(len(jobs))]
         finally:
             if started_here:
                 ray.shutdown()
+            elif mailbox is not None:
+                ray.kill(mailbox)
 
     def _finish(self, job: Job, ref: Any, attempts: int, wall_s: float) -> JobResult:
         """The result of one finished task, its files written into the results root."""
@@ -309,20 +363,31 @@ class RayExecutor:
             outcome = cause.outcome
         except ray.exceptions.RayError as e:  # the worker or its node died, attempts used up
             return self._lost(job, f"worker died ({type(e).__name__}){tries}: {str(e).strip().splitlines()[0]}")
+        error = f"{outcome.error} (on {outcome.node}{tries})" if not outcome.ok else ""
         try:
             write_outcome(job, outcome.files)
+            if not Path(job.log).exists():  # the job failed before it opened its log
+                atomic_write_text(Path(job.log), f"# {job.key}: no log came back from the worker\n{error}\n")
         except RunWriteError as e:
             return JobResult(job, False, wall_s, f"RunWriteError: {e}")
-        error = f"{outcome.error} (on {outcome.node}{tries})" if not outcome.ok else ""
         return JobResult(job, outcome.ok, outcome.wall_s if attempts <= 1 else wall_s, error)
 
     def _lost(self, job: Job, error: str) -> JobResult:
         """A job whose task returned nothing: the reason goes to its log, as a local failure's would."""
         try:
+            clear_outputs(job)
             atomic_write_text(Path(job.log), f"# {job.key}: Ray task failed, no output came back\n{error}\n")
-        except RunWriteError:
+        except (OSError, RunWriteError):
             pass
         return JobResult(job, False, 0.0, error)
+
+
+def _env_number(name: str, default: str, kind: type) -> Any:
+    text = os.environ.get(name, default)
+    try:
+        return kind(text)
+    except ValueError:
+        raise ConfigError(f"{name} must be a{'n integer' if kind is int else ' number'}, got {text!r}") from None
 
 
 def make_ray_executor(workers: int) -> RayExecutor:

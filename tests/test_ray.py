@@ -52,18 +52,20 @@ def ray_local():
     ray.shutdown()
 
 
-def smoke(root: Path, variants=("core", "no_her"), seeds=None) -> design.Design:
-    """The smoke design, reduced to ``variants`` (and ``seeds``), under ``root``."""
-    d = dataclasses.replace(design.SMOKE, variants=variants, results_root=root, report_dir=root / "report")
-    return dataclasses.replace(d, seeds=seeds) if seeds else d
+def smoke(root: Path, variants=("core", "no_her"), seeds=(3,)) -> design.Design:
+    """The smoke design reduced to ``variants`` and ``seeds`` (one seed keeps the module near 2 minutes), under
+    ``root``; the run configs are the smoke study's own."""
+    return dataclasses.replace(
+        design.SMOKE, variants=variants, seeds=seeds, results_root=root, report_dir=root / "report"
+    )
 
 
 @pytest.fixture(scope="module")
 def local_study(tmp_path_factory):
-    """The reduced smoke study trained by the local executor (the reference the Ray results must equal)."""
+    """The reduced smoke study's runs trained by the local executor (the reference the Ray results must equal)."""
     d = smoke(tmp_path_factory.mktemp("local"))
-    result = schedule.run_study(d, jobs=2, executor="local", progress=False, report=False)
-    assert result.exit_code == 0, result.summary()
+    results = schedule.train_missing(d, schedule.plan(d), make_executor("local", 2), progress=False)
+    assert all(r.ok for r in results), results
     return d
 
 
@@ -82,7 +84,10 @@ def test_ray_study_gives_the_local_executors_files(ray_local, local_study, tmp_p
             assert (ours / name).read_bytes() == (ref / name).read_bytes(), f"{variant}/seed-{seed}/{name}"
         meta, ref_meta = (json.loads((p / "run.json").read_text()) for p in (ours, ref))
         assert meta["complete"] is True and meta["config_hash"] == ref_meta["config_hash"]
-        assert "# done in" in schedule.log_path(d, variant, seed).read_text()
+        log = schedule.log_path(d, variant, seed).read_text()
+        assert "# done in" in log
+        for text in (log, (ours / "train.ipynb").read_text()):  # they name results/, not the worker's directory
+            assert str(d.results_root) in text and "sac-her-ray-" not in text
     assert (d.ablations_dir / "no_her.ipynb").exists()  # the ablation notebook ran on the driver
 
     again = schedule.run_study(d, jobs=2, executor=RayExecutor(local_cpus=2), progress=False, report=False)
@@ -90,46 +95,50 @@ def test_ray_study_gives_the_local_executors_files(ray_local, local_study, tmp_p
 
 
 @dataclass
-class KillFirstAttempt:
-    """A task target that records each attempt; the test kills the first attempt's worker once training runs."""
+class RecordAttempts:
+    """A task target that records each attempt's worker PID, then runs the real job."""
 
     attempts_dir: Path
 
     def __call__(self, job: Job) -> JobResult:
         n = len(list(self.attempts_dir.glob("*.attempt")))
-        (self.attempts_dir / f"{n}.attempt").write_text(f"{os.getpid()}\n{Path(job.output).parent}\n")
+        (self.attempts_dir / f"{n}.attempt").write_text(f"{os.getpid()}\n")
         return run_job(job)
 
 
-def test_killed_worker_is_retried_and_the_study_completes(ray_local, local_study, tmp_path):
+def test_killed_worker_is_retried_resumes_and_the_study_completes(ray_local, local_study, tmp_path):
+    """SIGKILL the first attempt's worker once the run has written a checkpoint (STUDY_RAY_STORAGE): Ray runs
+    the task again, which resumes from that checkpoint and ends with the local executor's CSVs."""
     d = smoke(tmp_path / "ray", variants=("core",), seeds=(3,))
-    attempts = tmp_path / "attempts"
+    attempts, storage = tmp_path / "attempts", tmp_path / "worker-storage"
     attempts.mkdir()
     killed: list[int] = []
 
     def kill_first_worker_mid_run() -> None:
-        first = attempts / "0.attempt"
-        deadline = time.monotonic() + 120
+        first, deadline = attempts / "0.attempt", time.monotonic() + 150
         while time.monotonic() < deadline:
-            if first.exists() and len(lines := first.read_text().splitlines()) == 2:
-                pid, folder = int(lines[0]), Path(lines[1])
-                if (folder / "run.json").exists():  # the notebook's kernel is training on the worker
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-                    return
-            time.sleep(0.1)
+            if first.exists() and first.read_text().endswith("\n") and list(storage.glob("cache/**/checkpoint.pt")):
+                pid = int(first.read_text())
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+                return
+            time.sleep(0.05)
 
     killer = threading.Thread(target=kill_first_worker_mid_run, daemon=True)
     killer.start()
-    ex = RayExecutor(local_cpus=2, target=KillFirstAttempt(attempts), max_retries=2)
+    ex = RayExecutor(local_cpus=2, target=RecordAttempts(attempts), storage=str(storage), max_retries=2)
     results = schedule.train_missing(d, schedule.plan(d), ex, progress=False)
     killer.join(timeout=5)
     assert killed, "the first attempt finished before it could be killed"
     assert [r.ok for r in results] == [True], results
     assert len(list(attempts.glob("*.attempt"))) == 2
+    run = d.run_dir("core", 3)
     for name in ("evals.csv", "train.csv"):
-        assert (d.run_dir("core", 3) / name).read_bytes() == (local_study.run_dir("core", 3) / name).read_bytes()
+        assert (run / name).read_bytes() == (local_study.run_dir("core", 3) / name).read_bytes()
+    assert json.loads((run / "run.json").read_text())["resumed_from"]  # it went on from the checkpoint
     assert schedule.run_state(d, "core", 3).status == "done"
+    assert not list(storage.glob("cache/**/checkpoint.pt"))  # removed once the run completed
+    assert not list(storage.glob("*/results/runs/*/*/*"))  # the run's files travelled; none stay behind
 
 
 # -- retry policy with fake jobs (no training) ---------------------------------------------------------------
