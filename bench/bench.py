@@ -402,11 +402,15 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return f"{os.cpu_count()} cores ({model}), no GPU used, torch {torch.__version__}, {platform.python_version()}"
+    load = " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "?"
+    return (
+        f"{os.cpu_count()} cores ({model}), no GPU used, torch {torch.__version__} (1 thread), "
+        f"Python {platform.python_version()}; load average at the end {load}"
+    )
 
 
 def ms(s: float) -> str:
-    return f"{s * 1e3:.3f} ms" if s < 0.01 else f"{s:.1f} s"
+    return f"{s * 1e3:.3f} ms" if s < 1.0 else f"{s:.1f} s"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -419,13 +423,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,memory")
     p.add_argument("--json", type=Path, help="also write the measurements here")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
+    p.add_argument("--table-from", type=Path, help="print the table of a --json file instead of measuring")
     args = p.parse_args(argv)
     if args.memory_child:
         memory_child(args.memory_child, args.episodes)
         return
+    if args.table_from:
+        r = json.loads(args.table_from.read_text())
+        args.episodes = r.get("args", {}).get("episodes", args.episodes)
+        print(table(r, args))
+        return
     torch.set_num_threads(1)
     skip = set(filter(None, args.skip.split(",")))
-    r: dict[str, dict] = {}
+    r: dict[str, dict] = {"args": {"episodes": args.episodes, "reps": args.reps, "seed": args.seed}}
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
 
     def save() -> None:  # after every row, so that a long run that fails keeps what it measured
@@ -462,6 +472,8 @@ def main(argv: list[str] | None = None) -> None:
         r["mem_large"] = bench_memory("large_buffer", 5)
         r["mem_stock"] = bench_memory("core:stock", 5)
         save()
+    r["machine"] = machine()
+    save()
     print(table(r, args))
 
 
@@ -544,7 +556,7 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |" for row in rows]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    return f"Machine: {machine()}\n\n" + "\n".join(lines)
+    return f"Machine: {r.get('machine') or machine()}\n\n" + "\n".join(lines)
 
 
 if __name__ == "__main__":
