@@ -51,6 +51,19 @@ def variant_colors(variants: Sequence[str] = VARIANTS) -> dict[str, tuple]:
     return base | {v: more[i] for i, v in enumerate(extra)}
 
 
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+
+
+def variant_marker(variant: str) -> str:
+    """One marker per variant (design order), so that overlapping lines stay distinguishable in grey."""
+    i = VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS)
+    return _MARKERS[i % len(_MARKERS)]
+
+
+def _no_data(ax, text: str) -> None:
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4", fontsize=11)
+
+
 def save(fig: plt.Figure, figures_dir: Path, name: str) -> Path:
     """Write ``<name>.png`` and ``<name>.pdf``; return the PNG path."""
     figures_dir.mkdir(parents=True, exist_ok=True)
@@ -85,11 +98,16 @@ def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, thr
         marker="o",
         linewidth=1.8,
     )
+    for line, v in zip(ax.get_lines(), variants, strict=False):  # one line per variant, in order
+        line.set_marker(variant_marker(v))
     ax.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
     ax.text(frames[0], threshold + 0.01, f"{threshold:g}", color="0.35", fontsize=9, va="bottom")
     ax.set_ylim(-0.02, 1.04)
     n = curve_df.groupby("variant")["n_runs"].max()
-    handles = [plt.Line2D([], [], color=colors[v], marker="o", lw=1.8, label=f"{v} ({n[v]} runs)") for v in variants]
+    handles = [
+        plt.Line2D([], [], color=colors[v], marker=variant_marker(v), lw=1.8, label=f"{v} ({n[v]} runs)")
+        for v in variants
+    ]
     ax.legend(handles=handles, loc="lower right", frameon=False)
     ax.set_title("Success rate over training: IQM over seeds, shaded 95% stratified-bootstrap CI")
     return fig
@@ -113,7 +131,7 @@ def final(final_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, meas
         algorithms=list(variants)[::-1],
         colors=dict(colors),
         subfigure_width=WIDTH / 4,
-        row_height=0.55,
+        row_height=max(0.55, 1.6 / len(variants)),
         xlabel="",
         xlabel_y_coordinate=-0.2,
     )
@@ -152,7 +170,7 @@ def seeds(evals_v: pd.DataFrame, osc_v: pd.DataFrame, variant: str, color, thres
         ax.fill_between(ep, g["wilson_low"], g["wilson_high"], color=color, alpha=0.2, lw=0)
         ax.plot(ep, x, color=color, ls=SEED_STYLES[i % 5], marker=SEED_MARKERS[i % 5], ms=3.5, lw=1.5)
         o = osc_v[(osc_v["seed"] == seed) & (osc_v["segment"] == "post")]
-        title = f"seed {seed}"
+        title = f"seed {seed}" + ("" if (x >= threshold - 1e-9).any() else f": never reached {threshold:g}")
         if len(o) and np.isfinite(o["start_episode"].iloc[0]):
             r = o.iloc[0]
             start = r["start_episode"]
@@ -295,6 +313,8 @@ def noise(per_run: pd.DataFrame, variants: Sequence[str], colors: Mapping) -> pl
         plt.Line2D([], [], color="0.3", marker="o", mfc="white", ls="none", ms=7, label="open: p >= 0.05"),
         plt.Line2D([], [], color="0.4", ls="--", label="observed = noise"),
     ]
+    if p.empty:
+        _no_data(ax, "no run has three evaluations after first reaching 0.9")
     xmax, ymax = (xmax * 1.25 or 0.1), (max(ymax, xmax) * 1.1 or 0.1)
     grid = np.linspace(0, xmax, 10)
     ax.plot(grid, grid, color="0.4", ls="--", lw=1)
@@ -325,7 +345,8 @@ def hypotheses(hyp: pd.DataFrame) -> plt.Figure:
             if np.isfinite(r["difference"]):
                 ax.plot(r["difference"], i, "o", color=c, mec="k", ms=6)
             else:
-                ax.text(0, i, "no data", ha="center", va="center", color="0.4", fontsize=9)
+                ax.text(0, i, "no converged runs", ha="center", va="center", color="0.4", fontsize=9)
+        ax.set_ylim(-0.6, len(keys) - 0.4)
         title = m.replace("_", " ") + (" (primary)" if d["primary"].iloc[0] else "")
         ax.set_title(title, fontsize=10.5)
         ax.tick_params(labelsize=9)
@@ -358,6 +379,12 @@ def events(windows: pd.DataFrame, variant: str, interval: int, color) -> plt.Fig
     w = windows[windows["variant"] == variant]
     n_drop = w.loc[w["is_drop"], ["seed", "eval_episode"]].drop_duplicates().shape[0]
     n_none = w.loc[~w["is_drop"], ["seed", "eval_episode"]].drop_duplicates().shape[0]
+    if not diags or w.empty:
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(WIDTH, 1.5))
+        ax.axis("off")
+        _no_data(ax, f"{variant}: no run has evaluations after first reaching 0.9, so there are no events to align on")
+        return fig
     for ax, diag in zip(axes.flat, diags, strict=False):
         d = w[w["diagnostic"] == diag]
         for is_drop, c, label in (

@@ -88,6 +88,14 @@ def _reachability_goals(design: Design, n_goals: int) -> pd.DataFrame:
 
 
 # -- sections ----------------------------------------------------------------------------------------------
+def _ett(e: pd.Series) -> str:
+    """Episodes to threshold: the IQM [CI], marked as a lower bound when some runs never got there."""
+    if int(e["n_reached"]) == 0:
+        return "not reached"
+    text = _ci(e["value"], e["ci_low"], e["ci_high"], 0)
+    return text if int(e["n_reached"]) == int(e["n_runs"]) else f">= {text}"
+
+
 def headline_rows(res: Results) -> tuple[list[str], list[list[str]]]:
     """The summary table: one row per variant, numbers from the result tables (tests compare with CSVs)."""
     t = res.tables
@@ -119,7 +127,7 @@ def headline_rows(res: Results) -> tuple[list[str], list[list[str]]]:
                 str(int(f.loc["iqm", "n_runs"])),
                 _ci(f.loc["iqm", "value"], f.loc["iqm", "ci_low"], f.loc["iqm", "ci_high"]),
                 _ci(f.loc["mean", "value"], f.loc["mean", "ci_low"], f.loc["mean", "ci_high"]),
-                _ci(e["value"], e["ci_low"], e["ci_high"], 0),
+                _ett(e),
                 f"{int(e['n_reached'])}/{int(e['n_runs'])}",
                 _ci(o["value"].iloc[0], o["ci_low"].iloc[0], o["ci_high"].iloc[0], 3) if len(o) else "n/a",
                 _ci(p["probability"].iloc[0], p["ci_low"].iloc[0], p["ci_high"].iloc[0]) if len(p) else "(baseline)",
@@ -258,7 +266,7 @@ def _results(L: list[str], data: StudyData, res: Results) -> None:
         rows.append(
             [
                 v,
-                _ci(e["value"], e["ci_low"], e["ci_high"], 0),
+                _ett(e),
                 f"{int(e['n_reached'])}/{int(e['n_runs'])}",
                 _ci(a["value"], a["ci_low"], a["ci_high"]),
             ]
@@ -458,6 +466,61 @@ def _oscillations(L: list[str], res: Results) -> None:
         _fig(L, f"seeds_{v}", f"per-seed success curves of {v}")
 
 
+_EVENT_EVIDENCE = {"H1": ("sample_age_mean",), "H2": ("relabel_goal_dist",), "H3": ("alpha", "entropy"), "H4": ()}
+
+
+def hypothesis_sentences(res: Results) -> list[str]:
+    """One generated sentence per hypothesis: the primary difference, its verdict, and the event-aligned
+    evidence in core (the diagnostic before drops against evaluations without a drop)."""
+    h, ea = res.tables["hypotheses"], res.tables["event_aligned"]
+    rl = res.tables["relabeling"].groupby("variant").mean(numeric_only=True)
+    out = []
+    for x in hy.HYPOTHESES:
+        r = h[(h["hypothesis"] == x.key) & h["primary"]].iloc[0]
+        if math.isfinite(r["difference"]):
+            ci = (
+                f" (95% CI {r['ci_low']:+.3f} to {r['ci_high']:+.3f})"
+                if math.isfinite(r["ci_low"])
+                else " (no interval: fewer than two runs on a side)"
+            )
+            s = (
+                f"{x.key}: `{x.variant}` minus `core` in post-convergence short-term risk is "
+                f"{r['difference']:+.3f}{ci}, predicted {r['direction']}: **{r['verdict']}**."
+            )
+        else:
+            s = f"{x.key}: not testable yet ({r['reason']}): **{r['verdict']}**."
+        for diag in _EVENT_EVIDENCE[x.key]:
+            e = ea[(ea["variant"] == BASE_VARIANT) & (ea["diagnostic"] == diag)]
+            if len(e) and int(e["n_drop"].iloc[0]) > 0:
+                e = e.iloc[0]
+                ci = (
+                    f", 95% CI {e['ci_low']:+.2f} to {e['ci_high']:+.2f}"
+                    if math.isfinite(e["ci_low"])
+                    else ", no interval"
+                )
+                s += (
+                    f" In `core`, {diag} over the {res.interval} episodes before the {int(e['n_drop'])} drop(s) "
+                    f"differs from the {int(e['n_no_drop'])} evaluations without one by z = "
+                    f"{e['difference_z']:+.2f}{ci}."
+                )
+            elif len(e):
+                s += f" `core` has no post-convergence drop to align {diag} on."
+        if x.key == "H2" and {x.variant, BASE_VARIANT} <= set(rl.index):
+            s += (
+                f" Late relabeled-goal distance to the original goal: {rl.loc[x.variant, 'relabel_goal_dist']:.3f} m "
+                f"(`{x.variant}`) vs {rl.loc[BASE_VARIANT, 'relabel_goal_dist']:.3f} m (`core`); relabeled samples "
+                f"with reward 0: {rl.loc[x.variant, 'relabeled_reward0_frac']:.2f} vs "
+                f"{rl.loc[BASE_VARIANT, 'relabeled_reward0_frac']:.2f}."
+            )
+        if x.key == "H4" and {x.variant, BASE_VARIANT} <= set(rl.index):
+            s += (
+                f" Measured relabeled share of sampled batches: {rl.loc[x.variant, 'relabeled_frac']:.2f} "
+                f"(`{x.variant}`) vs {rl.loc[BASE_VARIANT, 'relabeled_frac']:.2f} (`core`)."
+            )
+        out.append(s)
+    return out
+
+
 def _hypotheses(L: list[str], res: Results) -> None:
     t = res.tables
     h = t["hypotheses"]
@@ -508,6 +571,9 @@ def _hypotheses(L: list[str], res: Results) -> None:
         ["H", "variant", "metric", "prediction", "variant mean", "core mean", "difference [95% CI]", "runs", "verdict"],
         rows,
     )
+    L += ["**What the data say.**", ""]
+    L += [f"- {line}" for line in hypothesis_sentences(res)]
+    L += [""]
     _fig(L, "hypotheses", "hypothesis differences with CIs")
     ea = t["event_aligned"]
     L += [
