@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--out", type=Path, default=None, help="write the run folder here instead")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--no-resume", action="store_true", help="ignore a checkpoint of an interrupted run and start from episode 0"
+    )
 
     sub.add_parser("variants", help="list the variants with their one-line descriptions")
 
@@ -91,7 +94,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from study.train import train_run  # after the config checks: a typo is reported without importing torch
 
     out = args.out or design.run_dir(args.results or design.FULL.results_root, cfg.variant, cfg.seed)
-    result = train_run(cfg, out, progress=not args.no_progress)
+    result = train_run(cfg, out, progress=not args.no_progress, resume=not args.no_resume)
     last = result.evals[-1]
     print(
         f"{cfg.variant} seed {cfg.seed}: final success {last['success_rate']:.2f} after {last['episode']} "

@@ -211,6 +211,19 @@ def test_killed_after_completion_before_checkpoint_removal(tmp_path, monkeypatch
     assert not checkpoint.path_for(out).exists()
 
 
+def test_resume_false_starts_over(tmp_path, monkeypatch, capsys):
+    """``resume=False`` (``--no-resume``) ignores a usable checkpoint; the default picks it up and says so."""
+    cfg, out = tiny(), tmp_path / "run"
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint, "remove", lambda path: None)
+        train_run(cfg, out, progress=False)
+        capsys.readouterr()
+        train_run(cfg, out, progress=False, resume=False)
+        assert "resuming" not in capsys.readouterr().err
+        train_run(cfg, out, progress=False)
+        assert "note: resuming from the checkpoint at episode 6" in capsys.readouterr().err
+
+
 def test_checkpoint_location_is_outside_results(tmp_path):
     p = checkpoint.path_for(design.SMOKE.run_dir("core", 3))
     assert p == design.SMOKE.checkpoints_dir / "core" / "seed-3" / checkpoint.FILE_NAME
