@@ -112,11 +112,21 @@ def cmd_variants(_: argparse.Namespace) -> int:
     return 0
 
 
+INTERRUPTED = (
+    "interrupted: finished runs are kept; run the same command again to train what is left "
+    "(interrupted runs resume from their last checkpoint)"
+)
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     from study import schedule
 
     d = schedule.resolve_design(args.design, args.results)
-    result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress)
+    try:
+        result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        return 130
     print(result.summary())
     return result.exit_code
 
@@ -125,7 +135,11 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     from study import schedule
 
     d = schedule.resolve_design(args.design, args.results)
-    result = schedule.run_ablation(d, args.variant, args.jobs, args.executor, progress=not args.no_progress)
+    try:
+        result = schedule.run_ablation(d, args.variant, args.jobs, args.executor, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(INTERRUPTED, file=sys.stderr)
+        return 130
     print(result.summary())
     if result.exit_code == 0:
         print(f"ablation notebook: {result.notebooks[0].job.output}")

@@ -78,11 +78,13 @@ def _fds_to(f: IO[str]) -> Iterator[None]:
             os.close(fd)
 
 
-def run_job(job: Job) -> JobResult:
-    """Execute ``job``'s notebook with its output and errors in ``job.log``; never raises.
+def run_job(job: Job, action: Callable[[], object] | None = None) -> JobResult:
+    """Execute ``job``'s notebook with its output and errors in ``job.log``; never raises (but for Ctrl-C).
 
     papermill's ``log_output`` streams every cell's output into the log as it runs, so a long job can be
-    followed with ``tail -f``; a failing cell's traceback goes to the end of the same file.
+    followed with ``tail -f``; a failing cell's traceback goes to the end of the same file. ``action``, when
+    given, runs instead of the plain notebook execution, with the same log and error capture (the report
+    step uses it for the report builder's own notebook runner).
     """
     import logging
 
@@ -100,13 +102,14 @@ def run_job(job: Job) -> JobResult:
         print(f"# {job.key}: notebooks/{job.notebook}.py -> {job.output}", flush=True)
         print(f"# parameters: {job.parameters}", flush=True)
         try:
-            execute_notebook(job.notebook, job.output, job.parameters, log_output=True)
-        except BaseException as e:  # noqa: BLE001 - a failing job is a result, not a crash of the study
+            if action is None:
+                execute_notebook(job.notebook, job.output, job.parameters, log_output=True)
+            else:
+                action()
+        except Exception as e:  # a failing job is a result, not a crash of the study
             traceback.print_exc(file=f)
             lines = str(e).strip().splitlines()
             err = f"{type(e).__name__}: {lines[-1] if lines else ''}".strip()
-            if isinstance(e, KeyboardInterrupt):
-                raise
             return JobResult(job, False, time.perf_counter() - start, err)
         finally:
             pm_logger.removeHandler(handler)

@@ -1,14 +1,13 @@
 """What the train and ablation notebooks show: run outputs as tables and arrays, intervals, and plots.
 
-Loading and reshaping are plain functions a test can check; interval estimates are rliable's
-(stratified bootstrap over runs); plot functions take computed results and an ``ax=None`` and return the axes.
-The study-wide statistics and the report live in ``study.analysis`` (issue 5).
+Loading and reshaping are plain functions a test can check; interval estimates come from the study's
+statistics module (:mod:`study.analysis.stats`, rliable's stratified bootstrap over runs); plot functions take
+computed results and an ``ax=None`` and return the axes.
 """
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -59,49 +58,34 @@ def score_matrix(evals: pd.DataFrame, variant: str, column: str = "success_rate"
     return wide.to_numpy(float)[:, None, :], wide.columns.to_numpy()
 
 
-@contextlib.contextmanager
-def _global_seed(seed: int) -> Iterator[None]:
-    """rliable's bootstrap draws from numpy's global random state: seed it for the block, then restore it."""
-    saved = np.random.get_state()  # noqa: NPY002
-    np.random.seed(seed)  # noqa: NPY002
-    try:
-        yield
-    finally:
-        np.random.set_state(saved)  # noqa: NPY002
-
-
 def iqm_curves(
     scores: dict[str, np.ndarray], reps: int, seed: int = 0
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """IQM over runs at every evaluation with 95% stratified-bootstrap intervals (rliable).
+    """IQM over runs at every evaluation with 95% stratified-bootstrap intervals (rliable, via the study's
+    :mod:`study.analysis.stats`).
 
     ``scores[name]`` is ``(runs, 1, evaluations)``; returns point estimates ``(evaluations,)`` and intervals
     ``(2, evaluations)`` per name.
     """
-    from rliable import library, metrics
+    from study.analysis import stats
 
-    def iqm_per_eval(s: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(s[..., t]) for t in range(s.shape[-1])])
-
-    with _global_seed(seed):
-        return library.get_interval_estimates(scores, iqm_per_eval, reps=reps)
+    return stats.interval_estimates({k: v[:, 0, :] for k, v in scores.items()}, stats.iqm, reps, seed)
 
 
 def final_aggregates(
     scores: dict[str, np.ndarray], reps: int, seed: int = 0
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """IQM and mean of the final-evaluation success over runs, with 95% intervals (rliable).
+    """IQM and mean of the final-evaluation success over runs, with 95% intervals (rliable, via
+    :mod:`study.analysis.stats`).
 
     Returns point estimates ``(2,)`` = (IQM, mean) and intervals ``(2, 2)`` per name.
     """
-    from rliable import library, metrics
+    from study.analysis import stats
 
-    def agg(s: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(s), metrics.aggregate_mean(s)])
+    def iqm_and_mean(s: np.ndarray) -> np.ndarray:
+        return stats.aggregates(s)[:2]
 
-    final = {k: v[..., -1] for k, v in scores.items()}
-    with _global_seed(seed):
-        return library.get_interval_estimates(final, agg, reps=reps)
+    return stats.interval_estimates({k: v[:, 0, -1:] for k, v in scores.items()}, iqm_and_mean, reps, seed)
 
 
 def _ax(ax):

@@ -9,7 +9,7 @@ is never recomputed.
 
 Every training run is one execution of ``notebooks/train.py`` (its executed copy lands in the run folder, its
 log in ``<results>/logs/<variant>-seed-<seed>.log``). Derived notebooks (``notebooks/ablation.py`` per variant)
-are rebuilt, make-style, when they are missing or older than a run they read or than their source.
+and the report are rebuilt, make-style, when they are missing or older than a run they read or than their code.
 """
 
 from __future__ import annotations
@@ -180,15 +180,19 @@ def ablation_variants(d: Design) -> list[str]:
     return [v for v in d.variants if v != design_mod.BASE_VARIANT]
 
 
-def ablation_is_stale(d: Design, variant: str) -> bool:
-    """Missing, or older than its source or than a run.json of the runs it shows (make-style)."""
-    out = ablation_job(d, variant).output
+def is_older(out: Path, inputs: Iterable[Path]) -> bool:
+    """Make's rule: ``out`` is missing or older than one of the ``inputs`` that exist."""
     if not out.exists():
         return True
-    inputs = [design_mod.NOTEBOOKS_DIR / "ablation.py"]
-    inputs += [d.run_dir(v, s) / "run.json" for v in (design_mod.BASE_VARIANT, variant) for s in d.seeds]
     mtime = out.stat().st_mtime
     return any(p.exists() and p.stat().st_mtime > mtime for p in inputs)
+
+
+def ablation_is_stale(d: Design, variant: str) -> bool:
+    """Missing, or older than its source or than a run.json of the runs it shows (make-style)."""
+    inputs = [design_mod.NOTEBOOKS_DIR / "ablation.py", Path(__file__).with_name("plots.py")]
+    inputs += [d.run_dir(v, s) / "run.json" for v in (design_mod.BASE_VARIANT, variant) for s in d.seeds]
+    return is_older(ablation_job(d, variant).output, inputs)
 
 
 # -- running jobs with a progress view ---------------------------------------------------------------------
@@ -262,7 +266,7 @@ def ensure_runs(
 
 # -- the report --------------------------------------------------------------------------------------------
 def report_job(d: Design, allow_partial: bool = False) -> Job:
-    """Executing ``notebooks/report.py`` (issue 5) for ``d``; its executed copy lands in the report folder."""
+    """Building the report of ``d`` (issue 5): ``notebooks/report.py``, executed into the report folder."""
     return Job(
         key="report",
         notebook="report",
@@ -277,15 +281,22 @@ def report_job(d: Design, allow_partial: bool = False) -> Job:
     )
 
 
-def build_report(d: Design, allow_partial: bool = False) -> JobResult | None:
-    """The study's last step: execute the report notebook. None (with a note) while it does not exist yet.
+def report_is_stale(d: Design) -> bool:
+    """REPORT.md is missing, or older than a run.json, the report notebook or the analysis code (make-style)."""
+    inputs = [design_mod.NOTEBOOKS_DIR / "report.py", *Path(__file__).with_name("analysis").glob("*.py")]
+    inputs += [d.run_dir(v, s) / "run.json" for v, s in d.runs()]
+    return is_older(d.report_dir / "REPORT.md", inputs)
 
-    This is the one place the pipeline builds the report; point it elsewhere here if the report moves.
+
+def build_report(d: Design, allow_partial: bool = False) -> JobResult:
+    """The study's last step, and the one place the pipeline builds the report.
+
+    Calls :func:`study.analysis.report.render_notebook` (what ``python -m study report`` runs: it checks the
+    runs, executes ``notebooks/report.py`` and writes the HTML rendering), logging to ``<results>/logs/report.log``.
     """
-    if not (design_mod.NOTEBOOKS_DIR / "report.py").exists():
-        print("report: notebooks/report.py does not exist yet; skipping the report step", file=sys.stderr)
-        return None
-    return run_job(report_job(d, allow_partial))
+    from study.analysis.report import render_notebook
+
+    return run_job(report_job(d, allow_partial), lambda: render_notebook(d, allow_partial=allow_partial))
 
 
 # -- whole commands ----------------------------------------------------------------------------------------
@@ -310,7 +321,8 @@ class StudyResult:
 
     def summary(self) -> str:
         ok = sum(r.ok for r in self.trained)
-        lines = [f"trained {ok}/{len(self.trained)} runs, {len(self.notebooks)} notebooks in {self.wall_s:.0f} s"]
+        rep = ", report built" if self.report is not None and self.report.ok else ""
+        lines = [f"trained {ok}/{len(self.trained)} runs, {len(self.notebooks)} notebooks{rep} in {self.wall_s:.0f} s"]
         if self.failures:
             lines.append(f"{len(self.failures)} failed:")
             lines += [f"  {r.job.key}: {r.error}\n    log: {r.job.log}" for r in self.failures]
@@ -341,10 +353,16 @@ def run_study(
         and ablation_is_stale(d, v)
     ]
     result.notebooks = run_jobs(nb_jobs, ex, f"{d.name}: ablation notebooks", progress)
-    if report and not failed_keys:
+    if report and failed_keys:
+        print("report: skipped because runs failed (fix them and rerun; finished runs are kept)", file=sys.stderr)
+    elif report and report_is_stale(d):
+        print(f"report: building {d.report_dir} (log: {report_job(d).log})", file=sys.stderr)
         result.report = build_report(d)
     elif report:
-        print("report: skipped because runs failed (fix them and rerun; finished runs are kept)", file=sys.stderr)
+        print(
+            f"report: {d.report_dir / 'REPORT.md'} is up to date (`python -m study report` rebuilds it)",
+            file=sys.stderr,
+        )
     result.wall_s = time.perf_counter() - start
     return result
 

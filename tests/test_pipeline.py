@@ -7,7 +7,6 @@ root; tests that change things work on a copy of it, so the order of the tests d
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import os
 import shutil
@@ -81,12 +80,13 @@ def test_smoke_study_is_complete(smoke):
 
 def test_smoke_study_builds_the_report(smoke):
     d, result = smoke
-    spec = importlib.util.find_spec("study.analysis.report")
-    if spec is None or not (design.NOTEBOOKS_DIR / "report.py").exists():
-        pytest.skip("the report builder (issue 5: study.analysis.report, notebooks/report.py) does not exist yet")
     assert result.report is not None and result.report.ok, result.summary()
-    assert (d.report_dir / "REPORT.md").exists()
-    assert error_outputs(result.report.job.output) == []
+    assert d.report_dir == d.results_root / "report"
+    for name in ("REPORT.md", "REPORT.html", "report.ipynb"):
+        assert (d.report_dir / name).exists(), name
+    assert any((d.report_dir / "figures").glob("*.png")) and any((d.report_dir / "data").glob("*.csv"))
+    assert error_outputs(d.report_dir / "report.ipynb") == []
+    assert not schedule.report_is_stale(d)
 
 
 def test_second_study_trains_nothing(smoke_copy, capsys):
@@ -94,7 +94,7 @@ def test_second_study_trains_nothing(smoke_copy, capsys):
     rc = main(["study", "--design", "smoke", "--results", str(smoke_copy.results_root), "--no-progress"])
     out = capsys.readouterr()
     assert rc == 0, out
-    assert "trained 0/0 runs, 0 notebooks" in out.out
+    assert "trained 0/0 runs" in out.out
     assert f"{len(smoke_copy.runs())} runs: {len(smoke_copy.runs())} done" in out.err
     assert run_json_bytes(smoke_copy) == before
 
