@@ -44,8 +44,10 @@ plt.rcParams.update(
 
 def variant_colors(variants: Sequence[str] = VARIANTS) -> dict[str, tuple]:
     """One colour per variant, the same in every figure (colorblind palette in design order)."""
-    palette = sns.color_palette("colorblind", n_colors=max(len(VARIANTS), 6))
-    base = {v: palette[i] for i, v in enumerate(VARIANTS)}
+    palette = sns.color_palette("colorblind", n_colors=10)
+    # blue, grey, green, vermillion, pink, tan: orange is left out, it is too close to vermillion and tan
+    order = (0, 7, 2, 3, 4, 5, 8, 9, 6)
+    base = {v: palette[order[i % len(order)]] for i, v in enumerate(VARIANTS)}
     extra = [v for v in variants if v not in base]
     more = sns.color_palette("dark", n_colors=max(1, len(extra)))
     return base | {v: more[i] for i, v in enumerate(extra)}
@@ -134,6 +136,7 @@ def final(final_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, meas
         row_height=max(0.55, 1.6 / len(variants)),
         xlabel="",
         xlabel_y_coordinate=-0.2,
+        wspace=0.28,
     )
     height = fig.get_size_inches()[1]
     for j, ax in enumerate(np.atleast_1d(axes)):
