@@ -54,6 +54,26 @@ CELL_ERROR = "PapermillExecutionError"
 """How :func:`study.executors.run_job` names a failure inside a notebook cell."""
 
 
+QUIET = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+"""ray.init options: no dashboard, worker output stays in the job logs (it comes back with each run)."""
+
+
+def local_instance(cpus: int, object_store_mb: int = 200, gpus: bool = False) -> dict[str, Any]:
+    """``ray.init`` options of a local Ray instance with ``cpus`` CPUs (and the machine's GPUs when ``gpus``).
+
+    Ray starts its workers at niceness 15 to favour its own daemons; here a run is the work, so its worker
+    (and the notebook kernel it starts) gets the same priority as a local executor's process.
+    """
+    return {
+        "address": "local",
+        "num_cpus": cpus,
+        "num_gpus": None if gpus else 0,
+        "object_store_memory": object_store_mb * 1024 * 1024,
+        "_system_config": {"worker_niceness": 0},
+        **QUIET,
+    }
+
+
 class RayUnavailableError(ConfigError):
     """``--executor ray`` without Ray installed (a ConfigError: the CLI prints it and exits with status 2)."""
 
@@ -217,6 +237,12 @@ def clear_outputs(job: Job) -> None:
     Path(job.log).unlink(missing_ok=True)
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def write_outcome(job: Job, files: dict[str, bytes]) -> None:
     """Write a task's files where a local run of ``job`` writes them: old run files removed, run.json last."""
     root = results_root(job)
@@ -225,7 +251,10 @@ def write_outcome(job: Job, files: dict[str, bytes]) -> None:
         parts = PurePosixPath(rel).parts
         if not parts or ".." in parts or PurePosixPath(rel).is_absolute():
             raise RunWriteError(f"a worker returned a file outside the results root: {rel!r}")
-        atomic_write_bytes(root.joinpath(*parts), files[rel])
+        path = root.joinpath(*parts)
+        atomic_write_bytes(path, files[rel])
+        if path.suffix in TEXT_SUFFIXES:  # papermill and the log are plain writes locally: the umask's mode
+            path.chmod(0o666 & ~_umask())
 
 
 @dataclass
@@ -284,23 +313,16 @@ class RayExecutor:
         ray = require_ray()
         if ray.is_initialized():
             return False
-        common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if self.address:
             try:
-                ray.init(address=self.address, **common)
+                ray.init(address=self.address, **QUIET)
             except (ConnectionError, RuntimeError, ValueError) as e:
                 raise ConfigError(
                     f"cannot connect to the Ray cluster at RAY_ADDRESS={self.address} ({e}); start it with "
                     "`ray start --head` or unset RAY_ADDRESS to run on a local Ray instance"
                 ) from None
         else:
-            ray.init(
-                address="local",
-                num_cpus=self.local_cpus,
-                num_gpus=None if self.num_gpus else 0,
-                object_store_memory=self.object_store_mb * 1024 * 1024,
-                **common,
-            )
+            ray.init(**local_instance(self.local_cpus, self.object_store_mb, gpus=bool(self.num_gpus)))
         return True
 
     def _run_remote(self, jobs: list[Job], emit: OnEvent) -> list[JobResult]:

@@ -26,6 +26,7 @@ from study.ray_executor import (
     RayUnavailableError,
     RunWriteError,
     collect,
+    local_instance,
     relocate,
     write_outcome,
 )
@@ -39,15 +40,7 @@ def ray_local():
     ray = pytest.importorskip("ray")
     # The tasks below run callables defined in this file, which the workers cannot import: ship them by value.
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(
-        address="local",
-        num_cpus=2,
-        num_gpus=0,
-        object_store_memory=200 * 1024 * 1024,
-        include_dashboard=False,
-        log_to_driver=False,
-        configure_logging=False,
-    )
+    ray.init(**local_instance(2, object_store_mb=200))
     yield ray
     ray.shutdown()
 
@@ -88,6 +81,8 @@ def test_ray_study_gives_the_local_executors_files(ray_local, local_study, tmp_p
         assert "# done in" in log
         for text in (log, (ours / "train.ipynb").read_text()):  # they name results/, not the worker's directory
             assert str(d.results_root) in text and "sac-her-ray-" not in text
+        for name in RUN_FILES:  # and have the modes a local run gives them
+            assert (ours / name).stat().st_mode == (ref / name).stat().st_mode, name
     assert (d.ablations_dir / "no_her.ipynb").exists()  # the ablation notebook ran on the driver
 
     again = schedule.run_study(d, jobs=2, executor=RayExecutor(local_cpus=2), progress=False, report=False)
