@@ -107,7 +107,14 @@ def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, thr
     ax.set_ylim(-0.02, 1.04)
     n = curve_df.groupby("variant")["n_runs"].max()
     handles = [
-        plt.Line2D([], [], color=colors[v], marker=variant_marker(v), lw=1.8, label=f"{v} ({n[v]} runs)")
+        plt.Line2D(
+            [],
+            [],
+            color=colors[v],
+            marker=variant_marker(v),
+            lw=1.8,
+            label=f"{v} ({n[v]} run{'' if n[v] == 1 else 's'})",
+        )
         for v in variants
     ]
     ax.legend(handles=handles, loc="lower right", frameon=False)

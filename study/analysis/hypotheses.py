@@ -108,9 +108,12 @@ def evaluate_hypotheses(osc_per_run: pd.DataFrame, reps: int, random_state: Rand
     metrics = list(METRIC_MARGINS)
     y_all = post.loc[post["variant"] == BASE_VARIANT, metrics].to_numpy(float)
     rows = []
+    diffs: dict[str, tuple] = {}  # one bootstrap per variant: H2 and H4 share future_k4 - core
     for h in HYPOTHESES:
         x_all = post.loc[post["variant"] == h.variant, metrics].to_numpy(float)
-        d, ci, nx, ny = difference_of_means_nan(x_all, y_all, reps, random_state)
+        if h.variant not in diffs:
+            diffs[h.variant] = difference_of_means_nan(x_all, y_all, reps, random_state)
+        d, ci, nx, ny = diffs[h.variant]
         for j, (metric, margin) in enumerate(METRIC_MARGINS.items()):
             x, y = x_all[:, j], y_all[:, j]
             x, y = x[np.isfinite(x)], y[np.isfinite(y)]

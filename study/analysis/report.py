@@ -489,22 +489,21 @@ def hypothesis_sentences(res: Results) -> list[str]:
             )
         else:
             s = f"{x.key}: not testable yet ({r['reason']}): **{r['verdict']}**."
-        for diag in _EVENT_EVIDENCE[x.key]:
-            e = ea[(ea["variant"] == BASE_VARIANT) & (ea["diagnostic"] == diag)]
-            if len(e) and int(e["n_drop"].iloc[0]) > 0:
-                e = e.iloc[0]
-                ci = (
-                    f", 95% CI {e['ci_low']:+.2f} to {e['ci_high']:+.2f}"
-                    if math.isfinite(e["ci_low"])
-                    else ", no interval"
-                )
-                s += (
-                    f" In `core`, {diag} over the {res.interval} episodes before the {int(e['n_drop'])} drop(s) "
-                    f"differs from the {int(e['n_no_drop'])} evaluations without one by z = "
-                    f"{e['difference_z']:+.2f}{ci}."
-                )
-            elif len(e):
-                s += f" `core` has no post-convergence drop to align {diag} on."
+        diags = _EVENT_EVIDENCE[x.key]
+        for who in dict.fromkeys((BASE_VARIANT, x.variant)) if diags else ():
+            e = ea[(ea["variant"] == who) & ea["diagnostic"].isin(diags)]
+            e = e[e["n_drop"] > 0]
+            if e.empty:
+                s += f" `{who}` has no post-convergence drop to align {', '.join(diags)} on."
+                continue
+            parts = []
+            for _, r in e.iterrows():
+                ci = f" [{r['ci_low']:+.2f}, {r['ci_high']:+.2f}]" if math.isfinite(r["ci_low"]) else ""
+                parts.append(f"{r['diagnostic']} z = {r['difference_z']:+.2f}{ci}")
+            s += (
+                f" In `{who}`, the {res.interval} episodes before its {int(e['n_drop'].max())} drop(s) against "
+                f"the {int(e['n_no_drop'].max())} evaluations without one: {'; '.join(parts)}."
+            )
         if x.key == "H2" and {x.variant, BASE_VARIANT} <= set(rl.index):
             s += (
                 f" Late relabeled-goal distance to the original goal: {rl.loc[x.variant, 'relabel_goal_dist']:.3f} m "
