@@ -361,6 +361,31 @@ def run_sb3(episodes: int, seed: int, interval: int = 20, n_test: int = 100) -> 
     }
 
 
+def run_ensemble(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, float]:
+    """The same scaled protocol for ``n_seeds`` seeds of core in one process (bench/ensemble_run.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from ensemble_run import EnsembleRun
+
+    seeds = design.SEEDS[:n_seeds]
+    cfgs = [load_config("core", s, {"episodes": episodes, "eval_interval": interval}) for s in seeds]
+    t = time.perf_counter()
+    run = EnsembleRun(cfgs)
+    last = run.run(episodes)
+    wall = time.perf_counter() - t
+    n_evals, eval_s = len(run.evals), run.timings["eval_s"]
+    extrapolated = (wall - eval_s) / episodes * PROTOCOL_EPISODES + eval_s / n_evals * (PROTOCOL_EPISODES // 20 + 1)
+    return {
+        "n_seeds": n_seeds,
+        "wall_s": wall,
+        "per_seed_s": wall / n_seeds,
+        "extrapolated_per_seed_s": extrapolated / n_seeds,
+        "success_mean": float(np.mean(last)),
+        "success": last,
+        "update_s": run.timings["update_s"],
+        "eval_s": eval_s,
+    }
+
+
 # -- 5. peak memory ----------------------------------------------------------------------------------------------
 def memory_child(variant: str, episodes: int) -> None:
     """In a fresh process: a short run of ``variant``, then every buffer page touched (a full buffer).
@@ -420,7 +445,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=60, help="episodes of the scaled protocol run")
     p.add_argument("--eval-interval", type=int, default=20, help="evaluation cadence of the protocol runs")
     p.add_argument("--seed", type=int, default=42)
-    p.add_argument("--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,memory")
+    p.add_argument("--ensemble-seeds", type=int, default=5, help="seeds of the batched-ensemble protocol run")
+    p.add_argument(
+        "--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,ensemble_run,memory"
+    )
     p.add_argument("--json", type=Path, help="also write the measurements here")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
     p.add_argument("--table-from", type=Path, help="print the table of a --json file instead of measuring")
@@ -466,6 +494,10 @@ def main(argv: list[str] | None = None) -> None:
             save()
         except ImportError:
             log("stable-baselines3 is not installed: pip install -c requirements.lock -e '.[bench]'")
+    if "ensemble_run" not in skip:
+        log(f"protocol run, {args.episodes} episodes: batched ensemble of {args.ensemble_seeds} seeds ...")
+        r["ensemble_run"] = run_ensemble(args.episodes, args.ensemble_seeds, args.eval_interval)
+        save()
     if "memory" not in skip:
         log("memory ...")
         r["mem_core"] = bench_memory("core", 5)
@@ -535,7 +567,22 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         )
         ratio = f"{o['eval_s_each'] / s['eval_s_each']:.2f}x"
         add(("  one evaluation (100 episodes)", ms(o["eval_s_each"]), ms(s["eval_s_each"]), ratio, ""))
-    elif "ours" in r:
+    if "ensemble_run" in r and "sb3" in r:
+        en, s = r["ensemble_run"], r["sb3"]
+        what = f"  batched ensemble, {en['n_seeds']} seeds in one process: per seed"
+        add((what, ms(en["per_seed_s"]), ms(s["wall_s"]), f"{en['per_seed_s'] / s['wall_s']:.2f}x", "<= 0.4x"))
+        ratio = f"{en['extrapolated_per_seed_s'] / s['extrapolated_s']:.2f}x"
+        add(("    extrapolated, per seed", ms(en["extrapolated_per_seed_s"]), ms(s["extrapolated_s"]), ratio, ""))
+        add(
+            (
+                "    mean success of its seeds at the last evaluation",
+                f"{en['success_mean']:.2f}",
+                f"{s['success']:.2f}",
+                "",
+                "",
+            )
+        )
+    if "ours" in r and "sb3" not in r:
         add((f"protocol run, {args.episodes} episodes (SB3 not installed)", ms(r["ours"]["wall_s"]), "", "", ""))
     stock = r.get("mem_stock")
     for key, name in (("mem_core", "core"), ("mem_large", "large_buffer")):
@@ -553,6 +600,10 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         study = runs * r["ours"]["extrapolated_s"] / N_CORES
         what = f"study: {runs} runs on {N_CORES} jobs (extrapolated) vs floor"
         add((what, ms(study), ms(floor), f"{study / floor:.2f}x", "<= 1.3x"))
+        if "ensemble_run" in r:
+            study_e = runs * r["ensemble_run"]["extrapolated_per_seed_s"] / N_CORES
+            what = "  with the batched ensemble (one process per variant's seeds)"
+            add((what, ms(study_e), ms(floor), f"{study_e / floor:.2f}x", "<= 1.3x"))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |" for row in rows]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
