@@ -138,7 +138,9 @@ def headline_rows(res: Results) -> tuple[list[str], list[list[str]]]:
 
 def _verdict_list(claims: pd.DataFrame, verdict: str) -> str:
     c = claims[claims["verdict"] == verdict]
-    return "; ".join(f"claim {r['claim']} ({r['text'].rstrip('.')})" for _, r in c.iterrows()) or "none"
+    return (
+        "; ".join(f"{r['claim']}: {r['text'][0].lower()}{r['text'][1:].rstrip('.')}" for _, r in c.iterrows()) or "none"
+    )
 
 
 def _core_config(design: Design):
@@ -178,6 +180,8 @@ def render(design: Design, data: StudyData, res: Results, reps: int) -> str:
         f"({len(data.variants)} variants with data: {', '.join(f'`{v}`' for v in data.variants) or 'none'}; "
         f"seeds {', '.join(map(str, design.seeds))}). Intervals are 95% percentile stratified-bootstrap "
         f"intervals over runs (rliable, {reps:,} resamples).",
+        "",
+        "The paper's claims (numbered as in PROTOCOL.md; details in section 'The paper's claims'):",
         "",
         f"- **Reproduced** (supported): {_verdict_list(claims, hy.SUPPORTED)}.",
         f"- **Not reproduced** (not supported): {_verdict_list(claims, hy.NOT_SUPPORTED)}.",
