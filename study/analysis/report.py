@@ -405,7 +405,9 @@ def _oscillations(L: list[str], res: Results) -> None:
         "than that: the statistic is the observed variance over the binomial variance (Pearson's chi-square of "
         "the evaluations' success/failure counts) and its p-value comes from the exact conditional null "
         f"(multivariate hypergeometric, {osc.N_SIM:,} Monte Carlo draws; valid near p = 1, where the chi-square "
-        "approximation is not). *Share explained by noise* = min(1, binomial variance / observed variance).",
+        "approximation is not). *Share explained by noise* = min(1, binomial variance / observed variance). "
+        "The test asks whether the rate is constant after convergence, so a slow rise after first reaching "
+        f"{THRESHOLD:g} also counts as variation beyond noise; the per-seed figures show which it is.",
         "",
     ]
     _fig(L, "noise_floor", "observed SD against binomial noise SD")
