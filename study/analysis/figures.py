@@ -77,8 +77,9 @@ def save(fig: plt.Figure, figures_dir: Path, name: str) -> Path:
 
 
 def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, threshold: float) -> plt.Figure:
-    """IQM success per evaluation with pointwise 95% intervals (rliable's sample-efficiency plot)."""
-    fig, ax = plt.subplots(figsize=(WIDTH, 5.0))
+    """IQM success per evaluation with pointwise 95% intervals (rliable's sample-efficiency plot): the whole
+    run on the left, the second half of training zoomed on the right (where the oscillations are)."""
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.6), gridspec_kw={"width_ratios": [1.25, 1]})
     points, cis, frames = {}, {}, None
     for v in variants:
         c = curve_df[curve_df["variant"] == v].sort_values("episode")
@@ -86,25 +87,30 @@ def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, thr
         points[v] = c["iqm"].to_numpy()
         lo, hi = c["ci_low"].to_numpy(), c["ci_high"].to_numpy()
         cis[v] = np.stack([np.where(np.isfinite(lo), lo, points[v]), np.where(np.isfinite(hi), hi, points[v])])
-    plot_utils.plot_sample_efficiency_curve(
-        frames,
-        points,
-        cis,
-        algorithms=list(variants),
-        colors=dict(colors),
-        xlabel="Training episode",
-        ylabel="IQM success rate",
-        ax=ax,
-        labelsize="large",
-        ticklabelsize="medium",
-        marker="o",
-        linewidth=1.8,
-    )
-    for line, v in zip(ax.get_lines(), variants, strict=False):  # one line per variant, in order
-        line.set_marker(variant_marker(v))
-    ax.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
-    ax.text(frames[0], threshold + 0.01, f"{threshold:g}", color="0.35", fontsize=9, va="bottom")
+    half = frames >= frames[-1] / 2
+    for a, sel in ((ax, slice(None)), (zoom, half)):
+        plot_utils.plot_sample_efficiency_curve(
+            frames[sel],
+            {v: p[sel] for v, p in points.items()},
+            {v: c[:, sel] for v, c in cis.items()},
+            algorithms=list(variants),
+            colors=dict(colors),
+            xlabel="Training episode",
+            ylabel="IQM success rate" if a is ax else "",
+            ax=a,
+            labelsize="large",
+            ticklabelsize="medium",
+            marker="o",
+            linewidth=1.8,
+        )
+        for line, v in zip(a.get_lines(), variants, strict=False):  # one line per variant, in order
+            line.set_marker(variant_marker(v))
+            line.set_markersize(5)
+        a.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
     ax.set_ylim(-0.02, 1.04)
+    low = min(float(np.nanmin(c[0, half])) for c in cis.values())
+    zoom.set_ylim(max(-0.02, low - 0.03), 1.02)
+    zoom.set_title(f"from episode {frames[half][0]:g} (zoomed)", fontsize=11)
     n = curve_df.groupby("variant")["n_runs"].max()
     handles = [
         plt.Line2D(
@@ -117,8 +123,13 @@ def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, thr
         )
         for v in variants
     ]
-    ax.legend(handles=handles, loc="lower right", frameon=False)
-    ax.set_title("Success rate over training: IQM over seeds, shaded 95% stratified-bootstrap CI")
+    handles.append(plt.Line2D([], [], color="0.4", lw=0.8, ls=":", label=f"success {threshold:g}"))
+    ax.legend(handles=handles, loc="lower right", frameon=False, fontsize=9.5)
+    ax.set_title("whole run", fontsize=11)
+    fig.suptitle(
+        "Success rate over training: IQM over seeds, shaded pointwise 95% stratified-bootstrap CI", fontsize=12
+    )
+    fig.tight_layout()
     return fig
 
 
