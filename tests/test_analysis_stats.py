@@ -106,3 +106,11 @@ def test_difference_of_means_interval_excludes_zero_for_a_clear_gap():
     y = x - 0.3
     d, ci = st.difference_of_means(x, y, 300, 0)
     assert d[0] == pytest.approx(0.3) and ci[0][0] > 0.25 and ci[1][0] < 0.35
+
+
+def test_bootstrap_undercovers_with_five_runs():
+    from study.analysis.analyze import bootstrap_coverage
+
+    cov = bootstrap_coverage(5, np.random.default_rng(0), sims=1000, reps=500)
+    assert 0.75 < cov < 0.93  # nominal 0.95: the percentile bootstrap of 5 runs is optimistic
+    assert bootstrap_coverage(30, np.random.default_rng(0), sims=500, reps=500) > cov
