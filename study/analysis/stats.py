@@ -71,8 +71,11 @@ def aggregates(scores: np.ndarray) -> np.ndarray:
 
     Output order: the four aggregates of column 0, then of column 1, and so on.
     """
-    x = np.asarray(scores, float)
-    out = np.stack([iqm(x), x.mean(0), np.median(x, 0), 1.0 - np.minimum(x, 1.0).mean(0)])
+    x = np.sort(np.asarray(scores, float), axis=0)  # one sort serves the IQM and the median
+    n = x.shape[0]
+    cut = int(0.25 * n)
+    median = x[n // 2] if n % 2 else 0.5 * (x[n // 2 - 1] + x[n // 2])
+    out = np.stack([x[cut : n - cut].mean(axis=0), x.mean(axis=0), median, 1.0 - np.minimum(x, 1.0).mean(axis=0)])
     return out.T.reshape(-1)
 
 
@@ -101,9 +104,8 @@ def prob_improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     Equals ``rliable.metrics.probability_of_improvement`` (Mann-Whitney U / (n k)).
     """
     x, y = np.asarray(x, float), np.asarray(y, float)
-    gt = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
-    eq = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
-    return np.array([np.mean(gt + 0.5 * eq)])
+    # sign(x - y) is 1, 0, -1 for greater, tied, smaller: (sign + 1) / 2 counts a tie as half
+    return np.array([0.5 * (np.sign(x[:, None, :] - y[None, :, :]).mean() + 1.0)])
 
 
 # -- interval estimates ------------------------------------------------------------------------------------
