@@ -237,6 +237,13 @@ def clear_outputs(job: Job) -> None:
     Path(job.log).unlink(missing_ok=True)
 
 
+def _probe(address: str, timeout_s: float = 10.0) -> None:
+    """Raise OSError when a ``host:port`` address does not accept a TCP connection (other forms are left to Ray)."""
+    host, sep, port = address.rpartition(":")
+    if sep and host and port.isdigit() and "://" not in address:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+
+
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
@@ -315,8 +322,9 @@ class RayExecutor:
             return False
         if self.address:
             try:
+                _probe(self.address)  # ray.init retries an unreachable address for minutes
                 ray.init(address=self.address, **QUIET)
-            except (ConnectionError, RuntimeError, ValueError) as e:
+            except (OSError, RuntimeError, ValueError) as e:
                 raise ConfigError(
                     f"cannot connect to the Ray cluster at RAY_ADDRESS={self.address} ({e}); start it with "
                     "`ray start --head` or unset RAY_ADDRESS to run on a local Ray instance"
