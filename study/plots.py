@@ -129,7 +129,7 @@ def plot_seed_curves(evals: pd.DataFrame, variant: str, ax=None):
     for seed, run in evals[evals["variant"] == variant].groupby("seed"):
         ax.plot(run["episode"], run["success_rate"], marker=".", label=f"seed {seed}")
     ax.set(xlabel="training episode", ylabel="success rate", ylim=(-0.03, 1.03), title=variant)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="lower right")
     return ax
 
 
@@ -157,5 +157,5 @@ def plot_final_comparison(points: dict, intervals: dict, ax=None):
         ax.errorbar(x, y, xerr=[x - lo, hi - x], fmt=marker, capsize=3, label=metric)
     ax.set_yticks(np.arange(len(names)), names)
     ax.set(xlabel="final success rate (95% CI)", xlim=(-0.03, 1.03))
-    ax.legend(loc="best", fontsize="small")
+    ax.legend(loc="lower left", fontsize="small")
     return ax

@@ -346,13 +346,16 @@ def run_study(
     print(f"study {d.name!r} -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
     result = StudyResult(states, trained=train_missing(d, states, ex, progress))
     failed_keys = {r.job.key for r in result.trained if not r.ok}
-    nb_jobs = [
+    # A finished run whose executed notebook is missing (e.g. a plot cell failed after training) gets its
+    # notebook again: train_one sees the run is up to date and only plots.
+    nb_jobs = [train_job(d, s.variant, s.seed) for s in states if not s.todo and not s.folder.notebook.exists()]
+    nb_jobs += [
         ablation_job(d, v)
         for v in ablation_variants(d)
         if not any(f"{w}/seed-{s}" in failed_keys for w in (design_mod.BASE_VARIANT, v) for s in d.seeds)
         and ablation_is_stale(d, v)
     ]
-    result.notebooks = run_jobs(nb_jobs, ex, f"{d.name}: ablation notebooks", progress)
+    result.notebooks = run_jobs(nb_jobs, ex, f"{d.name}: notebooks", progress)
     if report and failed_keys:
         print("report: skipped because runs failed (fix them and rerun; finished runs are kept)", file=sys.stderr)
     elif report and report_is_stale(d):

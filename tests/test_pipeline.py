@@ -100,7 +100,7 @@ def test_second_study_trains_nothing(smoke_copy, capsys):
 
 
 def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
-    """Editing one variant's file reruns its runs; deleting one run.json reruns that run; nothing else."""
+    """Editing one variant's file reruns its runs; deleting one run.json reruns that run; nothing else trains."""
     ablations = tmp_path / "ablations"
     shutil.copytree(design.ABLATIONS_DIR, ablations)
     changed, deleted = "fixed_alpha", ("no_her", 10)
@@ -110,6 +110,8 @@ def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
     monkeypatch.setenv("STUDY_ABLATIONS", str(ablations))  # the workers and kernels
     monkeypatch.setattr(design, "ABLATIONS_DIR", ablations)  # this process
     (smoke_copy.run_dir(*deleted) / "run.json").unlink()
+    replot = ("core", 3)  # a finished run without its executed notebook: re-executed, not retrained
+    (smoke_copy.run_dir(*replot) / "train.ipynb").unlink()
     others = {
         k: (smoke_copy.run_dir(*k) / "run.json").read_bytes()
         for k in smoke_copy.runs()
@@ -121,7 +123,8 @@ def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
     assert result.exit_code == 0, result.summary()
     expected = {f"{changed}/seed-{s}" for s in smoke_copy.seeds} | {f"{deleted[0]}/seed-{deleted[1]}"}
     assert {r.job.key for r in result.trained} == expected
-    assert {r.job.key for r in result.notebooks} == {f"ablation/{changed}", f"ablation/{deleted[0]}"}
+    assert {r.job.key for r in result.notebooks} == {f"ablation/{changed}", f"ablation/{deleted[0]}", "core/seed-3"}
+    assert (smoke_copy.run_dir(*replot) / "train.ipynb").exists()
     assert all(s.status == "done" for s in schedule.plan(smoke_copy))
     for s in smoke_copy.seeds:
         assert json.loads((smoke_copy.run_dir(changed, s) / "run.json").read_text())["config"]["tau"] == 0.01
