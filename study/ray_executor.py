@@ -2,11 +2,12 @@
 
 The second implementation of :class:`study.executors.Executor` (``--executor ray``). A training job (the
 ``train`` notebook) becomes one Ray task with one CPU (``STUDY_RAY_GPUS`` asks for GPUs). Workers need no
-shared filesystem: the task executes the job in a temporary directory on its worker and returns the run
-folder's files (evals.csv, train.csv, run.json, actor.safetensors, the executed notebook) and the job's log as
-bytes; the driver writes them with :func:`study.runs.atomic_write_bytes` to the paths a local run writes,
-run.json last, so ``results/`` looks the same whichever executor trained it. Paths in the executed notebook and
-the log are rewritten from the worker's directory to the results root.
+shared filesystem: the task executes the job in a directory of its own on its worker, starting from the run
+folder's current files (so that a finished run whose notebook is missing is only plotted, as locally), and
+returns the run folder's files (evals.csv, train.csv, run.json, actor.safetensors, the executed notebook) and
+the job's log as bytes; the driver writes them with :func:`study.runs.atomic_write_bytes` to the paths a
+local run writes, run.json last, so ``results/`` looks the same whichever executor trained it. Paths in the
+executed notebook and the log are rewritten from the worker's directory to the results root.
 
 Checkpoints stay on the worker. By default a task trains in a temporary directory removed when it ends, its
 checkpoints included, so a retried task trains its run again from episode 0. With ``STUDY_RAY_STORAGE`` (a
@@ -130,12 +131,12 @@ def relocate(job: Job, root: Path) -> Job:
     )
 
 
-def collect(job: Job, root: Path) -> dict[str, bytes]:
+def collect(job: Job, root: Path, log: bool = True) -> dict[str, bytes]:
     """The files of the job's output folder (no hidden temporaries) and its log, keyed relative to ``root``."""
     files: dict[str, bytes] = {}
     folder = Path(job.output).parent
     paths = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")) if folder.is_dir() else []
-    if Path(job.log).is_file():
+    if log and Path(job.log).is_file():
         paths.append(Path(job.log))
     for p in paths:
         files[p.relative_to(root).as_posix()] = p.read_bytes()
@@ -157,10 +158,33 @@ def workspace(job: Job, storage: str | None) -> tuple[Path, Path, Path | None]:
     return Path(storage) / digest / "results", Path(storage) / "cache", None
 
 
+def safe_join(root: Path, rel: str) -> Path:
+    """``root / rel`` for a relative path that stays under ``root``; RunWriteError otherwise."""
+    parts = PurePosixPath(rel).parts
+    if not parts or ".." in parts or PurePosixPath(rel).is_absolute():
+        raise RunWriteError(f"a file outside the results root was sent: {rel!r}")
+    return root.joinpath(*parts)
+
+
+def place_inputs(job: Job, root: Path, inputs: dict[str, bytes]) -> None:
+    """Make the job's run folder under ``root`` hold exactly ``inputs``: what the driver's folder held."""
+    shutil.rmtree(Path(job.output).parent, ignore_errors=True)
+    for rel, data in inputs.items():
+        path = safe_join(root, rel)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+
+
 def _run_attempt(
-    job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool, storage: str | None = None
+    job: Job,
+    target: Callable[[Job], JobResult],
+    retry_cell_errors: bool,
+    storage: str | None = None,
+    inputs: dict[str, bytes] | None = None,
 ) -> TaskOutcome:
-    """Execute ``job`` in its worker workspace; return its files, or raise RetryableJobError."""
+    """Execute ``job`` in its worker workspace, its run folder first filled with ``inputs`` (the driver's files,
+    so that a finished run is only plotted and a stale one retrained, as locally); return the files it leaves,
+    or raise RetryableJobError."""
     root, cache, scratch = workspace(job, storage)
     saved = {k: os.environ.get(k) for k in ("STUDY_CACHE", "CUDA_VISIBLE_DEVICES")}
     os.environ["STUDY_CACHE"] = str(cache)  # the notebook's kernel reads it at import: checkpoints go there
@@ -170,6 +194,7 @@ def _run_attempt(
     local = relocate(job, root)
     try:
         try:
+            place_inputs(local, root, inputs or {})
             result = target(local)
             ok, error = result.ok, result.error
         except Exception as e:  # noqa: BLE001 - the target should not raise; if it does, that attempt failed
@@ -206,11 +231,16 @@ def _node() -> str:
 
 
 def _remote_job(
-    mailbox: Any, job: Job, target: Callable[[Job], JobResult], retry_cell_errors: bool, storage: str | None
+    mailbox: Any,
+    job: Job,
+    target: Callable[[Job], JobResult],
+    retry_cell_errors: bool,
+    storage: str | None,
+    inputs: dict[str, bytes],
 ) -> TaskOutcome:
     """The body of a Ray task: say it started (each attempt), then run the job."""
     mailbox.post.remote(job.key)
-    return _run_attempt(job, target, retry_cell_errors, storage)
+    return _run_attempt(job, target, retry_cell_errors, storage, inputs)
 
 
 class _Mailbox:
@@ -255,10 +285,7 @@ def write_outcome(job: Job, files: dict[str, bytes]) -> None:
     root = results_root(job)
     clear_outputs(job)
     for rel in sorted(files, key=lambda r: (PurePosixPath(r).name == "run.json", r)):
-        parts = PurePosixPath(rel).parts
-        if not parts or ".." in parts or PurePosixPath(rel).is_absolute():
-            raise RunWriteError(f"a worker returned a file outside the results root: {rel!r}")
-        path = root.joinpath(*parts)
+        path = safe_join(root, rel)
         atomic_write_bytes(path, files[rel])
         if path.suffix in TEXT_SUFFIXES:  # papermill and the log are plain writes locally: the umask's mode
             path.chmod(0o666 & ~_umask())
@@ -347,7 +374,10 @@ class RayExecutor:
             )
             submitted = time.perf_counter()
             args = (self.target, self.retry_cell_errors, self.storage)
-            refs = {task.remote(mailbox, job, *args): i for i, job in enumerate(jobs)}
+            refs = {
+                task.remote(mailbox, job, *args, collect(job, results_root(job), log=False)): i
+                for i, job in enumerate(jobs)
+            }
             attempts = [0] * len(jobs)
             first_start: list[float | None] = [None] * len(jobs)
             by_key = {job.key: i for i, job in enumerate(jobs)}

@@ -85,8 +85,14 @@ def test_ray_study_gives_the_local_executors_files(ray_local, local_study, tmp_p
             assert (ours / name).stat().st_mode == (ref / name).stat().st_mode, name
     assert (d.ablations_dir / "no_her.ipynb").exists()  # the ablation notebook ran on the driver
 
+    # Nothing is recomputed; a finished run whose executed notebook is gone gets it again without retraining.
+    run = d.run_dir("core", 3)
+    before = {name: (run / name).read_bytes() for name in ("run.json", "evals.csv", "train.csv")}
+    (run / "train.ipynb").unlink()
     again = schedule.run_study(d, jobs=2, executor=RayExecutor(local_cpus=2), progress=False, report=False)
-    assert again.exit_code == 0 and again.trained == [] and again.notebooks == []  # nothing is recomputed
+    assert again.exit_code == 0 and again.trained == []
+    assert [r.job.key for r in again.notebooks] == ["core/seed-3"]
+    assert {name: (run / name).read_bytes() for name in before} == before and (run / "train.ipynb").exists()
 
 
 @dataclass
