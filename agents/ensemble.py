@@ -21,7 +21,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from agents.networks import _HALF_LOG_2PI, LOG_STD_MAX, LOG_STD_MIN, EnsembleLinear
+from agents.networks import LOG_STD_MAX, LOG_STD_MIN, EnsembleLinear, squashed_gaussian
 from agents.sac import SACConfig, _adam, polyak_update
 
 
@@ -68,11 +68,7 @@ class EnsembleActor(nn.Module):
             eps = torch.randn_like(mean)
         else:
             eps = torch.stack([torch.randn(mean.shape[1:], generator=g) for g in generators])
-        u = mean + log_std.exp() * eps
-        log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI).sum(-1)
-        log_prob = log_prob - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
-        log_prob = log_prob - self.action_scale.log().sum()
-        return torch.tanh(u) * self.action_scale + self.action_bias, log_prob
+        return squashed_gaussian(mean, log_std, eps, self.action_scale, self.action_bias)
 
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
         mean, _ = self(x)

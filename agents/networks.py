@@ -16,6 +16,21 @@ LOG_STD_MAX = 2.0
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
+def squashed_gaussian(
+    mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor, scale: torch.Tensor, bias: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Action ``tanh(mean + exp(log_std) * eps) * scale + bias`` (``(..., A)``) and its log-probability ``(...)``.
+
+    ``log pi(a) = log N(u; mu, sigma) - sum_i log(scale_i * (1 - tanh(u_i)^2))`` with the stable identity
+    ``log(1 - tanh(u)^2) = 2 * (log 2 - u - softplus(-2u))``. Shared by the single agent and the seed ensemble.
+    """
+    u = mean + log_std.exp() * eps
+    log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI).sum(-1)
+    log_prob = log_prob - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
+    log_prob = log_prob - scale.log().sum()
+    return torch.tanh(u) * scale + bias, log_prob
+
+
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
     """ReLU MLP ``in_dim -> hidden... -> out_dim``."""
     layers: list[nn.Module] = []
@@ -63,12 +78,7 @@ class Actor(nn.Module):
         ``log(1 - tanh(u)^2) = 2 * (log 2 - u - softplus(-2u))``.
         """
         mean, log_std = self(x)
-        eps = torch.randn_like(mean)
-        u = mean + log_std.exp() * eps
-        log_prob = (-0.5 * eps.pow(2) - log_std - _HALF_LOG_2PI).sum(-1)
-        log_prob = log_prob - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
-        log_prob = log_prob - self.action_scale.log().sum()
-        return torch.tanh(u) * self.action_scale + self.action_bias, log_prob
+        return squashed_gaussian(mean, log_std, torch.randn_like(mean), self.action_scale, self.action_bias)
 
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
         """The evaluation action ``tanh(mu) * scale + bias``, ``(B, act_dim)``."""

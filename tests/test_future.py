@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from rollouts import random_episode
 
 from agents import FutureReplayBuffer
 from study import envs
@@ -23,24 +24,16 @@ def episodes(env):
     rng = np.random.default_rng(0)
     out = []
     for i in range(14):
-        o, _ = env.reset(seed=100 + i)
-        env.action_space.seed(100 + i)
         L = int(rng.integers(5, T + 1))
-        obs, ag, acts, rews = [o["observation"]], [o["achieved_goal"]], [], []
-        for _ in range(L):
-            a = env.action_space.sample()
-            o, r, _, _, _ = env.step(a)
-            obs.append(o["observation"])
-            ag.append(o["achieved_goal"])
-            acts.append(a)
-            rews.append(r)
+        obs, ag, goal, acts, rews = random_episode(env, L, seed=100 + i)
+        f32 = np.float32
         out.append(
             {
-                "obs": np.array(obs, np.float32),
-                "ag": np.array(ag, np.float32),
-                "goal": o["desired_goal"].astype(np.float32),
-                "action": np.array(acts, np.float32),
-                "reward": np.array(rews, np.float32),
+                "obs": obs.astype(f32),
+                "ag": ag.astype(f32),
+                "goal": goal.astype(f32),
+                "action": acts.astype(f32),
+                "reward": rews.astype(f32),
             }
         )
     return out

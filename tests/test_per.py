@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from rollouts import random_episode
 
 from agents import PrioritizedReplayBuffer, linear_beta
 from study import envs
@@ -18,16 +19,7 @@ def env():
 
 def episode(env, seed: int):
     """A 2-step random-action episode: obs (3, 10), achieved (3, 3), goal (3,), actions (2, 4)."""
-    o, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    obs, ag, acts = [o["observation"]], [o["achieved_goal"]], []
-    for _ in range(2):
-        a = env.action_space.sample()
-        o, *_ = env.step(a)
-        obs.append(o["observation"])
-        ag.append(o["achieved_goal"])
-        acts.append(a)
-    return np.array(obs), np.array(ag), o["desired_goal"], np.array(acts)
+    return random_episode(env, 2, seed)[:4]
 
 
 def tiny(env, **kw) -> PrioritizedReplayBuffer:

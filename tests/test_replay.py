@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from rollouts import random_episode
 
 from agents import ReplayBuffer
 from study import envs
@@ -17,18 +18,7 @@ def env():
 
 def rollout(env, T: int, seed: int):
     """A random-action episode: obs (T+1, 10), achieved (T+1, 3), goal (3,), actions (T, 4), env rewards (T,)."""
-    o, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    obs, ag, acts, rews = [o["observation"]], [o["achieved_goal"]], [], []
-    goal = o["desired_goal"]
-    for _ in range(T):
-        a = env.action_space.sample()
-        o, r, _, _, _ = env.step(a)
-        obs.append(o["observation"])
-        ag.append(o["achieved_goal"])
-        acts.append(a)
-        rews.append(r)
-    return np.array(obs), np.array(ag), goal, np.array(acts), np.array(rews)
+    return random_episode(env, T, seed)
 
 
 def make_buffer(env, capacity: int, relabel: str = "final") -> ReplayBuffer:

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from rollouts import random_episode
 
 from agents import SAC, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer, SACConfig
 from study import design, envs
@@ -187,16 +188,8 @@ def test_prioritized_future_from_the_command_line_is_rejected():
 
 # -- the mechanisms ------------------------------------------------------------------------------------------
 def rollout(env, T: int, seed: int):
-    o, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    obs, ag, acts = [o["observation"]], [o["achieved_goal"]], []
-    for _ in range(T):
-        a = env.action_space.sample()
-        o, *_ = env.step(a)
-        obs.append(o["observation"])
-        ag.append(o["achieved_goal"])
-        acts.append(a)
-    return np.array(obs), np.array(ag), o["desired_goal"], np.array(acts)
+    """A T-step random-action episode: obs (T+1, 10), achieved (T+1, 3), goal (3,), actions (T, 4)."""
+    return random_episode(env, T, seed)[:4]
 
 
 @pytest.fixture(scope="module")
