@@ -1,4 +1,4 @@
-"""Command line: ``python -m study train | variants | study | ablation`` (later issues add report, play)."""
+"""Command line: ``python -m study train | variants | study | ablation | report | play``."""
 
 from __future__ import annotations
 
@@ -72,6 +72,22 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--allow-partial", action="store_true", help="build a PARTIAL report when runs are missing")
     r.add_argument("--reps", type=_positive, default=None, help="bootstrap resamples (default: the design's)")
     r.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
+
+    pl = sub.add_parser("play", help="evaluate a run's shipped policy on its test goals; --render writes a GIF")
+    pl.add_argument("--variant", default=design.BASE_VARIANT, help="a file name in ablations/ (default: core)")
+    pl.add_argument("--seed", type=_seed, default=42, help="run seed (default: 42)")
+    pl.add_argument(
+        "--episodes", type=_positive, default=None, help="test episodes (default: the run's, as in its evaluations)"
+    )
+    pl.add_argument("--render", type=Path, default=None, metavar="OUT.gif", help="write a GIF of the first episodes")
+    pl.add_argument("--render-episodes", type=_positive, default=4, help="episodes in the GIF (default: 4)")
+    pl.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help=f"results root (default: {design.FULL.results_root.relative_to(design.REPO_ROOT)}/)",
+    )
+    pl.add_argument("--run", type=Path, default=None, help="a run folder (instead of --variant/--seed/--results)")
     return p
 
 
@@ -161,12 +177,38 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_play(args: argparse.Namespace) -> int:
+    if args.render is not None and args.render.suffix.lower() != ".gif":
+        raise ConfigError(f"--render writes a GIF: give a path ending in .gif, got {str(args.render)!r}")
+    if args.run is None and not design.variant_file(args.variant).exists():
+        known = ", ".join(design.available_variants())
+        raise ConfigError(f"unknown variant {args.variant!r}; known variants: {known}")
+    folder = args.run or design.run_dir(args.results or design.FULL.results_root, args.variant, args.seed)
+    from study.play import play, write_gif
+
+    res = play(folder, args.episodes, render_episodes=args.render_episodes if args.render else 0)
+    n = len(res.seeds)
+    print(
+        f"{res.cfg.variant} seed {res.cfg.seed}: success {res.success_rate:.2f} on {n} test episodes "
+        f"(mean final distance {res.final_distances.mean():.3f} m)"
+    )
+    last = res.last_eval
+    if last is not None and n == res.cfg.eval_episodes:
+        same = "reproduced exactly" if last["success_rate"] == res.success_rate else "NOT reproduced"
+        print(f"the run's last evaluation (episode {int(last['episode'])}): {last['success_rate']:.2f} ({same})")
+    if args.render:
+        write_gif(res, args.render)
+        print(f"rollouts of the first {res.frames.shape[0]} episodes -> {args.render}")
+    return 0
+
+
 COMMANDS = {
     "train": cmd_train,
     "variants": cmd_variants,
     "study": cmd_study,
     "ablation": cmd_ablation,
     "report": cmd_report,
+    "play": cmd_play,
 }
 
 

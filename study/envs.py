@@ -23,6 +23,8 @@ gym.register_envs(gymnasium_robotics)
 ENV_ID = "FetchReach-v4"
 STOCK_SLIDE = (0.4049, 0.48, 0.0)
 PAPER_SLIDE = (-0.2, 0.2, 0.0)
+ROLLOUT_CAMERA = {"distance": 1.5, "azimuth": 150.0, "elevation": -25.0, "lookat": np.array([1.3, 0.75, 0.6])}
+"""Closer than the env's default camera, so that the target (a small red sphere) is visible in rollouts."""
 
 
 class _SlideFetchReach(MujocoFetchEnv):
@@ -47,11 +49,27 @@ class _SlideFetchReach(MujocoFetchEnv):
         )
 
 
-def make_env(max_episode_steps: int = 100, initial_slide: Sequence[float] | None = None) -> gym.Env:
-    """A FetchReach-v4 env whose episodes end by the time limit after ``max_episode_steps`` steps."""
+def make_env(
+    max_episode_steps: int = 100, initial_slide: Sequence[float] | None = None, render_size: int | None = None
+) -> gym.Env:
+    """A FetchReach-v4 env whose episodes end by the time limit after ``max_episode_steps`` steps.
+
+    ``render_size`` makes ``env.render()`` return ``(render_size, render_size, 3)`` uint8 frames (offscreen;
+    set ``MUJOCO_GL=egl`` on a machine without a display).
+    """
+    render = (
+        {}
+        if render_size is None
+        else {
+            "render_mode": "rgb_array",
+            "width": render_size,
+            "height": render_size,
+            "default_camera_config": ROLLOUT_CAMERA,
+        }
+    )
     if initial_slide is None:
-        return gym.make(ENV_ID, max_episode_steps=max_episode_steps)
-    return gym.wrappers.TimeLimit(_SlideFetchReach(initial_slide), max_episode_steps=max_episode_steps)
+        return gym.make(ENV_ID, max_episode_steps=max_episode_steps, **render)
+    return gym.wrappers.TimeLimit(_SlideFetchReach(initial_slide, **render), max_episode_steps=max_episode_steps)
 
 
 def reward_fn(env: gym.Env) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
@@ -92,15 +110,21 @@ class EvalEnvs:
 
     One batched policy call per step serves all ``n`` episodes. Where :func:`study.fastobs.supports` the env,
     the episodes share one env's model (:class:`study.fastobs.BatchFetch`: one ``MjData`` each, 100x less
-    memory than 100 envs, the same numbers); otherwise, or when ``frames`` are asked for, ``n`` envs.
+    memory than 100 envs, the same numbers); otherwise, or when ``frames`` are asked for, ``n`` envs (which
+    render ``render_size``-pixel frames when it is given).
     """
 
     def __init__(
-        self, seeds: Sequence[int], max_episode_steps: int = 100, initial_slide: Sequence[float] | None = None
+        self,
+        seeds: Sequence[int],
+        max_episode_steps: int = 100,
+        initial_slide: Sequence[float] | None = None,
+        render_size: int | None = None,
     ) -> None:
         self.seeds = list(seeds)
         self.max_episode_steps = max_episode_steps
         self.initial_slide = initial_slide
+        self.render_size = render_size
         self._envs: list[gym.Env] | None = None
         first = make_env(max_episode_steps, initial_slide)
         fast = fastobs.ENABLED and fastobs.supports(first)
@@ -112,7 +136,7 @@ class EvalEnvs:
     def envs(self) -> list[gym.Env]:
         """One env per test episode (built on first use when the batched path serves the evaluations)."""
         if self._envs is None:
-            self._envs = [make_env(self.max_episode_steps, self.initial_slide) for _ in self.seeds]
+            self._envs = [make_env(self.max_episode_steps, self.initial_slide, self.render_size) for _ in self.seeds]
         return self._envs
 
     def __len__(self) -> int:
@@ -129,7 +153,10 @@ class EvalEnvs:
         return tuple(np.stack([o[k] for o in obs]) for k in ("observation", "achieved_goal", "desired_goal"))
 
     def run(self, policy: PolicyFn, frames: Callable[[int, list[gym.Env]], None] | None = None) -> EvalResult:
-        """Run one test episode in every env with ``policy``; return success rate and final distances."""
+        """Run one test episode in every env with ``policy``; return success rate and final distances.
+
+        ``frames(t, envs)`` is called after the reset (``t = -1``) and after every step ``t = 0 .. T-1``.
+        """
         T = self.max_episode_steps
         if self._batch is not None and frames is None:
             obs, achieved, desired = self._batch.reset(self.seeds)
@@ -140,6 +167,8 @@ class EvalEnvs:
             dist = np.linalg.norm(achieved - desired, axis=1)
             return EvalResult(float(success.mean()), float(dist.mean()), success, dist)
         obs, achieved, desired = self._reset_envs()
+        if frames is not None:
+            frames(-1, self.envs)
         success = np.zeros(len(self), bool)
         steps = [fastobs.stepper(env) for env in self.envs]  # env.step's numbers, ids resolved once
         for t in range(T):

@@ -99,12 +99,14 @@ def run_state(d: Design, variant: str, seed: int) -> RunState:
 
 
 def plan(d: Design, variants: Iterable[str] | None = None) -> list[RunState]:
-    """The state of every run of ``d`` (of ``variants`` only, when given), variant-major.
+    """The state of every run of ``d`` (of ``variants`` only, when given), seed-major.
 
-    Resolving every config first means a broken variant file stops the study before anything trains.
+    Seed-major order means a study stopped part-way (the full design takes hours) leaves every variant with
+    the same seeds finished, so the partial report compares like with like. Resolving every config first
+    means a broken variant file stops the study before anything trains.
     """
     names = list(variants) if variants is not None else list(d.variants)
-    return [run_state(d, v, s) for v in names for s in d.seeds]
+    return [run_state(d, v, s) for s in d.seeds for v in names]
 
 
 def describe_plan(states: Sequence[RunState]) -> str:

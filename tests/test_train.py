@@ -65,7 +65,7 @@ def test_evaluation_is_100_episodes_of_100_steps_with_fixed_goals():
     res = trainer.eval_envs.run(policy, frames=lambda t, _: steps.append(t))
     assert len(res.successes) == 100 and 0.0 <= res.success_rate <= 1.0
     assert len(calls) == 100 and all(s == (100, 13) for s in calls)  # one batched policy call per step
-    assert steps == list(range(100))
+    assert steps == list(range(-1, 100))  # after the reset, then after every step
     _, _, goals_a = trainer.eval_envs.reset()
     _, _, goals_b = trainer.eval_envs.reset()
     np.testing.assert_array_equal(goals_a, goals_b)  # the same test goals at every evaluation

@@ -1,0 +1,186 @@
+"""Shipped policies: load a run's final actor, evaluate it on the run's test goals, render rollouts.
+
+Every finished run folder ships ``actor.safetensors`` (the final actor's weights, nothing executable).
+:func:`play` rebuilds the actor from the run's resolved config, runs the deterministic policy on the run's own
+fixed test goals (:func:`study.envs.test_seeds`) in the same batched evaluation the training loop uses, and so
+reproduces the run's last evaluation exactly (same goals, same batch, same float32 forward pass), provided it
+runs on the device the run was trained on (``run.json`` ``device``; CPU for the committed study).
+
+With ``render_episodes > 0`` the first episodes are also rendered offscreen (``MUJOCO_GL=egl`` unless the
+caller set another backend; it works without a GPU) and :func:`write_gif` / :func:`frame_strip` turn the
+frames into a GIF or a strip of stills.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from study.config import ConfigError, RunConfig, config_from_dict
+from study.runs import RunFolder
+
+GIF_FPS = 12
+"""Frames per second of the rollout GIFs (a 100-step episode rendered every 2nd step lasts about 4 s)."""
+
+
+@dataclass
+class PlayResult:
+    """One evaluation of a shipped policy, and the rendered frames of its first episodes."""
+
+    folder: Path
+    """The run folder."""
+    cfg: RunConfig
+    """The run's resolved config (from its run.json)."""
+    meta: dict[str, Any]
+    """The run's run.json."""
+    seeds: list[int]
+    """(n,) reset seeds of the test episodes."""
+    success_rate: float
+    """Fraction of the n episodes successful at their final step."""
+    successes: np.ndarray
+    """(n,) bool per-episode success."""
+    final_distances: np.ndarray
+    """(n,) final distance (m) between achieved and desired goal."""
+    frames: np.ndarray | None
+    """(k, t, H, W, 3) uint8 rendered frames of the first k episodes (t = 1 + steps // stride), or None."""
+
+    @property
+    def last_eval(self) -> dict[str, Any] | None:
+        """The run's last evaluation row (episode, success_rate, ...) from evals.csv."""
+        import pandas as pd
+
+        path = RunFolder(self.folder).evals_csv
+        if not path.exists():
+            return None
+        return pd.read_csv(path).iloc[-1].to_dict()
+
+
+def _require_policy(folder: RunFolder) -> dict[str, Any]:
+    meta = folder.read_meta()
+    hint = "train it first: python -m study train --variant <variant> --seed <seed> (or make study)"
+    if meta is None:
+        raise ConfigError(f"{folder.path} is not a run folder (no readable run.json); {hint}")
+    if meta.get("complete") is not True:
+        raise ConfigError(f"{folder.path} is not a finished run (status {meta.get('status')!r}); {hint}")
+    if not folder.actor_file.exists():
+        raise ConfigError(f"{folder.path} has no shipped policy ({folder.actor_file.name} is missing); {hint}")
+    return meta
+
+
+def load_actor(folder: RunFolder | Path, device: str = "cpu"):
+    """The final actor of a finished run (an :class:`agents.networks.Actor` in eval mode) and its config.
+
+    The weights are read with safetensors (tensors only, no code) into an actor built from the run's resolved
+    config and the env's action bounds; missing or unexpected keys are an error.
+    """
+    import torch
+    from safetensors.torch import load_file
+
+    from agents.networks import Actor
+    from study import envs
+
+    folder = folder if isinstance(folder, RunFolder) else RunFolder(Path(folder))
+    meta = _require_policy(folder)
+    cfg = config_from_dict(meta["config"])
+    env = envs.make_env(cfg.max_episode_steps)
+    spaces, act = env.observation_space, env.action_space
+    in_dim = spaces["observation"].shape[0] + spaces["desired_goal"].shape[0]
+    actor = Actor(in_dim, act.shape[0], tuple(cfg.hidden_sizes), act.low.tolist(), act.high.tolist())
+    env.close()
+    try:
+        actor.load_state_dict(load_file(folder.actor_file, device=device), strict=True)
+    except (RuntimeError, OSError) as e:
+        raise ConfigError(
+            f"{folder.actor_file} does not hold this run's actor ({e}); retrain the run (delete its folder and "
+            "run make study)"
+        ) from e
+    actor.to(torch.device(device)).eval()
+    return actor, cfg, meta
+
+
+def play(
+    folder: RunFolder | Path,
+    episodes: int | None = None,
+    render_episodes: int = 0,
+    stride: int = 2,
+    size: int = 240,
+    device: str = "cpu",
+) -> PlayResult:
+    """Evaluate a run's shipped policy on its first ``episodes`` test goals (default: the run's eval_episodes).
+
+    With the default ``episodes`` the success rate equals the run's last evaluation exactly. The first
+    ``render_episodes`` episodes are rendered (``size`` x ``size`` pixels) after the reset and every ``stride``
+    steps, and at the final step.
+    """
+    import torch
+
+    from study import envs
+
+    folder = folder if isinstance(folder, RunFolder) else RunFolder(Path(folder))
+    actor, cfg, meta = load_actor(folder, device)
+    n = cfg.eval_episodes if episodes is None else episodes
+    if n < 1:
+        raise ConfigError(f"episodes must be at least 1, got {n}")
+    k = min(render_episodes, n)
+    torch.set_num_threads(cfg.torch_threads)  # the same kernels as the training process's evaluations
+    seeds = envs.test_seeds(cfg.seed, n)
+    if k:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    eval_envs = envs.EvalEnvs(seeds, cfg.max_episode_steps, render_size=size if k else None)
+
+    def policy(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return actor.deterministic(torch.as_tensor(x, device=device)).cpu().numpy()
+
+    frames: list[list[np.ndarray]] = [[] for _ in range(k)]
+
+    def grab(t: int, env_list) -> None:
+        if t == -1 or (t + 1) % stride == 0 or t == cfg.max_episode_steps - 1:
+            for i in range(k):
+                frames[i].append(env_list[i].render())
+
+    try:
+        res = eval_envs.run(policy, frames=grab if k else None)
+    finally:
+        eval_envs.close()
+    stacked = np.stack([np.stack(f) for f in frames]) if k else None
+    return PlayResult(folder.path, cfg, meta, seeds, res.success_rate, res.successes, res.final_distances, stacked)
+
+
+SUCCESS_RGB = (26, 152, 80)
+FAILURE_RGB = (215, 48, 39)
+
+
+def _tile(frames: np.ndarray, successes: np.ndarray, border: int, mark: bool) -> np.ndarray:
+    """(k, H, W, 3) -> (H + 2b, k (W + 2b), 3): episodes side by side, framed green/red once ``mark``."""
+    k, h, w, _ = frames.shape
+    out = np.full((h + 2 * border, k * (w + 2 * border), 3), 255, np.uint8)
+    for i in range(k):
+        x0 = i * (w + 2 * border)
+        if mark:
+            out[:, x0 : x0 + w + 2 * border] = SUCCESS_RGB if successes[i] else FAILURE_RGB
+        out[border : border + h, x0 + border : x0 + border + w] = frames[i]
+    return out
+
+
+def write_gif(result: PlayResult, path: Path, fps: int = GIF_FPS, hold_s: float = 1.5) -> Path:
+    """The rendered episodes side by side as a looping GIF; the last frame, held ``hold_s`` seconds, is framed
+    green where the episode succeeded and red where it failed."""
+    from PIL import Image
+
+    if result.frames is None:
+        raise ValueError("no frames: call play(..., render_episodes=k) with k >= 1")
+    k, t = result.frames.shape[:2]
+    succ = result.successes[:k]
+    tiles = [_tile(result.frames[:, j], succ, 4, mark=False) for j in range(t)]
+    tiles += [_tile(result.frames[:, -1], succ, 4, mark=True)] * max(1, round(hold_s * fps))
+    images = [Image.fromarray(a) for a in tiles]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    os.replace(tmp, path)
+    return path
