@@ -46,12 +46,12 @@ def test_plan_classifies_every_run(tiny):
     fake_run(tiny, "no_her", 10)
     (tiny.run_dir("no_her", 10) / "train.csv").unlink()
     states = {s.key: s for s in schedule.plan(tiny)}
-    assert list(states) == [
+    assert list(states) == [  # seed-major: a study stopped part-way has every variant at the same seeds
         "core/seed-3",
-        "core/seed-10",
-        "core/seed-42",
         "no_her/seed-3",
+        "core/seed-10",
         "no_her/seed-10",
+        "core/seed-42",
         "no_her/seed-42",
     ]
     got = {k: s.status for k, s in states.items()}
