@@ -37,6 +37,7 @@ import torch
 
 from agents import SAC, SACConfig
 from study import design, envs, fastobs
+from study.analysis.compute import run_floor_s
 from study.config import load_config
 from study.train import Trainer, train_run
 
@@ -434,6 +435,26 @@ def machine() -> str:
     )
 
 
+def write_floor(path: Path, reps: int) -> None:
+    """The two floors of the study (env step, update) as JSON, for the report's compute section."""
+    torch.set_num_threads(1)
+    load_before = os.getloadavg()[0]
+    env, upd = bench_env_step(reps), bench_update(reps)
+    floor = {
+        "env_step_floor_s": env["floor_s"],
+        "update_floor_s": upd["floor_s"],
+        "env_step_ours_s": env["ours_s"],
+        "update_ours_s": upd["ours_s"],
+        "cores": os.cpu_count(),
+        "machine": machine(),
+        "load_average_before": load_before,
+        "measured_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "reps": reps,
+    }
+    path.write_text(json.dumps(floor, indent=2) + "\n")
+    print(json.dumps(floor, indent=2))
+
+
 def ms(s: float) -> str:
     return f"{s * 1e3:.3f} ms" if s < 1.0 else f"{s:.1f} s"
 
@@ -452,7 +473,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--json", type=Path, help="also write the measurements here")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
     p.add_argument("--table-from", type=Path, help="print the table of a --json file instead of measuring")
+    p.add_argument(
+        "--floor",
+        type=Path,
+        metavar="JSON",
+        help="measure only the physics and matmul floors into JSON (the report reads results/bench_floor.json)",
+    )
     args = p.parse_args(argv)
+    if args.floor:
+        write_floor(args.floor, args.reps)
+        return
     if args.memory_child:
         memory_child(args.memory_child, args.episodes)
         return
@@ -593,10 +623,9 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
             ratio = f"{m['full_kib'] / stock['full_kib']:.2f}x" if stock else ""
             add((what, f"{m['full_kib'] / 2**20:.2f} GiB", ref, ratio, "< 1 GiB" if name == "large_buffer" else ""))
     if "env" in r and "update" in r and "ours" in r:
-        steps = PROTOCOL_EPISODES * 100 + (PROTOCOL_EPISODES // 20 + 1) * 100 * 100
-        updates = (PROTOCOL_EPISODES - 1) * 100
         runs = len(design.VARIANTS) * len(design.SEEDS)
-        floor = runs * (steps * r["env"]["floor_s"] + updates * r["update"]["floor_s"]) / N_CORES
+        per_run = run_floor_s(load_config("core", args.seed), r["env"]["floor_s"], r["update"]["floor_s"])
+        floor = runs * per_run / N_CORES
         study = runs * r["ours"]["extrapolated_s"] / N_CORES
         what = f"study: {runs} runs on {N_CORES} jobs (extrapolated) vs floor"
         add((what, ms(study), ms(floor), f"{study / floor:.2f}x", "<= 1.3x"))

@@ -37,6 +37,14 @@ class Design:
     """Config values applied on top of each variant file (empty for the real study)."""
     bootstrap_reps: int = 50_000
     """Bootstrap repetitions for rliable's interval estimates."""
+    rollout_seed: int = 42
+    """The seed whose shipped policies the report renders (core and no_her)."""
+    rollout_episodes: int = 3
+    """Test episodes shown side by side in each rollout GIF."""
+    rollout_stride: int = 2
+    """Render every ``rollout_stride``-th step."""
+    rollout_size: int = 200
+    """Rendered frame size in pixels (square)."""
 
     @property
     def runs_dir(self) -> Path:
@@ -49,6 +57,16 @@ class Design:
     @property
     def logs_dir(self) -> Path:
         return self.results_root / "logs"
+
+    @property
+    def study_log(self) -> Path:
+        """One row per ``make study`` invocation: when, how many jobs, what it trained, its wall time."""
+        return self.results_root / "study_log.csv"
+
+    @property
+    def bench_floor(self) -> Path:
+        """The physics and matmul floors measured by ``bench/bench.py --floor`` on the study's machine."""
+        return self.results_root / "bench_floor.json"
 
     @property
     def checkpoints_dir(self) -> Path:
@@ -90,6 +108,10 @@ SMOKE = Design(
         "checkpoint_every": 2,
     },
     bootstrap_reps=200,
+    rollout_seed=3,
+    rollout_episodes=1,
+    rollout_stride=5,
+    rollout_size=96,
 )
 
 DESIGNS = {d.name: d for d in (FULL, SMOKE)}

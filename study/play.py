@@ -46,7 +46,9 @@ class PlayResult:
     final_distances: np.ndarray
     """(n,) final distance (m) between achieved and desired goal."""
     frames: np.ndarray | None
-    """(k, t, H, W, 3) uint8 rendered frames of the first k episodes (t = 1 + steps // stride), or None."""
+    """(k, t, H, W, 3) uint8 rendered frames of the first k episodes, or None."""
+    frame_steps: list[int]
+    """(t,) steps completed at each frame: 0 (after the reset), stride, 2 stride, ..., and the final step."""
 
     @property
     def last_eval(self) -> dict[str, Any] | None:
@@ -137,9 +139,11 @@ def play(
             return actor.deterministic(torch.as_tensor(x, device=device)).cpu().numpy()
 
     frames: list[list[np.ndarray]] = [[] for _ in range(k)]
+    frame_steps: list[int] = []
 
     def grab(t: int, env_list) -> None:
         if t == -1 or (t + 1) % stride == 0 or t == cfg.max_episode_steps - 1:
+            frame_steps.append(t + 1)
             for i in range(k):
                 frames[i].append(env_list[i].render())
 
@@ -148,7 +152,9 @@ def play(
     finally:
         eval_envs.close()
     stacked = np.stack([np.stack(f) for f in frames]) if k else None
-    return PlayResult(folder.path, cfg, meta, seeds, res.success_rate, res.successes, res.final_distances, stacked)
+    return PlayResult(
+        folder.path, cfg, meta, seeds, res.success_rate, res.successes, res.final_distances, stacked, frame_steps
+    )
 
 
 SUCCESS_RGB = (26, 152, 80)

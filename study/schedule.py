@@ -18,8 +18,9 @@ import dataclasses
 import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
 
@@ -27,7 +28,7 @@ from study import design as design_mod
 from study.config import TRAINING_CODE_VERSION, ConfigError, RunConfig, load_config
 from study.design import Design
 from study.executors import Event, Executor, Job, JobResult, make_executor, run_job
-from study.runs import RunFolder
+from study.runs import RunFolder, atomic_write_bytes, csv_bytes, machine
 
 Status = Literal["done", "missing", "incomplete", "stale"]
 RUN_FILES = ("run.json", "evals.csv", "train.csv", "actor.safetensors", "train.ipynb")
@@ -233,21 +234,40 @@ class Progress:
         self.bar.close()
 
 
-def run_jobs(jobs: Sequence[Job], executor: Executor, desc: str, progress: bool = True) -> list[JobResult]:
-    """Run ``jobs`` on ``executor`` with a progress view; failures come back as results."""
+def run_jobs(
+    jobs: Sequence[Job],
+    executor: Executor,
+    desc: str,
+    progress: bool = True,
+    on_event: Callable[[Event], None] | None = None,
+) -> list[JobResult]:
+    """Run ``jobs`` on ``executor`` with a progress view (and ``on_event`` per event); failures come back as
+    results."""
     if not jobs:
         return []
     view = Progress(len(jobs), desc, progress)
+
+    def both(event: Event) -> None:
+        view(event)
+        if on_event is not None:
+            on_event(event)
+
     try:
-        return executor.run(jobs, view)
+        return executor.run(jobs, both)
     finally:
         view.close()
 
 
-def train_missing(d: Design, states: Sequence[RunState], executor: Executor, progress: bool = True) -> list[JobResult]:
+def train_missing(
+    d: Design,
+    states: Sequence[RunState],
+    executor: Executor,
+    progress: bool = True,
+    on_event: Callable[[Event], None] | None = None,
+) -> list[JobResult]:
     """Train every run of ``states`` that is not done, one train-notebook job each."""
     jobs = [train_job(d, s.variant, s.seed) for s in states if s.todo]
-    return run_jobs(jobs, executor, f"{d.name}: training", progress)
+    return run_jobs(jobs, executor, f"{d.name}: training", progress, on_event)
 
 
 def ensure_runs(
@@ -264,6 +284,81 @@ def ensure_runs(
     if failed:
         raise RuntimeError("runs failed: " + "; ".join(f"{r.job.key} (log: {r.job.log})" for r in failed))
     return plan(d, variants)
+
+
+STUDY_LOG_COLUMNS = (
+    "started_utc",
+    "design",
+    "executor",
+    "jobs",
+    "cores",
+    "platform",
+    "runs_todo",
+    "runs_trained",
+    "trained",
+    "wall_s",
+    "outcome",
+)
+"""Columns of ``<results>/study_log.csv``: one row per study invocation that had runs to train."""
+
+
+class InvocationLog:
+    """This invocation's row of ``<results>/study_log.csv``, written when it starts and after every finished run.
+
+    A study stopped by a kill keeps the row as of its last finished run (outcome ``running``: it never wrote
+    another), so the log's wall times never count time that produced nothing. An invocation with nothing to
+    train writes no row.
+    """
+
+    def __init__(self, d: Design, executor: str | Executor, jobs: int, todo: Sequence[RunState]) -> None:
+        self.d, self.todo, self.start = d, list(todo), time.perf_counter()
+        self.index: int | None = None
+        self.row = {
+            "started_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "design": d.name,
+            "executor": executor if isinstance(executor, str) else type(executor).__name__,
+            "jobs": jobs,
+            "cores": os.cpu_count(),
+            "platform": machine()["platform"],
+            "runs_todo": len(self.todo),
+            "runs_trained": 0,
+            "trained": "",
+            "wall_s": 0.0,
+            "outcome": "running",
+        }
+        if self.todo:
+            self._write()
+
+    def _write(self) -> None:
+        import pandas as pd
+
+        path = self.d.study_log
+        rows = pd.read_csv(path, keep_default_na=False).to_dict("records") if path.exists() else []
+        if self.index is None:
+            self.index = len(rows)
+            rows.append(self.row)
+        else:
+            rows[self.index] = self.row
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, csv_bytes(rows, STUDY_LOG_COLUMNS))
+
+    def _update(self, outcome: str) -> None:
+        trained = [s.key for s in self.todo if run_state(self.d, s.variant, s.seed).status == "done"]
+        self.row |= {
+            "runs_trained": len(trained),
+            "trained": " ".join(trained),
+            "wall_s": round(time.perf_counter() - self.start, 1),
+            "outcome": outcome,
+        }
+        self._write()
+
+    def __call__(self, event: Event) -> None:
+        if self.todo and event.kind == "finished":
+            self._update("running")
+
+    def close(self, outcome: str) -> None:
+        if self.todo:
+            self._update(outcome)
 
 
 # -- the report --------------------------------------------------------------------------------------------
@@ -343,10 +438,17 @@ def run_study(
     One failing job never stops the others. The report is skipped when a run failed (it would be partial).
     """
     start = time.perf_counter()
-    ex = make_executor(executor, jobs or default_jobs()) if isinstance(executor, str) else executor
+    n_jobs = jobs or default_jobs()
+    ex = make_executor(executor, n_jobs) if isinstance(executor, str) else executor
     states = plan(d)
     print(f"study {d.name!r} -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
-    result = StudyResult(states, trained=train_missing(d, states, ex, progress))
+    log = InvocationLog(d, executor, n_jobs, [s for s in states if s.todo])
+    try:
+        result = StudyResult(states, trained=train_missing(d, states, ex, progress, on_event=log))
+        log.close("finished")
+    except BaseException:
+        log.close("interrupted")
+        raise
     failed_keys = {r.job.key for r in result.trained if not r.ok}
     # A finished run whose executed notebook is missing (e.g. a plot cell failed after training) gets its
     # notebook again: train_one sees the run is up to date and only plots.

@@ -65,12 +65,29 @@ def test_sections_in_order(study):
         "## Results",
         "## Oscillations",
         "## Hypotheses",
+        "## Shipped policies",
         "## The paper's claims",
         "## Reachability",
         "## How to reproduce",
         "## How to cite",
         "## Provenance",
     ]
+
+
+def test_runs_without_a_shipped_policy_are_listed_not_played(study):
+    d, report = study
+    ro = pd.read_csv(d.report_dir / "data" / "rollouts.csv")
+    assert ro["variant"].tolist() == ["core"]  # no_her is not in this study; synthetic runs ship no actor
+    assert ro["render_error"].iloc[0].startswith("no shipped policy")
+    assert "| `core` seed 3 | not played |" in report.read_text()
+
+
+def test_compute_section_states_the_run_time(study):
+    d, report = study
+    c = pd.read_csv(d.report_dir / "data" / "compute.csv")
+    q = dict(zip(c["quantity"], c["value"], strict=True))
+    assert int(q["runs_finished"]) == len(d.runs()) - 1
+    assert "### Compute" in report.read_text() and "No floor measurement" in report.read_text()
 
 
 def _table_after(text: str, header_start: str) -> list[list[str]]:

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import nbformat
+import pandas as pd
 import pytest
 
 from study import design, schedule
@@ -76,6 +77,18 @@ def test_smoke_study_is_complete(smoke):
         assert nb.exists(), nb
         assert error_outputs(nb) == []
     assert sorted(r.job.key for r in result.notebooks) == sorted(f"ablation/{v}" for v in schedule.ablation_variants(d))
+    # the invocation is in the study log, with what it trained and its wall time (the report's compute section)
+    log = pd.read_csv(d.study_log)
+    assert len(log) == 1
+    row = log.iloc[0]
+    assert (row["runs_todo"], row["runs_trained"], row["jobs"], row["outcome"]) == (
+        len(d.runs()),
+        len(d.runs()),
+        JOBS,
+        "finished",
+    )
+    assert sorted(row["trained"].split()) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
+    assert 0 < row["wall_s"] <= result.wall_s
 
 
 def test_smoke_study_builds_the_report(smoke):
@@ -97,6 +110,7 @@ def test_second_study_trains_nothing(smoke_copy, capsys):
     assert "trained 0/0 runs" in out.out
     assert f"{len(smoke_copy.runs())} runs: {len(smoke_copy.runs())} done" in out.err
     assert run_json_bytes(smoke_copy) == before
+    assert len(pd.read_csv(smoke_copy.study_log)) == 1  # an invocation with nothing to train is not logged
 
 
 def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
@@ -129,6 +143,8 @@ def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
     for s in smoke_copy.seeds:
         assert json.loads((smoke_copy.run_dir(changed, s) / "run.json").read_text())["config"]["tau"] == 0.01
     assert {k: (smoke_copy.run_dir(*k) / "run.json").read_bytes() for k in others} == others
+    last = pd.read_csv(smoke_copy.study_log).iloc[-1]
+    assert set(last["trained"].split()) == expected and last["runs_trained"] == len(expected)
 
 
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, monkeypatch, capsys):

@@ -38,6 +38,16 @@ class Results:
     interval: int = 20
 
 
+def evaluations_table(data: StudyData) -> pd.DataFrame:
+    """Every evaluation of every usable run, with its binomial standard error and Wilson 95% interval."""
+    ev = data.evals.copy()
+    ev["binomial_se"] = np.sqrt(ev["success_rate"] * (1 - ev["success_rate"]) / ev["eval_episodes"])
+    ev["wilson_low"], ev["wilson_high"] = reach.wilson_arrays(
+        ev["success_rate"].to_numpy(float), ev["eval_episodes"].to_numpy(float)
+    )
+    return ev
+
+
 def per_run_table(data: StudyData) -> pd.DataFrame:
     """One row per usable run: final success (last, last5), episodes to THRESHOLD, normalized AUC."""
     rows = []
@@ -118,11 +128,7 @@ def analyze(data: StudyData, reps: int, random_state: int = REPORT_SEED) -> Resu
     rng = np.random.default_rng(random_state)
     res = Results(variants=data.variants, reps=reps)
     t = res.tables
-    ev = data.evals.copy()
-    ev["binomial_se"] = np.sqrt(ev["success_rate"] * (1 - ev["success_rate"]) / ev["eval_episodes"])
-    ev["wilson_low"], ev["wilson_high"] = reach.wilson_arrays(
-        ev["success_rate"].to_numpy(float), ev["eval_episodes"].to_numpy(float)
-    )
+    ev = evaluations_table(data)
     t["evaluations"] = ev
     curves, episodes = {}, {}
     for v in data.variants:

@@ -296,6 +296,34 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "min_distance": ("m", "closest distance between gripper and goal"),
         },
     ),
+    "rollouts.csv": (
+        "The shipped policies the report renders (study.analysis.report.make_rollouts, study.play.play): the "
+        "final actor of one seed of core and of no_her, played on the run's own test goals.",
+        {
+            "variant": _V,
+            "seed": _S,
+            "test_episodes": ("episodes", "test episodes played (the run's eval_episodes, its fixed test goals)"),
+            "success_rate": ("fraction", "share of them successful at their final step, measured by playing"),
+            "last_eval_episode": ("episodes", "episode of the run's last evaluation (evals.csv)"),
+            "last_eval_success_rate": ("fraction", "that evaluation's success rate (evals.csv)"),
+            "reproduced": ("-", "success_rate == last_eval_success_rate (same goals, weights, forward pass)"),
+            "mean_final_distance": ("m", "mean final gripper-goal distance of the played episodes"),
+            "shown_episodes": ("episodes", "test episodes in the GIF (the first ones)"),
+            "shown_successes": ("episodes", "of those, how many succeed (green frame; red: failure)"),
+            "gif": ("-", "the GIF, relative to report/ (empty when rendering failed)"),
+            "render_error": ("-", "why rendering failed (empty when it worked; needs MUJOCO_GL=egl offscreen)"),
+        },
+    ),
+    "compute.csv": (
+        "What the study cost against what the hardware allows (study.analysis.compute): measured run and "
+        "invocation wall times, and the floor from bench/bench.py --floor (results/bench_floor.json).",
+        {
+            "quantity": ("-", "what the row measures (see `how`)"),
+            "value": ("see unit", "its value"),
+            "unit": ("-", "s, x (a ratio), runs, jobs or - (text)"),
+            "how": ("-", "how the value is computed, and from what"),
+        },
+    ),
     "runs.csv": (
         "Provenance of every usable run, from its run.json.",
         {
@@ -343,7 +371,8 @@ def write_readme(path: Path, written: list[str]) -> None:
     lines = [
         "# Data dictionary",
         "",
-        "Every file here is rebuilt from `results/runs/**` by `python -m study report` (code: `study/analysis/`).",
+        "Every file here is rebuilt from `results/` (the run folders `runs/**`, `study_log.csv`, `bench_floor.json`) "
+        "by `python -m study report` (code: `study/analysis/`).",
         "Empty cells are missing values (not computable: e.g. an interval from fewer than two runs).",
         "Success rates are fractions in [0, 1]; 'points' in the text are percentage points.",
         "",

@@ -499,3 +499,30 @@ def reachability(goals: pd.DataFrame) -> plt.Figure:
     fig.suptitle("Reachability: a proportional controller on sampled goals (top view)", fontsize=12)
     fig.tight_layout()
     return fig
+
+
+def rollout_strip(rows: Sequence[tuple[str, np.ndarray, Sequence[int], bool]], n_stills: int = 6) -> plt.Figure:
+    """Stills of one test episode per row: ``(label, frames (t, H, W, 3) uint8, steps (t,), success)``.
+
+    ``n_stills`` frames evenly spaced from the reset to the final step; the last still is framed green when
+    the episode succeeded at its final step and red when it failed.
+    """
+    fig, axes = plt.subplots(len(rows), n_stills, figsize=(WIDTH, 1.9 * len(rows) + 0.4), squeeze=False)
+    for r, (label, frames, steps, success) in enumerate(rows):
+        picks = np.unique(np.linspace(0, len(frames) - 1, n_stills).round().astype(int))
+        for c, ax in enumerate(axes[r]):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c >= len(picks):
+                ax.axis("off")
+                continue
+            ax.imshow(frames[picks[c]])
+            ax.set_title(f"step {steps[picks[c]]}", fontsize=9)
+            last = c == len(picks) - 1
+            for side in ax.spines.values():
+                side.set_visible(last)
+                side.set_linewidth(4)
+                side.set_edgecolor(VERDICT_COLORS["supported" if success else "not supported"])
+        axes[r][0].set_ylabel(label, fontsize=9, rotation=0, ha="right", va="center", labelpad=8)
+    fig.tight_layout()
+    return fig

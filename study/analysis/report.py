@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from study import design as design_mod
-from study.analysis import datadict, figures
+from study.analysis import compute, datadict, figures
 from study.analysis import hypotheses as hy
 from study.analysis import oscillation as osc
 from study.analysis import reachability as reach
@@ -47,9 +47,13 @@ CSV_ORDER = (
     "claims",
     "reachability",
     "reachability_goals",
+    "rollouts",
+    "compute",
     "runs",
     "missing_runs",
 )
+ROLLOUT_VARIANTS = (BASE_VARIANT, "no_her")
+"""The shipped policies the report renders: the paper's agent reaching targets, and the ablation that fails."""
 
 
 @dataclass
@@ -233,6 +237,7 @@ def render(design: Design, data: StudyData, res: Results, reps: int) -> str:
         _results(L, data, res)
         _oscillations(L, res)
         _hypotheses(L, res)
+    _rollouts(L, res)
     _claims(L, res)
     _reachability(L, res)
     _reproduce(L, design)
@@ -650,6 +655,45 @@ def _claims(L: list[str], res: Results) -> None:
     )
 
 
+def _rollouts(L: list[str], res: Results) -> None:
+    ro = res.tables.get("rollouts")
+    if ro is None or not len(ro):
+        return
+    L += [
+        "## Shipped policies",
+        "",
+        "Every run ships its final actor (`actor.safetensors`, weights only). `python -m study play --variant "
+        "<variant> --seed <seed>` plays it on the run's own test goals; with the same goals, weights and forward "
+        "pass it reproduces the run's last evaluation:",
+        "",
+    ]
+    L += md_table(
+        ["policy", "success on the test goals (played)", "last evaluation (evals.csv)", "reproduced", "GIF"],
+        [
+            [
+                f"`{r['variant']}` seed {r['seed']}",
+                f"{r['success_rate']:.2f} of {r['test_episodes']} "
+                f"(mean final distance {r['mean_final_distance']:.3f} m)"
+                if r["test_episodes"]
+                else "not played",
+                f"{r['last_eval_success_rate']:.2f} at episode {r['last_eval_episode']}",
+                "yes" if r["reproduced"] else "**no**",
+                f"[{r['gif']}]({r['gif']})" if r["gif"] else f"not rendered ({r['render_error']})",
+            ]
+            for _, r in ro.iterrows()
+        ],
+    )
+    shown = ro[ro["gif"].astype(str) != ""]
+    if len(shown):
+        L += [
+            "The first test episodes of each policy (a green frame: the gripper is within 5 cm of the red target at "
+            "the final step; red: it is not):",
+            "",
+        ]
+        L += [" ".join(f"![{r['variant']} rollouts]({r['gif']})" for _, r in shown.iterrows()), ""]
+        _fig(L, "rollouts", "stills of the first test episode of each policy")
+
+
 def _reachability(L: list[str], res: Results) -> None:
     s = res.tables.get("reachability")
     if s is None:
@@ -697,7 +741,8 @@ def _reproduce(L: list[str], design: Design) -> None:
         "```",
         "",
         f"Runs land in `{_rel(design.runs_dir)}/<variant>/seed-<seed>/` "
-        "(evals.csv, train.csv, run.json). The report needs nothing else: it never loads a model.",
+        "(evals.csv, train.csv, run.json, actor.safetensors). The statistics read the CSV and JSON files only; "
+        "the section 'Shipped policies' plays two of the actors.",
         "",
     ]
 
@@ -760,6 +805,7 @@ def _provenance(L: list[str], design: Design, data: StudyData, res: Results, rep
             for _, r in runs.iterrows()
         ]
         L += md_table(["variant", "seed", "wall time (s)", "device", "config hash", "commit"], rows)
+    _compute(L, res)
     if data.problems:
         L += ["Runs missing or rejected:", ""]
         L += md_table(
@@ -768,6 +814,40 @@ def _provenance(L: list[str], design: Design, data: StudyData, res: Results, rep
         )
     else:
         L += ["No run of the design is missing.", ""]
+
+
+def _compute(L: list[str], res: Results) -> None:
+    c = res.tables.get("compute")
+    if c is None or not len(c):
+        return
+    q = dict(zip(c["quantity"], c["value"], strict=True))
+    L += ["### Compute", ""]
+    text = (
+        f"{q['runs_finished']} finished runs took {float(q['run_wall_s_sum']) / 3600:.1f} h of wall time in all "
+        f"(each run on one core; the longest {float(q['run_wall_s_max']) / 60:.0f} min)."
+    )
+    if "floor_run_s" in q:
+        text += (
+            f" The floor of one run, its {float(q['floor_env_step_s']) * 1e3:.3f} ms physics step times its "
+            f"environment steps plus its {float(q['floor_update_s']) * 1e3:.3f} ms of update matmuls times its "
+            f"updates, is {float(q['floor_run_s']) / 60:.1f} min; the runs took "
+            f"{float(q.get('run_time_vs_floor', float('nan'))):.2f}x their floor. The whole design's floor on this "
+            f"machine is {float(q['study_floor_s']) / 3600:.2f} h (floors measured on: {q['floor_machine']})."
+        )
+    else:
+        text += " No floor measurement (`results/bench_floor.json`): run `.venv/bin/python bench/bench.py --floor`."
+    if "invocations" in q:
+        text += (
+            f" `make study` ran {q['invocations']} time(s) with {q['invocations_jobs']} job(s), "
+            f"{float(q['invocations_wall_s']) / 3600:.2f} h of wall time in all, and finished "
+            f"{q['invocations_runs_trained']} runs"
+            + (
+                f": {float(q['invocations_vs_floor']):.2f}x the floor of those runs."
+                if "invocations_vs_floor" in q
+                else "."
+            )
+        )
+    L += [text, "", "All rows, with how each is computed: `data/compute.csv`.", ""]
 
 
 # -- figures and files -------------------------------------------------------------------------------------
@@ -821,18 +901,99 @@ def make_figures(res: Results, data: StudyData, figdir: Path) -> list[Path]:
     return out
 
 
-def write_csvs(res: Results, data: StudyData, datadir: Path) -> list[str]:
-    """Every table to ``datadir/<name>.csv`` (documented columns only); returns the file names."""
-    datadir.mkdir(parents=True, exist_ok=True)
-    tables = dict(res.tables)
-    tables["runs"] = data.runs
-    tables["missing_runs"] = pd.DataFrame(
+def make_rollouts(design: Design, data: StudyData, figdir: Path) -> pd.DataFrame:
+    """Play the shipped policies of :data:`ROLLOUT_VARIANTS` (seed ``design.rollout_seed``): their success on
+    the run's test goals next to the run's last evaluation, a GIF each and one strip of stills
+    (``rollouts.png``). Rendering needs offscreen OpenGL (``MUJOCO_GL=egl``); where it fails the success rates
+    are still measured and the error is kept in the table. Returns the rows of ``rollouts.csv``."""
+    from study.play import play, write_gif
+
+    seed = design.rollout_seed if design.rollout_seed in design.seeds else design.seeds[0]
+    usable = set(zip(data.runs["variant"], data.runs["seed"], strict=True)) if len(data.runs) else set()
+    rows, strip = [], []
+    for v in ROLLOUT_VARIANTS:
+        if v not in design.variants or (v, seed) not in usable:
+            continue
+        folder = design.run_dir(v, seed)
+        last = pd.read_csv(folder / "evals.csv").iloc[-1]
+        if not (folder / "actor.safetensors").exists():
+            rows.append(
+                {
+                    "variant": v,
+                    "seed": seed,
+                    "test_episodes": 0,
+                    "last_eval_episode": int(last["episode"]),
+                    "last_eval_success_rate": float(last["success_rate"]),
+                    "reproduced": False,
+                    "shown_episodes": 0,
+                    "shown_successes": 0,
+                    "gif": "",
+                    "render_error": "no shipped policy (actor.safetensors is missing)",
+                }
+            )
+            continue
+        error = ""
+        try:
+            r = play(
+                folder,
+                render_episodes=design.rollout_episodes,
+                stride=design.rollout_stride,
+                size=design.rollout_size,
+            )
+            write_gif(r, figdir / f"rollout_{v}.gif")
+        except Exception as e:  # no OpenGL: measure without frames, say why in the report
+            error = f"{type(e).__name__}: {e}".splitlines()[0]
+            r = play(folder)
+        k = 0 if r.frames is None else r.frames.shape[0]
+        rows.append(
+            {
+                "variant": v,
+                "seed": seed,
+                "test_episodes": len(r.seeds),
+                "success_rate": r.success_rate,
+                "last_eval_episode": int(last["episode"]),
+                "last_eval_success_rate": float(last["success_rate"]),
+                "reproduced": bool(r.success_rate == float(last["success_rate"])),
+                "mean_final_distance": float(r.final_distances.mean()),
+                "shown_episodes": k,
+                "shown_successes": int(r.successes[:k].sum()),
+                "gif": f"figures/rollout_{v}.gif" if k else "",
+                "render_error": error,
+            }
+        )
+        if k:
+            label = f"{v}\nseed {seed}\nsuccess {r.success_rate:.2f}"
+            strip.append((label, r.frames[0], r.frame_steps, bool(r.successes[0])))
+    if strip:
+        figures.save(figures.rollout_strip(strip), figdir, "rollouts")
+    return pd.DataFrame(rows, columns=list(datadict.FILES["rollouts.csv"][1]))
+
+
+CSV_FLOAT_FORMAT = "%.6g"
+
+
+def csv_text(df: pd.DataFrame) -> str:
+    """A table as written to ``report/data/`` (what :func:`write_csvs` writes for it)."""
+    return df.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)
+
+
+def missing_runs_table(data: StudyData) -> pd.DataFrame:
+    """The runs of the design that are not in the report (missing or rejected), and why."""
+    return pd.DataFrame(
         [
             {"variant": p.variant, "seed": p.seed, "status": p.status, "reasons": "; ".join(p.reasons)}
             for p in data.problems
         ],
         columns=["variant", "seed", "status", "reasons"],
     )
+
+
+def write_csvs(res: Results, data: StudyData, datadir: Path) -> list[str]:
+    """Every table to ``datadir/<name>.csv`` (documented columns only); returns the file names."""
+    datadir.mkdir(parents=True, exist_ok=True)
+    tables = dict(res.tables)
+    tables["runs"] = data.runs
+    tables["missing_runs"] = missing_runs_table(data)
     written = []
     for name in CSV_ORDER:
         if name not in tables:
@@ -840,7 +1001,7 @@ def write_csvs(res: Results, data: StudyData, datadir: Path) -> list[str]:
         fname = f"{name}.csv"
         datadict.check_documented(fname, tables[name])
         if name != "reachability_goals":  # the cache is written by study.analysis.reachability
-            tables[name].to_csv(datadir / fname, index=False, float_format="%.6g")
+            (datadir / fname).write_text(csv_text(tables[name]))
         written.append(fname)
     datadict.write_readme(datadir / "README.md", written)
     return written
@@ -862,9 +1023,11 @@ def build_report(
     add_reachability(res, _reachability_goals(design, reach_goals))
     figdir = out / "figures"
     if figdir.exists():
-        for old in list(figdir.glob("*.png")) + list(figdir.glob("*.pdf")):
+        for old in [*figdir.glob("*.png"), *figdir.glob("*.pdf"), *figdir.glob("*.gif")]:
             old.unlink()
     make_figures(res, data, figdir)
+    res.tables["rollouts"] = make_rollouts(design, data, figdir)
+    res.tables["compute"] = compute.compute_table(design, data.runs)
     write_csvs(res, data, out / "data")
     report = out / "REPORT.md"
     tmp = report.with_name(".REPORT.md.tmp")

@@ -1,0 +1,119 @@
+"""The study's compute: measured wall times of the runs and of the study invocations against the floor.
+
+The floor of one run is what its arithmetic costs on this machine with nothing else in the way: its
+environment steps (training and evaluation) times the physics floor (``mujoco.mj_step`` with the env's
+substeps) plus its gradient updates times the update's matmul floor, both measured by
+``bench/bench.py --floor`` into ``<results>/bench_floor.json``. The study floor divides the design's total by
+the cores. Measured: every finished run's ``wall_s`` (run.json; one run per core) and every study invocation
+of ``<results>/study_log.csv`` (written by :func:`study.schedule.run_study`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from study.config import ConfigError, RunConfig, load_config
+from study.design import Design
+
+COLUMNS = ("quantity", "value", "unit", "how")
+
+
+def run_steps(cfg: RunConfig) -> tuple[int, int]:
+    """(environment steps, gradient updates) of one complete run: training + every evaluation's episodes."""
+    steps = cfg.episodes * cfg.max_episode_steps + cfg.n_evaluations * cfg.eval_episodes * cfg.max_episode_steps
+    return steps, cfg.total_updates
+
+
+def run_floor_s(cfg: RunConfig, env_step_s: float, update_s: float) -> float:
+    """Seconds one run of ``cfg`` needs at the physics floor per step and the matmul floor per update."""
+    steps, updates = run_steps(cfg)
+    return steps * env_step_s + updates * update_s
+
+
+def read_floor(path: Path) -> dict[str, Any] | None:
+    """The floors measured by ``bench/bench.py --floor`` (None when the file is missing)."""
+    if not path.exists():
+        return None
+    floor = json.loads(path.read_text())
+    for key in ("env_step_floor_s", "update_floor_s", "cores"):
+        if key not in floor:
+            raise ValueError(f"{path} lacks {key!r}: rerun `.venv/bin/python bench/bench.py --floor {path}`")
+    return floor
+
+
+def read_log(path: Path) -> pd.DataFrame:
+    """The study log (one row per invocation that had runs to train); empty when there is none."""
+    from study.schedule import STUDY_LOG_COLUMNS
+
+    return pd.read_csv(path) if path.exists() else pd.DataFrame(columns=list(STUDY_LOG_COLUMNS))
+
+
+def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
+    """The rows of ``compute.csv`` for ``design`` and its finished ``runs`` (the report's runs table)."""
+    floor = read_floor(design.bench_floor)
+    log = read_log(design.study_log)
+    rows: list[dict[str, Any]] = []
+
+    def add(quantity: str, value: Any, unit: str, how: str) -> None:
+        if isinstance(value, float):
+            value = format(value, ".6g")  # the column mixes numbers and text: format numbers like the other CSVs
+        rows.append({"quantity": quantity, "value": value, "unit": unit, "how": how})
+
+    walls = pd.to_numeric(runs["wall_s"], errors="coerce") if len(runs) else pd.Series(dtype=float)
+    add("runs_in_design", len(design.runs()), "runs", "variants x seeds of the design")
+    add("runs_finished", int(walls.notna().sum()), "runs", "finished runs with a recorded wall time")
+    add("run_wall_s_sum", float(walls.sum()), "s", "sum of run.json wall_s over finished runs (one run per core)")
+    add(
+        "run_wall_s_max",
+        float(walls.max()) if len(walls) else float("nan"),
+        "s",
+        "the longest run (a lower bound of any study time)",
+    )
+    if floor is not None:
+        cfgs: dict[str, RunConfig] = {}
+        for v in design.variants:
+            try:
+                cfgs[v] = load_config(v, design.seeds[0], design_overrides=design.overrides)
+            except ConfigError:
+                continue
+        env_s, upd_s, cores = float(floor["env_step_floor_s"]), float(floor["update_floor_s"]), int(floor["cores"])
+        per_run = {v: run_floor_s(c, env_s, upd_s) for v, c in cfgs.items()}
+        add("floor_env_step_s", env_s, "s", "mujoco.mj_step with the env's substeps (bench/bench.py --floor)")
+        add("floor_update_s", upd_s, "s", "the SAC update's matmuls at batch 64, timed alone (bench/bench.py --floor)")
+        add("floor_machine", floor.get("machine", ""), "-", "where the floors were measured")
+        longest = max(per_run.values(), default=float("nan"))
+        add("floor_run_s", longest, "s", "steps x env floor + updates x update floor")
+        finished = [per_run[v] for v, w in zip(runs["variant"], walls, strict=True) if v in per_run and w == w]
+        if finished:
+            ratio = float(walls.dropna().sum()) / sum(finished)
+            add("run_time_vs_floor", ratio, "x", "run_wall_s_sum / the floor of the same runs")
+        study_floor = sum(per_run[v] for v, _ in design.runs() if v in per_run) / cores
+        add("study_floor_s", study_floor, "s", f"floor of every run of the design / {cores} cores")
+        add(
+            "study_wall_s_at_cores",
+            float(walls.sum()) / cores * len(design.runs()) / max(1, int(walls.notna().sum())),
+            "s",
+            f"run_wall_s_sum / {cores} cores, scaled to every run of the design (perfect packing)",
+        )
+    if len(log):
+        trained = int(log["runs_trained"].sum())
+        add("invocations", len(log), "-", "study invocations that had runs to train (study_log.csv)")
+        add("invocations_wall_s", float(log["wall_s"].sum()), "s", "their summed wall time")
+        add("invocations_jobs", " ".join(str(j) for j in sorted(set(log["jobs"]))), "jobs", "parallel jobs used")
+        add("invocations_runs_trained", trained, "runs", "runs they finished")
+        if floor is not None and trained:
+            keys = " ".join(log["trained"].fillna("").astype(str)).split()
+            fl = sum(per_run.get(k.split("/")[0], 0.0) for k in keys)
+            jobs = int(log["jobs"].max())
+            add(
+                "invocations_vs_floor",
+                float(log["wall_s"].sum()) / (fl / jobs),
+                "x",
+                f"invocations_wall_s / (floor of the runs they finished / {jobs} jobs); runs resumed from an "
+                "earlier invocation's checkpoint count in full, so this slightly flatters",
+            )
+    return pd.DataFrame(rows, columns=list(COLUMNS))

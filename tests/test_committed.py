@@ -1,0 +1,108 @@
+"""The committed study: its run folders are complete and current, and ``report/data/`` is what the builder makes.
+
+Nothing here trains. The deterministic tables are recomputed from the committed runs and compared as text with
+the committed CSVs; of the bootstrap tables, core's final-performance rows are recomputed with the report's
+random state (core is the first variant to draw from it), which is a one-variant check of the whole chain.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from study import design, schedule
+from study.analysis import analyze as an
+from study.analysis import compute
+from study.analysis import hypotheses as hy
+from study.analysis import reachability as reach
+from study.analysis import stats as st
+from study.analysis.report import REACH_CACHE, csv_text, missing_runs_table
+from study.analysis.tables import curve_array, load_study
+from study.config import TRAINING_CODE_VERSION
+from study.runs import validate_run
+
+D = design.FULL
+DATA = D.report_dir / "data"
+
+
+@pytest.fixture(scope="module")
+def data():
+    return load_study(D, allow_partial=True)
+
+
+def committed(name: str) -> str:
+    return (DATA / name).read_text()
+
+
+def test_every_committed_run_is_complete_current_and_valid():
+    folders = sorted(p.parent for p in D.runs_dir.glob("*/seed-*/run.json"))
+    assert folders, "no committed runs"
+    for folder in folders:
+        variant, seed = folder.parent.name, int(folder.name.removeprefix("seed-"))
+        assert (variant, seed) in D.runs(), f"{folder} is not a run of the design"
+        cfg = schedule.run_config(D, variant, seed)
+        state = schedule.run_state(D, variant, seed)
+        assert state.status == "done", f"{state.key}: {state.status} ({state.reason})"
+        meta = schedule.RunFolder(folder).read_meta()
+        assert meta["config_hash"] == cfg.config_hash() and meta["code_version"] == TRAINING_CODE_VERSION
+        assert validate_run(folder, cfg.config_hash(), cfg.n_evaluations) == []
+        assert (folder / "actor.safetensors").stat().st_size < 1_000_000  # 30 shipped policies stay small
+
+
+def test_the_report_lists_exactly_the_runs_that_are_not_committed(data):
+    missing = pd.read_csv(io.StringIO(committed("missing_runs.csv")))
+    committed_runs = {(v, s) for v, s in D.runs() if schedule.run_state(D, v, s).status == "done"}
+    assert set(zip(missing["variant"], missing["seed"], strict=True)) == set(D.runs()) - committed_runs
+    report = (D.report_dir / "REPORT.md").read_text()
+    assert report.startswith("**PARTIAL REPORT") == bool(len(missing))
+
+
+def test_every_run_of_the_design_is_committed(data):
+    if data.problems:
+        pytest.skip(
+            f"the committed study is partial: {len(data.runs)} of {len(D.runs())} runs "
+            f"(missing: {', '.join(f'{p.variant}/seed-{p.seed}' for p in data.problems)}); `make study` trains them"
+        )
+    assert len(data.runs) == len(D.runs())
+
+
+def test_deterministic_tables_rebuild_identically(data):
+    per_run = an.per_run_table(data)
+    rebuilt = {
+        "evaluations.csv": an.evaluations_table(data),
+        "per_run.csv": per_run,
+        "across_runs.csv": an.across_runs_table(per_run),
+        "relabeling.csv": hy.relabel_statistics(data.train),
+        "runs.csv": data.runs,
+        "missing_runs.csv": missing_runs_table(data),
+        "compute.csv": compute.compute_table(D, data.runs),
+        "reachability.csv": reach.summarize(pd.read_csv(DATA / REACH_CACHE)),
+    }
+    for name, table in rebuilt.items():
+        assert csv_text(table) == committed(name), f"report/data/{name} is not what the committed runs give"
+
+
+def test_core_final_performance_rebuilds_identically_with_the_report_random_state(data):
+    if len(data.seeds(design.BASE_VARIANT)) < 2:
+        pytest.skip("core has fewer than two committed runs: no bootstrap to check")
+    assert data.variants[0] == design.BASE_VARIANT  # the first variant to draw from the report's random state
+    _, curves = curve_array(data.evals, design.BASE_VARIANT)
+    rng = np.random.default_rng(an.REPORT_SEED)
+    ours = st.final_performance({design.BASE_VARIANT: curves}, D.bootstrap_reps, rng)
+    lines = committed("final_performance.csv").splitlines()
+    header, rows = lines[0], [ln for ln in lines[1:] if ln.startswith(f"{design.BASE_VARIANT},")]
+    assert csv_text(ours).splitlines() == [header, *rows]
+
+
+def test_rollouts_table_matches_playing_the_shipped_policies():
+    from study.play import play
+
+    ro = pd.read_csv(DATA / "rollouts.csv")
+    assert set(ro["variant"]) == {"core", "no_her"}
+    for _, r in ro.iterrows():
+        res = play(D.run_dir(r["variant"], int(r["seed"])))
+        assert res.success_rate == r["success_rate"] == r["last_eval_success_rate"] and r["reproduced"]
+        assert f"{res.final_distances.mean():.6g}" == f"{r['mean_final_distance']:.6g}"
