@@ -222,9 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:
         # imported here so that the CLI starts without torch; both are raised only after training began
         from study.guard import NonFiniteError
-        from study.runs import RunWriteError
+        from study.runs import RunBusyError, RunWriteError
 
-        if isinstance(e, RunWriteError | NonFiniteError):
+        if isinstance(e, RunWriteError | NonFiniteError | RunBusyError):
             print(f"error: {e}", file=sys.stderr)
             return 1
         raise

@@ -150,3 +150,10 @@ def available_variants() -> list[str]:
     """Variant names read from ``ablations/*.toml``, core first."""
     names = sorted(p.stem for p in ABLATIONS_DIR.glob("*.toml"))
     return sorted(names, key=lambda n: (n != BASE_VARIANT, n))
+
+
+def lock_dir(out_dir: Path) -> Path:
+    """Where the training lock of the run folder ``out_dir`` lives: ``CACHE_ROOT/locks/`` mirroring
+    :func:`checkpoint_dir` (apart from the checkpoints, so that removing a finished run's checkpoint folder
+    never races with a lock)."""
+    return CACHE_ROOT / "locks" / checkpoint_dir(out_dir).relative_to(CACHE_ROOT / "checkpoints")

@@ -20,6 +20,8 @@ import os
 import platform
 import subprocess
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -72,6 +74,40 @@ FLOAT_FORMAT = "%.9g"
 
 class RunWriteError(OSError):
     """A run file could not be written; earlier files are left as they were."""
+
+
+class RunBusyError(RuntimeError):
+    """Another process is training the same run folder right now."""
+
+
+@contextmanager
+def run_lock(folder: Path, lock_dir: Path) -> Iterator[None]:
+    """Hold an exclusive lock on run ``folder`` while it trains (``lock_dir/train.lock``, outside results/).
+
+    A second process that tries to train the same folder (``make ablation`` during ``make study``) gets
+    :class:`RunBusyError` at once instead of deleting or overwriting the first one's files. The lock is an
+    ``flock``: the kernel releases it when the holder exits, however it exits, so a killed run never leaves a
+    stale lock behind.
+    """
+    import fcntl
+
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    path = lock_dir / "train.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            raise RunBusyError(
+                f"{folder} is being trained by another process right now (pid {holder}); wait for it to finish "
+                "or stop it, then run this again (its finished episodes are kept in its checkpoint)"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

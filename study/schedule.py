@@ -146,8 +146,13 @@ def train_one(
     folder = RunFolder(d.run_dir(variant, seed))
     if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
         return folder, False
-    prepare_rerun(folder)
-    train_run(cfg, folder.path, progress=progress, resume=True)
+    from study.runs import run_lock
+
+    with run_lock(folder.path, design_mod.lock_dir(folder.path)):  # before anything is deleted
+        if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
+            return folder, False  # another process finished it while this one waited to plan
+        prepare_rerun(folder)
+        train_run(cfg, folder.path, progress=progress, resume=True, lock=False)
     return folder, True
 
 

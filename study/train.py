@@ -20,7 +20,7 @@ from safetensors.torch import save as safetensors_bytes
 from tqdm.auto import tqdm
 
 from agents import DIAGNOSTICS, SAC, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer, SACConfig, pick_device
-from study import checkpoint, envs, fastobs, guard
+from study import checkpoint, design, envs, fastobs, guard
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
     EVAL_COLUMNS,
@@ -32,6 +32,7 @@ from study.runs import (
     csv_bytes,
     machine,
     package_versions,
+    run_lock,
 )
 
 
@@ -282,7 +283,9 @@ def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **ext
     return meta
 
 
-def train_run(cfg: RunConfig, out_dir: Path | None = None, progress: bool = True, resume: bool = True) -> RunResult:
+def train_run(
+    cfg: RunConfig, out_dir: Path | None = None, progress: bool = True, resume: bool = True, lock: bool = True
+) -> RunResult:
     """Train one run of ``cfg``; when ``out_dir`` is given, write its run folder there (atomically).
 
     evals.csv and train.csv are rewritten at every evaluation so that progress is visible; run.json says
@@ -291,7 +294,12 @@ def train_run(cfg: RunConfig, out_dir: Path | None = None, progress: bool = True
     ``resume`` (the default) a checkpoint of the same config is picked up, so a run killed at any point and
     started again ends with the same evals.csv and train.csv, byte for byte, as an uninterrupted one.
     A run that raises (e.g. :class:`study.guard.NonFiniteError`) is marked ``failed`` with the reason in run.json.
+    With ``lock`` (the default) the run folder is locked while it trains (:func:`study.runs.run_lock`; a
+    caller that already holds the lock passes ``lock=False``).
     """
+    if out_dir is not None and lock:
+        with run_lock(Path(out_dir), design.lock_dir(Path(out_dir))):
+            return train_run(cfg, out_dir, progress, resume, lock=False)
     start = time.perf_counter()
     trainer = Trainer(cfg)
     folder = RunFolder(Path(out_dir)) if out_dir is not None else None

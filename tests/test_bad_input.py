@@ -6,6 +6,7 @@ takes a fraction of a second); write failures and divergence run the CLI in-proc
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import json
 import math
@@ -20,6 +21,7 @@ import torch
 
 from agents import DIAGNOSTICS, SAC, SACConfig
 from study import cli, design, guard
+from study.runs import RunBusyError
 
 TINY = [
     "--seed",
@@ -195,3 +197,32 @@ def test_non_finite_parameter_is_caught():
         agent.critic_target.out.weight[0, 0, 0] = math.inf
     with pytest.raises(guard.NonFiniteError, match=r"non-finite parameters \(critic_target\..*\) after episode 4"):
         guard.check_episode(agent, values, 4, 12)
+
+
+def test_a_run_folder_being_trained_is_refused_and_left_alone(tmp_path, capsys):
+    """A second trainer of the same folder (e.g. make ablation during make study) stops at once, deletes nothing."""
+    from study import schedule
+    from study.runs import run_lock
+
+    out = tmp_path / "run"
+    assert cli.main(["train", *TINY, "--no-progress", "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    with run_lock(out, design.lock_dir(out)):  # the first trainer, still running
+        code = cli.main(["train", *TINY, "--no-progress", "--no-resume", "--out", str(out)])
+        err = capsys.readouterr().err
+        assert code == 1 and "Traceback" not in err
+        assert f"{out} is being trained by another process right now (pid {os.getpid()})" in err
+        # the scheduler's path takes the lock before it deletes an old run's files
+        d = dataclasses.replace(design.SMOKE, results_root=tmp_path / "results")
+        target = d.run_dir("core", 3)
+        target.mkdir(parents=True)
+        (target / "run.json").write_text('{"complete": false, "status": "running"}')
+        with run_lock(target, design.lock_dir(target)):
+            with pytest.raises(RunBusyError):
+                schedule.train_one(d, "core", 3)
+        assert (target / "run.json").exists()
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # once the holder is gone the lock is free again (the kernel drops it with the descriptor)
+    with run_lock(out, design.lock_dir(out)):
+        pass

@@ -168,7 +168,12 @@ def render(design: Design, data: StudyData, res: Results, reps: int) -> str:
     n_all = len(design.runs())
     n_used = len(data.runs)
     if data.partial:
-        listed = "; ".join(f"{p.variant} seed {p.seed} ({p.status})" for p in data.problems)
+        groups: dict[tuple[str, str], list[str]] = {}
+        for p in data.problems:
+            groups.setdefault((p.variant, p.status), []).append(str(p.seed))
+        listed = "; ".join(
+            f"{v} seed{'s' if len(ss) > 1 else ''} {', '.join(ss)} ({status})" for (v, status), ss in groups.items()
+        )
         L += [
             f"**PARTIAL REPORT: {len(data.problems)} of {n_all} runs are missing or rejected: {listed}.** "
             "Reasons are in the Provenance section and `data/missing_runs.csv`.",
