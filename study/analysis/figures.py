@@ -88,12 +88,14 @@ def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, thr
         lo, hi = c["ci_low"].to_numpy(), c["ci_high"].to_numpy()
         cis[v] = np.stack([np.where(np.isfinite(lo), lo, points[v]), np.where(np.isfinite(hi), hi, points[v])])
     half = frames >= frames[-1] / 2
-    for a, sel in ((ax, slice(None)), (zoom, half)):
+    # the zoom is for the variants that learn: one that stays below 0.5 would stretch it back to [0, 1]
+    learners = [v for v in variants if np.nanmax(points[v][half]) >= 0.5] or list(variants)
+    for a, sel, shown in ((ax, slice(None), list(variants)), (zoom, half, learners)):
         plot_utils.plot_sample_efficiency_curve(
             frames[sel],
-            {v: p[sel] for v, p in points.items()},
-            {v: c[:, sel] for v, c in cis.items()},
-            algorithms=list(variants),
+            {v: points[v][sel] for v in shown},
+            {v: cis[v][:, sel] for v in shown},
+            algorithms=shown,
             colors=dict(colors),
             xlabel="Training episode",
             ylabel="IQM success rate" if a is ax else "",
@@ -103,14 +105,16 @@ def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, thr
             marker="o",
             linewidth=1.8,
         )
-        for line, v in zip(a.get_lines(), variants, strict=False):  # one line per variant, in order
+        for line, v in zip(a.get_lines(), shown, strict=False):  # one line per variant, in order
             line.set_marker(variant_marker(v))
             line.set_markersize(5)
         a.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
     ax.set_ylim(-0.02, 1.04)
-    low = min(float(np.nanmin(c[0, half])) for c in cis.values())
+    low = min(float(np.nanmin(cis[v][0, half])) for v in learners)
     zoom.set_ylim(max(-0.02, low - 0.03), 1.02)
-    zoom.set_title(f"from episode {frames[half][0]:g} (zoomed)", fontsize=11)
+    left_out = [v for v in variants if v not in learners]
+    note = f"\nnot shown (below 0.5 throughout): {', '.join(left_out)}" if left_out else ""
+    zoom.set_title(f"from episode {frames[half][0]:g} (zoomed){note}", fontsize=10 if note else 11)
     n = curve_df.groupby("variant")["n_runs"].max()
     handles = [
         plt.Line2D(
