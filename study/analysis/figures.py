@@ -352,6 +352,14 @@ def noise(per_run: pd.DataFrame, variants: Sequence[str], colors: Mapping) -> pl
     return fig
 
 
+HYPOTHESIS_METRICS = {
+    "short_term_risk": "short-term risk",
+    "long_term_risk": "long-term risk",
+    "std": "standard deviation",
+    "n_drops": "drops >= 10 points",
+}
+
+
 def hypotheses(hyp: pd.DataFrame) -> plt.Figure:
     """Difference variant - core of each oscillation metric with 95% CI, margin band, verdict colours."""
     metrics = list(dict.fromkeys(hyp["metric"]))
@@ -372,9 +380,10 @@ def hypotheses(hyp: pd.DataFrame) -> plt.Figure:
             else:
                 ax.text(0, i, "no converged runs", ha="center", va="center", color="0.4", fontsize=9)
         ax.set_ylim(-0.6, len(keys) - 0.4)
-        title = m.replace("_", " ") + (" (primary)" if d["primary"].iloc[0] else "")
+        title = HYPOTHESIS_METRICS.get(m, m.replace("_", " ")) + (" (primary)" if d["primary"].iloc[0] else "")
         ax.set_title(title, fontsize=10.5)
         ax.tick_params(labelsize=9)
+        ax.xaxis.set_major_locator(plt.MaxNLocator(nbins=4))  # long tick labels must not run into each other
     labels = [f"{k}: {hyp.loc[hyp['hypothesis'] == k, 'variant'].iloc[0]} - core" for k in keys[::-1]]
     ax0 = np.atleast_1d(axes)[0]
     ax0.set_yticks(range(len(keys)))
