@@ -105,4 +105,4 @@ def test_rollouts_table_matches_playing_the_shipped_policies():
     for _, r in ro.iterrows():
         res = play(D.run_dir(r["variant"], int(r["seed"])))
         assert res.success_rate == r["success_rate"] == r["last_eval_success_rate"] and r["reproduced"]
-        assert f"{res.final_distances.mean():.6g}" == f"{r['mean_final_distance']:.6g}"
+        assert abs(res.final_distances.mean() - r["mean_final_distance"]) < 1e-5  # the CSV keeps 6 digits

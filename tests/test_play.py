@@ -36,16 +36,19 @@ def test_play_reproduces_the_last_evaluation_exactly(variant, seed):
     last = pd.read_csv(folder / "evals.csv").iloc[-1]
     res = play(folder)
     assert len(res.seeds) == res.cfg.eval_episodes == 100
-    assert res.success_rate == last["success_rate"]
-    # the last evals.csv line, rewritten from play's numbers in the file's own format, is the same text:
-    # the same goals, weights and float32 forward pass (any other goal or weight moves the final distance)
+    assert res.success_rate == last["success_rate"]  # exactly: the same goals, weights and forward pass
+    # On the machine that trained the run the whole evals.csv line comes back as the same text. Another CPU may
+    # round the float32 matmuls differently in the last digits, so here the distance is checked to 1e-6 m:
+    # any other goal or weight moves it by millimetres or more.
     row = {
         "episode": int(last["episode"]),
         "env_steps": int(last["env_steps"]),
         "success_rate": res.success_rate,
         "mean_final_distance": float(res.final_distances.mean()),
     }
-    assert csv_bytes([row], EVAL_COLUMNS).decode().splitlines()[1] == lines[-1]
+    text = csv_bytes([row], EVAL_COLUMNS).decode().splitlines()[1]
+    assert text.split(",")[:3] == lines[-1].split(",")[:3]
+    assert abs(row["mean_final_distance"] - float(last["mean_final_distance"])) < 1e-6, (text, lines[-1])
     assert res.frames is None
 
 
