@@ -63,7 +63,12 @@ class PlayResult:
 
 def _require_policy(folder: RunFolder) -> dict[str, Any]:
     meta = folder.read_meta()
-    hint = "train it first: python -m study train --variant <variant> --seed <seed> (or make study)"
+    seed = folder.path.name.removeprefix("seed-")
+    if folder.path.name.startswith("seed-") and seed.isdigit():  # a folder of a design: name the command
+        variant = folder.path.parent.name
+        hint = f"train it first: python -m study train --variant {variant} --seed {seed} (or make study)"
+    else:
+        hint = "train it first: python -m study train --variant <variant> --seed <seed> --out <folder>"
     if meta is None:
         raise ConfigError(f"{folder.path} is not a run folder (no readable run.json); {hint}")
     if meta.get("complete") is not True:
