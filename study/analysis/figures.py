@@ -161,7 +161,11 @@ def final(final_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, meas
         wspace=0.28,
     )
     height = fig.get_size_inches()[1]
+    order = list(variants)[::-1]  # rliable draws algorithm i at y = i
     for j, ax in enumerate(np.atleast_1d(axes)):
+        for i, v in enumerate(order):  # a marker in the variant's colour: a zero-width interval stays visible
+            style = {"marker": variant_marker(v), "color": colors[v], "mec": "k", "mew": 0.6, "ms": 6}
+            ax.plot(points[v][j], i, zorder=4, clip_on=False, **style)
         ax.title.set_fontsize(12)
         ax.tick_params(labelsize=10)
         lo = min(c[0, j] for c in cis.values())
@@ -170,8 +174,11 @@ def final(final_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, meas
         ax.set_xlim(max(-0.01, lo - pad), min(1.01, hi + pad))
     np.atleast_1d(axes)[0].set_yticklabels(list(variants)[::-1], fontsize=11)
     label = "mean of the last five evaluations" if measure == "last5" else "last evaluation"
-    fig.suptitle(f"Final success rate ({label}): point estimate and 95% CI over seeds", y=1 + 0.4 / height, fontsize=12)
-    fig.text(0.5, -0.4 / height, "Success rate (optimality gap: 1 - mean of min(score, 1))", ha="center", fontsize=11)
+    ax_all = np.atleast_1d(axes)
+    mid = (ax_all[0].get_position().x0 + ax_all[-1].get_position().x1) / 2  # centred over the panels
+    title = f"Final success rate ({label}): point estimate and 95% CI over seeds"
+    fig.suptitle(title, x=mid, y=1 + 0.4 / height, fontsize=12)
+    fig.text(mid, -0.4 / height, "Success rate (optimality gap: 1 - mean of min(score, 1))", ha="center", fontsize=11)
     return fig
 
 
