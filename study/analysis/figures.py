@@ -247,26 +247,44 @@ def seeds(evals_v: pd.DataFrame, osc_v: pd.DataFrame, variant: str, color, thres
     return fig
 
 
+PROFILE_STYLES = ("-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 1)))
+
+
 def profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Mapping) -> plt.Figure:
-    """rliable performance profiles (score distributions) of final success with 95% bands."""
-    fig, ax = plt.subplots(figsize=(WIDTH, 4.5))
+    """rliable performance profiles (score distributions) of final success with 95% bands: the whole range on
+    the left, zoomed on the right to where the learning variants' profiles fall (line styles tell apart
+    variants whose profiles coincide)."""
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.5), gridspec_kw={"width_ratios": [1, 1]})
     clean = {
         v: np.stack([np.where(np.isfinite(c[0]), c[0], profiles_[v]), np.where(np.isfinite(c[1]), c[1], profiles_[v])])
         for v, c in cis.items()
     }
-    plot_utils.plot_performance_profiles(
-        dict(profiles_),
-        taus,
-        performance_profile_cis=clean,
-        colors=dict(colors),
-        xlabel=r"Final success rate $\tau$ (mean of the last five evaluations)",
-        ylabel=r"Fraction of runs with score > $\tau$",
-        ax=ax,
-        labelsize="large",
-        ticklabelsize="medium",
-    )
-    ax.legend(frameon=False, loc="lower left")
-    ax.set_title("Score distributions over runs, shaded 95% CI")
+    # the zoom starts a little before the first tau at which a variant that learns (profile 1 at tau 0.5)
+    # loses a run
+    learners = [v for v, p in profiles_.items() if p[np.searchsorted(taus, 0.5)] > 0]
+    drops = [float(taus[np.argmax(profiles_[v] < 1)]) for v in learners if (profiles_[v] < 1).any()]
+    lo = max(0.0, np.floor((min(drops, default=0.0) - 0.05) * 20) / 20)
+    for a, sel in ((ax, slice(None)), (zoom, taus >= lo)):
+        plot_utils.plot_performance_profiles(
+            {v: p[sel] for v, p in profiles_.items()},
+            taus[sel],
+            performance_profile_cis={v: c[:, sel] for v, c in clean.items()},
+            colors=dict(colors),
+            xlabel=r"Final success rate $\tau$ (mean of the last five evaluations)" if a is ax else r"$\tau$ (zoomed)",
+            ylabel=r"Fraction of runs with score > $\tau$" if a is ax else "",
+            ax=a,
+            labelsize="large",
+            ticklabelsize="medium",
+        )
+        for line, style in zip(a.get_lines(), PROFILE_STYLES * 2, strict=False):
+            line.set_linestyle(style)
+            line.set_linewidth(2)
+    ax.legend(frameon=False, loc="center left", fontsize=9.5)  # the empty middle: profiles sit at 0 and 1
+    if zoom.get_legend() is not None:
+        zoom.get_legend().remove()
+    zoom.set_title(rf"$\tau \geq$ {lo:g}", fontsize=11)
+    fig.suptitle("Score distributions over runs (performance profiles), shaded 95% CI", fontsize=12)
+    fig.tight_layout()
     return fig
 
 
