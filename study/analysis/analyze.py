@@ -209,4 +209,6 @@ def add_reachability(res: Results, goals: pd.DataFrame) -> None:
 
 def fmt(x: float, digits: int = 2) -> str:
     """A number for the report, 'n/a' when not finite."""
-    return f"{x:.{digits}f}" if isinstance(x, int | float | np.floating) and math.isfinite(x) else "n/a"
+    if not (isinstance(x, int | float | np.floating) and math.isfinite(x)):
+        return "n/a"
+    return f"{x:.{digits}f}" if abs(x) >= 0.5 * 10**-digits else f"{0.0:.{digits}f}"  # never '-0.00'
