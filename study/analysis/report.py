@@ -197,6 +197,14 @@ def render(design: Design, data: StudyData, res: Results, reps: int) -> str:
         f"- **Inconclusive**: {_verdict_list(claims, hy.INCONCLUSIVE)}.",
         "",
     ]
+    if data.partial and data.variants:
+        per_variant = sorted({len(data.seeds(v)) for v in data.variants})
+        L += [
+            f"*Provisional*: these verdicts rest on {' to '.join(map(str, per_variant))} of the "
+            f"{len(design.seeds)} seeds per variant; with so few runs the bootstrap intervals are much too narrow "
+            "(section 'How few runs five seeds are'), and verdicts will change as the missing runs are added.",
+            "",
+        ]
     if res.variants:
         header, rows = headline_rows(res)
         L += ["Final success is the mean of each run's last five evaluations.", ""]
