@@ -157,3 +157,12 @@ def lock_dir(out_dir: Path) -> Path:
     :func:`checkpoint_dir` (apart from the checkpoints, so that removing a finished run's checkpoint folder
     never races with a lock)."""
     return CACHE_ROOT / "locks" / checkpoint_dir(out_dir).relative_to(CACHE_ROOT / "checkpoints")
+
+
+def rel_path(path: Path) -> str:
+    """``path`` relative to the repository root when it is inside it (so that written reports and tables
+    do not depend on where the repository was cloned), else as given."""
+    try:
+        return str(Path(path).resolve().relative_to(REPO_ROOT.resolve()))
+    except ValueError:
+        return str(path)

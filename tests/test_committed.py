@@ -106,3 +106,11 @@ def test_rollouts_table_matches_playing_the_shipped_policies():
         res = play(D.run_dir(r["variant"], int(r["seed"])))
         assert res.success_rate == r["success_rate"] == r["last_eval_success_rate"] and r["reproduced"]
         assert abs(res.final_distances.mean() - r["mean_final_distance"]) < 1e-5  # the CSV keeps 6 digits
+
+
+def test_the_report_names_no_absolute_path_of_the_machine_that_built_it():
+    import re
+
+    for path in [D.report_dir / "REPORT.md", *sorted(DATA.glob("*.csv"))]:
+        hits = re.findall(r"/\S*results/runs\S*", path.read_text())
+        assert not hits, f"{path.name} names {hits[0]} (write paths relative to the repository)"

@@ -735,13 +735,6 @@ def _reachability(L: list[str], res: Results) -> None:
     _fig(L, "reachability", "reachability of sampled goals")
 
 
-def _rel(path: Path) -> str:
-    try:
-        return str(path.relative_to(design_mod.REPO_ROOT))
-    except ValueError:
-        return str(path)
-
-
 def _reproduce(L: list[str], design: Design) -> None:
     L += [
         "## How to reproduce",
@@ -753,7 +746,7 @@ def _reproduce(L: list[str], design: Design) -> None:
         f"python -m study report --design {design.name} --allow-partial   # a report while runs are missing",
         "```",
         "",
-        f"Runs land in `{_rel(design.runs_dir)}/<variant>/seed-<seed>/` "
+        f"Runs land in `{design_mod.rel_path(design.runs_dir)}/<variant>/seed-<seed>/` "
         "(evals.csv, train.csv, run.json, actor.safetensors). The statistics read the CSV and JSON files only; "
         "the section 'Shipped policies' plays two of the actors.",
         "",

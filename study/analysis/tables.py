@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from study.config import ConfigError, load_config
-from study.design import Design
+from study.design import Design, rel_path
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, validate_run
 
 
@@ -92,7 +92,7 @@ def check_run(folder: Path, expected: ExpectedRun) -> list[str]:
     if expected.config_error:
         problems.append(f"the design's config cannot be resolved: {expected.config_error}")
     if not run.path.is_dir():
-        return problems + [f"no run folder at {run.path}"]
+        return problems + [f"no run folder at {rel_path(run.path)}"]
     meta = run.read_meta()
     if meta is None:
         return problems + ["run.json is missing or not valid JSON"]
