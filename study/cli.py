@@ -36,8 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train one (variant, seed) run and write its run folder")
-    t.add_argument("--variant", default=design.BASE_VARIANT, help="a file name in ablations/ (default: core)")
-    t.add_argument("--seed", type=_seed, default=42, help="run seed (default: 42)")
+    _run_args(t)
     t.add_argument("--episodes", type=_positive, default=None, help="training episodes (default: the protocol's)")
     t.add_argument(
         "--set",
@@ -46,12 +45,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="override any config key, e.g. --set eval_episodes=10 (repeatable)",
-    )
-    t.add_argument(
-        "--results",
-        type=Path,
-        default=None,
-        help=f"results root (default: {design.FULL.results_root.relative_to(design.REPO_ROOT)}/)",
     )
     t.add_argument("--out", type=Path, default=None, help="write the run folder here instead")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -74,21 +67,26 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
 
     pl = sub.add_parser("play", help="evaluate a run's shipped policy on its test goals; --render writes a GIF")
-    pl.add_argument("--variant", default=design.BASE_VARIANT, help="a file name in ablations/ (default: core)")
-    pl.add_argument("--seed", type=_seed, default=42, help="run seed (default: 42)")
+    _run_args(pl)
     pl.add_argument(
         "--episodes", type=_positive, default=None, help="test episodes (default: the run's, as in its evaluations)"
     )
     pl.add_argument("--render", type=Path, default=None, metavar="OUT.gif", help="write a GIF of the first episodes")
     pl.add_argument("--render-episodes", type=_positive, default=4, help="episodes in the GIF (default: 4)")
-    pl.add_argument(
+    pl.add_argument("--run", type=Path, default=None, help="a run folder (instead of --variant/--seed/--results)")
+    return p
+
+
+def _run_args(p: argparse.ArgumentParser) -> None:
+    """The options that name one run: ``--variant``, ``--seed``, ``--results`` (shared by train and play)."""
+    p.add_argument("--variant", default=design.BASE_VARIANT, help="a file name in ablations/ (default: core)")
+    p.add_argument("--seed", type=_seed, default=42, help="run seed (default: 42)")
+    p.add_argument(
         "--results",
         type=Path,
         default=None,
         help=f"results root (default: {design.FULL.results_root.relative_to(design.REPO_ROOT)}/)",
     )
-    pl.add_argument("--run", type=Path, default=None, help="a run folder (instead of --variant/--seed/--results)")
-    return p
 
 
 def _pipeline_args(p: argparse.ArgumentParser) -> None:
