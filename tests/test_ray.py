@@ -108,8 +108,13 @@ class RecordAttempts:
 
 
 def test_killed_worker_is_retried_resumes_and_the_study_completes(ray_local, local_study, tmp_path):
-    """SIGKILL the first attempt's worker once the run has written a checkpoint (STUDY_RAY_STORAGE): Ray runs
-    the task again, which resumes from that checkpoint and ends with the local executor's CSVs."""
+    """SIGKILL the first attempt's worker and its training kernel once the run has written a checkpoint
+    (STUDY_RAY_STORAGE): Ray runs the task again, which resumes from that checkpoint and ends with the local
+    executor's CSVs.
+
+    The kernel is killed too, as a lost node would lose it: killed alone, the worker leaves its kernel running
+    until ipykernel's parent poller notices (up to a second), and a smoke run can finish in that second, so
+    the retry would find a complete run instead of a checkpoint."""
     d = smoke(tmp_path / "ray", variants=("core",), seeds=(3,))
     attempts, storage = tmp_path / "attempts", tmp_path / "worker-storage"
     attempts.mkdir()
@@ -118,10 +123,12 @@ def test_killed_worker_is_retried_resumes_and_the_study_completes(ray_local, loc
     def kill_first_worker_mid_run() -> None:
         first, deadline = attempts / "0.attempt", time.monotonic() + 150
         while time.monotonic() < deadline:
+            locks = list(storage.glob("cache/locks/**/train.lock"))  # holds the training kernel's PID
             if first.exists() and first.read_text().endswith("\n") and list(storage.glob("cache/**/checkpoint.pt")):
-                pid = int(first.read_text())
-                os.kill(pid, signal.SIGKILL)
-                killed.append(pid)
+                kernel, worker = int(locks[0].read_text()), int(first.read_text())
+                for pid in (kernel, worker):
+                    os.kill(pid, signal.SIGKILL)
+                killed.append(worker)
                 return
             time.sleep(0.05)
 
