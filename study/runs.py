@@ -20,7 +20,7 @@ import os
 import platform
 import subprocess
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import metadata
@@ -147,20 +147,21 @@ def csv_bytes(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> bytes:
     return buf.getvalue().encode()
 
 
-def code_commit() -> str:
-    """The git commit of the working tree (with ``-dirty`` when it has changes), or ``unknown``."""
+def code_commit(paths: Sequence[str] = ()) -> str:
+    """The git commit of the working tree (with ``-dirty`` when it has changes), or ``unknown``.
+
+    With ``paths`` (relative to the repository root): the last commit that changed any of them, dirty when one
+    of them has uncommitted changes or untracked files, so that a commit touching nothing else (the rebuilt
+    report itself, the README) does not change the answer.
+    """
+    git = ["git", "-C", str(design.REPO_ROOT)]
     try:
-        sha = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=design.REPO_ROOT, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=design.REPO_ROOT,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        return sha + ("-dirty" if dirty else "")
+        log = [*git, "log", "-1", "--format=%H", "--", *paths] if paths else [*git, "rev-parse", "HEAD"]
+        sha = subprocess.run(log, capture_output=True, text=True, check=True).stdout.strip()
+        untracked = "normal" if paths else "no"  # a new, uncommitted run folder is a change to the results
+        status = [*git, "status", "--porcelain", f"--untracked-files={untracked}", "--", *paths]
+        dirty = subprocess.run(status, capture_output=True, text=True, check=True).stdout.strip()
+        return (sha or "unknown") + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 

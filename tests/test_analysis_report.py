@@ -199,3 +199,30 @@ def test_citation_file_names_the_csvs():
     for name in ("final_performance.csv", "oscillation_per_run.csv", "claims.csv"):
         assert name in cff["message"]
         assert name in datadict.FILES
+
+
+def test_the_built_from_commit_is_the_last_commit_that_changed_the_inputs(tmp_path, monkeypatch):
+    """Committing the rebuilt report (or the README) leaves the provenance line as it was, so that rebuilding the
+    committed report gives it back byte for byte; a change to the inputs, or a new run folder, shows."""
+    from study.runs import code_commit
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True, text=True, check=True).stdout
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.org")
+    git("config", "user.name", "t")
+    for rel in ("study/a.py", "results/runs/core/seed-3/evals.csv", "report/REPORT.md"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("1\n")
+    git("add", ".")
+    git("commit", "-qm", "inputs")
+    inputs = git("rev-parse", "HEAD").strip()
+    (tmp_path / "report/REPORT.md").write_text("rebuilt\n")
+    git("commit", "-qam", "report")
+    monkeypatch.setattr(design_mod, "REPO_ROOT", tmp_path)
+    paths = ["study", "results"]
+    assert code_commit(paths) == inputs and code_commit() == git("rev-parse", "HEAD").strip()
+    (tmp_path / "results/runs/core/seed-10").mkdir()
+    (tmp_path / "results/runs/core/seed-10/evals.csv").write_text("new run\n")
+    assert code_commit(paths) == inputs + "-dirty"

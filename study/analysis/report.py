@@ -767,12 +767,30 @@ def _cite(L: list[str]) -> None:
     ]
 
 
+REPORT_CODE = ("study", "agents", "ablations", "notebooks")
+"""The folders of code that a report is built from (with the design's results folder, :func:`report_inputs`)."""
+
+
+def report_inputs(design: Design) -> list[str]:
+    """The repository paths a report of ``design`` reads: the code folders and the results folder (when the
+    results are inside the repository)."""
+    results = design_mod.rel_path(design.results_root)
+    return [*REPORT_CODE, *([results] if not Path(results).is_absolute() else [])]
+
+
+def inputs_commit(design: Design) -> str:
+    """The last commit that changed the report's inputs (``-dirty`` when they have uncommitted changes), so that
+    rebuilding the committed report at a later commit that changed nothing it reads gives the identical report."""
+    return code_commit(report_inputs(design))
+
+
 def _provenance(L: list[str], design: Design, data: StudyData, res: Results, reps: int) -> None:
     runs = data.runs
     L += ["## Provenance", ""]
     commits = sorted(set(runs["commit"].dropna())) if len(runs) else []
     L += [
-        f"- Report built from code commit `{code_commit()}` with Python {platform.python_version()}; "
+        f"- Report built from commit `{inputs_commit(design)}`, the last commit that changed what it reads "
+        f"({', '.join(f'`{p}`' for p in report_inputs(design))}), with Python {platform.python_version()}; "
         f"{reps:,} bootstrap resamples, random seed {REPORT_SEED}.",
         f"- Runs trained at commit(s): {', '.join(f'`{c}`' for c in commits) or 'none'}.",
     ]
