@@ -27,7 +27,6 @@ reps = None  # bootstrap resamples (None: the design's, 50,000 full / 200 smoke)
 
 # %%
 import dataclasses
-import time
 from pathlib import Path
 
 from IPython.display import Image, Markdown, display
@@ -37,13 +36,12 @@ from study.analysis.report import build_report
 
 study_design = design_mod.get_design(design)
 if results_root is not None:
-    root = Path(results_root)
+    root = Path(results_root).resolve()
     study_design = dataclasses.replace(study_design, results_root=root, report_dir=root / "report")
 if report_dir is not None:
-    study_design = dataclasses.replace(study_design, report_dir=Path(report_dir))
-t0 = time.perf_counter()
+    study_design = dataclasses.replace(study_design, report_dir=Path(report_dir).resolve())
 report = build_report(study_design, allow_partial=allow_partial, reps=reps)
-print(f"built {report} in {time.perf_counter() - t0:.0f} s")
+print(f"built {design_mod.rel_path(report)}")
 
 # %% [markdown]
 # ## The report, with its figures

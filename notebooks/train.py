@@ -31,12 +31,16 @@ import matplotlib.pyplot as plt
 
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
+from study import design as design_mod
 from study import plots, schedule
 
 study_design = schedule.resolve_design(design, results_root)
 cfg = schedule.run_config(study_design, variant, seed, episodes)
 folder, trained = schedule.train_one(study_design, variant, seed, episodes)
-print(f"{variant} seed {seed} ({design}): {'trained' if trained else 'up to date, not retrained'} -> {folder.path}")
+print(
+    f"{variant} seed {seed} ({design}): {'trained' if trained else 'up to date, not retrained'} -> "
+    f"{design_mod.rel_path(folder.path)}"
+)
 print(f"config hash {cfg.config_hash()}: {cfg.episodes} episodes of {cfg.max_episode_steps} steps, "
       f"{cfg.updates_per_episode} updates per episode, her={cfg.her}, buffer {cfg.buffer_size}")
 

@@ -2,11 +2,15 @@
 
 The ``.py`` files are the only committed form. At run time each is converted to ``.ipynb`` with the
 project's kernel (registered inside the venv by ``make install``) and executed by papermill with injected
-parameters; the executed notebook is written next to the outputs it produced.
+parameters; the executed notebook is written next to the outputs it produced. An executed notebook depends
+only on what it computed: paths inside the repository are passed and recorded relative to it, cell ids are
+numbered, and papermill's and the kernel's wall-clock timestamps are dropped, so that executing it again on
+the same inputs, in any clone, writes the same bytes.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -52,7 +56,7 @@ def execute_notebook(name: str, output: Path, parameters: dict[str, Any], log_ou
         papermill.execute_notebook(
             str(src),
             str(tmp),
-            parameters=parameters,
+            parameters=repo_relative(parameters),
             kernel_name=kernel,
             cwd=str(design.REPO_ROOT),
             progress_bar=False,
@@ -64,6 +68,41 @@ def execute_notebook(name: str, output: Path, parameters: dict[str, Any], log_ou
         raise
     finally:
         src.unlink(missing_ok=True)
+    drop_timings(tmp, name, output)
     tmp.replace(output)
     failed.unlink(missing_ok=True)
     return output
+
+
+TIMING_KEYS = ("start_time", "end_time", "duration")
+"""papermill's wall-clock fields, in the notebook's and in every cell's ``metadata.papermill``."""
+
+
+def repo_relative(parameters: dict[str, Any]) -> dict[str, Any]:
+    """``parameters`` with every absolute path inside the repository made relative to it (papermill runs the
+    kernel with the repository as its working directory, so they name the same files)."""
+    return {
+        k: design.rel_path(Path(v)) if isinstance(v, str) and os.path.isabs(v) else v for k, v in parameters.items()
+    }
+
+
+def drop_timings(path: Path, name: str, output: Path) -> None:
+    """Rewrite the executed notebook ``path`` without wall-clock timestamps (papermill's start/end/duration,
+    the kernel's ``metadata.execution`` message times), with cell ids numbered in order instead of random, and
+    with its input/output paths as the repository names them, atomically."""
+    import nbformat
+
+    from study.runs import atomic_write_bytes
+
+    nb = nbformat.read(path, as_version=4)
+    meta = nb.metadata.get("papermill", {})
+    for key in TIMING_KEYS:
+        meta.pop(key, None)
+    meta["input_path"] = f"notebooks/{name}.py"
+    meta["output_path"] = design.rel_path(output)
+    for i, cell in enumerate(nb.cells):
+        cell["id"] = f"cell-{i}"  # not the random ids of nbformat and papermill
+        cell.metadata.pop("execution", None)
+        for key in TIMING_KEYS:
+            cell.metadata.get("papermill", {}).pop(key, None)
+    atomic_write_bytes(path, nbformat.writes(nb).encode())

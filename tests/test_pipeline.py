@@ -113,8 +113,9 @@ def test_second_study_trains_nothing(smoke_copy, capsys):
     assert len(pd.read_csv(smoke_copy.study_log)) == 1  # an invocation with nothing to train is not logged
 
 
-def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
-    """Editing one variant's file reruns its runs; deleting one run.json reruns that run; nothing else trains."""
+def test_changes_rerun_exactly_what_changed(smoke, smoke_copy, tmp_path, monkeypatch):
+    """Editing one variant's file reruns its runs; deleting one run.json reruns that run; nothing else trains.
+    The finished run whose notebook was deleted gets it back byte for byte (no timestamps, no random ids)."""
     ablations = tmp_path / "ablations"
     shutil.copytree(design.ABLATIONS_DIR, ablations)
     changed, deleted = "fixed_alpha", ("no_her", 10)
@@ -125,6 +126,10 @@ def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
     monkeypatch.setattr(design, "ABLATIONS_DIR", ablations)  # this process
     (smoke_copy.run_dir(*deleted) / "run.json").unlink()
     replot = ("core", 3)  # a finished run without its executed notebook: re-executed, not retrained
+    # The notebook that trained the run, as it reads under the copy's root when it only plots.
+    original = (smoke_copy.run_dir(*replot) / "train.ipynb").read_bytes()
+    original = original.replace(str(smoke[0].results_root).encode(), str(smoke_copy.results_root).encode())
+    original = original.replace(b"): trained -> ", b"): up to date, not retrained -> ")
     (smoke_copy.run_dir(*replot) / "train.ipynb").unlink()
     others = {
         k: (smoke_copy.run_dir(*k) / "run.json").read_bytes()
@@ -138,7 +143,7 @@ def test_changes_rerun_exactly_what_changed(smoke_copy, tmp_path, monkeypatch):
     expected = {f"{changed}/seed-{s}" for s in smoke_copy.seeds} | {f"{deleted[0]}/seed-{deleted[1]}"}
     assert {r.job.key for r in result.trained} == expected
     assert {r.job.key for r in result.notebooks} == {f"ablation/{changed}", f"ablation/{deleted[0]}", "core/seed-3"}
-    assert (smoke_copy.run_dir(*replot) / "train.ipynb").exists()
+    assert (smoke_copy.run_dir(*replot) / "train.ipynb").read_bytes() == original
     assert all(s.status == "done" for s in schedule.plan(smoke_copy))
     for s in smoke_copy.seeds:
         assert json.loads((smoke_copy.run_dir(changed, s) / "run.json").read_text())["config"]["tau"] == 0.01
