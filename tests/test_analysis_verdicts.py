@@ -93,11 +93,17 @@ def test_claim_final_rule():
         ]
     )
     good = pd.DataFrame({"variant": "core", "seed": [3, 10, 42], "final_last5": [0.92, 0.95, 0.91]})
-    assert cl.claim_final(good, fp)[0]["verdict"] == SUPPORTED
-    one_low = good.assign(final_last5=[0.92, 0.95, 0.85])
-    assert cl.claim_final(one_low, fp)[0]["verdict"] == INCONCLUSIVE
-    bad = fp.assign(value=0.7, ci_low=0.6, ci_high=0.8)
-    assert cl.claim_final(one_low.assign(final_last5=[0.7, 0.6, 0.8]), bad)[0]["verdict"] == NOT_SUPPORTED
+    assert cl.claim_final(good, fp, (3, 10, 42), eval_episodes=100)[0]["verdict"] == SUPPORTED
+    assert cl.claim_final(good, fp, (3, 10, 42, 800), eval_episodes=100)[0]["verdict"] == INCONCLUSIVE  # 800 missing
+    # Over 5 x 100 test episodes the Wilson interval of 0.88 reaches 0.9 (noise could explain it), 0.85's does not.
+    within_noise = good.assign(final_last5=[0.92, 0.95, 0.88])
+    assert cl.claim_final(within_noise, fp, eval_episodes=100)[0]["verdict"] == INCONCLUSIVE
+    short = cl.claim_final(good.assign(final_last5=[0.92, 0.95, 0.85]), fp, eval_episodes=100)[0]
+    assert short["verdict"] == NOT_SUPPORTED and "seed(s) 42 below 90%" in short["measured"]
+    # With fewer test episodes per evaluation the same 0.85 is within noise.
+    assert cl.claim_final(good.assign(final_last5=[0.92, 0.95, 0.85]), fp, eval_episodes=10)[0]["verdict"] == (
+        INCONCLUSIVE
+    )
 
 
 def test_claim_reachability_rule():

@@ -180,7 +180,9 @@ def analyze(data: StudyData, reps: int, random_state: int = REPORT_SEED) -> Resu
     trends = cl.training_trends(data.train, data.evals)
     t["training_trends"] = trends
     rows = []
-    rows += cl.claim_final(per_run, t["final_performance"], data.design.seeds)
+    core_evals = data.evals[data.evals["variant"] == BASE_VARIANT]
+    n_test = int(core_evals["eval_episodes"].iloc[0]) if len(core_evals) else 0
+    rows += cl.claim_final(per_run, t["final_performance"], data.design.seeds, n_test)
     rows += cl.claim_speed(per_run, t["curves"], data.design.seeds)
     rows += cl.claim_oscillation(o)
     rows += cl.claim_dynamics(trends, reps, rng)

@@ -15,7 +15,7 @@ from scipy import stats as sps
 
 from study.analysis.hypotheses import HYPOTHESES, INCONCLUSIVE, NOT_SUPPORTED, PRIMARY_METRIC, SUPPORTED
 from study.analysis.oscillation import ALPHA_LEVEL, DROP
-from study.analysis.stats import THRESHOLD, RandomState, mean_intervals
+from study.analysis.stats import LAST_K, THRESHOLD, RandomState, mean_intervals
 from study.design import BASE_VARIANT
 
 COLUMNS = ("claim", "text", "measured", "value", "ci_low", "ci_high", "verdict", "rule")
@@ -46,35 +46,50 @@ def _row(claim, text, measured, value, lo, hi, verdict, rule) -> dict:
     return dict(zip(COLUMNS, (claim, text, measured, value, lo, hi, verdict, rule), strict=True))
 
 
-def claim_final(per_run: pd.DataFrame, final: pd.DataFrame, seeds: tuple[int, ...] = ()) -> list[dict]:
+def claim_final(
+    per_run: pd.DataFrame, final: pd.DataFrame, seeds: tuple[int, ...] = (), eval_episodes: int = 0
+) -> list[dict]:
     """Claim 1: all five seeds reach 90-95% final success (core, mean of the last five evaluations).
 
     ``seeds``: the seeds the claim is about (the design's); while one is missing the claim cannot be
-    supported.
+    supported. ``eval_episodes``: the test episodes behind each evaluation (n), so that a seed's last-five mean
+    is a proportion of ``5 n`` episodes with a Wilson 95% interval: a seed whose interval lies entirely below
+    0.9 falls short of the claim beyond evaluation noise.
     """
-    core = per_run[per_run["variant"] == BASE_VARIANT]
+    from study.analysis.reachability import wilson_arrays
+
+    core = per_run[per_run["variant"] == BASE_VARIANT].sort_values("seed")
     agg = final[(final["variant"] == BASE_VARIANT) & (final["metric"] == "last5") & (final["aggregate"] == "iqm")]
     text = "All five seeds reach 90-95% final success."
     rule = (
-        f"supported if every core seed of the design is present and its mean success over its last five "
-        f"evaluations is >= {THRESHOLD:g}; not supported if a seed's is below {THRESHOLD:g} and the upper end of "
-        f"the IQM's 95% CI is below {THRESHOLD:g}; inconclusive otherwise"
+        f"supported if every core seed of the design is present and its mean success over its last "
+        f"{LAST_K} evaluations is >= {THRESHOLD:g}; not supported if a seed's is below {THRESHOLD:g} beyond "
+        f"evaluation noise (the upper end of its Wilson 95% interval over those {LAST_K} x n test episodes is "
+        f"below {THRESHOLD:g}); inconclusive otherwise"
     )
     if core.empty or agg.empty:
         return [_row("1", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule)]
     a = agg.iloc[0]
-    per_seed = ", ".join(f"{int(s)}: {_pct(v)}" for s, v in zip(core["seed"], core["final_last5"], strict=True))
-    lo_seed = float(core["final_last5"].min())
+    final_seed = core["final_last5"].to_numpy(float)
+    n = np.full(len(core), LAST_K * eval_episodes, float)
+    lo, hi = wilson_arrays(final_seed, n) if eval_episodes > 0 else (np.full(len(core), np.nan),) * 2
+    per_seed = ", ".join(
+        f"{int(s)}: {_pct(v)}" + (f" [{_pct(lo_)}, {_pct(hi_)}]" if math.isfinite(lo_) else "")
+        for s, v, lo_, hi_ in zip(core["seed"], final_seed, lo, hi, strict=True)
+    )
+    short = [int(s) for s, h in zip(core["seed"], hi, strict=True) if h < THRESHOLD]
     missing = [s for s in seeds if s not in set(core["seed"])]
-    if lo_seed >= THRESHOLD - 1e-9:
-        v = INCONCLUSIVE if missing else SUPPORTED
-    elif a["ci_high"] < THRESHOLD:
+    if short:
         v = NOT_SUPPORTED
+    elif final_seed.min() >= THRESHOLD - 1e-9:
+        v = INCONCLUSIVE if missing else SUPPORTED
     else:
         v = INCONCLUSIVE
     measured = (
         f"IQM of the last-five mean over {int(a['n_runs'])} seeds {_pct(a['value'])}, "
-        f"{_ci(a['ci_low'], a['ci_high'])}; per seed {per_seed}"
+        f"{_ci(a['ci_low'], a['ci_high'])}; per seed (Wilson 95% interval over {LAST_K} x {eval_episodes} "
+        f"test episodes) {per_seed}"
+        + (f"; seed(s) {', '.join(map(str, short))} below {_pct(THRESHOLD)} beyond evaluation noise" if short else "")
         + (f"; seeds {', '.join(map(str, missing))} not yet run" if missing else "")
     )
     return [_row("1", text, measured, a["value"], a["ci_low"], a["ci_high"], v, rule)]
