@@ -67,11 +67,12 @@ def _no_data(ax, text: str) -> None:
 
 
 def save(fig: plt.Figure, figures_dir: Path, name: str) -> Path:
-    """Write ``<name>.png`` and ``<name>.pdf``; return the PNG path."""
+    """Write ``<name>.png`` and ``<name>.pdf``; return the PNG path. The PDF carries no creation date, so that
+    rebuilding the report from the same runs writes the same bytes."""
     figures_dir.mkdir(parents=True, exist_ok=True)
     png = figures_dir / f"{name}.png"
     fig.savefig(png, dpi=DPI, bbox_inches="tight")
-    fig.savefig(figures_dir / f"{name}.pdf", bbox_inches="tight")
+    fig.savefig(figures_dir / f"{name}.pdf", bbox_inches="tight", metadata={"CreationDate": None})
     plt.close(fig)
     return png
 
