@@ -274,21 +274,13 @@ def _probe(address: str, timeout_s: float = 10.0) -> None:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def write_outcome(job: Job, files: dict[str, bytes]) -> None:
     """Write a task's files where a local run of ``job`` writes them: old run files removed, run.json last."""
     root = results_root(job)
     clear_outputs(job)
     for rel in sorted(files, key=lambda r: (PurePosixPath(r).name == "run.json", r)):
         path = safe_join(root, rel)
-        atomic_write_bytes(path, files[rel])
-        if path.suffix in TEXT_SUFFIXES:  # papermill and the log are plain writes locally: the umask's mode
-            path.chmod(0o666 & ~_umask())
+        atomic_write_bytes(path, files[rel])  # with the umask's mode, as every local write
 
 
 @dataclass

@@ -110,8 +110,18 @@ def run_lock(folder: Path, lock_dir: Path) -> Iterator[None]:
         os.close(fd)  # closing the descriptor releases the lock
 
 
+def file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` gives a new file: 0o666 less the process's umask."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and a rename: readers see old or new, never half."""
+    """Write ``data`` to ``path`` via a temporary file and a rename: readers see old or new, never half.
+
+    The file gets the mode of a plain write (:func:`file_mode`), not the temporary file's 0o600.
+    """
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -123,6 +133,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         ) from e
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(fd, file_mode())
             f.write(data)
             f.flush()
             os.fsync(f.fileno())

@@ -226,3 +226,21 @@ def test_a_run_folder_being_trained_is_refused_and_left_alone(tmp_path, capsys):
     # once the holder is gone the lock is free again (the kernel drops it with the descriptor)
     with run_lock(out, design.lock_dir(out)):
         pass
+
+
+def test_atomic_writes_get_the_mode_of_a_plain_write(tmp_path):
+    """Results written atomically are readable as a plain write would leave them (not mkstemp's 0o600), so that
+    a run trained locally and one written back from a Ray worker have the same modes."""
+    from study.runs import atomic_write_bytes
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_bytes(tmp_path / "atomic.csv", b"a\n")
+        (tmp_path / "plain.csv").write_bytes(b"a\n")
+        os.umask(0o077)
+        atomic_write_bytes(tmp_path / "private.csv", b"a\n")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "atomic.csv").stat().st_mode == (tmp_path / "plain.csv").stat().st_mode
+    assert (tmp_path / "atomic.csv").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "private.csv").stat().st_mode & 0o777 == 0o600
