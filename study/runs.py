@@ -306,9 +306,7 @@ def validate_run(folder: Path, expected_config_hash: str | None, expected_evals:
 
     run = RunFolder(Path(folder))
     if not run.path.is_dir():
-        from study.design import rel_path
-
-        return [f"no run folder at {rel_path(run.path)}"]
+        return [f"no run folder at {design.rel_path(run.path)}"]
     meta = run.read_meta()
     if not isinstance(meta, dict):
         return ["run.json is missing or not valid JSON (an unfinished or damaged run: rerun it)"]

@@ -15,6 +15,7 @@ from scipy import stats as sps
 
 from study.analysis.hypotheses import HYPOTHESES, INCONCLUSIVE, NOT_SUPPORTED, PRIMARY_METRIC, SUPPORTED
 from study.analysis.oscillation import ALPHA_LEVEL, DROP
+from study.analysis.reachability import wilson_arrays
 from study.analysis.stats import LAST_K, THRESHOLD, RandomState, mean_intervals
 from study.design import BASE_VARIANT
 
@@ -56,8 +57,6 @@ def claim_final(
     is a proportion of ``5 n`` episodes with a Wilson 95% interval: a seed whose interval lies entirely below
     0.9 falls short of the claim beyond evaluation noise.
     """
-    from study.analysis.reachability import wilson_arrays
-
     core = per_run[per_run["variant"] == BASE_VARIANT].sort_values("seed")
     agg = final[(final["variant"] == BASE_VARIANT) & (final["metric"] == "last5") & (final["aggregate"] == "iqm")]
     text = "All five seeds reach 90-95% final success."
