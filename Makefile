@@ -11,10 +11,13 @@ STUDY ?= full
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 NAME ?= per
 EXECUTOR ?= local
+# runs per training job, updates in lockstep (empty: 5 with the local executor, 1 with ray); same files as alone
+GROUP ?=
+GROUP_ARG := $(if $(GROUP),--group $(GROUP),)
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}'
-	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), NAME=<variant> for ablation, EXECUTOR=local|ray (ray: Ray tasks on RAY_ADDRESS or a local instance)"
+	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), GROUP=N runs per job (default 5; 1: alone), NAME=<variant> for ablation, EXECUTOR=local|ray (ray: Ray tasks on RAY_ADDRESS or a local instance)"
 
 # The venv is rebuilt from the lock file whenever the lock file or pyproject.toml changes.
 # torch==2.13.0 goes first so that nothing can pull a CUDA build.
@@ -45,10 +48,10 @@ test-slow: $(STAMP) ## run the slow "it learns" test (core seed 42 reaches 0.9 w
 	$(PY) -m pytest -q -m slow
 
 study: $(STAMP) ## train every missing or stale run of the design (STUDY=full|smoke), then build the report
-	$(PY) -m study study --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR)
+	$(PY) -m study study --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG)
 
 ablation: $(STAMP) ## run one ablation notebook: NAME=<variant> across the design's seeds, next to core
-	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR)
+	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG)
 
 report: $(STAMP) ## rebuild the report from the existing run outputs only (no training)
 	$(PY) -m study report --design $(STUDY)

@@ -1,167 +1,307 @@
-"""SAC for ``S`` independent seeds at once: a leading seed dimension on every weight (issue 9's batched ensemble).
+"""``S`` SAC agents (one per seed) updated in lockstep, each seed's numbers bit-identical to its agent alone.
 
-At batch 64 one SAC update is bound by per-operator overhead, not arithmetic (about 150 small operators for 28
-matrix products). Stacking ``S`` seeds' weights makes every operator serve all seeds: the matmuls become
-``torch.baddbmm`` over ``(S, B, in) x (S, in, out)`` (critics: ``2S`` members, ``2s`` and ``2s + 1`` are seed
-``s``'s twin critics), the losses are sums over seeds of each seed's own loss (so each seed's gradients are
-exactly its own loss's), and one fused Adam serves each group of parameters (Adam is elementwise: a seed's
-update depends only on its own slices). The maths per seed is :class:`agents.sac.SAC`'s.
+At batch 64 one SAC update is bound by per-operator overhead, not arithmetic (about 740 small operators for 28
+matrix products). :class:`LockstepSAC` stacks ``S`` seeds' weights along a leading seed axis so that every
+operator serves all seeds: the actor's linear layers become ``torch.baddbmm`` over ``(S, B, in) x (S, in, out)``
+(the transposed view of each seed's ``nn.Linear`` weight, so that each seed's slice is the same GEMM call as
+``F.linear``), the critics become ``2S`` members (``2s`` and ``2s + 1`` are seed ``s``'s twin critics, as in
+:class:`agents.networks.TwinCritic`), the losses are sums over seeds of each seed's own loss (so each seed's
+gradient is exactly its own loss's), and one fused Adam step serves each stacked parameter (Adam and the Polyak
+update are elementwise: a seed's numbers depend only on its own slices).
 
-Not used by the study's training yet (each run still trains its seed alone with :class:`agents.sac.SAC`); the
-benchmark measures it, and ``tests/test_fastpath.py`` checks whether a seed's numbers are the same alone and
-inside a batch.
+It is built from ``S`` :class:`agents.sac.SAC` agents and a generator per agent holding the torch RNG state
+the agent would draw its noise from, and it writes its state back into them (:meth:`LockstepSAC.write_back`),
+so a seed trained in a group is the same run, bit for bit, as the seed trained alone: ``tests/test_ensemble.py``
+checks this update by update, ``tests/test_group.py`` whole training runs (:mod:`study.group`). What keeps it
+exact on a CPU:
+
+- policy noise: seed ``s`` draws from its own generator, with the draws the lone agent makes from the global
+  one (``randn`` of the same shape, in the same order);
+- transcendental elementwise operators (``exp``, ``tanh``, ``softplus``, ``log``) may take another code path
+  (vectorized or scalar) for an element when the tensor is longer; they run on the whole stack only when each
+  seed's block is a multiple of 64 elements (the batch-64 update), and seed by seed otherwise (acting,
+  evaluation); reductions whose lone form is a full 1-D reduction (the diagnostics, the temperature loss) are
+  taken seed by seed;
+- the fused CPU Adam computes whole vectors in float and leftover elements in double: a parameter whose
+  per-seed size is not a multiple of 16 floats keeps one tensor per seed (see :class:`_Param`); and it reads
+  gradients as flat memory, so the actor's transposed weight gradients are made contiguous first.
+
+CPU only.
 """
 
 from __future__ import annotations
-
-import copy
-import math
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from agents.networks import LOG_STD_MAX, LOG_STD_MIN, EnsembleLinear, squashed_gaussian
-from agents.sac import SACConfig, _adam, polyak_update
+from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_gaussian
+from agents.sac import SAC, _adam, polyak_update
+
+_ALIGN = 64
+"""Elementwise transcendental operators run on the whole stack when each seed's block is a multiple of this."""
+
+_BLOCK = 16
+"""A parameter is one stacked leaf when each seed's block is a multiple of this many floats (64 bytes)."""
 
 
-def _init_members(layer: EnsembleLinear, generators: list[torch.Generator], per: int) -> None:
-    """Member ``m`` of ``layer`` drawn from ``generators[m // per]`` (nn.Linear's default init bounds)."""
-    bound = 1.0 / math.sqrt(layer.weight.shape[1])
-    with torch.no_grad():
-        for m in range(layer.weight.shape[0]):
-            g = generators[m // per]
-            layer.weight[m].uniform_(-bound, bound, generator=g)
-            layer.bias[m].uniform_(-bound, bound, generator=g)
+def _linear_layers(actor: nn.Module) -> list[nn.Linear]:
+    """The actor's linear layers in forward order (trunk, then head)."""
+    return [m for m in actor.modules() if isinstance(m, nn.Linear)]
 
 
-class EnsembleActor(nn.Module):
-    """``S`` tanh-squashed Gaussian actors: inputs ``(S, B, in)``, actions ``(S, B, act_dim)``."""
+def _critic_layers(critic: nn.Module) -> list[nn.Module]:
+    return [*critic.layers, critic.out]
 
-    def __init__(self, n: int, in_dim: int, act_dim: int, hidden: tuple[int, ...], low, high) -> None:
-        super().__init__()
-        dims = (in_dim, *hidden)
-        self.layers = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(dims[:-1], dims[1:], strict=True))
-        self.head = EnsembleLinear(n, dims[-1], 2 * act_dim)
-        low = torch.as_tensor(low, dtype=torch.float32)
-        high = torch.as_tensor(high, dtype=torch.float32)
-        self.register_buffer("action_scale", (high - low) / 2.0)
-        self.register_buffer("action_bias", (high + low) / 2.0)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = x
-        for layer in self.layers:
-            h = F.relu(layer(h))
-        mean, log_std = self.head(h).chunk(2, dim=-1)
-        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+class _Param:
+    """One parameter of every seed: a single stacked leaf, or one leaf per seed joined at each use.
 
-    def sample(
-        self, x: torch.Tensor, generators: list[torch.Generator] | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterized actions ``(S, B, A)`` and log-probabilities ``(S, B)`` (as ``Actor.sample``).
+    A stacked leaf serves Adam and the Polyak update in one call. It is exact only when each seed's block is a
+    multiple of :data:`_BLOCK` elements: the fused CPU Adam computes whole vectors in float and the leftover
+    elements in double, so a seed's elements must fall on the same side of that line as in its own tensor.
+    Smaller tensors (the critics' output bias, the actor's output bias, the temperature) keep one leaf per seed.
+    """
 
-        With ``generators`` (one per seed) seed ``s``'s noise comes from its own stream, so that it does not
-        depend on which other seeds share the batch.
-        """
-        mean, log_std = self(x)
-        if generators is None:
-            eps = torch.randn_like(mean)
+    def __init__(self, parts: list[torch.Tensor], kind: str, grad: bool = True) -> None:
+        self.kind = kind  # "stack": (S, *shape); "bias": (S, 1, out) from (out,); "members": cat along dim 0
+        self.split = parts[0].numel() % _BLOCK != 0
+        if self.split:
+            self.leaves = [p.detach().clone().requires_grad_(grad) for p in parts]
         else:
-            eps = torch.stack([torch.randn(mean.shape[1:], generator=g) for g in generators])
-        return squashed_gaussian(mean, log_std, eps, self.action_scale, self.action_bias)
+            self.leaves = [self._join([p.detach() for p in parts]).clone().requires_grad_(grad)]
 
-    def deterministic(self, x: torch.Tensor) -> torch.Tensor:
-        mean, _ = self(x)
-        return torch.tanh(mean) * self.action_scale + self.action_bias
+    def _join(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        if self.kind == "members":
+            return torch.cat(parts)
+        t = torch.stack(parts)
+        return t.unsqueeze(1) if self.kind == "bias" else t
+
+    def value(self) -> torch.Tensor:
+        """The stacked tensor (``(S, ...)`` or ``(2S, ...)`` for critic members)."""
+        return self._join(self.leaves) if self.split else self.leaves[0]
+
+    def take(self, t: torch.Tensor, s: int) -> torch.Tensor:
+        """Seed ``s``'s part of a tensor laid out like :meth:`value` (one of its leaves when split)."""
+        if self.split:
+            return t
+        if self.kind == "members":
+            return t[2 * s : 2 * s + 2]
+        return t[s, 0] if self.kind == "bias" else t[s]
+
+    def leaf_and_part(self, s: int) -> tuple[torch.Tensor, int]:
+        """The leaf holding seed ``s`` and the seed's index inside it."""
+        return (self.leaves[s], 0) if self.split else (self.leaves[0], s)
+
+    def join_states(self, states: list[torch.Tensor]) -> list[torch.Tensor]:
+        """Per-seed optimizer tensors (one per agent) in the layout of :attr:`leaves`."""
+        return [x.clone() for x in states] if self.split else [self._join(states).clone()]
 
 
-class EnsembleCritic(nn.Module):
-    """Twin critics of ``S`` seeds as ``2S`` batched members: Q-values ``(S, 2, B)``."""
+class LockstepSAC:
+    """``S`` seeds' SAC agents as stacked tensors; see the module docstring for why each seed stays exact."""
 
-    def __init__(self, n_seeds: int, in_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
-        super().__init__()
-        dims = (in_dim + act_dim, *hidden)
-        m = 2 * n_seeds
-        self.layers = nn.ModuleList(EnsembleLinear(m, a, b) for a, b in zip(dims[:-1], dims[1:], strict=True))
-        self.out = EnsembleLinear(m, dims[-1], 1)
-        self.n_seeds = n_seeds
+    def __init__(self, agents: list[SAC], generators: list[torch.Generator]) -> None:
+        """Stack ``agents`` (same config, CPU); seed ``s`` draws its policy noise from ``generators[s]``.
 
-    def forward(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        S, B = x.shape[:2]
-        h = torch.cat([x, action], dim=-1)
-        h = h.unsqueeze(1).expand(S, 2, B, h.shape[-1]).reshape(2 * S, B, h.shape[-1])
-        for layer in self.layers:
-            h = F.relu(layer(h))
-        return self.out(h).view(S, 2, B)
+        ``generators[s]`` holds the state torch's global generator would have for the agent alone (the caller
+        keeps it: the same generator objects serve the agents when they act alone between updates).
+        """
+        if not agents:
+            raise ValueError("a lockstep group needs at least one agent")
+        if len({a.cfg for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
+            raise ValueError("a lockstep group needs agents of one SACConfig on the CPU")
+        if len(generators) != len(agents):
+            raise ValueError("one generator per agent")
+        self.agents = agents
+        self.cfg = cfg = agents[0].cfg
+        self.n_seeds = len(agents)
+        self.target_entropy = agents[0].target_entropy
+        self.generators = list(generators)
+        first = agents[0].actor
+        self.action_scale, self.action_bias = first.action_scale, first.action_bias
+        linears = [_linear_layers(a.actor) for a in agents]
+        self.actor_w = [_Param([ls[i].weight for ls in linears], "stack") for i in range(len(linears[0]))]
+        self.actor_b = [_Param([ls[i].bias for ls in linears], "bias") for i in range(len(linears[0]))]
 
-
-class EnsembleSAC:
-    """``S`` SAC agents (one per seed) trained in lockstep; every tensor has a leading seed dimension."""
-
-    def __init__(self, cfg: SACConfig, seeds: list[int], action_low, action_high) -> None:
-        self.cfg = cfg
-        S = self.n_seeds = len(seeds)
-        in_dim = cfg.obs_dim + cfg.goal_dim
-        self.actor = EnsembleActor(S, in_dim, cfg.act_dim, cfg.hidden_sizes, action_low, action_high)
-        self.critic = EnsembleCritic(S, in_dim, cfg.act_dim, cfg.hidden_sizes)
-        gens = [torch.Generator().manual_seed(int(s)) for s in seeds]  # each seed's weights from its own stream
-        for layer in [*self.actor.layers, self.actor.head]:
-            _init_members(layer, gens, 1)
-        for layer in [*self.critic.layers, self.critic.out]:
-            _init_members(layer, gens, 2)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.target_entropy = -float(cfg.act_dim)
-        self.log_alpha = torch.full((S,), math.log(cfg.alpha_init), requires_grad=cfg.learn_alpha)
-        self.actor_params = list(self.actor.parameters())
-        self.critic_params = list(self.critic.parameters())
-        self.target_params = list(self.critic_target.parameters())
+        n = len(_critic_layers(agents[0].critic))
+        self.critic_w = [_Param([_critic_layers(a.critic)[i].weight for a in agents], "members") for i in range(n)]
+        self.critic_b = [_Param([_critic_layers(a.critic)[i].bias for a in agents], "members") for i in range(n)]
+        self.target_w = [
+            _Param([_critic_layers(a.critic_target)[i].weight for a in agents], "members", False) for i in range(n)
+        ]
+        self.target_b = [
+            _Param([_critic_layers(a.critic_target)[i].bias for a in agents], "members", False) for i in range(n)
+        ]
+        self.log_alpha = _Param([a.log_alpha for a in agents], "stack", cfg.learn_alpha)
+        # the same parameter order as the lone agent's optimizers
+        self.actor_groups = [p for pair in zip(self.actor_w, self.actor_b, strict=True) for p in pair]
+        self.critic_groups = [p for pair in zip(self.critic_w, self.critic_b, strict=True) for p in pair]
+        self.target_groups = [p for pair in zip(self.target_w, self.target_b, strict=True) for p in pair]
+        self.actor_params = [leaf for g in self.actor_groups for leaf in g.leaves]
+        self.critic_params = [leaf for g in self.critic_groups for leaf in g.leaves]
+        self.target_params = [leaf for g in self.target_groups for leaf in g.leaves]
         cpu = torch.device("cpu")
         self.actor_optimizer = _adam(self.actor_params, cfg.actor_lr, cpu)
         self.critic_optimizer = _adam(self.critic_params, cfg.critic_lr, cpu)
-        self.alpha_optimizer = _adam([self.log_alpha], cfg.alpha_lr, cpu) if cfg.learn_alpha else None
-        # each seed's policy noise from its own stream (offset from the init stream)
-        self.generators = [torch.Generator().manual_seed(int(s) + 0x5EED) for s in seeds]
+        self.alpha_optimizer = _adam(self.log_alpha.leaves, cfg.alpha_lr, cpu) if cfg.learn_alpha else None
+        self._fixed_alpha = torch.full((self.n_seeds,), cfg.alpha_init)
+        self._load_optimizer_states()
+
+    # -- the agents' state in and out -----------------------------------------------------------------------
+    def _pairs(self, agent: SAC) -> list[tuple[list[torch.Tensor], list[_Param], str]]:
+        """(agent's parameters, the matching groups, optimizer name) per optimizer, in parameter order."""
+        pairs = [(agent.actor_params, self.actor_groups, "actor_optimizer")]
+        pairs.append((agent.critic_params, self.critic_groups, "critic_optimizer"))
+        if self.alpha_optimizer is not None:
+            pairs.append(([agent.log_alpha], [self.log_alpha], "alpha_optimizer"))
+        return pairs
+
+    def _load_optimizer_states(self) -> None:
+        """Adam moments and step counts of the agents, stacked (every agent must be at the same step)."""
+        for k, (_, groups, name) in enumerate(self._pairs(self.agents[0])):
+            mine = getattr(self, name)
+            for j, group in enumerate(groups):
+                states = [getattr(a, name).state.get(self._pairs(a)[k][0][j]) for a in self.agents]
+                if all(not st for st in states):
+                    continue
+                if any(not st for st in states) or len({float(st["step"]) for st in states}) != 1:
+                    raise ValueError("lockstep agents must have taken the same number of optimizer steps")
+                moments = {key: group.join_states([st[key] for st in states]) for key in ("exp_avg", "exp_avg_sq")}
+                for i, leaf in enumerate(group.leaves):
+                    mine.state[leaf] = {"step": states[0]["step"].clone()} | {k2: v[i] for k2, v in moments.items()}
+
+    @torch.no_grad()
+    def write_back(self) -> None:
+        """Copy every seed's weights, targets, temperature and Adam state into its own :class:`SAC`."""
+        for s, agent in enumerate(self.agents):
+            for params, groups, name in self._pairs(agent):
+                theirs, mine = getattr(agent, name), getattr(self, name)
+                for p, group in zip(params, groups, strict=True):
+                    leaf, _ = group.leaf_and_part(s)
+                    p.copy_(group.take(leaf, s).reshape(p.shape))
+                    st = mine.state.get(leaf)
+                    if st:
+                        theirs.state[p] = {"step": st["step"].clone()} | {
+                            key: group.take(st[key], s).reshape(p.shape).clone() for key in ("exp_avg", "exp_avg_sq")
+                        }
+            for p, group in zip(agent.target_params, self.target_groups, strict=True):
+                leaf, _ = group.leaf_and_part(s)
+                p.copy_(group.take(leaf, s).reshape(p.shape))
+
+    # -- the networks ---------------------------------------------------------------------------------------
+    def _actor(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pre-tanh mean and log-std ``(S, B, A)`` for inputs ``(S, B, in)``."""
+        h = x
+        for w, b in zip(self.actor_w[:-1], self.actor_b[:-1], strict=True):
+            h = F.relu(torch.baddbmm(b.value(), h, w.value().transpose(1, 2)))
+        head = torch.baddbmm(self.actor_b[-1].value(), h, self.actor_w[-1].value().transpose(1, 2))
+        mean, log_std = head.chunk(2, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def _critic(self, ws: list[_Param], bs: list[_Param], x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Q-values ``(S, 2, B)`` of inputs ``(S, B, in)`` and actions ``(S, B, A)``."""
+        S, B = x.shape[:2]
+        h = torch.cat([x, a], dim=-1)
+        h = h.unsqueeze(1).expand(S, 2, B, h.shape[-1]).reshape(2 * S, B, h.shape[-1])
+        for w, b in zip(ws[:-1], bs[:-1], strict=True):
+            h = F.relu(torch.baddbmm(b.value(), h, w.value()))
+        return torch.baddbmm(bs[-1].value(), h, ws[-1].value()).view(S, 2, B)
+
+    def _aligned(self, x: torch.Tensor) -> bool:
+        return (x.shape[1] * self.cfg.act_dim) % _ALIGN == 0
+
+    def _sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterized actions ``(S, B, A)`` and log-probabilities ``(S, B)``, seed ``s``'s noise its own."""
+        mean, log_std = self._actor(x)
+        eps = [torch.randn(mean.shape[1:], generator=g) for g in self.generators]
+        if self._aligned(x):
+            return squashed_gaussian(mean, log_std, torch.stack(eps), self.action_scale, self.action_bias)
+        scale, bias = self.action_scale, self.action_bias
+        out = [squashed_gaussian(mean[s], log_std[s], e, scale, bias) for s, e in enumerate(eps)]
+        return torch.stack([a for a, _ in out]), torch.stack([lp for _, lp in out])
 
     @torch.no_grad()
     def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        """Actions ``(S, B, act_dim)`` for inputs ``(S, B, in)``: one call for every seed's environments."""
-        return self.actor.deterministic(x) if deterministic else self.actor.sample(x, self.generators)[0]
+        """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: one call for every seed."""
+        if not deterministic:
+            return self._sample(x)[0]
+        mean, _ = self._actor(x)
+        if self._aligned(x):
+            return torch.tanh(mean) * self.action_scale + self.action_bias
+        return torch.stack([torch.tanh(m) * self.action_scale + self.action_bias for m in mean])
 
-    def update(self, x: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_x: torch.Tensor) -> None:
-        """One SAC update of every seed; inputs ``(S, B, ...)``, each seed's batch from its own buffer."""
-        alpha = self.log_alpha.detach().exp()[:, None]  # (S, 1)
+    # -- the update -----------------------------------------------------------------------------------------
+    @property
+    def alpha(self) -> torch.Tensor:
+        """Each seed's temperature ``(S,)``, no gradient."""
+        if self.alpha_optimizer is None:
+            return self._fixed_alpha
+        return torch.stack([self._log_alpha(s).detach().exp() for s in range(self.n_seeds)])
+
+    def _log_alpha(self, s: int) -> torch.Tensor:
+        leaf, _ = self.log_alpha.leaf_and_part(s)
+        return self.log_alpha.take(leaf, s)
+
+    def update(
+        self,
+        x: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_x: torch.Tensor,
+        weights: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One :meth:`agents.sac.SAC.update` of every seed, each on its own batch.
+
+        Args: as :meth:`SAC.update` with a leading seed axis: ``x (S, B, in)``, ``action (S, B, A)``,
+        ``reward (S, B)``, ``next_x (S, B, in)``, ``weights (S, B)`` or None.
+
+        Returns:
+            ``diagnostics (S, len(DIAGNOSTICS))`` and ``td (S, 2, B)``, as the lone agents return them.
+        """
+        S = self.n_seeds
+        alpha = self.alpha
+        a = alpha[:, None]
         with torch.no_grad():
-            next_action, next_log_prob = self.actor.sample(next_x, self.generators)
-            min_qf_next_target = self.critic_target(next_x, next_action).min(1).values  # (S, B)
-            next_q_value = reward + self.cfg.gamma * (min_qf_next_target - alpha * next_log_prob)
+            next_action, next_log_prob = self._sample(next_x)
+            min_qf_next_target = self._critic(self.target_w, self.target_b, next_x, next_action).min(1).values
+            next_q_value = reward + self.cfg.gamma * (min_qf_next_target - a * next_log_prob)
 
-        qf = self.critic(x, action)  # (S, 2, B)
-        qf_loss = (qf - next_q_value[:, None]).pow(2).mean(2).sum()  # each seed's loss, summed over seeds
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        qf_loss.backward()
+        qf = self._critic(self.critic_w, self.critic_b, x, action)  # (S, 2, B)
+        td = qf - next_q_value[:, None]
+        sq = td.pow(2)
+        if weights is not None:
+            sq = sq * weights[:, None]
+        qf_loss = sq.mean(2).sum(1)  # (S,): each seed's sum of its two critics' mean squared errors
+        for p in self.critic_params:
+            p.grad = None
+        qf_loss.sum().backward()
         self.critic_optimizer.step()
 
-        pi, log_prob = self.actor.sample(x, self.generators)
-        min_qf_pi = self.critic(x, pi).min(1).values
-        actor_loss = (alpha * log_prob - min_qf_pi).mean(1).sum()
-        grads = torch.autograd.grad(actor_loss, self.actor_params)
+        pi, log_prob = self._sample(x)
+        min_qf_pi = self._critic(self.critic_w, self.critic_b, x, pi).min(1).values
+        per_sample = a * log_prob - min_qf_pi  # (S, B)
+        actor_loss = torch.stack([per_sample[s].mean() for s in range(S)])  # the lone agent's 1-D mean, per seed
+        grads = torch.autograd.grad(actor_loss.sum(), self.actor_params)
         for p, g in zip(self.actor_params, grads, strict=True):
-            p.grad = g
+            p.grad = g.contiguous()  # the weights' gradients come back transposed; fused Adam reads them flat
         self.actor_optimizer.step()
 
+        log_prob = log_prob.detach()
         if self.alpha_optimizer is not None:
-            alpha_loss = (-self.log_alpha.exp()[:, None] * (log_prob.detach() + self.target_entropy)).mean(1).sum()
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
+            alpha_loss = torch.stack(
+                [(-self._log_alpha(s).exp() * (log_prob[s] + self.target_entropy)).mean() for s in range(S)]
+            )
+            for leaf in self.log_alpha.leaves:
+                leaf.grad = None
+            alpha_loss.sum().backward()
             self.alpha_optimizer.step()
-        polyak_update(self.target_params, self.critic_params, self.cfg.tau)
+            alpha_loss = alpha_loss.detach()
+        else:
+            alpha_loss = torch.zeros(S)
 
-    def seed_slice(self, s: int) -> dict[str, torch.Tensor]:
-        """Seed ``s``'s weights (actor and critics), for comparing a seed alone and inside a batch."""
-        out = {}
-        for name, p in self.actor.named_parameters():
-            out[f"actor.{name}"] = p.detach()[s]
-        for name, p in self.critic.named_parameters():
-            out[f"critic.{name}"] = p.detach()[2 * s : 2 * s + 2]
-        out["log_alpha"] = self.log_alpha.detach()[s]
-        return out
+        polyak_update(self.target_params, self.critic_params, self.cfg.tau)
+        entropy = torch.stack([-log_prob[s].mean() for s in range(S)])
+        mean_q = torch.stack([qf[s].detach().mean() for s in range(S)])
+        diagnostics = torch.stack([qf_loss.detach(), actor_loss.detach(), alpha, alpha_loss, entropy, mean_q], dim=1)
+        return diagnostics, td.detach()

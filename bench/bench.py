@@ -9,12 +9,15 @@ Rows:
 1. env step: our training step (:class:`study.fastobs.FastFetch`) and the stock ``env.step`` vs the physics
    floor, ``mujoco.mj_step(model, data, nstep=n_substeps)`` on the same model and data.
 2. SAC update at batch 64 vs the floor of its matrix products: the 28 matmuls of the update's forward and
-   backward passes (shapes listed in :func:`matmul_shapes`), each preallocated and timed alone in a loop.
+   backward passes (shapes listed in :func:`matmul_shapes`), each preallocated and timed alone in a loop;
+   alone, and per seed of 5 seeds in lockstep (:class:`agents.ensemble.LockstepSAC`, as the study trains).
 3. evaluation of 100 test episodes x 100 steps: :class:`study.envs.EvalEnvs` (one batched policy call per step,
    the fast step) vs a plain loop, one env and one policy call at a time, through ``env.step``.
-4. a scaled protocol run (``--episodes``, same cadence) vs SB3 SAC + HerReplayBuffer, extrapolated to 500.
+4. a scaled protocol run (``--episodes``, same cadence) vs SB3 SAC + HerReplayBuffer, extrapolated to 500;
+   alone, and per seed of a group of 5 seeds (:func:`study.group.train_group`, as ``make study`` trains).
 5. peak resident memory (``ru_maxrss``) of a core and a large_buffer run, each in its own subprocess.
-6. the study floor: 6 variants x 5 seeds of (physics floor + update floor) / cores vs the extrapolated time.
+6. the study floor: 6 variants x 5 seeds of (physics floor + update floor) / cores vs the extrapolated time,
+   alone and in groups.
 """
 
 from __future__ import annotations
@@ -204,13 +207,23 @@ def bench_update(reps: int) -> dict[str, float]:
     return {"ours_s": ours, "floor_s": floor, "ratio": ratio, "updates_per_s": 1.0 / ours, "train_step_s": step}
 
 
-def bench_ensemble(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float]:
-    """Per-seed time of one update of ``n_seeds`` seeds batched (:class:`agents.ensemble.EnsembleSAC`)."""
-    from agents.ensemble import EnsembleSAC
+def lockstep_agents(n_seeds: int):
+    """``n_seeds`` agents built as the Trainer builds them, in one :class:`agents.ensemble.LockstepSAC`."""
+    from agents.ensemble import LockstepSAC
 
-    ens = EnsembleSAC(
-        SACConfig(obs_dim=OBS, goal_dim=GOAL, act_dim=ACT), list(range(n_seeds)), [-1.0] * ACT, [1.0] * ACT
-    )
+    agents, gens = [], []
+    for seed in range(n_seeds):
+        torch.manual_seed(seed)
+        agents.append(SAC(SACConfig(obs_dim=OBS, goal_dim=GOAL, act_dim=ACT), [-1.0] * ACT, [1.0] * ACT))
+        g = torch.Generator()
+        g.set_state(torch.get_rng_state())
+        gens.append(g)
+    return LockstepSAC(agents, gens)
+
+
+def bench_lockstep(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float]:
+    """Per-seed time of one update of ``n_seeds`` seeds in lockstep (what a group of the study computes)."""
+    lock = lockstep_agents(n_seeds)
     g = torch.Generator().manual_seed(0)
     S = n_seeds
     batch = (
@@ -220,12 +233,12 @@ def bench_ensemble(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float
         torch.randn(S, B, OBS + GOAL, generator=g),
     )
     for _ in range(5):
-        ens.update(*batch)
+        lock.update(*batch)
 
     def per_seed() -> float:
         t = time.perf_counter()
         for _ in range(n):
-            ens.update(*batch)
+            lock.update(*batch)
         return (time.perf_counter() - t) / n / S
 
     ours, floor, ratio = median_ratio(per_seed, matmul_floor, reps)
@@ -362,19 +375,19 @@ def run_sb3(episodes: int, seed: int, interval: int = 20, n_test: int = 100) -> 
     }
 
 
-def run_ensemble(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, float]:
-    """The same scaled protocol for ``n_seeds`` seeds of core in one process (bench/ensemble_run.py)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from ensemble_run import EnsembleRun
+def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, float]:
+    """The same scaled protocol for ``n_seeds`` seeds of core trained as one group (:func:`study.group.train_group`)."""
+    from study.group import train_group
 
     seeds = design.SEEDS[:n_seeds]
     cfgs = [load_config("core", s, {"episodes": episodes, "eval_interval": interval}) for s in seeds]
     t = time.perf_counter()
-    run = EnsembleRun(cfgs)
-    last = run.run(episodes)
+    results = train_group(cfgs, progress=False)
     wall = time.perf_counter() - t
-    n_evals, eval_s = len(run.evals), run.timings["eval_s"]
+    n_evals = len(results[0].evals)
+    eval_s = sum(r.timings["eval_s"] for r in results)  # the members evaluate one after another
     extrapolated = (wall - eval_s) / episodes * PROTOCOL_EPISODES + eval_s / n_evals * (PROTOCOL_EPISODES // 20 + 1)
+    last = [r.evals[-1]["success_rate"] for r in results]
     return {
         "n_seeds": n_seeds,
         "wall_s": wall,
@@ -382,7 +395,7 @@ def run_ensemble(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, f
         "extrapolated_per_seed_s": extrapolated / n_seeds,
         "success_mean": float(np.mean(last)),
         "success": last,
-        "update_s": run.timings["update_s"],
+        "update_s": sum(r.timings["update_s"] for r in results),
         "eval_s": eval_s,
     }
 
@@ -466,10 +479,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=60, help="episodes of the scaled protocol run")
     p.add_argument("--eval-interval", type=int, default=20, help="evaluation cadence of the protocol runs")
     p.add_argument("--seed", type=int, default=42)
-    p.add_argument("--ensemble-seeds", type=int, default=5, help="seeds of the batched-ensemble protocol run")
-    p.add_argument(
-        "--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,ensemble_run,memory"
-    )
+    p.add_argument("--group-seeds", type=int, default=5, help="seeds of the lockstep group (the study's groups: 5)")
+    p.add_argument("--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,group_run,memory")
     p.add_argument("--json", type=Path, help="also write the measurements here")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
     p.add_argument("--table-from", type=Path, help="print the table of a --json file instead of measuring")
@@ -508,7 +519,7 @@ def main(argv: list[str] | None = None) -> None:
         log("update ...")
         r["update"] = bench_update(args.reps)
         save()
-        r["ensemble"] = bench_ensemble(args.reps)
+        r["lockstep"] = bench_lockstep(args.reps, args.group_seeds)
         save()
     if "eval" not in skip:
         log("evaluation ...")
@@ -524,9 +535,9 @@ def main(argv: list[str] | None = None) -> None:
             save()
         except ImportError:
             log("stable-baselines3 is not installed: pip install -c requirements.lock -e '.[bench]'")
-    if "ensemble_run" not in skip:
-        log(f"protocol run, {args.episodes} episodes: batched ensemble of {args.ensemble_seeds} seeds ...")
-        r["ensemble_run"] = run_ensemble(args.episodes, args.ensemble_seeds, args.eval_interval)
+    if "group_run" not in skip:
+        log(f"protocol run, {args.episodes} episodes: a group of {args.group_seeds} seeds in lockstep ...")
+        r["group_run"] = run_group(args.episodes, args.group_seeds, args.eval_interval)
         save()
     if "memory" not in skip:
         log("memory ...")
@@ -552,9 +563,9 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         add((what, ms(u["ours_s"]), ms(u["floor_s"]), f"{u['ratio']:.2f}x", "<= 2x"))
         ratio = f"{u['train_step_s'] / u['floor_s']:.2f}x"
         add(("  training step incl. replay sampling", ms(u["train_step_s"]), ms(u["floor_s"]), ratio, ""))
-    if "ensemble" in r:
-        en = r["ensemble"]
-        what = f"  batched seed ensemble ({en['n_seeds']} seeds, not yet in training), per seed"
+    if "lockstep" in r:
+        en = r["lockstep"]
+        what = f"  in lockstep, {en['n_seeds']} seeds (as the study trains), per seed"
         add((what, ms(en["per_seed_s"]), ms(en["floor_s"]), f"{en['ratio']:.2f}x", "<= 2x"))
     if "eval" in r:
         v = r["eval"]
@@ -597,9 +608,9 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         )
         ratio = f"{o['eval_s_each'] / s['eval_s_each']:.2f}x"
         add(("  one evaluation (100 episodes)", ms(o["eval_s_each"]), ms(s["eval_s_each"]), ratio, ""))
-    if "ensemble_run" in r and "sb3" in r:
-        en, s = r["ensemble_run"], r["sb3"]
-        what = f"  batched ensemble, {en['n_seeds']} seeds in one process: per seed"
+    if "group_run" in r and "sb3" in r:
+        en, s = r["group_run"], r["sb3"]
+        what = f"  a group of {en['n_seeds']} seeds in one process (as the study trains): per seed"
         add((what, ms(en["per_seed_s"]), ms(s["wall_s"]), f"{en['per_seed_s'] / s['wall_s']:.2f}x", "<= 0.4x"))
         ratio = f"{en['extrapolated_per_seed_s'] / s['extrapolated_s']:.2f}x"
         add(("    extrapolated, per seed", ms(en["extrapolated_per_seed_s"]), ms(s["extrapolated_s"]), ratio, ""))
@@ -629,9 +640,9 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         study = runs * r["ours"]["extrapolated_s"] / N_CORES
         what = f"study: {runs} runs on {N_CORES} jobs (extrapolated) vs floor"
         add((what, ms(study), ms(floor), f"{study / floor:.2f}x", "<= 1.3x"))
-        if "ensemble_run" in r:
-            study_e = runs * r["ensemble_run"]["extrapolated_per_seed_s"] / N_CORES
-            what = "  with the batched ensemble (one process per variant's seeds)"
+        if "group_run" in r:
+            study_e = runs * r["group_run"]["extrapolated_per_seed_s"] / N_CORES
+            what = f"  in groups of {r['group_run']['n_seeds']} runs (as `make study` trains)"
             add((what, ms(study_e), ms(floor), f"{study_e / floor:.2f}x", "<= 1.3x"))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |" for row in rows]

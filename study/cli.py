@@ -92,7 +92,14 @@ def _run_args(p: argparse.ArgumentParser) -> None:
 def _pipeline_args(p: argparse.ArgumentParser) -> None:
     """The options shared by ``study`` and ``ablation``."""
     p.add_argument("--design", choices=sorted(design.DESIGNS), default="full", help="study design (default: full)")
-    p.add_argument("--jobs", type=_positive, default=None, help="parallel runs (default: the number of cores)")
+    p.add_argument("--jobs", type=_positive, default=None, help="parallel jobs (default: the number of cores)")
+    p.add_argument(
+        "--group",
+        type=_positive,
+        default=None,
+        help="runs trained together per job, updates in lockstep, same files as alone "
+        "(default: 5 with the local executor, 1 with ray)",
+    )
     p.add_argument(
         "--executor", choices=sorted(EXECUTORS), default="local", help="where runs execute (default: local processes)"
     )
@@ -137,7 +144,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     d = schedule.resolve_design(args.design, args.results)
     try:
-        result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress)
+        result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress, group=args.group)
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return 130
@@ -150,13 +157,15 @@ def cmd_ablation(args: argparse.Namespace) -> int:
 
     d = schedule.resolve_design(args.design, args.results)
     try:
-        result = schedule.run_ablation(d, args.variant, args.jobs, args.executor, progress=not args.no_progress)
+        result = schedule.run_ablation(
+            d, args.variant, args.jobs, args.executor, progress=not args.no_progress, group=args.group
+        )
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return 130
     print(result.summary())
     if result.exit_code == 0:
-        print(f"ablation notebook: {result.notebooks[0].job.output}")
+        print(f"ablation notebook: {result.notebooks[-1].job.output}")
     return result.exit_code
 
 

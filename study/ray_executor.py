@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import Any, ClassVar
 
 from study.config import ConfigError
 from study.executors import Event, Job, JobResult, LocalExecutor, OnEvent, run_job
@@ -292,6 +292,8 @@ class RayExecutor:
     after :meth:`run`. A Ray connection made beforehand (``ray.init`` in a test or a notebook) is used as is.
     """
 
+    trains_groups: ClassVar[bool] = False
+    """One run per Ray task: the scheduler does not group runs for this executor (``study.schedule``)."""
     local_cpus: int = field(default_factory=lambda: os.cpu_count() or 1)
     """CPUs of the local Ray instance (``--jobs``); a cluster has its own."""
     address: str | None = field(default_factory=lambda: os.environ.get("RAY_ADDRESS") or None)

@@ -76,6 +76,14 @@ class RunState:
         return self.status != "done"
 
 
+def parse_run_key(key: str) -> tuple[str, int]:
+    """``"core/seed-3"`` -> ``("core", 3)`` (the form :attr:`RunState.key` writes)."""
+    variant, sep, seed = key.partition("/seed-")
+    if not sep or not variant or not seed.isdigit():
+        raise ConfigError(f"run {key!r} is not of the form '<variant>/seed-<seed>', e.g. 'core/seed-3'")
+    return variant, int(seed)
+
+
 def run_state(d: Design, variant: str, seed: int) -> RunState:
     """Classify one run as done, missing, incomplete or stale (with the reason)."""
     cfg_hash = run_config(d, variant, seed).config_hash()
@@ -156,6 +164,37 @@ def train_one(
     return folder, True
 
 
+def train_group_runs(
+    d: Design, runs: Sequence[tuple[str, int]], progress: bool = False
+) -> list[tuple[RunFolder, bool]]:
+    """Train the runs ``(variant, seed)`` of ``d`` that are not up to date as one group (:mod:`study.group`).
+
+    What :func:`train_one` does for one run, for several in one process with lockstep updates: a run folder
+    is locked, checked again and cleared only for the runs that still need training, and each of them writes
+    the same files as trained alone. Returns each run's folder and whether it trained.
+    """
+    from contextlib import ExitStack
+
+    from study.group import train_group
+    from study.runs import run_lock
+
+    cfgs = [run_config(d, v, s) for v, s in runs]
+    folders = [RunFolder(d.run_dir(v, s)) for v, s in runs]
+    with ExitStack() as stack:
+        todo = []
+        for i, (cfg, folder) in enumerate(zip(cfgs, folders, strict=True)):
+            if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
+                continue
+            stack.enter_context(run_lock(folder.path, design_mod.lock_dir(folder.path)))
+            if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
+                continue  # another process finished it while this one waited
+            prepare_rerun(folder)
+            todo.append(i)
+        if todo:
+            train_group([cfgs[i] for i in todo], [folders[i].path for i in todo], progress=progress, lock=False)
+    return [(folder, i in todo) for i, folder in enumerate(folders)]
+
+
 # -- jobs --------------------------------------------------------------------------------------------------
 def log_path(d: Design, variant: str, seed: int) -> Path:
     return d.logs_dir / f"{variant}-seed-{seed}.log"
@@ -170,6 +209,53 @@ def train_job(d: Design, variant: str, seed: int) -> Job:
         output=RunFolder(d.run_dir(variant, seed)).notebook,
         log=log_path(d, variant, seed),
     )
+
+
+GROUP_SIZE = 5
+"""Runs per group by default (:func:`plan_groups`): one seed of the five variants that share an agent config."""
+
+
+def group_job(d: Design, states: Sequence[RunState]) -> Job:
+    """Executing ``notebooks/train_group.py`` for runs trained together; its notebook and log go to the logs."""
+    name = "group-" + "-".join(f"{s.variant}-{s.seed}" for s in states)
+    return Job(
+        key=" + ".join(s.key for s in states),
+        notebook="train_group",
+        parameters={"runs": [s.key for s in states], "design": d.name, "results_root": str(d.results_root)},
+        output=d.logs_dir / f"{name}.ipynb",
+        log=d.logs_dir / f"{name}.log",
+    )
+
+
+def plan_groups(d: Design, states: Sequence[RunState], size: int = GROUP_SIZE) -> list[list[RunState]]:
+    """The runs to train, in groups of at most ``size`` that may share lockstep updates (plan order kept).
+
+    Greedy in the plan's seed-major order: a run joins the open group of its :func:`study.group.group_key`
+    and a full group closes. For the full design this gives, per seed, core, no_her, future_k4, per and
+    large_buffer together, and the five fixed_alpha seeds together.
+    """
+    from study.group import group_key
+
+    groups: list[list[RunState]] = []
+    open_groups: dict[tuple, list[RunState]] = {}
+    for st in states:
+        if not st.todo:
+            continue
+        key = group_key(run_config(d, st.variant, st.seed))
+        g = open_groups.get(key)
+        if g is None or len(g) >= size:
+            g = open_groups[key] = []
+            groups.append(g)
+        g.append(st)
+    return groups
+
+
+def training_jobs(d: Design, states: Sequence[RunState], group_size: int = GROUP_SIZE) -> list[Job]:
+    """One job per group of runs to train (a one-run group is a plain train-notebook job)."""
+    jobs = []
+    for g in plan_groups(d, states, max(1, group_size)):
+        jobs.append(train_job(d, g[0].variant, g[0].seed) if len(g) == 1 else group_job(d, g))
+    return jobs
 
 
 def ablation_job(d: Design, variant: str) -> Job:
@@ -269,10 +355,21 @@ def train_missing(
     executor: Executor,
     progress: bool = True,
     on_event: Callable[[Event], None] | None = None,
+    group_size: int = GROUP_SIZE,
 ) -> list[JobResult]:
-    """Train every run of ``states`` that is not done, one train-notebook job each."""
-    jobs = [train_job(d, s.variant, s.seed) for s in states if s.todo]
-    return run_jobs(jobs, executor, f"{d.name}: training", progress, on_event)
+    """Train every run of ``states`` that is not done: one job per group of runs (:func:`training_jobs`)."""
+    jobs = training_jobs(d, states, group_size)
+    n = sum(s.todo for s in states)
+    desc = f"{d.name}: training" + (f" ({n} runs in {len(jobs)} jobs)" if len(jobs) != n else "")
+    return run_jobs(jobs, executor, desc, progress, on_event)
+
+
+def missing_notebooks(d: Design, variants: Iterable[str] | None = None) -> list[Job]:
+    """Train-notebook jobs for finished runs without their executed notebook (they only plot, never retrain).
+
+    Runs trained in a group get their notebook this way; so does a run whose plot cells failed after training.
+    """
+    return [train_job(d, s.variant, s.seed) for s in plan(d, variants) if not s.todo and not s.folder.notebook.exists()]
 
 
 def ensure_runs(
@@ -431,33 +528,48 @@ class StudyResult:
         return "\n".join(lines)
 
 
+def resolve_group_size(executor: str | Executor, group: int | None) -> int:
+    """Runs per group: :data:`GROUP_SIZE` by default, 1 with an executor that trains one run per task (Ray)."""
+    ray = executor == "ray" or not getattr(executor, "trains_groups", True)
+    if group is None:
+        return 1 if ray else GROUP_SIZE
+    if ray and group > 1:
+        raise ConfigError(
+            f"--group {group} needs the local executor: the Ray executor trains one run per task; "
+            "drop --group or use --executor local"
+        )
+    return group
+
+
 def run_study(
     d: Design,
     jobs: int | None = None,
     executor: str | Executor = "local",
     progress: bool = True,
     report: bool = True,
+    group: int | None = None,
 ) -> StudyResult:
     """Train every missing or stale run of ``d``, rebuild stale ablation notebooks, then build the report.
 
-    One failing job never stops the others. The report is skipped when a run failed (it would be partial).
+    Runs train in groups of up to ``group`` runs per job (:func:`plan_groups`; the files are the same as
+    trained alone). One failing job never stops the others. The report is skipped when a run failed (it
+    would be partial).
     """
     start = time.perf_counter()
     n_jobs = jobs or default_jobs()
+    group_size = resolve_group_size(executor, group)
     ex = make_executor(executor, n_jobs) if isinstance(executor, str) else executor
     states = plan(d)
     print(f"study {d.name!r} -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
     log = InvocationLog(d, executor, n_jobs, [s for s in states if s.todo])
     try:
-        result = StudyResult(states, trained=train_missing(d, states, ex, progress, on_event=log))
+        result = StudyResult(states, trained=train_missing(d, states, ex, progress, log, group_size))
         log.close("finished")
     except BaseException:
         log.close("interrupted")
         raise
-    failed_keys = {r.job.key for r in result.trained if not r.ok}
-    # A finished run whose executed notebook is missing (e.g. a plot cell failed after training) gets its
-    # notebook again: train_one sees the run is up to date and only plots.
-    nb_jobs = [train_job(d, s.variant, s.seed) for s in states if not s.todo and not s.folder.notebook.exists()]
+    failed_keys = {s.key for s in plan(d) if s.todo} if any(not r.ok for r in result.trained) else set()
+    nb_jobs = missing_notebooks(d)
     nb_jobs += [
         ablation_job(d, v)
         for v in ablation_variants(d)
@@ -480,17 +592,25 @@ def run_study(
 
 
 def run_ablation(
-    d: Design, variant: str, jobs: int | None = None, executor: str | Executor = "local", progress: bool = True
+    d: Design,
+    variant: str,
+    jobs: int | None = None,
+    executor: str | Executor = "local",
+    progress: bool = True,
+    group: int | None = None,
 ) -> StudyResult:
     """Train the missing runs of ``variant`` and the base variant, then execute the variant's notebook."""
     start = time.perf_counter()
     if variant == design_mod.BASE_VARIANT:
         raise ConfigError(f"{variant!r} is the base variant every ablation is compared with; name another one")
+    group_size = resolve_group_size(executor, group)
     ex = make_executor(executor, jobs or default_jobs()) if isinstance(executor, str) else executor
-    states = plan(d, [design_mod.BASE_VARIANT, variant])
+    variants = [design_mod.BASE_VARIANT, variant]
+    states = plan(d, variants)
     print(f"ablation {variant!r} ({d.name}) -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
-    result = StudyResult(states, trained=train_missing(d, states, ex, progress))
+    result = StudyResult(states, trained=train_missing(d, states, ex, progress, group_size=group_size))
     if all(r.ok for r in result.trained):
-        result.notebooks = [run_job(ablation_job(d, variant))]
+        result.notebooks = run_jobs(missing_notebooks(d, variants), ex, f"{d.name}: notebooks", progress)
+        result.notebooks.append(run_job(ablation_job(d, variant)))
     result.wall_s = time.perf_counter() - start
     return result

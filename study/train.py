@@ -177,31 +177,48 @@ class Trainer:
         self.buffer.add_episode(obs, ag, goal, actions, self.episode)
         return {"train_success": float(success), "episode_return": ret}
 
+    def ready_to_update(self) -> bool:
+        """Whether this episode has updates: the buffer holds one batch and the config asks for updates."""
+        return len(self.buffer) >= self.cfg.batch_size and self.cfg.updates_per_episode > 0
+
+    def batch_tensors(self, batch) -> tuple[torch.Tensor, ...]:
+        """``x (B, in)``, ``action (B, A)``, ``reward (B,)``, ``next_x (B, in)`` and the weights ``(B,)`` or None."""
+        x = self._tensor(np.concatenate([batch.obs, batch.goal], axis=1))
+        nx = self._tensor(np.concatenate([batch.next_obs, batch.goal], axis=1))
+        w = None if batch.weights is None else self._tensor(batch.weights)
+        return x, self._tensor(batch.action), self._tensor(batch.reward), nx, w
+
     def train_episode(self) -> dict[str, float]:
         """``updates_per_episode`` SAC updates (none until the buffer holds one batch).
 
         Diagnostics stay tensors during the loop and reach the host once: means over the episode's updates
         (alpha: its value after the last update); replay figures from the last batch.
         """
-        cfg = self.cfg
-        if len(self.buffer) < cfg.batch_size or cfg.updates_per_episode == 0:
+        if not self.ready_to_update():
             return {}
         diags = []
         batch = None
-        for _ in range(cfg.updates_per_episode):
-            batch = self.buffer.sample(cfg.batch_size)
-            x = self._tensor(np.concatenate([batch.obs, batch.goal], axis=1))
-            nx = self._tensor(np.concatenate([batch.next_obs, batch.goal], axis=1))
-            w = None if batch.weights is None else self._tensor(batch.weights)
-            d, td = self.agent.update(x, self._tensor(batch.action), self._tensor(batch.reward), nx, w)
+        for _ in range(self.cfg.updates_per_episode):
+            batch = self.buffer.sample(self.cfg.batch_size)
+            d, td = self.agent.update(*self.batch_tensors(batch))
             diags.append(d)
-            try:
-                self.after_update(batch, td)
-            except ValueError:  # e.g. the sum-tree refuses a NaN priority: name the divergence, not the symptom
-                guard.check_episode(self.agent, torch.stack(diags).cpu().numpy(), self.episode, self.updates + 1)
-                raise
-            self.updates += 1
-        values = torch.stack(diags).cpu().numpy()
+            self.after_update_checked(batch, td, diags)
+        return self.episode_summary(torch.stack(diags).cpu().numpy(), batch)
+
+    def after_update_checked(self, batch, td: torch.Tensor, diags: list[torch.Tensor]) -> None:
+        """:meth:`after_update`, then count the update; a refused priority is reported as the divergence it is."""
+        try:
+            self.after_update(batch, td)
+        except ValueError:  # e.g. the sum-tree refuses a NaN priority: name the divergence, not the symptom
+            guard.check_episode(self.agent, torch.stack(diags).cpu().numpy(), self.episode, self.updates + 1)
+            raise
+        self.updates += 1
+
+    def episode_summary(self, values: np.ndarray, batch) -> dict[str, float]:
+        """The train.csv figures of an episode's updates: ``values (updates, len(DIAGNOSTICS))``, its last batch.
+
+        Runs the divergence guard first (the agent must hold the weights after the episode's updates).
+        """
         guard.check_episode(self.agent, values, self.episode, self.updates)  # once per episode, one host sync
         out = dict(zip(DIAGNOSTICS, values.mean(0).tolist(), strict=True))
         out["alpha"] = float(values[-1, DIAGNOSTICS.index("alpha")])
@@ -239,11 +256,14 @@ class Trainer:
         row: dict[str, Any] = self.collect_episode()
         t1 = time.perf_counter()
         row.update(self.train_episode())
-        t2 = time.perf_counter()
+        self.end_episode(row, t1 - t0, time.perf_counter() - t1)
+
+    def end_episode(self, row: dict[str, Any], collect_s: float, update_s: float) -> None:
+        """Log the episode's train.csv row and timings, and evaluate when the schedule says so."""
         row.update(episode=self.episode, env_steps=self.env_steps, updates=self.updates, buffer_fill=len(self.buffer))
         self.train_rows.append(row)
-        self.timings["collect_s"] += t1 - t0
-        self.timings["update_s"] += t2 - t1
+        self.timings["collect_s"] += collect_s
+        self.timings["update_s"] += update_s
         if self.episode % self.cfg.eval_interval == 0:
             self.timed_evaluate()
 
@@ -283,6 +303,73 @@ def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **ext
     return meta
 
 
+class RunSession:
+    """One run's trainer and files: resume, progress writes, checkpoints, then the complete or failed state.
+
+    Shared by :func:`train_run` (one run) and :func:`study.group.train_group` (several runs whose updates go
+    in lockstep). Without ``out_dir`` nothing is written. ``extra`` goes into every run.json written.
+    """
+
+    def __init__(
+        self, cfg: RunConfig, out_dir: Path | None, resume: bool = True, extra: dict[str, Any] | None = None
+    ) -> None:
+        self.cfg = cfg
+        self.start = time.perf_counter()
+        self.trainer = trainer = Trainer(cfg)
+        self.folder = folder = RunFolder(Path(out_dir)) if out_dir is not None else None
+        self.ckpt = checkpoint.path_for(folder.path) if folder is not None and cfg.checkpoint_every > 0 else None
+        if folder is not None:  # a run killed during an atomic write leaves its temporary file behind
+            checkpoint.remove_partial_files(folder.path, *([self.ckpt.parent] if self.ckpt is not None else []))
+        resumed = checkpoint.resume(trainer, self.ckpt) if self.ckpt is not None and resume else None
+        self.resumed_from = resumed.resumed_from if resumed is not None else []
+        self.extra: dict[str, Any] = {"resumed_from": self.resumed_from} if self.resumed_from else {}
+        self.extra.update(extra or {})
+        if resumed is not None:
+            self.start -= resumed.wall_s  # wall_s in run.json counts the time before the interruption too
+        if folder is not None:
+            folder.write_meta(run_meta(cfg, trainer, "running", self.elapsed(), **self.extra))
+        if resumed is None:
+            trainer.timed_evaluate()
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+    @property
+    def done(self) -> bool:
+        return self.trainer.episode >= self.cfg.episodes
+
+    def after_episode(self) -> None:
+        """The CSVs at every evaluation, a checkpoint every ``checkpoint_every`` episodes (reads torch's RNG)."""
+        trainer, cfg = self.trainer, self.cfg
+        if self.folder is not None and trainer.episode % cfg.eval_interval == 0:
+            _write_csvs(self.folder, trainer)
+        if self.ckpt is not None and trainer.episode % cfg.checkpoint_every == 0 and not self.done:
+            checkpoint.save(trainer, self.ckpt, self.elapsed(), self.resumed_from)
+
+    def fail(self, error: Exception) -> None:
+        """Mark the run failed with ``error`` as the reason (unless nothing can be written any more)."""
+        if self.folder is not None and not isinstance(error, RunWriteError):
+            _mark_failed(self.folder, self.cfg, self.trainer, error, self.elapsed(), self.extra)
+
+    def finish(self) -> RunResult:
+        """Write the final CSVs, the actor and the complete run.json; remove the checkpoint."""
+        trainer, folder = self.trainer, self.folder
+        wall = self.elapsed()
+        if folder is not None:
+            _write_csvs(folder, trainer)
+            weights = {k: v.contiguous().cpu() for k, v in trainer.agent.actor.state_dict().items()}
+            atomic_write_bytes(folder.actor_file, safetensors_bytes(weights))
+            folder.write_meta(run_meta(self.cfg, trainer, "complete", wall, **self.extra))
+        if self.ckpt is not None:
+            checkpoint.remove(self.ckpt)  # only after the complete run.json is on disk
+        trainer.eval_envs.close()
+        return RunResult(trainer.evals, trainer.train_rows, wall, folder.path if folder else None, trainer.timings)
+
+
+def progress_bar(desc: str, initial: int, total: int, enabled: bool) -> tqdm:
+    return tqdm(initial=initial, total=total, desc=desc, disable=not enabled, unit="ep", dynamic_ncols=True)
+
+
 def train_run(
     cfg: RunConfig, out_dir: Path | None = None, progress: bool = True, resume: bool = True, lock: bool = True
 ) -> RunResult:
@@ -300,32 +387,11 @@ def train_run(
     if out_dir is not None and lock:
         with run_lock(Path(out_dir), design.lock_dir(Path(out_dir))):
             return train_run(cfg, out_dir, progress, resume, lock=False)
-    start = time.perf_counter()
-    trainer = Trainer(cfg)
-    folder = RunFolder(Path(out_dir)) if out_dir is not None else None
-    ckpt = checkpoint.path_for(folder.path) if folder is not None and cfg.checkpoint_every > 0 else None
-    if folder is not None:  # a run killed during an atomic write leaves its temporary file behind
-        checkpoint.remove_partial_files(folder.path, *([ckpt.parent] if ckpt is not None else []))
-    resumed = checkpoint.resume(trainer, ckpt) if ckpt is not None and resume else None
-    resumed_from = resumed.resumed_from if resumed is not None else []
-    extra: dict[str, Any] = {"resumed_from": resumed_from} if resumed_from else {}
-    if resumed is not None:
-        start -= resumed.wall_s  # wall_s in run.json counts the time before the interruption too
-    if folder is not None:
-        folder.write_meta(run_meta(cfg, trainer, "running", time.perf_counter() - start, **extra))
-    if resumed is None:
-        trainer.timed_evaluate()
-    bar = tqdm(
-        initial=trainer.episode,
-        total=cfg.episodes,
-        desc=f"{cfg.variant} seed {cfg.seed}",
-        disable=not progress,
-        unit="ep",
-        dynamic_ncols=True,
-    )
+    session = RunSession(cfg, out_dir, resume)
+    trainer = session.trainer
     try:
-        with bar:
-            while trainer.episode < cfg.episodes:
+        with progress_bar(f"{cfg.variant} seed {cfg.seed}", trainer.episode, cfg.episodes, progress) as bar:
+            while not session.done:
                 trainer.step_episode()
                 last = trainer.train_rows[-1]
                 bar.update(1)
@@ -334,26 +400,11 @@ def train_run(
                     alpha=f"{last.get('alpha', float('nan')):.3g}",
                     refresh=False,
                 )
-                if folder is not None and trainer.episode % cfg.eval_interval == 0:
-                    _write_csvs(folder, trainer)
-                if ckpt is not None and trainer.episode % cfg.checkpoint_every == 0 and trainer.episode < cfg.episodes:
-                    checkpoint.save(trainer, ckpt, time.perf_counter() - start, resumed_from)
-    except RunWriteError:
-        raise  # nothing more can be written; earlier files stay as they were
+                session.after_episode()
     except Exception as e:
-        if folder is not None:
-            _mark_failed(folder, cfg, trainer, e, time.perf_counter() - start, extra)
+        session.fail(e)  # nothing more can be written after a RunWriteError; earlier files stay as they were
         raise
-    wall = time.perf_counter() - start
-    if folder is not None:
-        _write_csvs(folder, trainer)
-        weights = {k: v.contiguous().cpu() for k, v in trainer.agent.actor.state_dict().items()}
-        atomic_write_bytes(folder.actor_file, safetensors_bytes(weights))
-        folder.write_meta(run_meta(cfg, trainer, "complete", wall, **extra))
-    if ckpt is not None:
-        checkpoint.remove(ckpt)  # only after the complete run.json is on disk
-    trainer.eval_envs.close()
-    return RunResult(trainer.evals, trainer.train_rows, wall, folder.path if folder else None, trainer.timings)
+    return session.finish()
 
 
 def _write_csvs(folder: RunFolder, trainer: Trainer) -> None:

@@ -1,53 +1,103 @@
-"""The batched seed ensemble: a seed's numbers alone and inside a batch of seeds."""
+"""The lockstep seed group: each seed's numbers, update by update, equal its SAC agent's alone, bit for bit."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
-from agents.ensemble import EnsembleSAC
-from agents.sac import SACConfig
+from agents.ensemble import LockstepSAC
+from agents.sac import SAC, SACConfig
 
-CFG = SACConfig(obs_dim=10, goal_dim=3, act_dim=4, hidden_sizes=(64, 64))
 LOW, HIGH = [-1.0] * 4, [1.0] * 4
+SEEDS = [11, 22, 33, 44, 55]
 
 
-def _batches(n_seeds: int, k: int, seed: int = 0):
-    g = torch.Generator().manual_seed(seed)
-    for _ in range(k):
-        yield (
-            torch.randn(n_seeds, 32, 13, generator=g),
-            torch.rand(n_seeds, 32, 4, generator=g) * 2 - 1,
-            -(torch.rand(n_seeds, 32, generator=g) > 0.5).float(),
-            torch.randn(n_seeds, 32, 13, generator=g),
-        )
+def _agent(seed: int, learn_alpha: bool) -> tuple[SAC, torch.Tensor]:
+    """An agent built as the Trainer builds it, and the global RNG state it then draws noise from."""
+    torch.manual_seed(seed)
+    agent = SAC(SACConfig(obs_dim=10, goal_dim=3, act_dim=4, learn_alpha=learn_alpha), LOW, HIGH)
+    return agent, torch.get_rng_state()
 
 
-def test_a_seed_alone_and_inside_a_batch_are_byte_identical():
-    """Each seed keeps its own init and noise streams; on this CPU build the batched matmuls give the same bits.
+def _equal(a, b) -> bool:
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
 
-    If this ever fails on another machine or torch build, the study must always group seeds the same way
-    (README, Performance) so that reruns stay byte-identical.
-    """
-    seeds = [3, 10, 42, 800, 1000]
-    batch = EnsembleSAC(CFG, seeds, LOW, HIGH)
-    alone = [EnsembleSAC(CFG, [s], LOW, HIGH) for s in seeds]
-    for x, a, r, nx in _batches(len(seeds), 8):
-        batch.update(x, a, r, nx)
+
+@pytest.mark.parametrize(("learn_alpha", "weighted"), [(True, False), (True, True), (False, False)])
+def test_each_seed_in_lockstep_equals_its_agent_alone(learn_alpha, weighted):
+    """Acting (batch 1), evaluating (batch 100) and 40 updates (batch 64); then the agents' full state."""
+    alone, states = zip(*(_agent(s, learn_alpha) for s in SEEDS), strict=True)
+    states = list(states)
+    twins, twin_states = zip(*(_agent(s, learn_alpha) for s in SEEDS), strict=True)
+    gens = []
+    for st in twin_states:
+        g = torch.Generator()
+        g.set_state(st)
+        gens.append(g)
+    lock = LockstepSAC(list(twins), gens)
+    data = torch.Generator().manual_seed(0)
+    S, B = len(SEEDS), 64
+    for it in range(40):
+        x = torch.randn(S, B, 13, generator=data)
+        act = torch.rand(S, B, 4, generator=data) * 2 - 1
+        rew = -(torch.rand(S, B, generator=data) > 0.5).float()
+        nx = torch.randn(S, B, 13, generator=data)
+        w = torch.rand(S, B, generator=data) if weighted else None
+        x1, x100 = torch.randn(S, 1, 13, generator=data), torch.randn(S, 100, 13, generator=data)
+        expected = []
         for i, agent in enumerate(alone):
-            agent.update(x[i : i + 1], a[i : i + 1], r[i : i + 1], nx[i : i + 1])
-    for i, agent in enumerate(alone):
-        inside, single = batch.seed_slice(i), agent.seed_slice(0)
-        for name in inside:
-            assert torch.equal(inside[name], single[name]), (seeds[i], name)
+            torch.set_rng_state(states[i])
+            a1, a100 = agent.act(x1[i]), agent.act(x100[i], deterministic=True)
+            d, td = agent.update(x[i], act[i], rew[i], nx[i], None if w is None else w[i])
+            states[i] = torch.get_rng_state()
+            expected.append((a1, a100, d, td))
+        a1, a100 = lock.act(x1), lock.act(x100, deterministic=True)
+        d, td = lock.update(x, act, rew, nx, w)
+        for i, (e1, e100, ed, etd) in enumerate(expected):
+            assert torch.equal(a1[i], e1), (it, i, "act")
+            assert torch.equal(a100[i], e100), (it, i, "deterministic act")
+            assert torch.equal(d[i], ed), (it, i, "diagnostics", d[i] - ed)
+            assert torch.equal(td[i], etd), (it, i, "td")
+    lock.write_back()
+    for i, (agent, twin) in enumerate(zip(alone, twins, strict=True)):
+        mine, theirs = agent.state_dict(), twin.state_dict()
+        for key in mine:
+            assert _equal(mine[key], theirs[key]), (i, key)
+        assert torch.equal(gens[i].get_state(), states[i]), (i, "noise stream")
 
 
-def test_seeds_differ_and_learning_moves_every_seed():
-    ens = EnsembleSAC(CFG, [1, 2], LOW, HIGH)
-    before = {k: v.clone() for k, v in ens.seed_slice(0).items()}
-    assert not torch.equal(ens.seed_slice(0)["actor.head.weight"], ens.seed_slice(1)["actor.head.weight"])
-    for b in _batches(2, 3):
-        ens.update(*b)
-    after = ens.seed_slice(0)
-    assert all(not torch.equal(before[k], after[k]) for k in before)
-    acts = ens.act(torch.zeros(2, 5, 13))
-    assert acts.shape == (2, 5, 4) and bool((acts.abs() <= 1).all())
+def test_a_group_can_start_from_trained_agents():
+    """Agents with Adam state (a resumed run) stack their moments and go on exactly."""
+    a, sa = _agent(1, True)
+    b, sb = _agent(1, True)
+    x = torch.randn(64, 13)
+    for agent, st in ((a, sa), (b, sb)):
+        torch.set_rng_state(st)
+        agent.update(x, torch.zeros(64, 4), torch.zeros(64), x)
+    ga = torch.get_rng_state()
+    g = torch.Generator()
+    g.set_state(ga)
+    lock = LockstepSAC([b], [g])
+    torch.set_rng_state(ga)
+    d_alone, _ = a.update(x, torch.zeros(64, 4), torch.zeros(64), x)
+    d_lock, _ = lock.update(x[None], torch.zeros(1, 64, 4), torch.zeros(1, 64), x[None])
+    assert torch.equal(d_lock[0], d_alone)
+
+
+def test_agents_at_other_steps_or_configs_are_refused():
+    a, sa = _agent(1, True)
+    b, sb = _agent(2, False)
+    g = [torch.Generator(), torch.Generator()]
+    with pytest.raises(ValueError, match="SACConfig"):
+        LockstepSAC([a, b], g)
+    c, _ = _agent(3, True)
+    x = torch.randn(64, 13)
+    c.update(x, torch.zeros(64, 4), torch.zeros(64), x)
+    with pytest.raises(ValueError, match="same number of optimizer steps"):
+        LockstepSAC([a, c], g)

@@ -36,6 +36,11 @@ def error_outputs(path: Path) -> list[str]:
     ]
 
 
+def job_runs(results) -> list[str]:
+    """The runs the jobs of ``results`` trained (a group job's key joins its runs with " + ")."""
+    return sorted(k for r in results for k in r.job.key.split(" + "))
+
+
 def run_json_bytes(d: design.Design) -> dict[str, bytes]:
     return {f"{v}/seed-{s}": (d.run_dir(v, s) / "run.json").read_bytes() for v, s in d.runs()}
 
@@ -63,7 +68,11 @@ def smoke_copy(smoke, tmp_path, monkeypatch) -> design.Design:
 def test_smoke_study_is_complete(smoke):
     d, result = smoke
     assert result.exit_code == 0, result.summary()
-    assert sorted(r.job.key for r in result.trained) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
+    assert job_runs(result.trained) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
+    # trained in groups (per seed: the five variants that share an agent config; fixed_alpha's seeds together)
+    assert len(result.trained) == 3 and all(r.job.notebook == "train_group" for r in result.trained)
+    for r in result.trained:
+        assert error_outputs(r.job.output) == [], r.job.output
     assert all(s.status == "done" for s in schedule.plan(d)), schedule.describe_plan(schedule.plan(d))
     for v, s in d.runs():
         folder = schedule.RunFolder(d.run_dir(v, s))
@@ -76,7 +85,9 @@ def test_smoke_study_is_complete(smoke):
         nb = d.ablations_dir / f"{v}.ipynb"
         assert nb.exists(), nb
         assert error_outputs(nb) == []
-    assert sorted(r.job.key for r in result.notebooks) == sorted(f"ablation/{v}" for v in schedule.ablation_variants(d))
+    # every grouped run gets its own notebook afterwards (it plots, the run is up to date), then the ablations
+    expected = [f"{v}/seed-{s}" for v, s in d.runs()] + [f"ablation/{v}" for v in schedule.ablation_variants(d)]
+    assert sorted(r.job.key for r in result.notebooks) == sorted(expected)
     # the invocation is in the study log, with what it trained and its wall time (the report's compute section)
     log = pd.read_csv(d.study_log)
     assert len(log) == 1
@@ -141,8 +152,11 @@ def test_changes_rerun_exactly_what_changed(smoke, smoke_copy, tmp_path, monkeyp
 
     assert result.exit_code == 0, result.summary()
     expected = {f"{changed}/seed-{s}" for s in smoke_copy.seeds} | {f"{deleted[0]}/seed-{deleted[1]}"}
-    assert {r.job.key for r in result.trained} == expected
-    assert {r.job.key for r in result.notebooks} == {f"ablation/{changed}", f"ablation/{deleted[0]}", "core/seed-3"}
+    assert set(job_runs(result.trained)) == expected
+    # fixed_alpha's seeds train as one group and get their notebooks after; no_her/seed-10 trains in its own
+    grouped = {f"{changed}/seed-{s}" for s in smoke_copy.seeds}
+    notebooks = {f"ablation/{changed}", f"ablation/{deleted[0]}", "core/seed-3"} | grouped
+    assert {r.job.key for r in result.notebooks} == notebooks
     assert (smoke_copy.run_dir(*replot) / "train.ipynb").read_bytes() == original
     assert all(s.status == "done" for s in schedule.plan(smoke_copy))
     for s in smoke_copy.seeds:
@@ -166,7 +180,8 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, monkeypatch, 
 
     monkeypatch.setattr(schedule, "train_job", broken_train_job)
     root = tmp_path / "results"
-    rc = main(["study", "--design", "smoke", "--results", str(root), "--jobs", str(JOBS), "--no-progress"])
+    args = ["study", "--design", "smoke", "--results", str(root), "--jobs", str(JOBS), "--group", "1", "--no-progress"]
+    rc = main(args)
     out = capsys.readouterr().out
     d = schedule.resolve_design("smoke", root)
     log = schedule.log_path(d, "core", 10)

@@ -55,10 +55,17 @@ def smoke(root: Path, variants=("core", "no_her"), seeds=(3,)) -> design.Design:
 
 @pytest.fixture(scope="module")
 def local_study(tmp_path_factory):
-    """The reduced smoke study's runs trained by the local executor (the reference the Ray results must equal)."""
+    """The reduced smoke study's runs trained by the local executor (the reference the Ray results must equal).
+
+    Locally the runs train as one group (lockstep updates), on Ray one run per task: the files must agree.
+    """
     d = smoke(tmp_path_factory.mktemp("local"))
-    results = schedule.train_missing(d, schedule.plan(d), make_executor("local", 2), progress=False)
+    local = make_executor("local", 2)
+    results = schedule.train_missing(d, schedule.plan(d), local, progress=False)
     assert all(r.ok for r in results), results
+    assert [r.job.notebook for r in results] == ["train_group"]
+    notebooks = schedule.run_jobs(schedule.missing_notebooks(d), local, "notebooks", progress=False)
+    assert all(r.ok for r in notebooks), notebooks
     return d
 
 

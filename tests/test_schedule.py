@@ -204,3 +204,35 @@ def test_score_matrix_and_intervals():
     assert final_points["per"].shape == (2,) and final_intervals["per"].shape == (2, 2)
     with pytest.raises(ValueError, match="same evaluation episodes"):
         plots.score_matrix(evals[~((evals.seed == 3) & (evals.episode == 4))], "core")
+
+
+def test_the_full_design_trains_in_six_groups_of_five(tmp_path):
+    """Per seed the five variants that share an agent config, and fixed_alpha's seeds together."""
+    d = schedule.resolve_design("full", tmp_path / "results")  # an empty root: every run is missing
+    groups = schedule.plan_groups(d, schedule.plan(d))
+    keys = [[s.key for s in g] for g in groups]
+    shared = [v for v in d.variants if v != "fixed_alpha"]
+    assert keys[0] == [f"{v}/seed-3" for v in shared]
+    assert keys[1] == [f"fixed_alpha/seed-{s}" for s in d.seeds]
+    assert sorted(k for g in keys for k in g) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
+    assert [len(g) for g in groups] == [5] * 6
+    jobs = schedule.training_jobs(d, schedule.plan(d))
+    assert all(j.notebook == "train_group" for j in jobs)
+    assert jobs[1].parameters["runs"] == keys[1] and jobs[1].output.parent == d.logs_dir
+    # one run per job when asked, and finished runs never join a group
+    assert [j.key for j in schedule.training_jobs(d, schedule.plan(d), 1)][:2] == ["core/seed-3", "no_her/seed-3"]
+
+
+def test_group_size_follows_the_executor():
+    assert schedule.resolve_group_size("local", None) == schedule.GROUP_SIZE
+    assert schedule.resolve_group_size("ray", None) == 1
+    assert schedule.resolve_group_size("local", 1) == 1
+    with pytest.raises(ConfigError, match="--group 3 needs the local executor"):
+        schedule.resolve_group_size("ray", 3)
+
+
+def test_run_keys_parse_and_bad_ones_are_named():
+    assert schedule.parse_run_key("per/seed-1000") == ("per", 1000)
+    for bad in ("core", "core/seed-", "/seed-3", "core/seed-x"):
+        with pytest.raises(ConfigError, match="is not of the form"):
+            schedule.parse_run_key(bad)

@@ -4,8 +4,9 @@ The floor of one run is what its arithmetic costs on this machine with nothing e
 environment steps (training and evaluation) times the physics floor (``mujoco.mj_step`` with the env's
 substeps) plus its gradient updates times the update's matmul floor, both measured by
 ``bench/bench.py --floor`` into ``<results>/bench_floor.json``. The study floor divides the design's total by
-the cores. Measured: every finished run's ``wall_s`` (run.json; one run per core) and every study invocation
-of ``<results>/study_log.csv`` (written by :func:`study.schedule.run_study`).
+the cores. Measured: every finished run's core time (run.json ``wall_s``, one run per core; a run trained in a
+group of ``n`` runs sharing one core counts ``wall_s / n``) and every study invocation of
+``<results>/study_log.csv`` (written by :func:`study.schedule.run_study`).
 """
 
 from __future__ import annotations
@@ -64,12 +65,20 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
         rows.append({"quantity": quantity, "value": value, "unit": unit, "how": how})
 
     walls = pd.to_numeric(runs["wall_s"], errors="coerce") if len(runs) else pd.Series(dtype=float)
+    longest = float(walls.max()) if len(walls) else float("nan")
+    if len(runs) and "group_size" in runs:
+        walls = walls / pd.to_numeric(runs["group_size"], errors="coerce").fillna(1).clip(lower=1)
     add("runs_in_design", len(design.runs()), "runs", "variants x seeds of the design")
     add("runs_finished", int(walls.notna().sum()), "runs", "finished runs with a recorded wall time")
-    add("run_wall_s_sum", float(walls.sum()), "s", "sum of run.json wall_s over finished runs (one run per core)")
+    add(
+        "run_wall_s_sum",
+        float(walls.sum()),
+        "s",
+        "sum of run.json wall_s over finished runs (one run per core; a run of a group of n: wall_s / n)",
+    )
     add(
         "run_wall_s_max",
-        float(walls.max()) if len(walls) else float("nan"),
+        longest,
         "s",
         "the longest run (a lower bound of any study time)",
     )
@@ -85,8 +94,8 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
         add("floor_env_step_s", env_s, "s", "mujoco.mj_step with the env's substeps (bench/bench.py --floor)")
         add("floor_update_s", upd_s, "s", "the SAC update's matmuls at batch 64, timed alone (bench/bench.py --floor)")
         add("floor_machine", floor.get("machine", ""), "-", "where the floors were measured")
-        longest = max(per_run.values(), default=float("nan"))
-        add("floor_run_s", longest, "s", "steps x env floor + updates x update floor")
+        slowest = max(per_run.values(), default=float("nan"))
+        add("floor_run_s", slowest, "s", "steps x env floor + updates x update floor")
         finished = [per_run[v] for v, w in zip(runs["variant"], walls, strict=True) if v in per_run and w == w]
         if finished:
             ratio = float(walls.dropna().sum()) / sum(finished)

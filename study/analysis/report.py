@@ -848,7 +848,8 @@ def _compute(L: list[str], res: Results) -> None:
     L += ["### Compute", ""]
     text = (
         f"{q['runs_finished']} finished runs took {float(q['run_wall_s_sum']) / 3600:.1f} h of wall time in all "
-        f"(each run on one core; the longest {float(q['run_wall_s_max']) / 60:.0f} min)."
+        f"(each run, or each group of runs trained together, on one core, a grouped run counting its share; "
+        f"the longest {float(q['run_wall_s_max']) / 60:.0f} min)."
     )
     if "floor_run_s" in q:
         text += (

@@ -142,6 +142,7 @@ def _run_row(variant: str, seed: int, meta: dict[str, Any]) -> dict[str, Any]:
     cfg = meta.get("config", {})
     row: dict[str, Any] = {"variant": variant, "seed": seed}
     row.update({k: meta.get(k) for k in RUN_FIELDS})
+    row["group_size"] = len(meta.get("group") or []) or 1  # runs trained together in one process (study.group)
     row["eval_episodes"] = cfg.get("eval_episodes")
     row["episodes"] = cfg.get("episodes")
     row["eval_interval"] = cfg.get("eval_interval")

@@ -1,0 +1,123 @@
+"""Runs trained in a group (lockstep updates) write the same files, byte for byte, as the runs trained alone."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from study import checkpoint
+from study.config import load_config
+from study.group import GroupError, check_groupable, train_group
+from study.train import train_run
+
+TINY = {"episodes": 4, "eval_episodes": 4, "eval_interval": 2, "max_episode_steps": 30, "updates_per_episode": 6}
+OUTPUTS = ("evals.csv", "train.csv", "actor.safetensors")
+# uniform and prioritized replay, HER final and future, no HER, a larger buffer, and two seeds of one variant
+MIXED = [("core", 3), ("per", 3), ("future_k4", 3), ("no_her", 3), ("large_buffer", 3), ("core", 10)]
+
+
+def _cfgs(runs, **extra):
+    return [load_config(v, s, TINY | extra) for v, s in runs]
+
+
+def _alone(tmp_path, cfgs):
+    outs = []
+    for c in cfgs:
+        out = tmp_path / "alone" / c.variant / str(c.seed)
+        train_run(c, out, progress=False)
+        outs.append(out)
+    return outs
+
+
+def _same_files(a, b):
+    for name in OUTPUTS:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), (a, name)
+
+
+def test_a_mixed_group_writes_what_each_run_writes_alone(tmp_path):
+    cfgs = _cfgs(MIXED)
+    alone = _alone(tmp_path, cfgs)
+    grouped = [tmp_path / "group" / c.variant / str(c.seed) for c in cfgs]
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+        meta = json.loads((g / "run.json").read_text())
+        assert meta["complete"] and meta["group"] == [f"{v}/seed-{s}" for v, s in MIXED]
+    # the lockstep path really ran: updates happened in every run
+    assert all(json.loads((g / "run.json").read_text())["timings"]["update_s"] > 0 for g in grouped)
+
+
+def test_fixed_temperature_group_matches_alone(tmp_path):
+    cfgs = _cfgs([("fixed_alpha", 3), ("fixed_alpha", 42)])
+    alone = _alone(tmp_path, cfgs)
+    grouped = [tmp_path / "group" / str(c.seed) for c in cfgs]
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+
+
+def test_runs_that_cannot_share_a_group_are_refused_with_the_reason():
+    with pytest.raises(GroupError, match="learn_alpha"):
+        check_groupable(_cfgs([("core", 3), ("fixed_alpha", 3)]))
+    with pytest.raises(GroupError, match="twice"):
+        check_groupable(_cfgs([("core", 3), ("core", 3)]))
+
+
+def test_a_group_resumes_from_checkpoints_at_different_episodes(tmp_path):
+    """One member checkpointed at episode 2, one at 4, one fresh: they catch up alone, then go on in lockstep."""
+    runs = [("core", 3), ("per", 10), ("no_her", 42)]
+    cfgs = _cfgs(runs, episodes=6, checkpoint_every=2)
+    alone = _alone(tmp_path, cfgs)
+    grouped = [tmp_path / "group" / c.variant for c in cfgs]
+    # partial runs: stop each one after the checkpoint it should resume from, as a kill would
+    for c, out, stop in zip(cfgs, grouped, (2, 4, 0), strict=True):
+        if stop:
+
+            class Stop(Exception):
+                pass
+
+            real = checkpoint.save
+
+            def save_then_stop(trainer, path, wall_s, resumed_from=None, stop=stop, real=real):
+                real(trainer, path, wall_s, resumed_from)
+                if trainer.episode == stop:
+                    raise Stop
+
+            checkpoint.save = save_then_stop
+            try:
+                with pytest.raises(Stop):
+                    train_run(c, out, progress=False)
+            finally:
+                checkpoint.save = real
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+    resumed = [json.loads((g / "run.json").read_text()).get("resumed_from") for g in grouped]
+    assert resumed == [[2], [4], None]
+
+
+def test_a_diverging_member_fails_alone_and_the_others_finish(tmp_path, monkeypatch):
+    """Seed 10 gets NaN rewards from episode 3 on: its run is marked failed, the other two finish unchanged."""
+    from study.train import Trainer
+
+    cfgs = _cfgs([("core", 3), ("core", 10), ("core", 42)])
+    alone = _alone(tmp_path, [cfgs[0], cfgs[2]])
+    real = Trainer.batch_tensors
+
+    def poisoned(self, batch):
+        x, a, r, nx, w = real(self, batch)
+        if self.cfg.seed == 10 and self.episode >= 3:
+            r = torch.full_like(r, float("nan"))
+        return x, a, r, nx, w
+
+    monkeypatch.setattr(Trainer, "batch_tensors", poisoned)
+    grouped = [tmp_path / "group" / str(c.seed) for c in cfgs]
+    with pytest.raises(GroupError, match="core/seed-10"):
+        train_group(cfgs, grouped, progress=False)
+    meta = json.loads((grouped[1] / "run.json").read_text())
+    assert meta["status"] == "failed" and not meta["complete"] and "non-finite" in meta["reason"]
+    assert "episode 3" in meta["reason"]
+    for a, g in zip(alone, [grouped[0], grouped[2]], strict=True):
+        _same_files(a, g)
