@@ -15,7 +15,8 @@ Rows:
    the fast step) vs a plain loop, one env and one policy call at a time, through ``env.step``.
 4. a scaled protocol run (``--episodes``, same cadence) vs SB3 SAC + HerReplayBuffer, extrapolated to 500;
    alone, and per seed of a group of 5 seeds (:func:`study.group.train_group`, as ``make study`` trains).
-5. peak resident memory (``ru_maxrss``) of a core and a large_buffer run, each in its own subprocess.
+5. peak resident memory (``VmHWM``, the process's own high-water mark) of a core and a large_buffer run, each
+   in its own subprocess.
 6. the study floor: 6 variants x 5 seeds of (physics floor + update floor) / cores vs the extrapolated time,
    alone and in groups.
 """
@@ -401,6 +402,22 @@ def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, floa
 
 
 # -- 5. peak memory ----------------------------------------------------------------------------------------------
+def peak_rss_kib() -> int:
+    """This process's peak resident set in KiB.
+
+    Linux's ``VmHWM`` belongs to the process's own memory map. ``ru_maxrss`` is not enough for a subprocess:
+    Linux carries the parent's resident size at the fork across the exec into it, so a child of a large
+    benchmark process would report at least that.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
 def memory_child(variant: str, episodes: int) -> None:
     """In a fresh process: a short run of ``variant``, then every buffer page touched (a full buffer).
 
@@ -413,11 +430,11 @@ def memory_child(variant: str, episodes: int) -> None:
     trainer.timed_evaluate()
     for _ in range(episodes):
         trainer.step_episode()
-    run_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    run_kib = peak_rss_kib()
     for a in vars(trainer.buffer).values():
         if isinstance(a, np.ndarray):
             a.fill(a.flat[0] if a.size else 0)  # write every page: the buffer as if full
-    full_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    full_kib = peak_rss_kib()
     print(json.dumps({"run_kib": run_kib, "full_kib": full_kib, "buffer_bytes": trainer.buffer.nbytes}))
 
 

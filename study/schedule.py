@@ -302,7 +302,7 @@ class Progress:
         from tqdm import tqdm
 
         self.total, self.running, self.done, self.failed = total, 0, 0, 0
-        self.bar = tqdm(total=total, desc=desc, unit="run", disable=not enabled or total == 0, file=sys.stderr)
+        self.bar = tqdm(total=total, desc=desc, unit="job", disable=not enabled or total == 0, file=sys.stderr)
         self._refresh()
 
     def _refresh(self) -> None:
