@@ -41,6 +41,9 @@ $(BENCH_STAMP): $(STAMP) requirements-bench.lock
 bench: $(BENCH_STAMP) ## the performance table: floors, Stable-Baselines3, memory (several minutes; BENCH_ARGS=...)
 	$(PY) bench/bench.py $(BENCH_ARGS)
 
+profile: $(STAMP) ## where the time goes: the lockstep update's operators, evaluation and env step (a minute)
+	$(PY) bench/profiles.py
+
 test: $(STAMP) ## run the test suite (the command CI runs)
 	$(PY) -m pytest -q
 
@@ -67,4 +70,4 @@ format: $(STAMP) ## apply ruff format and autofixes
 clean-smoke: ## delete the smoke study's outputs (results-smoke/) and its checkpoints
 	rm -rf results-smoke .cache/checkpoints/smoke
 
-.PHONY: help install bench test test-slow study ablation report lint format clean-smoke
+.PHONY: help install bench profile test test-slow study ablation report lint format clean-smoke

@@ -4,10 +4,10 @@ At batch 64 one SAC update is bound by per-operator overhead, not arithmetic (ab
 matrix products). :class:`LockstepSAC` stacks ``S`` seeds' weights along a leading seed axis so that every
 operator serves all seeds: the actor's linear layers become ``torch.baddbmm`` over ``(S, B, in) x (S, in, out)``
 (the transposed view of each seed's ``nn.Linear`` weight, so that each seed's slice is the same GEMM call as
-``F.linear``), the critics become ``2S`` members (``2s`` and ``2s + 1`` are seed ``s``'s twin critics, as in
-:class:`agents.networks.TwinCritic`), the losses are sums over seeds of each seed's own loss (so each seed's
-gradient is exactly its own loss's), and one fused Adam step serves each stacked parameter (Adam and the Polyak
-update are elementwise: a seed's numbers depend only on its own slices).
+``F.linear``, forward and backward: :class:`_SeedLinear`), the critics become ``2S`` members (``2s`` and
+``2s + 1`` are seed ``s``'s twin critics, as in :class:`agents.networks.TwinCritic`), the losses are sums over
+seeds of each seed's own loss (so each seed's gradient is exactly its own loss's), and one fused Adam step serves each
+stacked parameter (Adam and the Polyak update are elementwise: a seed's numbers depend only on its own slices).
 
 It is built from ``S`` :class:`agents.sac.SAC` agents and a generator per agent holding the torch RNG state
 the agent would draw its noise from, and it writes its state back into them (:meth:`LockstepSAC.write_back`),
@@ -24,7 +24,9 @@ exact on a CPU:
   taken seed by seed;
 - the fused CPU Adam computes whole vectors in float and leftover elements in double: a parameter whose
   per-seed size is not a multiple of 16 floats keeps one tensor per seed (see :class:`_Param`); and it reads
-  gradients as flat memory, so the actor's transposed weight gradients are made contiguous first.
+  gradients as flat memory (torch 2.13 computes a wrong step for a non-contiguous gradient), so every
+  gradient must be contiguous: :class:`_SeedLinear` computes the actor's weight gradients in their own layout
+  (autograd's ``baddbmm`` backward would return them transposed, and the copy cost 5% of the update).
 
 CPU only.
 """
@@ -52,6 +54,29 @@ def _linear_layers(actor: nn.Module) -> list[nn.Linear]:
 
 def _critic_layers(critic: nn.Module) -> list[nn.Module]:
     return [*critic.layers, critic.out]
+
+
+class _SeedLinear(torch.autograd.Function):
+    """``S`` seeds' ``nn.Linear`` layers, ``(S, B, in) x (S, out, in) + (S, 1, out) -> (S, B, out)``.
+
+    Each seed's slice is the lone layer's computation, GEMM for GEMM: forward ``baddbmm`` over the weights'
+    transposed view (``F.linear``'s ``addmm(b, x, W.t())``); backward as ``addmm``'s backward takes it for a
+    row-major input and a transposed weight: ``dx = g @ W``, ``dW = g^T @ x`` (so the weight gradient comes out
+    ``(S, out, in)`` and contiguous, as fused Adam needs it, with no copy), ``db`` the sum of ``g`` over the batch.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        ctx.save_for_backward(x, w)
+        return torch.baddbmm(b, x, w.transpose(1, 2))
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # noqa: D102
+        x, w = ctx.saved_tensors
+        dx = torch.bmm(g, w) if ctx.needs_input_grad[0] else None
+        dw = torch.bmm(g.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
+        db = g.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
+        return dx, dw, db
 
 
 class _Param:
@@ -89,9 +114,9 @@ class _Param:
             return t[2 * s : 2 * s + 2]
         return t[s, 0] if self.kind == "bias" else t[s]
 
-    def leaf_and_part(self, s: int) -> tuple[torch.Tensor, int]:
-        """The leaf holding seed ``s`` and the seed's index inside it."""
-        return (self.leaves[s], 0) if self.split else (self.leaves[0], s)
+    def leaf(self, s: int) -> torch.Tensor:
+        """The leaf holding seed ``s``."""
+        return self.leaves[s] if self.split else self.leaves[0]
 
     def join_states(self, states: list[torch.Tensor]) -> list[torch.Tensor]:
         """Per-seed optimizer tensors (one per agent) in the layout of :attr:`leaves`."""
@@ -178,7 +203,7 @@ class LockstepSAC:
             for params, groups, name in self._pairs(agent):
                 theirs, mine = getattr(agent, name), getattr(self, name)
                 for p, group in zip(params, groups, strict=True):
-                    leaf, _ = group.leaf_and_part(s)
+                    leaf = group.leaf(s)
                     p.copy_(group.take(leaf, s).reshape(p.shape))
                     st = mine.state.get(leaf)
                     if st:
@@ -186,16 +211,15 @@ class LockstepSAC:
                             key: group.take(st[key], s).reshape(p.shape).clone() for key in ("exp_avg", "exp_avg_sq")
                         }
             for p, group in zip(agent.target_params, self.target_groups, strict=True):
-                leaf, _ = group.leaf_and_part(s)
-                p.copy_(group.take(leaf, s).reshape(p.shape))
+                p.copy_(group.take(group.leaf(s), s).reshape(p.shape))
 
     # -- the networks ---------------------------------------------------------------------------------------
     def _actor(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pre-tanh mean and log-std ``(S, B, A)`` for inputs ``(S, B, in)``."""
         h = x
         for w, b in zip(self.actor_w[:-1], self.actor_b[:-1], strict=True):
-            h = F.relu(torch.baddbmm(b.value(), h, w.value().transpose(1, 2)))
-        head = torch.baddbmm(self.actor_b[-1].value(), h, self.actor_w[-1].value().transpose(1, 2))
+            h = F.relu(_SeedLinear.apply(h, w.value(), b.value()))
+        head = _SeedLinear.apply(h, self.actor_w[-1].value(), self.actor_b[-1].value())
         mean, log_std = head.chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
@@ -240,8 +264,7 @@ class LockstepSAC:
         return torch.stack([self._log_alpha(s).detach().exp() for s in range(self.n_seeds)])
 
     def _log_alpha(self, s: int) -> torch.Tensor:
-        leaf, _ = self.log_alpha.leaf_and_part(s)
-        return self.log_alpha.take(leaf, s)
+        return self.log_alpha.take(self.log_alpha.leaf(s), s)
 
     def update(
         self,
@@ -284,7 +307,7 @@ class LockstepSAC:
         actor_loss = torch.stack([per_sample[s].mean() for s in range(S)])  # the lone agent's 1-D mean, per seed
         grads = torch.autograd.grad(actor_loss.sum(), self.actor_params)
         for p, g in zip(self.actor_params, grads, strict=True):
-            p.grad = g.contiguous()  # the weights' gradients come back transposed; fused Adam reads them flat
+            p.grad = g.contiguous()  # a no-op (see _SeedLinear), kept because fused Adam reads gradients flat
         self.actor_optimizer.step()
 
         log_prob = log_prob.detach()

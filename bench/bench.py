@@ -222,17 +222,22 @@ def lockstep_agents(n_seeds: int):
     return LockstepSAC(agents, gens)
 
 
-def bench_lockstep(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float]:
-    """Per-seed time of one update of ``n_seeds`` seeds in lockstep (what a group of the study computes)."""
-    lock = lockstep_agents(n_seeds)
+def lockstep_batch(n_seeds: int) -> tuple[torch.Tensor, ...]:
+    """A random batch per seed: ``x (S, B, in)``, ``action (S, B, A)``, ``reward (S, B)``, ``next_x (S, B, in)``."""
     g = torch.Generator().manual_seed(0)
     S = n_seeds
-    batch = (
+    return (
         torch.randn(S, B, OBS + GOAL, generator=g),
         torch.rand(S, B, ACT, generator=g) * 2 - 1,
         -(torch.rand(S, B, generator=g) > 0.5).float(),
         torch.randn(S, B, OBS + GOAL, generator=g),
     )
+
+
+def bench_lockstep(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float]:
+    """Per-seed time of one update of ``n_seeds`` seeds in lockstep (what a group of the study computes)."""
+    lock, batch = lockstep_agents(n_seeds), lockstep_batch(n_seeds)
+    S = n_seeds
     for _ in range(5):
         lock.update(*batch)
 

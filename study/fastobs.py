@@ -35,7 +35,7 @@ from gymnasium_robotics.envs.fetch import MujocoFetchEnv
 
 _GRIP_SITE = "robot0:grip"
 _FINGERS = ("robot0:l_gripper_finger_joint", "robot0:r_gripper_finger_joint")
-_ROT_CTRL = [1.0, 0.0, 1.0, 0.0]  # the env's fixed end-effector quaternion delta
+_ROT_CTRL = np.array([1.0, 0.0, 1.0, 0.0])  # the env's fixed end-effector quaternion delta
 
 
 def supports(env: gym.Env) -> bool:
@@ -101,14 +101,15 @@ class FastFetch:
         return obs, grip_pos.copy()
 
     def _set_action(self, action: np.ndarray, d: mujoco.MjData) -> None:
-        pos_ctrl = action[:3].copy()
-        pos_ctrl *= 0.05  # in the action's dtype, as the env does it in place
-        delta = np.concatenate([pos_ctrl, _ROT_CTRL])  # float64, as the env's concatenation promotes
+        pos_ctrl = action[:3] * 0.05  # in the action's dtype, as the env's in-place ``*= 0.05`` on its copy
+        mocap_pos, mocap_quat = d.mocap_pos, d.mocap_quat
         for mocap, body in self.welds:
-            d.mocap_pos[mocap][:] = d.xpos[body]
-            d.mocap_quat[mocap][:] = d.xquat[body]
-        d.mocap_pos[:] = d.mocap_pos + delta[:3]
-        d.mocap_quat[:] = d.mocap_quat + delta[3:7]
+            mocap_pos[mocap] = d.xpos[body]
+            mocap_quat[mocap] = d.xquat[body]
+        # float64 += the delta: the env adds the float64 concatenation of (pos_ctrl, quaternion); widening a
+        # float32 to float64 is exact, so adding it in place gives the same bits
+        mocap_pos += pos_ctrl
+        mocap_quat += _ROT_CTRL
 
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The wrapped env's reset: ``(observation, achieved_goal, desired_goal)``."""
@@ -120,7 +121,7 @@ class FastFetch:
         """Steps 1-5 of the module docstring on ``d`` (this env's or another of its model's MjData)."""
         if np.shape(action) != self.act_shape:
             raise ValueError("Action dimension mismatch")
-        action = np.clip(action, self.low, self.high)
+        action = np.minimum(np.maximum(action, self.low), self.high)  # np.clip's values, without its wrapper
         self._set_action(action, d)
         m = self.model
         mujoco.mj_step(m, d, nstep=self.n_substeps)

@@ -133,7 +133,7 @@ class _Group:
 
     def catch_up(self) -> None:
         """Members behind the furthest one (resumed from older checkpoints) train alone until all are level."""
-        target = max(self.sessions[i].trainer.episode for i in self.active)
+        target = max((self.sessions[i].trainer.episode for i in self.active), default=0)
         for i in list(self.active):
             session = self.sessions[i]
             while session.trainer.episode < target:
