@@ -20,8 +20,9 @@ exact on a CPU:
 - transcendental elementwise operators (``exp``, ``tanh``, ``softplus``, ``log``) may take another code path
   (vectorized or scalar) for an element when the tensor is longer; they run on the whole stack only when each
   seed's block is a multiple of 64 elements (the batch-64 update), and seed by seed otherwise (acting,
-  evaluation); reductions whose lone form is a full 1-D reduction (the diagnostics, the temperature loss) are
-  taken seed by seed;
+  evaluation, the temperature's ``exp``); the means of the losses and diagnostics reduce each seed's
+  contiguous row of an ``(S, n)`` tensor, which gives the lone agent's 1-D mean bit for bit (checked for row
+  lengths 1 to 1,000);
 - the fused CPU Adam computes whole vectors in float and leftover elements in double: a parameter whose
   per-seed size is not a multiple of 16 floats keeps one tensor per seed (see :class:`_Param`); and it reads
   gradients as flat memory (torch 2.13 computes a wrong step for a non-contiguous gradient), so every
@@ -304,7 +305,7 @@ class LockstepSAC:
         pi, log_prob = self._sample(x)
         min_qf_pi = self._critic(self.critic_w, self.critic_b, x, pi).min(1).values
         per_sample = a * log_prob - min_qf_pi  # (S, B)
-        actor_loss = torch.stack([per_sample[s].mean() for s in range(S)])  # the lone agent's 1-D mean, per seed
+        actor_loss = per_sample.mean(1)  # each row's mean is the lone agent's 1-D mean (a contiguous row)
         grads = torch.autograd.grad(actor_loss.sum(), self.actor_params)
         for p, g in zip(self.actor_params, grads, strict=True):
             p.grad = g.contiguous()  # a no-op (see _SeedLinear), kept because fused Adam reads gradients flat
@@ -312,9 +313,8 @@ class LockstepSAC:
 
         log_prob = log_prob.detach()
         if self.alpha_optimizer is not None:
-            alpha_loss = torch.stack(
-                [(-self._log_alpha(s).exp() * (log_prob[s] + self.target_entropy)).mean() for s in range(S)]
-            )
+            exp_log_alpha = torch.stack([self._log_alpha(s).exp() for s in range(S)])  # exp seed by seed
+            alpha_loss = (-exp_log_alpha[:, None] * (log_prob + self.target_entropy)).mean(1)
             for leaf in self.log_alpha.leaves:
                 leaf.grad = None
             alpha_loss.sum().backward()
@@ -324,7 +324,7 @@ class LockstepSAC:
             alpha_loss = torch.zeros(S)
 
         polyak_update(self.target_params, self.critic_params, self.cfg.tau)
-        entropy = torch.stack([-log_prob[s].mean() for s in range(S)])
-        mean_q = torch.stack([qf[s].detach().mean() for s in range(S)])
+        entropy = -log_prob.mean(1)
+        mean_q = qf.detach().reshape(S, -1).mean(1)
         diagnostics = torch.stack([qf_loss.detach(), actor_loss.detach(), alpha, alpha_loss, entropy, mean_q], dim=1)
         return diagnostics, td.detach()
