@@ -10,7 +10,8 @@ Rows:
    floor, ``mujoco.mj_step(model, data, nstep=n_substeps)`` on the same model and data.
 2. SAC update at batch 64 vs the floor of its matrix products: the 28 matmuls of the update's forward and
    backward passes (shapes listed in :func:`matmul_shapes`), each preallocated and timed alone in a loop;
-   alone, and per seed of 5 seeds in lockstep (:class:`agents.ensemble.LockstepSAC`, as the study trains).
+   alone, and per seed of 5 seeds in lockstep (:class:`agents.ensemble.LockstepSAC`, as the study trains);
+   and alone at a real training state, with and without subnormal floats flushed (:func:`bench_trained_update`).
 3. evaluation of 100 test episodes x 100 steps: :class:`study.envs.EvalEnvs` (one batched policy call per step,
    the fast step) vs a plain loop, one env and one policy call at a time, through ``env.step``.
 4. a scaled protocol run (``--episodes``, same cadence) vs SB3 SAC + HerReplayBuffer, extrapolated to 500;
@@ -249,6 +250,50 @@ def bench_lockstep(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float
 
     ours, floor, ratio = median_ratio(per_seed, matmul_floor, reps)
     return {"per_seed_s": ours, "floor_s": floor, "ratio": ratio, "n_seeds": S}
+
+
+def bench_trained_update(reps: int, episodes: int = 20, n: int = 100) -> dict[str, float]:
+    """The update at a real training state, with and without subnormal floats flushed to zero.
+
+    A fresh agent (the rows above) holds no subnormal floats; a training run soon does (Adam's second moments
+    of weights whose gradients vanish, dead ReLU units), and x86 arithmetic on subnormals is many times slower.
+    Here core seed 3 trains ``episodes`` episodes, then ``n`` updates on one of its replay batches are timed
+    from that state, interleaved with the same updates under ``torch.set_flush_denormal(True)`` (which changes
+    the numbers: it is a measurement, not what training does).
+    """
+    import copy
+
+    cfg = load_config("core", 3, {"episodes": episodes, "eval_interval": episodes, "eval_episodes": 5})
+    trainer = Trainer(cfg)
+    for _ in range(episodes):
+        trainer.step_episode()
+    agent = trainer.agent
+    state = copy.deepcopy(agent.state_dict())
+    batch = trainer.batch_tensors(trainer.buffer.sample(B))
+    tiny = torch.finfo(torch.float32).tiny
+    tensors = [p for p in agent.actor_params + agent.critic_params]
+    tensors += [st[k] for opt in (agent.actor_optimizer, agent.critic_optimizer) for st in opt.state.values()
+                for k in ("exp_avg", "exp_avg_sq")]  # fmt: skip
+    subnormal = sum(int(((t != 0) & (t.abs() < tiny)).sum()) for t in tensors)
+
+    def timed(flush: bool) -> Callable[[], float]:
+        def run() -> float:
+            agent.load_state_dict(copy.deepcopy(state))
+            torch.set_flush_denormal(flush)
+            try:
+                t = time.perf_counter()
+                for _ in range(n):
+                    agent.update(*batch)
+                return (time.perf_counter() - t) / n
+            finally:
+                torch.set_flush_denormal(False)
+
+        return run
+
+    ours, flushed, ratio = median_ratio(timed(False), timed(True), reps)
+    floor = matmul_floor()
+    return {"ours_s": ours, "flushed_s": flushed, "ratio_flushed": ratio, "floor_s": floor, "episodes": episodes,
+            "subnormal": subnormal, "floats": sum(t.numel() for t in tensors)}  # fmt: skip
 
 
 # -- 3. evaluation --------------------------------------------------------------------------------------------
@@ -502,7 +547,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-interval", type=int, default=20, help="evaluation cadence of the protocol runs")
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--group-seeds", type=int, default=5, help="seeds of the lockstep group (the study's groups: 5)")
-    p.add_argument("--skip", default="", help="comma-separated rows to skip: env,update,eval,protocol,group_run,memory")
+    skippable = "env,update,trained_update,eval,protocol,group_run,memory"
+    p.add_argument("--skip", default="", help=f"comma-separated rows to skip: {skippable}")
     p.add_argument("--json", type=Path, help="also write the measurements here")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
     p.add_argument("--table-from", type=Path, help="print the table of a --json file instead of measuring")
@@ -542,6 +588,10 @@ def main(argv: list[str] | None = None) -> None:
         r["update"] = bench_update(args.reps)
         save()
         r["lockstep"] = bench_lockstep(args.reps, args.group_seeds)
+        save()
+    if "trained_update" not in skip:
+        log("update at a trained state ...")
+        r["trained_update"] = bench_trained_update(args.reps)
         save()
     if "eval" not in skip:
         log("evaluation ...")
@@ -589,6 +639,12 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         en = r["lockstep"]
         what = f"  in lockstep, {en['n_seeds']} seeds (as the study trains), per seed"
         add((what, ms(en["per_seed_s"]), ms(en["floor_s"]), f"{en['ratio']:.2f}x", "<= 2x"))
+    if "trained_update" in r:
+        tu = r["trained_update"]
+        what = f"  at a trained state (core seed 3, {tu['episodes']} episodes: {tu['subnormal']:,} subnormal floats)"
+        add((what, ms(tu["ours_s"]), ms(tu["floor_s"]), f"{tu['ours_s'] / tu['floor_s']:.2f}x", ""))
+        what = "    the same, subnormals flushed to zero (other numbers: not used)"
+        add((what, ms(tu["flushed_s"]), ms(tu["floor_s"]), f"{tu['flushed_s'] / tu['floor_s']:.2f}x", ""))
     if "eval" in r:
         v = r["eval"]
         same = "same successes" if v["same_successes"] else "successes differ"
