@@ -271,7 +271,7 @@ def bench_trained_update(reps: int, episodes: int = 20, n: int = 100) -> dict[st
     state = copy.deepcopy(agent.state_dict())
     batch = trainer.batch_tensors(trainer.buffer.sample(B))
     tiny = torch.finfo(torch.float32).tiny
-    tensors = [p for p in agent.actor_params + agent.critic_params]
+    tensors = list(agent.actor_params + agent.critic_params)
     tensors += [st[k] for opt in (agent.actor_optimizer, agent.critic_optimizer) for st in opt.state.values()
                 for k in ("exp_avg", "exp_avg_sq")]  # fmt: skip
     subnormal = sum(int(((t != 0) & (t.abs() < tiny)).sum()) for t in tensors)

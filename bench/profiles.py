@@ -83,15 +83,19 @@ def profile_update(n_seeds: int, n: int = 50) -> str:
     return head + "\n\n" + table(rows, ("operators", "per seed", "share", "x floor"))
 
 
-def split(fn: Callable[[], object], policy_name: str | None) -> tuple[float, dict[str, float]]:
-    """``fn``'s wall time without a profiler, and its cProfile seconds in mj_step, mj_forward, the policy."""
+def split(fn: Callable[[], float], policy_name: str | None) -> tuple[float, dict[str, float]]:
+    """``fn``'s wall time without a profiler, and its cProfile seconds in mj_step, mj_forward, the policy.
+
+    ``fn`` returns the seconds of its own that are not to be counted (the env resets between episodes); they
+    are taken out of both totals, each as that run of ``fn`` measured them.
+    """
     t = time.perf_counter()
-    fn()
-    wall = time.perf_counter() - t
+    uncounted = fn()
+    wall = time.perf_counter() - t - uncounted
     prof = cProfile.Profile()
-    prof.runcall(fn)
+    uncounted = prof.runcall(fn)
     st = pstats.Stats(prof).stats  # (file, line, name) -> (cc, nc, tottime, cumtime, callers)
-    total = max(v[3] for v in st.values())
+    total = max(v[3] for v in st.values()) - uncounted
     got = {"mj_step": 0.0, "mj_forward": 0.0, "policy": 0.0}
     for (_, _, name), (_, _, tt, ct, _) in st.items():
         for k in ("mj_step", "mj_forward"):
@@ -104,9 +108,9 @@ def split(fn: Callable[[], object], policy_name: str | None) -> tuple[float, dic
     return wall, got
 
 
-def split_rows(wall: float, got: dict[str, float], unit: float, label: str) -> list[tuple[str, ...]]:
+def split_rows(wall: float, got: dict[str, float], unit: float) -> list[tuple[str, ...]]:
     names = {
-        "mj_step": f"mj_step x20 (the physics){label}",
+        "mj_step": "mj_step x20 (the physics)",
         "mj_forward": "mj_forward after the gripper is blocked (the env's step callback)",
         "policy": "the batched policy (one call per step for all 100 episodes)",
         "rest": "the rest: action, mocap, observation, success (Python, numpy)",
@@ -138,8 +142,13 @@ def profile_eval(seed: int) -> str:
 
     ev = envs.EvalEnvs(envs.test_seeds(seed, 100), 100)
     ev.run(policy)  # warm-up
-    wall, got = split(lambda: ev.run(policy), "policy")
-    rows = split_rows(wall, got, 1.0, "")
+
+    def evaluate() -> float:
+        ev.run(policy)
+        return 0.0
+
+    wall, got = split(evaluate, "policy")
+    rows = split_rows(wall, got, 1.0)
     head = f"Evaluation, 100 episodes x 100 steps, {source}: seconds (10,000 env steps)"
     return head + "\n\n" + table(rows, ("where", "seconds", "share"))
 
@@ -151,23 +160,20 @@ def profile_env_step(n: int = 2000) -> str:
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (n, 4))
 
-    def steps() -> None:
+    def steps() -> float:
+        """The steps; returns the seconds of the resets (not steps)."""
+        resets = 0.0
         for i in range(n):
             if i % 100 == 0:
+                t = time.perf_counter()
                 fast.reset(seed=i)
+                resets += time.perf_counter() - t
             fast.step(actions[i])
+        return resets
 
     steps()
     wall, got = split(steps, None)
-    # the resets are not part of the step: count them out of the rest
-    t = time.perf_counter()
-    for i in range(0, n, 100):
-        fast.reset(seed=i)
-    resets = time.perf_counter() - t
-    got["rest"] -= resets
-    got["total"] -= resets
-    wall -= resets
-    rows = split_rows(wall, got, 1e3 / n, "")
+    rows = split_rows(wall, got, 1e3 / n)
     return "Training env step (FastFetch), milliseconds per step\n\n" + table(rows, ("where", "ms per step", "share"))
 
 

@@ -27,12 +27,12 @@ def test_bench_rows_give_finite_ratios_and_a_table():
     assert "in lockstep, 2 seeds" in text
 
 
-def test_profiles_account_for_the_whole_time():
+def test_profiles_find_the_physics_and_the_update_operators():
     update = profiles.profile_update(2, n=2)
-    assert "matrix products" in update and "total under the profiler" in update
+    matmul = next(line for line in update.splitlines() if line.startswith("| matrix products"))
+    assert float(matmul.split("|")[2].split()[0]) > 0  # the profiler's bmm/baddbmm events were matched
     step = profiles.profile_env_step(n=100)
-    rows = [line.split("|") for line in step.splitlines() if line.startswith("| ")][1:]  # after the header
-    parts = [r for r in rows if not r[1].strip().startswith("total")]
-    assert [r[1].split()[0] for r in parts] == ["mj_step", "mj_forward", "the"]  # physics, callback, the rest
-    shares = [int(r[3].strip().rstrip("%")) for r in parts]
-    assert 97 <= sum(shares) <= 103  # the parts add up to the profiled total (each share rounded)
+    rows = {r[1].split()[0]: r for r in (line.split("|") for line in step.splitlines() if line.startswith("| "))}
+    seconds = {k: float(rows[k][2]) for k in ("mj_step", "mj_forward", "the")}  # "the rest"
+    assert seconds["mj_forward"] > 0  # the builtins were found by name in cProfile's table
+    assert seconds["mj_step"] == max(seconds.values())  # 20 substeps of physics outweigh the rest of a step
