@@ -35,26 +35,16 @@ CPU only.
 from __future__ import annotations
 
 import torch
-from torch import nn
 from torch.nn import functional as F
 
 from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_gaussian
-from agents.sac import SAC, _adam, polyak_update
+from agents.sac import SAC, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
 
 _ALIGN = 64
 """Elementwise transcendental operators run on the whole stack when each seed's block is a multiple of this."""
 
 _BLOCK = 16
 """A parameter is one stacked leaf when each seed's block is a multiple of this many floats (64 bytes)."""
-
-
-def _linear_layers(actor: nn.Module) -> list[nn.Linear]:
-    """The actor's linear layers in forward order (trunk, then head)."""
-    return [m for m in actor.modules() if isinstance(m, nn.Linear)]
-
-
-def _critic_layers(critic: nn.Module) -> list[nn.Module]:
-    return [*critic.layers, critic.out]
 
 
 class _SeedLinear(torch.autograd.Function):
@@ -146,18 +136,18 @@ class LockstepSAC:
         self.generators = list(generators)
         first = agents[0].actor
         self.action_scale, self.action_bias = first.action_scale, first.action_bias
-        linears = [_linear_layers(a.actor) for a in agents]
+        linears = [a.actor.linear_layers() for a in agents]
         self.actor_w = [_Param([ls[i].weight for ls in linears], "stack") for i in range(len(linears[0]))]
         self.actor_b = [_Param([ls[i].bias for ls in linears], "bias") for i in range(len(linears[0]))]
 
-        n = len(_critic_layers(agents[0].critic))
-        self.critic_w = [_Param([_critic_layers(a.critic)[i].weight for a in agents], "members") for i in range(n)]
-        self.critic_b = [_Param([_critic_layers(a.critic)[i].bias for a in agents], "members") for i in range(n)]
+        n = len(agents[0].critic.linear_layers())
+        self.critic_w = [_Param([a.critic.linear_layers()[i].weight for a in agents], "members") for i in range(n)]
+        self.critic_b = [_Param([a.critic.linear_layers()[i].bias for a in agents], "members") for i in range(n)]
         self.target_w = [
-            _Param([_critic_layers(a.critic_target)[i].weight for a in agents], "members", False) for i in range(n)
+            _Param([a.critic_target.linear_layers()[i].weight for a in agents], "members", False) for i in range(n)
         ]
         self.target_b = [
-            _Param([_critic_layers(a.critic_target)[i].bias for a in agents], "members", False) for i in range(n)
+            _Param([a.critic_target.linear_layers()[i].bias for a in agents], "members", False) for i in range(n)
         ]
         self.log_alpha = _Param([a.log_alpha for a in agents], "stack", cfg.learn_alpha)
         # the same parameter order as the lone agent's optimizers
@@ -168,9 +158,9 @@ class LockstepSAC:
         self.critic_params = [leaf for g in self.critic_groups for leaf in g.leaves]
         self.target_params = [leaf for g in self.target_groups for leaf in g.leaves]
         cpu = torch.device("cpu")
-        self.actor_optimizer = _adam(self.actor_params, cfg.actor_lr, cpu)
-        self.critic_optimizer = _adam(self.critic_params, cfg.critic_lr, cpu)
-        self.alpha_optimizer = _adam(self.log_alpha.leaves, cfg.alpha_lr, cpu) if cfg.learn_alpha else None
+        self.actor_optimizer = make_adam(self.actor_params, cfg.actor_lr, cpu)
+        self.critic_optimizer = make_adam(self.critic_params, cfg.critic_lr, cpu)
+        self.alpha_optimizer = make_adam(self.log_alpha.leaves, cfg.alpha_lr, cpu) if cfg.learn_alpha else None
         self._fixed_alpha = torch.full((self.n_seeds,), cfg.alpha_init)
         self._load_optimizer_states()
 
@@ -285,28 +275,23 @@ class LockstepSAC:
         """
         S = self.n_seeds
         alpha = self.alpha
-        a = alpha[:, None]
+        a = alpha[:, None]  # (S, 1): each seed's temperature against its batch
         with torch.no_grad():
             next_action, next_log_prob = self._sample(next_x)
-            min_qf_next_target = self._critic(self.target_w, self.target_b, next_x, next_action).min(1).values
-            next_q_value = reward + self.cfg.gamma * (min_qf_next_target - a * next_log_prob)
+            min_q_next = self._critic(self.target_w, self.target_b, next_x, next_action).min(1).values
+            y = soft_target(reward, min_q_next, next_log_prob, a, self.cfg.gamma)
 
         qf = self._critic(self.critic_w, self.critic_b, x, action)  # (S, 2, B)
-        td = qf - next_q_value[:, None]
-        sq = td.pow(2)
-        if weights is not None:
-            sq = sq * weights[:, None]
-        qf_loss = sq.mean(2).sum(1)  # (S,): each seed's sum of its two critics' mean squared errors
+        qf_loss, td = critic_loss(qf, y, weights)  # (S,), (S, 2, B)
         for p in self.critic_params:
             p.grad = None
-        qf_loss.sum().backward()
+        qf_loss.sum().backward()  # the seeds' losses share no parameter: each gets its own gradient
         self.critic_optimizer.step()
 
         pi, log_prob = self._sample(x)
-        min_qf_pi = self._critic(self.critic_w, self.critic_b, x, pi).min(1).values
-        per_sample = a * log_prob - min_qf_pi  # (S, B)
-        actor_loss = per_sample.mean(1)  # each row's mean is the lone agent's 1-D mean (a contiguous row)
-        grads = torch.autograd.grad(actor_loss.sum(), self.actor_params)
+        min_q_pi = self._critic(self.critic_w, self.critic_b, x, pi).min(1).values
+        pi_loss = actor_loss(a, log_prob, min_q_pi)  # (S,): each row's mean is the lone agent's 1-D mean
+        grads = torch.autograd.grad(pi_loss.sum(), self.actor_params)
         for p, g in zip(self.actor_params, grads, strict=True):
             p.grad = g.contiguous()  # a no-op (see _SeedLinear), kept because fused Adam reads gradients flat
         self.actor_optimizer.step()
@@ -314,7 +299,7 @@ class LockstepSAC:
         log_prob = log_prob.detach()
         if self.alpha_optimizer is not None:
             exp_log_alpha = torch.stack([self._log_alpha(s).exp() for s in range(S)])  # exp seed by seed
-            alpha_loss = (-exp_log_alpha[:, None] * (log_prob + self.target_entropy)).mean(1)
+            alpha_loss = temperature_loss(exp_log_alpha[:, None], log_prob, self.target_entropy)
             for leaf in self.log_alpha.leaves:
                 leaf.grad = None
             alpha_loss.sum().backward()
@@ -326,5 +311,5 @@ class LockstepSAC:
         polyak_update(self.target_params, self.critic_params, self.cfg.tau)
         entropy = -log_prob.mean(1)
         mean_q = qf.detach().reshape(S, -1).mean(1)
-        diagnostics = torch.stack([qf_loss.detach(), actor_loss.detach(), alpha, alpha_loss, entropy, mean_q], dim=1)
+        diagnostics = torch.stack([qf_loss.detach(), pi_loss.detach(), alpha, alpha_loss, entropy, mean_q], dim=1)
         return diagnostics, td.detach()

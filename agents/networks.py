@@ -65,6 +65,10 @@ class Actor(nn.Module):
         self.register_buffer("action_scale", (high - low) / 2.0)
         self.register_buffer("action_bias", (high + low) / 2.0)
 
+    def linear_layers(self) -> list[nn.Linear]:
+        """The actor's linear layers in forward order (trunk, then head)."""
+        return [m for m in self.modules() if isinstance(m, nn.Linear)]
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pre-tanh mean and log-std, each ``(B, act_dim)``."""
         h = F.relu(self.trunk(x))
@@ -108,6 +112,10 @@ class TwinCritic(nn.Module):
         self.layers = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(dims[:-1], dims[1:], strict=True))
         self.out = EnsembleLinear(n, dims[-1], 1)
         self.n = n
+
+    def linear_layers(self) -> list[nn.Module]:
+        """The critic's :class:`EnsembleLinear` layers in forward order (hidden layers, then the output)."""
+        return [*self.layers, self.out]
 
     def forward(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q-values ``(n, B)`` for inputs ``x (B, in_dim)`` and actions ``(B, act_dim)``."""

@@ -6,8 +6,10 @@ achieved goal of the episode's final step; ``relabel="none"`` stores the origina
 stored entry come from one batched call of the environment's own ``compute_reward``.
 
 ``FutureReplayBuffer`` stores whole episodes (originals only) and relabels at sampling time with HER
-"future"; ``PrioritizedReplayBuffer`` adds proportional prioritized replay (a sum-tree) to the final/none
-store. Every buffer's ``state_dict`` holds plain numpy arrays, ints, floats and the RNG state.
+"future", ``FinalSampleReplayBuffer`` likewise with the episode's final achieved goal;
+``ReservoirReplayBuffer`` fills the final/none store by reservoir sampling; ``PrioritizedReplayBuffer`` adds
+proportional prioritized replay (a sum-tree) to the final/none store. Every buffer's ``state_dict`` holds
+plain numpy arrays, ints, floats and the RNG state.
 
 The buffer knows nothing about files or FetchReach: it takes arrays and a reward function
 ``compute_reward(achieved_goal (n, G), desired_goal (n, G)) -> (n,)``.
@@ -231,7 +233,7 @@ class FutureReplayBuffer(ReplayBuffer):
             raise ValueError(f"k must be >= 1, got {k}")
         self.relabel = "future"
         self.k = int(k)
-        self.future_p = 1.0 - 1.0 / (self.k + 1)
+        self.relabel_p = 1.0 - 1.0 / (self.k + 1)
         n = self.capacity
         self.ep_uid = np.full(n, -1, np.int64)
         self.ep_start = np.zeros(n, np.int64)
@@ -286,18 +288,22 @@ class FutureReplayBuffer(ReplayBuffer):
             return u
         return (self.pos + self.n_stale + u) % self.capacity  # skip [pos, pos + n_stale)
 
+    def goal_positions(self, idx: np.ndarray) -> np.ndarray:
+        """``(n,)`` positions whose ``next_achieved_goal`` relabels the rows at ``idx``: a uniform later step
+        of the same episode (the transition index in ``[t, T)``); draws from the sampler's RNG."""
+        future_t = self.rng.integers(self.step[idx], self.ep_len[idx])
+        return (self.ep_start[idx] + future_t) % self.capacity
+
     def sample(self, batch_size: int) -> Batch:
-        """A uniform mini-batch, 'future'-relabeled with probability ``1 - 1/(k+1)`` per row."""
+        """A uniform mini-batch, each row relabeled with probability ``k/(k+1)`` (:meth:`goal_positions`)."""
         idx = self.sample_indices(batch_size)
         batch = self.gather(idx)
-        relabel = self.rng.random(batch_size) < self.future_p
-        t, length = self.step[idx], self.ep_len[idx]
-        future_t = self.rng.integers(t, length)  # transition index in [t, T): its next achieved goal
-        future_pos = (self.ep_start[idx] + future_t) % self.capacity
+        relabel = self.rng.random(batch_size) < self.relabel_p
+        goal_pos = self.goal_positions(idx)
         goal = batch.goal.copy()
         reward = batch.reward.copy()
         if relabel.any():
-            goal[relabel] = self.next_achieved_goal[future_pos[relabel]]
+            goal[relabel] = self.next_achieved_goal[goal_pos[relabel]]
             r = self.compute_reward(self.next_achieved_goal[idx[relabel]], goal[relabel])  # one batched call
             reward[relabel] = np.asarray(r, np.float32).reshape(-1)
         return batch._replace(goal=goal, reward=reward, relabeled=relabel)
@@ -311,6 +317,104 @@ class FutureReplayBuffer(ReplayBuffer):
         super().load_state_dict(state)
         self.next_uid = int(state["next_uid"])  # type: ignore[arg-type]
         self.n_stale = int(state["n_stale"])  # type: ignore[arg-type]
+
+
+class FinalSampleReplayBuffer(FutureReplayBuffer):
+    """HER 'final' relabeled at sampling time (as Stable-Baselines3's ``HerReplayBuffer`` does).
+
+    Storage, intact-episode bookkeeping and the per-row relabel probability ``k/(k+1)`` are those of
+    :class:`FutureReplayBuffer`; only the hindsight goal differs: ``g' = ag_T``, the achieved goal after the
+    last step of the row's own episode (``next_achieved_goal`` of its entry ``ep_start + T - 1``). A partly
+    overwritten episode has lost its first entries, not its last, but its rows are still never sampled, so
+    that the sampled history is the same set of whole episodes as under 'future'.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        goal_dim: int,
+        act_dim: int,
+        compute_reward: RewardFn,
+        k: int = 1,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        super().__init__(capacity, obs_dim, goal_dim, act_dim, compute_reward, k=k, rng=rng)
+        self.relabel = "final_sampled"  # the stored rows are originals only; "final" would store copies
+
+    def goal_positions(self, idx: np.ndarray) -> np.ndarray:
+        """``(n,)`` positions of the last entry of each row's episode (no RNG draw)."""
+        return (self.ep_start[idx] + self.ep_len[idx] - 1) % self.capacity
+
+
+class ReservoirReplayBuffer(ReplayBuffer):
+    """The 'final' or 'none' store filled by reservoir sampling (Vitter's Algorithm R) instead of FIFO.
+
+    The unit of the reservoir is a collected **transition**: with ``relabel="final"`` its original entry and
+    its relabeled copy are kept or replaced together, as a pair in adjacent positions ``(2j, 2j + 1)``. Pairs,
+    not independent entries, so that the buffer's relabeled share stays exactly core's one half and every
+    original is replayed next to its hindsight copy, as in core: the variant then moves one factor, the
+    history the buffer holds, and nothing about relabeling. The reservoir has ``capacity // unit`` slots; the
+    ``i``-th offered unit (1-based) fills a free slot while there is one, and afterwards replaces a uniformly
+    chosen slot with probability ``slots / i`` (else it is discarded), so every unit offered so far is held
+    with probability ``slots / n``. Units of one episode are offered in step order; when two of them draw the
+    same slot, the later one stays (the sequential algorithm's outcome). Draws come from the buffer's RNG.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        goal_dim: int,
+        act_dim: int,
+        compute_reward: RewardFn,
+        relabel: str = "final",
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        super().__init__(capacity, obs_dim, goal_dim, act_dim, compute_reward, relabel=relabel, rng=rng)
+        self.unit = 2 if relabel == "final" else 1
+        if self.capacity % self.unit:
+            raise ValueError(f"a reservoir of transition pairs needs an even capacity, got {self.capacity}")
+        self.slots = self.capacity // self.unit
+        self.n_offered = 0
+        """Units offered so far (the ``i`` of Algorithm R)."""
+
+    def reservoir_slots(self, n: int) -> np.ndarray:
+        """``(n,)`` the slot each of the next ``n`` offered units goes to, -1 where it is discarded."""
+        i = self.n_offered + np.arange(n, dtype=np.int64)  # 0-based offer index
+        slot = np.where(i < self.slots, i, -1)
+        late = i >= self.slots
+        if late.any():
+            j = self.rng.integers(0, i[late] + 1)  # uniform on {0, ..., i}: j < slots with probability slots/(i+1)
+            slot[late] = np.where(j < self.slots, j, -1)
+        return slot
+
+    def _write(self, **fields: np.ndarray) -> np.ndarray:
+        """Offer the rows (``unit`` blocks of ``T`` rows: originals, then copies); return the written positions."""
+        n = len(next(iter(fields.values())))
+        T = n // self.unit
+        slot = self.reservoir_slots(T)
+        self.n_offered += T
+        kept = np.flatnonzero(slot >= 0)
+        # the last unit offered to a slot wins: unique over the reversed order keeps each slot's last unit
+        _, last = np.unique(slot[kept][::-1], return_index=True)
+        kept = kept[::-1][last]
+        src = np.concatenate([kept + c * T for c in range(self.unit)])
+        dst = np.concatenate([slot[kept] * self.unit + c for c in range(self.unit)])
+        for name, values in fields.items():
+            getattr(self, name)[dst] = values[src]
+        self.size = min(self.n_offered, self.slots) * self.unit
+        self.pos = self.size % self.capacity  # filled in order until full: the checkpoint's "linear" fill
+        return dst
+
+    def state_dict(self) -> dict[str, object]:
+        state = super().state_dict()
+        state.update(n_offered=self.n_offered)
+        return state
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        super().load_state_dict(state)
+        self.n_offered = int(state["n_offered"])  # type: ignore[arg-type]
 
 
 def linear_beta(update: int, total_updates: int, start: float, end: float) -> float:

@@ -10,6 +10,7 @@ then the target critics move by Polyak averaging. A fixed temperature is the sam
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -21,24 +22,44 @@ DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "m
 """Names of the per-update diagnostics returned by :meth:`SAC.update`, in order."""
 
 
-@dataclass(frozen=True)
-class SACConfig:
-    """Hyperparameters of the agent (PROTOCOL.md ``core`` by default)."""
+@dataclass(frozen=True, kw_only=True)
+class SACHyperparams:
+    """The agent's hyperparameters, declared once: the run config embeds them field for field."""
+
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of actor and critics."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target critics."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the twin critics."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of log(alpha)."""
+    alpha_init: float = 0.2
+    """Initial temperature (the fixed value when learn_alpha=false)."""
+    learn_alpha: bool = True
+    """Automatic temperature (minimising -alpha * (log pi + target_entropy)); false keeps alpha at alpha_init."""
+    target_entropy: float | None = None
+    """Entropy target of the automatic temperature in nats; None: -act_dim (Haarnoja et al.'s heuristic)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SACConfig(SACHyperparams):
+    """Input and action sizes plus :class:`SACHyperparams` (the protocol's ``core`` by default)."""
 
     obs_dim: int
     goal_dim: int
     act_dim: int
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    gamma: float = 0.99
-    tau: float = 0.005
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
-    alpha_init: float = 0.2
-    learn_alpha: bool = True
 
 
-def _adam(params: list[torch.nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
+HYPERPARAMS = tuple(f.name for f in dataclasses.fields(SACHyperparams))
+"""Names of the agent's hyperparameters (the fields a run config passes to :class:`SACConfig`)."""
+
+
+def make_adam(params: list[torch.nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
     """Adam in fused mode where the device supports it, foreach otherwise (same maths, fewer kernels)."""
     try:
         return torch.optim.Adam(params, lr=lr, fused=True)
@@ -50,6 +71,44 @@ def polyak_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: f
     """In place: ``target <- tau * source + (1 - tau) * target`` for every tensor pair."""
     with torch.no_grad():
         torch._foreach_lerp_(target, source, tau)
+
+
+# -- the losses, written once: a leading seed axis (...) is broadcast through, as the lockstep ensemble uses them --
+def soft_target(
+    reward: torch.Tensor, min_q_next: torch.Tensor, next_log_prob: torch.Tensor, alpha: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """The critics' regression target ``r + gamma * (min_i Q_target_i(s', a') - alpha * log pi(a'|s'))``.
+
+    ``reward``, ``min_q_next``, ``next_log_prob``: ``(..., B)``; ``alpha`` broadcastable to them (0-d, or
+    ``(S, 1)`` for ``S`` seeds). No terminal mask: FetchReach episodes end only by the time limit.
+    """
+    return reward + gamma * (min_q_next - alpha * next_log_prob)
+
+
+def critic_loss(
+    q: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sum of the two critics' (importance-weighted) mean squared TD errors, and the TD errors.
+
+    ``q``: ``(..., 2, B)`` both critics at (s, a); ``target``: ``(..., B)``; ``weights``: ``(..., B)`` or None.
+    Returns the loss ``(...)`` and ``td = q - target`` ``(..., 2, B)``.
+    """
+    td = q - target[..., None, :]
+    sq = td.pow(2)
+    if weights is not None:
+        sq = sq * weights[..., None, :]
+    return sq.mean(-1).sum(-1), td
+
+
+def actor_loss(alpha: torch.Tensor, log_prob: torch.Tensor, min_q_pi: torch.Tensor) -> torch.Tensor:
+    """``mean(alpha * log pi(a|s) - min_i Q_i(s, a))`` over the batch: ``(..., B)`` -> ``(...)``."""
+    return (alpha * log_prob - min_q_pi).mean(-1)
+
+
+def temperature_loss(alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """``mean(-alpha * (log pi(a|s) + target_entropy))`` over the batch, ``alpha = exp(log_alpha)`` carrying
+    the gradient; ``log_prob`` ``(..., B)`` detached -> ``(...)``."""
+    return (-alpha * (log_prob + target_entropy)).mean(-1)
 
 
 def pick_device(requested: str = "auto") -> torch.device:
@@ -77,14 +136,14 @@ class SAC:
         self.actor = Actor(in_dim, cfg.act_dim, cfg.hidden_sizes, action_low, action_high).to(self.device)
         self.critic = TwinCritic(in_dim, cfg.act_dim, cfg.hidden_sizes).to(self.device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.target_entropy = -float(cfg.act_dim)
+        self.target_entropy = -float(cfg.act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
         self.log_alpha = torch.tensor(math.log(cfg.alpha_init), device=self.device, requires_grad=cfg.learn_alpha)
         self.actor_params = list(self.actor.parameters())
         self.critic_params = list(self.critic.parameters())
         self.target_params = list(self.critic_target.parameters())
-        self.actor_optimizer = _adam(self.actor_params, cfg.actor_lr, self.device)
-        self.critic_optimizer = _adam(self.critic_params, cfg.critic_lr, self.device)
-        self.alpha_optimizer = _adam([self.log_alpha], cfg.alpha_lr, self.device) if cfg.learn_alpha else None
+        self.actor_optimizer = make_adam(self.actor_params, cfg.actor_lr, self.device)
+        self.critic_optimizer = make_adam(self.critic_params, cfg.critic_lr, self.device)
+        self.alpha_optimizer = make_adam([self.log_alpha], cfg.alpha_lr, self.device) if cfg.learn_alpha else None
         self._fixed_alpha = torch.tensor(cfg.alpha_init, device=self.device)
 
     @property
@@ -125,31 +184,26 @@ class SAC:
         alpha = self.alpha
         with torch.no_grad():
             next_action, next_log_prob = self.actor.sample(next_x)
-            min_qf_next_target = self.critic_target(next_x, next_action).min(0).values
-            next_q_value = reward + self.cfg.gamma * (min_qf_next_target - alpha * next_log_prob)
+            min_q_next = self.critic_target(next_x, next_action).min(0).values
+            y = soft_target(reward, min_q_next, next_log_prob, alpha, self.cfg.gamma)
 
         qf = self.critic(x, action)  # (2, B)
-        td = qf - next_q_value
-        sq = td.pow(2)
-        if weights is not None:
-            sq = sq * weights
-        qf_loss = sq.mean(1).sum()  # the sum of the two critics' (weighted) mean squared errors
+        qf_loss, td = critic_loss(qf, y, weights)
         self.critic_optimizer.zero_grad(set_to_none=True)
         qf_loss.backward()
         self.critic_optimizer.step()
 
         pi, log_prob = self.actor.sample(x)
-        min_qf_pi = self.critic(x, pi).min(0).values
-        actor_loss = (alpha * log_prob - min_qf_pi).mean()
+        pi_loss = actor_loss(alpha, log_prob, self.critic(x, pi).min(0).values)
         # gradients for the actor only: the critics' weight gradients are never computed here
-        grads = torch.autograd.grad(actor_loss, self.actor_params)
+        grads = torch.autograd.grad(pi_loss, self.actor_params)
         for p, g in zip(self.actor_params, grads, strict=True):
             p.grad = g
         self.actor_optimizer.step()
 
         log_prob = log_prob.detach()
         if self.alpha_optimizer is not None:
-            alpha_loss = (-self.log_alpha.exp() * (log_prob + self.target_entropy)).mean()
+            alpha_loss = temperature_loss(self.log_alpha.exp(), log_prob, self.target_entropy)
             self.alpha_optimizer.zero_grad(set_to_none=True)
             alpha_loss.backward()
             self.alpha_optimizer.step()
@@ -159,7 +213,7 @@ class SAC:
 
         polyak_update(self.target_params, self.critic_params, self.cfg.tau)
         diagnostics = torch.stack(
-            [qf_loss.detach(), actor_loss.detach(), alpha, alpha_loss, -log_prob.mean(), qf.detach().mean()]
+            [qf_loss.detach(), pi_loss.detach(), alpha, alpha_loss, -log_prob.mean(), qf.detach().mean()]
         )
         return diagnostics, td.detach()
 

@@ -28,7 +28,7 @@ import io
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -37,8 +37,24 @@ from study import design
 from study.config import TRAINING_CODE_VERSION
 from study.runs import atomic_write_bytes
 
-if TYPE_CHECKING:
-    from study.train import Trainer
+
+class Resumable(Protocol):
+    """What a checkpoint saves and restores of a training run (:class:`study.train.Trainer` is one)."""
+
+    cfg: Any
+    device: torch.device
+    agent: Any
+    buffer: Any
+    env: Any
+    env_seeded: bool
+    episode: int
+    updates: int
+    env_steps: int
+    evals: list[dict[str, Any]]
+    train_rows: list[dict[str, Any]]
+    eval_wall_s: list[float]
+    timings: dict[str, float]
+
 
 FORMAT_VERSION = 1
 FILE_NAME = "checkpoint.pt"
@@ -155,7 +171,7 @@ def _rng_state(device: torch.device) -> dict[str, Any]:
     return out
 
 
-def trainer_state(trainer: Trainer, wall_s: float, resumed_from: list[int]) -> dict[str, Any]:
+def trainer_state(trainer: Resumable, wall_s: float, resumed_from: list[int]) -> dict[str, Any]:
     """Everything :func:`restore` needs to continue ``trainer`` exactly where it stands (an episode boundary)."""
     cfg = trainer.cfg
     return {
@@ -185,7 +201,7 @@ def to_bytes(state: dict[str, Any]) -> bytes:
     return buf.getvalue()
 
 
-def save(trainer: Trainer, path: Path, wall_s: float, resumed_from: list[int] | None = None) -> None:
+def save(trainer: Resumable, path: Path, wall_s: float, resumed_from: list[int] | None = None) -> None:
     """Write the checkpoint of ``trainer`` to ``path`` atomically (old or new file, never half of one)."""
     atomic_write_bytes(path, to_bytes(trainer_state(trainer, wall_s, list(resumed_from or []))))
 
@@ -201,7 +217,7 @@ def read(path: Path) -> dict[str, Any]:
     return from_storable(raw)
 
 
-def check_matches(state: dict[str, Any], trainer: Trainer, path: Path) -> None:
+def check_matches(state: dict[str, Any], trainer: Resumable, path: Path) -> None:
     """Raise :class:`CheckpointError` unless ``state`` was written by a run of the same config and device."""
     cfg = trainer.cfg
     expected = {"config_hash": cfg.config_hash(), "code_version": TRAINING_CODE_VERSION, "device": str(trainer.device)}
@@ -212,12 +228,12 @@ def check_matches(state: dict[str, Any], trainer: Trainer, path: Path) -> None:
         raise CheckpointError(f"checkpoint {path} is at episode {state['episode']}, outside 1..{cfg.episodes - 1}")
 
 
-def restore(trainer: Trainer, state: dict[str, Any]) -> None:
+def restore(trainer: Resumable, state: dict[str, Any]) -> None:
     """Put a freshly constructed ``trainer`` (same config) into the checkpointed state."""
     trainer.agent.load_state_dict(state["agent"])
     load_buffer_state(trainer.buffer, state["buffer"])
     load_env_state(trainer.env, state["env"])
-    trainer._env_seeded = True  # the env was seeded at episode 1; its RNG state carries on from here
+    trainer.env_seeded = True  # the env was seeded at episode 1; its RNG state carries on from here
     trainer.episode = int(state["episode"])
     trainer.updates = int(state["updates"])
     trainer.env_steps = int(state["env_steps"])
@@ -230,7 +246,7 @@ def restore(trainer: Trainer, state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state(state["rng"]["cuda"], trainer.device)
 
 
-def resume(trainer: Trainer, path: Path) -> Resumed | None:
+def resume(trainer: Resumable, path: Path) -> Resumed | None:
     """Restore ``trainer`` from the checkpoint at ``path`` when there is a usable one; None otherwise.
 
     An unusable checkpoint (unreadable, another config, code version or device) is reported on stderr and left

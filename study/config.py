@@ -18,12 +18,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agents.sac import HYPERPARAMS, SACHyperparams
 from study import design
 
 TRAINING_CODE_VERSION = 1
 """Bump when a change alters what training computes: finished runs with another version become stale."""
 
 HER_MODES = ("none", "final", "future")
+BUFFER_POLICIES = ("fifo", "reservoir")
+IMPLEMENTATIONS = ("ours", "sb3")
 DEVICES = ("auto", "cpu", "cuda")
 
 
@@ -31,9 +34,13 @@ class ConfigError(ValueError):
     """A config value or file that cannot be used; the message says what to change."""
 
 
-@dataclass(frozen=True)
-class RunConfig:
-    """Everything that decides what one training run computes. Defaults are the protocol's ``core``."""
+@dataclass(frozen=True, kw_only=True)
+class RunConfig(SACHyperparams):
+    """Everything that decides what one training run computes. Defaults are the protocol's ``core``.
+
+    The agent's hyperparameters (hidden_sizes, gamma, tau, the learning rates, the temperature) are the
+    fields of :class:`agents.sac.SACHyperparams`, inherited; the others are the run's own.
+    """
 
     variant: str = "core"
     """Name of the variant file in ``ablations/`` this config was loaded from."""
@@ -55,7 +62,14 @@ class RunConfig:
     """Hindsight relabeling: 'none', 'final' (the paper's: store a copy with the final achieved goal) or
     'future' (relabel at sampling time with a later achieved goal of the same episode)."""
     her_k: int = 4
-    """Future-k: a sampled transition is relabeled with probability 1 - 1/(k+1). Only with her='future'."""
+    """A sampled transition is relabeled with probability k/(k+1). Only where relabeling happens at sampling
+    time: her='future', or her='final' with her_sampling=true."""
+    her_sampling: bool = False
+    """With her='final': store each transition once and relabel at sampling time (with probability
+    k/(k+1), the goal achieved at the episode's final step) instead of storing a relabeled copy."""
+    buffer_policy: str = "fifo"
+    """Which entry a full buffer replaces: 'fifo' (the oldest) or 'reservoir' (Vitter's Algorithm R over
+    every entry offered: the i-th replaces a uniformly chosen slot with probability capacity/i)."""
     prioritized: bool = False
     """Prioritized replay (Schaul et al. 2016) over the buffer's entries."""
     per_alpha: float = 0.6
@@ -66,22 +80,6 @@ class RunConfig:
     """PER importance-sampling exponent at the last update. Only with prioritized=true."""
     per_eps: float = 1e-6
     """Added to abs(TD error) so that no entry has zero priority. Only with prioritized=true."""
-    gamma: float = 0.99
-    """Discount factor."""
-    tau: float = 0.005
-    """Polyak rate of the target critics."""
-    actor_lr: float = 3e-4
-    """Adam learning rate of the actor."""
-    critic_lr: float = 3e-4
-    """Adam learning rate of the twin critics."""
-    alpha_lr: float = 3e-4
-    """Adam learning rate of log(alpha)."""
-    alpha_init: float = 0.2
-    """Initial temperature (the fixed value when learn_alpha=false)."""
-    learn_alpha: bool = True
-    """Automatic temperature with target entropy -dim(A); false keeps alpha at alpha_init."""
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of actor and critics."""
     eval_interval: int = 20
     """Evaluate at episode 0 and every this many episodes."""
     eval_episodes: int = 100
@@ -92,6 +90,18 @@ class RunConfig:
     """torch intra-op threads (1 keeps runs byte-reproducible and lets runs share the cores)."""
     device: str = "auto"
     """'auto' (CUDA when available), 'cpu' or 'cuda'."""
+    implementation: str = "ours"
+    """Which code trains the run: 'ours' (agents/ and study/train.py) or 'sb3' (Stable-Baselines3)."""
+
+    @property
+    def samples_relabels(self) -> bool:
+        """Goals are relabeled at sampling time (her='future', or 'final' with her_sampling)."""
+        return self.her == "future" or (self.her == "final" and self.her_sampling)
+
+    @property
+    def entries_per_transition(self) -> int:
+        """Buffer entries one collected transition takes: 2 with stored 'final' copies, else 1."""
+        return 2 if self.her == "final" and not self.her_sampling else 1
 
     @property
     def total_updates(self) -> int:
@@ -108,13 +118,32 @@ class RunConfig:
         d["hidden_sizes"] = list(self.hidden_sizes)
         return d
 
+    def agent_hyperparams(self) -> dict[str, Any]:
+        """The :class:`agents.sac.SACHyperparams` fields of this config, by name."""
+        return {name: getattr(self, name) for name in HYPERPARAMS}
+
     def config_hash(self) -> str:
-        """Short sha256 of everything that changes what training computes (not the description)."""
+        """Short sha256 of everything that changes what training computes (not the description).
+
+        A field of :data:`HASHED_UNLESS_DEFAULT` enters the hash only when it is set away from its default, so
+        adding an option leaves the hash (and the freshness) of every run that does not use it unchanged.
+        """
         d = self.to_dict()
         d.pop("description")
+        for key, default in HASHED_UNLESS_DEFAULT.items():
+            if d[key] == default:
+                del d[key]
         blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
+
+HASHED_UNLESS_DEFAULT: dict[str, Any] = {
+    "her_sampling": False,
+    "buffer_policy": "fifo",
+    "target_entropy": None,
+    "implementation": "ours",
+}
+"""Options added after the first study's runs, with the default at which they stay out of the config hash."""
 
 FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
 _HINTS = typing.get_type_hints(RunConfig)
@@ -144,6 +173,8 @@ _RANGES: dict[str, tuple[str, typing.Callable[[Any], bool]]] = {
     "torch_threads": ("an integer >= 1", lambda v: v >= 1),
     "her": (f"one of {list(HER_MODES)}", lambda v: v in HER_MODES),
     "device": (f"one of {list(DEVICES)}", lambda v: v in DEVICES),
+    "buffer_policy": (f"one of {list(BUFFER_POLICIES)}", lambda v: v in BUFFER_POLICIES),
+    "implementation": (f"one of {list(IMPLEMENTATIONS)}", lambda v: v in IMPLEMENTATIONS),
 }
 
 
@@ -152,7 +183,7 @@ def _type_name(tp: Any) -> str:
         return "true or false"
     if tp is int:
         return "an integer"
-    if tp is float:
+    if tp is float or tp == float | None:
         return "a number"
     if tp is str:
         return "a string"
@@ -163,11 +194,13 @@ def _coerce(key: str, value: Any, source: str) -> Any:
     """Check ``value`` against the type of field ``key``; return it in the field's type."""
     tp = _HINTS[key]
     ok: bool
+    if value is None and tp == float | None:  # unset (a run.json writes null; TOML has no null)
+        return None
     if tp is bool:
         ok = isinstance(value, bool)
     elif tp is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
-    elif tp is float:
+    elif tp is float or tp == float | None:
         ok = isinstance(value, int | float) and not isinstance(value, bool)
         value = float(value) if ok else value
     elif tp is str:
@@ -209,8 +242,43 @@ def read_variant_file(path: Path) -> dict[str, Any]:
     return {k: _coerce(k, v, str(path)) for k, v in raw.items()}
 
 
+def check_sb3_config(cfg: RunConfig) -> None:
+    """Raise :class:`ConfigError` naming the keys when ``cfg`` (implementation sb3) asks for what SB3 cannot do.
+
+    SB3 relabels at sampling time only (HerReplayBuffer), keeps a FIFO buffer without priorities and trains
+    actor, critics and entropy coefficient with one learning rate.
+    """
+    where = f'variant {cfg.variant!r} (implementation = "sb3")'
+    if cfg.prioritized:
+        raise ConfigError(
+            f"{where}: key 'prioritized' = true is not available: SB3's HerReplayBuffer samples uniformly. "
+            "Set prioritized = false"
+        )
+    if cfg.buffer_policy != "fifo":
+        raise ConfigError(
+            f"{where}: key 'buffer_policy' = {cfg.buffer_policy!r} is not available: SB3's buffer replaces its "
+            'oldest episode. Set buffer_policy = "fifo"'
+        )
+    if cfg.her == "final" and not cfg.her_sampling:
+        raise ConfigError(
+            f'{where}: keys her = "final" with her_sampling = false ask for stored relabeled copies, which SB3 '
+            "does not have: its HerReplayBuffer relabels at sampling time. Set her_sampling = true (with her_k: "
+            "SB3's n_sampled_goal)"
+        )
+    lrs = {"actor_lr": cfg.actor_lr, "critic_lr": cfg.critic_lr}
+    if cfg.learn_alpha:
+        lrs["alpha_lr"] = cfg.alpha_lr
+    if len(set(lrs.values())) > 1:
+        raise ConfigError(
+            f"{where}: keys {', '.join(f'{k} = {v!r}' for k, v in lrs.items())} differ, but SB3 trains actor, "
+            "critics and entropy coefficient with one learning_rate. Set them to one value"
+        )
+
+
 def _check_combinations(cfg: RunConfig, explicit: dict[str, str]) -> None:
     """Reject keys set explicitly (``explicit`` maps key -> source) that the config does not use."""
+    if cfg.implementation == "sb3":
+        check_sb3_config(cfg)
     if not cfg.prioritized:
         for key in PER_KEYS:
             if key in explicit:
@@ -218,24 +286,58 @@ def _check_combinations(cfg: RunConfig, explicit: dict[str, str]) -> None:
                     f"{explicit[key]}: key {key!r} only applies to a prioritized buffer, but prioritized is "
                     f"false. Remove {key!r}, or set prioritized = true"
                 )
-    if cfg.her != "future" and "her_k" in explicit:
+    if "her_k" in explicit and not cfg.samples_relabels:
         raise ConfigError(
-            f"{explicit['her_k']}: key 'her_k' only applies to her = \"future\", but her is {cfg.her!r}. "
-            "Remove 'her_k', or set her = \"future\""
+            f"{explicit['her_k']}: key 'her_k' only applies where goals are relabeled at sampling time "
+            f'(her = "future", or her = "final" with her_sampling = true), but her is {cfg.her!r} with '
+            f"her_sampling = {str(cfg.her_sampling).lower()}. Remove 'her_k', or set her = \"future\" or "
+            "her_sampling = true"
         )
-    if cfg.learn_alpha is False and "alpha_lr" in explicit:
+    if "her_sampling" in explicit and cfg.her != "final":
         raise ConfigError(
-            f"{explicit['alpha_lr']}: key 'alpha_lr' has no effect with learn_alpha = false (the "
-            "temperature has no optimizer). Remove 'alpha_lr', or set learn_alpha = true"
+            f'{explicit["her_sampling"]}: key \'her_sampling\' only applies to her = "final" (her = "future" '
+            f'always relabels at sampling time, her = "none" never relabels), but her is {cfg.her!r}. '
+            "Remove 'her_sampling', or set her = \"final\""
         )
-    if cfg.prioritized and cfg.her == "future":
-        src = explicit.get("prioritized") or explicit.get("her") or "config"
+    if cfg.learn_alpha is False:
+        for key in ("alpha_lr", "target_entropy"):
+            if key in explicit:
+                raise ConfigError(
+                    f"{explicit[key]}: key {key!r} has no effect with learn_alpha = false (the temperature has "
+                    f"no optimizer). Remove {key!r}, or set learn_alpha = true"
+                )
+    if cfg.prioritized and cfg.samples_relabels:
+        key, setting = ("her", 'her = "future"') if cfg.her == "future" else ("her_sampling", "her_sampling = true")
+        src = explicit.get("prioritized") or explicit.get(key) or "config"
         raise ConfigError(
-            f"{src}: key 'prioritized' = true is not supported with her = \"future\": priorities belong to "
-            "stored entries, but a future goal is drawn anew at every sampling, so an entry's TD error depends on "
-            'the goal it happens to get. Set her = "final" or "none", or prioritized = false'
+            f"{src}: key 'prioritized' = true is not supported with {setting}: priorities belong to stored "
+            "entries, but a goal relabeled at sampling time is drawn anew at every sampling, so an entry's TD "
+            "error depends on the goal it happens to get. Set prioritized = false, or relabel by stored copies "
+            '(her = "final" with her_sampling = false)'
         )
-    entries_per_episode = cfg.max_episode_steps * (2 if cfg.her == "final" else 1)
+    if cfg.buffer_policy == "reservoir":
+        src = explicit.get("buffer_policy") or "config"
+        if cfg.prioritized:
+            raise ConfigError(
+                f"{src}: keys 'buffer_policy' = \"reservoir\" and 'prioritized' = true cannot be combined: the "
+                "reservoir decides which entries stay by chance and prioritized replay decides how often each is "
+                'drawn, and no variant of the study needs both. Set one of them back (buffer_policy = "fifo" '
+                "or prioritized = false)"
+            )
+        if cfg.samples_relabels:
+            keys = 'her = "future"' if cfg.her == "future" else "her_sampling = true"
+            raise ConfigError(
+                f"{src}: key 'buffer_policy' = \"reservoir\" cannot be combined with {keys}: relabeling at "
+                "sampling time needs whole episodes in the buffer, and a reservoir keeps single transitions. Use "
+                'buffer_policy = "fifo", or her = "final" with stored copies (her_sampling = false)'
+            )
+        if cfg.buffer_size % cfg.entries_per_transition:
+            raise ConfigError(
+                f"{explicit.get('buffer_size') or src}: key 'buffer_size' ({cfg.buffer_size}) must be even with "
+                'buffer_policy = "reservoir" and her = "final": the reservoir keeps a transition and its '
+                "relabeled copy as one pair of entries. Use an even buffer_size"
+            )
+    entries_per_episode = cfg.max_episode_steps * cfg.entries_per_transition
     if cfg.buffer_size < entries_per_episode:
         src = explicit.get("buffer_size") or explicit.get("max_episode_steps") or "config"
         raise ConfigError(

@@ -1,4 +1,4 @@
-"""Several runs trained in one process, their SAC updates in lockstep (issue 9: batched seeds).
+"""Several runs trained in one process, their SAC updates in lockstep.
 
 At batch 64 a SAC update is bound by per-operator overhead, so ``S`` runs whose updates share every operator
 (:class:`agents.ensemble.LockstepSAC`) cost far less than ``S`` runs updating alone. Everything else stays the
@@ -27,28 +27,25 @@ import numpy as np
 import torch
 
 from agents.ensemble import LockstepSAC
+from agents.sac import HYPERPARAMS
 from study import design, guard
 from study.config import RunConfig
 from study.runs import run_lock
 from study.train import RunResult, RunSession, progress_bar
 
-GROUP_FIELDS = (
-    "hidden_sizes",
-    "gamma",
-    "tau",
-    "actor_lr",
-    "critic_lr",
-    "alpha_lr",
-    "alpha_init",
-    "learn_alpha",
+SCHEDULE_FIELDS = (
     "episodes",
     "max_episode_steps",
     "updates_per_episode",
     "batch_size",
     "eval_interval",
     "torch_threads",
+    "implementation",
 )
-"""Config fields that must agree between the runs of one group (the agent and the episode schedule)."""
+"""The run config's fields that fix when updates happen and on what (besides the agent's hyperparameters)."""
+GROUP_FIELDS = (*HYPERPARAMS, *SCHEDULE_FIELDS)
+"""Config fields that must agree between the runs of one group: the agent's hyperparameters
+(:data:`agents.sac.HYPERPARAMS`, so a new one joins the key by being declared) and the episode schedule."""
 
 
 class GroupError(RuntimeError):
@@ -71,6 +68,11 @@ def check_groupable(cfgs: Sequence[RunConfig]) -> None:
     names = [run_name(c) for c in cfgs]
     if len(set(names)) != len(names):
         raise GroupError(f"a run appears twice in the group {names}")
+    for c in cfgs:
+        if c.implementation != "ours":
+            raise GroupError(
+                f"{run_name(c)} is trained by {c.implementation!r}, which has no lockstep update; train it alone"
+            )
     first = cfgs[0]
     for c in cfgs[1:]:
         for f in GROUP_FIELDS:

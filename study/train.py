@@ -19,7 +19,17 @@ import torch
 from safetensors.torch import save as safetensors_bytes
 from tqdm.auto import tqdm
 
-from agents import DIAGNOSTICS, SAC, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer, SACConfig, pick_device
+from agents import (
+    DIAGNOSTICS,
+    SAC,
+    FinalSampleReplayBuffer,
+    FutureReplayBuffer,
+    PrioritizedReplayBuffer,
+    ReplayBuffer,
+    ReservoirReplayBuffer,
+    SACConfig,
+    pick_device,
+)
 from study import checkpoint, design, envs, fastobs, guard
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
@@ -44,16 +54,19 @@ def derive_seeds(seed: int) -> dict[str, int]:
 
 
 def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, reward, rng) -> ReplayBuffer:
-    """The replay buffer the variant asks for: HER 'future' (sampling-time relabel), prioritized, or uniform."""
+    """The replay buffer the variant asks for.
+
+    Relabeling at sampling time (HER 'future', or 'final' with ``her_sampling``), prioritized replay, a
+    reservoir, or the uniform first-in-first-out store of the originals and (``final``) their relabeled copies.
+    """
+    sizes = (cfg.buffer_size, obs_dim, goal_dim, act_dim, reward)
     if cfg.her == "future":
-        return FutureReplayBuffer(cfg.buffer_size, obs_dim, goal_dim, act_dim, reward, k=cfg.her_k, rng=rng)
+        return FutureReplayBuffer(*sizes, k=cfg.her_k, rng=rng)
+    if cfg.samples_relabels:
+        return FinalSampleReplayBuffer(*sizes, k=cfg.her_k, rng=rng)
     if cfg.prioritized:
         return PrioritizedReplayBuffer(
-            cfg.buffer_size,
-            obs_dim,
-            goal_dim,
-            act_dim,
-            reward,
+            *sizes,
             relabel=cfg.her,
             rng=rng,
             alpha=cfg.per_alpha,
@@ -62,7 +75,9 @@ def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, rewar
             eps=cfg.per_eps,
             total_updates=cfg.total_updates,
         )
-    return ReplayBuffer(cfg.buffer_size, obs_dim, goal_dim, act_dim, reward, relabel=cfg.her, rng=rng)
+    if cfg.buffer_policy == "reservoir":
+        return ReservoirReplayBuffer(*sizes, relabel=cfg.her, rng=rng)
+    return ReplayBuffer(*sizes, relabel=cfg.her, rng=rng)
 
 
 def batch_diagnostics(batch, episode: int) -> dict[str, float]:
@@ -118,19 +133,7 @@ class Trainer:
         act = self.env.action_space
         self.act_dim = act.shape[0]
         self.agent = SAC(
-            SACConfig(
-                obs_dim=self.obs_dim,
-                goal_dim=self.goal_dim,
-                act_dim=self.act_dim,
-                hidden_sizes=cfg.hidden_sizes,
-                gamma=cfg.gamma,
-                tau=cfg.tau,
-                actor_lr=cfg.actor_lr,
-                critic_lr=cfg.critic_lr,
-                alpha_lr=cfg.alpha_lr,
-                alpha_init=cfg.alpha_init,
-                learn_alpha=cfg.learn_alpha,
-            ),
+            SACConfig(obs_dim=self.obs_dim, goal_dim=self.goal_dim, act_dim=self.act_dim, **cfg.agent_hyperparams()),
             action_low=act.low.tolist(),
             action_high=act.high.tolist(),
             device=self.device,
@@ -145,7 +148,7 @@ class Trainer:
         self.train_rows: list[dict[str, Any]] = []
         self.eval_wall_s: list[float] = []
         self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
-        self._env_seeded = False
+        self.env_seeded = False
 
     # -- the three steps of Algorithm 1 -------------------------------------------------------------------
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
@@ -154,11 +157,11 @@ class Trainer:
     def collect_episode(self) -> dict[str, float]:
         """One episode with the stochastic policy, stored in the buffer; returns success and return."""
         T = self.cfg.max_episode_steps
-        if self._env_seeded:
+        if self.env_seeded:
             o, _ = self.env.reset()
         else:
             o, _ = self.env.reset(seed=self.seeds["env"])
-            self._env_seeded = True
+            self.env_seeded = True
         obs = np.empty((T + 1, self.obs_dim), np.float32)
         ag = np.empty((T + 1, self.goal_dim), np.float32)
         actions = np.empty((T, self.act_dim), np.float32)
@@ -382,8 +385,13 @@ def train_run(
     started again ends with the same evals.csv and train.csv, byte for byte, as an uninterrupted one.
     A run that raises (e.g. :class:`study.guard.NonFiniteError`) is marked ``failed`` with the reason in run.json.
     With ``lock`` (the default) the run folder is locked while it trains (:func:`study.runs.run_lock`; a
-    caller that already holds the lock passes ``lock=False``).
+    caller that already holds the lock passes ``lock=False``). A config with ``implementation = "sb3"`` is
+    trained by Stable-Baselines3 instead (:func:`study.sb3.train_run`, the same run folder).
     """
+    if cfg.implementation == "sb3":
+        from study import sb3
+
+        return sb3.train_run(cfg, out_dir, progress, resume, lock)
     if out_dir is not None and lock:
         with run_lock(Path(out_dir), design.lock_dir(Path(out_dir))):
             return train_run(cfg, out_dir, progress, resume, lock=False)

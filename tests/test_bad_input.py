@@ -83,6 +83,18 @@ BAD_INPUTS = [
         2,
         ["'per_alpha' only applies to a prioritized buffer", "set prioritized = true"],
     ),
+    (
+        "reservoir with prioritized replay",
+        ["train", "--variant", "reservoir", "--set", "prioritized=true"],
+        2,
+        ["'buffer_policy' = \"reservoir\" and 'prioritized' = true cannot be combined", "prioritized = false"],
+    ),
+    (
+        "sampling-time final with prioritized replay",
+        ["train", "--variant", "final_k1", "--set", "prioritized=true"],
+        2,
+        ["key 'prioritized' = true is not supported with her_sampling = true", "Set prioritized = false"],
+    ),
     ("unknown study design", ["study", "--design", "ful"], 2, ["invalid choice: 'ful'"]),
 ]
 

@@ -46,7 +46,7 @@ def test_description_is_not_hashed():
         ({"her": "sometimes"}, "'her' must be one of ['none', 'final', 'future']"),
         ({"learn_alpha": 1}, "'learn_alpha' must be true or false"),
         ({"per_alpha": 0.5}, "only applies to a prioritized buffer"),
-        ({"her_k": 8}, 'only applies to her = "future"'),
+        ({"her_k": 8}, "only applies where goals are relabeled at sampling time"),
         ({"episodes": 5}, "below one evaluation interval"),
     ],
 )

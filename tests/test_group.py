@@ -16,6 +16,8 @@ TINY = {"episodes": 4, "eval_episodes": 4, "eval_interval": 2, "max_episode_step
 OUTPUTS = ("evals.csv", "train.csv", "actor.safetensors")
 # uniform and prioritized replay, HER final and future, no HER, a larger buffer, and two seeds of one variant
 MIXED = [("core", 3), ("per", 3), ("future_k4", 3), ("no_her", 3), ("large_buffer", 3), ("core", 10)]
+# the mechanism variants that share core's agent: sampling-time final and future, a larger and a reservoir buffer
+MECHANISMS = [("final_k1", 3), ("final_k4", 3), ("future_k1", 3), ("buffer_20k", 3), ("reservoir", 3), ("core", 3)]
 
 
 def _cfgs(runs, **extra):
@@ -49,6 +51,25 @@ def test_a_mixed_group_writes_what_each_run_writes_alone(tmp_path):
     assert all(json.loads((g / "run.json").read_text())["timings"]["update_s"] > 0 for g in grouped)
 
 
+def test_a_group_of_the_mechanism_variants_writes_what_each_writes_alone(tmp_path):
+    cfgs = _cfgs(MECHANISMS, buffer_size=100)  # 100 entries: the reservoir and the FIFO buffers both overwrite
+    alone = _alone(tmp_path, cfgs)
+    grouped = [tmp_path / "group" / c.variant / str(c.seed) for c in cfgs]
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+
+
+@pytest.mark.parametrize("variant", ["fixed_alpha_low", "auto_alpha_high"])
+def test_temperature_variants_group_across_seeds_and_match_alone(tmp_path, variant):
+    cfgs = _cfgs([(variant, 3), (variant, 42)])
+    alone = _alone(tmp_path, cfgs)
+    grouped = [tmp_path / "group" / str(c.seed) for c in cfgs]
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+
+
 def test_fixed_temperature_group_matches_alone(tmp_path):
     cfgs = _cfgs([("fixed_alpha", 3), ("fixed_alpha", 42)])
     alone = _alone(tmp_path, cfgs)
@@ -61,6 +82,10 @@ def test_fixed_temperature_group_matches_alone(tmp_path):
 def test_runs_that_cannot_share_a_group_are_refused_with_the_reason():
     with pytest.raises(GroupError, match="learn_alpha"):
         check_groupable(_cfgs([("core", 3), ("fixed_alpha", 3)]))
+    with pytest.raises(GroupError, match="target_entropy"):
+        check_groupable(_cfgs([("core", 3), ("auto_alpha_high", 3)]))
+    with pytest.raises(GroupError, match="alpha_init"):
+        check_groupable(_cfgs([("fixed_alpha", 3), ("fixed_alpha_low", 3)]))
     with pytest.raises(GroupError, match="twice"):
         check_groupable(_cfgs([("core", 3), ("core", 3)]))
 

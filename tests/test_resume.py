@@ -142,7 +142,9 @@ def run_bytes(out: Path) -> tuple[bytes, bytes]:
     return (out / "evals.csv").read_bytes(), (out / "train.csv").read_bytes()
 
 
-@pytest.mark.parametrize("variant", ["core", "no_her", "future_k4", "per", "fixed_alpha"])
+@pytest.mark.parametrize(
+    "variant", ["core", "no_her", "future_k4", "per", "fixed_alpha", "final_k1", "reservoir", "auto_alpha_high"]
+)
 def test_checkpoint_round_trip_continues_identically(variant):
     """Save after 3 episodes, restore into a fresh trainer: both continue with identical numbers."""
     a = Trainer(tiny(variant))
@@ -243,7 +245,7 @@ sys.exit(result.exit_code)
 """
 
 
-# two papermill notebooks twice: ~40 s on an idle 2-core machine; issue 6 wants it in `make test`
+# two papermill notebooks twice: ~40 s on an idle 2-core machine; it belongs in `make test` (resuming is the study's promise)
 def test_killed_smoke_study_resumes_to_the_same_results(tmp_path, cache_root):
     """The smoke study (core, both seeds, two jobs) is SIGKILLed as a process group (a power cut) once a run
     has checkpointed; restarted, it completes and its CSVs equal runs that were never interrupted."""
