@@ -14,6 +14,7 @@ frames into a GIF or a strip of stills.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,8 @@ def load_actor(folder: RunFolder | Path, device: str = "cpu"):
     env = envs.make_env(cfg.max_episode_steps)
     spaces, act = env.observation_space, env.action_space
     in_dim = spaces["observation"].shape[0] + spaces["desired_goal"].shape[0]
+    if cfg.implementation == "sb3":  # SB3's actor also reads the achieved goal (study.sb3.sb3_inputs)
+        in_dim += spaces["achieved_goal"].shape[0]
     actor = Actor(in_dim, act.shape[0], tuple(cfg.hidden_sizes), act.low.tolist(), act.high.tolist())
     env.close()
     try:
@@ -116,10 +119,12 @@ def play(
     stride: int = 2,
     size: int = 240,
     device: str = "cpu",
+    seeds: Sequence[int] | None = None,
 ) -> PlayResult:
     """Evaluate a run's shipped policy on its first ``episodes`` test goals (default: the run's eval_episodes).
 
-    With the default ``episodes`` the success rate equals the run's last evaluation exactly. The first
+    With the default ``episodes`` the success rate equals the run's last evaluation exactly. ``seeds``: reset
+    seeds of other goals to play instead of the run's test goals (then ``episodes`` is ``len(seeds)``). The first
     ``render_episodes`` episodes are rendered (``size`` x ``size`` pixels) after the reset and every ``stride``
     steps, and at the final step.
     """
@@ -129,17 +134,23 @@ def play(
 
     folder = folder if isinstance(folder, RunFolder) else RunFolder(Path(folder))
     actor, cfg, meta = load_actor(folder, device)
-    n = cfg.eval_episodes if episodes is None else episodes
+    n = len(seeds) if seeds is not None else cfg.eval_episodes if episodes is None else episodes
     if n < 1:
         raise ConfigError(f"episodes must be at least 1, got {n}")
     k = min(render_episodes, n)
     torch.set_num_threads(cfg.torch_threads)  # the same kernels as the training process's evaluations
-    seeds = envs.test_seeds(cfg.seed, n)
+    seeds = envs.test_seeds(cfg.seed, n) if seeds is None else [int(s) for s in seeds]
     if k:
         os.environ.setdefault("MUJOCO_GL", "egl")
     eval_envs = envs.EvalEnvs(seeds, cfg.max_episode_steps, render_size=size if k else None)
 
+    from study.sb3 import sb3_inputs
+
+    sb3_in_dim = actor.trunk[0].in_features if cfg.implementation == "sb3" else None
+
     def policy(x: np.ndarray) -> np.ndarray:
+        if sb3_in_dim is not None:  # (observation, goal) -> SB3's (achieved_goal, desired_goal, observation)
+            x = sb3_inputs(x, sb3_in_dim)
         with torch.no_grad():
             return actor.deterministic(torch.as_tensor(x, device=device)).cpu().numpy()
 
