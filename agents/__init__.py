@@ -1,31 +1,35 @@
-"""SAC agent and goal-conditioned replay buffers. Knows nothing about files, configs or FetchReach."""
+"""SAC agent and goal-conditioned replay buffers. Knows nothing about files, configs or FetchReach.
 
-from agents.replay import (
-    Batch,
-    FinalSampleReplayBuffer,
-    FutureReplayBuffer,
-    PrioritizedReplayBuffer,
-    ReplayBuffer,
-    ReservoirReplayBuffer,
-    linear_beta,
-)
-from agents.sac import DIAGNOSTICS, HYPERPARAMS, SAC, SACConfig, SACHyperparams, pick_device, polyak_update
-from agents.sumtree import SumTree
+Names are imported on first use, so that ``agents.hyperparams`` (a plain dataclass) can be read without torch.
+"""
 
-__all__ = [
-    "Batch",
-    "DIAGNOSTICS",
-    "FinalSampleReplayBuffer",
-    "FutureReplayBuffer",
-    "HYPERPARAMS",
-    "PrioritizedReplayBuffer",
-    "ReplayBuffer",
-    "ReservoirReplayBuffer",
-    "SumTree",
-    "linear_beta",
-    "SAC",
-    "SACConfig",
-    "SACHyperparams",
-    "pick_device",
-    "polyak_update",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_WHERE = {
+    "Batch": "agents.replay",
+    "FinalSampleReplayBuffer": "agents.replay",
+    "FutureReplayBuffer": "agents.replay",
+    "PrioritizedReplayBuffer": "agents.replay",
+    "ReplayBuffer": "agents.replay",
+    "ReservoirReplayBuffer": "agents.replay",
+    "linear_beta": "agents.replay",
+    "DIAGNOSTICS": "agents.sac",
+    "SAC": "agents.sac",
+    "SACConfig": "agents.sac",
+    "pick_device": "agents.sac",
+    "polyak_update": "agents.sac",
+    "HYPERPARAMS": "agents.hyperparams",
+    "SACHyperparams": "agents.hyperparams",
+    "SumTree": "agents.sumtree",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'agents' has no attribute {name!r}")
+    return getattr(importlib.import_module(_WHERE[name]), name)

@@ -218,6 +218,9 @@ class FutureReplayBuffer(ReplayBuffer):
     position, and they are never sampled (neither as transitions nor as future goals).
     """
 
+    strategy = "future"
+    """The hindsight goal :meth:`goal_positions` picks (the buffer's ``relabel``)."""
+
     def __init__(
         self,
         capacity: int,
@@ -231,7 +234,7 @@ class FutureReplayBuffer(ReplayBuffer):
         super().__init__(capacity, obs_dim, goal_dim, act_dim, compute_reward, relabel="none", rng=rng)
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
-        self.relabel = "future"
+        self.relabel = self.strategy
         self.k = int(k)
         self.relabel_p = 1.0 - 1.0 / (self.k + 1)
         n = self.capacity
@@ -329,18 +332,7 @@ class FinalSampleReplayBuffer(FutureReplayBuffer):
     that the sampled history is the same set of whole episodes as under 'future'.
     """
 
-    def __init__(
-        self,
-        capacity: int,
-        obs_dim: int,
-        goal_dim: int,
-        act_dim: int,
-        compute_reward: RewardFn,
-        k: int = 1,
-        rng: np.random.Generator | None = None,
-    ) -> None:
-        super().__init__(capacity, obs_dim, goal_dim, act_dim, compute_reward, k=k, rng=rng)
-        self.relabel = "final_sampled"  # the stored rows are originals only; "final" would store copies
+    strategy = "final_sampled"  # the stored rows are originals only ("final" would store copies)
 
     def goal_positions(self, idx: np.ndarray) -> np.ndarray:
         """``(n,)`` positions of the last entry of each row's episode (no RNG draw)."""

@@ -10,40 +10,16 @@ then the target critics move by Polyak averaging. A fixed temperature is the sam
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from dataclasses import dataclass
 
 import torch
 
+from agents.hyperparams import SACHyperparams
 from agents.networks import Actor, TwinCritic
 
 DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "mean_q")
 """Names of the per-update diagnostics returned by :meth:`SAC.update`, in order."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class SACHyperparams:
-    """The agent's hyperparameters, declared once: the run config embeds them field for field."""
-
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of actor and critics."""
-    gamma: float = 0.99
-    """Discount factor."""
-    tau: float = 0.005
-    """Polyak rate of the target critics."""
-    actor_lr: float = 3e-4
-    """Adam learning rate of the actor."""
-    critic_lr: float = 3e-4
-    """Adam learning rate of the twin critics."""
-    alpha_lr: float = 3e-4
-    """Adam learning rate of log(alpha)."""
-    alpha_init: float = 0.2
-    """Initial temperature (the fixed value when learn_alpha=false)."""
-    learn_alpha: bool = True
-    """Automatic temperature (minimising -alpha * (log pi + target_entropy)); false keeps alpha at alpha_init."""
-    target_entropy: float | None = None
-    """Entropy target of the automatic temperature in nats; None: -act_dim (Haarnoja et al.'s heuristic)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,10 +29,6 @@ class SACConfig(SACHyperparams):
     obs_dim: int
     goal_dim: int
     act_dim: int
-
-
-HYPERPARAMS = tuple(f.name for f in dataclasses.fields(SACHyperparams))
-"""Names of the agent's hyperparameters (the fields a run config passes to :class:`SACConfig`)."""
 
 
 def make_adam(params: list[torch.nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:

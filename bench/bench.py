@@ -1,4 +1,4 @@
-"""The performance benchmark (issue 9): one table of ratios, each side measured in the same invocation.
+"""The performance benchmark: one table of ratios, each side measured in the same invocation.
 
 Run ``make bench`` (installs the ``bench`` extra, Stable-Baselines3) or ``.venv/bin/python bench/bench.py``.
 The machine is shared and noisy: every micro-benchmark interleaves its sides and reports the median of
@@ -430,7 +430,7 @@ def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, floa
     """The same scaled protocol for ``n_seeds`` seeds of core trained as one group (:func:`study.group.train_group`)."""
     from study.group import train_group
 
-    seeds = design.SEEDS[:n_seeds]
+    seeds = design.FULL.seeds[:n_seeds]
     cfgs = [load_config("core", s, {"episodes": episodes, "eval_interval": interval}) for s in seeds]
     t = time.perf_counter()
     results = train_group(cfgs, progress=False)
@@ -712,7 +712,7 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
             ratio = f"{m['full_kib'] / stock['full_kib']:.2f}x" if stock else ""
             add((what, f"{m['full_kib'] / 2**20:.2f} GiB", ref, ratio, "< 1 GiB" if name == "large_buffer" else ""))
     if "env" in r and "update" in r and "ours" in r:
-        runs = len(design.VARIANTS) * len(design.SEEDS)
+        runs = len(design.FULL.runs())
         per_run = run_floor_s(load_config("core", args.seed), r["env"]["floor_s"], r["update"]["floor_s"])
         floor = runs * per_run / N_CORES
         study = runs * r["ours"]["extrapolated_s"] / N_CORES

@@ -1,4 +1,4 @@
-"""The update levers of issue 9, each measured side by side against the eager update (median of repetitions).
+"""The levers of the SAC update, each measured side by side against the eager update (median of repetitions).
 
 ``.venv/bin/python bench/levers.py`` (minutes: torch.compile compiles first). Levers:
 

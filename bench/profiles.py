@@ -1,4 +1,4 @@
-"""Where the time goes (issue 9): the profiles behind the benchmark's missed targets, as tables.
+"""Where the time goes: the profiles behind the benchmark's missed targets, as tables.
 
 ``make profile`` or ``.venv/bin/python bench/profiles.py`` (about a minute; never part of ``make test``). torch
 runs with one thread, as every study job does. Three profiles:

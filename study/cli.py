@@ -1,4 +1,4 @@
-"""Command line: ``python -m study train | variants | study | ablation | report | play``."""
+"""Command line: ``python -m study train | variants | study | ablation | report | stages | play``."""
 
 from __future__ import annotations
 
@@ -61,10 +61,15 @@ def build_parser() -> argparse.ArgumentParser:
     _pipeline_args(a)
 
     r = sub.add_parser("report", help="build the report from existing runs (no training), with an HTML rendering")
-    r.add_argument("--design", choices=sorted(design.DESIGNS), default="full", help="study design (default: full)")
+    r.add_argument("--design", choices=design.design_names(), default="full", help="study design (default: full)")
     r.add_argument("--allow-partial", action="store_true", help="build a PARTIAL report when runs are missing")
     r.add_argument("--reps", type=_positive, default=None, help="bootstrap resamples (default: the design's)")
     r.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
+
+    st = sub.add_parser("stages", help="the stages the report reads (fresh goals, rollouts, reachability); no training")
+    st.add_argument("--design", choices=design.design_names(), default="full", help="study design (default: full)")
+    st.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
+    st.add_argument("--only", action="append", default=None, metavar="STAGE", help="one stage (repeatable)")
 
     pl = sub.add_parser("play", help="evaluate a run's shipped policy on its test goals; --render writes a GIF")
     _run_args(pl)
@@ -91,7 +96,7 @@ def _run_args(p: argparse.ArgumentParser) -> None:
 
 def _pipeline_args(p: argparse.ArgumentParser) -> None:
     """The options shared by ``study`` and ``ablation``."""
-    p.add_argument("--design", choices=sorted(design.DESIGNS), default="full", help="study design (default: full)")
+    p.add_argument("--design", choices=design.design_names(), default="full", help="study design (default: full)")
     p.add_argument("--jobs", type=_positive, default=None, help="parallel jobs (default: the number of cores)")
     p.add_argument(
         "--group",
@@ -128,9 +133,23 @@ def cmd_variants(_: argparse.Namespace) -> int:
     names = design.available_variants()
     width = max(map(len, names))
     for name in names:
-        desc = read_variant_file(design.variant_file(name)).get("description", "(no description)")
+        values = read_variant_file(design.variant_file(name))
+        desc = values.pop("description", "(no description)")
         print(f"{name:<{width}}  {desc}")
+        if name != design.BASE_VARIANT:
+            changes = ", ".join(f"{k} = {_toml_value(v)}" for k, v in values.items())
+            print(f"{'':<{width}}  changes: {changes}")
     return 0
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, tuple):
+        return str(list(value))
+    return f"{value:_}" if isinstance(value, int) else str(value)
 
 
 INTERRUPTED = (
@@ -184,6 +203,14 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stages(args: argparse.Namespace) -> int:
+    from study import schedule, stages
+
+    d = schedule.resolve_design(args.design, args.results)
+    stages.run_stages(d, only=tuple(args.only or stages.STAGES))
+    return 0
+
+
 def cmd_play(args: argparse.Namespace) -> int:
     if args.render is not None and args.render.suffix.lower() != ".gif":
         raise ConfigError(f"--render writes a GIF: give a path ending in .gif, got {str(args.render)!r}")
@@ -215,15 +242,21 @@ COMMANDS = {
     "study": cmd_study,
     "ablation": cmd_ablation,
     "report": cmd_report,
+    "stages": cmd_stages,
     "play": cmd_play,
 }
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        parser = build_parser()
+    except design.DesignError as e:  # the parser lists the designs
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except ConfigError as e:
+    except (ConfigError, design.DesignError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except Exception as e:

@@ -1,4 +1,4 @@
-"""The run config: one dataclass whose defaults are PROTOCOL.md's, loaded from ``ablations/*.toml``.
+"""The run config: one dataclass whose defaults are the protocol's (docs/protocol.md), loaded from ``ablations/*.toml``.
 
 A variant file states only what differs from ``ablations/core.toml``. Resolution order (later wins):
 dataclass defaults -> ``core.toml`` -> ``<variant>.toml`` -> design overrides -> command-line overrides.
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agents.sac import HYPERPARAMS, SACHyperparams
+from agents.hyperparams import HYPERPARAMS, SACHyperparams
 from study import design
 
 TRAINING_CODE_VERSION = 1

@@ -1,13 +1,16 @@
-"""The study design (variants, seeds) and every path the project reads or writes.
+"""The study designs (read from ``designs/*.toml``) and every path the project reads or writes.
 
-This is the one module that knows where things live. Nothing else hard-codes a path or a seed list.
-It imports nothing of ours, so every other module can depend on it.
+This is the one module that knows where things live. Nothing else hard-codes a path, a seed list or a
+variant list: a design file names its variants, seeds, overrides and output folders, and the comparisons
+file it names declares how the hypotheses are tested. It imports nothing of ours, so every other module can
+depend on it.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,14 +22,92 @@ NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
 # Checkpoints and other regenerable state: never committed (see .gitignore).
 CACHE_ROOT = Path(os.environ.get("STUDY_CACHE", REPO_ROOT / ".cache"))
 
+DESIGNS_DIR = Path(os.environ.get("STUDY_DESIGNS", REPO_ROOT / "designs"))
+"""The design files (``<name>.toml``) and the comparisons they name; STUDY_DESIGNS points at another folder."""
+
+TRAINING_SOURCES = (
+    "agents",
+    "study/config.py",
+    "study/envs.py",
+    "study/fastobs.py",
+    "study/guard.py",
+    "study/train.py",
+    "study/group.py",
+    "study/checkpoint.py",
+    "study/sb3.py",
+    "requirements.lock",
+    "requirements-bench.lock",
+)
+"""What decides what a run computes, besides its config: the agent, the training modules and the locked
+package versions (paths relative to the repository root; a folder means its ``*.py`` files)."""
+
 BASE_VARIANT = "core"
-VARIANTS = ("core", "no_her", "future_k4", "per", "fixed_alpha", "large_buffer")
-SEEDS = (3, 10, 42, 800, 1000)
+PREDICTIONS = ("higher", "lower", "two-sided")
+
+
+class DesignError(ValueError):
+    """A design file that cannot be used; the message names the file, the line and the fix."""
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One comparison that tests a hypothesis: ``variant`` minus ``baseline``, moving ``factor``."""
+
+    hypothesis: str
+    """"H1".."H4" (the paper's hypotheses on the oscillation) or "storage" (a question of ours)."""
+    question: str
+    """The hypothesis in a few words."""
+    variant: str
+    baseline: str
+    factor: str
+    """The factor the comparison moves, in words."""
+    predicted: str
+    """The variant's post-convergence oscillation against the baseline's if the hypothesis holds:
+    'higher', 'lower' or 'two-sided'."""
+    moved: tuple[str, ...] = ()
+    """train.csv diagnostics that must differ between the two variants (the manipulation check)."""
+    held: tuple[str, ...] = ()
+    """train.csv diagnostics that must not differ."""
+    also_moves: str = ""
+    """Other factors the comparison moves ('' for a one-factor comparison)."""
+
+    @property
+    def variants(self) -> tuple[str, str]:
+        return (self.variant, self.baseline)
+
+    @property
+    def one_factor(self) -> bool:
+        return not self.also_moves
+
+
+@dataclass(frozen=True)
+class DoseResponse:
+    """Variants that hold increasing doses of one factor (for example the episodes of history held)."""
+
+    hypothesis: str
+    variants: tuple[str, ...]
+    doses: tuple[float, ...]
+    dose_label: str
+
+
+@dataclass(frozen=True)
+class Factorial:
+    """A 2x2 factorial: ``cells`` maps (level of factor a, level of factor b) to the variant of that cell."""
+
+    name: str
+    factor_a: str
+    factor_b: str
+    cells: dict[tuple[str, str], str]
+
+    @property
+    def variants(self) -> tuple[str, ...]:
+        return tuple(self.cells.values())
 
 
 @dataclass(frozen=True)
 class Design:
-    """A set of (variant, seed) runs, the config overrides they share and where their outputs go."""
+    """A set of (variant, seed) runs, the config overrides they share, where their outputs go, and the
+    comparisons of the hypotheses that its variants can test."""
 
     name: str
     variants: tuple[str, ...]
@@ -45,6 +126,28 @@ class Design:
     """Render every ``rollout_stride``-th step."""
     rollout_size: int = 200
     """Rendered frame size in pixels (square)."""
+    window: tuple[int, int] = (300, 500)
+    """The common post-convergence window of the oscillation metrics: first and last episode (inclusive)."""
+    description: str = ""
+    declared_comparisons: tuple[Comparison, ...] = ()
+    """Every comparison of the design's comparisons file, whether or not its variants are in the design."""
+    declared_dose_responses: tuple[DoseResponse, ...] = ()
+    declared_factorials: tuple[Factorial, ...] = ()
+    source: Path | None = None
+    """The design file this design was read from."""
+
+    @property
+    def comparisons(self) -> tuple[Comparison, ...]:
+        """The declared comparisons whose two variants are both in the design."""
+        return tuple(c for c in self.declared_comparisons if set(c.variants) <= set(self.variants))
+
+    @property
+    def dose_responses(self) -> tuple[DoseResponse, ...]:
+        return tuple(d for d in self.declared_dose_responses if set(d.variants) <= set(self.variants))
+
+    @property
+    def factorials(self) -> tuple[Factorial, ...]:
+        return tuple(f for f in self.declared_factorials if set(f.variants) <= set(self.variants))
 
     @property
     def runs_dir(self) -> Path:
@@ -85,44 +188,276 @@ def run_dir(results_root: Path, variant: str, seed: int) -> Path:
     return Path(results_root) / "runs" / variant / f"seed-{seed}"
 
 
-FULL = Design(
-    name="full",
-    variants=VARIANTS,
-    seeds=SEEDS,
-    results_root=REPO_ROOT / "results",
-    report_dir=REPO_ROOT / "report",
-)
+# -- design files ---------------------------------------------------------------------------------------------
+def _line_of(text: str, needle: str, start: int = 1) -> int:
+    """The first line (1-based, at or after ``start``) of ``text`` that contains ``needle`` (else ``start``)."""
+    for i, line in enumerate(text.splitlines()[start - 1 :], start):
+        if needle in line:
+            return i
+    return start
 
-SMOKE = Design(
-    name="smoke",
-    variants=VARIANTS,
-    seeds=(3, 10),
-    results_root=REPO_ROOT / "results-smoke",
-    report_dir=REPO_ROOT / "results-smoke" / "report",
-    overrides={
-        "episodes": 6,
-        "max_episode_steps": 20,
-        "updates_per_episode": 10,
-        "eval_interval": 2,
-        "eval_episodes": 5,
-        "checkpoint_every": 2,
-    },
-    bootstrap_reps=200,
-    rollout_seed=3,
-    rollout_episodes=1,
-    rollout_stride=5,
-    rollout_size=96,
-)
 
-DESIGNS = {d.name: d for d in (FULL, SMOKE)}
+def _read_toml(path: Path) -> tuple[dict[str, Any], str]:
+    try:
+        text = path.read_text()
+        return tomllib.loads(text), text
+    except FileNotFoundError:
+        raise DesignError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise DesignError(f"{path}: not valid TOML ({e}); fix the syntax of that file") from None
+
+
+def _need(entry: dict[str, Any], key: str, kind: type, where: str) -> Any:
+    if key not in entry:
+        raise DesignError(f"{where}: missing key {key!r}")
+    value = entry[key]
+    if kind is list:
+        ok = isinstance(value, list)
+    elif kind is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, kind) and not isinstance(value, bool)
+    if not ok:
+        raise DesignError(f"{where}: key {key!r} must be a {kind.__name__}, got {value!r}")
+    return value
+
+
+COMPARISON_KEYS = {
+    "hypothesis",
+    "question",
+    "variant",
+    "baseline",
+    "factor",
+    "predicted",
+    "moved",
+    "held",
+    "also_moves",
+}
+
+
+def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResponse, ...], tuple[Factorial, ...]]:
+    """The comparisons, dose-responses and factorials of a comparisons file, validated.
+
+    Refused (:class:`DesignError`, naming the file and line): unknown keys, a prediction other than
+    :data:`PREDICTIONS`, a variant with no file in ``ablations/``, a comparison of a variant with itself, and a
+    (variant, baseline) pair declared twice.
+    """
+    raw, text = _read_toml(path)
+    unknown = set(raw) - {"comparison", "dose_response", "factorial"}
+    if unknown:
+        key = sorted(unknown)[0]
+        raise DesignError(
+            f"{path}:{_line_of(text, key)}: unknown section {key!r}; use [[comparison]], [[dose_response]] or "
+            "[[factorial]]"
+        )
+    known = set(available_variants())
+    headers = [i for i, line in enumerate(text.splitlines(), 1) if line.strip() == "[[comparison]]"]
+
+    def check_variant(name: Any, where: str, line: int) -> str:
+        if not isinstance(name, str) or name not in known:
+            raise DesignError(
+                f"{where} (line {_line_of(text, repr(name).strip(chr(39)), line)}): variant {name!r} has no file in "
+                f"{ABLATIONS_DIR}; add ablations/{name}.toml or use one of {sorted(known)}"
+            )
+        return name
+
+    comparisons: list[Comparison] = []
+    seen: dict[tuple[str, str], int] = {}
+    for n, entry in enumerate(raw.get("comparison", [])):
+        line = headers[n] if n < len(headers) else 1
+        where = f"{path}:{line}: comparison {n + 1}"
+        extra = set(entry) - COMPARISON_KEYS
+        if extra:
+            raise DesignError(
+                f"{where}: unknown key {sorted(extra)[0]!r}; allowed: {', '.join(sorted(COMPARISON_KEYS))}"
+            )
+        variant = check_variant(_need(entry, "variant", str, where), where, line)
+        baseline = check_variant(_need(entry, "baseline", str, where), where, line)
+        if variant == baseline:
+            raise DesignError(f"{where}: compares {variant!r} with itself; name another baseline")
+        if (variant, baseline) in seen:
+            raise DesignError(
+                f"{where}: {variant} vs {baseline} is declared twice (first at line {seen[variant, baseline]}); "
+                "remove one of them"
+            )
+        seen[variant, baseline] = line
+        predicted = _need(entry, "predicted", str, where)
+        if predicted not in PREDICTIONS:
+            raise DesignError(f"{where}: 'predicted' must be one of {list(PREDICTIONS)}, got {predicted!r}")
+        comparisons.append(
+            Comparison(
+                hypothesis=_need(entry, "hypothesis", str, where),
+                question=_need(entry, "question", str, where),
+                variant=variant,
+                baseline=baseline,
+                factor=_need(entry, "factor", str, where),
+                predicted=predicted,
+                moved=tuple(entry.get("moved", ())),
+                held=tuple(entry.get("held", ())),
+                also_moves=str(entry.get("also_moves", "")),
+            )
+        )
+    doses: list[DoseResponse] = []
+    for n, entry in enumerate(raw.get("dose_response", [])):
+        where = f"{path}: dose_response {n + 1}"
+        line = _line_of(text, "[[dose_response]]")
+        variants = [check_variant(v, where, line) for v in _need(entry, "variants", list, where)]
+        values = _need(entry, "doses", list, where)
+        if len(values) != len(variants):
+            raise DesignError(f"{where}: {len(variants)} variants but {len(values)} doses; give one dose per variant")
+        doses.append(
+            DoseResponse(
+                hypothesis=_need(entry, "hypothesis", str, where),
+                variants=tuple(variants),
+                doses=tuple(float(v) for v in values),
+                dose_label=_need(entry, "dose_label", str, where),
+            )
+        )
+    factorials: list[Factorial] = []
+    for n, entry in enumerate(raw.get("factorial", [])):
+        where = f"{path}: factorial {n + 1}"
+        line = _line_of(text, "[[factorial]]")
+        cells = {}
+        for cell in _need(entry, "cells", list, where):
+            key = (str(cell.get("a")), str(cell.get("b")))
+            if key in cells:
+                raise DesignError(f"{where}: cell {key} is declared twice")
+            cells[key] = check_variant(cell.get("variant"), where, line)
+        a_levels, b_levels = {a for a, _ in cells}, {b for _, b in cells}
+        if len(a_levels) != 2 or len(b_levels) != 2 or len(cells) != 4:
+            raise DesignError(
+                f"{where}: a 2x2 factorial needs four cells, two levels of each factor; got {sorted(cells)}"
+            )
+        factorials.append(
+            Factorial(
+                name=_need(entry, "name", str, where),
+                factor_a=_need(entry, "factor_a", str, where),
+                factor_b=_need(entry, "factor_b", str, where),
+                cells=cells,
+            )
+        )
+    return tuple(comparisons), tuple(doses), tuple(factorials)
+
+
+DESIGN_KEYS = {
+    "description",
+    "results",
+    "report",
+    "comparisons",
+    "seeds",
+    "variants",
+    "window",
+    "bootstrap_reps",
+    "overrides",
+    "rollouts",
+}
+ROLLOUT_KEYS = {"seed", "episodes", "stride", "size"}
+
+
+def read_design(path: Path) -> Design:
+    """The design of one file ``designs/<name>.toml``, validated (see ``designs/full.toml`` for the keys).
+
+    Refused (:class:`DesignError`, naming the file and line): unknown keys, a variant with no file in
+    ``ablations/``, a variant or seed listed twice, and anything the comparisons file refuses. ``variants =
+    "all"`` takes every file in ``ablations/``.
+    """
+    raw, text = _read_toml(path)
+    extra = set(raw) - DESIGN_KEYS
+    if extra:
+        key = sorted(extra)[0]
+        raise DesignError(
+            f"{path}:{_line_of(text, key)}: unknown key {key!r}; allowed: {', '.join(sorted(DESIGN_KEYS))}"
+        )
+    where = str(path)
+    known = available_variants()
+    variants = raw.get("variants")
+    if variants == "all":
+        variants = known
+    elif not isinstance(variants, list) or not variants:
+        raise DesignError(f"{path}:{_line_of(text, 'variants')}: 'variants' must be a list of variant names or \"all\"")
+    start = _line_of(text, "variants")
+    seen: set[str] = set()
+    for v in variants:
+        line = _line_of(text, f'"{v}"', start)
+        if v not in known:
+            raise DesignError(
+                f"{path}:{line}: unknown variant {v!r}: no file ablations/{v}.toml. Known variants: {', '.join(known)}"
+            )
+        if v in seen:
+            raise DesignError(f"{path}:{line}: variant {v!r} is listed twice; remove one of the lines")
+        seen.add(v)
+    if BASE_VARIANT not in variants:
+        raise DesignError(f"{path}:{start}: the variants must include {BASE_VARIANT!r} (every comparison's reference)")
+    seeds = _need(raw, "seeds", list, where)
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise DesignError(f"{path}:{_line_of(text, 'seeds')}: 'seeds' must be a list of non-negative integers")
+    if len(set(seeds)) != len(seeds):
+        raise DesignError(f"{path}:{_line_of(text, 'seeds')}: a seed is listed twice in {seeds}")
+    window = raw.get("window", [300, 500])
+    if not (isinstance(window, list) and len(window) == 2 and all(isinstance(w, int) for w in window)) or not (
+        0 <= window[0] < window[1]
+    ):
+        raise DesignError(f"{path}:{_line_of(text, 'window')}: 'window' must be [first, last] episodes, first < last")
+    rollouts = raw.get("rollouts", {})
+    if set(rollouts) - ROLLOUT_KEYS:
+        key = sorted(set(rollouts) - ROLLOUT_KEYS)[0]
+        raise DesignError(
+            f"{path}:{_line_of(text, key)}: unknown key {key!r} in [rollouts]; allowed: {sorted(ROLLOUT_KEYS)}"
+        )
+    comparisons: tuple = ((), (), ())
+    if "comparisons" in raw:
+        comparisons = read_comparisons(path.parent / _need(raw, "comparisons", str, where))
+    return Design(
+        name=path.stem,
+        variants=tuple(variants),
+        seeds=tuple(seeds),
+        results_root=REPO_ROOT / _need(raw, "results", str, where),
+        report_dir=REPO_ROOT / _need(raw, "report", str, where),
+        overrides=dict(raw.get("overrides", {})),
+        bootstrap_reps=int(raw.get("bootstrap_reps", 50_000)),
+        rollout_seed=int(rollouts.get("seed", 42)),
+        rollout_episodes=int(rollouts.get("episodes", 3)),
+        rollout_stride=int(rollouts.get("stride", 2)),
+        rollout_size=int(rollouts.get("size", 200)),
+        window=(window[0], window[1]),
+        description=str(raw.get("description", "")),
+        declared_comparisons=comparisons[0],
+        declared_dose_responses=comparisons[1],
+        declared_factorials=comparisons[2],
+        source=path,
+    )
+
+
+def design_names() -> list[str]:
+    """The designs in ``designs/`` (file names without ``.toml``; ``comparisons.toml`` is not a design)."""
+    return sorted(p.stem for p in DESIGNS_DIR.glob("*.toml") if p.stem != "comparisons")
+
+
+_DESIGNS: dict[str, Design] | None = None
+
+
+def designs() -> dict[str, Design]:
+    """Every design of ``designs/``, read once (a broken file raises :class:`DesignError` naming it)."""
+    global _DESIGNS
+    if _DESIGNS is None:
+        _DESIGNS = {name: read_design(DESIGNS_DIR / f"{name}.toml") for name in design_names()}
+    return _DESIGNS
 
 
 def get_design(name: str) -> Design:
-    """The design called ``name`` ('full' or 'smoke'), with a clear error otherwise."""
-    try:
-        return DESIGNS[name]
-    except KeyError:
-        raise ValueError(f"unknown study design {name!r}; choose one of {sorted(DESIGNS)}") from None
+    """The design called ``name`` (a file in ``designs/``), with a clear error otherwise."""
+    if name not in design_names():
+        raise DesignError(f"unknown study design {name!r}; choose one of {design_names()} (files in {DESIGNS_DIR})")
+    return designs()[name]
+
+
+def __getattr__(name: str) -> Any:
+    """``FULL``, ``SMOKE`` and ``DESIGNS`` are read from the design files on first use."""
+    if name == "DESIGNS":
+        return designs()
+    if name in ("FULL", "SMOKE"):
+        return designs()[name.lower()]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def checkpoint_dir(out_dir: Path) -> Path:
@@ -132,7 +467,7 @@ def checkpoint_dir(out_dir: Path) -> Path:
     to ``CACHE_ROOT/checkpoints/other/<sha256 of its absolute path, 16 hex>``.
     """
     out = Path(out_dir).resolve()
-    for d in DESIGNS.values():
+    for d in designs().values():
         try:
             rel = out.relative_to(d.runs_dir.resolve())
         except ValueError:

@@ -3,7 +3,7 @@
 A :class:`Job` is one notebook execution (a training run, an ablation notebook) with its log file. An
 executor runs a list of jobs and reports each start and finish through ``on_event``; it never raises for a
 failing job: the failure comes back as a :class:`JobResult` with ``ok=False`` and the log path, and the
-other jobs still run. A cluster executor (issue 8: Ray) implements the same :meth:`Executor.run`.
+other jobs still run. A cluster executor (:mod:`study.ray_executor`) implements the same :meth:`Executor.run`.
 """
 
 from __future__ import annotations
@@ -176,23 +176,5 @@ class LocalExecutor:
         return [results[i] for i in range(len(jobs))]
 
 
-def _ray_executor(workers: int) -> Executor:
-    """Training runs as Ray tasks (:mod:`study.ray_executor`, imported only when asked for: Ray is optional)."""
-    from study.ray_executor import make_ray_executor
-
-    return make_ray_executor(workers)
-
-
-EXECUTORS: dict[str, Callable[[int], Executor]] = {
-    "local": lambda workers: LocalExecutor(workers),
-    "ray": _ray_executor,
-}
-"""Executor factories by name (the ``--executor`` flag); each takes the number of parallel jobs."""
-
-
-def make_executor(name: str, workers: int) -> Executor:
-    """The executor called ``name`` running ``workers`` jobs at a time, with a clear error otherwise."""
-    try:
-        return EXECUTORS[name](workers)
-    except KeyError:
-        raise ValueError(f"unknown executor {name!r}; choose one of {sorted(EXECUTORS)}") from None
+EXECUTORS = ("local", "ray")
+"""The executors by name (the ``--executor`` flag); :func:`study.schedule.make_executor` builds them."""

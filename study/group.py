@@ -27,11 +27,11 @@ import numpy as np
 import torch
 
 from agents.ensemble import LockstepSAC
-from agents.sac import HYPERPARAMS
+from agents.hyperparams import HYPERPARAMS
 from study import design, guard
 from study.config import RunConfig
-from study.runs import run_lock
-from study.train import RunResult, RunSession, progress_bar
+from study.runs import RunResult, progress_bar, run_lock
+from study.train import RunSession
 
 SCHEDULE_FIELDS = (
     "episodes",

@@ -59,6 +59,25 @@ QUIET = {"include_dashboard": False, "log_to_driver": False, "configure_logging"
 """ray.init options: no dashboard, worker output stays in the job logs (it comes back with each run)."""
 
 
+def start_local(options: dict[str, Any]) -> None:
+    """``ray.init(**options)`` with every server of the new local instance on 127.0.0.1.
+
+    A local instance is for this machine only: nothing else should reach its ports. ``ray.init`` turns a
+    loopback ``_node_ip_address`` into the machine's network address unless Ray's cluster mode is off while it
+    starts, so the flag is switched off for the call (a private Ray constant: ``tests/test_ray_local_address.py``
+    fails if an upgrade changes that).
+    """
+    import ray
+    import ray._private.ray_constants as ray_constants
+
+    saved = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        ray.init(**options)
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
+
+
 def local_instance(cpus: int, object_store_mb: int = 200, gpus: bool = False) -> dict[str, Any]:
     """``ray.init`` options of a local Ray instance with ``cpus`` CPUs (and the machine's GPUs when ``gpus``).
 
@@ -351,7 +370,7 @@ class RayExecutor:
                     "`ray start --head` or unset RAY_ADDRESS to run on a local Ray instance"
                 ) from None
         else:
-            ray.init(**local_instance(self.local_cpus, self.object_store_mb, gpus=bool(self.num_gpus)))
+            start_local(local_instance(self.local_cpus, self.object_store_mb, gpus=bool(self.num_gpus)))
         return True
 
     def _run_remote(self, jobs: list[Job], emit: OnEvent) -> list[JobResult]:

@@ -14,6 +14,7 @@ interrupted run never leaves a half-written file and never looks finished.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -22,13 +23,14 @@ import subprocess
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+from tqdm.auto import tqdm
 
 from study import design
 
@@ -177,6 +179,25 @@ def code_commit(paths: Sequence[str] = ()) -> str:
         return "unknown"
 
 
+def training_identity() -> str:
+    """Short sha256 of the content of :data:`study.design.TRAINING_SOURCES` (file names and bytes, sorted).
+
+    Two runs with the same identity and config hash were computed by the same code with the same locked
+    packages, whatever the commit (a commit that touches only the report or the docs leaves it unchanged).
+    """
+    h = hashlib.sha256()
+    root = design.REPO_ROOT
+    files: list[Path] = []
+    for rel in design.TRAINING_SOURCES:
+        p = root / rel
+        files.extend(sorted(p.glob("*.py")) if p.is_dir() else [p])
+    for f in sorted(files):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes() if f.exists() else b"(missing)")
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for name in PACKAGES:
@@ -189,6 +210,21 @@ def package_versions() -> dict[str, str]:
 
 def machine() -> dict[str, Any]:
     return {"platform": platform.platform(), "processor": platform.machine(), "cpus": os.cpu_count()}
+
+
+@dataclass
+class RunResult:
+    """What a finished run returns besides its files."""
+
+    evals: list[dict[str, Any]]
+    train: list[dict[str, Any]]
+    wall_s: float
+    path: Path | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def progress_bar(desc: str, initial: int, total: int, enabled: bool) -> tqdm:
+    return tqdm(initial=initial, total=total, desc=desc, disable=not enabled, unit="ep", dynamic_ncols=True)
 
 
 @dataclass(frozen=True)

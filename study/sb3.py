@@ -41,19 +41,20 @@ from study.runs import (
     EVAL_COLUMNS,
     TRAIN_COLUMNS,
     RunFolder,
+    RunResult,
     RunWriteError,
     atomic_write_bytes,
     code_commit,
     csv_bytes,
     machine,
     package_versions,
+    progress_bar,
     run_lock,
+    training_identity,
 )
 
 if TYPE_CHECKING:
     import torch
-
-    from study.train import RunResult
 
 INSTALL = "pip install -c requirements.lock -r requirements-bench.lock"
 """The command that installs the bench extra (Stable-Baselines3 at its pinned version); ``make bench`` runs it."""
@@ -422,6 +423,7 @@ def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> d
         "config": cfg.to_dict(),
         "config_hash": cfg.config_hash(),
         "code_version": TRAINING_CODE_VERSION,
+        "training_identity": training_identity(),
         "commit": code_commit(),
         "packages": package_versions() | {"stable-baselines3": trainer.sb3_version},
         "machine": machine(),
@@ -448,7 +450,6 @@ def train_run(
     sb3 run has no checkpoint and always starts from episode 0. A run that raises is marked ``failed``.
     """
     from study import checkpoint, design
-    from study.train import RunResult, progress_bar
 
     if out_dir is not None and lock:
         with run_lock(Path(out_dir), design.lock_dir(Path(out_dir))):

@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from safetensors.torch import save as safetensors_bytes
-from tqdm.auto import tqdm
 
 from agents import (
     DIAGNOSTICS,
@@ -36,13 +34,16 @@ from study.runs import (
     EVAL_COLUMNS,
     TRAIN_COLUMNS,
     RunFolder,
+    RunResult,
     RunWriteError,
     atomic_write_bytes,
     code_commit,
     csv_bytes,
     machine,
     package_versions,
+    progress_bar,
     run_lock,
+    training_identity,
 )
 
 
@@ -102,17 +103,6 @@ def batch_diagnostics(batch, episode: int) -> dict[str, float]:
         out["per_weight_mean"] = float(batch.weights.mean())
         out["per_weight_max"] = float(batch.weights.max())
     return out
-
-
-@dataclass
-class RunResult:
-    """What a finished run returns besides its files."""
-
-    evals: list[dict[str, Any]]
-    train: list[dict[str, Any]]
-    wall_s: float
-    path: Path | None = None
-    timings: dict[str, float] = field(default_factory=dict)
 
 
 class Trainer:
@@ -292,6 +282,7 @@ def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **ext
         "config": cfg.to_dict(),
         "config_hash": cfg.config_hash(),
         "code_version": TRAINING_CODE_VERSION,
+        "training_identity": training_identity(),
         "commit": code_commit(),
         "packages": package_versions(),
         "machine": machine(),
@@ -367,10 +358,6 @@ class RunSession:
             checkpoint.remove(self.ckpt)  # only after the complete run.json is on disk
         trainer.eval_envs.close()
         return RunResult(trainer.evals, trainer.train_rows, wall, folder.path if folder else None, trainer.timings)
-
-
-def progress_bar(desc: str, initial: int, total: int, enabled: bool) -> tqdm:
-    return tqdm(initial=initial, total=total, desc=desc, disable=not enabled, unit="ep", dynamic_ncols=True)
 
 
 def train_run(

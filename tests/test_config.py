@@ -81,3 +81,29 @@ def test_parse_override_uses_toml_values():
     assert parse_override("hidden_sizes=[64, 64]") == ("hidden_sizes", [64, 64])
     with pytest.raises(ConfigError, match="key=value"):
         parse_override("batch_size")
+
+
+def test_training_identity_follows_the_training_code_and_nothing_else(tmp_path, monkeypatch):
+    """The identity changes with a byte of agents/ or the lock file, not with the README or the report."""
+    import shutil
+
+    from study import design
+    from study.runs import training_identity
+
+    for rel in (*design.TRAINING_SOURCES, "README.md"):
+        src, dst = design.REPO_ROOT / rel, tmp_path / rel
+        if src.is_dir():
+            shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__"))
+        elif src.exists():
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(src, dst)
+    monkeypatch.setattr(design, "REPO_ROOT", tmp_path)
+    first = training_identity()
+    assert first == training_identity()
+    (tmp_path / "README.md").write_text("edited")
+    assert training_identity() == first
+    (tmp_path / "agents" / "sac.py").write_text((tmp_path / "agents" / "sac.py").read_text() + "\n# edited\n")
+    second = training_identity()
+    assert second != first
+    (tmp_path / "requirements.lock").write_text((tmp_path / "requirements.lock").read_text() + "\n")
+    assert training_identity() not in (first, second)

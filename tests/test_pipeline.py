@@ -41,6 +41,11 @@ def job_runs(results) -> list[str]:
     return sorted(k for r in results for k in r.job.key.split(" + "))
 
 
+def _variant_seed(key: str) -> tuple[str, int]:
+    variant, seed = key.split("/seed-")
+    return variant, int(seed)
+
+
 def run_json_bytes(d: design.Design) -> dict[str, bytes]:
     return {f"{v}/seed-{s}": (d.run_dir(v, s) / "run.json").read_bytes() for v, s in d.runs()}
 
@@ -69,8 +74,15 @@ def test_smoke_study_is_complete(smoke):
     d, result = smoke
     assert result.exit_code == 0, result.summary()
     assert job_runs(result.trained) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
-    # trained in groups (per seed: the five variants that share an agent config; fixed_alpha's seeds together)
-    assert len(result.trained) == 3 and all(r.job.notebook == "train_group" for r in result.trained)
+    # trained in lockstep groups of at most five runs that share an agent config (per seed, the variants of
+    # core's agent; each temperature variant's seeds together); Stable-Baselines3 runs alone
+    for r in result.trained:
+        runs = r.job.key.split(" + ")
+        sb3 = [k for k in runs if schedule.run_config(d, *_variant_seed(k)).implementation == "sb3"]
+        assert (r.job.notebook, len(runs)) == ("train", 1) if sb3 else r.job.notebook == "train_group", r.job.key
+        assert len(runs) <= schedule.GROUP_SIZE
+    groups = [r for r in result.trained if r.job.notebook == "train_group"]
+    assert len(groups) < len(d.runs()) / 2  # grouping happened
     for r in result.trained:
         assert error_outputs(r.job.output) == [], r.job.output
     assert all(s.status == "done" for s in schedule.plan(d)), schedule.describe_plan(schedule.plan(d))
@@ -85,8 +97,11 @@ def test_smoke_study_is_complete(smoke):
         nb = d.ablations_dir / f"{v}.ipynb"
         assert nb.exists(), nb
         assert error_outputs(nb) == []
-    # every grouped run gets its own notebook afterwards (it plots, the run is up to date), then the ablations
-    expected = [f"{v}/seed-{s}" for v, s in d.runs()] + [f"ablation/{v}" for v in schedule.ablation_variants(d)]
+    # every grouped run gets its own notebook afterwards (it plots, the run is up to date), then the ablations; a
+    # run trained alone (Stable-Baselines3) was trained by its own notebook
+    alone = {k for r in result.trained if r.job.notebook == "train" for k in r.job.key.split(" + ")}
+    expected = [f"{v}/seed-{s}" for v, s in d.runs() if f"{v}/seed-{s}" not in alone]
+    expected += [f"ablation/{v}" for v in schedule.ablation_variants(d)]
     assert sorted(r.job.key for r in result.notebooks) == sorted(expected)
     # the invocation is in the study log, with what it trained and its wall time (the report's compute section)
     log = pd.read_csv(d.study_log)

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from study import cli, design, schedule
-from study.executors import Job, JobResult, make_executor, run_job
+from study.executors import Job, JobResult, run_job
 from study.ray_executor import (
     INSTALL_HINT,
     RayExecutor,
@@ -28,8 +28,10 @@ from study.ray_executor import (
     collect,
     local_instance,
     relocate,
+    start_local,
     write_outcome,
 )
+from study.schedule import make_executor
 
 RUN_FILES = ("actor.safetensors", "evals.csv", "run.json", "train.csv", "train.ipynb")
 
@@ -37,10 +39,11 @@ RUN_FILES = ("actor.safetensors", "evals.csv", "run.json", "train.csv", "train.i
 @pytest.fixture(scope="module")
 def ray_local():
     """A local Ray instance shared by the module's tests (2 CPUs, small object store, no dashboard)."""
-    ray = pytest.importorskip("ray")
+    import ray
+
     # The tasks below run callables defined in this file, which the workers cannot import: ship them by value.
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(**local_instance(2, object_store_mb=200))
+    start_local(local_instance(2, object_store_mb=200))
     yield ray
     ray.shutdown()
 

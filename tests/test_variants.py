@@ -12,7 +12,15 @@ import pytest
 import torch
 from rollouts import random_episode
 
-from agents import SAC, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer, SACConfig
+from agents import (
+    SAC,
+    FinalSampleReplayBuffer,
+    FutureReplayBuffer,
+    PrioritizedReplayBuffer,
+    ReplayBuffer,
+    ReservoirReplayBuffer,
+    SACConfig,
+)
 from study import design, envs
 from study.config import ConfigError, load_config
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS
@@ -77,17 +85,23 @@ def test_variant_smoke_run(path, tmp_path):
         assert train[PER_COLUMNS].isna().all().all()
     if cfg.her == "none":
         assert (trained["relabeled_frac"] == 0).all() and trained["relabeled_reward0_frac"].isna().all()
+    elif cfg.implementation == "sb3":  # SB3 does not say which stored rows it sampled: no ages, no goal distance
+        assert (trained["relabeled_frac"] > 0).all()
+        assert trained[["sample_age_mean", "relabel_goal_dist"]].isna().all().all()
     else:
         assert (trained["relabeled_frac"] > 0).all() and trained["relabel_goal_dist"].notna().all()
     if not cfg.learn_alpha:
-        assert (trained["alpha"].astype(np.float32) == np.float32(0.2)).all() and (trained["alpha_loss"] == 0).all()
+        fixed = np.float32(cfg.alpha_init)
+        assert (trained["alpha"].astype(np.float32) == fixed).all() and (trained["alpha_loss"] == 0).all()
     else:
-        assert (trained["alpha"].astype(np.float32) != np.float32(0.2)).all()
+        assert (trained["alpha"].astype(np.float32) != np.float32(cfg.alpha_init)).all()
+    if cfg.samples_relabels:  # relabeled at sampling time: about k/(k+1) of each batch of 8
+        assert trained["relabeled_frac"].between(0, 1).all() and trained["relabeled_frac"].mean() > 0.2
 
 
 def test_variant_files_state_only_what_differs_and_describe_themselves():
     core = read_toml(design.variant_file("core"))
-    assert set(design.VARIANTS) <= {p.stem for p in VARIANT_FILES}
+    assert set(design.FULL.variants) <= {p.stem for p in VARIANT_FILES}
     for path in VARIANT_FILES:
         values = read_toml(path)
         assert isinstance(values.get("description"), str) and values["description"].strip(), path
@@ -108,10 +122,15 @@ def test_variants_command_lists_every_file_with_its_description():
         [sys.executable, "-m", "study", "variants"], capture_output=True, text=True, check=True, cwd=design.REPO_ROOT
     )
     lines = res.stdout.strip().splitlines()
-    assert len(lines) == len(VARIANT_FILES) >= 6
-    for path, line in zip(sorted(VARIANT_FILES, key=lambda p: (p.stem != "core", p.stem)), lines, strict=True):
+    names = [line for line in lines if not line.startswith(" ")]
+    assert len(names) == len(VARIANT_FILES) >= 13
+    for path, line in zip(sorted(VARIANT_FILES, key=lambda p: (p.stem != "core", p.stem)), names, strict=True):
         name, desc = line.split(maxsplit=1)
         assert name == path.stem and desc == read_toml(path)["description"]
+        if name != "core":  # then the keys it changes, as in its file
+            changes = lines[lines.index(line) + 1].split("changes: ", 1)[1]
+            own = [k for k in read_toml(path) if k != "description"]
+            assert [c.split(" = ")[0] for c in changes.split(", ")] == own
 
 
 @pytest.mark.parametrize(
@@ -122,6 +141,13 @@ def test_variants_command_lists_every_file_with_its_description():
         ("future_k4", FutureReplayBuffer, "future"),
         ("per", PrioritizedReplayBuffer, "final"),
         ("large_buffer", ReplayBuffer, "final"),
+        ("final_k1", FinalSampleReplayBuffer, "final_sampled"),
+        ("final_k4", FinalSampleReplayBuffer, "final_sampled"),
+        ("future_k1", FutureReplayBuffer, "future"),
+        ("buffer_20k", ReplayBuffer, "final"),
+        ("reservoir", ReservoirReplayBuffer, "final"),
+        ("fixed_alpha_low", ReplayBuffer, "final"),
+        ("auto_alpha_high", ReplayBuffer, "final"),
     ],
 )
 def test_trainer_builds_the_variants_buffer(variant, buffer_type, relabel):
@@ -129,8 +155,15 @@ def test_trainer_builds_the_variants_buffer(variant, buffer_type, relabel):
     trainer = Trainer(cfg)
     assert type(trainer.buffer) is buffer_type and trainer.buffer.relabel == relabel
     assert trainer.buffer.capacity == cfg.buffer_size
-    if variant == "future_k4":
-        assert trainer.buffer.k == 4 and trainer.buffer.future_p == pytest.approx(0.8)
+    if variant in ("future_k4", "final_k4", "final_k1", "future_k1"):
+        k = int(variant[-1])
+        assert trainer.buffer.k == k and trainer.buffer.relabel_p == pytest.approx(k / (k + 1))
+    if variant == "fixed_alpha_low":
+        assert trainer.agent.alpha_optimizer is None and float(trainer.agent.alpha) == pytest.approx(0.01)
+    if variant == "auto_alpha_high":
+        assert trainer.agent.target_entropy == pytest.approx(1.9) and trainer.agent.alpha_optimizer is not None
+    elif variant != "fixed_alpha_low":
+        assert trainer.agent.target_entropy == -4.0  # -dim(A)
     if variant == "per":
         assert (trainer.buffer.alpha, trainer.buffer.beta_start, trainer.buffer.beta_end) == (0.6, 0.4, 1.0)
         assert trainer.buffer.eps == 1e-6 and trainer.buffer.total_updates == 500 * 100
@@ -156,9 +189,19 @@ def ablations(tmp_path, monkeypatch):
     [
         ("per_alpha = 0.5", "'per_alpha'", "set prioritized = true"),
         ("per_beta_end = 0.9\nprioritized = false", "'per_beta_end'", "set prioritized = true"),
-        ('her = "future"\nprioritized = true', "'prioritized'", 'Set her = "final" or "none", or prioritized = false'),
-        ("her_k = 8", "'her_k'", 'set her = "future"'),
+        ('her = "future"\nprioritized = true', "'prioritized'", "Set prioritized = false, or relabel by stored"),
+        ("her_sampling = true\nprioritized = true", "'prioritized'", "Set prioritized = false, or relabel by stored"),
+        ("her_k = 8", "'her_k'", 'set her = "future" or her_sampling = true'),
+        ('her = "none"\nher_sampling = true', "'her_sampling'", 'set her = "final"'),
+        ('her = "future"\nher_sampling = true', "'her_sampling'", 'set her = "final"'),
         ("learn_alpha = false\nalpha_lr = 1e-3", "'alpha_lr'", "set learn_alpha = true"),
+        ("learn_alpha = false\ntarget_entropy = 1.0", "'target_entropy'", "set learn_alpha = true"),
+        ('buffer_policy = "reservoir"\nprioritized = true', "'buffer_policy'", 'buffer_policy = "fifo"'),
+        ('buffer_policy = "reservoir"\nher_sampling = true', "'buffer_policy'", 'buffer_policy = "fifo"'),
+        ('buffer_policy = "reservoir"\nher = "future"', "'buffer_policy'", 'buffer_policy = "fifo"'),
+        ('buffer_policy = "reservoir"\nbuffer_size = 10001', "'buffer_size'", "Use an even buffer_size"),
+        ('buffer_policy = "lifo"', "'buffer_policy'", "one of ['fifo', 'reservoir']"),
+        ("her_sampling = true\nbuffer_size = 50", "'buffer_size'", "Raise buffer_size to at least 100"),
         ("buffer_size = 150", "'buffer_size'", "Raise buffer_size to at least 200"),
         ('her = "none"\nbuffer_size = 50', "'buffer_size'", "Raise buffer_size to at least 100"),
         ("batch_size = 20000", "'batch_size'", "lower batch_size or raise buffer_size"),
@@ -190,13 +233,6 @@ def test_prioritized_future_from_the_command_line_is_rejected():
 def rollout(env, T: int, seed: int):
     """A T-step random-action episode: obs (T+1, 10), achieved (T+1, 3), goal (3,), actions (T, 4)."""
     return random_episode(env, T, seed)[:4]
-
-
-@pytest.fixture(scope="module")
-def env():
-    e = envs.make_env(max_episode_steps=10)
-    yield e
-    e.close()
 
 
 def test_no_her_never_stores_a_relabeled_entry(env):

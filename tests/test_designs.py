@@ -1,0 +1,158 @@
+"""Study designs are files: what they declare, what they refuse, and a variant added with no code change."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from study import design
+
+REPO = design.REPO_ROOT
+
+
+@pytest.fixture
+def folders(tmp_path, monkeypatch):
+    """Private copies of ablations/ and designs/ that the design module reads (the real ones are never written)."""
+    ablations, designs = tmp_path / "ablations", tmp_path / "designs"
+    shutil.copytree(REPO / "ablations", ablations)
+    shutil.copytree(REPO / "designs", designs)
+    monkeypatch.setattr(design, "ABLATIONS_DIR", ablations)
+    monkeypatch.setattr(design, "DESIGNS_DIR", designs)
+    monkeypatch.setattr(design, "_DESIGNS", None)
+    return ablations, designs
+
+
+def refused(path: Path, *fragments: str) -> str:
+    with pytest.raises(design.DesignError) as err:
+        design.read_design(path)
+    msg = str(err.value)
+    for fragment in fragments:
+        assert fragment in msg, msg
+    return msg
+
+
+def test_the_committed_designs_read_and_their_comparisons_fit():
+    full, smoke = design.get_design("full"), design.get_design("smoke")
+    assert full.variants[0] == smoke.variants[0] == design.BASE_VARIANT
+    assert set(smoke.variants) == set(design.available_variants())  # the smoke study runs every variant file
+    assert full.window == (300, 500) and full.results_root == REPO / "results" and full.overrides == {}
+    for d in (full, smoke):
+        for c in d.comparisons:
+            assert {c.variant, c.baseline} <= set(d.variants) and c.predicted in design.PREDICTIONS
+    # every hypothesis of the paper has a one-factor comparison declared
+    one_factor = {c.hypothesis for c in full.declared_comparisons if c.one_factor}
+    assert {"H1", "H2", "H3", "H4"} <= one_factor
+    (hera,) = smoke.factorials
+    assert sorted(hera.cells) == [("final", "0.5"), ("final", "0.8"), ("future", "0.5"), ("future", "0.8")]
+
+
+def test_unknown_variant_is_refused_with_file_and_line(folders):
+    _, designs = folders
+    text = (designs / "full.toml").read_text().replace('    "per",\n', '    "per",\n    "my_idae",\n')
+    (designs / "full.toml").write_text(text)
+    line = text.splitlines().index('    "my_idae",') + 1
+    refused(designs / "full.toml", f"full.toml:{line}", "unknown variant 'my_idae'", "ablations/my_idae.toml")
+
+
+def test_duplicate_variant_is_refused_with_file_and_line(folders):
+    _, designs = folders
+    text = (designs / "full.toml").read_text().replace('    "large_buffer",\n', '    "large_buffer",\n    "per",\n')
+    (designs / "full.toml").write_text(text)
+    refused(designs / "full.toml", "full.toml:", "'per' is listed twice")
+
+
+def test_comparison_of_an_unknown_variant_is_refused_with_file_and_line(folders):
+    _, designs = folders
+    path = designs / "comparisons.toml"
+    text = path.read_text().replace('variant = "buffer_20k"', 'variant = "buffer_2k"', 1)
+    path.write_text(text)
+    lines = text.splitlines()
+    at = lines.index('variant = "buffer_2k"')
+    header = max(i for i in range(at) if lines[i] == "[[comparison]]")
+    refused(designs / "full.toml", f"comparisons.toml:{header + 1}", f"(line {at + 1})", "'buffer_2k' has no file")
+
+
+def test_duplicate_comparison_is_refused(folders):
+    _, designs = folders
+    path = designs / "comparisons.toml"
+    text = path.read_text()
+    first = text[text.index("[[comparison]]") : text.index("[[comparison]]", text.index("[[comparison]]") + 1)]
+    path.write_text(text + "\n" + first)
+    refused(designs / "full.toml", "buffer_20k vs core is declared twice", "remove one of them")
+
+
+def test_bad_prediction_and_unknown_keys_are_refused(folders):
+    _, designs = folders
+    path = designs / "comparisons.toml"
+    path.write_text(path.read_text().replace('predicted = "lower"', 'predicted = "less"', 1))
+    refused(designs / "full.toml", "'predicted' must be one of ['higher', 'lower', 'two-sided']")
+    (designs / "full.toml").write_text((designs / "full.toml").read_text() + "\nsedes = [1]\n")
+    refused(designs / "full.toml", "unknown key 'sedes'")
+
+
+def test_a_broken_design_file_is_a_clear_cli_error(folders):
+    _, designs = folders
+    (designs / "full.toml").write_text((designs / "full.toml").read_text().replace('"no_her"', '"no_hre"'))
+    env = {**os.environ, "STUDY_DESIGNS": str(designs), "STUDY_ABLATIONS": str(folders[0])}
+    res = subprocess.run(
+        [sys.executable, "-m", "study", "variants"], capture_output=True, text=True, env=env, cwd=REPO, timeout=120
+    )
+    assert res.returncode == 2 and "unknown variant 'no_hre'" in res.stderr and "Traceback" not in res.stderr
+
+
+TINY_DESIGN = """description = "core and a new idea, one seed, a few short episodes"
+results = "{results}"
+report = "{results}/report"
+comparisons = "comparisons.toml"
+seeds = [3]
+variants = [
+    "core",
+    "my_idea",
+]
+window = [2, 4]
+bootstrap_reps = 50
+
+[overrides]
+episodes = 4
+max_episode_steps = 10
+updates_per_episode = 5
+eval_interval = 2
+eval_episodes = 3
+checkpoint_every = 0
+batch_size = 16
+hidden_sizes = [16, 16]
+"""
+
+
+def test_a_new_variant_joins_the_study_with_one_file_and_one_line(tmp_path, folders):
+    """``ablations/my_idea.toml`` plus its line in a design: ``make study`` trains it, its ablation notebook is
+    executed and the report lists it, with no code change."""
+    ablations, designs = folders
+    (ablations / "my_idea.toml").write_text('description = "a lower discount"\n\ngamma = 0.95\n')
+    results = tmp_path / "results"
+    (designs / "tiny.toml").write_text(TINY_DESIGN.format(results=results))
+    env = {
+        **os.environ,
+        "STUDY_DESIGNS": str(designs),
+        "STUDY_ABLATIONS": str(ablations),
+        "STUDY_CACHE": str(tmp_path / "cache"),
+    }
+    res = subprocess.run(
+        [sys.executable, "-m", "study", "study", "--design", "tiny", "--jobs", "1", "--no-progress"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    evals = pd.read_csv(results / "runs" / "my_idea" / "seed-3" / "evals.csv")
+    assert evals["episode"].tolist() == [0, 2, 4]
+    assert (results / "ablations" / "my_idea.ipynb").is_file()
+    assert "my_idea" in (results / "report" / "REPORT.md").read_text()
