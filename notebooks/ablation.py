@@ -31,14 +31,15 @@ import matplotlib.pyplot as plt
 
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
-from study import plots, schedule
+from study import schedule
+from study.analysis import figures, stats, tables
 from study.design import BASE_VARIANT
 
 study_design = schedule.resolve_design(design, results_root)
 variants = [BASE_VARIANT, variant]
 states = schedule.ensure_runs(study_design, variants, jobs)
 print(schedule.describe_plan(states))
-evals = plots.load_evals(study_design, variants)
+evals = tables.load_evals(study_design, variants)
 
 # %% [markdown]
 # ## Success curves per seed
@@ -46,7 +47,7 @@ evals = plots.load_evals(study_design, variants)
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True, constrained_layout=True)
 for ax, name in zip(axes, variants):
-    plots.plot_seed_curves(evals, name, ax=ax)
+    figures.plot_seed_curves(evals, name, ax=ax)
 plt.show()
 
 # %% [markdown]
@@ -55,9 +56,10 @@ plt.show()
 # %%
 scores = {}
 for name in variants:
-    scores[name], episodes_axis = plots.score_matrix(evals, name)
-points, intervals = plots.iqm_curves(scores, reps=study_design.bootstrap_reps)
-plots.plot_interval_curves(episodes_axis, points, intervals)
+    scores[name], episodes_axis = stats.score_matrix(evals, name)
+points, intervals = stats.iqm_curve_intervals(scores, reps=study_design.bootstrap_reps)
+colors = figures.variant_colors(study_design.variants)
+figures.plot_interval_curves(episodes_axis, points, intervals, colors=colors)
 plt.show()
 
 # %% [markdown]
@@ -65,8 +67,8 @@ plt.show()
 # Success at the last evaluation: IQM and mean over seeds with 95% intervals.
 
 # %%
-final_points, final_intervals = plots.final_aggregates(scores, reps=study_design.bootstrap_reps)
-plots.plot_final_comparison(final_points, final_intervals)
+final_points, final_intervals = stats.final_iqm_and_mean(scores, reps=study_design.bootstrap_reps)
+figures.plot_final_comparison(final_points, final_intervals)
 plt.show()
 final = evals[evals["episode"] == evals["episode"].max()]
 final.pivot(index="seed", columns="variant", values="success_rate")

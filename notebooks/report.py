@@ -13,10 +13,10 @@
 # %% [markdown]
 # # The study's report
 #
-# Builds `report/` (REPORT.md, figures, data) from the run outputs of a design with
-# `study.analysis.report.build_report`, then shows what it wrote. Every number and verdict comes from package
-# code (`study/analysis/`); this notebook only calls and displays. No model is loaded: the report rebuilds from
-# the runs' CSV and JSON files alone.
+# Writes `report/` (REPORT.md, figures, data) from the run outputs of a design with
+# `study.analysis.report.write_report`, then shows what it wrote. Every number and verdict comes from package
+# code (`study/analysis/`); this notebook only calls and displays. No model is loaded and no simulator runs: the
+# report rebuilds from the runs' files and what the pipeline stages (`python -m study stages`) wrote next to them.
 
 # %% tags=["parameters"]
 design = "smoke"  # study design: "full" or "smoke"
@@ -29,10 +29,13 @@ reps = None  # bootstrap resamples (None: the design's, 50,000 full / 200 smoke)
 import dataclasses
 from pathlib import Path
 
+import matplotlib
+
+matplotlib.use("Agg")  # the report's figures are files; none is shown inline
 from IPython.display import Image, Markdown, display
 
 from study import design as design_mod
-from study.analysis.report import build_report
+from study.analysis.report import write_report
 
 study_design = design_mod.get_design(design)
 if results_root is not None:
@@ -40,7 +43,7 @@ if results_root is not None:
     study_design = dataclasses.replace(study_design, results_root=root, report_dir=root / "report")
 if report_dir is not None:
     study_design = dataclasses.replace(study_design, report_dir=Path(report_dir).resolve())
-report = build_report(study_design, allow_partial=allow_partial, reps=reps)
+report = write_report(study_design, allow_partial=allow_partial, reps=reps)
 print(f"built {design_mod.rel_path(report)}")
 
 # %% [markdown]

@@ -32,7 +32,8 @@ import matplotlib.pyplot as plt
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
 from study import design as design_mod
-from study import plots, schedule
+from study import schedule
+from study.analysis import figures, tables
 
 study_design = schedule.resolve_design(design, results_root)
 cfg = schedule.run_config(study_design, variant, seed, episodes)
@@ -49,8 +50,8 @@ print(f"config hash {cfg.config_hash()}: {cfg.episodes} episodes of {cfg.max_epi
 # Deterministic policy on the run's fixed test goals: success at the final step, and the final distance.
 
 # %%
-evals = plots.read_evals(folder)
-plots.plot_eval_curve(evals, title=f"{variant}, seed {seed}")
+evals = tables.read_evals(folder)
+figures.plot_eval_curve(evals, title=f"{variant}, seed {seed}")
 plt.show()
 evals.tail()
 
@@ -59,8 +60,8 @@ evals.tail()
 # Means over each episode's gradient updates (alpha: its value after the episode's last update).
 
 # %%
-train = plots.read_train(folder)
-plots.plot_diagnostics(train)
+train = tables.read_train(folder)
+figures.plot_diagnostics(train)
 plt.show()
 meta = folder.read_meta()
 print(f"wall time {meta['wall_s']:.1f} s on {meta['device']}, timings {meta['timings']}")

@@ -31,7 +31,8 @@ import matplotlib.pyplot as plt
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
 from study import design as design_mod
-from study import plots, schedule
+from study import schedule
+from study.analysis import tables
 
 study_design = schedule.resolve_design(design, results_root)
 pairs = [schedule.parse_run_key(key) for key in runs]
@@ -46,7 +47,7 @@ for key, (folder, trained) in zip(runs, outcome, strict=True):
 # %%
 fig, ax = plt.subplots(figsize=(7, 4))
 for key, (folder, _) in zip(runs, outcome, strict=True):
-    evals = plots.read_evals(folder)
+    evals = tables.read_evals(folder)
     ax.plot(evals["episode"], evals["success_rate"], label=key)
 ax.set(xlabel="training episode", ylabel="test success rate", ylim=(-0.02, 1.02))
 ax.legend(fontsize="small")

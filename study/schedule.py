@@ -27,12 +27,28 @@ from typing import Literal
 from study import design as design_mod
 from study.config import TRAINING_CODE_VERSION, ConfigError, RunConfig, load_config
 from study.design import Design
-from study.executors import Event, Executor, Job, JobResult, make_executor, run_job
+from study.executors import EXECUTORS, Event, Executor, Job, JobResult, LocalExecutor, run_job
 from study.runs import RunFolder, atomic_write_bytes, csv_bytes, machine
 
 Status = Literal["done", "missing", "incomplete", "stale"]
 RUN_FILES = ("run.json", "evals.csv", "train.csv", "actor.safetensors", "train.ipynb")
 """The files of a run folder that a rerun from scratch replaces (deleted first, so nothing old survives)."""
+
+
+# -- executors -----------------------------------------------------------------------------------------------
+def make_executor(name: str, workers: int) -> Executor:
+    """The executor called ``name`` running ``workers`` jobs at a time, with a clear error otherwise.
+
+    'local': processes on this machine (:class:`study.executors.LocalExecutor`); 'ray': Ray tasks
+    (:mod:`study.ray_executor`, imported only when asked for: Ray is optional).
+    """
+    if name == "local":
+        return LocalExecutor(workers)
+    if name == "ray":
+        from study.ray_executor import make_ray_executor
+
+        return make_ray_executor(workers)
+    raise ValueError(f"unknown executor {name!r}; choose one of {list(EXECUTORS)}")
 
 
 # -- designs and configs ----------------------------------------------------------------------------------
@@ -131,7 +147,7 @@ def prepare_rerun(folder: RunFolder) -> None:
     """Make a missing, stale or incomplete run folder ready to train again.
 
     The old outputs are removed so that nothing of an earlier attempt survives next to the new one. Resuming
-    is :func:`study.train.train_run`'s job (``resume=True``, issue 6): a checkpoint written by a run of the
+    is :func:`study.train.train_run`'s job (``resume=True``): a checkpoint written by a run of the
     same config hash, code version and device holds the evaluations and training rows so far, so an
     interrupted run continues from it and rewrites its CSVs; any other checkpoint is ignored and the run
     starts from episode 0.
@@ -241,13 +257,27 @@ def plan_groups(d: Design, states: Sequence[RunState], size: int = GROUP_SIZE) -
     for st in states:
         if not st.todo:
             continue
-        key = group_key(run_config(d, st.variant, st.seed))
+        cfg = run_config(d, st.variant, st.seed)
+        if cfg.implementation == "sb3":  # trained by Stable-Baselines3 (study.sb3), never in lockstep: alone
+            groups.append([st])
+            continue
+        key = group_key(cfg)
         g = open_groups.get(key)
         if g is None or len(g) >= size:
             g = open_groups[key] = []
             groups.append(g)
         g.append(st)
     return groups
+
+
+def needs_extra(d: Design, states: Sequence[RunState]) -> list[RunState]:
+    """The runs of ``states`` to train with ``implementation = "sb3"`` while Stable-Baselines3 is not installed."""
+    todo = [s for s in states if s.todo and run_config(d, s.variant, s.seed).implementation == "sb3"]
+    if not todo:
+        return []
+    from study.sb3 import sb3_available
+
+    return [] if sb3_available() else todo
 
 
 def training_jobs(d: Design, states: Sequence[RunState], group_size: int = GROUP_SIZE) -> list[Job]:
@@ -284,7 +314,7 @@ def is_older(out: Path, inputs: Iterable[Path]) -> bool:
 
 def ablation_is_stale(d: Design, variant: str) -> bool:
     """Missing, or older than its source or than a run.json of the runs it shows (make-style)."""
-    inputs = [design_mod.NOTEBOOKS_DIR / "ablation.py", Path(__file__).with_name("plots.py")]
+    inputs = [design_mod.NOTEBOOKS_DIR / "ablation.py", Path(__file__).parent / "analysis" / "figures.py"]
     inputs += [d.run_dir(v, s) / "run.json" for v in (design_mod.BASE_VARIANT, variant) for s in d.seeds]
     return is_older(ablation_job(d, variant).output, inputs)
 
@@ -465,7 +495,7 @@ class InvocationLog:
 
 # -- the report --------------------------------------------------------------------------------------------
 def report_job(d: Design, allow_partial: bool = False) -> Job:
-    """Building the report of ``d`` (issue 5): ``notebooks/report.py``, executed into the report folder."""
+    """Building the report of ``d``: ``notebooks/report.py``, executed into the report folder."""
     return Job(
         key="report",
         notebook="report",
@@ -481,9 +511,13 @@ def report_job(d: Design, allow_partial: bool = False) -> Job:
 
 
 def report_is_stale(d: Design) -> bool:
-    """REPORT.md is missing, or older than a run.json, the report notebook or the analysis code (make-style)."""
-    inputs = [design_mod.NOTEBOOKS_DIR / "report.py", *Path(__file__).with_name("analysis").glob("*.py")]
-    inputs += [d.run_dir(v, s) / "run.json" for v, s in d.runs()]
+    """REPORT.md is missing, or older than a run.json, a stage output (:mod:`study.stages`), the report notebook
+    or the analysis code and its template (make-style)."""
+    from study.stages import stage_outputs
+
+    analysis = Path(__file__).with_name("analysis")
+    inputs = [design_mod.NOTEBOOKS_DIR / "report.py", *analysis.glob("*.py"), *analysis.glob("templates/*")]
+    inputs += [d.run_dir(v, s) / "run.json" for v, s in d.runs()] + stage_outputs(d)
     return is_older(d.report_dir / "REPORT.md", inputs)
 
 
@@ -553,7 +587,8 @@ def run_study(
 
     Runs train in groups of up to ``group`` runs per job (:func:`plan_groups`; the files are the same as
     trained alone). One failing job never stops the others. The report is skipped when a run failed (it
-    would be partial).
+    would be partial). Runs with ``implementation = "sb3"`` are listed and skipped, not failed, while
+    Stable-Baselines3 is not installed (:func:`needs_extra`); the report then waits for them too.
     """
     start = time.perf_counter()
     n_jobs = jobs or default_jobs()
@@ -561,14 +596,21 @@ def run_study(
     ex = make_executor(executor, n_jobs) if isinstance(executor, str) else executor
     states = plan(d)
     print(f"study {d.name!r} -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
-    log = InvocationLog(d, executor, n_jobs, [s for s in states if s.todo])
+    blocked = needs_extra(d, states)  # sb3 runs without Stable-Baselines3: listed, not trained
+    from study.sb3 import INSTALL
+
+    for s in blocked:
+        print(f"  {s.key}: needs the bench extra: {INSTALL}", file=sys.stderr)
+    trainable = [s for s in states if s not in blocked]
+    log = InvocationLog(d, executor, n_jobs, [s for s in trainable if s.todo])
     try:
-        result = StudyResult(states, trained=train_missing(d, states, ex, progress, log, group_size))
+        result = StudyResult(states, trained=train_missing(d, trainable, ex, progress, log, group_size))
         log.close("finished")
     except BaseException:
         log.close("interrupted")
         raise
     failed_keys = {s.key for s in plan(d) if s.todo} if any(not r.ok for r in result.trained) else set()
+    failed_keys |= {s.key for s in blocked}
     nb_jobs = missing_notebooks(d)
     nb_jobs += [
         ablation_job(d, v)
@@ -577,8 +619,14 @@ def run_study(
         and ablation_is_stale(d, v)
     ]
     result.notebooks = run_jobs(nb_jobs, ex, f"{d.name}: notebooks", progress)
+    if report and not failed_keys:
+        from study.stages import run_stages
+
+        run_stages(d)  # what the report reads besides the runs: fresh goals, rollouts, reachability
     if report and failed_keys:
-        print("report: skipped because runs failed (fix them and rerun; finished runs are kept)", file=sys.stderr)
+        failed = any(not r.ok for r in result.trained)
+        why = "runs failed" if failed else f"{len(blocked)} runs need the bench extra ({INSTALL})"
+        print(f"report: skipped because {why} (fix them and rerun; finished runs are kept)", file=sys.stderr)
     elif report and report_is_stale(d):
         print(f"report: building {d.report_dir} (log: {report_job(d).log})", file=sys.stderr)
         result.report = build_report(d)

@@ -17,7 +17,7 @@ import pandas as pd
 
 from study import design as design_mod
 from study.config import TRAINING_CODE_VERSION, load_config
-from study.design import Design
+from study.design import Comparison, Design
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, csv_bytes, package_versions
 
 VARIANT_FILES = {
@@ -44,16 +44,50 @@ def write_ablations(folder: Path) -> Path:
     return folder
 
 
-def synthetic_design(tmp: Path, variants=("core", "large_buffer", "future_k4", "fixed_alpha"), seeds=SEEDS) -> Design:
-    return Design(
-        name="synthetic",
-        variants=tuple(variants),
-        seeds=tuple(seeds),
-        results_root=tmp / "results",
-        report_dir=tmp / "report",
-        overrides=dict(OVERRIDES),
-        bootstrap_reps=100,
-    )
+WINDOW = (60, 100)
+"""The synthetic design's common window: the last nine of its 21 evaluations (episodes 0, 5, ..., 100)."""
+COMPARISONS = (
+    Comparison(
+        "H1",
+        "old transitions",
+        "large_buffer",
+        "core",
+        "history held",
+        "higher",
+        ("sample_age_mean",),
+        ("relabeled_frac",),
+    ),
+    Comparison(
+        "H3",
+        "entropy adaptation",
+        "fixed_alpha",
+        "core",
+        "temperature fixed",
+        "lower",
+        ("alpha",),
+        (),
+        "the temperature's level",
+    ),
+    Comparison("H2", "relabeled-goal mismatch", "future_k1", "final_k1", "goal source", "lower", (), ()),
+)
+"""One one-factor comparison, one that moves a second factor, one whose variants are not in the design."""
+
+
+def synthetic_design(
+    tmp: Path, variants=("core", "large_buffer", "future_k4", "fixed_alpha"), seeds=SEEDS, **kwargs
+) -> Design:
+    fields = {
+        "name": "synthetic",
+        "variants": tuple(variants),
+        "seeds": tuple(seeds),
+        "results_root": tmp / "results",
+        "report_dir": tmp / "report",
+        "overrides": dict(OVERRIDES),
+        "bootstrap_reps": 100,
+        "window": WINDOW,
+        "declared_comparisons": COMPARISONS,
+    }
+    return Design(**(fields | kwargs))
 
 
 def curve(n_evals: int, n: int, rng: np.random.Generator, plateau: float = 0.93, swing: float = 0.0) -> np.ndarray:
@@ -91,6 +125,7 @@ def write_run(
         for e, s in zip(eps, x, strict=True)
     ]
     rows = []
+    age = 5 if cfg.buffer_size > 10_000 else 1  # a larger buffer samples older entries (the H1 manipulation)
     for ep in range(1, cfg.episodes + 1):
         frac = ep / cfg.episodes
         rows.append(
@@ -107,8 +142,8 @@ def write_run(
                 "entropy": 2.0 - 4 * frac + 0.1 * rng.standard_normal(),
                 "mean_q": -5 * (1 - frac) + rng.standard_normal() * 0.1,
                 "buffer_fill": min(cfg.buffer_size, 2 * ep * cfg.max_episode_steps),
-                "sample_age_mean": ep / 2 + rng.random(),
-                "sample_age_p90": 0.9 * ep,
+                "sample_age_mean": ep / 2 * age + rng.random(),
+                "sample_age_p90": 0.9 * ep * age,
                 "relabeled_frac": 0.5 + 0.02 * rng.standard_normal(),
                 "relabeled_reward0_frac": 0.3,
                 "relabel_goal_dist": 0.1 * (1 - frac) + 0.01,

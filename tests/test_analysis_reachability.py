@@ -1,4 +1,5 @@
-"""The reachability check (claim 6) on a few goals, its summary and its cache."""
+"""Claim 6's reachability summary and the Wilson intervals (statsmodels); the check itself is a stage
+(tests/test_stages.py)."""
 
 import pandas as pd
 import pytest
@@ -6,24 +7,17 @@ import pytest
 from study.analysis import reachability as reach
 
 
-@pytest.fixture(scope="module")
-def goals():
-    return reach.reachability(n_goals=4, steps=50)
-
-
-def test_controller_reaches_sampled_goals_in_both_envs(goals):
-    assert list(goals.columns) == list(reach.COLUMNS)
-    assert (goals.groupby("config").size() == 4).all()
-    assert goals["reached"].all()  # every FetchReach-v4 goal is within reach of the proportional controller
-    assert (goals["min_distance"] < 0.05).all()
-    stock = goals[goals.config == "stock"]
-    slide = goals[goals.config == "paper_slide"]
-    assert (stock["goal_x"].to_numpy() != slide["goal_x"].to_numpy()).all()  # the slide moved the robot
-
-
-def test_summary_and_wilson(goals):
+def test_summary_and_wilson():
+    goals = pd.DataFrame(
+        {
+            "config": ["stock"] * 4 + ["paper_slide"] * 4,
+            "reached": [True, True, True, True, True, False, True, True],
+            "steps_to_reach": [3, 4, 5, 6, 2, float("nan"), 3, 3],
+        }
+    )
     s = reach.summarize(goals).set_index("config")
     assert s.loc["stock", "fraction"] == 1.0 and s.loc["stock", "n_goals"] == 4
+    assert s.loc["paper_slide", "n_reached"] == 3 and s.loc["paper_slide", "median_steps"] == 3
     lo, hi = reach.wilson(1000, 1000)
     assert lo == pytest.approx(0.99617, abs=1e-4) and hi == 1.0
     lo, hi = reach.wilson(50, 100)
@@ -32,11 +26,6 @@ def test_summary_and_wilson(goals):
     assert lo_a[0] == pytest.approx(lo) and lo_a[1] == pytest.approx(0.99617, abs=1e-4)
 
 
-def test_cache_is_reused(tmp_path, goals):
-    path = tmp_path / "reachability_goals.csv"
-    goals.assign(goal_x=-1.0).to_csv(path, index=False)  # a marker the computation would never produce
-    got = reach.cached(path, n_goals=4)
-    assert (got["goal_x"] == -1.0).all()
-    pd.DataFrame({"config": ["stock"]}).to_csv(path, index=False)  # wrong shape: recomputed
-    got = reach.cached(path, n_goals=2, steps=30)
-    assert len(got) == 4 and got["reached"].all()
+def test_summary_of_no_goals():
+    s = reach.summarize(pd.DataFrame(columns=["config", "reached", "steps_to_reach"]))
+    assert (s["n_goals"] == 0).all()

@@ -1,5 +1,7 @@
-"""The report builds from synthetic run folders; missing runs are listed; CSVs and REPORT.md agree."""
+"""The report builds from synthetic run folders; missing runs are listed; CSVs and REPORT.md agree; every table
+renders; the report is built from files only (no torch, no simulator)."""
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -10,13 +12,25 @@ import pytest
 import synthetic as sy
 
 from study import design as design_mod
+from study import stages
 from study.analysis import datadict
-from study.analysis.report import build_report
+from study.analysis.markdown import parse_tables
+from study.analysis.report import write_report
 from study.analysis.tables import StudyIncomplete, check_run, expected_run, load_study
 
 VARIANTS = ("core", "large_buffer", "fixed_alpha")
 SEEDS = (3, 10)
 MISSING = ("fixed_alpha", 10)
+BLOCKED = ("torch", "mujoco", "gymnasium", "gymnasium_robotics", "agents")
+NO_IMPORT = (
+    "import sys\n"
+    "class Block:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    f"        if name.split('.')[0] in {BLOCKED!r}:\n"
+    "            raise ImportError(f'the report imported {name}')\n"
+    "sys.meta_path.insert(0, Block())\n"
+)
+"""A prelude under which importing torch, the simulator or the agents raises."""
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +40,8 @@ def study(tmp_path_factory):
         mp.setattr(design_mod, "ABLATIONS_DIR", sy.write_ablations(tmp / "ablations"))
         d = sy.synthetic_design(tmp, variants=VARIANTS, seeds=SEEDS)
         sy.write_study(d, skip=(MISSING,))
-        report = build_report(d, allow_partial=True, reps=50, reach_goals=3)
-        yield d, report
+        report = write_report(d, allow_partial=True, reps=50)
+    yield d, report
 
 
 @pytest.fixture
@@ -56,30 +70,45 @@ def test_partial_report_says_so_first_and_lists_the_missing_run(study):
     assert len(per_run) == len(d.runs()) - 1
 
 
-def test_sections_in_order(study):
+def test_sections_in_order_summary_first_and_an_appendix(study):
     _, report = study
-    heads = [h for h in report.read_text().splitlines() if h.startswith("## ")]
+    text = report.read_text()
+    heads = [h for h in text.splitlines() if h.startswith("## ")]
     assert heads == [
         "## Summary",
-        "## Setup and deviations from the paper",
         "## Results",
         "## Oscillations",
         "## Hypotheses",
-        "## Shipped policies",
         "## The paper's claims",
-        "## Reachability",
-        "## How to reproduce",
-        "## How to cite",
-        "## Provenance",
+        "## Appendix",
     ]
+    appendix = text[text.index("## Appendix") :]
+    for sub in (
+        "Setup and deviations",
+        "Per-run tables",
+        "Whole-curve and last-evaluation",
+        "How to reproduce and cite",
+        "Provenance and compute",
+    ):
+        assert f"### {sub}" in appendix
+    assert "## The same protocol in another implementation" not in text  # no sb3_core runs
 
 
-def test_runs_without_a_shipped_policy_are_listed_not_played(study):
+def test_summary_is_plain_words_within_one_screen(study):
+    _, report = study
+    text = report.read_text()
+    summary = text[text.index("## Summary") : text.index("## Results")]
+    assert "Removes the oscillation" in summary or "Reduces it" in summary or "Worsens it" in summary
+    assert "The paper's hypotheses" in summary and "(figures/summary.png)" in summary
+    assert "| variant | runs | final success" in summary
+    assert len(summary.splitlines()) < 45
+    assert "Reproduced" not in summary or "H1" not in summary.split("reproduced")[0]  # hypotheses are not claims
+
+
+def test_runs_without_a_shipped_policy_are_not_shown(study):
     d, report = study
-    ro = pd.read_csv(d.report_dir / "data" / "rollouts.csv")
-    assert ro["variant"].tolist() == ["core"]  # no_her is not in this study; synthetic runs ship no actor
-    assert ro["render_error"].iloc[0].startswith("no shipped policy")
-    assert "| `core` seed 3 | not played |" in report.read_text()
+    assert pd.read_csv(d.report_dir / "data" / "rollouts.csv").empty  # synthetic runs ship no actor
+    assert "### Shipped policies" not in report.read_text()
 
 
 def test_compute_section_states_the_run_time(study):
@@ -87,27 +116,24 @@ def test_compute_section_states_the_run_time(study):
     c = pd.read_csv(d.report_dir / "data" / "compute.csv")
     q = dict(zip(c["quantity"], c["value"], strict=True))
     assert int(q["runs_finished"]) == len(d.runs()) - 1
-    assert "### Compute" in report.read_text() and "No floor measurement" in report.read_text()
+    assert "### Provenance and compute" in report.read_text() and "No floor measurement" in report.read_text()
 
 
 def _table_after(text: str, header_start: str) -> list[list[str]]:
     lines = text.splitlines()
     i = next(i for i, line in enumerate(lines) if line.startswith(header_start))
-    rows = []
-    for line in lines[i + 2 :]:
-        if not line.startswith("|"):
-            break
-        rows.append([c.strip() for c in line.strip("|").split("|")])
+    [(_, _, rows)] = parse_tables("\n".join(lines[i:]))[:1]
     return rows
 
 
-def _fmt(v, lo, hi, digits=2):
+def _fmt(v, lo, hi, digits=2, sign=False):
     """The report's convention: 'v [lo, hi]', 'v' without an interval (one run), 'n/a' without a value."""
+    f = (lambda x: f"{x:+.{digits}f}") if sign else (lambda x: f"{x:.{digits}f}")
     if pd.isna(v):
         return "n/a"
     if pd.isna(lo):
-        return f"{v:.{digits}f}"
-    return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+        return f(v)
+    return f"{f(v)} [{f(lo)}, {f(hi)}]"
 
 
 def test_headline_table_agrees_with_the_csvs(study):
@@ -115,35 +141,68 @@ def test_headline_table_agrees_with_the_csvs(study):
     text = report.read_text()
     fp = pd.read_csv(d.report_dir / "data" / "final_performance.csv")
     oa = pd.read_csv(d.report_dir / "data" / "oscillation_aggregate.csv")
-    poi = pd.read_csv(d.report_dir / "data" / "probability_of_improvement.csv")
+    sc = pd.read_csv(d.report_dir / "data" / "screen.csv")
     rows = _table_after(text, "| variant | runs | final success")
     assert [r[0] for r in rows] == list(d.variants)
     for r in rows:
         v = r[0]
         f = fp[(fp.variant == v) & (fp.metric == "last5")].set_index("aggregate")
         assert r[2] == _fmt(f.loc["iqm", "value"], f.loc["iqm", "ci_low"], f.loc["iqm", "ci_high"])
-        assert r[3] == _fmt(f.loc["mean", "value"], f.loc["mean", "ci_low"], f.loc["mean", "ci_high"])
-        o = oa[(oa.variant == v) & (oa.segment == "post") & (oa.metric == "short_term_risk")].iloc[0]
-        assert r[6] == _fmt(o["value"], o["ci_low"], o["ci_high"], 3)
+        o = oa[(oa.variant == v) & (oa.segment == "window") & (oa.metric == "short_term_risk")].iloc[0]
+        assert r[4] == _fmt(o["value"], o["ci_low"], o["ci_high"], 3)
         if v != "core":
-            p = poi[poi.variant == v].iloc[0]
-            assert r[7] == _fmt(p["probability"], p["ci_low"], p["ci_high"])
+            p = sc[sc.variant == v]["p_two_sided"].iloc[0]
+            assert r[6].startswith(f"{p:.3g}" if pd.notna(p) else "n/a")
 
 
-def test_claims_and_hypotheses_tables_agree_with_the_csvs(study):
+def test_claims_and_comparisons_tables_agree_with_the_csvs(study):
     d, report = study
     text = report.read_text()
     claims = pd.read_csv(d.report_dir / "data" / "claims.csv")
     rows = _table_after(text, "| claim | the paper says")
     assert [r[0] for r in rows] == claims["claim"].astype(str).tolist()
     assert [r[3].strip("*") for r in rows] == claims["verdict"].tolist()
-    hyp = pd.read_csv(d.report_dir / "data" / "hypotheses.csv")
-    prim = hyp[hyp.primary]
-    rows = [r for r in _table_after(text, "| H | variant | metric") if r[0]]
+    assert not claims["claim"].astype(str).str.startswith("5").any()  # the hypotheses have their own section
+    comp = pd.read_csv(d.report_dir / "data" / "comparisons.csv")
+    prim = comp[comp.primary]
+    rows = _table_after(text, "| H | question | comparison")
     assert [r[0] for r in rows] == prim["hypothesis"].tolist()
-    assert [r[-1].strip("*") for r in rows] == prim["verdict"].tolist()
+    assert [r[-1].split("**")[1] for r in rows] == prim["verdict"].tolist()
     for r, (_, h) in zip(rows, prim.iterrows(), strict=True):
-        assert r[6] == _fmt(h["difference"], h["ci_low"], h["ci_high"], 3)
+        if h["status"] == "tested":
+            assert r[6] == _fmt(h["difference"], h["ci_low"], h["ci_high"], 3, sign=True)
+    by_pair = prim.set_index("variant")
+    assert by_pair.loc["large_buffer", "manipulation"] == "pass"
+    assert by_pair.loc["large_buffer", "verdict"] in ("supported", "reversed", "no detectable effect", "inconclusive")
+    assert by_pair.loc["fixed_alpha", "verdict"] == "untested"  # also moves the temperature's level
+    assert by_pair.loc["future_k1", "status"] == "not in this study yet"
+
+
+def test_another_implementation_gets_its_section_only_with_its_runs(tmp_path, monkeypatch):
+    folder = sy.write_ablations(tmp_path / "ablations")
+    for name in ("final_k1", "sb3_core"):
+        (folder / f"{name}.toml").write_text((design_mod.REPO_ROOT / "ablations" / f"{name}.toml").read_text())
+    monkeypatch.setattr(design_mod, "ABLATIONS_DIR", folder)
+    d = sy.synthetic_design(tmp_path, variants=("core", "final_k1", "sb3_core"), seeds=(3, 10))
+    sy.write_study(d)
+    text = write_report(d, reps=30).read_text()
+    assert "## The same protocol in another implementation" in text
+    impl = pd.read_csv(d.report_dir / "data" / "implementations.csv")
+    assert set(impl["baseline"]) == {"final_k1", "core"} and (impl["variant"] == "sb3_core").all()
+    section = text[text.index("## The same protocol") : text.index("## The paper's claims")]
+    assert "| `sb3_core` vs `final_k1` |" in section
+    if (design_mod.REPO_ROOT / "docs" / "implementations.md").exists():
+        assert "Every known difference" in section and len(parse_tables(section)) == 2
+
+
+def test_every_table_renders(study):
+    d, report = study
+    for path in (report, d.report_dir / "data" / "README.md"):
+        tables = parse_tables(path.read_text())
+        assert tables
+        for line, header, rows in tables:
+            for r in rows:
+                assert len(r) == len(header), f"{path.name} line {line}: {len(r)} cells, header {len(header)}"
 
 
 def test_every_csv_column_is_documented_and_figures_exist(study):
@@ -154,7 +213,9 @@ def test_every_csv_column_is_documented_and_figures_exist(study):
         df = pd.read_csv(csv)
         datadict.check_documented(csv.name, df)
         assert f"`{csv.name}`" in readme
-    for link in re.findall(r"\(figures/([\w.-]+\.(?:png|pdf))\)", report.read_text()):
+    links = re.findall(r"\(figures/([\w.-]+\.(?:png|pdf|gif))\)", report.read_text())
+    assert "summary.png" in links and "hypotheses.png" in links
+    for link in links:
         assert (report.parent / "figures" / link).stat().st_size > 1000, link
 
 
@@ -164,6 +225,8 @@ def test_numbers_in_report_come_from_runs(study):
     raw = pd.read_csv(d.run_dir("core", 3) / "evals.csv")
     got = ev[(ev.variant == "core") & (ev.seed == 3)]["success_rate"].to_numpy()
     assert got.tolist() == pytest.approx(raw["success_rate"].tolist())
+    w = ev[(ev.variant == "core") & (ev.seed == 3) & ev.in_window]
+    assert w["episode"].min() >= sy.WINDOW[0] and w["episode"].max() <= sy.WINDOW[1]
 
 
 def test_check_run_reasons(ablations):
@@ -186,9 +249,43 @@ def test_check_run_reasons(ablations):
     assert any("[0, 1]" in r for r in check_run(path, exp))
 
 
-def test_analysis_never_imports_torch():
-    code = "import sys, study.analysis.report, study.analysis.tables; assert 'torch' not in sys.modules, 'torch'"
+def test_analysis_modules_import_no_torch_simulator_or_agents():
+    code = NO_IMPORT + "import study.analysis.report, study.analysis.tables, study.analysis.figures, study.stages\n"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=design_mod.REPO_ROOT)
+
+
+def test_the_committed_report_builds_from_files_only(tmp_path):
+    """The full design's report, built in a process where importing torch, the simulator or the agents raises:
+    its inputs are the committed run folders and stage outputs (linked into a scratch results root, whose manifest
+    is written here, where the config may import them)."""
+    full = design_mod.FULL
+    assert any(full.runs_dir.glob("*/seed-*/run.json")), "no committed runs"
+    root = tmp_path / "results"
+    root.mkdir()
+    for name in (
+        "runs",
+        "rollouts",
+        "fresh_goals.csv",
+        "reachability.csv",
+        "reachability.json",
+        "bench_floor.json",
+        "study_log.csv",
+    ):
+        if (full.results_root / name).exists():
+            (root / name).symlink_to(full.results_root / name)
+    d = dataclasses.replace(full, results_root=root, report_dir=tmp_path / "report")
+    stages.run_manifest(d, log=lambda m: None)
+    code = NO_IMPORT + (
+        "import dataclasses\nfrom pathlib import Path\nfrom study import design\n"
+        "from study.analysis.report import write_report\n"
+        f"d = dataclasses.replace(design.get_design('full'), results_root=Path({str(root)!r}), "
+        f"report_dir=Path({str(tmp_path / 'report')!r}))\n"
+        "write_report(d, allow_partial=True, reps=50)\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=design_mod.REPO_ROOT, timeout=600)
+    text = (tmp_path / "report" / "REPORT.md").read_text()
+    assert text.startswith("# ") or text.startswith("**PARTIAL")
+    assert "## Hypotheses" in text
 
 
 def test_citation_file_names_the_csvs():

@@ -114,3 +114,38 @@ def test_bootstrap_undercovers_with_five_runs():
     cov = bootstrap_coverage(5, np.random.default_rng(0), sims=1000, reps=500)
     assert 0.75 < cov < 0.93  # nominal 0.95: the percentile bootstrap of 5 runs is optimistic
     assert bootstrap_coverage(30, np.random.default_rng(0), sims=500, reps=500) > cov
+
+
+# -- the notebooks' helpers and the per-episode series ---------------------------------------------------
+def test_score_matrix_and_intervals():
+    import pandas as pd
+
+    evals = pd.DataFrame(
+        [(v, s, e, 0.5 if v == "core" else 1.0) for v in ("core", "per") for s in (3, 10) for e in (0, 2, 4)],
+        columns=["variant", "seed", "episode", "success_rate"],
+    )
+    scores, episodes = st.score_matrix(evals, "per")
+    assert scores.shape == (2, 1, 3) and list(episodes) == [0, 2, 4]
+    points, intervals = st.iqm_curve_intervals({"core": st.score_matrix(evals, "core")[0], "per": scores}, reps=20)
+    np.testing.assert_allclose(points["core"], 0.5)
+    np.testing.assert_allclose(intervals["per"], 1.0)
+    final_points, final_intervals = st.final_iqm_and_mean({"per": scores}, reps=20)
+    assert final_points["per"].shape == (2,) and final_intervals["per"].shape == (2, 2)
+    with pytest.raises(ValueError, match="same evaluation episodes"):
+        st.score_matrix(evals[~((evals.seed == 3) & (evals.episode == 4))], "core")
+
+
+def test_training_series_mean_and_spread_of_seeds():
+    import pandas as pd
+
+    ep = np.arange(1, 21)
+    train = pd.concat(
+        [pd.DataFrame({"variant": "v", "seed": s, "episode": ep, "alpha": float(s)}) for s in (1, 3)], ignore_index=True
+    )
+    train.loc[(train.seed == 1) & (train.episode <= 5), "alpha"] = np.nan  # not logged before the first update
+    s = st.training_series(train, ("alpha", "absent"), smooth=4)
+    assert set(s["diagnostic"]) == {"alpha"}
+    last = s[s.episode == 20].iloc[0]
+    assert last["mean"] == 2.0 and last["low"] == 1.0 and last["high"] == 3.0 and last["n_runs"] == 2
+    first = s[s.episode == 1].iloc[0]
+    assert first["mean"] == 3.0 and first["n_runs"] == 1

@@ -1,4 +1,4 @@
-"""Verdict rules on constructed cases: clearly better, clearly worse, overlapping, equivalent, no interval."""
+"""Verdicts from the design's comparisons and the claims' rules, on constructed per-run tables."""
 
 import math
 
@@ -7,108 +7,251 @@ import pandas as pd
 import pytest
 
 from study.analysis import claims as cl
-from study.analysis import hypotheses as hy
-from study.analysis.hypotheses import INCONCLUSIVE, NOT_SUPPORTED, SUPPORTED, verdict
+from study.analysis import comparisons as cmp
+from study.analysis import inference as inf
+from study.design import Comparison, DoseResponse, Factorial
+
+CORE = [0.20, 0.25, 0.22, 0.18, 0.24]
 
 
-@pytest.mark.parametrize(
-    ("lo", "hi", "direction", "expected"),
-    [
-        (0.10, 0.20, "greater", SUPPORTED),  # clearly more, as predicted
-        (-0.20, -0.10, "greater", NOT_SUPPORTED),  # clearly the other way
-        (-0.10, 0.20, "greater", INCONCLUSIVE),  # overlaps 0, wider than the margin
-        (-0.01, 0.02, "greater", NOT_SUPPORTED),  # inside the equivalence margin
-        (-0.20, -0.10, "less", SUPPORTED),
-        (0.10, 0.20, "less", NOT_SUPPORTED),
-        (-0.10, 0.20, "less", INCONCLUSIVE),
-        (0.10, 0.20, "different", SUPPORTED),
-        (-0.20, -0.10, "different", SUPPORTED),
-        (-0.01, 0.02, "different", NOT_SUPPORTED),
-        (-0.10, 0.20, "different", INCONCLUSIVE),
-        (math.nan, math.nan, "greater", INCONCLUSIVE),
-    ],
-)
-def test_verdict_rule(lo, hi, direction, expected):
-    assert verdict(lo, hi, direction, margin=0.03) == expected
-
-
-def test_verdict_rejects_unknown_direction():
-    with pytest.raises(ValueError, match="direction"):
-        verdict(0, 1, "bigger", 0.03)
-
-
-def _osc(values: dict[str, list[float]]) -> pd.DataFrame:
+def _osc(values: dict[str, list[float]], segment: str = "window") -> pd.DataFrame:
     rows = []
     for v, xs in values.items():
         for i, x in enumerate(xs):
-            rows.append(
-                {
-                    "variant": v,
-                    "seed": i,
-                    "segment": "post",
-                    "short_term_risk": x,
-                    "long_term_risk": x,
-                    "std": x / 2,
-                    "n_drops": 10 * x,
-                }
-            )
+            for seg in (segment, "post"):
+                rows.append(
+                    {
+                        "variant": v,
+                        "seed": i,
+                        "segment": seg,
+                        "short_term_risk": x,
+                        "drop_rate": x / 2,
+                        "long_term_risk": x,
+                        "std": x / 3,
+                    }
+                )
     return pd.DataFrame(rows)
 
 
-def test_hypotheses_on_constructed_runs():
-    core = [0.05, 0.06, 0.04, 0.05, 0.055]
-    df = _osc(
-        {
-            "core": core,
-            "large_buffer": [c + 0.2 for c in core],  # H1 predicts more: supported
-            "future_k4": [c for c in core],  # H2 predicts less, H4 a difference: same -> within margin
-            "fixed_alpha": [c + 0.2 for c in core],  # H3 predicts less: clearly worse -> not supported
-        }
+def _late(values: dict[str, dict[str, list[float]]]) -> pd.DataFrame:
+    rows = []
+    for v, cols in values.items():
+        n = len(next(iter(cols.values())))
+        for i in range(n):
+            rows.append({"variant": v, "seed": i, **{c: xs[i] for c, xs in cols.items()}})
+    return pd.DataFrame(rows)
+
+
+AGE = {"sample_age_mean": [25.0, 24.0, 25.5, 24.5, 25.0], "relabeled_frac": [0.50, 0.49, 0.51, 0.50, 0.50]}
+OLD = {"sample_age_mean": [220.0, 230.0, 225.0, 228.0, 222.0], "relabeled_frac": [0.50, 0.51, 0.50, 0.49, 0.50]}
+H1 = Comparison(
+    "H1", "old transitions", "large_buffer", "core", "history", "higher", ("sample_age_mean",), ("relabeled_frac",)
+)
+
+
+def _evaluate(osc_values, late_values, comparisons, design_variants=None):
+    o, late = _osc(osc_values), _late(late_values)
+    m = cmp.manipulation_checks(late, comparisons, 300, 0)
+    variants = design_variants or list(osc_values)
+    c = cmp.evaluate_comparisons(o, comparisons, variants, m, 300, 0)
+    return c[c["primary"]].set_index(["variant", "baseline"]), m
+
+
+def test_a_reversed_one_factor_comparison():
+    prim, m = _evaluate(
+        {"core": CORE, "large_buffer": [c - 0.2 for c in CORE]}, {"core": AGE, "large_buffer": OLD}, [H1]
     )
-    h = hy.evaluate_hypotheses(df, reps=300, random_state=0)
-    prim = h[h.primary].set_index("hypothesis")["verdict"]
-    assert prim.to_dict() == {"H1": SUPPORTED, "H2": NOT_SUPPORTED, "H3": NOT_SUPPORTED, "H4": NOT_SUPPORTED}
-    assert set(h.metric) == set(hy.METRIC_MARGINS)
+    r = prim.loc[("large_buffer", "core")]
+    assert r["verdict"] == inf.REVERSED and r["manipulation"] == "pass"
+    assert r["p_two_sided"] == pytest.approx(2 / 252) and r["p_predicted"] == pytest.approx(1.0)
+    assert m["passes"].all() and set(m["role"]) == {"moved", "held"}
 
 
-def test_hypothesis_without_runs_is_inconclusive_with_a_reason():
-    df = _osc({"core": [0.05, 0.06, 0.04]})
-    h = hy.evaluate_hypotheses(df, reps=100, random_state=0)
-    assert (h.verdict == INCONCLUSIVE).all()
-    assert h.reason.str.contains("no usable large_buffer runs").any()
+def test_a_supported_one_factor_comparison():
+    prim, _ = _evaluate(
+        {"core": CORE, "large_buffer": [c + 0.2 for c in CORE]}, {"core": AGE, "large_buffer": OLD}, [H1]
+    )
+    r = prim.loc[("large_buffer", "core")]
+    assert r["verdict"] == inf.SUPPORTED and r["p_predicted"] == pytest.approx(1 / 252)
+    assert r["mde"] > 0 and r["runs_for_margin"] >= 2
 
 
-def test_claim_final_rule():
-    fp = pd.DataFrame(
+def test_a_failed_manipulation_check_leaves_the_comparison_untested():
+    prim, m = _evaluate(
+        {"core": CORE, "large_buffer": [c + 0.2 for c in CORE]}, {"core": AGE, "large_buffer": AGE}, [H1]
+    )
+    r = prim.loc[("large_buffer", "core")]
+    assert r["verdict"] == inf.UNTESTED and "manipulation check fails (sample_age_mean)" in r["reason"]
+    assert r["manipulation"] == "fail: sample_age_mean"
+    assert not m.set_index("diagnostic").loc["sample_age_mean", "passes"]
+
+
+def test_a_held_diagnostic_that_moves_fails():
+    moved_share = dict(OLD, relabeled_frac=[0.8] * 5)
+    _, m = _evaluate({"core": CORE, "large_buffer": CORE}, {"core": AGE, "large_buffer": moved_share}, [H1])
+    assert not m.set_index("diagnostic").loc["relabeled_frac", "passes"]
+
+
+def test_a_second_factor_and_absent_variants_leave_comparisons_untested():
+    h3 = Comparison("H3", "entropy", "fixed_alpha", "core", "temperature", "lower", (), (), "the temperature's level")
+    h2 = Comparison("H2", "goal mismatch", "future_k1", "final_k1", "goal source", "lower", (), ())
+    prim, _ = _evaluate(
+        {"core": CORE, "fixed_alpha": [0.0] * 5},
+        {"core": AGE, "fixed_alpha": AGE},
+        [h3, h2],
+        design_variants=["core", "fixed_alpha", "final_k1"],
+    )
+    r = prim.loc[("fixed_alpha", "core")]
+    assert r["verdict"] == inf.UNTESTED and r["reason"].startswith("also moves")
+    assert r["p_predicted"] == pytest.approx(1 / 252)  # the numbers are still reported
+    r = prim.loc[("future_k1", "final_k1")]
+    assert r["verdict"] == inf.UNTESTED and r["status"] == cmp.NOT_IN_STUDY and "future_k1" in r["reason"]
+
+
+def test_a_variant_of_the_design_without_runs_is_untested():
+    prim, _ = _evaluate({"core": CORE}, {"core": AGE}, [H1], design_variants=["core", "large_buffer"])
+    assert prim.loc[("large_buffer", "core"), "status"] == "no usable runs yet"
+
+
+def test_every_metric_and_both_windows_are_tested():
+    o = _osc({"core": CORE, "large_buffer": [c + 0.2 for c in CORE]})
+    m = cmp.manipulation_checks(_late({"core": AGE, "large_buffer": OLD}), [H1], 100, 0)
+    c = cmp.evaluate_comparisons(o, [H1], ["core", "large_buffer"], m, 100, 0)
+    assert set(zip(c["segment"], c["metric"], strict=True)) == {(s, x) for s in ("window", "post") for x in cmp.METRICS}
+    assert c["primary"].sum() == 1 and "dispersion_iqr" not in set(c["metric"])
+
+
+def test_screen_names_lower_higher_and_unmeasured():
+    o = _osc({"core": CORE, "a": [0.0] * 5, "b": [c + 0.3 for c in CORE], "c": CORE[::-1], "d": [math.nan] * 5})
+    sc = cmp.screen(o, ["core", "a", "b", "c", "d"], "core", 200, 0).set_index("variant")["effect"]
+    assert sc.to_dict() == {"a": cmp.LOWER, "b": cmp.HIGHER, "c": cmp.NO_DIFFERENCE, "d": cmp.NOT_MEASURED}
+
+
+def test_factorial_table_of_known_cells_and_absent_cells():
+    f = Factorial(
+        "HER",
+        "goal source",
+        "share",
+        {("final", "0.5"): "a", ("final", "0.8"): "b", ("future", "0.5"): "c", ("future", "0.8"): "d"},
+    )
+    o = _osc({"a": [0.0] * 5, "b": [1.0] * 5, "c": [2.0] * 5, "d": [5.0] * 5})
+    t = cmp.factorial_table(o, [f], ["a", "b", "c", "d"], 100, 0).set_index("effect")
+    assert t.loc["main_a", "value"] == pytest.approx(3.0) and t.loc["main_b", "value"] == pytest.approx(2.0)
+    assert t.loc["interaction", "value"] == pytest.approx(2.0) and (t["status"] == "tested").all()
+    assert t.loc["main_a", "label"] == "goal source: future - final"
+    absent = cmp.factorial_table(o[o.variant != "d"], [f], ["a", "b", "c"], 100, 0)
+    assert absent["status"].iloc[0] == f"{cmp.NOT_IN_STUDY}: d" and absent["value"].isna().all()
+
+
+def test_dose_response_tables():
+    dr = DoseResponse("H1", ("core", "buffer_20k", "large_buffer"), (50, 100, 500), "episodes of history held")
+    o = _osc({"core": CORE, "large_buffer": [0.0] * 5})
+    late = _late({"core": AGE, "large_buffer": OLD})
+    per, agg = cmp.dose_response_tables(o, late, [dr], 100, 0)
+    assert len(per) == 10 and set(per["variant"]) == {"core", "large_buffer"}
+    a = agg.set_index("variant")
+    assert a.loc["buffer_20k", "n_runs"] == 0 and a.loc["core", "value"] == pytest.approx(np.mean(CORE))
+    assert a.loc["large_buffer", "sample_age_mean"] == pytest.approx(np.mean(OLD["sample_age_mean"]))
+
+
+def test_late_means_average_the_last_episodes():
+    train = pd.DataFrame(
+        {"variant": "v", "seed": 1, "episode": np.arange(1, 201), "alpha": np.r_[np.ones(100), np.zeros(100)]}
+    )
+    late = cmp.late_means(train, ("alpha", "not_a_column"))
+    assert late["alpha"].iloc[0] == 0.0 and list(late.columns) == ["variant", "seed", "alpha"]
+
+
+# -- claims --------------------------------------------------------------------------------------------------
+def _final(value=0.93):
+    return pd.DataFrame(
         [
             {
                 "variant": "core",
                 "metric": "last5",
                 "aggregate": "iqm",
-                "value": 0.93,
-                "ci_low": 0.91,
+                "value": value,
+                "ci_low": 0.9,
                 "ci_high": 0.95,
                 "n_runs": 3,
             }
         ]
     )
+
+
+def test_claim_final_uses_the_fixed_goals_not_five_repeats():
     good = pd.DataFrame({"variant": "core", "seed": [3, 10, 42], "final_last5": [0.92, 0.95, 0.91]})
-    assert cl.claim_final(good, fp, (3, 10, 42), eval_episodes=100)[0]["verdict"] == SUPPORTED
-    assert cl.claim_final(good, fp, (3, 10, 42, 800), eval_episodes=100)[0]["verdict"] == INCONCLUSIVE  # 800 missing
-    # Over 5 x 100 test episodes the Wilson interval of 0.88 reaches 0.9 (noise could explain it), 0.85's does not.
-    within_noise = good.assign(final_last5=[0.92, 0.95, 0.88])
-    assert cl.claim_final(within_noise, fp, eval_episodes=100)[0]["verdict"] == INCONCLUSIVE
-    short = cl.claim_final(good.assign(final_last5=[0.92, 0.95, 0.85]), fp, eval_episodes=100)[0]
-    assert short["verdict"] == NOT_SUPPORTED and "seed(s) 42 below 90%" in short["measured"]
-    # With fewer test episodes per evaluation the same 0.85 is within noise.
-    assert cl.claim_final(good.assign(final_last5=[0.92, 0.95, 0.85]), fp, eval_episodes=10)[0]["verdict"] == (
-        INCONCLUSIVE
+    assert cl.claim_final(good, _final(), (3, 10, 42), eval_episodes=100)[0]["verdict"] == cl.SUPPORTED
+    assert cl.claim_final(good, _final(), (3, 10, 42, 800), eval_episodes=100)[0]["verdict"] == cl.INCONCLUSIVE
+    # Over 100 goals the Wilson interval of 0.85 reaches 0.9 (over 5 x 100 it would not): within what 100 goals explain.
+    assert cl.claim_final(good.assign(final_last5=[0.92, 0.95, 0.85]), _final(), eval_episodes=100)[0]["verdict"] == (
+        cl.INCONCLUSIVE
+    )
+    short = cl.claim_final(good.assign(final_last5=[0.92, 0.95, 0.70]), _final(), eval_episodes=100)[0]
+    assert short["verdict"] == cl.NOT_SUPPORTED and "seed(s) 42 below 90%" in short["measured"]
+    fresh = pd.DataFrame({"variant": "core", "seed": [3], "fresh_success_rate": [0.9]})
+    assert "fresh goals: 90%" in cl.claim_final(good, _final(), eval_episodes=100, fresh=fresh)[0]["measured"]
+
+
+def _curves(means):
+    return pd.DataFrame(
+        {
+            "variant": "core",
+            "episode": np.arange(len(means)) * 20 + 240,
+            "mean": means,
+            "iqm": means,
+            "ci_low": 0,
+            "ci_high": 1,
+            "n_runs": 2,
+        }
     )
 
 
+def test_claim_speed_mean_must_stay_above_the_threshold():
+    per_run = pd.DataFrame({"variant": "core", "seed": [42, 1000], "episodes_to_threshold": [240.0, np.nan]})
+    rows = {r["claim"]: r for r in cl.claim_speed(per_run, _curves([0.8, 0.91, 0.95, 0.97]), (42, 1000))}
+    assert rows["2 (mean)"]["verdict"] == cl.SUPPORTED and rows["2 (mean)"]["value"] == 260
+    assert rows["2 (seed 42)"]["verdict"] == rows["2 (seed 1000)"]["verdict"] == cl.DESCRIPTIVE
+    # above 0.9 at one evaluation, then below again at the end: not held over the window
+    dips = cl.claim_speed(per_run, _curves([0.8, 0.95, 0.85, 0.97, 0.85]), (42, 1000))[-1]
+    assert dips["verdict"] == cl.NOT_SUPPORTED and "below 0.9 at 2 of the 4 evaluations" in dips["measured"]
+    late = cl.claim_speed(per_run, _curves([0.5] * 6 + [0.95]), (42, 1000))[-1]  # stays above only from 360
+    assert late["verdict"] == cl.NOT_SUPPORTED
+    assert cl.claim_speed(per_run, _curves([0.95] * 4), (42, 1000, 3))[-1]["verdict"] == cl.INCONCLUSIVE
+
+
+def test_claim_oscillation_counts_runs_beyond_noise_on_the_window():
+    rows = []
+    for seed, flagged in ((3, True), (10, True), (42, False)):
+        for seg in ("window", "post"):
+            rows.append(
+                {
+                    "variant": "core",
+                    "seed": seed,
+                    "segment": seg,
+                    "p_value": 0.001,
+                    "flagged": flagged,
+                    "drop_rate": 0.2,
+                    "n_drops": 2,
+                    "min": 0.5,
+                    "max": 1.0,
+                    "excess_sd": 0.1,
+                    "std": 0.1,
+                    "start_episode": 240.0,
+                }
+            )
+    osc = pd.DataFrame(rows)
+    got = {r["claim"]: r["verdict"] for r in cl.claim_oscillation(osc, (300, 500))}
+    assert got == {"3": cl.SUPPORTED, "3 (seed 10)": cl.DESCRIPTIVE}
+    none = cl.claim_oscillation(osc.assign(flagged=False), (300, 500))[0]
+    assert none["verdict"] == cl.NOT_SUPPORTED
+
+
 def test_claim_reachability_rule():
+    from study.analysis.reachability import wilson
+
     def summary(k):
-        lo, hi = cl_wilson(k, 1000)
+        lo, hi = wilson(k, 1000)
         return pd.DataFrame(
             [
                 {
@@ -130,25 +273,8 @@ def test_claim_reachability_rule():
             ]
         )
 
-    from study.analysis.reachability import wilson as cl_wilson
-
-    assert cl.claim_reachability(summary(1000))[0]["verdict"] == SUPPORTED
-    assert cl.claim_reachability(summary(900))[0]["verdict"] == NOT_SUPPORTED
-    assert cl.claim_reachability(summary(985))[0]["verdict"] == INCONCLUSIVE
-
-
-def test_claim_speed_rule():
-    per_run = pd.DataFrame({"variant": "core", "seed": [42, 1000], "episodes_to_threshold": [240.0, np.nan]})
-    curves = pd.DataFrame(
-        {
-            "variant": "core",
-            "episode": [0, 260, 280],
-            "mean": [0.0, 0.91, 0.95],
-            "iqm": [0, 0.9, 0.95],
-            "ci_low": 0,
-            "ci_high": 1,
-            "n_runs": 2,
-        }
-    )
-    rows = {r["claim"]: r["verdict"] for r in cl.claim_speed(per_run, curves)}
-    assert rows == {"2 (seed 42)": SUPPORTED, "2 (seed 1000)": NOT_SUPPORTED, "2 (mean)": SUPPORTED}
+    assert cl.claim_reachability(summary(1000))[0]["verdict"] == cl.SUPPORTED
+    assert cl.claim_reachability(summary(900))[0]["verdict"] == cl.NOT_SUPPORTED
+    assert cl.claim_reachability(summary(985))[0]["verdict"] == cl.INCONCLUSIVE
+    empty = pd.DataFrame(columns=["config", "n_goals", "n_reached", "fraction", "ci_low", "ci_high"])
+    assert cl.claim_reachability(empty)[0]["verdict"] == cl.INCONCLUSIVE

@@ -1,8 +1,9 @@
-"""The committed study: its run folders are complete and current, and ``report/data/`` is what the builder makes.
+"""The committed study: its run folders are complete and current, and ``report/`` is what the builder makes.
 
-Nothing here trains. The deterministic tables are recomputed from the committed runs and compared as text with
-the committed CSVs; of the bootstrap tables, core's final-performance rows are recomputed with the report's
-random state (core is the first variant to draw from it), which is a one-variant check of the whole chain.
+Nothing here trains. The deterministic tables are recomputed from the committed runs and stage outputs and compared
+as text with the committed CSVs; of the bootstrap tables, core's final-performance rows are recomputed with the
+report's random state (core is the first variant to draw from it), which is a one-variant check of the whole chain.
+Every Markdown table of the report and of the README renders (each row has its header's number of cells).
 """
 
 from __future__ import annotations
@@ -13,14 +14,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from study import design, schedule
+from study import design, schedule, stages
 from study.analysis import analyze as an
-from study.analysis import compute
-from study.analysis import hypotheses as hy
+from study.analysis import comparisons as cmp
+from study.analysis import compute, noise
 from study.analysis import reachability as reach
 from study.analysis import stats as st
-from study.analysis.report import REACH_CACHE, csv_text, missing_runs_table
-from study.analysis.tables import curve_array, load_study
+from study.analysis.markdown import parse_tables
+from study.analysis.report import csv_text, missing_runs_table
+from study.analysis.tables import curve_array, load_stage_outputs, load_study
 from study.config import TRAINING_CODE_VERSION
 from study.runs import validate_run
 
@@ -60,34 +62,28 @@ def test_the_report_lists_exactly_the_runs_that_are_not_committed(data):
     assert report.startswith("**PARTIAL REPORT") == bool(len(missing))
 
 
-def test_every_run_of_the_design_is_committed(data):
-    if data.problems:
-        pytest.skip(
-            f"the committed study is partial: {len(data.runs)} of {len(D.runs())} runs "
-            f"(missing: {', '.join(f'{p.variant}/seed-{p.seed}' for p in data.problems)}); `make study` trains them"
-        )
-    assert len(data.runs) == len(D.runs())
-
-
 def test_deterministic_tables_rebuild_identically(data):
+    stage = load_stage_outputs(D, data)
     per_run = an.per_run_table(data)
+    late = cmp.late_means(data.train, an.LATE_COLUMNS)
     rebuilt = {
-        "evaluations.csv": an.evaluations_table(data),
+        "evaluations.csv": an.evaluations_table(data, D.window),
         "per_run.csv": per_run,
         "across_runs.csv": an.across_runs_table(per_run),
-        "relabeling.csv": hy.relabel_statistics(data.train),
+        "late_diagnostics.csv": late,
         "runs.csv": data.runs,
         "missing_runs.csv": missing_runs_table(data),
         "compute.csv": compute.compute_table(D, data.runs),
-        "reachability.csv": reach.summarize(pd.read_csv(DATA / REACH_CACHE)),
+        "reachability.csv": reach.summarize(stage.reach_goals),
+        "fresh_goals.csv": noise.fresh_goal_gaps(stage.fresh, data.evals),
+        "rollouts.csv": stage.rollouts,
     }
     for name, table in rebuilt.items():
         assert csv_text(table) == committed(name), f"report/data/{name} is not what the committed runs give"
 
 
 def test_core_final_performance_rebuilds_identically_with_the_report_random_state(data):
-    if len(data.seeds(design.BASE_VARIANT)) < 2:
-        pytest.skip("core has fewer than two committed runs: no bootstrap to check")
+    assert len(data.seeds(design.BASE_VARIANT)) >= 2, "core needs two committed runs for its bootstrap"
     assert data.variants[0] == design.BASE_VARIANT  # the first variant to draw from the report's random state
     _, curves = curve_array(data.evals, design.BASE_VARIANT)
     rng = np.random.default_rng(an.REPORT_SEED)
@@ -97,15 +93,44 @@ def test_core_final_performance_rebuilds_identically_with_the_report_random_stat
     assert csv_text(ours).splitlines() == [header, *rows]
 
 
+def test_every_verdict_of_the_report_is_a_comparison_of_the_design(data):
+    comp = pd.read_csv(DATA / "comparisons.csv")
+    prim = comp[comp["primary"]]
+    declared = {(c.hypothesis, c.variant, c.baseline) for c in D.declared_comparisons}
+    assert set(zip(prim["hypothesis"], prim["variant"], prim["baseline"], strict=True)) == declared
+    report = (D.report_dir / "REPORT.md").read_text()
+    for _, r in prim.iterrows():
+        assert f"`{r['variant']}` vs `{r['baseline']}`" in report and f"**{r['verdict']}**" in report
+    tested = prim[prim["status"] == "tested"]
+    assert (tested[tested["also_moves"].notna()]["verdict"] == "untested").all()
+
+
 def test_rollouts_table_matches_playing_the_shipped_policies():
     from study.play import play
 
-    ro = pd.read_csv(DATA / "rollouts.csv")
+    ro = pd.read_csv(stages.rollouts_dir(D) / "rollouts.csv")
     assert set(ro["variant"]) == {"core", "no_her"}
     for _, r in ro.iterrows():
         res = play(D.run_dir(r["variant"], int(r["seed"])))
         assert res.success_rate == r["success_rate"] == r["last_eval_success_rate"] and r["reproduced"]
-        assert abs(res.final_distances.mean() - r["mean_final_distance"]) < 1e-5  # the CSV keeps 6 digits
+        assert abs(res.final_distances.mean() - r["mean_final_distance"]) < 1e-5
+        assert (D.report_dir / "figures" / r["gif"]).exists()
+
+
+def test_every_markdown_table_renders():
+    """A `|` inside a cell must be escaped; a row with another number of cells than its header breaks the table
+    on a code host and in the HTML."""
+    for path in (D.report_dir / "REPORT.md", DATA / "README.md", design.REPO_ROOT / "README.md"):
+        for line, header, rows in parse_tables(path.read_text()):
+            for row in rows:
+                assert len(row) == len(header), f"{path.name} line {line}: {len(row)} cells, header {len(header)}"
+
+
+def test_the_html_rendering_keeps_escaped_pipes_in_their_cell():
+    """per's description ('priority |TD| + 1e-6') is one cell of the variant table in the HTML too."""
+    md = (D.report_dir / "REPORT.md").read_text()
+    assert "\\|TD\\|" in md, "per's description lost its escaped pipes in REPORT.md"
+    assert "|TD| + 1e-6</td>" in (D.report_dir / "REPORT.html").read_text()
 
 
 def test_the_report_names_no_absolute_path_of_the_machine_that_built_it():

@@ -6,14 +6,13 @@ import dataclasses
 import os
 import time
 
-import numpy as np
-import pandas as pd
 import pytest
 
-from study import design, plots, schedule
+from study import design, schedule
 from study.cli import build_parser
 from study.config import TRAINING_CODE_VERSION, ConfigError
-from study.executors import Event, Job, JobResult, LocalExecutor, make_executor
+from study.executors import Event, Job, JobResult, LocalExecutor
+from study.schedule import make_executor
 
 
 @pytest.fixture
@@ -187,23 +186,6 @@ def test_cli_parses_study_and_ablation():
 def test_ablation_of_core_is_refused(tiny):
     with pytest.raises(ConfigError, match="base variant"):
         schedule.run_ablation(tiny, "core", progress=False)
-
-
-# -- the notebooks' helpers ------------------------------------------------------------------------------
-def test_score_matrix_and_intervals():
-    evals = pd.DataFrame(
-        [(v, s, e, 0.5 if v == "core" else 1.0) for v in ("core", "per") for s in (3, 10) for e in (0, 2, 4)],
-        columns=["variant", "seed", "episode", "success_rate"],
-    )
-    scores, episodes = plots.score_matrix(evals, "per")
-    assert scores.shape == (2, 1, 3) and list(episodes) == [0, 2, 4]
-    points, intervals = plots.iqm_curves({"core": plots.score_matrix(evals, "core")[0], "per": scores}, reps=20)
-    np.testing.assert_allclose(points["core"], 0.5)
-    np.testing.assert_allclose(intervals["per"], 1.0)
-    final_points, final_intervals = plots.final_aggregates({"per": scores}, reps=20)
-    assert final_points["per"].shape == (2,) and final_intervals["per"].shape == (2, 2)
-    with pytest.raises(ValueError, match="same evaluation episodes"):
-        plots.score_matrix(evals[~((evals.seed == 3) & (evals.episode == 4))], "core")
 
 
 def test_the_full_design_trains_in_six_groups_of_five(tmp_path):

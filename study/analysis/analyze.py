@@ -1,28 +1,43 @@
-"""Every table of the report, computed from the tidy run tables of :mod:`study.analysis.tables`.
+"""Every table of the report, computed from the tidy run tables of :mod:`study.analysis.tables` and the stage
+outputs.
 
-:func:`analyze` is the one place where the statistics of the other modules are applied to the study's data;
-the report, the notebook and the tests read its :class:`Results`.
+:func:`analyze` is the one place where the statistics of the other modules are applied to the study's data; the
+report, the notebook and the tests read its :class:`Results`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from study.analysis import claims as cl
-from study.analysis import hypotheses as hy
+from study.analysis import comparisons as cmp
+from study.analysis import events as ev_mod
+from study.analysis import noise
 from study.analysis import oscillation as osc
 from study.analysis import reachability as reach
 from study.analysis import stats as st
-from study.analysis.tables import StudyData, curve_array
+from study.analysis.tables import StageData, StudyData, curve_array
 from study.design import BASE_VARIANT
 
 REPORT_SEED = 20200607
 """Seed of every bootstrap and Monte Carlo draw of the report (a fixed number makes it rebuild identically)."""
 TAUS = np.linspace(0.0, 1.0, 101)
+LATE_COLUMNS = (
+    "alpha",
+    "entropy",
+    "sample_age_mean",
+    "sample_age_p90",
+    "relabeled_frac",
+    "relabel_goal_dist",
+    "relabeled_reward0_frac",
+)
+"""The train.csv diagnostics averaged over the last episodes of every run (manipulation checks, late levels)."""
+TRAIN_PANELS = ("alpha", "entropy", "critic_loss", "actor_loss", "mean_q", "sample_age_mean")
+SMOOTH = 10
+"""Rolling mean (episodes) of the training-diagnostics figure."""
 
 
 @dataclass
@@ -31,20 +46,37 @@ class Results:
 
     variants: list[str]
     reps: int
+    window: tuple[int, int]
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     profiles: dict[str, np.ndarray] = field(default_factory=dict)
     profile_cis: dict[str, np.ndarray] = field(default_factory=dict)
-    event_windows: pd.DataFrame | None = None
+    figure_data: dict[str, pd.DataFrame] = field(default_factory=dict)
+    """Tables only figures read (event-aligned curves, training series, noise-floor points)."""
     interval: int = 20
 
 
-def evaluations_table(data: StudyData) -> pd.DataFrame:
-    """Every evaluation of every usable run, with its binomial standard error and Wilson 95% interval."""
+def evaluations_table(data: StudyData, window: tuple[int, int]) -> pd.DataFrame:
+    """Every evaluation of every usable run, with its binomial standard error, Wilson 95% interval, whether it is
+    in the run's common window (``in_window``; only for a run converged by the window's start) and whether it
+    is a drop of at least ``DROP`` from the previous evaluation (``is_drop``)."""
     ev = data.evals.copy()
     ev["binomial_se"] = np.sqrt(ev["success_rate"] * (1 - ev["success_rate"]) / ev["eval_episodes"])
     ev["wilson_low"], ev["wilson_high"] = reach.wilson_arrays(
         ev["success_rate"].to_numpy(float), ev["eval_episodes"].to_numpy(float)
     )
+    in_win = np.zeros(len(ev), bool)
+    drop = np.zeros(len(ev), bool)
+    for _, g in ev.groupby(["variant", "seed"], sort=False):
+        g = g.sort_values("episode")
+        ep, x = g["episode"].to_numpy(), g["success_rate"].to_numpy(float)
+        wep, _ = osc.segments(ep, x, window)["window"]
+        pos = ev.index.get_indexer(g.index)
+        in_win[pos] = np.isin(ep, wep)
+        d = np.zeros(len(x), bool)
+        d[osc.drop_indices(x)] = True
+        drop[pos] = d
+    ev["in_window"] = in_win
+    ev["is_drop"] = drop
     return ev
 
 
@@ -69,24 +101,14 @@ def per_run_table(data: StudyData) -> pd.DataFrame:
                     "last_episode": int(episodes[-1]),
                 }
             )
-    return pd.DataFrame(
-        rows,
-        columns=[
-            "variant",
-            "seed",
-            "final_last",
-            "final_last5",
-            "episodes_to_threshold",
-            "normalized_auc",
-            "n_evaluations",
-            "last_episode",
-        ],
-    )
+    cols = ["variant", "seed", "final_last", "final_last5", "episodes_to_threshold", "normalized_auc"]
+    return pd.DataFrame(rows, columns=[*cols, "n_evaluations", "last_episode"])
 
 
 def sample_efficiency(per_run: pd.DataFrame, interval: int, reps: int, rng: np.random.Generator) -> pd.DataFrame:
     """IQM over runs of episodes-to-threshold (a run that never reaches it counts as last episode +
     one interval: censored) and of the normalized AUC, with 95% intervals, and how many runs reached it."""
+    cols = ["variant", "metric", "aggregate", "value", "ci_low", "ci_high", "n_runs", "n_reached"]
     values, reached = {}, {}
     for v, g in per_run.groupby("variant", sort=False):
         budget = float(g["last_episode"].max() + interval)
@@ -94,13 +116,11 @@ def sample_efficiency(per_run: pd.DataFrame, interval: int, reps: int, rng: np.r
         values[v] = np.stack([ett, g["normalized_auc"].to_numpy(float)], axis=1)
         reached[v] = int(g["episodes_to_threshold"].notna().sum())
     if not values:
-        return pd.DataFrame(
-            columns=["variant", "metric", "aggregate", "value", "ci_low", "ci_high", "n_runs", "n_reached"]
-        )
+        return pd.DataFrame(columns=cols)
     df = st.iqm_intervals(values, ("episodes_to_threshold", "normalized_auc"), reps, rng, "iqm")
     df = df.rename(columns={"metric": "_agg", "aggregate": "metric"}).rename(columns={"_agg": "aggregate"})
     df["n_reached"] = df["variant"].map(reached)
-    return df[["variant", "metric", "aggregate", "value", "ci_low", "ci_high", "n_runs", "n_reached"]]
+    return df[cols]
 
 
 def across_runs_table(per_run: pd.DataFrame) -> pd.DataFrame:
@@ -123,21 +143,50 @@ def bootstrap_coverage(n: int, rng: np.random.Generator, sims: int = 2000, reps:
     return float(np.mean((lo <= 0) & (0 <= hi)))
 
 
-def analyze(data: StudyData, reps: int, random_state: int = REPORT_SEED) -> Results:
-    """Compute every table of the report from ``data`` with ``reps`` bootstrap repetitions."""
+def late_diagnostics_summary(late: pd.DataFrame) -> pd.DataFrame:
+    """Mean over runs of every late diagnostic per variant: columns variant, n_runs, then the diagnostics."""
+    cols = [c for c in late.columns if c not in ("variant", "seed")]
+    if late.empty:
+        return pd.DataFrame(columns=["variant", "n_runs", *cols])
+    g = late.groupby("variant", sort=False)
+    out = g[cols].mean().reset_index()
+    out.insert(1, "n_runs", g.size().to_numpy())
+    return out
+
+
+def noise_points(osc_per_run: pd.DataFrame) -> pd.DataFrame:
+    """The noise-floor figure's points: per run of the primary segment, observed and binomial standard deviation
+    (``sqrt`` of the variances) and the flags."""
+    w = osc_per_run[(osc_per_run["segment"] == osc.PRIMARY_SEGMENT) & np.isfinite(osc_per_run["observed_var"])]
+    return pd.DataFrame(
+        {
+            "variant": w["variant"],
+            "seed": w["seed"],
+            "observed_sd": np.sqrt(w["observed_var"].astype(float)),
+            "noise_sd": np.sqrt(w["noise_var"].astype(float)),
+            "significant": w["significant"].astype(bool),
+            "flagged": w["flagged"].astype(bool),
+        }
+    ).reset_index(drop=True)
+
+
+def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = REPORT_SEED) -> Results:
+    """Compute every table of the report from ``data`` and the stage outputs with ``reps`` bootstrap resamples."""
     rng = np.random.default_rng(random_state)
-    res = Results(variants=data.variants, reps=reps)
+    design = data.design
+    window = tuple(int(e) for e in design.window)
+    res = Results(variants=data.variants, reps=reps, window=window)
     t = res.tables
-    ev = evaluations_table(data)
-    t["evaluations"] = ev
     curves, episodes = {}, {}
     for v in data.variants:
         episodes[v], curves[v] = curve_array(data.evals, v)
     intervals = [int(np.median(np.diff(e))) for e in episodes.values() if len(e) > 1]
     res.interval = intervals[0] if intervals else 20
+    # core's final performance is the first draw from the report's random state (tests/test_committed.py)
+    t["final_performance"] = st.final_performance(curves, reps, rng) if curves else pd.DataFrame()
+    t["evaluations"] = evaluations_table(data, window)
     per_run = per_run_table(data)
     t["per_run"] = per_run
-    t["final_performance"] = st.final_performance(curves, reps, rng) if curves else _empty_long()
     t["curves"] = (
         st.iqm_curves(curves, episodes, reps, rng)
         if curves
@@ -160,57 +209,48 @@ def analyze(data: StudyData, reps: int, random_state: int = REPORT_SEED) -> Resu
         ],
         columns=["variant", "tau", "fraction", "ci_low", "ci_high"],
     )
-    if BASE_VARIANT in finals:
-        t["probability_of_improvement"] = st.probability_of_improvement(finals, BASE_VARIANT, reps, rng)
-    else:
-        t["probability_of_improvement"] = st.probability_of_improvement({}, BASE_VARIANT, reps, rng)
-    o = osc.per_run(data.evals, rng) if len(data.evals) else _empty_osc()
-    t["oscillation_per_run"] = o
-    t["oscillation_aggregate"] = (
-        osc.aggregate(o, reps, rng)
-        if len(o)
-        else pd.DataFrame(columns=["variant", "segment", "metric", "value", "ci_low", "ci_high", "n_runs"])
+    t["probability_of_improvement"] = st.probability_of_improvement(
+        finals if BASE_VARIANT in finals else {}, BASE_VARIANT, reps, rng
     )
+    o = osc.per_run(data.evals, window, rng)
+    t["oscillation_per_run"] = o
+    t["oscillation_aggregate"] = osc.aggregate(o, reps, rng)
+    res.figure_data["noise_points"] = noise_points(o)
     t["across_runs"] = across_runs_table(per_run)
-    t["hypotheses"] = hy.evaluate_hypotheses(o, reps, rng)
-    windows = hy.event_windows(data.evals, data.train) if len(data.evals) else hy.event_windows(ev.iloc[:0], data.train)
-    res.event_windows = windows
-    t["event_aligned"] = hy.event_effects(windows, res.interval, reps, rng)
-    t["relabeling"] = hy.relabel_statistics(data.train)
+
+    late = cmp.late_means(data.train, LATE_COLUMNS)
+    t["late_diagnostics"] = late
+    declared = list(design.declared_comparisons)
+    t["manipulation_checks"] = cmp.manipulation_checks(late, declared, reps, rng)
+    t["comparisons"] = cmp.evaluate_comparisons(o, declared, design.variants, t["manipulation_checks"], reps, rng)
+    t["screen"] = cmp.screen(o, data.variants, BASE_VARIANT, reps, rng)
+    t["factorial"] = cmp.factorial_table(o, list(design.declared_factorials), design.variants, reps, rng)
+    t["dose_response"], t["dose_response_aggregate"] = cmp.dose_response_tables(
+        o, late, list(design.declared_dose_responses), reps, rng
+    )
+
+    windows = ev_mod.event_windows(data.evals, data.train, window)
+    t["event_aligned"] = ev_mod.event_effects(windows, res.interval, reps, rng)
+    res.figure_data["event_curves"] = ev_mod.event_curves(windows, reps, rng)
+    res.figure_data["training"] = st.training_series(data.train, TRAIN_PANELS, SMOOTH)
+
+    gaps = noise.fresh_goal_gaps(stage.fresh, data.evals)
+    t["fresh_goals"] = gaps
+    t["fresh_goals_summary"] = noise.fresh_goal_summary(gaps)
+
     trends = cl.training_trends(data.train, data.evals)
     t["training_trends"] = trends
-    rows = []
     core_evals = data.evals[data.evals["variant"] == BASE_VARIANT]
     n_test = int(core_evals["eval_episodes"].iloc[0]) if len(core_evals) else 0
-    rows += cl.claim_final(per_run, t["final_performance"], data.design.seeds, n_test)
-    rows += cl.claim_speed(per_run, t["curves"], data.design.seeds)
-    rows += cl.claim_oscillation(o)
+    fp = t["final_performance"]
+    rows = cl.claim_final(per_run, fp, design.seeds, n_test, stage.fresh) if len(fp) else []
+    rows += cl.claim_speed(per_run, t["curves"], design.seeds)
+    rows += cl.claim_oscillation(o, window)
     rows += cl.claim_dynamics(trends, reps, rng)
-    rows += cl.claim_causes(t["hypotheses"])
+    summary = reach.summarize(stage.reach_goals)
+    t["reachability"] = summary
+    t["reachability_goals"] = stage.reach_goals
+    rows += cl.claim_reachability(summary)
     t["claims"] = pd.DataFrame(rows, columns=list(cl.COLUMNS))
+    t["rollouts"] = stage.rollouts
     return res
-
-
-def _empty_long() -> pd.DataFrame:
-    return pd.DataFrame(columns=["variant", "metric", "aggregate", "value", "ci_low", "ci_high", "n_runs"])
-
-
-def _empty_osc() -> pd.DataFrame:
-    cols = ["variant", "seed", "segment", "start_episode", "n_points", *osc.CURVE_METRICS, *osc.TEST_FIELDS, "flagged"]
-    return pd.DataFrame(columns=cols)
-
-
-def add_reachability(res: Results, goals: pd.DataFrame) -> None:
-    """Add the reachability tables and claim 6 to ``res``."""
-    summary = reach.summarize(goals)
-    res.tables["reachability"] = summary
-    res.tables["reachability_goals"] = goals
-    claims = res.tables["claims"]
-    res.tables["claims"] = pd.concat([claims, pd.DataFrame(cl.claim_reachability(summary))], ignore_index=True)
-
-
-def fmt(x: float, digits: int = 2) -> str:
-    """A number for the report, 'n/a' when not finite."""
-    if not (isinstance(x, int | float | np.floating) and math.isfinite(x)):
-        return "n/a"
-    return f"{x:.{digits}f}" if abs(x) >= 0.5 * 10**-digits else f"{0.0:.{digits}f}"  # never '-0.00'

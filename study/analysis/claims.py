@@ -1,34 +1,43 @@
-"""The paper's six claims (PROTOCOL.md): what the study measured, with intervals, and a verdict by rule.
+"""The paper's claims (docs/protocol.md) other than its hypotheses: what the study measured, with intervals, and a
+verdict by rule.
 
-Each ``claim_*`` function takes computed tables and returns rows with: claim (id), text (the paper's
-claim), measured (a sentence built from the numbers), value, ci_low, ci_high, verdict, rule (the rule
-that produced the verdict, in words). Numbers come from the arguments; nothing here is typed in.
+Each ``claim_*`` function takes computed tables and returns rows with: claim (id), text (the paper's claim),
+measured (a sentence built from the numbers), value, ci_low, ci_high, verdict, rule (the rule that produced the
+verdict, in words). Numbers come from the arguments; nothing here is typed in.
+
+Claims about a particular seed (seed 42 converging at about 200 episodes, seed 1000 at about 300, seed 10's
+swing) are *descriptive*: a seed number names an unrelated random stream in another implementation, so they
+cannot be reproduced or refuted across implementations; the study shows what its own run of that seed did.
+The paper's hypotheses on the causes of the oscillation (claim 5) are tested in :mod:`study.analysis.comparisons`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from study.analysis.hypotheses import HYPOTHESES, INCONCLUSIVE, NOT_SUPPORTED, PRIMARY_METRIC, SUPPORTED
-from study.analysis.oscillation import ALPHA_LEVEL, DROP
+from study.analysis.oscillation import DROP, EXCESS_SD, PRIMARY_SEGMENT
 from study.analysis.reachability import wilson_arrays
 from study.analysis.stats import LAST_K, THRESHOLD, RandomState, mean_intervals
 from study.design import BASE_VARIANT
 
+SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE, DESCRIPTIVE = "supported", "not supported", "inconclusive", "descriptive"
 COLUMNS = ("claim", "text", "measured", "value", "ci_low", "ci_high", "verdict", "rule")
 TIME_TOLERANCE = 60
 """Claim 2's 'about': within three evaluation intervals (60 episodes) of the stated episode, or earlier."""
-SWING_LOW, SWING_HIGH = 0.85, 0.95
-"""Claim 3's 'between 80% and 100%': the post-convergence range reaches below 0.85 and above 0.95."""
 REACH_FRACTION = 0.99
 """Claim 6's 'all targets': at least 99% of the sampled goals reached by the scripted controller."""
 STABLE_RATIO = 1.25
 """Claim 4's 'the Q loss stabilizes': the mean critic loss of the last fifth of training is within a factor
 1.25 of the fourth fifth's."""
+SEED_SENTENCE = (
+    "a seed number names an unrelated random stream in another implementation, so a claim about one seed can be "
+    "shown, not reproduced or refuted"
+)
 
 
 def _pct(x: float) -> str:
@@ -48,32 +57,44 @@ def _row(claim, text, measured, value, lo, hi, verdict, rule) -> dict:
 
 
 def claim_final(
-    per_run: pd.DataFrame, final: pd.DataFrame, seeds: tuple[int, ...] = (), eval_episodes: int = 0
+    per_run: pd.DataFrame,
+    final: pd.DataFrame,
+    seeds: Sequence[int] = (),
+    eval_episodes: int = 0,
+    fresh: pd.DataFrame | None = None,
 ) -> list[dict]:
     """Claim 1: all five seeds reach 90-95% final success (core, mean of the last five evaluations).
 
-    ``seeds``: the seeds the claim is about (the design's); while one is missing the claim cannot be
-    supported. ``eval_episodes``: the test episodes behind each evaluation (n), so that a seed's last-five mean
-    is a proportion of ``5 n`` episodes with a Wilson 95% interval: a seed whose interval lies entirely below
-    0.9 falls short of the claim beyond evaluation noise.
+    ``seeds``: the seeds the claim is about (the design's); while one is missing the claim cannot be supported.
+    ``eval_episodes``: the fixed test goals behind each evaluation (n). A seed's last-five mean gets a Wilson 95%
+    interval over those n goals: the last five evaluations repeat the same goals with changing policies, so they
+    are not 5 n independent trials. A seed whose interval lies entirely below 0.9 falls short of the claim
+    beyond what the choice of goals explains. ``fresh``: the final actors' success on fresh goals (shown, not
+    judged).
     """
     core = per_run[per_run["variant"] == BASE_VARIANT].sort_values("seed")
     agg = final[(final["variant"] == BASE_VARIANT) & (final["metric"] == "last5") & (final["aggregate"] == "iqm")]
     text = "All five seeds reach 90-95% final success."
     rule = (
-        f"supported if every core seed of the design is present and its mean success over its last "
-        f"{LAST_K} evaluations is >= {THRESHOLD:g}; not supported if a seed's is below {THRESHOLD:g} beyond "
-        f"evaluation noise (the upper end of its Wilson 95% interval over those {LAST_K} x n test episodes is "
-        f"below {THRESHOLD:g}); inconclusive otherwise"
+        f"supported if every core seed of the design is present and its mean success over its last {LAST_K} "
+        f"evaluations is >= {THRESHOLD:g}; not supported if a seed's is below {THRESHOLD:g} beyond what the "
+        f"{eval_episodes or 'n'} fixed test goals explain (the upper end of its Wilson 95% interval over those goals "
+        f"is below {THRESHOLD:g}); inconclusive otherwise"
     )
     if core.empty or agg.empty:
         return [_row("1", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule)]
     a = agg.iloc[0]
     final_seed = core["final_last5"].to_numpy(float)
-    n = np.full(len(core), LAST_K * eval_episodes, float)
+    n = np.full(len(core), eval_episodes, float)
     lo, hi = wilson_arrays(final_seed, n) if eval_episodes > 0 else (np.full(len(core), np.nan),) * 2
+    fr = {}
+    if fresh is not None and len(fresh):
+        f = fresh[fresh["variant"] == BASE_VARIANT]
+        fr = dict(zip(f["seed"].astype(int), f["fresh_success_rate"].astype(float), strict=True))
     per_seed = ", ".join(
-        f"{int(s)}: {_pct(v)}" + (f" [{_pct(lo_)}, {_pct(hi_)}]" if math.isfinite(lo_) else "")
+        f"{int(s)}: {_pct(v)}"
+        + (f" [{_pct(lo_)}, {_pct(hi_)}]" if math.isfinite(lo_) else "")
+        + (f" (fresh goals: {_pct(fr[int(s)])})" if int(s) in fr else "")
         for s, v, lo_, hi_ in zip(core["seed"], final_seed, lo, hi, strict=True)
     )
     short = [int(s) for s, h in zip(core["seed"], hi, strict=True) if h < THRESHOLD]
@@ -86,105 +107,119 @@ def claim_final(
         v = INCONCLUSIVE
     measured = (
         f"IQM of the last-five mean over {int(a['n_runs'])} seeds {_pct(a['value'])}, "
-        f"{_ci(a['ci_low'], a['ci_high'])}; per seed (Wilson 95% interval over {LAST_K} x {eval_episodes} "
-        f"test episodes) {per_seed}"
-        + (f"; seed(s) {', '.join(map(str, short))} below {_pct(THRESHOLD)} beyond evaluation noise" if short else "")
+        f"{_ci(a['ci_low'], a['ci_high'])}; per seed (Wilson 95% interval over the {eval_episodes} fixed test "
+        f"goals{'; final actor on fresh goals' if fr else ''}) {per_seed}"
+        + (f"; seed(s) {', '.join(map(str, short))} below {_pct(THRESHOLD)} beyond that interval" if short else "")
         + (f"; seeds {', '.join(map(str, missing))} not yet run" if missing else "")
     )
     return [_row("1", text, measured, a["value"], a["ci_low"], a["ci_high"], v, rule)]
 
 
-def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: tuple[int, ...] = ()) -> list[dict]:
+def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: Sequence[int] = ()) -> list[dict]:
     """Claim 2: high success after ~200 episodes (seed 42), ~300 (seed 1000); mean above 90% after ~250.
 
-    The mean over seeds is judged only when every seed in ``seeds`` (the design's) is present.
+    The per-seed parts are descriptive. The mean over seeds must *stay* at >= 0.9: the claim holds when the mean
+    curve is at or above 0.9 at every evaluation from some episode no later than 250 + ``TIME_TOLERANCE`` to the
+    end of training. It is judged only when every seed in ``seeds`` (the design's) is present.
     """
-    rule = (
-        f"supported if the first evaluation at >= {THRESHOLD:g} comes no later than the stated episode + "
-        f"{TIME_TOLERANCE} (three evaluation intervals); not supported if later or never; inconclusive if a "
-        "run it needs is missing"
-    )
     rows = []
     core = per_run[per_run["variant"] == BASE_VARIANT].set_index("seed")
     for seed, claimed in ((42, 200), (1000, 300)):
         text = f"Seed {seed} reaches high success after about {claimed} episodes."
+        rule = f"descriptive: {SEED_SENTENCE}"
         if seed not in core.index:
-            rows.append(_row(f"2 (seed {seed})", text, "run missing", math.nan, math.nan, math.nan, INCONCLUSIVE, rule))
+            rows.append(_row(f"2 (seed {seed})", text, "run missing", math.nan, math.nan, math.nan, DESCRIPTIVE, rule))
             continue
         ep = float(core.loc[seed, "episodes_to_threshold"])
-        v = SUPPORTED if math.isfinite(ep) and ep <= claimed + TIME_TOLERANCE else NOT_SUPPORTED
-        m = f"first evaluation at >= {THRESHOLD:g}: episode {ep:.0f}" if math.isfinite(ep) else "never reached"
-        rows.append(_row(f"2 (seed {seed})", text, m, ep, math.nan, math.nan, v, rule))
+        m = (
+            f"this study's seed {seed}: first evaluation at >= {THRESHOLD:g} at episode {ep:.0f}"
+            if math.isfinite(ep)
+            else (f"this study's seed {seed} never reaches {THRESHOLD:g}")
+        )
+        rows.append(_row(f"2 (seed {seed})", text, m, ep, math.nan, math.nan, DESCRIPTIVE, rule))
     text = "The mean over seeds is above 90% after about 250 episodes."
+    rule = (
+        f"supported if the mean success over seeds is >= {THRESHOLD:g} at every evaluation from some episode no "
+        f"later than 250 + {TIME_TOLERANCE} to the end of training; not supported otherwise; inconclusive while a "
+        "seed is missing"
+    )
     c = curves[curves["variant"] == BASE_VARIANT].sort_values("episode")
     if c.empty:
         rows.append(_row("2 (mean)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule))
         return rows
-    above = c[c["mean"] >= THRESHOLD - 1e-9]
-    ep = float(above["episode"].iloc[0]) if len(above) else math.nan
-    v = SUPPORTED if math.isfinite(ep) and ep <= 250 + TIME_TOLERANCE else NOT_SUPPORTED
+    ep, mean = c["episode"].to_numpy(float), c["mean"].to_numpy(float)
+    above = mean >= THRESHOLD - 1e-9
+    # the first evaluation from which the mean never falls below the threshold again
+    below_idx = np.flatnonzero(~above)
+    stay = 0 if not len(below_idx) else below_idx[-1] + 1
+    stays_from = float(ep[stay]) if stay < len(ep) else math.nan
+    v = SUPPORTED if math.isfinite(stays_from) and stays_from <= 250 + TIME_TOLERANCE else NOT_SUPPORTED
     missing = [s for s in seeds if s not in set(core.index)]
     if missing:
         v = INCONCLUSIVE
-    if math.isfinite(ep):
-        r = above.iloc[0]
+    first = float(ep[above][0]) if above.any() else math.nan
+    if math.isfinite(first):
+        later = ep >= first
+        k = int((~above & later).sum())
+        worst = int(np.argmin(np.where(later, mean, np.inf)))
         m = (
-            f"mean over {int(r['n_runs'])} seeds first >= {THRESHOLD:g} at episode {ep:.0f} "
-            f"(IQM there {_pct(r['iqm'])}, {_ci(r['ci_low'], r['ci_high'])})"
+            f"mean over {int(c['n_runs'].max())} seeds first >= {THRESHOLD:g} at episode {first:.0f}, then below "
+            f"{THRESHOLD:g} at {k} of the {int(later.sum())} evaluations from there (lowest {_pct(mean[worst])} at "
+            f"episode {ep[worst]:.0f}); "
+            + (
+                f"at or above {THRESHOLD:g} at every evaluation from episode {stays_from:.0f}"
+                if math.isfinite(stays_from)
+                else f"it is below {THRESHOLD:g} at the last evaluation"
+            )
         )
     else:
         m = f"the mean over seeds never reaches {THRESHOLD:g}"
     if missing:
         m += f"; seeds {', '.join(map(str, missing))} not yet run"
-    rows.append(_row("2 (mean)", text, m, ep, math.nan, math.nan, v, rule))
+    rows.append(_row("2 (mean)", text, m, stays_from, math.nan, math.nan, v, rule))
     return rows
 
 
-def claim_oscillation(osc: pd.DataFrame) -> list[dict]:
-    """Claim 3: late oscillations; seed 10 swings between 80% and 100% after converging."""
-    post = osc[(osc["variant"] == BASE_VARIANT) & (osc["segment"] == "post")]
+def claim_oscillation(osc: pd.DataFrame, window: tuple[int, int]) -> list[dict]:
+    """Claim 3: late oscillations (on the common window); seed 10's swing between 80% and 100% (descriptive)."""
+    w = osc[(osc["variant"] == BASE_VARIANT) & (osc["segment"] == PRIMARY_SEGMENT)]
     rows = []
     text = "Success oscillates late in training (core)."
     rule = (
-        f"supported if most core runs are more variable after convergence than evaluation noise allows "
-        f"(dispersion test p < {ALPHA_LEVEL:g}); not supported if none is; inconclusive otherwise"
+        f"on the evaluations of episodes {window[0]}-{window[1]}: supported if most core runs oscillate beyond "
+        f"noise (the dispersion test rejects a constant success over the goal distribution, p < 0.05, and the "
+        f"variation beyond binomial noise is at least {100 * EXCESS_SD:.0f} points as a standard deviation); not "
+        "supported if none does; inconclusive otherwise"
     )
-    tested = post[np.isfinite(post["p_value"])]
-    k, n = int(tested["flagged"].sum()), len(tested)
+    tested = w[np.isfinite(w["p_value"].astype(float))]
+    k, n = int(tested["flagged"].astype(bool).sum()), len(tested)
     if n == 0:
-        rows.append(_row("3", text, "no core run converged", math.nan, math.nan, math.nan, INCONCLUSIVE, rule))
+        rows.append(_row("3", text, "no core run converged by the window", *[math.nan] * 3, INCONCLUSIVE, rule))
     else:
         v = SUPPORTED if k > n / 2 else NOT_SUPPORTED if k == 0 else INCONCLUSIVE
-        share = float(tested["noise_share"].mean())
-        drops = int(np.nansum(tested["n_drops"]))
+        rate = float(tested["drop_rate"].mean())
         m = (
-            f"{k} of {n} converged runs vary more than binomial noise (p < {ALPHA_LEVEL:g}); "
-            f"{drops} drops of >= {100 * DROP:.0f} points after convergence in all; evaluation noise explains "
-            f"{_pct(share)} of the post-convergence variance on average"
+            f"{k} of {n} runs oscillate beyond noise; {int(np.nansum(tested['n_drops']))} drops of >= "
+            f"{100 * DROP:.0f} points in all ({rate:.2f} per evaluation interval on average); lowest evaluation "
+            f"{_pct(float(tested['min'].min()))}; excess standard deviation "
+            f"{100 * float(tested['excess_sd'].mean()):.0f} points on average"
         )
         rows.append(_row("3", text, m, k / n, math.nan, math.nan, v, rule))
     text = "Seed 10 swings between 80% and 100% after converging."
-    rule10 = (
-        f"supported if seed 10's post-convergence range goes below {SWING_LOW:g} and above {SWING_HIGH:g} and "
-        f"the dispersion test rejects binomial noise (p < {ALPHA_LEVEL:g}); not supported if the range does not "
-        "reach that wide; inconclusive if it does but noise alone could produce it"
-    )
-    s10 = post[post["seed"] == 10]
+    rule10 = f"descriptive: {SEED_SENTENCE}"
+    s10 = osc[(osc["variant"] == BASE_VARIANT) & (osc["segment"] == "post") & (osc["seed"] == 10)]
     if s10.empty or not math.isfinite(float(s10["p_value"].iloc[0])):
         rows.append(
-            _row("3 (seed 10)", text, "seed 10 missing or never converged", *[math.nan] * 3, INCONCLUSIVE, rule10)
+            _row("3 (seed 10)", text, "seed 10 missing or never converged", *[math.nan] * 3, DESCRIPTIVE, rule10)
         )
         return rows
     r = s10.iloc[0]
-    lo, hi = float(r["min"]), float(r["max"])
-    wide = lo <= SWING_LOW + 1e-9 and hi >= SWING_HIGH - 1e-9
-    v = (SUPPORTED if r["p_value"] < ALPHA_LEVEL else INCONCLUSIVE) if wide else NOT_SUPPORTED
     m = (
-        f"after episode {r['start_episode']:.0f}: between {_pct(lo)} and {_pct(hi)}, {int(r['n_drops'])} drops of "
-        f">= {100 * DROP:.0f} points, dispersion test p = {r['p_value']:.3f}, noise explains {_pct(r['noise_share'])} "
-        "of the variance"
+        f"this study's seed 10, after its first evaluation at >= {THRESHOLD:g} (episode {r['start_episode']:.0f}): "
+        f"between {_pct(float(r['min']))} and {_pct(float(r['max']))}, {int(r['n_drops'])} drops of >= "
+        f"{100 * DROP:.0f} points"
     )
-    rows.append(_row("3 (seed 10)", text, m, float(r["std"]), math.nan, math.nan, v, rule10))
+    rows.append(_row("3 (seed 10)", text, m, float(r["std"]), math.nan, math.nan, DESCRIPTIVE, rule10))
     return rows
 
 
@@ -278,42 +313,16 @@ def claim_dynamics(trends: pd.DataFrame, reps: int, random_state: RandomState) -
     return rows
 
 
-def claim_causes(hypotheses: pd.DataFrame) -> list[dict]:
-    """Claim 5: one row per hypothesis, from the primary metric's verdict."""
-    rows = []
-    prim = hypotheses[hypotheses["primary"]].set_index("hypothesis")
-    for h in HYPOTHESES:
-        r = prim.loc[h.key]
-        m = (
-            f"{h.variant} - core, post-convergence {PRIMARY_METRIC.replace('_', ' ')}: {r['difference']:+.3f} "
-            f"{_ci(r['ci_low'], r['ci_high'], pct=False, fmt='+.3f')} ({int(r['n_runs'])} vs "
-            f"{int(r['n_runs_baseline'])} runs)"
-            if math.isfinite(r["difference"])
-            else f"not measurable: {r['reason']}"
-        )
-        rows.append(
-            _row(
-                f"5 ({h.key})",
-                f"Oscillation cause: {h.cause}.",
-                m,
-                r["difference"],
-                r["ci_low"],
-                r["ci_high"],
-                r["verdict"],
-                "the hypotheses rule (section Hypotheses)",
-            )
-        )
-    return rows
-
-
 def claim_reachability(summary: pd.DataFrame) -> list[dict]:
     """Claim 6: the initial slide fix makes all targets reachable."""
-    s = summary.set_index("config")
     text = "The initial slide position [-0.2, 0.2, 0.0] makes all targets reachable."
     rule = (
         f"supported if the scripted controller reaches >= {REACH_FRACTION:g} of the goals with the paper's slide; "
         f"not supported if the Wilson 95% CI lies below {REACH_FRACTION:g}; inconclusive otherwise"
     )
+    s = summary.set_index("config")
+    if summary.empty or "paper_slide" not in s.index or int(s.loc["paper_slide", "n_goals"]) == 0:
+        return [_row("6", text, "the reachability stage has not run", *[math.nan] * 3, INCONCLUSIVE, rule)]
     p = s.loc["paper_slide"]
     st = s.loc["stock"]
     if p["fraction"] >= REACH_FRACTION:

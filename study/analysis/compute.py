@@ -12,24 +12,24 @@ group of ``n`` runs sharing one core counts ``wall_s / n``) and every study invo
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from study.config import ConfigError, RunConfig, load_config
 from study.design import Design
 
 COLUMNS = ("quantity", "value", "unit", "how")
 
 
-def run_steps(cfg: RunConfig) -> tuple[int, int]:
+def run_steps(cfg: Any) -> tuple[int, int]:
     """(environment steps, gradient updates) of one complete run: training + every evaluation's episodes."""
     steps = cfg.episodes * cfg.max_episode_steps + cfg.n_evaluations * cfg.eval_episodes * cfg.max_episode_steps
     return steps, cfg.total_updates
 
 
-def run_floor_s(cfg: RunConfig, env_step_s: float, update_s: float) -> float:
+def run_floor_s(cfg: Any, env_step_s: float, update_s: float) -> float:
     """Seconds one run of ``cfg`` needs at the physics floor per step and the matmul floor per update."""
     steps, updates = run_steps(cfg)
     return steps * env_step_s + updates * update_s
@@ -47,10 +47,38 @@ def read_floor(path: Path) -> dict[str, Any] | None:
 
 
 def read_log(path: Path) -> pd.DataFrame:
-    """The study log (one row per invocation that had runs to train); empty when there is none."""
-    from study.schedule import STUDY_LOG_COLUMNS
+    """The study log (one row per invocation that had runs to train, written by :mod:`study.schedule`); an empty
+    table when there is none."""
+    return pd.read_csv(path) if path.exists() else pd.DataFrame()
 
-    return pd.read_csv(path) if path.exists() else pd.DataFrame(columns=list(STUDY_LOG_COLUMNS))
+
+@dataclass(frozen=True)
+class _Steps:
+    """What :func:`run_steps` reads of a run config."""
+
+    episodes: int
+    max_episode_steps: int
+    n_evaluations: int
+    eval_episodes: int
+    total_updates: int
+
+
+def run_configs(design: Design, runs: pd.DataFrame) -> dict[str, _Steps]:
+    """Per variant with a finished run, the step counts of its config, read from that run's run.json."""
+    out: dict[str, _Steps] = {}
+    for v in dict.fromkeys(runs["variant"]) if len(runs) else ():
+        seed = int(runs.loc[runs["variant"] == v, "seed"].iloc[0])
+        meta = json.loads((design.run_dir(v, seed) / "run.json").read_text())
+        c = meta.get("config", {})
+        episodes, interval = int(c["episodes"]), int(c["eval_interval"])
+        out[v] = _Steps(
+            episodes=episodes,
+            max_episode_steps=int(c["max_episode_steps"]),
+            n_evaluations=episodes // interval + 1,
+            eval_episodes=int(c["eval_episodes"]),
+            total_updates=episodes * int(c["updates_per_episode"]),
+        )
+    return out
 
 
 def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
@@ -83,12 +111,7 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
         "the longest run (a lower bound of any study time)",
     )
     if floor is not None:
-        cfgs: dict[str, RunConfig] = {}
-        for v in design.variants:
-            try:
-                cfgs[v] = load_config(v, design.seeds[0], design_overrides=design.overrides)
-            except ConfigError:
-                continue
+        cfgs = run_configs(design, runs)
         env_s, upd_s, cores = float(floor["env_step_floor_s"]), float(floor["update_floor_s"]), int(floor["cores"])
         per_run = {v: run_floor_s(c, env_s, upd_s) for v, c in cfgs.items()}
         add("floor_env_step_s", env_s, "s", "mujoco.mj_step with the env's substeps (bench/bench.py --floor)")

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from study.analysis.markdown import md_table
+
 _V = ("-", "variant name (a file in `ablations/`)")
 _S = ("-", "run seed")
 _CI_LO = (
@@ -36,6 +38,12 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "binomial_se": ("fraction", "sqrt(p(1-p)/n): binomial standard error of the success rate"),
             "wilson_low": ("fraction", "Wilson 95% interval of the success rate from n test episodes, lower end"),
             "wilson_high": ("fraction", "Wilson 95% interval, upper end (drawn as the band on the per-seed curves)"),
+            "in_window": (
+                "bool",
+                "the evaluation is in the run's common window (the design's episodes, for a run that reached 0.9 "
+                "by the window's first episode)",
+            ),
+            "is_drop": ("bool", "success is at least 10 points below the previous evaluation's"),
         },
     ),
     "per_run.csv": (
@@ -130,47 +138,52 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         },
     ),
     "oscillation_per_run.csv": (
-        "Oscillation metrics (Chan et al. 2020) and the binomial dispersion test of every run and segment.",
+        "Oscillation metrics (Chan et al. 2020) and the dispersion test of every run and segment.",
         {
             "variant": _V,
             "seed": _S,
             "segment": (
                 "-",
-                "`post`: from the first evaluation with success >= 0.9 to the end; `whole`: all evaluations",
+                "`window`: the design's common episodes (for a run that reached 0.9 by its first episode); `post`: "
+                "from the first evaluation with success >= 0.9 to the end; `whole`: all evaluations",
             ),
-            "start_episode": ("episodes", "first episode of the segment; empty if the run never reached 0.9"),
+            "start_episode": ("episodes", "first episode of the segment; empty when the segment is empty"),
+            "end_episode": ("episodes", "last episode of the segment; empty when the segment is empty"),
+            "converged_at": ("episodes", "episode of the run's first evaluation with success >= 0.9; empty if never"),
             "n_points": ("evaluations", "evaluations in the segment (metrics need >= 3; else empty)"),
-            "dispersion_iqr": ("fraction", "interquartile range of the first differences of the success curve"),
             "short_term_risk": (
                 "fraction",
                 "CVaR of the drops -diff(x): mean of the worst 20% (at least one); positive = a fall",
             ),
+            "drop_rate": ("per interval", "falls of >= 10 points between consecutive evaluations / (n_points - 1)"),
             "long_term_risk": ("fraction", "CVaR of the drawdown (running peak - value): mean of its largest 20%"),
             "std": ("fraction", "standard deviation of the success rates (ddof = 1)"),
             "min": ("fraction", "lowest success rate"),
             "max": ("fraction", "highest success rate"),
             "n_drops": ("count", "falls of >= 10 points between consecutive evaluations"),
+            "dispersion_iqr": (
+                "fraction",
+                "interquartile range of the first differences (secondary: it misses rare crashes)",
+            ),
             "mean": ("fraction", "pooled success rate p of the segment"),
             "observed_var": ("fraction^2", "sample variance of the success rates (ddof = 1)"),
-            "noise_var": ("fraction^2", "binomial variance of one evaluation, p(1-p)/n"),
-            "variance_ratio": ("ratio", "observed_var / noise_var (about 1 when noise explains everything)"),
-            "noise_share": (
-                "fraction",
-                "min(1, noise_var / observed_var): share of the variance evaluation noise explains",
-            ),
+            "noise_var": ("fraction^2", "binomial variance of one evaluation on the fixed goals, p(1-p)/n"),
+            "variance_ratio": ("ratio", "observed_var / noise_var (about 1 when the success is constant)"),
+            "excess_sd": ("fraction", "sqrt(max(0, observed_var - noise_var)): variation beyond the binomial"),
             "p_value": (
                 "probability",
-                "dispersion test: exact conditional (multivariate hypergeometric) Monte Carlo test "
-                "of equal success rates across the segment's evaluations, Pearson chi-square statistic",
+                "dispersion test of a constant success over the goal distribution: exact conditional "
+                "(multivariate hypergeometric) Monte Carlo test, Pearson chi-square statistic",
             ),
-            "flagged": ("bool", "p_value < 0.05: the segment varies more than binomial noise"),
+            "significant": ("bool", "p_value < 0.05"),
+            "flagged": ("bool", "beyond noise: significant and excess_sd >= 0.05 (5 points)"),
         },
     ),
     "oscillation_aggregate.csv": (
         "Mean over runs of the oscillation metrics, with 95% intervals.",
         {
             "variant": _V,
-            "segment": ("-", "`post` or `whole`, as in oscillation_per_run.csv"),
+            "segment": ("-", "`window`, `post` or `whole`, as in oscillation_per_run.csv"),
             "metric": ("-", "a column of oscillation_per_run.csv"),
             "value": ("as the metric", "mean over the runs whose segment is long enough"),
             "ci_low": _CI_LO,
@@ -192,57 +205,171 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "n_runs": _N,
         },
     ),
-    "hypotheses.csv": (
-        "The paper's hypotheses H1-H4: difference of post-convergence metric means (variant - core) and verdicts.",
+    "screen.csv": (
+        "Every variant against core on the short-term risk over the common window (descriptive).",
         {
-            "hypothesis": ("-", "H1-H4 (paper section 5.2)"),
             "variant": _V,
             "baseline": ("-", "core"),
-            "metric": ("-", "oscillation metric (a column of oscillation_per_run.csv, segment `post`)"),
-            "primary": ("bool", "the metric the hypothesis verdict rests on"),
-            "direction": ("-", "predicted sign of variant - core: `greater`, `less` or `different`"),
-            "margin": ("as the metric", "equivalence margin of the verdict rule"),
-            "variant_mean": ("as the metric", "mean over the variant's converged runs"),
-            "baseline_mean": ("as the metric", "mean over core's converged runs"),
+            "n_runs": ("runs", "runs of the variant with a window (converged by its start)"),
+            "n_runs_baseline": ("runs", "runs of core with a window"),
+            "variant_mean": ("fraction", "mean short-term risk of the variant"),
+            "baseline_mean": ("fraction", "mean short-term risk of core"),
+            "difference": ("fraction", "variant_mean - baseline_mean"),
+            "ci_low": ("fraction", "95% percentile bootstrap interval, runs of each side resampled independently"),
+            "ci_high": ("fraction", "upper end of that interval"),
+            "p_two_sided": ("probability", "exact two-sided permutation test of the difference of means (scipy)"),
+            "effect": ("-", "`lower` / `higher` (p < 0.05), `no significant difference` or `not measured`"),
+        },
+    ),
+    "comparisons.csv": (
+        "The hypotheses' comparisons (designs/comparisons.toml): tests and verdicts per segment and metric.",
+        {
+            "hypothesis": ("-", "H1-H4 (paper section 5.2) or `storage` (a question of the study)"),
+            "question": ("-", "the hypothesis in a few words"),
+            "variant": _V,
+            "baseline": ("-", "the variant it is compared with"),
+            "factor": ("-", "the factor the comparison moves"),
+            "predicted": ("-", "the variant's oscillation against the baseline's: `higher`, `lower`, `two-sided`"),
+            "also_moves": ("-", "other factors the comparison moves (then untested); empty for one factor"),
+            "status": ("-", "`tested`, `not in this study yet` or `no usable runs yet`"),
+            "segment": ("-", "`window` or `post`, as in oscillation_per_run.csv"),
+            "metric": ("-", "the oscillation metric tested"),
+            "primary": ("bool", "the row whose verdict is the comparison's (short-term risk, common window)"),
+            "n_runs": ("runs", "runs of the variant with a value"),
+            "n_runs_baseline": ("runs", "runs of the baseline with a value"),
+            "variant_mean": ("as the metric", "mean over the variant's runs"),
+            "baseline_mean": ("as the metric", "mean over the baseline's runs"),
             "difference": ("as the metric", "variant_mean - baseline_mean"),
-            "ci_low": (
-                "as the metric",
-                "lower end of the 95% interval (runs of each side resampled independently, rliable)",
-            ),
+            "ci_low": ("as the metric", "95% percentile bootstrap interval, runs of each side resampled"),
             "ci_high": ("as the metric", "upper end of that interval"),
-            "n_runs": ("runs", "converged runs of the variant"),
-            "n_runs_baseline": ("runs", "converged runs of core"),
-            "verdict": ("-", "`supported`, `not supported` or `inconclusive` by the rule in REPORT.md"),
-            "reason": ("-", "why there is no interval, when there is none"),
+            "p_predicted": ("probability", "exact permutation test, one-sided in the predicted direction"),
+            "p_two_sided": ("probability", "exact permutation test, two-sided"),
+            "p_min": ("probability", "smallest p_predicted these run counts can give (1/252 for 5 vs 5)"),
+            "sd": ("as the metric", "pooled standard deviation of the runs"),
+            "mde": ("as the metric", "minimum detectable effect: 80% power at level 0.05 (t-test, statsmodels)"),
+            "runs_for_margin": ("runs", "runs per arm that detect a difference of 0.03 at this spread"),
+            "manipulation": ("-", "`pass`, `fail: <diagnostics>`, `none declared` or `n/a`"),
+            "verdict": ("-", "supported, reversed, no detectable effect, inconclusive or untested (rule in REPORT.md)"),
+            "reason": ("-", "what the verdict rests on"),
+        },
+    ),
+    "manipulation_checks.csv": (
+        "Manipulation checks: the diagnostics each comparison must move or hold, late-training means per run.",
+        {
+            "hypothesis": ("-", "as in comparisons.csv"),
+            "variant": _V,
+            "baseline": ("-", "as in comparisons.csv"),
+            "diagnostic": ("-", "a train.csv column"),
+            "role": ("-", "`moved` (must differ) or `held` (must not)"),
+            "variant_mean": ("as the diagnostic", "mean over runs of each run's mean over its last 100 episodes"),
+            "baseline_mean": ("as the diagnostic", "the same for the baseline"),
+            "difference": ("as the diagnostic", "variant_mean - baseline_mean"),
+            "ci_low": ("as the diagnostic", "95% percentile bootstrap interval, runs of each side resampled"),
+            "ci_high": ("as the diagnostic", "upper end of that interval"),
+            "relative": ("fraction", "abs(difference) / abs(baseline_mean)"),
+            "passes": ("bool", "the rule in REPORT.md (moved: interval excludes 0 and relative > 10%; held: <= 10%)"),
+        },
+    ),
+    "factorial.csv": (
+        "The 2x2 HER factorial: main effects and interaction on the short-term risk over the common window.",
+        {
+            "factorial": ("-", "name of the factorial (designs/comparisons.toml)"),
+            "effect": ("-", "`main_a`, `main_b` or `interaction`"),
+            "label": ("-", "the effect in words (second level minus first)"),
+            "value": ("fraction", "the effect: difference of cell means"),
+            "ci_low": ("fraction", "95% percentile bootstrap interval, runs of each cell resampled"),
+            "ci_high": ("fraction", "upper end of that interval"),
+            "cells": ("-", "levels and variant of every cell"),
+            "status": ("-", "`tested`, or the cells not in the study yet or without runs"),
+        },
+    ),
+    "dose_response.csv": (
+        "The dose-response: short-term risk over the common window per run against the history its variant holds.",
+        {
+            "hypothesis": ("-", "the hypothesis of the dose-response"),
+            "variant": _V,
+            "dose": ("as dose_label", "the declared dose of the variant"),
+            "dose_label": ("-", "what the dose measures"),
+            "seed": _S,
+            "sample_age_mean": ("episodes", "the run's mean sampled age over its last 100 episodes"),
+            "value": ("fraction", "the run's short-term risk over the common window"),
+        },
+    ),
+    "dose_response_aggregate.csv": (
+        "The dose-response per variant: mean over runs with 95% intervals.",
+        {
+            "hypothesis": ("-", "as in dose_response.csv"),
+            "variant": _V,
+            "dose": ("as dose_label", "the declared dose"),
+            "dose_label": ("-", "what the dose measures"),
+            "sample_age_mean": ("episodes", "mean over runs of the mean sampled age"),
+            "value": ("fraction", "mean short-term risk over runs"),
+            "ci_low": _CI_LO,
+            "ci_high": _CI_HI,
+            "n_runs": _N,
+        },
+    ),
+    "late_diagnostics.csv": (
+        "Per run, the mean of each replay and temperature diagnostic over its last 100 training episodes.",
+        {
+            "variant": _V,
+            "seed": _S,
+            "alpha": ("-", "temperature alpha"),
+            "entropy": ("nats", "policy entropy estimate"),
+            "sample_age_mean": ("episodes", "mean age of the sampled buffer entries"),
+            "sample_age_p90": ("episodes", "90th percentile of the sampled entries' age"),
+            "relabeled_frac": ("fraction", "share of sampled transitions that carry a relabeled goal"),
+            "relabel_goal_dist": ("m", "mean distance between the relabeled goal and the episode's original goal"),
+            "relabeled_reward0_frac": ("fraction", "share of relabeled samples with reward 0 (success)"),
         },
     ),
     "event_aligned.csv": (
-        "Training diagnostics before post-convergence drops of >= 10 points against evaluations without a drop.",
+        "Training diagnostics before drops of >= 10 points in the common window against evaluations without one.",
         {
             "variant": _V,
             "diagnostic": ("-", "a train.csv column"),
-            "n_drop": ("events", "evaluations after convergence with a drop of >= 10 points"),
-            "n_no_drop": ("events", "evaluations after convergence without one"),
+            "n_runs": ("runs", "runs with events (the units the interval resamples)"),
+            "n_drop": ("events", "evaluations of the window with a drop of >= 10 points"),
+            "n_no_drop": ("events", "evaluations of the window without one"),
             "drop_value": (
                 "as the diagnostic",
                 "mean over drop events of the diagnostic's mean over the evaluation interval before the evaluation",
             ),
             "no_drop_value": ("as the diagnostic", "the same over events without a drop"),
-            "drop_z": ("z", "as drop_value on the diagnostic standardized within the run (after convergence)"),
+            "drop_z": ("z", "as drop_value on the diagnostic standardized within the run (over the window)"),
             "no_drop_z": ("z", "as no_drop_value, standardized"),
             "difference_z": ("z", "drop_z - no_drop_z"),
-            "ci_low": ("z", "lower end of the 95% interval, events resampled independently per group (rliable)"),
+            "ci_low": ("z", "lower end of the 95% cluster-bootstrap interval (whole runs resampled)"),
             "ci_high": ("z", "upper end of that interval"),
+            "defined": ("fraction", "share of the resamples with both kinds of event"),
         },
     ),
-    "relabeling.csv": (
-        "H2's relabeling statistics per run over the last 40% of training (train.csv: last batch of each episode).",
+    "fresh_goals.csv": (
+        "Every final actor on its run's 100 fixed test goals (the last evaluation) and on fresh goals "
+        "(the fresh-goal stage, results/fresh_goals.csv).",
         {
             "variant": _V,
             "seed": _S,
-            "relabel_goal_dist": ("m", "mean distance between the relabeled goal and the episode's original goal"),
-            "relabeled_reward0_frac": ("fraction", "share of relabeled samples with reward 0 (success)"),
-            "relabeled_frac": ("fraction", "share of sampled transitions that carry a relabeled goal"),
+            "fixed_episodes": ("goals", "fixed test goals of the run"),
+            "fixed_success_rate": ("fraction", "success at the run's last evaluation on them"),
+            "fresh_episodes": ("goals", "fresh goals the final actor was evaluated on"),
+            "fresh_success_rate": ("fraction", "its success on them (estimates the success over the distribution)"),
+            "gap": ("fraction", "fixed_success_rate - fresh_success_rate"),
+            "binomial_se": ("fraction", "sqrt(p(1-p)/fixed_episodes) at p = fresh_success_rate"),
+            "gap_se": ("fraction", "binomial_se combined with the fresh estimate's own standard error"),
+            "p_value": ("probability", "two-sample test of equal success on the two goal sets (Agresti-Caffo)"),
+        },
+    ),
+    "fresh_goals_summary.csv": (
+        "The fixed-vs-fresh gap per variant and over all runs (`all`).",
+        {
+            "variant": ("-", "variant name, or `all`"),
+            "n_runs": _N,
+            "mean_gap": ("fraction", "mean of fixed - fresh success"),
+            "rms_gap": ("fraction", "root mean square of the gap"),
+            "rms_binomial_se": ("fraction", "root mean square of the runs' binomial standard errors"),
+            "max_abs_gap": ("fraction", "largest absolute gap"),
+            "n_beyond": ("runs", "runs whose gap has p < 0.05"),
         },
     ),
     "training_trends.csv": (
@@ -259,15 +386,15 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         },
     ),
     "claims.csv": (
-        "The paper's claims (PROTOCOL.md), what the study measured, and the verdict.",
+        "The paper's claims (docs/protocol.md), what the study measured, and the verdict.",
         {
-            "claim": ("-", "claim number (PROTOCOL.md) and part"),
+            "claim": ("-", "claim number (docs/protocol.md) and part"),
             "text": ("-", "the claim"),
             "measured": ("-", "what the study measured, as a sentence generated from the numbers"),
             "value": ("varies", "the number the verdict rests on (see measured)"),
             "ci_low": ("varies", "lower end of its 95% interval, where it is a statistic"),
             "ci_high": ("varies", "upper end"),
-            "verdict": ("-", "`supported`, `not supported` or `inconclusive`"),
+            "verdict": ("-", "`supported`, `not supported`, `inconclusive` or `descriptive` (a claim about one seed)"),
             "rule": ("-", "the rule that turned the numbers into the verdict"),
         },
     ),
@@ -283,25 +410,15 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "median_steps": ("steps", "median steps to reach, over reached goals"),
         },
     ),
-    "reachability_goals.csv": (
-        "Claim 6, per goal (also the cache: deleted, it is recomputed by the next build).",
-        {
-            "config": ("-", "as in reachability.csv"),
-            "goal": ("-", "goal index (resets of one env seeded once)"),
-            "goal_x": ("m", "goal x, world frame"),
-            "goal_y": ("m", "goal y, world frame"),
-            "goal_z": ("m", "goal z, world frame"),
-            "reached": ("bool", "success within the step budget"),
-            "steps_to_reach": ("steps", "first step with success; empty if not reached"),
-            "min_distance": ("m", "closest distance between gripper and goal"),
-        },
-    ),
     "rollouts.csv": (
-        "The shipped policies the report renders (study.analysis.report.make_rollouts, study.play.play): the "
-        "final actor of one seed of core and of no_her, played on the run's own test goals.",
+        "The shipped policies the report shows (the rollouts stage, results/rollouts/rollouts.csv): the final actor "
+        "of one seed of core and of no_her, played on the run's own test goals.",
         {
             "variant": _V,
             "seed": _S,
+            "config_hash": ("-", "config hash of the run the row was computed from"),
+            "code_version": ("-", "training-code version of that run"),
+            "render": ("-", "the rendering settings (episodes, stride, frame size)"),
             "test_episodes": ("episodes", "test episodes played (the run's eval_episodes, its fixed test goals)"),
             "success_rate": ("fraction", "share of them successful at their final step, measured by playing"),
             "last_eval_episode": ("episodes", "episode of the run's last evaluation (evals.csv)"),
@@ -310,8 +427,25 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "mean_final_distance": ("m", "mean final gripper-goal distance of the played episodes"),
             "shown_episodes": ("episodes", "test episodes in the GIF (the first ones)"),
             "shown_successes": ("episodes", "of those, how many succeed (green frame; red: failure)"),
-            "gif": ("-", "the GIF, relative to report/ (empty when rendering failed)"),
+            "gif": ("-", "the GIF, in report/figures/ (empty when rendering failed)"),
+            "stills": ("-", "the stills of the first episode in results/rollouts/ (empty when rendering failed)"),
             "render_error": ("-", "why rendering failed (empty when it worked; needs MUJOCO_GL=egl offscreen)"),
+        },
+    ),
+    "implementations.csv": (
+        "sb3_core (Stable-Baselines3) against this project's closest variants, two-sided exact permutation tests.",
+        {
+            "variant": _V,
+            "baseline": ("-", "the variant of this project's code it is compared with"),
+            "metric": ("-", "what is compared"),
+            "variant_mean": ("as the metric", "mean over sb3_core's runs"),
+            "baseline_mean": ("as the metric", "mean over the baseline's runs"),
+            "difference": ("as the metric", "variant_mean - baseline_mean"),
+            "ci_low": ("as the metric", "95% percentile bootstrap interval, runs of each side resampled"),
+            "ci_high": ("as the metric", "upper end of that interval"),
+            "p_two_sided": ("probability", "exact two-sided permutation test"),
+            "n_runs": ("runs", "runs of sb3_core with a value"),
+            "n_runs_baseline": ("runs", "runs of the baseline with a value"),
         },
     ),
     "compute.csv": (
@@ -372,15 +506,15 @@ def write_readme(path: Path, written: list[str]) -> None:
     lines = [
         "# Data dictionary",
         "",
-        "Every file here is rebuilt from `results/` (the run folders `runs/**`, `study_log.csv`, `bench_floor.json`) "
-        "by `python -m study report` (code: `study/analysis/`).",
+        "Every file here is rebuilt from `results/` (the run folders `runs/**`, `study_log.csv`, `bench_floor.json` "
+        "and the stages' `fresh_goals.csv`, `rollouts/`, `reachability.csv`) by `python -m study report` (code: "
+        "`study/analysis/`).",
         "Empty cells are missing values (not computable: e.g. an interval from fewer than two runs).",
         "Success rates are fractions in [0, 1]; 'points' in the text are percentage points.",
         "",
     ]
     for name in written:
         desc, cols = FILES[name]
-        lines += [f"## `{name}`", "", desc, "", "| column | unit | meaning |", "|---|---|---|"]
-        lines += [f"| `{c}` | {u} | {m} |" for c, (u, m) in cols.items()]
-        lines.append("")
+        lines += [f"## `{name}`", "", desc, ""]
+        lines.append(md_table(["column", "unit", "meaning"], [[f"`{c}`", u, m] for c, (u, m) in cols.items()]))
     path.write_text("\n".join(lines))

@@ -1,69 +1,94 @@
-"""Figures of the report. Each function takes computed tables and returns a Figure; nothing is computed here
-beyond what drawing needs (means of already-selected rows for a line).
+"""Every plot of the study: the report's figures and the train and ablation notebooks' plots.
 
-Colours are fixed per variant across every figure (:func:`variant_colors`); seeds within a variant are told
-apart by line style and marker. :func:`save` writes PNG (for the Markdown) and PDF (for papers).
+Plot functions (``*_ax`` and the notebooks' ``plot_*``) take computed tables and an ``ax``, draw, and return the
+axes; they compute nothing (rolling means, intervals and score matrices come from :mod:`study.analysis.stats`,
+:mod:`study.analysis.analyze` and the other analysis modules). The ``fig_*`` functions lay several of them out
+as one figure of the report. The backend is the caller's (the report's entry points select Agg); :func:`style`
+holds the report's font sizes.
+
+Colours are fixed per variant across every figure (:func:`variant_colors`, in the design's order); seeds within
+a variant are told apart by line style and marker. :func:`save` writes PNG (for the Markdown) and PDF.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import contextlib
+import math
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import seaborn as sns  # noqa: E402
-from rliable import plot_utils  # noqa: E402
-
-from study.design import VARIANTS  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from rliable import plot_utils
 
 WIDTH = 10.0
 """Figure width in inches: the PNGs are rendered at page width of a code host (1500 px at 150 dpi)."""
 DPI = 150
 SEED_STYLES = ("-", "--", "-.", ":", (0, (3, 1, 1, 1, 1, 1)))
 SEED_MARKERS = ("o", "s", "^", "D", "v")
-VERDICT_COLORS = {"supported": "#1b7837", "not supported": "#b2182b", "inconclusive": "#777777"}
-
-plt.rcParams.update(
-    {
-        "font.size": 11,
-        "axes.titlesize": 12,
-        "axes.labelsize": 11,
-        "legend.fontsize": 10,
-        "xtick.labelsize": 10,
-        "ytick.labelsize": 10,
-        "axes.spines.top": False,
-        "axes.spines.right": False,
-    }
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "h", "<", ">", "p", "8", "d")
+PALETTE = (
+    "#332288",
+    "#999999",
+    "#117733",
+    "#CC6677",
+    "#AA4499",
+    "#DDAA33",
+    "#44AA99",
+    "#88CCEE",
+    "#999933",
+    "#882255",
+    "#EE7733",
+    "#0077BB",
+    "#EE3377",
+    "#000000",
 )
+"""Colour-blind-safe colours (Paul Tol's muted and vibrant schemes), neighbours far apart in hue."""
+VERDICT_COLORS = {
+    "supported": "#117733",
+    "reversed": "#AA4499",
+    "no detectable effect": "#0077BB",
+    "inconclusive": "#999999",
+    "untested": "#CCCCCC",
+}
+"""A verdict's colour says how the test came out, not whether it is good: a reversed effect is as clear as a
+supported one."""
+SUCCESS_COLOR, FAILURE_COLOR = "#117733", "#CC3311"
+DROP_COLOR = "#CC3311"
+RC = {
+    "font.size": 11,
+    "axes.titlesize": 11,
+    "axes.labelsize": 11,
+    "legend.fontsize": 9.5,
+    "xtick.labelsize": 10,
+    "ytick.labelsize": 10,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+}
 
 
-def variant_colors(variants: Sequence[str] = VARIANTS) -> dict[str, tuple]:
-    """One colour per variant, the same in every figure (colorblind palette in design order)."""
-    palette = sns.color_palette("colorblind", n_colors=10)
-    # blue, grey, green, vermillion, pink, tan: orange is left out, it is too close to vermillion and tan
-    order = (0, 7, 2, 3, 4, 5, 8, 9, 6)
-    base = {v: palette[order[i % len(order)]] for i, v in enumerate(VARIANTS)}
-    extra = [v for v in variants if v not in base]
-    more = sns.color_palette("dark", n_colors=max(1, len(extra)))
-    return base | {v: more[i] for i, v in enumerate(extra)}
+@contextlib.contextmanager
+def style() -> Iterator[None]:
+    """The report's font sizes and spines for the figures made inside the block."""
+    with plt.rc_context(RC):
+        yield
 
 
-_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+def variant_colors(variants: Sequence[str]) -> dict[str, str]:
+    """One colour per variant, in the order of ``variants`` (the design's), the same in every figure."""
+    return {v: PALETTE[i % len(PALETTE)] for i, v in enumerate(variants)}
 
 
-def variant_marker(variant: str) -> str:
-    """One marker per variant (design order), so that overlapping lines stay distinguishable in grey."""
-    i = VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS)
-    return _MARKERS[i % len(_MARKERS)]
+def variant_markers(variants: Sequence[str]) -> dict[str, str]:
+    """One marker per variant (the design's order), so that overlapping lines stay distinguishable in grey."""
+    return {v: MARKERS[i % len(MARKERS)] for i, v in enumerate(variants)}
 
 
-def _no_data(ax, text: str) -> None:
-    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4", fontsize=11)
+def no_data(ax, text: str):
+    """Write ``text`` in the middle of an empty panel."""
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4", fontsize=10, wrap=True)
+    return ax
 
 
 def save(fig: plt.Figure, figures_dir: Path, name: str) -> Path:
@@ -71,497 +96,837 @@ def save(fig: plt.Figure, figures_dir: Path, name: str) -> Path:
     rebuilding the report from the same runs writes the same bytes."""
     figures_dir.mkdir(parents=True, exist_ok=True)
     png = figures_dir / f"{name}.png"
-    fig.savefig(png, dpi=DPI, bbox_inches="tight")
+    fig.savefig(png, dpi=DPI, bbox_inches="tight", metadata={"Software": None})
     fig.savefig(figures_dir / f"{name}.pdf", bbox_inches="tight", metadata={"CreationDate": None})
     plt.close(fig)
     return png
 
 
-def curves(curve_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, threshold: float) -> plt.Figure:
-    """IQM success per evaluation with pointwise 95% intervals (rliable's sample-efficiency plot): the whole
-    run on the left, the second half of training zoomed on the right (where the oscillations are)."""
-    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.6), gridspec_kw={"width_ratios": [1.25, 1]})
+def _band(lo: np.ndarray, hi: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """(2, n) interval with the point where an end is missing (one run: no interval)."""
+    lo, hi, point = (np.asarray(a, float) for a in (lo, hi, point))
+    return np.stack([np.where(np.isfinite(lo), lo, point), np.where(np.isfinite(hi), hi, point)])
+
+
+# -- success curves ---------------------------------------------------------------------------------------
+def curves_ax(
+    ax,
+    curve_df: pd.DataFrame,
+    variants: Sequence[str],
+    colors: Mapping[str, str],
+    markers: Mapping[str, str],
+    threshold: float,
+    window: tuple[int, int] | None = None,
+    from_episode: float = -math.inf,
+    ylabel: str = "IQM success rate",
+):
+    """IQM success per evaluation with pointwise 95% intervals (rliable's sample-efficiency plot) for the
+    evaluations at or after ``from_episode``; the common window shaded, the threshold dotted."""
     points, cis, frames = {}, {}, None
     for v in variants:
-        c = curve_df[curve_df["variant"] == v].sort_values("episode")
+        c = curve_df[(curve_df["variant"] == v) & (curve_df["episode"] >= from_episode)].sort_values("episode")
+        if c.empty:
+            continue
         frames = c["episode"].to_numpy()
-        points[v] = c["iqm"].to_numpy()
-        lo, hi = c["ci_low"].to_numpy(), c["ci_high"].to_numpy()
-        cis[v] = np.stack([np.where(np.isfinite(lo), lo, points[v]), np.where(np.isfinite(hi), hi, points[v])])
-    half = frames >= frames[-1] / 2
-    # the zoom is for the variants that learn: one that stays below 0.5 would stretch it back to [0, 1]
-    learners = [v for v in variants if np.nanmax(points[v][half]) >= 0.5] or list(variants)
-    for a, sel, shown in ((ax, slice(None), list(variants)), (zoom, half, learners)):
-        plot_utils.plot_sample_efficiency_curve(
-            frames[sel],
-            {v: points[v][sel] for v in shown},
-            {v: cis[v][:, sel] for v in shown},
-            algorithms=shown,
-            colors=dict(colors),
-            xlabel="Training episode",
-            ylabel="IQM success rate" if a is ax else "",
-            ax=a,
-            labelsize="large",
-            ticklabelsize="medium",
-            marker="o",
-            linewidth=1.8,
-        )
-        for line, v in zip(a.get_lines(), shown, strict=False):  # one line per variant, in order
-            line.set_marker(variant_marker(v))
-            line.set_markersize(5)
-        a.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
-    ax.set_ylim(-0.02, 1.04)
-    low = min(float(np.nanmin(cis[v][0, half])) for v in learners)
-    zoom.set_ylim(max(-0.02, low - 0.03), 1.02)
-    left_out = [v for v in variants if v not in learners]
-    note = f"\nnot shown (below 0.5 throughout): {', '.join(left_out)}" if left_out else ""
-    zoom.set_title(f"from episode {frames[half][0]:g} (zoomed){note}", fontsize=10 if note else 11)
-    n = curve_df.groupby("variant")["n_runs"].max()
-    handles = [
-        plt.Line2D(
-            [],
-            [],
-            color=colors[v],
-            marker=variant_marker(v),
-            lw=1.8,
-            label=f"{v} ({n[v]} run{'' if n[v] == 1 else 's'})",
-        )
+        points[v] = c["iqm"].to_numpy(float)
+        cis[v] = _band(c["ci_low"], c["ci_high"], points[v])
+    shown = [v for v in variants if v in points]
+    if not shown:
+        return no_data(ax, "no curves")
+    if window is not None:
+        ax.axvspan(window[0], window[1], color="0.96", zorder=0, lw=0)
+    plot_utils.plot_sample_efficiency_curve(
+        frames,
+        {v: points[v] for v in shown},
+        {v: cis[v] for v in shown},
+        algorithms=shown,
+        colors=dict(colors),
+        xlabel="Training episode",
+        ylabel=ylabel,
+        ax=ax,
+        labelsize="large",
+        ticklabelsize="medium",
+        marker="o",
+        linewidth=1.6,
+    )
+    for line, v in zip(ax.get_lines(), shown, strict=False):
+        line.set_marker(markers[v])
+        line.set_markersize(4.5)
+    ax.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
+    ax.set_xlabel("Training episode", fontsize=11)
+    ax.set_ylabel(ylabel, fontsize=11)
+    return ax
+
+
+def variant_legend_handles(variants: Sequence[str], colors: Mapping, markers: Mapping, counts: Mapping) -> list:
+    """Legend entries of the variants, with their run counts."""
+    return [
+        plt.Line2D([], [], color=colors[v], marker=markers[v], lw=1.6, label=f"{v} ({counts.get(v, 0)} runs)")
         for v in variants
     ]
+
+
+def fig_curves(
+    curve_df: pd.DataFrame,
+    variants: Sequence[str],
+    learners: Sequence[str],
+    colors: Mapping,
+    markers: Mapping,
+    threshold: float,
+    window: tuple[int, int],
+    zoom_from: float,
+    zoom_low: float,
+) -> plt.Figure:
+    """The whole run on the left; the second half zoomed on the right for the variants that learn (where the
+    oscillations are); the legend below both panels."""
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.4), gridspec_kw={"width_ratios": [1.2, 1]})
+    curves_ax(ax, curve_df, variants, colors, markers, threshold, window)
+    ax.set_ylim(-0.02, 1.04)
+    ax.set_title("whole run")
+    curves_ax(zoom, curve_df, learners, colors, markers, threshold, window, zoom_from, "IQM success rate (zoomed)")
+    zoom.set_ylim(zoom_low, 1.01)
+    left_out = [v for v in variants if v not in learners]
+    note = f"; not shown: {', '.join(left_out)} (below 0.5 throughout)" if left_out else ""
+    zoom.set_title(f"from episode {zoom_from:g}{note}", fontsize=10)
+    counts = curve_df.groupby("variant")["n_runs"].max().to_dict()
+    handles = variant_legend_handles(variants, colors, markers, counts)
     handles.append(plt.Line2D([], [], color="0.4", lw=0.8, ls=":", label=f"success {threshold:g}"))
-    ax.legend(handles=handles, loc="lower right", frameon=False, fontsize=9.5)
-    ax.set_title("whole run", fontsize=11)
-    fig.suptitle(
-        "Success rate over training: IQM over seeds, shaded pointwise 95% stratified-bootstrap CI", fontsize=12
+    handles.append(plt.Rectangle((0, 0), 1, 1, color="0.96", label=f"common window ({window[0]}-{window[1]})"))
+    fig.suptitle("Success rate over training: IQM over seeds, shaded pointwise 95% stratified-bootstrap CI")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=min(4, len(handles)), frameon=False)
+    return fig
+
+
+# -- interval estimates (forest rows) ---------------------------------------------------------------------
+def interval_rows_ax(
+    ax,
+    labels: Sequence[str],
+    values: Sequence[float],
+    lows: Sequence[float],
+    highs: Sequence[float],
+    colors: Sequence[str],
+    markers: Sequence[str] | None = None,
+    filled: Sequence[bool] | None = None,
+    offsets: Sequence[float] | None = None,
+):
+    """One row per entry, top to bottom: a bar for the 95% interval and a marker for the point (a hollow marker
+    where ``filled`` is False; ``offsets`` shift a row up or down to put two estimates on one label)."""
+    n = len(labels)
+    for i in range(n):
+        y = n - 1 - i + (offsets[i] if offsets is not None else 0.0)
+        v, lo, hi = values[i], lows[i], highs[i]
+        if not np.isfinite(v):
+            continue
+        if np.isfinite(lo) and np.isfinite(hi):
+            ax.plot([lo, hi], [y, y], color=colors[i], lw=4.5, alpha=0.55, solid_capstyle="butt")
+        face = colors[i] if filled is None or filled[i] else "white"
+        ax.plot(v, y, (markers or ["o"] * n)[i], color=colors[i], mfc=face, mec="k", mew=0.7, ms=6.5, zorder=3)
+    ax.set_yticks(range(n)[::-1])
+    ax.set_ylim(-0.7, n - 0.3)
+    return ax
+
+
+def final_ax(
+    ax,
+    final_df: pd.DataFrame,
+    aggregate: str,
+    variants: Sequence[str],
+    colors: Mapping,
+    markers: Mapping,
+    measure="last5",
+):
+    """One aggregate of final success per variant with its 95% interval."""
+    d = final_df[(final_df["metric"] == measure) & (final_df["aggregate"] == aggregate)].set_index("variant")
+    d = d.reindex(list(variants))
+    interval_rows_ax(
+        ax,
+        list(variants),
+        d["value"].to_numpy(float),
+        d["ci_low"].to_numpy(float),
+        d["ci_high"].to_numpy(float),
+        [colors[v] for v in variants],
+        [markers[v] for v in variants],
     )
+    ax.grid(True, axis="x", alpha=0.3)
+    return ax
+
+
+FINAL_NAMES = {"iqm": "IQM", "mean": "Mean", "median": "Median", "optimality_gap": "Optimality gap"}
+
+
+def fig_final(
+    final_df: pd.DataFrame,
+    variants: Sequence[str],
+    left_out: Sequence[str],
+    colors: Mapping,
+    markers: Mapping,
+    xlims: Mapping[str, tuple[float, float]],
+) -> plt.Figure:
+    """IQM, mean, median and optimality gap of final success, zoomed to where the variants differ (``xlims``
+    per aggregate); ``left_out`` names the variants off that scale."""
+    fig, axes = plt.subplots(1, 4, figsize=(WIDTH, 0.42 * len(variants) + 1.7), sharey=True)
+    for ax, (agg, title) in zip(axes, FINAL_NAMES.items(), strict=True):
+        final_ax(ax, final_df, agg, variants, colors, markers)
+        ax.set_title(title)
+        ax.set_xlim(*xlims[agg])
+        ax.xaxis.set_major_locator(plt.MaxNLocator(nbins=3))
+    axes[0].set_yticklabels(list(variants))
+    note = f" ({', '.join(left_out)}: below the scale, see the table)" if left_out else ""
+    fig.suptitle(f"Final success rate (mean of the last five evaluations), 95% CI over seeds{note}", fontsize=11)
+    fig.supxlabel("Success rate (optimality gap: 1 - mean of min(score, 1))", fontsize=10)
     fig.tight_layout()
     return fig
 
 
-def final(final_df: pd.DataFrame, variants: Sequence[str], colors: Mapping, measure: str = "last5") -> plt.Figure:
-    """IQM, mean, median and optimality gap of final success with 95% intervals (rliable's interval plot)."""
-    names = {"iqm": "IQM", "mean": "Mean", "median": "Median", "optimality_gap": "Optimality gap"}
-    points, cis = {}, {}
-    for v in variants:
-        d = final_df[(final_df["variant"] == v) & (final_df["metric"] == measure)].set_index("aggregate")
-        d = d.loc[list(names)]
-        points[v] = d["value"].to_numpy()
-        lo = np.where(np.isfinite(d["ci_low"]), d["ci_low"], d["value"])
-        hi = np.where(np.isfinite(d["ci_high"]), d["ci_high"], d["value"])
-        cis[v] = np.stack([lo, hi])
-    fig, axes = plot_utils.plot_interval_estimates(
-        points,
-        cis,
-        metric_names=list(names.values()),
-        algorithms=list(variants)[::-1],
-        colors=dict(colors),
-        subfigure_width=WIDTH / 4,
-        row_height=max(0.55, 1.6 / len(variants)),
-        xlabel="",
-        xlabel_y_coordinate=-0.2,
-        wspace=0.28,
-    )
-    height = fig.get_size_inches()[1]
-    order = list(variants)[::-1]  # rliable draws algorithm i at y = i
-    for j, ax in enumerate(np.atleast_1d(axes)):
-        for i, v in enumerate(order):  # a marker in the variant's colour: a zero-width interval stays visible
-            style = {"marker": variant_marker(v), "color": colors[v], "mec": "k", "mew": 0.6, "ms": 6}
-            ax.plot(points[v][j], i, zorder=4, clip_on=False, **style)
-        ax.title.set_fontsize(12)
-        ax.tick_params(labelsize=10)
-        lo = min(c[0, j] for c in cis.values())
-        hi = max(c[1, j] for c in cis.values())
-        pad = max(0.02, 0.1 * (hi - lo))
-        ax.set_xlim(max(-0.01, lo - pad), min(1.01, hi + pad))
-    np.atleast_1d(axes)[0].set_yticklabels(list(variants)[::-1], fontsize=11)
-    label = "mean of the last five evaluations" if measure == "last5" else "last evaluation"
-    ax_all = np.atleast_1d(axes)
-    mid = (ax_all[0].get_position().x0 + ax_all[-1].get_position().x1) / 2  # centred over the panels
-    title = f"Final success rate ({label}): point estimate and 95% CI over seeds"
-    fig.suptitle(title, x=mid, y=1 + 0.4 / height, fontsize=12)
-    fig.text(mid, -0.4 / height, "Success rate (optimality gap: 1 - mean of min(score, 1))", ha="center", fontsize=11)
-    return fig
-
-
-def seeds(evals_v: pd.DataFrame, osc_v: pd.DataFrame, variant: str, color, threshold: float, drop: float) -> plt.Figure:
-    """Per-seed success curves of one variant, one panel per seed, with the binomial noise band.
-
-    Around the curve: the Wilson 95% interval of each evaluation (n test episodes). After convergence
-    (dotted line): the band p_bar +- 1.96 sqrt(p_bar(1-p_bar)/n) where 95% of evaluations would fall if the
-    true rate were constant at the segment's mean. Triangles: drops of at least ``drop``.
-    """
-    seeds_ = list(dict.fromkeys(evals_v["seed"]))
-    ncol = min(len(seeds_), 3) or 1
-    nrow = int(np.ceil(len(seeds_) / ncol)) or 1
-    fig, axes = plt.subplots(nrow, ncol, figsize=(WIDTH, 2.9 * nrow), sharex=True, sharey=True, squeeze=False)
-    for ax in axes.flat[len(seeds_) :]:
-        ax.set_visible(False)
-    for i, (ax, seed) in enumerate(zip(axes.flat, seeds_, strict=False)):
-        g = evals_v[evals_v["seed"] == seed].sort_values("episode")
-        ep, x = g["episode"].to_numpy(), g["success_rate"].to_numpy(float)
-        n = int(g["eval_episodes"].iloc[0])
-        ax.fill_between(ep, g["wilson_low"], g["wilson_high"], color=color, alpha=0.2, lw=0)
-        ax.plot(ep, x, color=color, ls=SEED_STYLES[i % 5], marker=SEED_MARKERS[i % 5], ms=3.5, lw=1.5)
-        o = osc_v[(osc_v["seed"] == seed) & (osc_v["segment"] == "post")]
-        title = f"seed {seed}" + ("" if (x >= threshold - 1e-9).any() else f": never reached {threshold:g}")
-        if len(o) and np.isfinite(o["start_episode"].iloc[0]):
-            r = o.iloc[0]
-            start = r["start_episode"]
-            ax.axvline(start, color="0.3", ls=":", lw=1)
-            if np.isfinite(r["mean"]):
-                pb = r["mean"]
-                half = 1.96 * np.sqrt(pb * (1 - pb) / n)
-                ax.fill_between(
-                    [start, ep[-1]], [pb - half] * 2, [min(1, pb + half)] * 2, color="0.3", alpha=0.13, lw=0
-                )
-                ax.hlines(pb, start, ep[-1], color="0.3", lw=0.8)
-                pv = r["p_value"]
-                title += (": p < 0.001" if pv < 0.001 else f": p = {pv:.3f}") + (
-                    " (beyond noise)" if r["flagged"] else ""
-                )
-        d = np.flatnonzero(np.diff(x) <= -drop + 1e-9) + 1
-        ax.plot(ep[d], x[d], "v", color="#b2182b", ms=7, ls="none")
-        ax.axhline(threshold, color="0.6", lw=0.6, ls="--", zorder=0)
-        ax.set_title(title, fontsize=11)
-        ax.set_ylim(-0.03, 1.05)
-        if i % ncol == 0:
-            ax.set_ylabel("Success rate")
-        if i >= len(seeds_) - ncol:
-            ax.set_xlabel("Training episode")
-            ax.xaxis.set_tick_params(labelbottom=True)
-    n = int(evals_v["eval_episodes"].iloc[0]) if len(evals_v) else 0
-    fig.suptitle(
-        f"{variant}: success rate per seed ({n} test episodes per evaluation; p: dispersion test against "
-        "binomial noise)",
-        fontsize=11.5,
-    )
-    handles = [
-        plt.Rectangle((0, 0), 1, 1, color=color, alpha=0.25, label="95% binomial (Wilson) band of each evaluation"),
-        plt.Rectangle((0, 0), 1, 1, color="0.3", alpha=0.2, label="95% band of a constant rate at the mean"),
-        plt.Line2D([], [], color="0.3", ls=":", label=f"first evaluation >= {threshold:g}"),
-        plt.Line2D([], [], color="#b2182b", marker="v", ls="none", ms=7, label=f"drop of >= {100 * drop:.0f} points"),
-    ]
-    fig.tight_layout(rect=(0, 0.07 / nrow, 1, 1))
-    fig.legend(
-        handles=handles, loc="lower center", ncol=2, frameon=False, fontsize=9.5, bbox_to_anchor=(0.5, -0.1 / nrow)
-    )
-    return fig
-
-
-PROFILE_STYLES = ("-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 1)))
-
-
-def profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Mapping) -> plt.Figure:
-    """rliable performance profiles (score distributions) of final success with 95% bands: the whole range on
-    the left, zoomed on the right to where the learning variants' profiles fall (line styles tell apart
-    variants whose profiles coincide)."""
-    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.5), gridspec_kw={"width_ratios": [1, 1]})
-    clean = {
-        v: np.stack([np.where(np.isfinite(c[0]), c[0], profiles_[v]), np.where(np.isfinite(c[1]), c[1], profiles_[v])])
-        for v, c in cis.items()
-    }
-    # the zoom starts a little before the first tau at which a variant that learns (profile 1 at tau 0.5)
-    # loses a run
-    learners = [v for v, p in profiles_.items() if p[np.searchsorted(taus, 0.5)] > 0]
-    drops = [float(taus[np.argmax(profiles_[v] < 1)]) for v in learners if (profiles_[v] < 1).any()]
-    lo = max(0.0, np.floor((min(drops, default=0.0) - 0.05) * 20) / 20)
-    for a, sel in ((ax, slice(None)), (zoom, taus >= lo)):
+def fig_profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Mapping, zoom_from: float) -> plt.Figure:
+    """rliable performance profiles of final success with 95% bands: the whole range, and zoomed from
+    ``zoom_from`` (line styles tell apart variants whose profiles coincide)."""
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.3))
+    styles = ("-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 1)))
+    clean = {v: _band(c[0], c[1], profiles_[v]) for v, c in cis.items()}
+    for a, sel in ((ax, slice(None)), (zoom, taus >= zoom_from)):
         plot_utils.plot_performance_profiles(
             {v: p[sel] for v, p in profiles_.items()},
             taus[sel],
             performance_profile_cis={v: c[:, sel] for v, c in clean.items()},
             colors=dict(colors),
-            xlabel=r"Final success rate $\tau$ (mean of the last five evaluations)" if a is ax else r"$\tau$ (zoomed)",
-            ylabel=r"Fraction of runs with score > $\tau$" if a is ax else "",
+            xlabel=r"Final success rate $\tau$ (mean of the last five evaluations)",
+            ylabel=r"Fraction of runs with score > $\tau$",
             ax=a,
             labelsize="large",
             ticklabelsize="medium",
         )
-        for line, style in zip(a.get_lines(), PROFILE_STYLES * 2, strict=False):
-            line.set_linestyle(style)
+        for line, st in zip(a.get_lines(), styles * 3, strict=False):
+            line.set_linestyle(st)
             line.set_linewidth(2)
-    ax.legend(frameon=False, loc="center left", fontsize=9.5)  # the empty middle: profiles sit at 0 and 1
+    ax.legend(frameon=False, loc="center left", fontsize=9)
     if zoom.get_legend() is not None:
         zoom.get_legend().remove()
-    zoom.set_title(rf"$\tau \geq$ {lo:g}", fontsize=11)
-    fig.suptitle("Score distributions over runs (performance profiles), shaded 95% CI", fontsize=12)
+    zoom.set_title(rf"$\tau \geq$ {zoom_from:g} (zoomed)")
+    fig.suptitle("Score distributions over runs (performance profiles), shaded 95% CI")
     fig.tight_layout()
     return fig
 
 
-def improvement(poi: pd.DataFrame, colors: Mapping) -> plt.Figure:
+def improvement_ax(ax, poi: pd.DataFrame, colors: Mapping):
     """Probability of improvement of each variant over the baseline with 95% intervals."""
-    fig, ax = plt.subplots(figsize=(WIDTH, 0.55 * max(len(poi), 1) + 1.2))
-    for i, (_, r) in enumerate(poi.iloc[::-1].iterrows()):
-        lo = r["ci_low"] if np.isfinite(r["ci_low"]) else r["probability"]
-        hi = r["ci_high"] if np.isfinite(r["ci_high"]) else r["probability"]
-        ax.barh(i, max(hi - lo, 0.004), left=lo, height=0.6, color=colors[r["variant"]], alpha=0.75)
-        ax.plot(r["probability"], i, "o", color=colors[r["variant"]], mec="k", ms=7, zorder=3)
+    labels = [f"{v} > {b}" for v, b in zip(poi["variant"], poi["baseline"], strict=True)]
+    interval_rows_ax(
+        ax,
+        labels,
+        poi["probability"].to_numpy(float),
+        poi["ci_low"].to_numpy(float),
+        poi["ci_high"].to_numpy(float),
+        [colors[v] for v in poi["variant"]],
+    )
+    ax.set_yticklabels(labels)
     ax.axvline(0.5, color="0.4", ls="--", lw=1)
-    ax.text(0.5, len(poi) - 0.45, "no difference", ha="center", va="bottom", fontsize=9, color="0.35")
-    ax.set_yticks(range(len(poi)))
-    ax.set_yticklabels([f"{v} > {b}" for v, b in zip(poi["variant"][::-1], poi["baseline"][::-1], strict=True)])
     ax.set_xlim(-0.02, 1.02)
-    ax.set_ylim(-0.6, len(poi) - 0.1)
-    ax.set_xlabel("P(a run of the variant has higher final success than a run of core), 95% CI")
+    ax.set_xlabel("P(a run of the variant has higher final success than a run of the baseline), 95% CI")
+    return ax
+
+
+def fig_improvement(poi: pd.DataFrame, colors: Mapping) -> plt.Figure:
+    """Probability of improvement over the baseline, one row per variant."""
+    fig, ax = plt.subplots(figsize=(WIDTH, 0.5 * max(len(poi), 1) + 1.2))
+    improvement_ax(ax, poi, colors)
     ax.set_title("Probability of improvement over core (final success, mean of the last five evaluations)")
     return fig
 
 
+# -- oscillation ------------------------------------------------------------------------------------------
 OSC_PANELS = {
-    "short_term_risk": "Short-term risk\n(CVaR of drops)",
-    "long_term_risk": "Long-term risk\n(CVaR of drawdown)",
-    "dispersion_iqr": "Dispersion\n(IQR of differences)",
-    "std": "Standard deviation",
-    "n_drops": "Drops >= 10 points\n(count)",
-    "noise_share": "Share of variance\nexplained by noise",
+    "short_term_risk": ("Short-term risk (primary)", "CVaR of the worst 20% of drops\n(success rate: 0.1 = 10 points)"),
+    "drop_rate": ("Drop rate", "drops of >= 10 points\nper evaluation interval"),
+    "long_term_risk": ("Long-term risk", "CVaR of the drawdown\n(success rate: 0.1 = 10 points)"),
+    "std": ("Standard deviation", "of the success rate\n(0.1 = 10 points)"),
 }
 
 
-def oscillation(agg: pd.DataFrame, variants: Sequence[str], colors: Mapping, segment: str = "post") -> plt.Figure:
-    """Oscillation metrics per variant (mean over runs, 95% interval), one panel per metric."""
-    fig, axes = plt.subplots(1, len(OSC_PANELS), figsize=(WIDTH * 1.25, 0.42 * len(variants) + 1.6), sharey=True)
-    a = agg[agg["segment"] == segment]
-    for ax, (metric, title) in zip(axes, OSC_PANELS.items(), strict=True):
-        for i, v in enumerate(variants[::-1]):
-            r = a[(a["variant"] == v) & (a["metric"] == metric)]
-            if r.empty or not np.isfinite(r["value"].iloc[0]):
-                ax.text(0.5, i, "n/a", transform=ax.get_yaxis_transform(), ha="center", va="center", color="0.5")
+def oscillation_ax(ax, agg: pd.DataFrame, metric: str, variants: Sequence[str], colors: Mapping, markers: Mapping):
+    """One metric per variant: the common window (filled marker) and the first->=0.9 window (hollow, below)."""
+    labels, vals, lo, hi, cols, mk, filled, offs = [], [], [], [], [], [], [], []
+    for v in variants:
+        for segment, off in (("window", 0.15), ("post", -0.15)):
+            r = agg[(agg["variant"] == v) & (agg["segment"] == segment) & (agg["metric"] == metric)]
+            labels.append(v)
+            vals.append(float(r["value"].iloc[0]) if len(r) else math.nan)
+            lo.append(float(r["ci_low"].iloc[0]) if len(r) else math.nan)
+            hi.append(float(r["ci_high"].iloc[0]) if len(r) else math.nan)
+            cols.append(colors[v])
+            mk.append(markers[v])
+            filled.append(segment == "window")
+            offs.append(off)
+    n = len(variants)
+    for i in range(n):
+        y = n - 1 - i
+        for k in (2 * i, 2 * i + 1):
+            if not np.isfinite(vals[k]):
                 continue
-            r = r.iloc[0]
-            if np.isfinite(r["ci_low"]):
-                ax.plot([r["ci_low"], r["ci_high"]], [i, i], color=colors[v], lw=5, alpha=0.6, solid_capstyle="butt")
-            ax.plot(r["value"], i, "o", color=colors[v], mec="k", ms=6)
-        ax.set_title(title, fontsize=10.5)
-        ax.grid(True, axis="x", alpha=0.3)
-        ax.tick_params(labelsize=9)
-    axes[0].set_yticks(range(len(variants)))
-    axes[0].set_yticklabels(list(variants)[::-1])
-    label = "after each run first reaches 0.9" if segment == "post" else "over the whole curve"
-    fig.suptitle(f"Oscillation metrics {label}: mean over runs, bar = 95% CI", fontsize=12)
-    fig.tight_layout()
+            yy = y + offs[k]
+            if np.isfinite(lo[k]):
+                ax.plot([lo[k], hi[k]], [yy, yy], color=cols[k], lw=4, alpha=0.5 if filled[k] else 0.25)
+            face = cols[k] if filled[k] else "white"
+            ax.plot(vals[k], yy, mk[k], color=cols[k], mfc=face, mec="k", mew=0.7, ms=6, zorder=3)
+        if not any(np.isfinite(vals[k]) for k in (2 * i, 2 * i + 1)):
+            ax.text(0.02, y, "not measured", transform=ax.get_yaxis_transform(), va="center", color="0.5", fontsize=8)
+    ax.set_yticks(range(n)[::-1])
+    ax.set_ylim(-0.7, n - 0.3)
+    ax.grid(True, axis="x", alpha=0.3)
+    return ax
+
+
+def fig_oscillation(
+    agg: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping, window: tuple[int, int]
+) -> plt.Figure:
+    """The verdict metrics per variant, mean over runs with 95% intervals, on both windows."""
+    fig, axes = plt.subplots(1, len(OSC_PANELS), figsize=(WIDTH * 1.15, 0.45 * len(variants) + 2.2), sharey=True)
+    for ax, (metric, (title, unit)) in zip(axes, OSC_PANELS.items(), strict=True):
+        oscillation_ax(ax, agg, metric, variants, colors, markers)
+        ax.set_title(title)
+        ax.set_xlabel(unit, fontsize=9.5)
+        ax.xaxis.set_major_locator(plt.MaxNLocator(nbins=4))
+    axes[0].set_yticklabels(list(variants))
+    handles = [
+        plt.Line2D(
+            [], [], color="0.3", marker="o", mec="k", ls="none", ms=7, label=f"episodes {window[0]}-{window[1]}"
+        ),
+        plt.Line2D(
+            [], [], color="0.3", marker="o", mfc="white", mec="k", ls="none", ms=7, label="from the first >= 0.9"
+        ),
+    ]
+    fig.suptitle("Oscillation after convergence: mean over runs, bar = 95% CI")
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False)
     return fig
 
 
-def noise(per_run: pd.DataFrame, variants: Sequence[str], colors: Mapping) -> plt.Figure:
-    """Observed standard deviation after convergence against the binomial noise floor, one point per run."""
-    fig, ax = plt.subplots(figsize=(WIDTH * 0.75, 5.0))
-    p = per_run[(per_run["segment"] == "post") & np.isfinite(per_run["observed_var"].astype(float))]
-    xmax, ymax = 0.0, 0.0
-    handles = []
+def noise_floor_ax(ax, points: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping, floor: float):
+    """Observed SD of success over the window against the binomial SD, one point per run, log-log with equal
+    aspect; runs with no variation at all sit on the axes' floor ``floor``."""
     for v in variants:
-        d = p[p["variant"] == v]
+        d = points[points["variant"] == v]
         if d.empty:
             continue
-        xs, ys = np.sqrt(d["noise_var"].astype(float)), np.sqrt(d["observed_var"].astype(float))
-        xmax, ymax = max(xmax, xs.max()), max(ymax, ys.max())
-        flag = d["flagged"].to_numpy(bool)
-        ax.scatter(xs[flag], ys[flag], color=colors[v], s=50, edgecolor="k", zorder=3)
-        ax.scatter(xs[~flag], ys[~flag], facecolor="white", edgecolor=colors[v], s=50, lw=1.8, zorder=3)
-        handles.append(plt.Line2D([], [], color=colors[v], marker="o", ls="none", ms=7, label=v))
-    handles += [
-        plt.Line2D([], [], color="0.3", marker="o", mec="k", ls="none", ms=7, label="filled: p < 0.05 (beyond noise)"),
-        plt.Line2D([], [], color="0.3", marker="o", mfc="white", ls="none", ms=7, label="open: p >= 0.05"),
-        plt.Line2D([], [], color="0.4", ls="--", label="observed = noise"),
-    ]
-    if p.empty:
-        _no_data(ax, "no run has three evaluations after first reaching 0.9")
-    xmax, ymax = (xmax * 1.25 or 0.1), (max(ymax, xmax) * 1.1 or 0.1)
-    grid = np.linspace(0, xmax, 10)
-    ax.plot(grid, grid, color="0.4", ls="--", lw=1)
-    ax.set_xlim(0, xmax)
-    ax.set_ylim(0, ymax)
-    ax.set_xlabel(r"Binomial noise SD $\sqrt{\bar p(1-\bar p)/n}$ after convergence")
-    ax.set_ylabel("Observed SD of success after convergence")
-    ax.set_title("Is the oscillation more than evaluation noise? One point per run")
-    ax.legend(handles=handles, frameon=False, fontsize=9, loc="upper left")
+        x = np.maximum(d["noise_sd"].to_numpy(float), floor)
+        y = np.maximum(d["observed_sd"].to_numpy(float), floor)
+        f = d["flagged"].to_numpy(bool)
+        ax.scatter(x[f], y[f], color=colors[v], marker=markers[v], s=45, edgecolor="k", zorder=3, label=v)
+        ax.scatter(x[~f], y[~f], facecolor="white", edgecolor=colors[v], marker=markers[v], s=45, lw=1.6, zorder=3)
+    lo, hi = floor / 1.5, 0.6
+    grid = np.array([lo, hi])
+    ax.plot(grid, grid, color="0.4", ls="--", lw=1, label="observed = binomial")
+    ax.plot(grid, np.sqrt(grid**2 + 0.05**2), color="0.4", ls=":", lw=1, label="5 points beyond binomial")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_aspect("equal")
+    ax.set_xlabel(r"binomial SD $\sqrt{\bar p(1-\bar p)/n}$ of the window")
+    ax.set_ylabel("observed SD of success over the window")
+    return ax
+
+
+def fig_noise_floor(points: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping, floor: float):
+    """The noise-floor figure: filled markers for runs flagged as oscillating beyond noise."""
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    if points.empty:
+        no_data(ax, "no run converged by the window")
+        return fig
+    noise_floor_ax(ax, points, variants, colors, markers, floor)
+    handles, labels = ax.get_legend_handles_labels()
+    handles.append(plt.Line2D([], [], color="0.3", marker="o", mec="k", ls="none", label="filled: beyond noise"))
+    labels.append("filled: beyond noise (p < 0.05 and >= 5 points)")
+    ax.legend(handles, labels, frameon=False, fontsize=8.5, loc="lower right")
+    ax.set_title(
+        "Is the oscillation more than the goal sample explains?\n"
+        f"One point per run; runs with no variation on the floor ({floor:g})",
+        fontsize=10,
+    )
     return fig
 
 
-HYPOTHESIS_METRICS = {
-    "short_term_risk": "short-term risk",
-    "long_term_risk": "long-term risk",
-    "std": "standard deviation",
-    "n_drops": "drops >= 10 points",
-}
+def fresh_goals_ax(ax, gaps: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping):
+    """Fixed-goal minus fresh-goal success of every final actor against its fresh-goal success, with the band
+    +- 1.96 binomial SE of a 100-goal success rate."""
+    p = np.linspace(0, 1, 201)
+    n = int(gaps["fixed_episodes"].iloc[0]) if len(gaps) else 100
+    se = 1.96 * np.sqrt(p * (1 - p) / n)
+    ax.fill_between(p, -se, se, color="0.9", lw=0, label=f"+-1.96 binomial SE of {n} goals")
+    ax.axhline(0, color="0.4", lw=0.8)
+    for v in variants:
+        d = gaps[gaps["variant"] == v]
+        if d.empty:
+            continue
+        ax.scatter(d["fresh_success_rate"], d["gap"], color=colors[v], marker=markers[v], s=40, edgecolor="k", label=v)
+    ax.set_xlabel("success on fresh goals (the policy's success over the goal distribution)")
+    ax.set_ylabel("success on the 100 fixed goals - on fresh goals")
+    return ax
 
 
-def hypotheses(hyp: pd.DataFrame) -> plt.Figure:
-    """Difference variant - core of each oscillation metric with 95% CI, margin band, verdict colours."""
-    metrics = list(dict.fromkeys(hyp["metric"]))
-    keys = list(dict.fromkeys(hyp["hypothesis"]))
-    fig, axes = plt.subplots(1, len(metrics), figsize=(WIDTH * 1.1, 0.55 * len(keys) + 1.6), sharey=True)
-    for ax, m in zip(np.atleast_1d(axes), metrics, strict=True):
-        d = hyp[hyp["metric"] == m]
-        margin = float(d["margin"].iloc[0])
-        ax.axvspan(-margin, margin, color="0.85", zorder=0)
-        ax.axvline(0, color="0.3", lw=0.8)
-        for i, k in enumerate(keys[::-1]):
-            r = d[d["hypothesis"] == k].iloc[0]
-            c = VERDICT_COLORS[r["verdict"]]
-            if np.isfinite(r["ci_low"]):
-                ax.plot([r["ci_low"], r["ci_high"]], [i, i], color=c, lw=5, alpha=0.7, solid_capstyle="butt")
-            if np.isfinite(r["difference"]):
-                ax.plot(r["difference"], i, "o", color=c, mec="k", ms=6)
-            else:
-                ax.text(0, i, "no converged runs", ha="center", va="center", color="0.4", fontsize=9)
-        ax.set_ylim(-0.6, len(keys) - 0.4)
-        title = HYPOTHESIS_METRICS.get(m, m.replace("_", " ")) + (" (primary)" if d["primary"].iloc[0] else "")
-        ax.set_title(title, fontsize=10.5)
-        ax.tick_params(labelsize=9)
-        ax.xaxis.set_major_locator(plt.MaxNLocator(nbins=4))  # long tick labels must not run into each other
-    labels = [f"{k}: {hyp.loc[hyp['hypothesis'] == k, 'variant'].iloc[0]} - core" for k in keys[::-1]]
-    ax0 = np.atleast_1d(axes)[0]
-    ax0.set_yticks(range(len(keys)))
-    ax0.set_yticklabels(labels)
-    handles = [plt.Line2D([], [], color=c, lw=5, label=v) for v, c in VERDICT_COLORS.items()]
-    handles.append(plt.Rectangle((0, 0), 1, 1, color="0.85", label="equivalence margin"))
-    fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False, bbox_to_anchor=(0.5, -0.08))
-    fig.suptitle("Hypotheses: difference of post-convergence means (variant - core), 95% CI", fontsize=12)
+def fig_fresh_goals(gaps: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping) -> plt.Figure:
+    """The fresh-goal re-evaluation: one point per final actor."""
+    fig, ax = plt.subplots(figsize=(WIDTH * 0.8, 4.6))
+    fresh_goals_ax(ax, gaps, variants, colors, markers)
+    ax.legend(frameon=False, fontsize=8.5, ncol=2, loc="lower left")
+    ax.set_title("The fixed test goals as a sample of the goal distribution: final actors on fresh goals")
+    return fig
+
+
+# -- per-seed curves ---------------------------------------------------------------------------------------
+def seed_curve_ax(
+    ax,
+    run_evals: pd.DataFrame,
+    window_row: pd.Series | None,
+    window: tuple[int, int],
+    color: str,
+    index: int,
+    threshold: float,
+):
+    """One run's success curve with the Wilson 95% interval of each evaluation; over the common window (when the
+    run converged by its start) the band of a constant success at the window's mean; triangles on the drops
+    inside the window."""
+    g = run_evals.sort_values("episode")
+    ep, x = g["episode"].to_numpy(), g["success_rate"].to_numpy(float)
+    ax.fill_between(ep, g["wilson_low"], g["wilson_high"], color=color, alpha=0.2, lw=0)
+    ax.plot(ep, x, color=color, ls=SEED_STYLES[index % 5], marker=SEED_MARKERS[index % 5], ms=3.2, lw=1.4)
+    ax.axvspan(window[0], window[1], color="0.95", zorder=0, lw=0)
+    ax.axhline(threshold, color="0.6", lw=0.6, ls="--", zorder=0)
+    if window_row is not None and np.isfinite(window_row["mean"]):
+        pb, n = float(window_row["mean"]), int(g["eval_episodes"].iloc[0])
+        half = 1.96 * math.sqrt(pb * (1 - pb) / n)
+        ax.fill_between(window, [pb - half] * 2, [min(1.0, pb + half)] * 2, color="0.35", alpha=0.18, lw=0)
+        ax.hlines(pb, *window, color="0.2", lw=1.0, ls="-")
+    d = g[g["in_window"].astype(bool) & g["is_drop"].astype(bool)]
+    d = d[d["episode"] > window[0]]
+    ax.plot(d["episode"], d["success_rate"], "v", color=DROP_COLOR, ms=7, ls="none", zorder=4)
+    return ax
+
+
+def seed_zoom_ax(ax, run_evals: pd.DataFrame, window: tuple[int, int], color: str, index: int, low: float):
+    """An inset of the window, from ``low`` to 1 (where a converged run's variation is)."""
+    g = run_evals[(run_evals["episode"] >= window[0]) & (run_evals["episode"] <= window[1])].sort_values("episode")
+    ax.plot(
+        g["episode"],
+        g["success_rate"],
+        color=color,
+        ls=SEED_STYLES[index % 5],
+        marker=SEED_MARKERS[index % 5],
+        ms=2.5,
+        lw=1,
+    )
+    ax.set_ylim(low, 1.005)
+    ax.set_xlim(window[0] - 5, window[1] + 5)
+    ax.tick_params(labelsize=7)
+    ax.set_xticks([])
+    return ax
+
+
+def fig_seeds(
+    evals_v: pd.DataFrame,
+    window_rows: pd.DataFrame,
+    titles: Mapping[int, str],
+    zooms: Mapping[int, float],
+    variant: str,
+    color: str,
+    window: tuple[int, int],
+    threshold: float,
+    drop: float,
+) -> plt.Figure:
+    """Per-seed success curves of one variant, one panel per seed; the last panel of the grid holds the legend.
+
+    ``titles[seed]``: the panel's title; ``zooms[seed]``: the lower end of an inset of the window, for runs whose
+    whole window lies high enough for the full scale to hide its variation."""
+    seeds_ = list(dict.fromkeys(evals_v["seed"]))
+    ncol = 3
+    nrow = max(1, math.ceil((len(seeds_) + 1) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(WIDTH, 2.9 * nrow), sharex=True, sharey=True, squeeze=False)
+    flat = axes.flat
+    for i, seed in enumerate(seeds_):
+        ax = flat[i]
+        w = window_rows[window_rows["seed"] == seed]
+        run = evals_v[evals_v["seed"] == seed]
+        seed_curve_ax(ax, run, w.iloc[0] if len(w) else None, window, color, i, threshold)
+        ax.set_title(titles.get(seed, f"seed {seed}"), fontsize=9.5)
+        ax.set_ylim(-0.03, 1.05)
+        if seed in zooms:
+            inset = ax.inset_axes([0.5, 0.1, 0.47, 0.42])
+            seed_zoom_ax(inset, run, window, color, i, zooms[seed])
+            inset.set_title("window, zoomed", fontsize=7, pad=2)
+        if i % ncol == 0:
+            ax.set_ylabel("Success rate")
+        ax.set_xlabel("Training episode")
+        ax.xaxis.set_tick_params(labelbottom=True)
+    legend_ax = flat[len(seeds_)]
+    legend_ax.axis("off")
+    for ax in list(flat)[len(seeds_) + 1 :]:
+        ax.set_visible(False)
+    n = int(evals_v["eval_episodes"].iloc[0]) if len(evals_v) else 0
+    handles = [
+        plt.Rectangle(
+            (0, 0), 1, 1, color=color, alpha=0.25, label=f"Wilson 95% interval of each evaluation ({n} goals)"
+        ),
+        plt.Rectangle((0, 0), 1, 1, color="0.95", label=f"common window ({window[0]}-{window[1]})"),
+        plt.Line2D([], [], color="0.2", lw=6, alpha=0.25, label="window mean +- 1.96 binomial SE\n(zero width at 1.0)"),
+        plt.Line2D(
+            [],
+            [],
+            color=DROP_COLOR,
+            marker="v",
+            ls="none",
+            ms=7,
+            label=f"drop of >= {100 * drop:.0f} points\nin the window",
+        ),
+        plt.Line2D([], [], color="0.6", ls="--", lw=0.8, label=f"success {threshold:g}"),
+    ]
+    legend_ax.legend(handles=handles, loc="center", frameon=False, fontsize=8.5)
+    fig.suptitle(f"{variant}: success rate per seed (p: dispersion test over the window; * beyond noise)", fontsize=11)
     fig.tight_layout()
     return fig
 
 
+# -- comparisons ------------------------------------------------------------------------------------------
+PREDICTION_TEXT = {"higher": "predicted > 0", "lower": "predicted < 0", "two-sided": "predicted != 0"}
+
+
+def comparisons_ax(ax, rows: pd.DataFrame):
+    """One row per comparison (variant - baseline of the primary metric): the 95% interval and the point in the
+    verdict's colour, the minimum detectable effect as a grey band around 0, and the predicted sign as an arrow
+    on the side the hypothesis expects."""
+    n = len(rows)
+    for i, (_, r) in enumerate(rows.iterrows()):
+        y = n - 1 - i
+        c = VERDICT_COLORS.get(r["verdict"], "#999999")
+        if np.isfinite(r["mde"]):
+            ax.fill_betweenx([y - 0.35, y + 0.35], -r["mde"], r["mde"], color="0.9", lw=0, zorder=0)
+        if np.isfinite(r["ci_low"]):
+            ax.plot([r["ci_low"], r["ci_high"]], [y, y], color=c, lw=5, alpha=0.75, solid_capstyle="butt")
+        if np.isfinite(r["difference"]):
+            ax.plot(r["difference"], y, "o", color=c, mec="k", ms=7, zorder=3)
+        arrow = {"higher": "\u2192 > 0", "lower": "< 0 \u2190", "two-sided": "\u2260 0"}[r["predicted"]]
+        ax.text(1.01, y, arrow, transform=ax.get_yaxis_transform(), va="center", fontsize=9, color="0.25")
+    ax.axvline(0, color="0.3", lw=0.8)
+    ax.set_yticks(range(n)[::-1])
+    ax.set_ylim(-0.7, n - 0.3)
+    return ax
+
+
+def fig_comparisons(rows: pd.DataFrame, labels: Sequence[str], metric_label: str) -> plt.Figure:
+    """The tested comparisons (primary metric): one row each, coloured by verdict."""
+    fig, ax = plt.subplots(figsize=(WIDTH, 0.62 * max(len(rows), 1) + 1.9))
+    if rows.empty:
+        no_data(ax, "no comparison of this study has both of its variants yet")
+        return fig
+    comparisons_ax(ax, rows)
+    ax.set_yticklabels(labels, fontsize=9.5)
+    ax.set_xlabel(f"variant - baseline, {metric_label} (mean over runs, 95% CI)")
+    handles = [plt.Line2D([], [], color=c, lw=5, label=v) for v, c in VERDICT_COLORS.items()]
+    handles.append(plt.Rectangle((0, 0), 1, 1, color="0.9", label="+- minimum detectable effect"))
+    ax.text(1.01, 1.0, "prediction", transform=ax.transAxes, fontsize=9, va="bottom", color="0.25")
+    fig.suptitle("The hypotheses' comparisons: difference of post-convergence oscillation, verdict by colour")
+    fig.tight_layout(rect=(0, 0.1, 0.93, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=3, frameon=False)
+    return fig
+
+
+def dose_ax(ax, per: pd.DataFrame, agg: pd.DataFrame, x: str, color: str, xlabel: str, ylabel: str):
+    """The oscillation metric against a dose: per-seed points and the mean with its 95% interval per variant."""
+    ax.scatter(per[x], per["value"], color=color, alpha=0.45, s=22, lw=0)
+    ok = agg[np.isfinite(agg["value"].to_numpy(float))]
+    xs = ok[x].to_numpy(float)
+    ax.errorbar(
+        xs,
+        ok["value"],
+        yerr=np.abs(np.stack([ok["value"] - ok["ci_low"], ok["ci_high"] - ok["value"]]).astype(float)),
+        fmt="o-",
+        color=color,
+        mec="k",
+        capsize=4,
+        lw=1.4,
+    )
+    for _, r in ok.iterrows():
+        ax.annotate(r["variant"], (r[x], r["value"]), textcoords="offset points", xytext=(5, 5), fontsize=8.5)
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    return ax
+
+
+def fig_dose_response(per: pd.DataFrame, agg: pd.DataFrame, dose_label: str, metric_label: str) -> plt.Figure:
+    """The dose-response of one hypothesis: against the declared dose and against the measured mean sampled age."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(WIDTH, 4.0), sharey=True)
+    dose_ax(a, per, agg, "dose", PALETTE[0], dose_label + " (log scale)", metric_label)
+    dose_ax(b, per, agg, "sample_age_mean", PALETTE[0], "mean sampled age, last 100 episodes (episodes, log scale)", "")
+    fig.suptitle("Dose-response: per-seed points, mean over seeds with 95% CI")
+    fig.tight_layout()
+    return fig
+
+
+# -- event-aligned diagnostics ------------------------------------------------------------------------------
 EVENT_TITLES = {
     "alpha": "Temperature alpha",
     "entropy": "Policy entropy",
     "critic_loss": "Critic loss",
     "mean_q": "Mean Q",
-    "sample_age_mean": "Sampled entry age (episodes)",
-    "relabel_goal_dist": "Relabeled-goal distance (m)",
+    "sample_age_mean": "Mean sampled age",
+    "relabel_goal_dist": "Relabeled-goal distance",
 }
 
 
-def events(windows: pd.DataFrame, variant: str, interval: int, color) -> plt.Figure:
-    """Event-aligned means (z-scored within run) of the diagnostics around drops vs evaluations without one."""
-    diags = [d for d in EVENT_TITLES if d in set(windows["diagnostic"])]
-    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.0), sharex=True, squeeze=False)
-    w = windows[windows["variant"] == variant]
-    n_drop = w.loc[w["is_drop"], ["seed", "eval_episode"]].drop_duplicates().shape[0]
-    n_none = w.loc[~w["is_drop"], ["seed", "eval_episode"]].drop_duplicates().shape[0]
-    if not diags or w.empty:
-        plt.close(fig)
-        fig, ax = plt.subplots(figsize=(WIDTH, 1.5))
+def events_ax(ax, curves: pd.DataFrame, interval: int, color: str, n_drop: int, n_none: int):
+    """Mean within-run z of one diagnostic at each lag before drops and before the other evaluations, with 95%
+    bands that resample runs; the ``interval`` episodes that produced the evaluated policy shaded."""
+    for is_drop, c, label in ((True, DROP_COLOR, f"before a drop ({n_drop})"), (False, color, f"no drop ({n_none})")):
+        d = curves[curves["is_drop"] == is_drop].sort_values("lag")
+        if d.empty or not np.isfinite(d["mean"]).any():
+            continue
+        ax.plot(d["lag"], d["mean"], color=c, lw=1.5, label=label)
+        ax.fill_between(d["lag"], d["ci_low"], d["ci_high"], color=c, alpha=0.18, lw=0)
+    ax.axvline(0, color="0.3", lw=0.8)
+    ax.axhline(0, color="0.6", lw=0.6)
+    ax.axvspan(-interval + 1, 0, color="0.92", zorder=0)
+    return ax
+
+
+def fig_events(curves: pd.DataFrame, variant: str, interval: int, color: str, n_drop: int, n_none: int, n_runs: int):
+    """Event-aligned diagnostics of one variant, one panel per diagnostic."""
+    diags = [d for d in EVENT_TITLES if d in set(curves["diagnostic"])]
+    if not diags or n_drop == 0:
+        fig, ax = plt.subplots(figsize=(WIDTH, 1.4))
         ax.axis("off")
-        _no_data(ax, f"{variant}: no run has evaluations after first reaching 0.9, so there are no events to align on")
+        no_data(ax, f"{variant}: no drop in the common window, no event to align on")
         return fig
+    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.0), sharex=True, squeeze=False)
     for ax, diag in zip(axes.flat, diags, strict=False):
-        d = w[w["diagnostic"] == diag]
-        for is_drop, c, label in (
-            (True, "#b2182b", f"drop of >= 10 points ({n_drop})"),
-            (False, color, f"no drop ({n_none})"),
-        ):
-            s = d[d["is_drop"] == is_drop].groupby("lag")["z"]
-            m, se, k = s.mean(), s.std(ddof=1), s.count()
-            if m.empty or not np.isfinite(m).any():
-                continue
-            half = 1.96 * (se / np.sqrt(k)).fillna(0)
-            ax.plot(m.index, m.to_numpy(), color=c, lw=1.6, label=label)
-            ax.fill_between(m.index, (m - half).to_numpy(), (m + half).to_numpy(), color=c, alpha=0.2, lw=0)
-        ax.axvline(0, color="0.3", lw=0.8)
-        ax.axvspan(-interval + 1, 0, color="0.9", zorder=0)
+        events_ax(ax, curves[curves["diagnostic"] == diag], interval, color, n_drop, n_none)
         ax.set_title(EVENT_TITLES[diag], fontsize=10.5)
-        ax.tick_params(labelsize=9)
     for ax in axes.flat[len(diags) :]:
         ax.set_visible(False)
     for ax in axes[-1]:
-        ax.set_xlabel("Episodes relative to the evaluation")
-    for ax in axes[:, 0]:
-        ax.set_ylabel("z (within run)")
+        ax.set_xlabel("episodes relative to the evaluation")
+    fig.supylabel("within-run z-score: SDs from the run's own mean over the window", fontsize=10)
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=2, frameon=False, bbox_to_anchor=(0.5, -0.04))
+    fig.tight_layout(rect=(0, 0.05, 1, 0.93))
+    fig.legend(handles, labels, loc="lower center", ncol=2, frameon=False)
     fig.suptitle(
-        f"{variant}: training diagnostics around evaluations after convergence (mean, 95% band over events);\n"
-        "grey: the training episodes that produced the evaluated policy",
-        fontsize=11,
+        f"{variant}: training diagnostics around the window's evaluations (mean over events, 95% band resampling "
+        f"its {n_runs} runs);\ngrey: the training episodes that produced the evaluated policy",
+        fontsize=10.5,
     )
-    fig.tight_layout()
     return fig
 
 
+# -- training diagnostics -----------------------------------------------------------------------------------
 TRAIN_PANELS = {
-    "alpha": ("Temperature alpha", "log"),
-    "entropy": ("Policy entropy estimate", "linear"),
-    "critic_loss": ("Critic loss", "log"),
+    "alpha": ("Temperature alpha (log scale)", "log"),
+    "entropy": ("Policy entropy estimate (nats)", "linear"),
+    "critic_loss": ("Critic loss (log scale)", "log"),
     "actor_loss": ("Actor (policy) loss", "linear"),
     "mean_q": ("Mean Q", "linear"),
-    "sample_age_mean": ("Sampled entry age (episodes)", "linear"),
+    "sample_age_mean": ("Mean sampled age (episodes, log)", "log"),
 }
 
 
-def training(train: pd.DataFrame, variants: Sequence[str], colors: Mapping, smooth: int = 10) -> plt.Figure:
-    """Training diagnostics per variant: mean over seeds per episode, rolling mean over ``smooth`` episodes."""
-    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.0), sharex=True)
+def training_ax(ax, series: pd.DataFrame, variants: Sequence[str], colors: Mapping, scale: str):
+    """One diagnostic: the mean over seeds per variant and the band between the lowest and the highest seed."""
+    for v in variants:
+        d = series[series["variant"] == v].sort_values("episode")
+        if d.empty:
+            continue
+        ax.plot(d["episode"], d["mean"], color=colors[v], lw=1.3, label=v)
+        ax.fill_between(d["episode"], d["low"], d["high"], color=colors[v], alpha=0.15, lw=0)
+    if scale == "log":
+        ax.set_yscale("log")
+    return ax
+
+
+def fig_training(series: pd.DataFrame, variants: Sequence[str], colors: Mapping, smooth: int) -> plt.Figure:
+    """Training diagnostics per variant, one panel per diagnostic."""
+    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.2), sharex=True)
     for ax, (col, (title, scale)) in zip(axes.flat, TRAIN_PANELS.items(), strict=True):
-        for v in variants:
-            d = train[train["variant"] == v]
-            m = d.groupby("episode")[col].mean().rolling(smooth, min_periods=1).mean()
-            if m.notna().any():
-                ax.plot(m.index, m.to_numpy(), color=colors[v], lw=1.4, label=v)
-        ax.set_title(title, fontsize=10.5)
-        if scale == "log":
-            ax.set_yscale("log")
+        training_ax(ax, series[series["diagnostic"] == col], variants, colors, scale)
+        ax.set_title(title, fontsize=10)
         ax.tick_params(labelsize=9)
     for ax in axes[-1]:
         ax.set_xlabel("Training episode")
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(variants), frameon=False, bbox_to_anchor=(0.5, -0.04))
-    fig.suptitle(f"Training diagnostics: mean over seeds, rolling mean over {smooth} episodes", fontsize=12)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
+    fig.legend(handles, labels, loc="lower center", ncol=min(7, len(variants)), frameon=False)
+    fig.suptitle(
+        "Training diagnostics: mean over seeds (line) and the range of the seeds (band), rolling mean over "
+        f"{smooth} episodes",
+        fontsize=10.5,
+    )
+    return fig
+
+
+# -- summary figure ---------------------------------------------------------------------------------------
+def fig_summary(
+    curve_df: pd.DataFrame,
+    agg: pd.DataFrame,
+    variants: Sequence[str],
+    learners: Sequence[str],
+    colors: Mapping,
+    markers: Mapping,
+    threshold: float,
+    window: tuple[int, int],
+    zoom_low: float,
+) -> plt.Figure:
+    """The summary's figure: success of the variants that learn over the second half of training, and their
+    short-term risk over the common window."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(WIDTH, 4.0), gridspec_kw={"width_ratios": [1.5, 1]})
+    half = float(curve_df["episode"].max()) / 2 if len(curve_df) else 0.0
+    curves_ax(a, curve_df, learners, colors, markers, threshold, window, half)
+    a.set_ylim(zoom_low, 1.01)
+    a.set_title("IQM success over seeds (95% CI), second half of training", fontsize=10)
+    oscillation_ax(b, agg, "short_term_risk", learners, colors, markers)
+    b.set_yticklabels(list(learners))
+    b.set_xlabel("short-term risk (CVaR of the worst 20% of drops)", fontsize=9.5)
+    b.set_title(f"oscillation: filled {window[0]}-{window[1]}, hollow from first >= {threshold:g}", fontsize=10)
     fig.tight_layout()
     return fig
 
 
-def reachability(goals: pd.DataFrame) -> plt.Figure:
-    """Sampled goals (top view) reached or not by the scripted controller, stock env and paper slide."""
+# -- reachability and rollouts -----------------------------------------------------------------------------
+def reachability_ax(ax, goals: pd.DataFrame):
+    """Sampled goals (top view), reached (dots) or not (crosses) by the scripted controller."""
+    ok = goals["reached"].astype(bool)
+    ax.scatter(
+        goals.loc[ok, "goal_x"], goals.loc[ok, "goal_y"], s=6, color="#0077BB", alpha=0.5, label=f"reached ({ok.sum()})"
+    )
+    ax.scatter(
+        goals.loc[~ok, "goal_x"],
+        goals.loc[~ok, "goal_y"],
+        s=18,
+        color=FAILURE_COLOR,
+        marker="x",
+        label=f"not reached ({(~ok).sum()})",
+    )
+    ax.set_xlabel("goal x (m, world frame)")
+    ax.set_aspect("equal", adjustable="datalim")
+    return ax
+
+
+def fig_reachability(goals: pd.DataFrame) -> plt.Figure:
+    """Both configurations side by side."""
     fig, axes = plt.subplots(1, 2, figsize=(WIDTH, 4.4))
     for ax, (cfg, title) in zip(
         axes, (("stock", "stock FetchReach-v4"), ("paper_slide", "paper's slide [-0.2, 0.2, 0]")), strict=True
     ):
-        g = goals[goals["config"] == cfg]
-        ok = g["reached"].astype(bool)
-        ax.scatter(
-            g.loc[ok, "goal_x"], g.loc[ok, "goal_y"], s=6, color="#2166ac", alpha=0.5, label=f"reached ({ok.sum()})"
-        )
-        ax.scatter(
-            g.loc[~ok, "goal_x"],
-            g.loc[~ok, "goal_y"],
-            s=18,
-            color="#b2182b",
-            marker="x",
-            label=f"not reached ({(~ok).sum()})",
-        )
+        reachability_ax(ax, goals[goals["config"] == cfg])
         ax.set_title(title)
-        ax.set_xlabel("goal x (m, world frame)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.legend(frameon=False, loc="upper center", fontsize=9.5, ncol=2, bbox_to_anchor=(0.5, -0.16))
+        ax.legend(frameon=False, loc="upper center", fontsize=9, ncol=2, bbox_to_anchor=(0.5, -0.16))
     axes[0].set_ylabel("goal y (m)")
-    fig.suptitle("Reachability: a proportional controller on sampled goals (top view)", fontsize=12)
+    fig.suptitle("Reachability: a proportional controller on sampled goals (top view)")
     fig.tight_layout()
     return fig
 
 
-def rollout_strip(rows: Sequence[tuple[str, np.ndarray, Sequence[int], bool]], n_stills: int = 6) -> plt.Figure:
-    """Stills of one test episode per row: ``(label, frames (t, H, W, 3) uint8, steps (t,), success)``.
+def stills_axes(axes: Sequence, label: str, frames: np.ndarray, steps: Sequence[int], success: bool) -> Sequence:
+    """Stills of one test episode in a row of axes; the last is framed green (success) or red."""
+    for c, ax in enumerate(axes):
+        ax.set_xticks([])
+        ax.set_yticks([])
+        if c >= len(frames):
+            ax.axis("off")
+            continue
+        ax.imshow(frames[c])
+        ax.set_title(f"step {int(steps[c])}", fontsize=9)
+        last = c == len(frames) - 1
+        for side in ax.spines.values():
+            side.set_visible(last)
+            side.set_linewidth(4)
+            side.set_edgecolor(SUCCESS_COLOR if success else FAILURE_COLOR)
+    axes[0].set_ylabel(label, fontsize=9, rotation=0, ha="right", va="center", labelpad=8)
+    return axes
 
-    ``n_stills`` frames evenly spaced from the reset to the final step; the last still is framed green when
-    the episode succeeded at its final step and red when it failed.
-    """
-    fig, axes = plt.subplots(len(rows), n_stills, figsize=(WIDTH, 1.9 * len(rows) + 0.4), squeeze=False)
+
+def fig_rollouts(rows: Sequence[tuple[str, np.ndarray, Sequence[int], bool]]) -> plt.Figure:
+    """One row of stills per policy: ``(label, frames (k, H, W, 3), steps (k,), success)``."""
+    k = max(len(r[1]) for r in rows)
+    fig, axes = plt.subplots(len(rows), k, figsize=(WIDTH, 1.9 * len(rows) + 0.4), squeeze=False)
     for r, (label, frames, steps, success) in enumerate(rows):
-        picks = np.unique(np.linspace(0, len(frames) - 1, n_stills).round().astype(int))
-        for c, ax in enumerate(axes[r]):
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if c >= len(picks):
-                ax.axis("off")
-                continue
-            ax.imshow(frames[picks[c]])
-            ax.set_title(f"step {steps[picks[c]]}", fontsize=9)
-            last = c == len(picks) - 1
-            for side in ax.spines.values():
-                side.set_visible(last)
-                side.set_linewidth(4)
-                side.set_edgecolor(VERDICT_COLORS["supported" if success else "not supported"])
-        axes[r][0].set_ylabel(label, fontsize=9, rotation=0, ha="right", va="center", labelpad=8)
+        stills_axes(axes[r], label, frames, steps, success)
     fig.tight_layout()
     return fig
+
+
+# -- the train and ablation notebooks ------------------------------------------------------------------------
+DIAGNOSTIC_PANELS = (
+    ("critic_loss", "critic loss"),
+    ("actor_loss", "actor loss"),
+    ("alpha", "temperature alpha"),
+    ("entropy", "policy entropy (nats)"),
+    ("mean_q", "mean Q"),
+    ("train_success", "training success"),
+)
+
+
+def _ax(ax):
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 3.5))
+    return ax
+
+
+def plot_eval_curve(evals: pd.DataFrame, ax=None, title: str = ""):
+    """Success rate (left axis) and mean final distance (right axis) against training episodes."""
+    ax = _ax(ax)
+    ax.plot(evals["episode"], evals["success_rate"], "o-", color=PALETTE[0], label="success rate")
+    ax.set(xlabel="training episode", ylabel="success rate", ylim=(-0.03, 1.03), title=title)
+    right = ax.twinx()
+    right.plot(evals["episode"], evals["mean_final_distance"], "s--", color=PALETTE[10], label="mean final distance")
+    right.set_ylabel("mean final distance to goal (m)")
+    lines = ax.get_lines() + right.get_lines()
+    ax.legend(lines, [ln.get_label() for ln in lines], loc="center right")
+    return ax
+
+
+def plot_diagnostics(train: pd.DataFrame, axes=None):
+    """One panel per training diagnostic of ``DIAGNOSTIC_PANELS`` against training episodes."""
+    if axes is None:
+        _, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True, constrained_layout=True)
+    for ax, (col, label) in zip(np.ravel(axes), DIAGNOSTIC_PANELS, strict=False):
+        ax.plot(train["episode"], train[col], lw=1)
+        ax.set_title(label)
+    for ax in np.atleast_2d(axes)[-1]:
+        ax.set_xlabel("training episode")
+    return axes
+
+
+def plot_seed_curves(evals: pd.DataFrame, variant: str, ax=None):
+    """Success curve of every seed of ``variant``, one line per seed."""
+    ax = _ax(ax)
+    for i, (seed, run) in enumerate(evals[evals["variant"] == variant].groupby("seed")):
+        ax.plot(run["episode"], run["success_rate"], ls=SEED_STYLES[i % 5], marker=".", label=f"seed {seed}")
+    ax.set(xlabel="training episode", ylabel="success rate", ylim=(-0.03, 1.03), title=variant)
+    ax.legend(fontsize="small", loc="lower right")
+    return ax
+
+
+def plot_interval_curves(episodes: np.ndarray, points: dict, intervals: dict, ax=None, colors: Mapping | None = None):
+    """IQM curves with their 95% interval bands, one per name (colours from ``colors`` or in order)."""
+    ax = _ax(ax)
+    colors = colors or variant_colors(list(points))
+    for name, y in points.items():
+        ax.plot(episodes, y, color=colors[name], label=name)
+        ax.fill_between(episodes, intervals[name][0], intervals[name][1], color=colors[name], alpha=0.2)
+    ax.set(xlabel="training episode", ylabel="IQM success rate (95% CI)", ylim=(-0.03, 1.03))
+    ax.legend()
+    return ax
+
+
+def plot_final_comparison(points: dict, intervals: dict, ax=None):
+    """Final-success IQM and mean per name as points with 95% interval bars."""
+    ax = _ax(ax)
+    names = list(points)
+    for j, (metric, marker) in enumerate((("IQM", "o"), ("mean", "s"))):
+        y = np.arange(len(names)) + (j - 0.5) * 0.2
+        x = np.array([points[n][j] for n in names])
+        lo = np.array([intervals[n][0, j] for n in names])
+        hi = np.array([intervals[n][1, j] for n in names])
+        ax.errorbar(x, y, xerr=[x - lo, hi - x], fmt=marker, capsize=3, label=metric)
+    ax.set_yticks(np.arange(len(names)), names)
+    ax.set(xlabel="final success rate (95% CI)", xlim=(-0.03, 1.03))
+    ax.legend(loc="lower left", fontsize="small")
+    return ax

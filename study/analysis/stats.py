@@ -334,3 +334,67 @@ def performance_profiles(
             p, c = rly.create_performance_profile({v: s}, taus, custom_profile_func=score_distribution, reps=reps)
         profiles[v], cis[v] = np.asarray(p[v]), np.asarray(c[v])
     return profiles, cis
+
+
+# -- per-episode series over seeds -------------------------------------------------------------------------
+SERIES_COLUMNS = ("variant", "diagnostic", "episode", "mean", "low", "high", "n_runs")
+
+
+def training_series(train: pd.DataFrame, columns: tuple[str, ...], smooth: int = 10) -> pd.DataFrame:
+    """Per variant and train.csv diagnostic: each run's rolling mean over ``smooth`` episodes, then the mean over
+    runs and the lowest and highest run at every episode (the spread of the seeds).
+
+    Columns :data:`SERIES_COLUMNS`; episodes where no run logs the diagnostic are left out."""
+    rows = []
+    for variant, g in train.groupby("variant", sort=False):
+        for col in columns:
+            if col not in g:
+                continue
+            wide = g.pivot(index="episode", columns="seed", values=col).apply(pd.to_numeric, errors="coerce")
+            roll = wide.rolling(smooth, min_periods=1).mean()
+            ok = roll.notna().any(axis=1)
+            roll = roll[ok]
+            if roll.empty:
+                continue
+            rows.append(
+                pd.DataFrame(
+                    {
+                        "variant": variant,
+                        "diagnostic": col,
+                        "episode": roll.index.to_numpy(),
+                        "mean": roll.mean(axis=1).to_numpy(float),
+                        "low": roll.min(axis=1).to_numpy(float),
+                        "high": roll.max(axis=1).to_numpy(float),
+                        "n_runs": roll.notna().sum(axis=1).to_numpy(int),
+                    }
+                )
+            )
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=list(SERIES_COLUMNS))
+
+
+def score_matrix(evals: pd.DataFrame, variant: str, column: str = "success_rate") -> tuple[np.ndarray, np.ndarray]:
+    """``(scores, episodes)``: scores shaped ``(runs, 1, evaluations)`` (rliable's layout, one task), runs by seed.
+
+    Every run must have the same evaluation episodes."""
+    wide = evals[evals["variant"] == variant].pivot(index="seed", columns="episode", values=column)
+    if wide.isna().any().any():
+        raise ValueError(f"{variant}: runs do not share the same evaluation episodes")
+    return wide.to_numpy(float)[:, None, :], wide.columns.to_numpy()
+
+
+def iqm_curve_intervals(
+    scores: Mapping[str, np.ndarray], reps: int, random_state: RandomState = 0
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """IQM over runs at every evaluation with 95% stratified-bootstrap intervals: ``scores[name]`` is
+    ``(runs, 1, evaluations)``; returns points ``(evaluations,)`` and intervals ``(2, evaluations)`` per name."""
+    return interval_estimates({k: v[:, 0, :] for k, v in scores.items()}, iqm, reps, random_state)
+
+
+def final_iqm_and_mean(
+    scores: Mapping[str, np.ndarray], reps: int, random_state: RandomState = 0
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """IQM and mean of the last evaluation's success over runs with 95% intervals: points ``(2,)`` = (IQM, mean)
+    and intervals ``(2, 2)`` per name (``scores[name]`` is ``(runs, 1, evaluations)``)."""
+    return interval_estimates(
+        {k: v[:, 0, -1:] for k, v in scores.items()}, lambda s: aggregates(s)[:2], reps, random_state
+    )

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from study.config import ConfigError, load_config
+from study import stages
 from study.design import Design, rel_path
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, validate_run
 
@@ -42,6 +42,8 @@ class ExpectedRun:
 
 def expected_run(design: Design, variant: str, seed: int) -> ExpectedRun:
     """Resolve the config a run of ``design`` must have been trained with."""
+    from study.config import ConfigError, load_config
+
     try:
         cfg = load_config(variant, seed, design_overrides=design.overrides)
     except ConfigError as e:
@@ -155,19 +157,55 @@ def _run_row(variant: str, seed: int, meta: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+def current_manifest(design: Design) -> pd.DataFrame | None:
+    """The manifest stage's verdict on every run of ``design`` (``<results>/manifest.csv``), when it is current:
+    every run of the design has a row computed from the files as they are now (the same variant file, overrides,
+    run.json, evals.csv and train.csv). None otherwise (then :func:`load_study` validates the runs itself)."""
+    path = stages.manifest_path(design)
+    if not path.exists():
+        return None
+    m = pd.read_csv(path, keep_default_na=False, dtype={"config_hash": str})
+    if list(m.columns) != list(stages.MANIFEST_COLUMNS):
+        return None
+    rows = {(str(r["variant"]), int(r["seed"])): r for _, r in m.iterrows()}
+    for v, s in design.runs():
+        r = rows.get((v, s))
+        if r is None or any(str(r[k]) != h for k, h in stages.manifest_keys(design, v, s).items()):
+            return None
+    return m
+
+
+def run_problems(design: Design) -> dict[tuple[str, int], RunProblem]:
+    """Every run of ``design`` that the report must leave out, and why: from the current manifest (files only)
+    when there is one, else by validating each run (:func:`check_run`, which resolves the design's configs)."""
+    manifest = current_manifest(design)
+    out = {}
+    if manifest is not None:
+        for _, r in manifest.iterrows():
+            if r["status"] != "usable":
+                key = (str(r["variant"]), int(r["seed"]))
+                out[key] = RunProblem(*key, str(r["status"]), tuple(str(r["reasons"]).split("; ")))
+        return out
+    for variant, seed in design.runs():
+        folder = design.run_dir(variant, seed)
+        reasons = check_run(folder, expected_run(design, variant, seed))
+        if reasons:
+            missing = not RunFolder(folder).run_json.exists()
+            out[(variant, seed)] = RunProblem(variant, seed, "missing" if missing else "rejected", tuple(reasons))
+    return out
+
+
 def load_study(design: Design, allow_partial: bool = False) -> StudyData:
     """Read every run folder of ``design``; raise :class:`StudyIncomplete` on any problem unless allowed.
 
-    The returned tables hold only runs that pass :func:`check_run`; ``problems`` lists the others.
+    The returned tables hold only runs that pass the checks (:func:`run_problems`); ``problems`` lists the others.
     """
     evals, train, runs, problems = [], [], [], []
+    bad = run_problems(design)
     for variant, seed in design.runs():
         folder = design.run_dir(variant, seed)
-        expected = expected_run(design, variant, seed)
-        reasons = check_run(folder, expected)
-        if reasons:
-            missing = not RunFolder(folder).run_json.exists()
-            problems.append(RunProblem(variant, seed, "missing" if missing else "rejected", tuple(reasons)))
+        if (variant, seed) in bad:
+            problems.append(bad[(variant, seed)])
             continue
         rf = RunFolder(folder)
         meta = rf.read_meta() or {}
@@ -208,3 +246,84 @@ def curve_array(evals: pd.DataFrame, variant: str, column: str = "success_rate")
     sub = evals[evals["variant"] == variant]
     wide = sub.pivot(index="seed", columns="episode", values=column).dropna(axis=1)
     return wide.columns.to_numpy(), wide.to_numpy(float)[:, None, :]
+
+
+# -- one run, and the variants of a design (the train and ablation notebooks) ------------------------------
+def read_evals(folder: RunFolder) -> pd.DataFrame:
+    """One run's evals.csv."""
+    return pd.read_csv(folder.evals_csv)
+
+
+def read_train(folder: RunFolder) -> pd.DataFrame:
+    """One run's train.csv."""
+    return pd.read_csv(folder.train_csv)
+
+
+def load_evals(d: Design, variants: list[str] | tuple[str, ...]) -> pd.DataFrame:
+    """Tidy evaluations of every run of ``variants`` in ``d``: variant, seed and the evals.csv columns."""
+    frames = []
+    for v in variants:
+        for s in d.seeds:
+            frames.append(read_evals(RunFolder(d.run_dir(v, s))).assign(variant=v, seed=s))
+    df = pd.concat(frames, ignore_index=True)
+    cols = ["variant", "seed"]
+    return df[cols + [c for c in df.columns if c not in cols]]
+
+
+# -- the outputs of the pipeline stages (study.stages) ---------------------------------------------------
+@dataclass
+class StageData:
+    """What the stages wrote for the usable runs of a design (empty tables where a stage has not run)."""
+
+    fresh: pd.DataFrame
+    """Rows of ``fresh_goals.csv`` for the usable runs as they are now."""
+    rollouts: pd.DataFrame
+    """Rows of ``rollouts/rollouts.csv`` for the usable runs as they are now."""
+    reach_goals: pd.DataFrame
+    """The per-goal reachability table (``reachability.csv``)."""
+    reach_params: dict[str, Any] | None
+    """What the reachability table was computed with (``reachability.json``)."""
+    rollouts_dir: Path
+    stills: dict[str, tuple[np.ndarray, np.ndarray, bool]] = field(default_factory=dict)
+    """variant -> (frames (k, H, W, 3) uint8, steps (k,), success of the episode) of the first test episode."""
+
+
+def _current(table: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
+    if table.empty or runs.empty:
+        return table.iloc[:0]
+    want = {
+        (v, int(s), str(h), int(c))
+        for v, s, h, c in runs[["variant", "seed", "config_hash", "code_version"]].itertuples(index=False)
+    }
+    keep = [
+        (v, int(s), str(h), int(c)) in want
+        for v, s, h, c in table[["variant", "seed", "config_hash", "code_version"]].itertuples(index=False)
+    ]
+    return table[keep].reset_index(drop=True)
+
+
+def _read_table(path: Path, columns: tuple[str, ...]) -> pd.DataFrame:
+    if path.exists():
+        df = pd.read_csv(path, keep_default_na=True)
+        if list(df.columns) == list(columns):
+            return df
+    return pd.DataFrame(columns=list(columns))
+
+
+def load_stage_outputs(design: Design, data: StudyData) -> StageData:
+    """Read every stage output of ``design`` (files only), keeping the rows of the runs in ``data`` as they are
+    now (the same config hash and training-code version)."""
+    fresh = _current(_read_table(stages.fresh_goals_path(design), stages.FRESH_COLUMNS), data.runs)
+    rdir = stages.rollouts_dir(design)
+    ro = _current(_read_table(rdir / "rollouts.csv", stages.ROLLOUT_COLUMNS), data.runs)
+    for col in ("gif", "stills", "render_error"):
+        ro[col] = ro[col].fillna("").astype(str)
+    goals = _read_table(stages.reachability_path(design), stages.REACH_COLUMNS)
+    meta = stages.reachability_path(design).with_suffix(".json")
+    params = json.loads(meta.read_text()) if meta.exists() else None
+    stills = {}
+    for _, r in ro.iterrows():
+        if r["stills"] and (rdir / r["stills"]).exists():
+            with np.load(rdir / r["stills"]) as z:
+                stills[r["variant"]] = (z["frames"], z["steps"], bool(z["success"]))
+    return StageData(fresh, ro.reset_index(drop=True), goals, params, rdir, stills)

@@ -1,0 +1,296 @@
+"""The report's claims table and its appendix: setup, per-run tables, whole-curve and last-evaluation tables,
+shipped policies, reachability, provenance and compute (Markdown strings built from the analysis tables)."""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from study import design as design_mod
+from study.analysis.analyze import REPORT_SEED, Results
+from study.analysis.markdown import ci, fmt, md_table
+from study.analysis.sections import SEGMENT_LABELS, agg_ci
+from study.analysis.stats import THRESHOLD
+from study.analysis.tables import StageData, StudyData
+from study.design import BASE_VARIANT, Design
+from study.runs import code_commit, package_versions
+
+
+# -- claims and appendix ----------------------------------------------------------------------------------
+def claims_table(res: Results) -> str:
+    c = res.tables["claims"]
+    return md_table(
+        ["claim", "the paper says", "measured", "verdict", "rule"],
+        [[r["claim"], r["text"], r["measured"], f"**{r['verdict']}**", r["rule"]] for _, r in c.iterrows()],
+    )
+
+
+def _description(variant: str) -> str:
+    """The ``description`` of a variant file (read as TOML: the report resolves no config)."""
+    path = design_mod.variant_file(variant)
+    try:
+        return str(tomllib.loads(path.read_text()).get("description", ""))
+    except (OSError, tomllib.TOMLDecodeError):
+        return "(no variant file yet)"
+
+
+def setup_context(data: StudyData) -> dict[str, Any]:
+    """The protocol's settings as recorded in the runs' run.json (the core run of the first seed)."""
+    runs = data.runs
+    cfg: dict[str, Any] = {}
+    if len(runs):
+        first = runs[runs["variant"] == BASE_VARIANT] if (runs["variant"] == BASE_VARIANT).any() else runs
+        r = first.iloc[0]
+        meta = json.loads((data.design.run_dir(r["variant"], int(r["seed"])) / "run.json").read_text())
+        cfg = meta.get("config", {})
+    variants = md_table(
+        ["variant", "what it changes"], [[f"`{v}`", _variant_text(data, v)] for v in data.design.variants]
+    )
+    return {"cfg": cfg, "variant_table": variants}
+
+
+def _variant_text(data: StudyData, v: str) -> str:
+    """The variant's description from its run.json (the config it trained with), else from its variant file."""
+    rows = data.runs[data.runs["variant"] == v] if len(data.runs) else data.runs
+    if len(rows):
+        meta = json.loads((data.design.run_dir(v, int(rows.iloc[0]["seed"])) / "run.json").read_text())
+        desc = meta.get("config", {}).get("description")
+        if desc:
+            return str(desc)
+    return _description(v)
+
+
+def per_run_tables(res: Results) -> dict[str, str]:
+    pr, o = res.tables["per_run"], res.tables["oscillation_per_run"]
+    per_run = md_table(
+        ["variant", "seed", "final (last)", "final (last five)", f"episodes to {THRESHOLD:g}", "normalized AUC"],
+        [
+            [
+                r["variant"],
+                str(r["seed"]),
+                fmt(r["final_last"]),
+                fmt(r["final_last5"]),
+                fmt(r["episodes_to_threshold"], 0),
+                fmt(r["normalized_auc"]),
+            ]
+            for _, r in pr.iterrows()
+        ],
+    )
+    rows = []
+    for _, r in o[o["segment"] != "whole"].iterrows():
+        rows.append(
+            [
+                r["variant"],
+                str(r["seed"]),
+                SEGMENT_LABELS[r["segment"]],
+                f"{fmt(r['start_episode'], 0)}-{fmt(r['end_episode'], 0)}",
+                str(int(r["n_points"])),
+                fmt(r["short_term_risk"], 3),
+                fmt(r["drop_rate"], 2),
+                fmt(r["long_term_risk"], 3),
+                fmt(r["std"], 3),
+                fmt(r["dispersion_iqr"], 3),
+            ]
+        )
+    osc_table = md_table(
+        [
+            "variant",
+            "seed",
+            "segment",
+            "episodes",
+            "evaluations",
+            "short-term risk",
+            "drops per interval",
+            "long-term risk",
+            "std",
+            "dispersion (IQR, secondary)",
+        ],
+        rows,
+    )
+    return {"per_run": per_run, "oscillation": osc_table}
+
+
+def whole_curve_table(res: Results) -> str:
+    agg = res.tables["oscillation_aggregate"]
+    rows = [
+        [v]
+        + [
+            agg_ci(agg, v, "whole", m, 2 if m == "drop_rate" else 3)
+            for m in ("short_term_risk", "drop_rate", "long_term_risk", "std", "dispersion_iqr")
+        ]
+        for v in res.variants
+    ]
+    return md_table(
+        ["variant", "short-term risk", "drops per interval", "long-term risk", "std", "dispersion (IQR)"], rows
+    )
+
+
+def rollouts_context(res: Results) -> dict[str, Any] | None:
+    ro = res.tables["rollouts"]
+    if ro is None or ro.empty:
+        return None
+    table = md_table(
+        ["policy", "success on the test goals (played)", "last evaluation (evals.csv)", "reproduced", "GIF"],
+        [
+            [
+                f"`{r['variant']}` seed {r['seed']}",
+                f"{r['success_rate']:.2f} of {r['test_episodes']} "
+                f"(mean final distance {r['mean_final_distance']:.3f} m)",
+                f"{r['last_eval_success_rate']:.2f} at episode {r['last_eval_episode']}",
+                "yes" if r["reproduced"] else "**no**",
+                f"[figures/{r['gif']}](figures/{r['gif']})" if r["gif"] else f"not rendered ({r['render_error']})",
+            ]
+            for _, r in ro.iterrows()
+        ],
+    )
+    gifs = " ".join(f"![{r['variant']} rollouts](figures/{r['gif']})" for _, r in ro.iterrows() if r["gif"])
+    return {"table": table, "gifs": gifs}
+
+
+def reachability_context(res: Results, stage: StageData) -> dict[str, Any] | None:
+    s = res.tables["reachability"]
+    if s.empty or int(s["n_goals"].sum()) == 0:
+        return None
+    p = stage.reach_params or {}
+    table = md_table(
+        ["env", "goals reached", "fraction [95% CI]", "median steps"],
+        [
+            [
+                r["config"],
+                f"{r['n_reached']}/{r['n_goals']}",
+                ci(r["fraction"], r["ci_low"], r["ci_high"], 3),
+                fmt(r["median_steps"], 0),
+            ]
+            for _, r in s.iterrows()
+        ],
+    )
+    return {
+        "table": table,
+        "n_goals": f"{int(s['n_goals'].iloc[0]):,}",
+        "gain": f"{float(p.get('gain', math.nan)):g}",
+        "steps": str(p.get("steps", "n/a")),
+    }
+
+
+REPORT_CODE = ("study", "agents", "ablations", "notebooks", "designs")
+"""The folders of code that a report is built from (with the design's results folder, :func:`report_inputs`)."""
+
+
+def report_inputs(design: Design) -> list[str]:
+    """The repository paths a report of ``design`` reads: the code folders and the results folder (when the
+    results are inside the repository)."""
+    results = design_mod.rel_path(design.results_root)
+    return [*REPORT_CODE, *([results] if not Path(results).is_absolute() else [])]
+
+
+def inputs_commit(design: Design) -> str:
+    """The last commit that changed the report's inputs (``-dirty`` when they have uncommitted changes), so that
+    rebuilding the committed report at a later commit that changed nothing it reads gives the identical report."""
+    return code_commit(report_inputs(design))
+
+
+def provenance_context(design: Design, data: StudyData, res: Results, reps: int) -> dict[str, Any]:
+    runs = data.runs
+    commits = sorted(set(runs["commit"].dropna())) if len(runs) else []
+    lines = [
+        f"Report built from commit `{inputs_commit(design)}`, the last commit that changed what it reads "
+        f"({', '.join(f'`{p}`' for p in report_inputs(design))}), with Python {platform.python_version()}; "
+        f"{reps:,} bootstrap resamples, random seed {REPORT_SEED}.",
+        f"Runs trained at commit(s): {', '.join(f'`{c}`' for c in commits) or 'none'}.",
+    ]
+    if len(runs):
+        pk = runs["packages"].iloc[0]
+        same = bool((runs["packages"] == pk).all())
+        pkg = json.loads(pk)
+        lines += [
+            "Packages of the runs"
+            + (" (identical for every run)" if same else " (of the first run; they differ between runs, see runs.csv)")
+            + ": "
+            + ", ".join(f"{k} {v}" for k, v in pkg.items())
+            + ".",
+            f"Machines: {', '.join(sorted(set(runs['platform'].astype(str))))}; devices: "
+            f"{', '.join(sorted(set(runs['device'].astype(str))))}.",
+        ]
+    here = package_versions()
+    lines.append(
+        "Packages of the report build: "
+        + ", ".join(f"{k} {here.get(k, 'n/a')}" for k in ("numpy", "pandas", "rliable", "scipy", "matplotlib"))
+        + "."
+    )
+    table = ""
+    if len(runs):
+        table = md_table(
+            ["variant", "seed", "wall time (s)", "device", "config hash", "commit"],
+            [
+                [
+                    r["variant"],
+                    str(r["seed"]),
+                    f"{r['wall_s']:.0f}" if r["wall_s"] is not None else "n/a",
+                    str(r["device"]),
+                    str(r["config_hash"]),
+                    str(r["commit"])[:12],
+                ]
+                for _, r in runs.iterrows()
+            ],
+        )
+    missing = ""
+    if data.problems:
+        missing = md_table(
+            ["variant", "seed", "status", "reasons"],
+            [[p.variant, str(p.seed), p.status, "; ".join(p.reasons)] for p in data.problems],
+        )
+    return {"lines": lines, "table": table, "missing": missing, "compute": compute_text(res)}
+
+
+def compute_text(res: Results) -> str:
+    c = res.tables.get("compute")
+    if c is None or not len(c):
+        return ""
+    q = dict(zip(c["quantity"], c["value"], strict=True))
+    text = (
+        f"{q['runs_finished']} finished runs took {float(q['run_wall_s_sum']) / 3600:.1f} h of wall time in all "
+        f"(each run, or each group of runs trained together, on one core, a grouped run counting its share; "
+        f"the longest {float(q['run_wall_s_max']) / 60:.0f} min)."
+    )
+    if "floor_run_s" in q:
+        text += (
+            f" The floor of one run, its {float(q['floor_env_step_s']) * 1e3:.3f} ms physics step times its "
+            f"environment steps plus its {float(q['floor_update_s']) * 1e3:.3f} ms of update matmuls times its "
+            f"updates, is {float(q['floor_run_s']) / 60:.1f} min; the runs took "
+            f"{float(q.get('run_time_vs_floor', float('nan'))):.2f}x their floor. The whole design's floor on this "
+            f"machine is {float(q['study_floor_s']) / 3600:.2f} h (floors measured on: {q['floor_machine']})."
+        )
+    else:
+        text += " No floor measurement (`results/bench_floor.json`): run `.venv/bin/python bench/bench.py --floor`."
+    if "invocations" in q:
+        text += (
+            f" `make study` ran {q['invocations']} time(s) with {q['invocations_jobs']} job(s), "
+            f"{float(q['invocations_wall_s']) / 3600:.2f} h of wall time in all, and finished "
+            f"{q['invocations_runs_trained']} runs"
+            + (
+                f": {float(q['invocations_vs_floor']):.2f}x the floor of those runs."
+                if "invocations_vs_floor" in q
+                else "."
+            )
+        )
+    return text
+
+
+def partial_banner(data: StudyData) -> str:
+    if not data.partial:
+        return ""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for p in data.problems:
+        groups.setdefault((p.variant, p.status), []).append(str(p.seed))
+    listed = "; ".join(
+        f"{v} seed{'s' if len(ss) > 1 else ''} {', '.join(ss)} ({status})" for (v, status), ss in groups.items()
+    )
+    return (
+        f"**PARTIAL REPORT: {len(data.problems)} of {len(data.design.runs())} runs are missing or rejected: "
+        f"{listed}.** "
+        "Reasons are in the appendix (Provenance) and `data/missing_runs.csv`."
+    )

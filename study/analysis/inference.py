@@ -1,0 +1,368 @@
+"""Tests that say what a handful of seeds can say: exact permutation tests, minimum detectable effects, the
+verdict rule of a comparison, the cluster bootstrap of event-aligned means and the effects of a 2x2 factorial.
+
+Array shapes: a comparison is two 1-D arrays of per-run values, ``x (n,)`` for the variant and ``y (m,)`` for
+the baseline (NaN entries are dropped). Every random draw takes an explicit ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats as sps
+from statsmodels.stats.power import TTestIndPower
+
+from study.analysis.stats import CI_SIZE, RandomState, interval_estimates
+
+ALPHA = 0.05
+"""Significance level of every test of a comparison."""
+POWER = 0.8
+"""Power at which the minimum detectable effect is computed."""
+EXACT_LIMIT = 200_000
+"""Permutation tests enumerate every split when there are at most this many; beyond, random splits."""
+PREDICTIONS = ("higher", "lower", "two-sided")
+
+SUPPORTED = "supported"
+REVERSED = "reversed"
+NO_EFFECT = "no detectable effect"
+INCONCLUSIVE = "inconclusive"
+UNTESTED = "untested"
+VERDICTS = (SUPPORTED, REVERSED, NO_EFFECT, INCONCLUSIVE, UNTESTED)
+
+
+def _finite(a: np.ndarray | Sequence[float]) -> np.ndarray:
+    a = np.asarray(a, float).reshape(-1)
+    return a[np.isfinite(a)]
+
+
+def _rng(random_state: RandomState) -> np.random.Generator:
+    return random_state if isinstance(random_state, np.random.Generator) else np.random.default_rng(random_state)
+
+
+# -- permutation test --------------------------------------------------------------------------------------
+def _mean_difference(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(x, axis=axis) - np.mean(y, axis=axis)
+
+
+def n_splits(n: int, m: int) -> int:
+    """Number of distinct ways to split ``n + m`` runs into groups of ``n`` and ``m``: C(n + m, n)."""
+    return math.comb(n + m, n)
+
+
+def permutation_p(x: np.ndarray, y: np.ndarray, alternative: str, random_state: RandomState = 0) -> float:
+    """p-value of the permutation test of ``mean(x) - mean(y)`` (scipy.stats.permutation_test).
+
+    ``alternative``: 'greater' (x above y), 'less' or 'two-sided'. Exact (every split of the pooled runs,
+    the observed one included) when there are at most :data:`EXACT_LIMIT` splits; 5 vs 5 has 252, so the
+    smallest attainable one-sided p-value is 1/252 and the two-sided one 2/252. NaN with fewer than two runs on
+    a side.
+    """
+    x, y = _finite(x), _finite(y)
+    if min(len(x), len(y)) < 2:
+        return math.nan
+    exact = n_splits(len(x), len(y)) <= EXACT_LIMIT
+    res = sps.permutation_test(
+        (x, y),
+        _mean_difference,
+        permutation_type="independent",
+        alternative=alternative,
+        vectorized=True,
+        n_resamples=np.inf if exact else 100_000,
+        rng=None if exact else _rng(random_state),
+    )
+    return float(res.pvalue)
+
+
+def smallest_p(n: int, m: int, alternative: str) -> float:
+    """The smallest p-value an exact permutation test of ``n`` vs ``m`` runs can give (1/252 one-sided for 5 vs 5)."""
+    if min(n, m) < 1:
+        return math.nan
+    p = 1 / n_splits(n, m)
+    return min(1.0, 2 * p) if alternative == "two-sided" else p
+
+
+# -- power ------------------------------------------------------------------------------------------------
+def pooled_sd(x: np.ndarray, y: np.ndarray) -> float:
+    """Pooled standard deviation of two samples (ddof 1 each): the spread the power analysis assumes."""
+    x, y = _finite(x), _finite(y)
+    n, m = len(x), len(y)
+    if n + m < 3 or min(n, m) < 1:
+        return math.nan
+    ss = (n - 1) * (np.var(x, ddof=1) if n > 1 else 0.0) + (m - 1) * (np.var(y, ddof=1) if m > 1 else 0.0)
+    return float(math.sqrt(ss / (n + m - 2)))
+
+
+def _power_alternative(alternative: str) -> str:
+    return "two-sided" if alternative == "two-sided" else "larger"
+
+
+def minimum_detectable_effect(
+    sd: float, n: int, m: int, alternative: str, alpha: float = ALPHA, power: float = POWER
+) -> float:
+    """The smallest true difference of means that a two-sample t-test of ``n`` vs ``m`` runs with spread ``sd``
+    detects with probability ``power`` at level ``alpha`` (statsmodels ``TTestIndPower``), in the units of ``sd``.
+
+    ``alternative``: 'greater', 'less' (one-sided: the same size either way) or 'two-sided'. The permutation
+    test has about the t-test's power at these sizes; NaN when a side has fewer than two runs.
+    """
+    if min(n, m) < 2 or not math.isfinite(sd):
+        return math.nan
+    with warnings.catch_warnings():  # statsmodels warns and returns NaN where its root finder fails
+        warnings.simplefilter("ignore")
+        d = TTestIndPower().solve_power(
+            effect_size=None,
+            nobs1=n,
+            alpha=alpha,
+            power=power,
+            ratio=m / n,
+            alternative=_power_alternative(alternative),
+        )
+    return float(d) * sd
+
+
+def runs_for_effect(effect: float, sd: float, alternative: str, alpha: float = ALPHA, power: float = POWER) -> float:
+    """Runs per arm (equal arms) that detect a true difference ``effect`` with spread ``sd`` (statsmodels).
+
+    NaN when ``sd`` is not finite; 2 when ``sd`` is 0 (no spread: two runs a side already show any difference).
+    """
+    if not (math.isfinite(sd) and math.isfinite(effect)) or effect <= 0:
+        return math.nan
+    if sd == 0:
+        return 2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        n = TTestIndPower().solve_power(
+            effect_size=effect / sd,
+            nobs1=None,
+            alpha=alpha,
+            power=power,
+            ratio=1.0,
+            alternative=_power_alternative(alternative),
+        )
+    if not math.isfinite(float(n)):
+        return math.nan
+    return float(math.ceil(max(2.0, float(n))))
+
+
+# -- the bootstrap interval of a difference of means ------------------------------------------------------
+def bootstrap_difference(
+    x: np.ndarray, y: np.ndarray, reps: int, random_state: RandomState, ci_size: float = CI_SIZE
+) -> tuple[float, float]:
+    """Percentile interval of ``mean(x) - mean(y)``, the runs of each side resampled with replacement
+    independently: the scheme of rliable's ``StratifiedIndependentBootstrap`` (tested equal in distribution),
+    vectorized over the resamples. ``x (n,)``, ``y (m,)`` -> (low, high); NaN with fewer than two runs a side."""
+    x, y = _finite(x), _finite(y)
+    if min(len(x), len(y)) < 2:
+        return math.nan, math.nan
+    rng = _rng(random_state)
+    bx = x[rng.integers(0, len(x), (reps, len(x)))].mean(axis=1)
+    by = y[rng.integers(0, len(y), (reps, len(y)))].mean(axis=1)
+    tail = 100 * (1 - ci_size) / 2
+    lo, hi = np.percentile(bx - by, [tail, 100 - tail])
+    return float(lo), float(hi)
+
+
+# -- one comparison ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ComparisonTest:
+    """Everything the verdict of one comparison rests on (variant minus baseline)."""
+
+    predicted: str
+    """'higher', 'lower' or 'two-sided': the variant's value against the baseline's if the hypothesis holds."""
+    n: int
+    """Runs of the variant with a value."""
+    m: int
+    """Runs of the baseline with a value."""
+    variant_mean: float
+    baseline_mean: float
+    difference: float
+    """mean(variant) - mean(baseline)."""
+    ci_low: float
+    """95% percentile bootstrap interval of the difference (runs of each side resampled independently)."""
+    ci_high: float
+    p_predicted: float
+    """One-sided exact permutation p-value in the predicted direction (two-sided when none is predicted)."""
+    p_two_sided: float
+    """Two-sided exact permutation p-value."""
+    p_min: float
+    """Smallest p-value attainable in the predicted direction with these run counts."""
+    sd: float
+    """Pooled standard deviation of the runs."""
+    mde: float
+    """Minimum detectable effect at 80% power, level 0.05, for the predicted direction."""
+
+
+def _alternative(predicted: str) -> str:
+    if predicted not in PREDICTIONS:
+        raise ValueError(f"predicted must be one of {PREDICTIONS}, got {predicted!r}")
+    return {"higher": "greater", "lower": "less", "two-sided": "two-sided"}[predicted]
+
+
+def compare(x: np.ndarray, y: np.ndarray, predicted: str, reps: int, random_state: RandomState) -> ComparisonTest:
+    """Difference of means with its bootstrap interval, the permutation tests and the minimum detectable effect.
+
+    ``x (n,)``: the variant's per-run values, ``y (m,)``: the baseline's; ``predicted``: 'higher', 'lower'
+    (the variant's value against the baseline's) or 'two-sided'.
+    """
+    alt = _alternative(predicted)
+    x, y = _finite(x), _finite(y)
+    n, m = len(x), len(y)
+    vm = float(x.mean()) if n else math.nan
+    bm = float(y.mean()) if m else math.nan
+    lo, hi = bootstrap_difference(x, y, reps, random_state)
+    sd = pooled_sd(x, y)
+    return ComparisonTest(
+        predicted=predicted,
+        n=n,
+        m=m,
+        variant_mean=vm,
+        baseline_mean=bm,
+        difference=vm - bm,
+        ci_low=lo,
+        ci_high=hi,
+        p_predicted=permutation_p(x, y, alt, random_state),
+        p_two_sided=permutation_p(x, y, "two-sided", random_state),
+        p_min=smallest_p(n, m, alt),
+        sd=sd,
+        mde=minimum_detectable_effect(sd, n, m, alt),
+    )
+
+
+VERDICT_RULE = (
+    f"*supported*: the exact permutation test is significant (p < {ALPHA:g}) in the predicted direction (for a "
+    "comparison with no predicted direction: two-sided); *reversed*: a direction was predicted and the two-sided "
+    f"test is significant (p < {ALPHA:g}) the other way; *no detectable effect*: not significant, and the 95% "
+    "interval of the difference lies within plus or minus the minimum detectable effect (the difference this "
+    f"comparison detects with {POWER:.0%} power at its observed spread), so an effect of that size is ruled out "
+    "but not a smaller one; *inconclusive*: otherwise; *untested*: the comparison moves a second factor, its "
+    "manipulation check fails, or a side has fewer than two runs."
+)
+"""The verdict rule in words (the report states it; :func:`verdict` applies it)."""
+
+
+def verdict(t: ComparisonTest, untested_reason: str = "") -> tuple[str, str]:
+    """The verdict of :data:`VERDICT_RULE` for the test ``t`` and its reason in words."""
+    if untested_reason:
+        return UNTESTED, untested_reason
+    if min(t.n, t.m) < 2 or not math.isfinite(t.p_two_sided):
+        return UNTESTED, f"fewer than two runs on a side ({t.n} vs {t.m})"
+    if t.p_predicted < ALPHA:
+        return SUPPORTED, f"p = {t.p_predicted:.3g} in the predicted direction"
+    if t.predicted != "two-sided" and t.p_two_sided < ALPHA:
+        return REVERSED, f"p = {t.p_two_sided:.3g} (two-sided), opposite to the prediction"
+    if math.isfinite(t.ci_low) and math.isfinite(t.mde) and -t.mde <= t.ci_low and t.ci_high <= t.mde:
+        return NO_EFFECT, f"not significant; the interval lies within +-{t.mde:.3g} (the minimum detectable effect)"
+    return INCONCLUSIVE, "not significant, and the interval reaches beyond the minimum detectable effect"
+
+
+# -- cluster bootstrap ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ClusterDifference:
+    """Difference of the mean of ``a`` events minus the mean of ``b`` events, with a run-level interval."""
+
+    difference: float
+    ci_low: float
+    ci_high: float
+    defined: float
+    """Share of the bootstrap resamples in which both kinds of event occur (the interval uses those)."""
+
+
+def cluster_weights(n_clusters: int, reps: int, random_state: RandomState) -> np.ndarray:
+    """How often each cluster is drawn in each of ``reps`` resamples of ``n_clusters`` with replacement:
+    ``(reps, n_clusters)`` integer counts, each row summing to ``n_clusters``."""
+    rng = _rng(random_state)
+    return rng.multinomial(n_clusters, np.full(n_clusters, 1.0 / n_clusters), size=reps)
+
+
+def cluster_bootstrap_difference(
+    values: np.ndarray,
+    is_a: np.ndarray,
+    clusters: np.ndarray,
+    reps: int,
+    random_state: RandomState,
+    ci_size: float = CI_SIZE,
+) -> ClusterDifference:
+    """Mean of ``values[is_a]`` minus mean of ``values[~is_a]``, with a percentile interval from resampling
+    whole clusters (runs) with replacement: the events of one run are not independent, so the run is the unit.
+
+    ``values (k,)``, ``is_a (k,)`` bool and ``clusters (k,)`` (a run id per event). NaN values are left out.
+    The point estimate pools the events (it equals the plain difference of means).
+    """
+    v = np.asarray(values, float)
+    a = np.asarray(is_a, bool)
+    ok = np.isfinite(v)
+    v, a, c = v[ok], a[ok], np.asarray(clusters)[ok]
+    if not a.any() or a.all():
+        return ClusterDifference(math.nan, math.nan, math.nan, 0.0)
+    ids, inv = np.unique(c, return_inverse=True)
+    k = len(ids)
+    sa = np.bincount(inv, weights=np.where(a, v, 0.0), minlength=k)
+    na = np.bincount(inv, weights=a.astype(float), minlength=k)
+    sb = np.bincount(inv, weights=np.where(~a, v, 0.0), minlength=k)
+    nb = np.bincount(inv, weights=(~a).astype(float), minlength=k)
+    point = sa.sum() / na.sum() - sb.sum() / nb.sum()
+    if k < 2:
+        return ClusterDifference(float(point), math.nan, math.nan, 1.0)
+    w = cluster_weights(k, reps, random_state).astype(float)
+    den_a, den_b = w @ na, w @ nb
+    good = (den_a > 0) & (den_b > 0)
+    diffs = (w[good] @ sa) / den_a[good] - (w[good] @ sb) / den_b[good]
+    tail = 100 * (1 - ci_size) / 2
+    lo, hi = np.percentile(diffs, [tail, 100 - tail]) if len(diffs) else (math.nan, math.nan)
+    return ClusterDifference(float(point), float(lo), float(hi), float(good.mean()))
+
+
+def cluster_bootstrap_means(
+    sums: np.ndarray, counts: np.ndarray, weights: np.ndarray, ci_size: float = CI_SIZE
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pooled means and run-resampling intervals of several quantities at once.
+
+    ``sums (runs, q)`` and ``counts (runs, q)``: each run's sum and number of events per quantity;
+    ``weights (reps, runs)`` from :func:`cluster_weights`. Returns point ``(q,)``, low ``(q,)``, high ``(q,)``;
+    resamples in which a quantity has no event are left out of its interval.
+    """
+    s, n = np.asarray(sums, float), np.asarray(counts, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        point = s.sum(0) / n.sum(0)
+        boot = (weights @ s) / (weights @ n)
+    tail = 100 * (1 - ci_size) / 2
+    lo, hi = np.full(s.shape[1], np.nan), np.full(s.shape[1], np.nan)
+    for j in range(s.shape[1]):
+        b = boot[:, j][np.isfinite(boot[:, j])]
+        if len(b) and len(s) > 1:
+            lo[j], hi[j] = np.percentile(b, [tail, 100 - tail])
+    return point, lo, hi
+
+
+# -- the 2x2 factorial ------------------------------------------------------------------------------------
+FACTORIAL_EFFECTS = ("main_a", "main_b", "interaction")
+
+
+def factorial_contrasts(c11: np.ndarray, c12: np.ndarray, c21: np.ndarray, c22: np.ndarray) -> np.ndarray:
+    """Main effects and interaction of a 2x2 design from the per-run values of its cells: ``(3, k)``.
+
+    ``cij`` is ``(runs, k)`` at level i of factor A and level j of factor B (1 = the first level). Main effect
+    of A = mean over B of (A level 2 - A level 1); of B likewise; interaction = (c22 - c12) - (c21 - c11): how
+    much A's effect changes between B's levels.
+    """
+    m11, m12, m21, m22 = (np.mean(c, axis=0) for c in (c11, c12, c21, c22))
+    return np.stack([((m21 - m11) + (m22 - m12)) / 2, ((m12 - m11) + (m22 - m21)) / 2, (m22 - m12) - (m21 - m11)])
+
+
+def factorial_effects(
+    cells: Mapping[tuple[int, int], np.ndarray], reps: int, random_state: RandomState
+) -> tuple[np.ndarray, np.ndarray]:
+    """Point estimates ``(3,)`` and 95% intervals ``(2, 3)`` of :func:`factorial_contrasts`, the runs of each
+    cell resampled independently (rliable's stratified bootstrap).
+
+    ``cells[(i, j)]`` is the ``(runs,)`` values at level i of A and j of B, i, j in {1, 2}.
+    """
+    arrays = [_finite(cells[k])[:, None] for k in ((1, 1), (1, 2), (2, 1), (2, 2))]
+    if min(len(a) for a in arrays) == 0:
+        return np.full(3, np.nan), np.full((2, 3), np.nan)
+    p, c = interval_estimates({"f": arrays}, lambda *a: factorial_contrasts(*a).reshape(-1), reps, random_state)
+    return np.asarray(p["f"], float), np.asarray(c["f"], float)

@@ -1,0 +1,701 @@
+"""The report's tables and generated sentences, section by section: Markdown strings and plain values built
+from the tables of :func:`study.analysis.analyze.analyze` (the template ``templates/report.md.j2`` holds the words
+around them): the summary, results, oscillations, hypotheses and the other implementation. The claims and the
+appendix are in :mod:`study.analysis.appendix`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from study import design as design_mod
+from study.analysis import claims as cl
+from study.analysis import comparisons as cmp
+from study.analysis import figures
+from study.analysis import inference as inf
+from study.analysis.analyze import REPORT_SEED, Results, bootstrap_coverage
+from study.analysis.markdown import ci, fmt, listing, md_table, number_word, pct, pvalue, signed, signed_ci
+from study.analysis.stats import THRESHOLD
+from study.analysis.tables import StudyData
+from study.design import BASE_VARIANT
+
+IMPLEMENTATION_VARIANT = "sb3_core"
+"""The variant trained by another implementation; the report's section on it appears only when it has runs."""
+IMPLEMENTATION_BASELINES = ("final_k1", BASE_VARIANT)
+IMPLEMENTATIONS_DOC = design_mod.REPO_ROOT / "docs" / "implementations.md"
+METRIC_LABELS = {
+    "short_term_risk": "short-term risk",
+    "drop_rate": "drop rate",
+    "long_term_risk": "long-term risk",
+    "std": "standard deviation",
+}
+SEGMENT_LABELS = {"window": "common window", "post": "from the first >= 0.9"}
+
+
+def rows_where(df: pd.DataFrame, **eq: Any) -> pd.DataFrame:
+    m = np.ones(len(df), bool)
+    for k, v in eq.items():
+        m &= (df[k] == v).to_numpy()
+    return df[m]
+
+
+def one_row(df: pd.DataFrame, **eq: Any) -> pd.Series | None:
+    r = rows_where(df, **eq)
+    return r.iloc[0] if len(r) else None
+
+
+def agg_ci(agg: pd.DataFrame, v: str, segment: str, metric: str, digits: int = 3) -> str:
+    r = one_row(agg, variant=v, segment=segment, metric=metric)
+    return ci(r["value"], r["ci_low"], r["ci_high"], digits) if r is not None else "n/a"
+
+
+def ett_text(e: pd.Series | None) -> str:
+    """Episodes to threshold: the IQM [CI], marked as a lower bound when some runs never got there."""
+    if e is None or int(e["n_reached"]) == 0:
+        return "not reached"
+    text = ci(e["value"], e["ci_low"], e["ci_high"], 0)
+    return text if int(e["n_reached"]) == int(e["n_runs"]) else f">= {text}"
+
+
+def learners(res: Results) -> list[str]:
+    """The variants whose IQM success reaches 0.5 in the second half of training (the others never learn)."""
+    c = res.tables["curves"]
+    half = c["episode"] >= c["episode"].max() / 2 if len(c) else []
+    out = [v for v in res.variants if len(c) and (c.loc[half & (c["variant"] == v), "iqm"] >= 0.5).any()]
+    return out or list(res.variants)
+
+
+# -- the summary --------------------------------------------------------------------------------------------
+HEADLINE_HEADER = [
+    "variant",
+    "runs",
+    "final success, IQM [95% CI]",
+    f"episodes to {THRESHOLD:g}, IQM [95% CI]",
+    "short-term risk, common window, mean [95% CI]",
+    "drop rate, common window",
+    "vs core: p (two-sided)",
+]
+
+
+def headline_rows(res: Results) -> list[list[str]]:
+    """One row per variant, numbers from the result tables (tests compare them with the CSVs)."""
+    t = res.tables
+    fp, se, oa, sc = t["final_performance"], t["sample_efficiency"], t["oscillation_aggregate"], t["screen"]
+    rows = []
+    for v in res.variants:
+        f = one_row(fp, variant=v, metric="last5", aggregate="iqm")
+        e = one_row(se, variant=v, metric="episodes_to_threshold")
+        s = one_row(sc, variant=v)
+        vs = "(baseline)" if v == BASE_VARIANT else (pvalue(s["p_two_sided"]) if s is not None else "n/a")
+        if s is not None and s["effect"] in (cmp.LOWER, cmp.HIGHER):
+            vs += f" ({s['effect']})"
+        rows.append(
+            [
+                v,
+                str(int(f["n_runs"])) if f is not None else "0",
+                ci(f["value"], f["ci_low"], f["ci_high"]) if f is not None else "n/a",
+                ett_text(e),
+                agg_ci(oa, v, "window", "short_term_risk"),
+                agg_ci(oa, v, "window", "drop_rate", 2),
+                vs,
+            ]
+        )
+    return rows
+
+
+def summary_lines(res: Results) -> dict[str, list[str]]:
+    """The summary's plain-word findings, each a sentence built from the screen and comparison tables."""
+    t = res.tables
+    sc, comp = t["screen"], t["comparisons"]
+    base = one_row(t["oscillation_aggregate"], variant=BASE_VARIANT, segment="window", metric="short_term_risk")
+    base_v = fmt(base["value"], 2) if base is not None else "n/a"
+    out: dict[str, list[str]] = {"removes": [], "reduces": [], "worsens": [], "same": [], "unmeasured": []}
+    for _, r in sc.iterrows():
+        what = f"`{r['variant']}` ({fmt(r['variant_mean'], 2)} against core's {base_v}, p = {pvalue(r['p_two_sided'])})"
+        if r["effect"] == cmp.LOWER:
+            out["removes" if r["variant_mean"] < cmp.EQUIVALENCE_MARGIN else "reduces"].append(what)
+        elif r["effect"] == cmp.HIGHER:
+            out["worsens"].append(what)
+        elif r["effect"] == cmp.NO_DIFFERENCE:
+            out["same"].append(f"`{r['variant']}` (p = {pvalue(r['p_two_sided'])})")
+        else:
+            out["unmeasured"].append(f"`{r['variant']}`")
+    prim = comp[comp["primary"]]
+    lines = []
+    for h, g in prim.groupby("hypothesis", sort=False):
+        tested = g[g["status"] == "tested"]
+        one = tested[tested["also_moves"].fillna("") == ""]
+        absent = g[g["status"] != "tested"]
+        parts = [
+            f"`{r['variant']}` vs `{r['baseline']}`: **{r['verdict']}** ("
+            + (
+                f"the variant oscillates {'less' if r['difference'] < 0 else 'more'}, p = "
+                f"{pvalue(r['p_two_sided'])} two-sided; predicted {r['predicted']}"
+                if r["verdict"] == inf.REVERSED
+                else f"p = {pvalue(r['p_predicted'])}, predicted {r['predicted']}"
+            )
+            + ")"
+            for _, r in one.iterrows()
+        ]
+        parts += [
+            f"`{r['variant']}` vs `{r['baseline']}` moves a second factor: untested (difference "
+            f"{signed(r['difference'], 2)}, p = {pvalue(r['p_two_sided'])} two-sided)"
+            for _, r in tested.iterrows()
+            if r["also_moves"]
+        ]
+        if len(absent):
+            n_one = int((absent["also_moves"].fillna("") == "").sum())
+            parts.append(
+                f"{len(absent)} comparison{'s' if len(absent) > 1 else ''} not in this study yet"
+                + (f" ({n_one} of them one-factor)" if n_one != len(absent) else "")
+            )
+        q = g["question"].iloc[0]
+        lines.append(f"{h} ({q}): " + "; ".join(parts) + ".")
+    out["hypotheses"] = lines
+    supported = prim[(prim["verdict"] == inf.SUPPORTED) & (prim["also_moves"].fillna("") == "")]
+    hs = sorted(set(supported["hypothesis"]))
+    out["survivors"] = [", ".join(hs)] if hs else []
+    return out
+
+
+def claim_lists(claims: pd.DataFrame) -> dict[str, str]:
+    """The claim numbers by verdict ('1, 2 (mean)'), 'none' where a verdict has no claim."""
+    out = {}
+    for verdict in (cl.SUPPORTED, cl.NOT_SUPPORTED, cl.INCONCLUSIVE, cl.DESCRIPTIVE):
+        c = claims[claims["verdict"] == verdict]
+        out[verdict] = ", ".join(str(x) for x in c["claim"]) or "none"
+    return out
+
+
+# -- results ------------------------------------------------------------------------------------------------
+def final_table(res: Results, measure: str) -> str:
+    fp = res.tables["final_performance"]
+    rows = []
+    for v in res.variants:
+        d = rows_where(fp, variant=v, metric=measure).set_index("aggregate")
+        rows.append([v] + [ci(d.loc[a, "value"], d.loc[a, "ci_low"], d.loc[a, "ci_high"]) for a in figures.FINAL_NAMES])
+    return md_table(["variant", *figures.FINAL_NAMES.values()], rows)
+
+
+def efficiency_table(res: Results) -> str:
+    se = res.tables["sample_efficiency"]
+    rows = []
+    for v in res.variants:
+        e = one_row(se, variant=v, metric="episodes_to_threshold")
+        a = one_row(se, variant=v, metric="normalized_auc")
+        rows.append(
+            [v, ett_text(e), f"{int(e['n_reached'])}/{int(e['n_runs'])}", ci(a["value"], a["ci_low"], a["ci_high"])]
+        )
+    return md_table(
+        ["variant", f"episodes to {THRESHOLD:g}, IQM [95% CI]", "runs reaching it", "normalized AUC, IQM [95% CI]"],
+        rows,
+    )
+
+
+def improvement_table(res: Results) -> str:
+    poi = res.tables["probability_of_improvement"]
+    return md_table(
+        ["variant", "P(variant > core) [95% CI]", "runs"],
+        [
+            [r["variant"], ci(r["probability"], r["ci_low"], r["ci_high"]), f"{r['n_runs']} vs {r['n_runs_baseline']}"]
+            for _, r in poi.iterrows()
+        ],
+    )
+
+
+def few_runs_text(data: StudyData, res: Results) -> str:
+    n = len(data.design.seeds)
+    have = max((len(data.seeds(v)) for v in res.variants), default=0)
+    word = number_word(n)
+    cut = int(0.25 * n)
+    text = (
+        f"The design has {word} seeds per variant"
+        + (f" ({have} present so far)" if have < n else "")
+        + f". The IQM of {n} runs drops the {cut} lowest and {cut} highest and averages the middle {n - 2 * cut}. "
+        f"A run-level event with probability 10% (a seed that fails, say) is absent from all {n} seeds with "
+        f"probability {pct(0.9**n)}, so 'no seed failed' says little about how often seeds fail. An exact "
+        f"permutation test of {n} against {n} runs has {inf.n_splits(n, n)} splits: its smallest one-sided p-value "
+        f"is 1/{inf.n_splits(n, n)} = {pvalue(inf.smallest_p(n, n, 'greater'))}."
+    )
+    if n >= 2:
+        cov = bootstrap_coverage(n, np.random.default_rng(REPORT_SEED + 1))
+        text += (
+            f" The percentile bootstrap is optimistic with so few runs: in a simulation with {n} normal runs (code: "
+            f"`bootstrap_coverage`), its nominal 95% interval for the mean covered the true mean {pct(cov)} of the "
+            "time. This is why every verdict rests on the permutation test and states its minimum detectable "
+            "effect, and the bootstrap intervals are shown as descriptions of the spread."
+        )
+    return text
+
+
+# -- oscillations -------------------------------------------------------------------------------------------
+def oscillation_table(res: Results) -> str:
+    agg = res.tables["oscillation_aggregate"]
+    rows = []
+    for v in res.variants:
+        w = rows_where(agg, variant=v, segment="window")
+        n = int(w["n_runs"].max()) if len(w) else 0
+        rows.append(
+            [
+                v,
+                str(n),
+                agg_ci(agg, v, "window", "short_term_risk"),
+                agg_ci(agg, v, "window", "drop_rate", 2),
+                agg_ci(agg, v, "window", "long_term_risk"),
+                agg_ci(agg, v, "window", "std"),
+                agg_ci(agg, v, "post", "short_term_risk"),
+                agg_ci(agg, v, "post", "drop_rate", 2),
+            ]
+        )
+    return md_table(
+        [
+            "variant",
+            "runs converged by the window",
+            "short-term risk",
+            "drops per interval",
+            "long-term risk",
+            "std",
+            "short-term risk from first >= 0.9",
+            "drops per interval from first >= 0.9",
+        ],
+        rows,
+    )
+
+
+def screen_table(res: Results) -> str:
+    sc = res.tables["screen"]
+    return md_table(
+        ["variant", "runs", "short-term risk", "core", "difference [95% CI]", "p (two-sided, exact)", "result"],
+        [
+            [
+                r["variant"],
+                f"{r['n_runs']} vs {r['n_runs_baseline']}",
+                fmt(r["variant_mean"], 3),
+                fmt(r["baseline_mean"], 3),
+                signed_ci(r["difference"], r["ci_low"], r["ci_high"]),
+                pvalue(r["p_two_sided"]),
+                r["effect"],
+            ]
+            for _, r in sc.iterrows()
+        ],
+    )
+
+
+def dispersion_table(res: Results) -> str:
+    o = res.tables["oscillation_per_run"]
+    w = o[o["segment"] == "window"]
+    rows = []
+    for _, r in w.iterrows():
+        if not math.isfinite(r["p_value"]):
+            why = (
+                "never reached 0.9"
+                if not math.isfinite(r["converged_at"])
+                else f"reached 0.9 at {r['converged_at']:.0f}"
+            )
+            rows.append([r["variant"], str(r["seed"]), why] + ["n/a"] * 6)
+            continue
+        rows.append(
+            [
+                r["variant"],
+                str(r["seed"]),
+                f"{r['converged_at']:.0f}",
+                f"{r['mean']:.3f}",
+                f"{r['min']:.2f} - {r['max']:.2f}",
+                f"{r['drop_rate']:.2f}",
+                f"{100 * r['excess_sd']:.1f}",
+                pvalue(r["p_value"]),
+                "**yes**" if r["flagged"] else ("no (small)" if r["significant"] else "no"),
+            ]
+        )
+    return md_table(
+        [
+            "variant",
+            "seed",
+            "first >= 0.9 at episode",
+            "window mean",
+            "range",
+            "drops per interval",
+            "excess SD (points)",
+            "p (constant success)",
+            "beyond noise",
+        ],
+        rows,
+    )
+
+
+def fresh_context(res: Results) -> dict[str, Any] | None:
+    gaps, summ = res.tables["fresh_goals"], res.tables["fresh_goals_summary"]
+    if gaps.empty:
+        return None
+    allr = one_row(summ, variant="all")
+    per_variant = md_table(
+        [
+            "variant",
+            "runs",
+            "mean gap (fixed - fresh)",
+            "RMS gap",
+            "RMS binomial SE of the fixed goals",
+            "largest gap",
+            "runs beyond (p < 0.05)",
+        ],
+        [
+            [
+                r["variant"],
+                str(r["n_runs"]),
+                signed(r["mean_gap"], 3),
+                fmt(r["rms_gap"], 3),
+                fmt(r["rms_binomial_se"], 3),
+                fmt(r["max_abs_gap"], 3),
+                str(r["n_beyond"]),
+            ]
+            for _, r in summ.iterrows()
+        ],
+    )
+    per_run = md_table(
+        ["variant", "seed", "fixed goals", "fresh goals", "gap", "binomial SE", "p"],
+        [
+            [
+                r["variant"],
+                str(r["seed"]),
+                f"{r['fixed_success_rate']:.2f} of {r['fixed_episodes']}",
+                f"{r['fresh_success_rate']:.3f} of {r['fresh_episodes']}",
+                signed(r["gap"], 3),
+                fmt(r["binomial_se"], 3),
+                pvalue(r["p_value"]),
+            ]
+            for _, r in gaps.iterrows()
+        ],
+    )
+    n_fixed = int(gaps["fixed_episodes"].iloc[0])
+    n_fresh = int(gaps["fresh_episodes"].max())
+    agg = res.tables["oscillation_aggregate"]
+    core_sd = one_row(agg, variant=BASE_VARIANT, segment="window", metric="std")
+    return {
+        "n_runs": int(allr["n_runs"]),
+        "n_fixed": n_fixed,
+        "n_fresh": f"{n_fresh:,}",
+        "rms_gap": f"{100 * allr['rms_gap']:.1f} points",
+        "rms_se": f"{100 * allr['rms_binomial_se']:.1f} points",
+        "max_gap": f"{100 * allr['max_abs_gap']:.0f} points",
+        "n_beyond": int(allr["n_beyond"]),
+        "expected_beyond": f"{inf.ALPHA * int(allr['n_runs']):.1f}",
+        "core_sd": f"{100 * core_sd['value']:.0f} points" if core_sd is not None else "n/a",
+        "per_variant": per_variant,
+        "per_run": per_run,
+    }
+
+
+def across_table(res: Results) -> str:
+    ar = res.tables["across_runs"]
+    return md_table(
+        ["variant", "final measure", "IQR across runs", "CVaR (worst runs)", "runs"],
+        [[r["variant"], r["measure"], fmt(r["iqr"]), fmt(r["cvar_low"]), str(r["n_runs"])] for _, r in ar.iterrows()],
+    )
+
+
+# -- hypotheses ---------------------------------------------------------------------------------------------
+def comparison_label(r: pd.Series) -> str:
+    return f"{r['hypothesis']}: {r['variant']} - {r['baseline']}"
+
+
+def comparisons_table(res: Results) -> str:
+    c = res.tables["comparisons"]
+    prim = c[c["primary"]]
+    rows = []
+    for _, r in prim.iterrows():
+        tested = r["status"] == "tested"
+        rows.append(
+            [
+                r["hypothesis"],
+                r["question"],
+                f"`{r['variant']}` vs `{r['baseline']}`",
+                r["factor"] + (f"; **also moves** {r['also_moves']}" if r["also_moves"] else ""),
+                r["predicted"],
+                f"{int(r['n_runs'])} vs {int(r['n_runs_baseline'])}" if tested else "-",
+                signed_ci(r["difference"], r["ci_low"], r["ci_high"]) if tested else "-",
+                pvalue(r["p_predicted"]) if tested else "-",
+                fmt(r["mde"], 3) if tested else "-",
+                f"{int(r['runs_for_margin'])}" if tested and math.isfinite(r["runs_for_margin"]) else "-",
+                r["manipulation"],
+                f"**{r['verdict']}**: {r['reason']}",
+            ]
+        )
+    return md_table(
+        [
+            "H",
+            "question",
+            "comparison",
+            "factor moved",
+            "predicted",
+            "runs",
+            "difference [95% CI]",
+            "p (predicted direction)",
+            "MDE (80% power)",
+            f"runs per arm to rule out {cmp.EQUIVALENCE_MARGIN:g}",
+            "manipulation check",
+            "verdict",
+        ],
+        rows,
+    )
+
+
+def robustness_table(res: Results) -> str:
+    c = res.tables["comparisons"]
+    tested = c[c["status"] == "tested"]
+    rows = []
+    for (h, v, b), g in tested.groupby(["hypothesis", "variant", "baseline"], sort=False):
+        for segment in ("window", "post"):
+            row = [h, f"`{v}` vs `{b}`", SEGMENT_LABELS[segment]]
+            for metric in cmp.METRICS:
+                r = one_row(g, segment=segment, metric=metric)
+                row.append(
+                    f"{signed(r['difference'], 3)}, p = {pvalue(r['p_predicted'])}: {r['verdict']}"
+                    if r is not None
+                    else "n/a"
+                )
+            rows.append(row)
+    return md_table(["H", "comparison", "segment", *[METRIC_LABELS[m] for m in cmp.METRICS]], rows)
+
+
+def manipulation_table(res: Results) -> str:
+    m = res.tables["manipulation_checks"]
+    if m.empty:
+        return ""
+    return md_table(
+        ["H", "comparison", "diagnostic", "must", "variant", "baseline", "difference [95% CI]", "relative", "passes"],
+        [
+            [
+                r["hypothesis"],
+                f"`{r['variant']}` vs `{r['baseline']}`",
+                cmp.DIAGNOSTIC_NAMES.get(r["diagnostic"], r["diagnostic"]),
+                "move" if r["role"] == "moved" else "stay",
+                f"{r['variant_mean']:.4g}",
+                f"{r['baseline_mean']:.4g}",
+                signed_ci(r["difference"], r["ci_low"], r["ci_high"], 4),
+                pct(r["relative"], 0),
+                "yes" if r["passes"] else "**no**",
+            ]
+            for _, r in m.iterrows()
+        ],
+    )
+
+
+def hypothesis_sentences(res: Results) -> list[str]:
+    """One generated sentence per tested comparison: its difference, the test, the verdict and what it rests on."""
+    c = res.tables["comparisons"]
+    prim = c[c["primary"] & (c["status"] == "tested")]
+    out = []
+    for _, r in prim.iterrows():
+        s = (
+            f"{r['hypothesis']} ({r['question']}), `{r['variant']}` minus `{r['baseline']}`: short-term risk "
+            f"{fmt(r['variant_mean'], 3)} against {fmt(r['baseline_mean'], 3)}, difference {signed(r['difference'])} "
+            f"(95% CI {signed(r['ci_low'])} to {signed(r['ci_high'])}); exact permutation test in the predicted "
+            f"direction ({r['predicted']}) p = {pvalue(r['p_predicted'])}, two-sided p = {pvalue(r['p_two_sided'])}; "
+            f"the smallest difference these runs detect with 80% power is {fmt(r['mde'], 3)}. **{r['verdict']}**: "
+            f"{r['reason']}."
+        )
+        if math.isfinite(r["runs_for_margin"]) and r["mde"] > cmp.EQUIVALENCE_MARGIN:
+            s += (
+                f" Ruling out a difference of {cmp.EQUIVALENCE_MARGIN:g} at this spread would need about "
+                f"{int(r['runs_for_margin'])} runs per arm: with {int(r['n_runs'])} seeds that margin is out of reach."
+            )
+        out.append(s)
+    return out
+
+
+def late_table(res: Results) -> str:
+    late = res.tables["late_diagnostics"]
+    if late.empty:
+        return ""
+    g = late.groupby("variant", sort=False)
+    cols = [c for c in late.columns if c not in ("variant", "seed")]
+    rows = []
+    for v, d in g:
+        rows.append([v, str(len(d))] + [f"{d[c].mean():.4g}" if d[c].notna().any() else "n/a" for c in cols])
+    return md_table(["variant", "runs", *[cmp.DIAGNOSTIC_NAMES.get(c, c) for c in cols]], rows)
+
+
+def entropy_sentence(res: Results) -> str:
+    late = res.tables["late_diagnostics"]
+    if late.empty or "entropy" not in late:
+        return ""
+    m = late.groupby("variant", sort=False)[["alpha", "entropy"]].mean()
+    parts = [f"`{v}` alpha {m.loc[v, 'alpha']:.3g}, entropy {m.loc[v, 'entropy']:+.2f} nats" for v in m.index]
+    return (
+        f"Over the last {cmp.LATE_EPISODES} episodes of training (mean over seeds): " + "; ".join(parts) + ". "
+        "A fixed temperature keeps the policy's entropy high, where the learned temperature drives it down to "
+        "its target entropy: fixed_alpha changes the temperature's level as well as its adaptation."
+        if {"core", "fixed_alpha"} <= set(m.index)
+        else "Over the last episodes of training (mean over seeds): " + "; ".join(parts) + "."
+    )
+
+
+def factorial_context(res: Results) -> list[dict[str, str]]:
+    f = res.tables["factorial"]
+    out = []
+    for name, g in f.groupby("factorial", sort=False):
+        status = g["status"].iloc[0]
+        table = md_table(
+            ["effect", "value [95% CI]"],
+            [[r["label"], signed_ci(r["value"], r["ci_low"], r["ci_high"])] for _, r in g.iterrows()],
+        )
+        out.append(
+            {"name": name, "status": status, "cells": g["cells"].iloc[0], "table": table if status == "tested" else ""}
+        )
+    return out
+
+
+def dose_context(res: Results) -> list[dict[str, str]]:
+    agg = res.tables["dose_response_aggregate"]
+    out = []
+    for h, g in agg.groupby("hypothesis", sort=False):
+        missing = g.loc[g["n_runs"] == 0, "variant"].tolist()
+        table = md_table(
+            ["variant", g["dose_label"].iloc[0], "mean sampled age (episodes)", "short-term risk [95% CI]", "runs"],
+            [
+                [
+                    r["variant"],
+                    f"{r['dose']:g}",
+                    fmt(r["sample_age_mean"], 1),
+                    ci(r["value"], r["ci_low"], r["ci_high"], 3),
+                    str(r["n_runs"]),
+                ]
+                for _, r in g.iterrows()
+            ],
+        )
+        out.append(
+            {
+                "hypothesis": h,
+                "variants": listing([f"`{v}`" for v in g["variant"]]),
+                "missing": listing([f"`{v}`" for v in missing]),
+                "figure": f"dose_response_{h}" if not missing else "",
+                "table": table,
+            }
+        )
+    return out
+
+
+def event_variants(res: Results) -> list[str]:
+    """The variants with at least one drop in the common window (they get an event-aligned figure)."""
+    ea = res.tables["event_aligned"]
+    return [v for v in res.variants if (ea.loc[ea["variant"] == v, "n_drop"] > 0).any()]
+
+
+def events_context(res: Results) -> dict[str, Any]:
+    ea = res.tables["event_aligned"]
+    rows = [
+        [
+            r["variant"],
+            r["diagnostic"],
+            f"{r['n_drop']} / {r['n_no_drop']} ({r['n_runs']} runs)",
+            fmt(r["drop_value"], 4),
+            fmt(r["no_drop_value"], 4),
+            signed_ci(r["difference_z"], r["ci_low"], r["ci_high"], 2),
+        ]
+        for _, r in ea.iterrows()
+        if r["n_drop"] > 0
+    ]
+    with_events = event_variants(res)
+    none = [v for v in dict.fromkeys(ea["variant"]) if v not in with_events]
+    header = [
+        "variant",
+        "diagnostic",
+        "events: drop / no drop",
+        "mean before drops",
+        "mean otherwise",
+        "difference in z [95% CI, runs resampled]",
+    ]
+    return {
+        "table": md_table(header, rows) if rows else "",
+        "no_drops": listing([f"`{v}`" for v in none]),
+        "figures": with_events,
+    }
+
+
+# -- another implementation ------------------------------------------------------------------------------
+def implementation_table(res: Results, data: StudyData) -> pd.DataFrame:
+    """``sb3_core`` against each of :data:`IMPLEMENTATION_BASELINES` present: final success, episodes to 0.9 and
+    short-term risk over the window, with two-sided exact permutation tests."""
+    cols = [
+        "variant",
+        "baseline",
+        "metric",
+        "variant_mean",
+        "baseline_mean",
+        "difference",
+        "ci_low",
+        "ci_high",
+        "p_two_sided",
+        "n_runs",
+        "n_runs_baseline",
+    ]
+    if IMPLEMENTATION_VARIANT not in res.variants:
+        return pd.DataFrame(columns=cols)
+    pr, o = res.tables["per_run"], res.tables["oscillation_per_run"]
+    w = o[o["segment"] == "window"]
+    rng = np.random.default_rng(REPORT_SEED + 2)
+    rows = []
+    for b in IMPLEMENTATION_BASELINES:
+        if b not in res.variants:
+            continue
+        for metric, table, col in (
+            ("final success (last five)", pr, "final_last5"),
+            (f"episodes to {THRESHOLD:g}", pr, "episodes_to_threshold"),
+            ("short-term risk, common window", w, "short_term_risk"),
+        ):
+            x = table.loc[table["variant"] == IMPLEMENTATION_VARIANT, col].to_numpy(float)
+            y = table.loc[table["variant"] == b, col].to_numpy(float)
+            t = inf.compare(x, y, "two-sided", res.reps, rng)
+            rows.append(
+                {
+                    "variant": IMPLEMENTATION_VARIANT,
+                    "baseline": b,
+                    "metric": metric,
+                    "variant_mean": t.variant_mean,
+                    "baseline_mean": t.baseline_mean,
+                    "difference": t.difference,
+                    "ci_low": t.ci_low,
+                    "ci_high": t.ci_high,
+                    "p_two_sided": t.p_two_sided,
+                    "n_runs": t.n,
+                    "n_runs_baseline": t.m,
+                }
+            )
+    return pd.DataFrame(rows, columns=cols)
+
+
+def implementation_context(res: Results) -> dict[str, str] | None:
+    t = res.tables.get("implementations")
+    if t is None or t.empty:
+        return None
+    table = md_table(
+        ["comparison", "metric", "sb3_core", "ours", "difference [95% CI]", "p (two-sided)", "runs"],
+        [
+            [
+                f"`{r['variant']}` vs `{r['baseline']}`",
+                r["metric"],
+                fmt(r["variant_mean"], 3),
+                fmt(r["baseline_mean"], 3),
+                signed_ci(r["difference"], r["ci_low"], r["ci_high"]),
+                pvalue(r["p_two_sided"]),
+                f"{r['n_runs']} vs {r['n_runs_baseline']}",
+            ]
+            for _, r in t.iterrows()
+        ],
+    )
+    doc = ""
+    if IMPLEMENTATIONS_DOC.exists():
+        from study.analysis.markdown import parse_tables
+
+        text = IMPLEMENTATIONS_DOC.read_text()
+        tables = parse_tables(text)
+        if tables:
+            _, header, rows = tables[0]
+            doc = md_table(
+                header, [r + [""] * (len(header) - len(r)) if len(r) < len(header) else r[: len(header)] for r in rows]
+            )
+    return {"table": table, "differences": doc, "doc": design_mod.rel_path(IMPLEMENTATIONS_DOC)}

@@ -1,0 +1,220 @@
+"""The statistics of a comparison on constructed data with known answers: exact permutation tests, minimum
+detectable effects, every verdict category, the cluster bootstrap of events, the 2x2 factorial."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from scipy import optimize
+from scipy import stats as sps
+
+from study.analysis import inference as inf
+
+LOW = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+HIGH = LOW + 5.0  # fully separated from LOW
+
+
+# -- permutation test ------------------------------------------------------------------------------------
+def test_fully_separated_five_vs_five_is_one_in_252():
+    assert inf.n_splits(5, 5) == 252
+    assert inf.permutation_p(HIGH, LOW, "greater") == pytest.approx(1 / 252)
+    assert inf.permutation_p(HIGH, LOW, "two-sided") == pytest.approx(2 / 252)
+    assert inf.permutation_p(HIGH, LOW, "less") == pytest.approx(1.0)
+    assert inf.smallest_p(5, 5, "greater") == pytest.approx(1 / 252)
+    assert inf.smallest_p(5, 5, "two-sided") == pytest.approx(2 / 252)
+
+
+def test_permutation_p_equals_brute_force_enumeration():
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(0.3, 1, 5), rng.normal(0, 1, 4)
+    pooled = np.concatenate([x, y])
+    observed = x.mean() - y.mean()
+    stats_ = []
+    for idx in itertools.combinations(range(9), 5):
+        mask = np.zeros(9, bool)
+        mask[list(idx)] = True
+        stats_.append(pooled[mask].mean() - pooled[~mask].mean())
+    stats_ = np.array(stats_)
+    assert len(stats_) == inf.n_splits(5, 4) == 126
+    assert inf.permutation_p(x, y, "greater") == pytest.approx(np.mean(stats_ >= observed - 1e-12))
+    assert inf.permutation_p(x, y, "less") == pytest.approx(np.mean(stats_ <= observed + 1e-12))
+
+
+def test_permutation_p_drops_nan_and_needs_two_runs_a_side():
+    assert inf.permutation_p(np.append(HIGH, np.nan), LOW, "greater") == pytest.approx(1 / 252)
+    assert math.isnan(inf.permutation_p(np.array([1.0]), LOW, "greater"))
+
+
+# -- power ------------------------------------------------------------------------------------------------
+def _mde_by_noncentral_t(n: int, m: int, alpha: float, power: float) -> float:
+    """The one-sided t-test's detectable effect (in SDs) from scipy's noncentral t, independently of statsmodels."""
+    df = n + m - 2
+    crit = sps.t.ppf(1 - alpha, df)
+    scale = math.sqrt(n * m / (n + m))
+    return optimize.brentq(lambda d: sps.nct.sf(crit, df, d * scale) - power, 0.01, 20)
+
+
+@pytest.mark.parametrize(("n", "m"), [(5, 5), (5, 3), (10, 10)])
+def test_minimum_detectable_effect_of_a_known_spread(n, m):
+    d = _mde_by_noncentral_t(n, m, 0.05, 0.8)
+    assert inf.minimum_detectable_effect(1.0, n, m, "greater") == pytest.approx(d, rel=1e-3)
+    assert inf.minimum_detectable_effect(0.07, n, m, "less") == pytest.approx(0.07 * d, rel=1e-3)  # scales with sd
+
+
+def test_minimum_detectable_effect_has_its_power_in_simulation():
+    rng = np.random.default_rng(0)
+    mde = inf.minimum_detectable_effect(1.0, 5, 5, "greater")
+    x = rng.normal(mde, 1, (20_000, 5))
+    y = rng.normal(0, 1, (20_000, 5))
+    power = np.mean(sps.ttest_ind(x, y, axis=1, alternative="greater").pvalue < 0.05)
+    assert power == pytest.approx(0.8, abs=0.015)
+
+
+def test_runs_needed_for_a_known_effect_size():
+    assert inf.runs_for_effect(0.5, 1.0, "two-sided") == 64  # Cohen's classic: d = 0.5, two-sided, 80% power
+    assert inf.runs_for_effect(0.03, 0.0, "greater") == 2  # no spread
+    assert math.isnan(inf.runs_for_effect(0.03, math.nan, "greater"))
+
+
+def test_pooled_sd():
+    assert inf.pooled_sd(LOW, HIGH) == pytest.approx(np.std(LOW, ddof=1))
+    assert inf.pooled_sd(np.zeros(5), np.array([0.0, 2.0])) == pytest.approx(math.sqrt(2 / 5))
+
+
+# -- the verdict categories ------------------------------------------------------------------------------
+def _verdict(x, y, predicted, untested=""):
+    return inf.verdict(inf.compare(np.asarray(x, float), np.asarray(y, float), predicted, 500, 0), untested)[0]
+
+
+def test_supported_in_the_predicted_direction():
+    assert _verdict(HIGH, LOW, "higher") == inf.SUPPORTED
+    assert _verdict(LOW, HIGH, "lower") == inf.SUPPORTED
+    assert _verdict(LOW, HIGH, "two-sided") == inf.SUPPORTED
+
+
+def test_reversed_when_significant_the_other_way():
+    assert _verdict(LOW, HIGH, "higher") == inf.REVERSED
+    assert _verdict(HIGH, LOW, "lower") == inf.REVERSED
+
+
+def test_no_detectable_effect_when_the_interval_lies_within_the_mde():
+    y = np.array([0.20, 0.22, 0.18, 0.21, 0.19])
+    x = y[::-1] + 0.001
+    t = inf.compare(x, y, "higher", 500, 0)
+    assert -t.mde <= t.ci_low and t.ci_high <= t.mde
+    assert inf.verdict(t)[0] == inf.NO_EFFECT
+
+
+def test_inconclusive_when_the_interval_reaches_beyond_the_mde():
+    x, y = np.array([0.0, 0.0, 0.0, 0.0, 10.0]), np.zeros(5)
+    t = inf.compare(x, y, "higher", 2000, 0)
+    assert t.p_predicted == pytest.approx(126 / 252)  # the runs with 10 in x: half the splits
+    assert t.ci_high > t.mde
+    assert inf.verdict(t)[0] == inf.INCONCLUSIVE
+
+
+def test_untested_when_a_second_factor_moves_or_runs_are_missing():
+    assert _verdict(LOW, HIGH, "lower", untested="also moves the temperature's level") == inf.UNTESTED
+    assert _verdict(np.array([1.0]), HIGH, "lower") == inf.UNTESTED
+
+
+def test_unknown_prediction_is_refused():
+    with pytest.raises(ValueError, match="predicted"):
+        inf.compare(LOW, HIGH, "bigger", 10, 0)
+
+
+# -- cluster bootstrap ------------------------------------------------------------------------------------
+def _events(rng, runs=5, per_run=20, run_sd=1.0, event_sd=0.1):
+    """Events whose values share their run's offset (one per run and kind): correlated within a run."""
+    values, is_a, clusters = [], [], []
+    for r in range(runs):
+        for kind in (True, False):
+            offset = rng.normal(0, run_sd)
+            values += list(offset + rng.normal(0, event_sd, per_run))
+            is_a += [kind] * per_run
+            clusters += [r] * per_run
+    return np.array(values), np.array(is_a), np.array(clusters)
+
+
+def test_cluster_bootstrap_point_is_the_pooled_difference():
+    v, a, c = _events(np.random.default_rng(1))
+    res = inf.cluster_bootstrap_difference(v, a, c, 500, 0)
+    assert res.difference == pytest.approx(v[a].mean() - v[~a].mean())
+    assert res.ci_low <= res.difference <= res.ci_high and res.defined == 1.0
+
+
+def test_cluster_bootstrap_equals_a_bootstrap_of_run_differences_with_equal_counts():
+    v, a, c = _events(np.random.default_rng(2))
+    per_run = np.array([v[(c == r) & a].mean() - v[(c == r) & ~a].mean() for r in range(5)])
+    weights = inf.cluster_weights(5, 1000, np.random.default_rng(7))
+    expect = np.percentile(weights @ per_run / 5, [2.5, 97.5])
+    res = inf.cluster_bootstrap_difference(v, a, c, 1000, np.random.default_rng(7))
+    np.testing.assert_allclose([res.ci_low, res.ci_high], expect)
+
+
+def test_cluster_bootstrap_covers_where_a_bootstrap_of_pooled_events_does_not():
+    """With run-level correlation the true difference (0) is inside the run-resampling interval far more often
+    than inside an interval that resamples events as if they were independent."""
+    rng = np.random.default_rng(3)
+    cluster_hits, pooled_hits = [], []
+    for _ in range(150):
+        v, a, c = _events(rng)
+        res = inf.cluster_bootstrap_difference(v, a, c, 400, rng)
+        cluster_hits.append(res.ci_low <= 0 <= res.ci_high)
+        xa, xb = v[a], v[~a]
+        boot = [rng.choice(xa, len(xa)).mean() - rng.choice(xb, len(xb)).mean() for _ in range(400)]
+        lo, hi = np.percentile(boot, [2.5, 97.5])
+        pooled_hits.append(lo <= 0 <= hi)
+    assert np.mean(cluster_hits) > 0.75
+    assert np.mean(pooled_hits) < 0.3
+    assert np.mean(cluster_hits) > np.mean(pooled_hits) + 0.4
+
+
+def test_cluster_bootstrap_without_one_kind_of_event_has_no_difference():
+    res = inf.cluster_bootstrap_difference(np.ones(4), np.zeros(4, bool), np.arange(4), 100, 0)
+    assert math.isnan(res.difference) and res.defined == 0.0
+
+
+def test_cluster_bootstrap_means_of_several_quantities():
+    sums = np.array([[2.0, 0.0], [4.0, 3.0]])
+    counts = np.array([[2.0, 0.0], [2.0, 1.0]])
+    w = inf.cluster_weights(2, 2000, 0).astype(float)
+    point, lo, hi = inf.cluster_bootstrap_means(sums, counts, w)
+    np.testing.assert_allclose(point, [1.5, 3.0])  # pooled: (2 + 4) / 4 and 3 / 1
+    assert lo[0] == pytest.approx(1.0) and hi[0] == pytest.approx(2.0)  # run means 1 and 2
+    assert lo[1] == hi[1] == pytest.approx(3.0)  # resamples without the second run leave it out
+
+
+# -- the 2x2 factorial ------------------------------------------------------------------------------------
+def test_factorial_effects_of_known_cell_means():
+    cells = {(1, 1): np.zeros(4), (1, 2): np.ones(4), (2, 1): np.full(4, 2.0), (2, 2): np.full(4, 5.0)}
+    point, ci = inf.factorial_effects(cells, 200, 0)
+    np.testing.assert_allclose(point, [3.0, 2.0, 2.0])  # main A, main B, interaction (5 - 1) - (2 - 0)
+    np.testing.assert_allclose(ci, [[3.0, 2.0, 2.0], [3.0, 2.0, 2.0]])  # no spread: zero-width intervals
+
+
+def test_factorial_intervals_contain_the_truth_with_noise():
+    rng = np.random.default_rng(4)
+    means = {(1, 1): 0.2, (1, 2): 0.2, (2, 1): 0.1, (2, 2): 0.1}  # only A matters: -0.1
+    cells = {k: rng.normal(m, 0.01, 5) for k, m in means.items()}
+    point, ci = inf.factorial_effects(cells, 2000, 0)
+    assert ci[0, 0] < -0.1 < ci[1, 0] and ci[0, 1] < 0 < ci[1, 1] and ci[0, 2] < 0 < ci[1, 2]
+    assert point[0] == pytest.approx(-0.1, abs=0.02)
+
+
+def test_factorial_with_an_empty_cell_is_nan():
+    cells = {(1, 1): np.zeros(3), (1, 2): np.array([]), (2, 1): np.zeros(3), (2, 2): np.zeros(3)}
+    point, ci = inf.factorial_effects(cells, 100, 0)
+    assert np.isnan(point).all() and np.isnan(ci).all()
+
+
+def test_bootstrap_difference_matches_rliables_stratified_bootstrap():
+    from study.analysis import stats as st
+
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(0.3, 0.1, 5), rng.normal(0.2, 0.05, 5)
+    ours = inf.bootstrap_difference(x, y, 40_000, 0)
+    _, ref = st.difference_of_means(x[:, None], y[:, None], 40_000, 0)
+    np.testing.assert_allclose(ours, ref[:, 0], atol=0.004)  # the same resampling scheme, other random draws
+    assert all(math.isnan(v) for v in inf.bootstrap_difference(x[:1], y, 100, 0))
