@@ -32,7 +32,8 @@ $(STAMP): requirements.lock pyproject.toml
 install: $(STAMP) ## create .venv from requirements.lock (done by every target that needs it)
 
 # The benchmark's extra (Stable-Baselines3, pinned in requirements-bench.lock), installed with the main lock as
-# constraints so that torch and the rest stay at their locked versions. Never needed by `make test`.
+# constraints so that torch and the rest stay at their locked versions. Also what the sb3_core variant trains
+# with (study/sb3.py): `make test` installs it so that the SB3 tests run (CI runs `make test`).
 BENCH_STAMP := $(VENV)/.bench-stamp
 $(BENCH_STAMP): $(STAMP) requirements-bench.lock
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-bench.lock
@@ -44,8 +45,11 @@ bench: $(BENCH_STAMP) ## the performance table: floors, Stable-Baselines3, memor
 profile: $(STAMP) ## where the time goes: the lockstep update's operators, evaluation and env step (a minute)
 	$(PY) bench/profiles.py
 
-test: $(STAMP) ## run the test suite (the command CI runs)
+test: $(BENCH_STAMP) ## run the test suite except the slow test (the command CI runs; with the bench extra)
 	$(PY) -m pytest -q
+
+test-fast: $(STAMP) ## run the unit tier alone (under a minute; tiers: tests/conftest.py)
+	$(PY) -m pytest -q -m unit
 
 test-slow: $(STAMP) ## run the slow "it learns" test (core seed 42 reaches 0.9 within 500 episodes)
 	$(PY) -m pytest -q -m slow
@@ -56,8 +60,12 @@ study: $(STAMP) ## train every missing or stale run of the design (STUDY=full|sm
 ablation: $(STAMP) ## run one ablation notebook: NAME=<variant> across the design's seeds, next to core
 	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG)
 
-report: $(STAMP) ## rebuild the report from the existing run outputs only (no training)
+report: $(STAMP) ## rebuild the report from the existing runs (no training; a stage runs only where its output is missing)
+	$(PY) -m study stages --design $(STUDY)
 	$(PY) -m study report --design $(STUDY)
+
+stages: $(STAMP) ## what the report reads besides the runs: fresh-goal re-evaluation, rollouts, reachability (incremental)
+	$(PY) -m study stages --design $(STUDY)
 
 lint: $(STAMP) ## ruff lint and format check
 	$(PY) -m ruff check .
@@ -70,4 +78,4 @@ format: $(STAMP) ## apply ruff format and autofixes
 clean-smoke: ## delete the smoke study's outputs (results-smoke/) and its checkpoints
 	rm -rf results-smoke .cache/checkpoints/smoke
 
-.PHONY: help install bench profile test test-slow study ablation report lint format clean-smoke
+.PHONY: help install bench profile test test-fast test-slow study ablation report stages lint format clean-smoke

@@ -11,13 +11,6 @@ T = 12
 
 
 @pytest.fixture(scope="module")
-def env():
-    e = envs.make_env(max_episode_steps=T)
-    yield e
-    e.close()
-
-
-@pytest.fixture(scope="module")
 def episodes(env):
     """Random-action episodes of varying length L in 5..T: dicts with obs (L+1, 10), ag (L+1, 3), goal (3,),
     action (L, 4) and the env's own step rewards (L,)."""

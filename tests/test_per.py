@@ -10,13 +10,6 @@ from study.config import load_config
 from study.train import Trainer
 
 
-@pytest.fixture(scope="module")
-def env():
-    e = envs.make_env(max_episode_steps=2)
-    yield e
-    e.close()
-
-
 def episode(env, seed: int):
     """A 2-step random-action episode: obs (3, 10), achieved (3, 3), goal (3,), actions (2, 4)."""
     return random_episode(env, 2, seed)[:4]

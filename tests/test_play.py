@@ -1,6 +1,6 @@
 """Shipped policies: ``play`` reproduces a committed run's last evaluation exactly, and renders rollouts.
 
-These tests read the committed full-study run folders (results/runs/) and never train.
+These tests read the committed full-study run folders (results/runs/), fail when one is missing, and never train.
 """
 
 from __future__ import annotations
@@ -23,9 +23,10 @@ COMMITTED = [("future_k4", 42), ("no_her", 42)]
 
 
 def committed_run(variant: str, seed: int):
+    """The committed run folder of ``variant`` and ``seed``; a test that needs one fails when it is not there."""
     folder = design.run_dir(design.FULL.results_root, variant, seed)
     if not (folder / "actor.safetensors").exists():
-        pytest.skip(f"{variant} seed {seed} is not committed yet")
+        pytest.fail(f"{variant} seed {seed} has no shipped policy: {folder / 'actor.safetensors'} is missing")
     return folder
 
 

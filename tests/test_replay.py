@@ -1,19 +1,11 @@
 """The 'final' HER buffer on real FetchReach transitions."""
 
 import numpy as np
-import pytest
 import torch
 from rollouts import random_episode
 
 from agents import ReplayBuffer
 from study import envs
-
-
-@pytest.fixture(scope="module")
-def env():
-    e = envs.make_env(max_episode_steps=20)
-    yield e
-    e.close()
 
 
 def rollout(env, T: int, seed: int):

@@ -245,7 +245,7 @@ sys.exit(result.exit_code)
 """
 
 
-# two papermill notebooks twice: ~40 s on an idle 2-core machine; it belongs in `make test` (resuming is the study's promise)
+# two papermill notebooks twice: ~40 s on an idle 2-core machine; in `make test`, since resuming is a promise
 def test_killed_smoke_study_resumes_to_the_same_results(tmp_path, cache_root):
     """The smoke study (core, both seeds, two jobs) is SIGKILLed as a process group (a power cut) once a run
     has checkpointed; restarted, it completes and its CSVs equal runs that were never interrupted."""

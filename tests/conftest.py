@@ -1,0 +1,94 @@
+"""Shared fixtures and the test tiers.
+
+Every test belongs to exactly one tier, a marker registered in pyproject.toml:
+
+- ``unit``: one component against brute force, hand-computed values or its reference (no training run longer
+  than a few episodes, no notebook, no subprocess pipeline), and under a minute in all: ``make test-fast`` runs
+  this tier alone. A module of unit tests that takes tens of seconds goes to ``pipeline``.
+- ``pipeline``: whole runs, notebooks, the CLI in subprocesses, executors, the committed study, the report.
+- ``slow``: the long learning test, outside ``make test`` (``make test-slow``).
+
+A test module's tier is declared in :data:`TIERS` by module name, so that the test files themselves carry no
+tier marker; a test marked ``slow`` in its file stays ``slow`` only. A module missing from the mapping is
+treated as ``pipeline``, so that a new file never slows down the fast tier unnoticed.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+UNIT = "unit"
+PIPELINE = "pipeline"
+SLOW = "slow"
+
+TIERS: dict[str, str] = {
+    # data structures and numerics against brute force or their reference implementation
+    "test_sumtree": UNIT,
+    "test_replay": UNIT,
+    "test_future": UNIT,
+    "test_per": UNIT,
+    "test_sac": UNIT,
+    "test_mechanisms": UNIT,
+    "test_fastpath": UNIT,
+    "test_config": UNIT,
+    # statistics on synthetic data
+    "test_analysis_stats": UNIT,
+    "test_analysis_oscillation": UNIT,
+    "test_analysis_verdicts": UNIT,
+    "test_analysis_reachability": UNIT,
+    "test_analysis_inference": UNIT,
+    "test_analysis_markdown": UNIT,
+    "test_analysis_noise": UNIT,
+    "test_analysis_figures": UNIT,
+    # the documentation's links and tables
+    "test_docs": UNIT,
+    # unit-level claims too costly for the fast tier: five lockstep agents checked update by update (tens of
+    # seconds), and the scheduler with real process pools
+    "test_ensemble": PIPELINE,
+    "test_schedule": PIPELINE,
+    # whole runs, notebooks, subprocesses, executors and the committed study
+    "test_analysis_report": PIPELINE,
+    "test_bad_input": PIPELINE,
+    "test_bench": PIPELINE,
+    "test_committed": PIPELINE,
+    "test_designs": PIPELINE,
+    "test_group": PIPELINE,
+    "test_pipeline": PIPELINE,
+    "test_play": PIPELINE,
+    "test_ray": PIPELINE,
+    "test_ray_local_address": PIPELINE,
+    "test_resume": PIPELINE,
+    "test_stages": PIPELINE,
+    "test_sb3": PIPELINE,
+    "test_train": PIPELINE,
+    "test_validation": PIPELINE,
+    "test_variants": PIPELINE,
+}
+"""Tier of each test module (file name without ``.py``)."""
+
+
+def tier_of(module: str) -> str:
+    """The tier of the test module ``module``: its entry in :data:`TIERS`, else ``pipeline``."""
+    return TIERS.get(module, PIPELINE)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every collected test with its module's tier, unless the test is marked ``slow`` already."""
+    for item in items:
+        if item.get_closest_marker(SLOW) is not None:
+            continue
+        item.add_marker(getattr(pytest.mark, tier_of(item.path.stem)))
+
+
+@pytest.fixture(scope="module")
+def env():
+    """A FetchReach-v4 env with the protocol's 100-step time limit, one per test module.
+
+    The buffer tests step it for at most 20 steps after each ``reset(seed=...)``, so the limit never truncates
+    an episode and the transitions are those of any longer limit.
+    """
+    from study import envs
+
+    e = envs.make_env()
+    yield e
+    e.close()
