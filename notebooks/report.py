@@ -27,9 +27,12 @@ reps = None  # bootstrap resamples (None: the design's, 50,000 full / 200 smoke)
 
 # %%
 import dataclasses
+import warnings
 from pathlib import Path
 
 import matplotlib
+
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
 matplotlib.use("Agg")  # the report's figures are files; none is shown inline
 from IPython.display import Image, Markdown, display
