@@ -250,7 +250,7 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()
-    except design.DesignError as e:  # the parser lists the designs
+    except design.DesignError as e:  # the --results help names the full design's folder: it reads the design files
         print(f"error: {e}", file=sys.stderr)
         return 2
     args = parser.parse_args(argv)

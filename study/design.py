@@ -213,8 +213,6 @@ def _need(entry: dict[str, Any], key: str, kind: type, where: str) -> Any:
     value = entry[key]
     if kind is list:
         ok = isinstance(value, list)
-    elif kind is float:
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
     else:
         ok = isinstance(value, kind) and not isinstance(value, bool)
     if not ok:
@@ -256,7 +254,7 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
     def check_variant(name: Any, where: str, line: int) -> str:
         if not isinstance(name, str) or name not in known:
             raise DesignError(
-                f"{where} (line {_line_of(text, repr(name).strip(chr(39)), line)}): variant {name!r} has no file in "
+                f"{where} (line {_line_of(text, str(name), line)}): variant {name!r} has no file in "
                 f"{ABLATIONS_DIR}; add ablations/{name}.toml or use one of {sorted(known)}"
             )
         return name
