@@ -83,6 +83,23 @@ def temperature_loss(alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy
     return (-alpha * (log_prob + target_entropy)).mean(-1)
 
 
+def configure_cpu(threads: int) -> None:
+    """Set the calling thread's CPU arithmetic for training and evaluation, the same in every process.
+
+    ``threads`` intra-op threads, and subnormal floats flushed to zero (``torch.set_flush_denormal``: the FTZ and
+    DAZ bits of this thread's floating-point control register, so numpy and MuJoCo in the same thread get them
+    too). A trained agent holds tens of thousands of subnormals in its weights and Adam moments, and x86
+    arithmetic on them is many times slower; flushing them changes what training computes.
+    """
+    torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)
+
+
+def subnormals_flushed() -> bool:
+    """Whether the calling thread flushes subnormal floats to zero (a float32 subnormal times one is zero)."""
+    return bool((torch.tensor([1e-40], dtype=torch.float32) * 1.0).item() == 0.0)
+
+
 def pick_device(requested: str = "auto") -> torch.device:
     """CUDA when it is available (or asked for), the CPU otherwise."""
     if requested == "cuda" or (requested == "auto" and torch.cuda.is_available()):

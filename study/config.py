@@ -21,7 +21,7 @@ from typing import Any
 from agents.hyperparams import HYPERPARAMS, SACHyperparams
 from study import design
 
-TRAINING_CODE_VERSION = 1
+TRAINING_CODE_VERSION = 2
 """Bump when a change alters what training computes: finished runs with another version become stale."""
 
 HER_MODES = ("none", "final", "future")

@@ -130,6 +130,7 @@ def play(
     """
     import torch
 
+    from agents import configure_cpu
     from study import envs
 
     folder = folder if isinstance(folder, RunFolder) else RunFolder(Path(folder))
@@ -138,7 +139,7 @@ def play(
     if n < 1:
         raise ConfigError(f"episodes must be at least 1, got {n}")
     k = min(render_episodes, n)
-    torch.set_num_threads(cfg.torch_threads)  # the same kernels as the training process's evaluations
+    configure_cpu(cfg.torch_threads)  # the same arithmetic as the training process's evaluations
     seeds = envs.test_seeds(cfg.seed, n) if seeds is None else [int(s) for s in seeds]
     if k:
         os.environ.setdefault("MUJOCO_GL", "egl")

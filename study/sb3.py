@@ -251,9 +251,8 @@ class SB3Trainer:
     """One sb3 run: SB3's SAC on the train env, the run's evaluation envs, and the logs the run folder gets."""
 
     def __init__(self, cfg: RunConfig) -> None:
-        import torch
 
-        from agents import pick_device
+        from agents import configure_cpu, pick_device
         from study import envs
 
         sb3 = require_sb3()
@@ -262,7 +261,7 @@ class SB3Trainer:
 
         self.cfg = cfg
         self.sb3_version = sb3.__version__
-        torch.set_num_threads(cfg.torch_threads)
+        configure_cpu(cfg.torch_threads)
         self.device = pick_device(cfg.device)
         self.eval_envs = envs.EvalEnvs(envs.test_seeds(cfg.seed, cfg.eval_episodes), cfg.max_episode_steps)
         env = envs.make_env(cfg.max_episode_steps)
@@ -416,6 +415,8 @@ def _callback(trainer: SB3Trainer, on_episode: Callable[[SB3Trainer], None] | No
 
 def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
     """run.json of an sb3 run: the keys of :func:`study.train.run_meta`, the SB3 version and its settings."""
+    from agents import subnormals_flushed
+
     cfg = trainer.cfg
     meta = {
         "variant": cfg.variant,
@@ -428,6 +429,7 @@ def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> d
         "packages": package_versions() | {"stable-baselines3": trainer.sb3_version},
         "machine": machine(),
         "device": str(trainer.device),
+        "subnormals_flushed": subnormals_flushed(),
         "status": status,
         "wall_s": round(wall_s, 3),
         "timings": {k: round(v, 3) for k, v in trainer.timings.items()} | {"eval_wall_s": trainer.eval_wall_s},

@@ -124,14 +124,15 @@ def run_state(d: Design, variant: str, seed: int) -> RunState:
 
 
 def plan(d: Design, variants: Iterable[str] | None = None) -> list[RunState]:
-    """The state of every run of ``d`` (of ``variants`` only, when given), seed-major.
+    """The state of every run of ``d`` (of ``variants`` only, when given), variant-major in design order.
 
-    Seed-major order means a study stopped part-way (the full design takes hours) leaves every variant with
-    the same seeds finished, so the partial report compares like with like. Resolving every config first
-    means a broken variant file stops the study before anything trains.
+    Variant-major order means a study stopped part-way (the full design takes hours) leaves whole variants
+    finished on every seed, the base variant first, so the partial report can already test them against it: a
+    comparison needs the runs of both arms, and a variant with one or two seeds finished tests nothing. Resolving
+    every config first means a broken variant file stops the study before anything trains.
     """
     names = list(variants) if variants is not None else list(d.variants)
-    return [run_state(d, v, s) for s in d.seeds for v in names]
+    return [run_state(d, v, s) for v in names for s in d.seeds]
 
 
 def describe_plan(states: Sequence[RunState]) -> str:
@@ -228,7 +229,7 @@ def train_job(d: Design, variant: str, seed: int) -> Job:
 
 
 GROUP_SIZE = 5
-"""Runs per group by default (:func:`plan_groups`): one seed of the five variants that share an agent config."""
+"""Runs per group by default (:func:`plan_groups`): the design's five seeds of one variant."""
 
 
 def group_job(d: Design, states: Sequence[RunState]) -> Job:
@@ -246,9 +247,9 @@ def group_job(d: Design, states: Sequence[RunState]) -> Job:
 def plan_groups(d: Design, states: Sequence[RunState], size: int = GROUP_SIZE) -> list[list[RunState]]:
     """The runs to train, in groups of at most ``size`` that may share lockstep updates (plan order kept).
 
-    Greedy in the plan's seed-major order: a run joins the open group of its :func:`study.group.group_key`
-    and a full group closes. For the full design this gives, per seed, core, no_her, future_k4, per and
-    large_buffer together, and the five fixed_alpha seeds together.
+    Greedy in the plan's variant-major order: a run joins the open group of its :func:`study.group.group_key`
+    and a full group closes. For the full design this gives each variant's five seeds together (the seeds of a
+    variant share its agent config), and every Stable-Baselines3 run alone.
     """
     from study.group import group_key
 

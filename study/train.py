@@ -26,7 +26,9 @@ from agents import (
     ReplayBuffer,
     ReservoirReplayBuffer,
     SACConfig,
+    configure_cpu,
     pick_device,
+    subnormals_flushed,
 )
 from study import checkpoint, design, envs, fastobs, guard
 from study.config import TRAINING_CODE_VERSION, RunConfig
@@ -111,7 +113,7 @@ class Trainer:
     def __init__(self, cfg: RunConfig, device: torch.device | None = None) -> None:
         self.cfg = cfg
         self.seeds = derive_seeds(cfg.seed)
-        torch.set_num_threads(cfg.torch_threads)
+        configure_cpu(cfg.torch_threads)
         torch.manual_seed(self.seeds["torch"])
         self.device = device if device is not None else pick_device(cfg.device)
         self.env = envs.make_env(cfg.max_episode_steps)
@@ -287,6 +289,7 @@ def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **ext
         "packages": package_versions(),
         "machine": machine(),
         "device": str(trainer.device),
+        "subnormals_flushed": subnormals_flushed(),
         "status": status,
         "wall_s": round(wall_s, 3),
         "timings": {k: round(v, 3) for k, v in trainer.timings.items()} | {"eval_wall_s": trainer.eval_wall_s},

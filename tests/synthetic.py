@@ -102,7 +102,12 @@ def curve(n_evals: int, n: int, rng: np.random.Generator, plateau: float = 0.93,
 
 
 def write_run(
-    design: Design, variant: str, seed: int, success: np.ndarray | None = None, complete: bool = True
+    design: Design,
+    variant: str,
+    seed: int,
+    success: np.ndarray | None = None,
+    complete: bool = True,
+    identity: str = "5e7e7e7e7e7e7e7e",
 ) -> Path:
     """Write one run folder of ``design`` (success curve given or synthetic)."""
     cfg = load_config(variant, seed, design_overrides=design.overrides)
@@ -160,6 +165,7 @@ def write_run(
         "config": cfg.to_dict(),
         "config_hash": cfg.config_hash(),
         "code_version": TRAINING_CODE_VERSION,
+        "training_identity": identity,
         "commit": "0123456789abcdef0123456789abcdef01234567",
         "packages": package_versions(),
         "machine": {"platform": "synthetic", "processor": "x86_64", "cpus": 2},

@@ -195,6 +195,24 @@ def test_another_implementation_gets_its_section_only_with_its_runs(tmp_path, mo
         assert "Every known difference" in section and len(parse_tables(section)) == 2
 
 
+def test_runs_of_more_than_one_training_identity_are_named_in_the_summary(study, tmp_path, monkeypatch):
+    d, report = study
+    text = report.read_text()
+    assert "Training-code identity: `5e7e7e7e7e7e7e7e` (" in text and "Not one code state" not in text
+    monkeypatch.setattr(design_mod, "ABLATIONS_DIR", d.results_root.parent / "ablations")
+    other = sy.synthetic_design(tmp_path, variants=("core", "no_her"), seeds=(3, 10))
+    sy.write_study(other)
+    sy.write_run(other, "no_her", 10, identity="0ddc0de000000000")
+    text = write_report(other, reps=30).read_text()
+    summary = text[text.index("## Summary") : text.index("## Results")]
+    assert (
+        "**Not one code state.** Training-code identities: `5e7e7e7e7e7e7e7e` (3 runs), `0ddc0de000000000` (1 run)"
+        in summary
+    )
+    runs = pd.read_csv(other.report_dir / "data" / "runs.csv")
+    assert sorted(runs["training_identity"]) == ["0ddc0de000000000", *["5e7e7e7e7e7e7e7e"] * 3]
+
+
 def test_every_table_renders(study):
     d, report = study
     for path in (report, d.report_dir / "data" / "README.md"):

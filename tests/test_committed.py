@@ -50,6 +50,7 @@ def test_every_committed_run_is_complete_current_and_valid():
         assert state.status == "done", f"{state.key}: {state.status} ({state.reason})"
         meta = schedule.RunFolder(folder).read_meta()
         assert meta["config_hash"] == cfg.config_hash() and meta["code_version"] == TRAINING_CODE_VERSION
+        assert meta["subnormals_flushed"] is True
         assert validate_run(folder, cfg.config_hash(), cfg.n_evaluations) == []
         assert (folder / "actor.safetensors").stat().st_size < 1_000_000  # 30 shipped policies stay small
 

@@ -93,6 +93,7 @@ def test_smoke_study_is_complete(smoke):
         assert schedule.log_path(d, v, s).exists()
         meta = folder.read_meta()
         assert meta["config"]["episodes"] == design.SMOKE.overrides["episodes"]
+        assert meta["subnormals_flushed"] is True, f"{v}/seed-{s} trained without subnormals flushed"
     for v in schedule.ablation_variants(d):
         nb = d.ablations_dir / f"{v}.ipynb"
         assert nb.exists(), nb

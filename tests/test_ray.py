@@ -87,6 +87,7 @@ def test_ray_study_gives_the_local_executors_files(ray_local, local_study, tmp_p
             assert (ours / name).read_bytes() == (ref / name).read_bytes(), f"{variant}/seed-{seed}/{name}"
         meta, ref_meta = (json.loads((p / "run.json").read_text()) for p in (ours, ref))
         assert meta["complete"] is True and meta["config_hash"] == ref_meta["config_hash"]
+        assert meta["subnormals_flushed"] is True  # the worker process trained with them flushed
         log = schedule.log_path(d, variant, seed).read_text()
         assert "# done in" in log
         for text in (log, (ours / "train.ipynb").read_text()):  # they name results/, not the worker's directory

@@ -45,12 +45,12 @@ def test_plan_classifies_every_run(tiny):
     fake_run(tiny, "no_her", 10)
     (tiny.run_dir("no_her", 10) / "train.csv").unlink()
     states = {s.key: s for s in schedule.plan(tiny)}
-    assert list(states) == [  # seed-major: a study stopped part-way has every variant at the same seeds
+    assert list(states) == [  # variant-major: a study stopped part-way has whole variants finished
         "core/seed-3",
-        "no_her/seed-3",
         "core/seed-10",
-        "no_her/seed-10",
         "core/seed-42",
+        "no_her/seed-3",
+        "no_her/seed-10",
         "no_her/seed-42",
     ]
     got = {k: s.status for k, s in states.items()}
@@ -188,21 +188,22 @@ def test_ablation_of_core_is_refused(tiny):
         schedule.run_ablation(tiny, "core", progress=False)
 
 
-def test_the_full_design_trains_in_six_groups_of_five(tmp_path):
-    """Per seed the five variants that share an agent config, and fixed_alpha's seeds together."""
+def test_the_full_design_trains_each_variant_in_one_group_and_sb3_runs_alone(tmp_path):
+    """A variant's five seeds share its agent config: one lockstep group each; Stable-Baselines3 runs alone."""
     d = schedule.resolve_design("full", tmp_path / "results")  # an empty root: every run is missing
     groups = schedule.plan_groups(d, schedule.plan(d))
     keys = [[s.key for s in g] for g in groups]
-    shared = [v for v in d.variants if v != "fixed_alpha"]
-    assert keys[0] == [f"{v}/seed-3" for v in shared]
-    assert keys[1] == [f"fixed_alpha/seed-{s}" for s in d.seeds]
+    sb3 = [v for v in d.variants if schedule.run_config(d, v, d.seeds[0]).implementation == "sb3"]
+    ours = [v for v in d.variants if v not in sb3]
+    assert sb3 and len(ours) >= 6
+    assert keys[: len(ours)] == [[f"{v}/seed-{s}" for s in d.seeds] for v in ours]
+    assert keys[len(ours) :] == [[f"{v}/seed-{s}"] for v in sb3 for s in d.seeds]
     assert sorted(k for g in keys for k in g) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
-    assert [len(g) for g in groups] == [5] * 6
     jobs = schedule.training_jobs(d, schedule.plan(d))
-    assert all(j.notebook == "train_group" for j in jobs)
+    assert [j.notebook for j in jobs] == ["train_group"] * len(ours) + ["train"] * len(sb3) * len(d.seeds)
     assert jobs[1].parameters["runs"] == keys[1] and jobs[1].output.parent == d.logs_dir
     # one run per job when asked, and finished runs never join a group
-    assert [j.key for j in schedule.training_jobs(d, schedule.plan(d), 1)][:2] == ["core/seed-3", "no_her/seed-3"]
+    assert [j.key for j in schedule.training_jobs(d, schedule.plan(d), 1)][:2] == ["core/seed-3", "core/seed-10"]
 
 
 def test_group_size_follows_the_executor():

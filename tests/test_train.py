@@ -52,6 +52,27 @@ def test_run_folder_contents(tmp_path):
     assert (out / "actor.safetensors").stat().st_size > 1000
 
 
+def test_training_and_evaluation_flush_subnormals(tmp_path):
+    """Set by the Trainer (local, grouped and Ray runs build one) and by play (the stages, the notebooks), and
+    recorded in run.json; a float32 subnormal times one is zero only when the thread flushes them."""
+    import torch
+
+    from agents import subnormals_flushed
+    from study.play import play
+
+    try:
+        torch.set_flush_denormal(False)
+        assert not subnormals_flushed()
+        out = short_run(tmp_path, 3, "r")
+        assert subnormals_flushed()
+        assert json.loads((out / "run.json").read_text())["subnormals_flushed"] is True
+        torch.set_flush_denormal(False)
+        play(out)
+        assert subnormals_flushed()
+    finally:
+        torch.set_flush_denormal(True)
+
+
 def test_evaluation_is_100_episodes_of_100_steps_with_fixed_goals():
     cfg = load_config("core", 42, {"updates_per_episode": 0})
     trainer = Trainer(cfg)

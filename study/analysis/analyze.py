@@ -157,7 +157,8 @@ def late_diagnostics_summary(late: pd.DataFrame) -> pd.DataFrame:
 def noise_points(osc_per_run: pd.DataFrame) -> pd.DataFrame:
     """The noise-floor figure's points: per run of the primary segment, observed and binomial standard deviation
     (``sqrt`` of the variances) and the flags."""
-    w = osc_per_run[(osc_per_run["segment"] == osc.PRIMARY_SEGMENT) & np.isfinite(osc_per_run["observed_var"])]
+    var = pd.to_numeric(osc_per_run["observed_var"], errors="coerce")  # an empty frame has object columns
+    w = osc_per_run[(osc_per_run["segment"] == osc.PRIMARY_SEGMENT) & np.isfinite(var)]
     return pd.DataFrame(
         {
             "variant": w["variant"],

@@ -10,6 +10,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
+
 from study import design as design_mod
 from study.analysis.analyze import REPORT_SEED, Results
 from study.analysis.markdown import ci, fmt, md_table
@@ -203,6 +205,8 @@ def provenance_context(design: Design, data: StudyData, res: Results, reps: int)
         f"Runs trained at commit(s): {', '.join(f'`{c}`' for c in commits) or 'none'}.",
     ]
     if len(runs):
+        lines.append(identity_line(runs))
+    if len(runs):
         pk = runs["packages"].iloc[0]
         same = bool((runs["packages"] == pk).all())
         pkg = json.loads(pk)
@@ -244,6 +248,27 @@ def provenance_context(design: Design, data: StudyData, res: Results, reps: int)
             [[p.variant, str(p.seed), p.status, "; ".join(p.reasons)] for p in data.problems],
         )
     return {"lines": lines, "table": table, "missing": missing, "compute": compute_text(res)}
+
+
+def identity_counts(runs: pd.DataFrame) -> list[tuple[str, int]]:
+    """``(training identity, runs carrying it)``, most runs first; runs written before the identity existed
+    count as ``unknown``."""
+    ids = runs["training_identity"].fillna("unknown").astype(str) if len(runs) else pd.Series([], dtype=str)
+    counts = ids.value_counts()
+    return sorted(((str(k), int(n)) for k, n in counts.items()), key=lambda kn: (-kn[1], kn[0]))
+
+
+def identity_line(runs: pd.DataFrame) -> str:
+    """How many runs carry each training-code identity (the hash of the code and locked packages a run was
+    trained with: :func:`study.runs.training_identity`)."""
+    counts = identity_counts(runs)
+    listed = ", ".join(f"`{k}` ({n} run{'s' if n != 1 else ''})" for k, n in counts)
+    if len(counts) == 1:
+        return f"Training-code identity: {listed}, the same for every run."
+    return (
+        f"Training-code identities: {listed}. The runs were trained by {len(counts)} different versions of the "
+        "training code or the locked packages; compare them with that in mind."
+    )
 
 
 def compute_text(res: Results) -> str:

@@ -465,6 +465,10 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "seed": _S,
             "config_hash": ("-", "hash of the resolved config (study.config.RunConfig.config_hash)"),
             "code_version": ("-", "training-code version"),
+            "training_identity": (
+                "-",
+                "short sha256 of the training code and locked packages the run was trained with (empty: not recorded)",
+            ),
             "commit": ("-", "git commit of the code that trained the run (-dirty: uncommitted changes)"),
             "device": ("-", "torch device"),
             "wall_s": ("s", "wall-clock time of the run (of its group, for runs trained together)"),

@@ -105,6 +105,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
     n_window = int((np.arange(0, w1 + 1, res.interval) >= w0).sum()) if res.interval else 0
     ctx: dict[str, Any] = {
         "partial": ap.partial_banner(data),
+        "identities": ap.identity_line(data.runs) if len(ap.identity_counts(data.runs)) > 1 else "",
         "design": design,
         "data": data,
         "res": res,

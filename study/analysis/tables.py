@@ -137,7 +137,16 @@ class StudyData:
         return [s for s in self.design.seeds if s in present]
 
 
-RUN_FIELDS = ("config_hash", "code_version", "commit", "device", "wall_s", "episodes_done", "status")
+RUN_FIELDS = (
+    "config_hash",
+    "code_version",
+    "training_identity",
+    "commit",
+    "device",
+    "wall_s",
+    "episodes_done",
+    "status",
+)
 
 
 def _run_row(variant: str, seed: int, meta: dict[str, Any]) -> dict[str, Any]:
