@@ -431,8 +431,11 @@ STUDY_LOG_COLUMNS = (
     "trained",
     "wall_s",
     "outcome",
+    "code_version",
 )
-"""Columns of ``<results>/study_log.csv``: one row per study invocation that had runs to train."""
+"""Columns of ``<results>/study_log.csv``: one row per study invocation that had runs to train (``code_version``:
+the training-code version it trained at, so that the report times the runs of the current version only; empty in
+rows written before the column existed)."""
 
 
 class InvocationLog:
@@ -458,6 +461,7 @@ class InvocationLog:
             "trained": "",
             "wall_s": 0.0,
             "outcome": "running",
+            "code_version": TRAINING_CODE_VERSION,
         }
         if self.todo:
             self._write()

@@ -52,6 +52,15 @@ def read_log(path: Path) -> pd.DataFrame:
     return pd.read_csv(path) if path.exists() else pd.DataFrame()
 
 
+def current_invocations(log: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
+    """The log's invocations that trained at the training-code version of ``runs`` (all of one version; none when
+    the runs carry several or the log predates its ``code_version`` column)."""
+    versions = set(pd.to_numeric(runs["code_version"], errors="coerce").dropna()) if len(runs) else set()
+    if len(log) == 0 or "code_version" not in log or len(versions) != 1:
+        return log.iloc[0:0]
+    return log[pd.to_numeric(log["code_version"], errors="coerce") == versions.pop()].reset_index(drop=True)
+
+
 @dataclass(frozen=True)
 class _Steps:
     """What :func:`run_steps` reads of a run config."""
@@ -84,7 +93,7 @@ def run_configs(design: Design, runs: pd.DataFrame) -> dict[str, _Steps]:
 def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
     """The rows of ``compute.csv`` for ``design`` and its finished ``runs`` (the report's runs table)."""
     floor = read_floor(design.bench_floor)
-    log = read_log(design.study_log)
+    log = current_invocations(read_log(design.study_log), runs)
     rows: list[dict[str, Any]] = []
 
     def add(quantity: str, value: Any, unit: str, how: str) -> None:
@@ -133,13 +142,18 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
         )
     if len(log):
         trained = int(log["runs_trained"].sum())
-        add("invocations", len(log), "-", "study invocations that had runs to train (study_log.csv)")
+        add(
+            "invocations",
+            len(log),
+            "-",
+            "study invocations that had runs to train at the runs' training-code version (study_log.csv)",
+        )
         add("invocations_wall_s", float(log["wall_s"].sum()), "s", "their summed wall time")
         add("invocations_jobs", " ".join(str(j) for j in sorted(set(log["jobs"]))), "jobs", "parallel jobs used")
         add("invocations_runs_trained", trained, "runs", "runs they finished")
-        if floor is not None and trained:
-            keys = " ".join(log["trained"].fillna("").astype(str)).split()
-            fl = sum(per_run.get(k.split("/")[0], 0.0) for k in keys)
+        keys = " ".join(log["trained"].fillna("").astype(str)).split()
+        fl = sum(per_run.get(k.split("/")[0], 0.0) for k in keys) if floor is not None else 0.0
+        if fl > 0:
             jobs = int(log["jobs"].max())
             add(
                 "invocations_vs_floor",
