@@ -39,8 +39,8 @@ $(BENCH_STAMP): $(STAMP) requirements-bench.lock
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-bench.lock
 	@touch $@
 
-bench: $(BENCH_STAMP) ## the performance table: floors, Stable-Baselines3, memory (several minutes; BENCH_ARGS=...)
-	$(PY) bench/bench.py $(BENCH_ARGS)
+bench: $(BENCH_STAMP) ## the performance table, kept in bench/output/ (tens of minutes; BENCH_ARGS=...)
+	$(PY) bench/bench.py --out bench/output $(BENCH_ARGS)
 
 profile: $(STAMP) ## where the time goes: the lockstep update's operators, evaluation and env step (a minute)
 	$(PY) bench/profiles.py

@@ -2,8 +2,10 @@
 
 Run ``make bench`` (installs the ``bench`` extra, Stable-Baselines3) or ``.venv/bin/python bench/bench.py``.
 The machine is shared and noisy: every micro-benchmark interleaves its sides and reports the median of
-``--reps`` repetitions; the protocol runs are single runs (each takes minutes). torch runs with one thread,
-as every study job does (``torch_threads = 1``, two jobs on two cores).
+``--reps`` repetitions; the protocol runs are single runs (each takes minutes). torch runs as every study job
+does: one thread (``torch_threads = 1``, two jobs on two cores), subnormal floats flushed
+(:func:`agents.configure_cpu`). ``--out DIR`` keeps the table (``table.md``, with the date and the machine) and
+every measurement (``bench.json``); ``make bench`` writes them to ``bench/output/``.
 
 Rows:
 1. env step: our training step (:class:`study.fastobs.FastFetch`) and the stock ``env.step`` vs the physics
@@ -11,15 +13,17 @@ Rows:
 2. SAC update at batch 64 vs the floor of its matrix products: the 28 matmuls of the update's forward and
    backward passes (shapes listed in :func:`matmul_shapes`), each preallocated and timed alone in a loop;
    alone, and per seed of 5 seeds in lockstep (:class:`agents.ensemble.LockstepSAC`, as the study trains);
-   and alone at a real training state, with and without subnormal floats flushed (:func:`bench_trained_update`).
+   and at a real training state, per seed in lockstep and alone, and alone trained without flushing subnormal
+   floats (:func:`bench_trained_update`).
 3. evaluation of 100 test episodes x 100 steps: :class:`study.envs.EvalEnvs` (one batched policy call per step,
    the fast step) vs a plain loop, one env and one policy call at a time, through ``env.step``.
-4. a scaled protocol run (``--episodes``, same cadence) vs SB3 SAC + HerReplayBuffer, extrapolated to 500;
-   alone, and per seed of a group of 5 seeds (:func:`study.group.train_group`, as ``make study`` trains).
+4. a scaled protocol run of core (``--episodes``, same cadence) vs the study's Stable-Baselines3 run
+   (``sb3_core``, :mod:`study.sb3`), extrapolated to 500; alone, and per seed of a group of 5 seeds
+   (:func:`study.group.train_group`, as ``make study`` trains).
 5. peak resident memory (``VmHWM``, the process's own high-water mark) of a core and a large_buffer run, each
    in its own subprocess.
-6. the study floor: 6 variants x 5 seeds of (physics floor + update floor) / cores vs the extrapolated time,
-   alone and in groups.
+6. the study floor: every run of the full design at (physics floor + update floor), over the cores, vs the
+   extrapolated time, alone and in groups (the SB3 runs at SB3's time).
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ import mujoco
 import numpy as np
 import torch
 
-from agents import SAC, SACConfig
+from agents import SAC, SACConfig, configure_cpu
 from study import design, envs, fastobs
 from study.analysis.compute import run_floor_s
 from study.config import load_config
@@ -252,31 +256,62 @@ def bench_lockstep(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float
     return {"per_seed_s": ours, "floor_s": floor, "ratio": ratio, "n_seeds": S}
 
 
-def bench_trained_update(reps: int, episodes: int = 20, n: int = 100) -> dict[str, float]:
-    """The update at a real training state, with and without subnormal floats flushed to zero.
+def trained_trainers(seeds: list[int], episodes: int, flush: bool = True) -> list[Trainer]:
+    """Core runs of ``seeds`` trained ``episodes`` episodes each (alone: the same state a group reaches), with
+    subnormal floats flushed as the study trains, or (``flush=False``) as training did before it flushed them."""
+    out = []
+    try:
+        for seed in seeds:
+            cfg = load_config("core", seed, {"episodes": episodes, "eval_interval": episodes, "eval_episodes": 5})
+            trainer = Trainer(cfg)  # sets the study's arithmetic (agents.configure_cpu)
+            torch.set_flush_denormal(flush)
+            for _ in range(episodes):
+                trainer.step_episode()
+            out.append(trainer)
+    finally:
+        torch.set_flush_denormal(True)
+    return out
 
-    A fresh agent (the rows above) holds no subnormal floats; a training run soon does (Adam's second moments
-    of weights whose gradients vanish, dead ReLU units), and x86 arithmetic on subnormals is many times slower.
-    Here core seed 3 trains ``episodes`` episodes, then ``n`` updates on one of its replay batches are timed
-    from that state, interleaved with the same updates under ``torch.set_flush_denormal(True)`` (which changes
-    the numbers: it is a measurement, not what training does).
-    """
-    import copy
 
-    cfg = load_config("core", 3, {"episodes": episodes, "eval_interval": episodes, "eval_episodes": 5})
-    trainer = Trainer(cfg)
-    for _ in range(episodes):
-        trainer.step_episode()
-    agent = trainer.agent
-    state = copy.deepcopy(agent.state_dict())
-    batch = trainer.batch_tensors(trainer.buffer.sample(B))
+def count_subnormal(agent: SAC) -> tuple[int, int]:
+    """Subnormal floats among the agent's weights and Adam moments, and the number of those floats."""
     tiny = torch.finfo(torch.float32).tiny
     tensors = list(agent.actor_params + agent.critic_params)
     tensors += [st[k] for opt in (agent.actor_optimizer, agent.critic_optimizer) for st in opt.state.values()
                 for k in ("exp_avg", "exp_avg_sq")]  # fmt: skip
-    subnormal = sum(int(((t != 0) & (t.abs() < tiny)).sum()) for t in tensors)
+    return sum(int(((t != 0) & (t.abs() < tiny)).sum()) for t in tensors), sum(t.numel() for t in tensors)
 
-    def timed(flush: bool) -> Callable[[], float]:
+
+def bench_trained_update(reps: int, n_seeds: int = 5, episodes: int = 20, n: int = 100) -> dict[str, float]:
+    """The update at a real training state: per seed in lockstep and alone, as the study trains (subnormal
+    floats flushed), and alone trained and updated without flushing them.
+
+    A fresh agent (the rows above) holds no subnormal floats; a run trained without flushing them soon does
+    (Adam's second moments of weights whose gradients vanish, dead ReLU units), and x86 arithmetic on subnormals
+    is many times slower. Here ``n_seeds`` core seeds train ``episodes`` episodes, and ``n`` updates on their own
+    replay batches are timed from that state: the ``n_seeds`` in one :class:`agents.ensemble.LockstepSAC` (what a
+    group of the study computes, per seed), the first seed alone, and seed 3 trained unflushed, each interleaved
+    with the matmul floor.
+    """
+    import copy
+
+    from agents.ensemble import LockstepSAC
+
+    seeds = list(design.FULL.seeds[:n_seeds])
+    trainers = trained_trainers(seeds, episodes)
+    batches = [t.batch_tensors(t.buffer.sample(B))[:4] for t in trainers]
+    lock = LockstepSAC([t.agent for t in trainers], [torch.Generator().manual_seed(s) for s in seeds])
+    stacked = tuple(torch.stack(parts) for parts in zip(*batches, strict=True))
+
+    def lockstep_per_seed() -> float:
+        t = time.perf_counter()
+        for _ in range(n):
+            lock.update(*stacked)
+        return (time.perf_counter() - t) / n / len(seeds)
+
+    def alone(agent: SAC, batch: tuple[torch.Tensor, ...], flush: bool) -> Callable[[], float]:
+        state = copy.deepcopy(agent.state_dict())
+
         def run() -> float:
             agent.load_state_dict(copy.deepcopy(state))
             torch.set_flush_denormal(flush)
@@ -286,14 +321,20 @@ def bench_trained_update(reps: int, episodes: int = 20, n: int = 100) -> dict[st
                     agent.update(*batch)
                 return (time.perf_counter() - t) / n
             finally:
-                torch.set_flush_denormal(False)
+                torch.set_flush_denormal(True)
 
         return run
 
-    ours, flushed, ratio = median_ratio(timed(False), timed(True), reps)
-    floor = matmul_floor()
-    return {"ours_s": ours, "flushed_s": flushed, "ratio_flushed": ratio, "floor_s": floor, "episodes": episodes,
-            "subnormal": subnormal, "floats": sum(t.numel() for t in tensors)}  # fmt: skip
+    unflushed = trained_trainers([3], episodes, flush=False)[0]
+    subnormal, floats = count_subnormal(unflushed.agent)
+    lock_s, floor, lock_ratio = median_ratio(lockstep_per_seed, matmul_floor, reps)
+    alone_s, _, alone_ratio = median_ratio(alone(trainers[0].agent, batches[0], True), matmul_floor, reps)
+    batch = unflushed.batch_tensors(unflushed.buffer.sample(B))[:4]
+    unflushed_s, _, unflushed_ratio = median_ratio(alone(unflushed.agent, batch, False), matmul_floor, reps)
+    return {"lockstep_per_seed_s": lock_s, "lockstep_ratio": lock_ratio, "alone_s": alone_s,
+            "alone_ratio": alone_ratio, "unflushed_s": unflushed_s, "unflushed_ratio": unflushed_ratio,
+            "floor_s": floor, "n_seeds": len(seeds), "episodes": episodes, "subnormal": subnormal,
+            "subnormal_flushed_run": count_subnormal(trainers[0].agent)[0], "floats": floats}  # fmt: skip
 
 
 # -- 3. evaluation --------------------------------------------------------------------------------------------
@@ -343,7 +384,7 @@ def run_ours(episodes: int, seed: int, interval: int = 20) -> dict[str, float]:
     return {
         "wall_s": wall,
         "success": res.evals[-1]["success_rate"],
-        "extrapolated_s": per_episode * PROTOCOL_EPISODES + eval_s / n_evals * (PROTOCOL_EPISODES // 20 + 1),
+        "extrapolated_s": per_episode * PROTOCOL_EPISODES + eval_s / n_evals * (PROTOCOL_EPISODES // interval + 1),
         "n_evals": n_evals,
         "eval_s_each": eval_s / n_evals,
         "update_s": res.timings["update_s"],
@@ -351,78 +392,25 @@ def run_ours(episodes: int, seed: int, interval: int = 20) -> dict[str, float]:
     }
 
 
-def run_sb3(episodes: int, seed: int, interval: int = 20, n_test: int = 100) -> dict[str, float]:
-    """SB3 SAC + HER configured like the protocol, with the same deterministic test episodes.
+def run_sb3(episodes: int, seed: int, interval: int = 20) -> dict[str, float]:
+    """The study's Stable-Baselines3 run (``sb3_core``: :mod:`study.sb3`, SB3's SAC and HER buffer configured as
+    the protocol, evaluated on the same 100 fixed test goals), scaled to ``episodes``."""
+    from study import sb3
 
-    SB3 relabels at sampling time: ``n_sampled_goal=1`` with ``final`` relabels half of each batch (the
-    protocol's one stored copy per transition); its 10,000-entry buffer holds transitions, not copies.
-    Its policy sees the flattened dict observation (observation, achieved and desired goal: 16 inputs, ours 13).
-    Evaluation: the run's 100 fixed test seeds, one env at a time, ``model.predict(deterministic=True)``.
-    """
-    from stable_baselines3 import SAC as SB3SAC
-    from stable_baselines3 import HerReplayBuffer
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    seeds = envs.test_seeds(seed, n_test)
-    t0 = time.perf_counter()
-    env, eval_env = envs.make_env(100), envs.make_env(100)
-    model = SB3SAC(
-        "MultiInputPolicy",
-        env,
-        learning_rate=3e-4,
-        buffer_size=10_000,
-        learning_starts=99,  # train after the first 100-step episode, as ours does
-        batch_size=64,
-        tau=0.005,
-        gamma=0.99,
-        train_freq=(1, "episode"),
-        gradient_steps=100,
-        replay_buffer_class=HerReplayBuffer,
-        replay_buffer_kwargs={"n_sampled_goal": 1, "goal_selection_strategy": "final"},
-        ent_coef="auto_0.2",
-        policy_kwargs={"net_arch": [256, 256]},
-        seed=seed,
-        device="cpu",
-        verbose=0,
-    )
-    evals: list[float] = []
-    eval_time = [0.0]
-
-    def evaluate() -> None:
-        t = time.perf_counter()
-        succ = 0
-        for s in seeds:
-            o, _ = eval_env.reset(seed=s)
-            for _ in range(100):
-                a, _ = model.predict(o, deterministic=True)
-                o, _, _, _, info = eval_env.step(a)
-            succ += bool(info["is_success"])
-        evals.append(succ / n_test)
-        eval_time[0] += time.perf_counter() - t
-
-    class EvalEvery(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.rollouts = 0
-
-        def _on_rollout_start(self) -> None:  # after the previous episode's updates
-            if self.rollouts % interval == 0:
-                evaluate()
-            self.rollouts += 1
-
-        def _on_step(self) -> bool:
-            return True
-
-    model.learn(total_timesteps=episodes * 100, callback=EvalEvery())
-    evaluate()  # the final evaluation, after the last episode's updates
-    wall = time.perf_counter() - t0
-    per_episode = (wall - eval_time[0]) / episodes
+    cfg = load_config("sb3_core", seed, {"episodes": episodes, "eval_interval": interval})
+    sb3.require_sb3()
+    t = time.perf_counter()
+    res = sb3.train_run(cfg, None, progress=False)
+    wall = time.perf_counter() - t
+    n_evals = len(res.evals)
+    eval_s = res.timings["eval_s"]
     return {
         "wall_s": wall,
-        "success": evals[-1],
-        "extrapolated_s": per_episode * PROTOCOL_EPISODES + eval_time[0] / len(evals) * (PROTOCOL_EPISODES // 20 + 1),
-        "eval_s_each": eval_time[0] / len(evals),
-        "n_evals": len(evals),
+        "success": res.evals[-1]["success_rate"],
+        "extrapolated_s": (wall - eval_s) / episodes * PROTOCOL_EPISODES
+        + eval_s / n_evals * (PROTOCOL_EPISODES // interval + 1),
+        "eval_s_each": eval_s / n_evals,
+        "n_evals": n_evals,
     }
 
 
@@ -437,7 +425,9 @@ def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, floa
     wall = time.perf_counter() - t
     n_evals = len(results[0].evals)
     eval_s = sum(r.timings["eval_s"] for r in results)  # the members evaluate one after another
-    extrapolated = (wall - eval_s) / episodes * PROTOCOL_EPISODES + eval_s / n_evals * (PROTOCOL_EPISODES // 20 + 1)
+    extrapolated = (wall - eval_s) / episodes * PROTOCOL_EPISODES + eval_s / n_evals * (
+        PROTOCOL_EPISODES // interval + 1
+    )
     last = [r.evals[-1]["success_rate"] for r in results]
     return {
         "n_seeds": n_seeds,
@@ -473,7 +463,7 @@ def memory_child(variant: str, episodes: int) -> None:
 
     ``<variant>:stock`` evaluates on 100 separate envs (fast path off), the layout before BatchFetch.
     """
-    torch.set_num_threads(1)
+    configure_cpu(1)  # as every study job: one thread, subnormals flushed
     variant, _, stock = variant.partition(":")
     fastobs.ENABLED = not stock
     trainer = Trainer(load_config(variant, 1, {"episodes": episodes, "eval_interval": episodes}))
@@ -517,7 +507,7 @@ def machine() -> str:
 
 def write_floor(path: Path, reps: int) -> None:
     """The two floors of the study (env step, update) as JSON, for the report's compute section."""
-    torch.set_num_threads(1)
+    configure_cpu(1)  # as every study job: one thread, subnormals flushed
     load_before = os.getloadavg()[0]
     env, upd = bench_env_step(reps), bench_update(reps)
     floor = {
@@ -550,6 +540,7 @@ def main(argv: list[str] | None = None) -> None:
     skippable = "env,update,trained_update,eval,protocol,group_run,memory"
     p.add_argument("--skip", default="", help=f"comma-separated rows to skip: {skippable}")
     p.add_argument("--json", type=Path, help="also write the measurements here")
+    p.add_argument("--out", type=Path, help="keep the table (table.md) and the measurements (bench.json) in DIR")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
     p.add_argument("--table-from", type=Path, help="print the table of a --json file instead of measuring")
     p.add_argument(
@@ -570,7 +561,7 @@ def main(argv: list[str] | None = None) -> None:
         args.episodes = r.get("args", {}).get("episodes", args.episodes)
         print(table(r, args))
         return
-    torch.set_num_threads(1)
+    configure_cpu(1)  # as every study job: one thread, subnormals flushed
     skip = set(filter(None, args.skip.split(",")))
     r: dict[str, dict] = {"args": {"episodes": args.episodes, "reps": args.reps, "seed": args.seed}}
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
@@ -605,8 +596,8 @@ def main(argv: list[str] | None = None) -> None:
         try:
             r["sb3"] = run_sb3(args.episodes, args.seed, args.eval_interval)
             save()
-        except ImportError:
-            log("stable-baselines3 is not installed: pip install -c requirements.lock -e '.[bench]'")
+        except ImportError as e:  # study.sb3.SB3MissingError names the install command
+            log(str(e))
     if "group_run" not in skip:
         log(f"protocol run, {args.episodes} episodes: a group of {args.group_seeds} seeds in lockstep ...")
         r["group_run"] = run_group(args.episodes, args.group_seeds, args.eval_interval)
@@ -619,7 +610,19 @@ def main(argv: list[str] | None = None) -> None:
         save()
     r["machine"] = machine()
     save()
-    print(table(r, args))
+    text = table(r, args)
+    print(text)
+    if args.out:
+        write_output(args.out, r, text, argv if argv is not None else sys.argv[1:])
+
+
+def write_output(out: Path, r: dict[str, dict], text: str, argv: list[str]) -> None:
+    """``out/bench.json`` (every measurement) and ``out/table.md`` (the table, with the date and the command)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(r, indent=2, default=str) + "\n")
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    cmd = " ".join(["bench/bench.py", *argv])
+    (out / "table.md").write_text(f"# The benchmark table, {stamp}\n\n`{cmd}`\n\n{text}\n")
 
 
 def table(r: dict[str, dict], args: argparse.Namespace) -> str:
@@ -641,10 +644,11 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         add((what, ms(en["per_seed_s"]), ms(en["floor_s"]), f"{en['ratio']:.2f}x", "<= 2x"))
     if "trained_update" in r:
         tu = r["trained_update"]
-        what = f"  at a trained state (core seed 3, {tu['episodes']} episodes: {tu['subnormal']:,} subnormal floats)"
-        add((what, ms(tu["ours_s"]), ms(tu["floor_s"]), f"{tu['ours_s'] / tu['floor_s']:.2f}x", ""))
-        what = "    the same, subnormals flushed to zero (other numbers: not used)"
-        add((what, ms(tu["flushed_s"]), ms(tu["floor_s"]), f"{tu['flushed_s'] / tu['floor_s']:.2f}x", ""))
+        what = f"at a trained state (core, {tu['episodes']} episodes): in lockstep, {tu['n_seeds']} seeds, per seed"
+        add((what, ms(tu["lockstep_per_seed_s"]), ms(tu["floor_s"]), f"{tu['lockstep_ratio']:.2f}x", "<= 2x"))
+        add(("  alone", ms(tu["alone_s"]), ms(tu["floor_s"]), f"{tu['alone_ratio']:.2f}x", ""))
+        what = f"  alone, trained and updated without flushing subnormals ({tu['subnormal']:,} of them)"
+        add((what, ms(tu["unflushed_s"]), ms(tu["floor_s"]), f"{tu['unflushed_ratio']:.2f}x", ""))
     if "eval" in r:
         v = r["eval"]
         same = "same successes" if v["same_successes"] else "successes differ"
@@ -712,15 +716,20 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
             ratio = f"{m['full_kib'] / stock['full_kib']:.2f}x" if stock else ""
             add((what, f"{m['full_kib'] / 2**20:.2f} GiB", ref, ratio, "< 1 GiB" if name == "large_buffer" else ""))
     if "env" in r and "update" in r and "ours" in r:
-        runs = len(design.FULL.runs())
-        per_run = run_floor_s(load_config("core", args.seed), r["env"]["floor_s"], r["update"]["floor_s"])
-        floor = runs * per_run / N_CORES
-        study = runs * r["ours"]["extrapolated_s"] / N_CORES
-        what = f"study: {runs} runs on {N_CORES} jobs (extrapolated) vs floor"
-        add((what, ms(study), ms(floor), f"{study / floor:.2f}x", "<= 1.3x"))
+        runs = design.FULL.runs()
+        cfgs = {v: load_config(v, args.seed) for v in dict.fromkeys(v for v, _ in runs)}
+        sb3_runs = sum(cfgs[v].implementation == "sb3" for v, _ in runs)
+        floor = sum(run_floor_s(cfgs[v], r["env"]["floor_s"], r["update"]["floor_s"]) for v, _ in runs) / N_CORES
+        sb3_s = r["sb3"]["extrapolated_s"] if "sb3" in r else r["ours"]["extrapolated_s"]
+        study = ((len(runs) - sb3_runs) * r["ours"]["extrapolated_s"] + sb3_runs * sb3_s) / N_CORES
+        what = f"study: {len(runs)} runs on {N_CORES} jobs, alone (extrapolated) vs floor"
+        add((what, ms(study), ms(floor), f"{study / floor:.2f}x", ""))
         if "group_run" in r:
-            study_e = runs * r["group_run"]["extrapolated_per_seed_s"] / N_CORES
-            what = f"  in groups of {r['group_run']['n_seeds']} runs (as `make study` trains)"
+            per_seed = r["group_run"]["extrapolated_per_seed_s"]
+            study_e = ((len(runs) - sb3_runs) * per_seed + sb3_runs * sb3_s) / N_CORES
+            what = (
+                f"  in groups of {r['group_run']['n_seeds']} runs, {sb3_runs} SB3 runs alone (as `make study` trains)"
+            )
             add((what, ms(study_e), ms(floor), f"{study_e / floor:.2f}x", "<= 1.3x"))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |" for row in rows]

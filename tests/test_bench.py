@@ -27,6 +27,26 @@ def test_bench_rows_give_finite_ratios_and_a_table():
     assert "in lockstep, 2 seeds" in text
 
 
+def test_trained_state_and_sb3_rows_and_the_kept_output(tmp_path):
+    r = {
+        "trained_update": bench.bench_trained_update(reps=1, n_seeds=2, episodes=2, n=2),
+        "env": bench.bench_env_step(reps=1, n=20),
+        "update": {"ours_s": 1e-3, "floor_s": 5e-4, "ratio": 2.0, "updates_per_s": 1e3, "train_step_s": 2e-3},
+        "ours": bench.run_ours(2, 42, interval=1),
+        "sb3": bench.run_sb3(2, 42, interval=1),
+    }
+    tu = r["trained_update"]
+    assert tu["n_seeds"] == 2 and tu["lockstep_per_seed_s"] > 0 and tu["alone_s"] > 0 and tu["unflushed_s"] > 0
+    assert tu["subnormal_flushed_run"] == 0  # a flushed run holds no subnormal floats
+    assert r["sb3"]["n_evals"] == 3 and 0 <= r["sb3"]["success"] <= 1
+    text = bench.table(r, argparse.Namespace(episodes=2, seed=42))
+    assert "in lockstep, 2 seeds, per seed" in text and "vs SB3" in text
+    assert f"study: {len(bench.design.FULL.runs())} runs on 2 jobs" in text
+    bench.write_output(tmp_path / "out", r, text, ["--episodes", "2"])
+    kept = (tmp_path / "out" / "table.md").read_text()
+    assert kept.startswith("# The benchmark table, ") and text in kept and "`bench/bench.py --episodes 2`" in kept
+
+
 def test_profiles_find_the_physics_and_the_update_operators():
     update = profiles.profile_update(2, n=2)
     matmul = next(line for line in update.splitlines() if line.startswith("| matrix products"))

@@ -55,6 +55,12 @@ def test_every_committed_run_is_complete_current_and_valid():
         assert (folder / "actor.safetensors").stat().st_size < 1_000_000  # 30 shipped policies stay small
 
 
+def test_every_committed_run_carries_one_training_identity(data):
+    """The study's runs were trained by one state of the training code and locked packages, whatever the commits."""
+    ids = set(data.runs["training_identity"])
+    assert len(ids) == 1 and None not in ids, f"the committed runs carry {len(ids)} training identities: {ids}"
+
+
 def test_the_report_lists_exactly_the_runs_that_are_not_committed(data):
     missing = pd.read_csv(io.StringIO(committed("missing_runs.csv")))
     committed_runs = {(v, s) for v, s in D.runs() if schedule.run_state(D, v, s).status == "done"}
