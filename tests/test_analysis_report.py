@@ -191,6 +191,10 @@ def test_another_implementation_gets_its_section_only_with_its_runs(tmp_path, mo
     assert set(impl["baseline"]) == {"final_k1", "core"} and (impl["variant"] == "sb3_core").all()
     section = text[text.index("## The same protocol") : text.index("## The paper's claims")]
     assert "| `sb3_core` vs `final_k1` |" in section
+    compute = pd.read_csv(d.report_dir / "data" / "compute.csv").set_index("quantity")["value"]
+    assert float(compute["core_s_final_k1_vs_sb3_core"]) == 1.0  # synthetic runs: 12.5 s each, alone
+    assert "core_s_core_vs_sb3_core" not in compute  # core differs from sb3_core in more than the implementation
+    assert "a `final_k1` run took 0.2 min of one core" in text
     if (design_mod.REPO_ROOT / "docs" / "implementations.md").exists():
         assert "Every known difference" in section and len(parse_tables(section)) == 2
 

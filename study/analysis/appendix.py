@@ -291,6 +291,13 @@ def compute_text(res: Results) -> str:
         )
     else:
         text += " No floor measurement (`results/bench_floor.json`): run `.venv/bin/python bench/bench.py --floor`."
+    pairs = [k.removeprefix("core_s_").split("_vs_") for k in q if k.startswith("core_s_") and "_vs_" in k]
+    for ours, other in pairs:
+        text += (
+            f" The same protocol in two implementations: a `{ours}` run took {float(q[f'core_s_{ours}']) / 60:.1f} min "
+            f"of one core (its share of its group), a `{other}` run {float(q[f'core_s_{other}']) / 60:.1f} min: "
+            f"{float(q[f'core_s_{ours}_vs_{other}']):.2f}x."
+        )
     if "invocations" in q:
         text += (
             f" `make study` ran {q['invocations']} time(s) with {q['invocations_jobs']} job(s), "

@@ -90,6 +90,31 @@ def run_configs(design: Design, runs: pd.DataFrame) -> dict[str, _Steps]:
     return out
 
 
+IGNORED_IN_PAIRING = ("variant", "seed", "description", "implementation", "checkpoint_every", "device")
+"""Config keys two variants may differ in and still be the same protocol in two implementations."""
+
+
+def implementation_pairs(design: Design, runs: pd.DataFrame) -> list[tuple[str, str]]:
+    """``(sb3 variant, our variant)`` with finished runs whose configs (run.json) differ only in
+    :data:`IGNORED_IN_PAIRING`: the same protocol trained by Stable-Baselines3 and by this project's code."""
+    configs: dict[str, dict[str, Any]] = {}
+    for v in dict.fromkeys(runs["variant"]) if len(runs) else ():
+        seed = int(runs.loc[runs["variant"] == v, "seed"].iloc[0])
+        c = json.loads((design.run_dir(v, seed) / "run.json").read_text()).get("config", {})
+        configs[v] = c
+
+    def core_of(c: dict[str, Any]) -> dict[str, Any]:
+        return {k: val for k, val in c.items() if k not in IGNORED_IN_PAIRING}
+
+    return [
+        (v, o)
+        for v, c in configs.items()
+        if c.get("implementation") == "sb3"
+        for o, oc in configs.items()
+        if oc.get("implementation", "ours") == "ours" and core_of(oc) == core_of(c)
+    ]
+
+
 def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
     """The rows of ``compute.csv`` for ``design`` and its finished ``runs`` (the report's runs table)."""
     floor = read_floor(design.bench_floor)
@@ -119,6 +144,18 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
         "s",
         "the longest run (a lower bound of any study time)",
     )
+    for sb3_variant, ours in implementation_pairs(design, runs):
+        ours_s = float(walls[runs["variant"] == ours].mean())
+        sb3_s = float(walls[runs["variant"] == sb3_variant].mean())
+        sizes = sorted(set(runs.loc[runs["variant"] == ours, "group_size"])) if "group_size" in runs else [1]
+        add(f"core_s_{ours}", ours_s, "s", f"mean core time of a {ours} run (in groups of {sizes}: its share)")
+        add(f"core_s_{sb3_variant}", sb3_s, "s", f"mean core time of a {sb3_variant} run (alone)")
+        add(
+            f"core_s_{ours}_vs_{sb3_variant}",
+            ours_s / sb3_s,
+            "x",
+            "the same protocol in this project's code and in Stable-Baselines3, both trained by the study's jobs",
+        )
     if floor is not None:
         cfgs = run_configs(design, runs)
         env_s, upd_s, cores = float(floor["env_step_floor_s"]), float(floor["update_floor_s"]), int(floor["cores"])
