@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -70,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--design", choices=design.design_names(), default="full", help="study design (default: full)")
     st.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
     st.add_argument("--only", action="append", default=None, metavar="STAGE", help="one stage (repeatable)")
+    st.add_argument("--jobs", type=_positive, default=None, help="runs evaluated at a time (default: the cores)")
 
     pl = sub.add_parser("play", help="evaluate a run's shipped policy on its test goals; --render writes a GIF")
     _run_args(pl)
@@ -207,7 +209,7 @@ def cmd_stages(args: argparse.Namespace) -> int:
     from study import schedule, stages
 
     d = schedule.resolve_design(args.design, args.results)
-    stages.run_stages(d, only=tuple(args.only or stages.STAGES))
+    stages.run_stages(d, only=tuple(args.only or stages.STAGES), jobs=args.jobs or os.cpu_count() or 1)
     return 0
 
 

@@ -627,7 +627,7 @@ def run_study(
     if report and not failed_keys:
         from study.stages import run_stages
 
-        run_stages(d)  # what the report reads besides the runs: fresh goals, rollouts, reachability
+        run_stages(d, jobs=n_jobs)  # what the report reads besides the runs: fresh goals, rollouts, reachability
     if report and failed_keys:
         failed = any(not r.ok for r in result.trained)
         why = "runs failed" if failed else f"{len(blocked)} runs need the bench extra ({INSTALL})"

@@ -275,27 +275,53 @@ def _write_rows(path: Path, rows: dict[tuple[str, int], dict[str, Any]], d: Desi
     atomic_write_bytes(path, csv_bytes([rows[k] for k in ordered], tuple(columns)))
 
 
-def run_fresh_goals(d: Design, factor: int = FRESH_FACTOR, log: Log = _stderr) -> pd.DataFrame:
+def run_fresh_goals(d: Design, factor: int = FRESH_FACTOR, log: Log = _stderr, jobs: int = 1) -> pd.DataFrame:
     """Compute the missing or stale rows of ``fresh_goals.csv`` (rewritten after every run, so that a stopped
-    stage keeps what it finished); returns the rows of the design's finished runs."""
+    stage keeps what it finished); returns the rows of the design's finished runs.
+
+    ``jobs`` > 1 evaluates that many runs at a time, each in its own process (a row depends on its run alone, so
+    the table is the same).
+    """
     path = fresh_goals_path(d)
     runs = [r for r in finished_runs(d) if r.folder.actor_file.exists()]
     rows = {(str(r["variant"]), int(r["seed"])): r.to_dict() for _, r in _read(path, FRESH_COLUMNS).iterrows()}
     todo = [r for r in runs if (r.variant, r.seed) not in rows or _key(rows[(r.variant, r.seed)]) != _run_key(r)]
-    for i, run in enumerate(todo, 1):
-        t0 = time.perf_counter()
-        try:
-            row = fresh_goal_row(run, factor)
-        except Exception as e:  # a policy this code cannot play: the report says it is not measured
-            log(f"fresh goals {i}/{len(todo)}: {run.variant} seed {run.seed} failed: {type(e).__name__}: {e}")
-            continue
+    done = 0
+
+    def finished(run: RunKey, row: dict[str, Any] | None, error: Exception | None, seconds: float) -> None:
+        nonlocal done
+        done += 1
+        if error is not None:  # a policy this code cannot play: the report says it is not measured
+            log(
+                f"fresh goals {done}/{len(todo)}: {run.variant} seed {run.seed} failed: {type(error).__name__}: {error}"
+            )
+            return
         rows[(run.variant, run.seed)] = row
         _write_rows(path, rows, d, FRESH_COLUMNS)
-        r = rows[(run.variant, run.seed)]
         log(
-            f"fresh goals {i}/{len(todo)}: {run.variant} seed {run.seed}: {r['fresh_success_rate']:.3f} on "
-            f"{r['fresh_episodes']} goals ({time.perf_counter() - t0:.0f} s)"
+            f"fresh goals {done}/{len(todo)}: {run.variant} seed {run.seed}: {row['fresh_success_rate']:.3f} on "
+            f"{row['fresh_episodes']} goals ({seconds:.0f} s)"
         )
+
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked torch or simulator state
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx) as pool:
+            futures = {pool.submit(fresh_goal_row, run, factor): run for run in todo}
+            for fut in as_completed(futures):
+                err = fut.exception()
+                finished(futures[fut], None if err else fut.result(), err, time.perf_counter() - t0)
+    else:
+        for run in todo:
+            t0 = time.perf_counter()
+            try:
+                row, err = fresh_goal_row(run, factor), None
+            except Exception as e:
+                row, err = None, e
+            finished(run, row, err, time.perf_counter() - t0)
     return current_rows(_read(path, FRESH_COLUMNS), runs)
 
 
@@ -523,8 +549,10 @@ def run_reachability(d: Design, n_goals: int = N_GOALS, steps: int = STEPS, log:
 
 
 # -- all of them --------------------------------------------------------------------------------------------
-def run_stages(d: Design, only: Sequence[str] = STAGES, log: Log = _stderr) -> dict[str, pd.DataFrame]:
-    """Bring every stage of ``only`` up to date for the finished runs of ``d``; returns each stage's table."""
+def run_stages(d: Design, only: Sequence[str] = STAGES, log: Log = _stderr, jobs: int = 1) -> dict[str, pd.DataFrame]:
+    """Bring every stage of ``only`` up to date for the finished runs of ``d``; returns each stage's table.
+
+    ``jobs``: runs evaluated at a time by the fresh-goal stage (the others are short)."""
     from study.config import ConfigError
 
     unknown = [s for s in only if s not in STAGES]
@@ -538,5 +566,5 @@ def run_stages(d: Design, only: Sequence[str] = STAGES, log: Log = _stderr) -> d
     if "rollouts" in only:
         out["rollouts"] = run_rollouts(d, log=log)
     if "fresh_goals" in only:
-        out["fresh_goals"] = run_fresh_goals(d, log=log)
+        out["fresh_goals"] = run_fresh_goals(d, log=log, jobs=jobs)
     return out

@@ -10,8 +10,9 @@ import pytest
 import synthetic as sy
 
 from study import design as design_mod
-from study import envs, stages
+from study import envs, schedule, stages
 from study.analysis.tables import current_manifest, load_stage_outputs, load_study
+from study.config import TRAINING_CODE_VERSION
 
 
 @pytest.fixture
@@ -61,15 +62,36 @@ def test_fresh_goal_stage_is_incremental(study, monkeypatch):
     assert calls[4:] == [study.runs()[0], study.runs()[3]]
 
 
+def test_fresh_goals_in_parallel_give_the_table_of_one_process(tmp_path):
+    """Two worker processes play two tiny runs' actors: the rows are what one process writes."""
+    from study.train import train_run
+
+    tiny = {"episodes": 1, "eval_episodes": 2, "eval_interval": 1, "max_episode_steps": 10}
+    d = sy.synthetic_design(tmp_path, variants=("core",), seeds=(3, 10), overrides=tiny)
+    for seed in d.seeds:
+        train_run(schedule.run_config(d, "core", seed), d.run_dir("core", seed), progress=False)
+    quiet = lambda msg: None  # noqa: E731
+    parallel = stages.run_fresh_goals(d, factor=3, log=quiet, jobs=2)
+    stages.fresh_goals_path(d).unlink()
+    alone = stages.run_fresh_goals(d, factor=3, log=quiet, jobs=1)
+    assert len(parallel) == 2 and (parallel["fresh_episodes"] == 6).all()
+    pd.testing.assert_frame_equal(parallel, alone)
+
+
 def test_stage_rows_of_other_runs_are_not_read(study, monkeypatch):
     stages.run_manifest(study, log=lambda m: None)
     data = load_study(study)
     rows = pd.DataFrame(
         [
             {c: 0 for c in stages.FRESH_COLUMNS}
-            | {"variant": "core", "seed": 3, "config_hash": data.runs["config_hash"].iloc[0], "code_version": 1},
+            | {
+                "variant": "core",
+                "seed": 3,
+                "config_hash": data.runs["config_hash"].iloc[0],
+                "code_version": TRAINING_CODE_VERSION,
+            },
             {c: 0 for c in stages.FRESH_COLUMNS}
-            | {"variant": "core", "seed": 10, "config_hash": "stale", "code_version": 1},
+            | {"variant": "core", "seed": 10, "config_hash": "stale", "code_version": TRAINING_CODE_VERSION},
         ]
     )
     rows.to_csv(stages.fresh_goals_path(study), index=False)
