@@ -119,6 +119,20 @@ def test_compute_section_states_the_run_time(study):
     assert "### Provenance and compute" in report.read_text() and "No floor measurement" in report.read_text()
 
 
+def test_the_study_floor_counts_every_run_of_the_design_also_in_a_partial_study(ablations):
+    from study.analysis import compute
+
+    d = sy.synthetic_design(ablations, variants=("core", "no_her"), seeds=(3, 10))
+    for seed in d.seeds:
+        sy.write_run(d, "core", seed)  # no_her not trained yet
+    floor = {"env_step_floor_s": 1e-3, "update_floor_s": 2e-3, "cores": 2, "machine": "test"}
+    d.bench_floor.write_text(json.dumps(floor))
+    runs = load_study(d, allow_partial=True).runs
+    q = compute.compute_table(d, runs).set_index("quantity")["value"]
+    assert float(q["study_floor_s"]) == pytest.approx(len(d.runs()) * float(q["floor_run_s"]) / 2, rel=1e-5)
+    assert int(q["runs_finished"]) == 2
+
+
 def _table_after(text: str, header_start: str) -> list[list[str]]:
     lines = text.splitlines()
     i = next(i for i, line in enumerate(lines) if line.startswith(header_start))

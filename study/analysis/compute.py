@@ -18,7 +18,7 @@ from typing import Any
 
 import pandas as pd
 
-from study.design import Design
+from study.design import BASE_VARIANT, Design
 
 COLUMNS = ("quantity", "value", "unit", "how")
 
@@ -169,8 +169,14 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
         if finished:
             ratio = float(walls.dropna().sum()) / sum(finished)
             add("run_time_vs_floor", ratio, "x", "run_wall_s_sum / the floor of the same runs")
-        study_floor = sum(per_run[v] for v, _ in design.runs() if v in per_run) / cores
-        add("study_floor_s", study_floor, "s", f"floor of every run of the design / {cores} cores")
+        base = per_run.get(BASE_VARIANT, slowest)
+        study_floor = sum(per_run.get(v, base) for v, _ in design.runs()) / cores
+        add(
+            "study_floor_s",
+            study_floor,
+            "s",
+            f"floor of every run of the design / {cores} cores (a variant without a finished run at core's steps)",
+        )
         add(
             "study_wall_s_at_cores",
             float(walls.sum()) / cores * len(design.runs()) / max(1, int(walls.notna().sum())),
