@@ -72,13 +72,19 @@ class _Steps:
     total_updates: int
 
 
+def variant_configs(design: Design, runs: pd.DataFrame) -> dict[str, dict[str, Any]]:
+    """Per variant with a finished run, the resolved config in its first run's run.json."""
+    out: dict[str, dict[str, Any]] = {}
+    for v in dict.fromkeys(runs["variant"]) if len(runs) else ():
+        seed = int(runs.loc[runs["variant"] == v, "seed"].iloc[0])
+        out[v] = json.loads((design.run_dir(v, seed) / "run.json").read_text()).get("config", {})
+    return out
+
+
 def run_configs(design: Design, runs: pd.DataFrame) -> dict[str, _Steps]:
     """Per variant with a finished run, the step counts of its config, read from that run's run.json."""
     out: dict[str, _Steps] = {}
-    for v in dict.fromkeys(runs["variant"]) if len(runs) else ():
-        seed = int(runs.loc[runs["variant"] == v, "seed"].iloc[0])
-        meta = json.loads((design.run_dir(v, seed) / "run.json").read_text())
-        c = meta.get("config", {})
+    for v, c in variant_configs(design, runs).items():
         episodes, interval = int(c["episodes"]), int(c["eval_interval"])
         out[v] = _Steps(
             episodes=episodes,
@@ -97,11 +103,7 @@ IGNORED_IN_PAIRING = ("variant", "seed", "description", "implementation", "check
 def implementation_pairs(design: Design, runs: pd.DataFrame) -> list[tuple[str, str]]:
     """``(sb3 variant, our variant)`` with finished runs whose configs (run.json) differ only in
     :data:`IGNORED_IN_PAIRING`: the same protocol trained by Stable-Baselines3 and by this project's code."""
-    configs: dict[str, dict[str, Any]] = {}
-    for v in dict.fromkeys(runs["variant"]) if len(runs) else ():
-        seed = int(runs.loc[runs["variant"] == v, "seed"].iloc[0])
-        c = json.loads((design.run_dir(v, seed) / "run.json").read_text()).get("config", {})
-        configs[v] = c
+    configs = variant_configs(design, runs)
 
     def core_of(c: dict[str, Any]) -> dict[str, Any]:
         return {k: val for k, val in c.items() if k not in IGNORED_IN_PAIRING}
