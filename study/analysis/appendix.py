@@ -304,7 +304,9 @@ def compute_text(res: Results) -> str:
             f"{float(q['invocations_wall_s']) / 3600:.2f} h of wall time in all, and finished "
             f"{q['invocations_runs_trained']} runs"
             + (
-                f": {float(q['invocations_vs_floor']):.2f}x the floor of those runs."
+                f": {float(q['invocations_vs_floor']):.2f}x the floor of those runs, a lower bound (a stopped "
+                "invocation logs its time up to its last finished run, so its work on runs it left at a "
+                "checkpoint is missing here; the runs' own wall times above count it)."
                 if "invocations_vs_floor" in q
                 else "."
             )

@@ -204,7 +204,8 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
                 "invocations_vs_floor",
                 float(log["wall_s"].sum()) / (fl / jobs),
                 "x",
-                f"invocations_wall_s / (floor of the runs they finished / {jobs} jobs); runs resumed from an "
-                "earlier invocation's checkpoint count in full, so this slightly flatters",
+                f"invocations_wall_s / (floor of the runs they finished / {jobs} jobs); a lower bound: a stopped "
+                "invocation's row ends at its last finished run, so its work on runs it left at a checkpoint is "
+                "not counted (those runs count in full in the invocation that finished them)",
             )
     return pd.DataFrame(rows, columns=list(COLUMNS))
