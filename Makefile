@@ -9,7 +9,11 @@ STAMP := $(VENV)/.installed-stamp
 KERNEL := sac-her
 STUDY ?= full
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
-NAME ?= per
+# the variant of `make ablation` (no default: without it the command lists the variants)
+NAME ?=
+# DRY=1: `make study` / `make ablation` print what they would train and what is up to date, and stop
+DRY ?=
+DRY_ARG := $(if $(DRY),--dry-run,)
 EXECUTOR ?= local
 # runs per training job, updates in lockstep (empty: 5 with the local executor, 1 with ray); same files as alone
 GROUP ?=
@@ -17,7 +21,7 @@ GROUP_ARG := $(if $(GROUP),--group $(GROUP),)
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}'
-	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), GROUP=N runs per job (default 5; 1: alone), NAME=<variant> for ablation, EXECUTOR=local|ray (ray: Ray tasks on RAY_ADDRESS or a local instance)"
+	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), GROUP=N runs per job (default 5; 1: alone), NAME=<variant> for ablation (required), DRY=1 (study, ablation: print the plan, train nothing), EXECUTOR=local|ray (ray: Ray tasks on RAY_ADDRESS or a local instance)"
 
 # The venv is rebuilt from the lock file whenever the lock file or pyproject.toml changes.
 # torch==2.13.0 goes first so that nothing can pull a CUDA build.
@@ -54,11 +58,11 @@ test-fast: $(STAMP) ## run the unit tier alone (under a minute; tiers: tests/con
 test-slow: $(STAMP) ## run the slow "it learns" test (core seed 42 reaches 0.9 within 500 episodes)
 	$(PY) -m pytest -q -m slow
 
-study: $(STAMP) ## train every missing or stale run of the design (STUDY=full|smoke), then build the report
-	$(PY) -m study study --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG)
+study: $(STAMP) ## train every missing or stale run of the design (STUDY=full|smoke), then build the report (DRY=1: the plan only)
+	$(PY) -m study study --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG) $(DRY_ARG)
 
-ablation: $(STAMP) ## run one ablation notebook: NAME=<variant> across the design's seeds, next to core
-	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG)
+ablation: $(STAMP) ## run one ablation notebook: NAME=<variant> (required) across the design's seeds, next to core
+	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG) $(DRY_ARG)
 
 report: $(STAMP) ## rebuild the report from the existing runs (no training; a stage runs only where its output is missing)
 	$(PY) -m study stages --design $(STUDY)

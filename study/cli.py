@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import typing
 from pathlib import Path
+from typing import Any
 
 from study import design
 from study.config import ConfigError, load_config, parse_override, read_variant_file
@@ -32,11 +34,52 @@ def _positive(text: str) -> int:
     return value
 
 
+def _design(text: str) -> str:
+    names = design.design_names()
+    if text not in names:
+        raise argparse.ArgumentTypeError(
+            f"unknown study design {text!r}{design.did_you_mean(text, names)}; choose one of {', '.join(names)}"
+        )
+    return text
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the error on the first line of stderr (then the usage), as every other error of the CLI."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"error: {message}\n{self.format_usage()}run `{self.prog} --help` for the options\n")
+
+
+def _sub(sub: Any, name: str, summary: str, epilog: str) -> argparse.ArgumentParser:
+    """A subcommand with a one-line description (``summary``) and examples (``epilog``) in its ``--help``."""
+    return sub.add_parser(
+        name,
+        help=summary,
+        description=summary[0].upper() + summary[1:] + ".",
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+
+
+TRAIN_EPILOG = """\
+where the run goes:
+  a run of the full design (a variant and seed that designs/full.toml lists, no --episodes, no --set) goes to
+  results/runs/<variant>/seed-<seed>/: when that folder holds the run already, complete, it says "up to date"
+  and trains nothing. Any other run goes to results-scratch/runs/<variant>/seed-<seed>/, which git ignores.
+  --out DIR or --results DIR choose the folder. A complete run of another config or training-code version is
+  never replaced: the command stops (exit 2) unless --force.
+
+examples:
+  python -m study train --variant per --seed 3 --episodes 40 --set eval_episodes=20   # results-scratch/
+  python -m study train --variant core --seed 42 --out /tmp/core-42                    # a full run, elsewhere
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m study", description=__doc__)
+    p = _Parser(prog="python -m study", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("train", help="train one (variant, seed) run and write its run folder")
+    t = _sub(sub, "train", "train one (variant, seed) run and write its run folder", TRAIN_EPILOG)
     _run_args(t)
     t.add_argument("--episodes", type=_positive, default=None, help="training episodes (default: the protocol's)")
     t.add_argument(
@@ -47,33 +90,72 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override any config key, e.g. --set eval_episodes=10 (repeatable)",
     )
-    t.add_argument("--out", type=Path, default=None, help="write the run folder here instead")
+    t.add_argument(
+        "--out", type=Path, default=None, help="write the run folder here (default: see 'where the run goes')"
+    )
+    t.add_argument(
+        "--force", action="store_true", help="replace a complete run in the folder, whatever its config (retrains)"
+    )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument(
         "--no-resume", action="store_true", help="ignore a checkpoint of an interrupted run and start from episode 0"
     )
 
-    sub.add_parser("variants", help="list the variants with their one-line descriptions")
+    _sub(
+        sub,
+        "variants",
+        "list the variants with their one-line descriptions and what each changes",
+        "example:\n  python -m study variants",
+    )
 
-    s = sub.add_parser("study", help="train every missing or stale run of a design, then build the report")
+    s = _sub(
+        sub,
+        "study",
+        "train every missing or stale run of a design, then build the report",
+        "examples:\n  python -m study study --dry-run              # what it would train, what is up to date\n"
+        "  python -m study study --design smoke --jobs 2   # the tiny design under results-smoke/",
+    )
     _pipeline_args(s)
-    a = sub.add_parser("ablation", help="one variant's ablation notebook next to core (trains missing runs)")
-    a.add_argument("variant", help="a file name in ablations/ (not core)")
+    a = _sub(
+        sub,
+        "ablation",
+        "one variant's ablation notebook next to core (trains its missing or stale runs first)",
+        "examples:\n  python -m study ablation per             # results/ablations/per.ipynb\n"
+        "  python -m study ablation per --dry-run   # what it would train",
+    )
+    a.add_argument("variant", nargs="?", default=None, help="a variant of the design (not core)")
     _pipeline_args(a)
 
-    r = sub.add_parser("report", help="build the report from existing runs (no training), with an HTML rendering")
-    r.add_argument("--design", choices=design.design_names(), default="full", help="study design (default: full)")
+    r = _sub(
+        sub,
+        "report",
+        "build the report from the existing runs (no training), with its HTML rendering",
+        "examples:\n  python -m study report                          # report/REPORT.md and REPORT.html\n"
+        "  python -m study report --design smoke --allow-partial",
+    )
+    r.add_argument("--design", type=_design, default="full", help=_DESIGN_HELP)
     r.add_argument("--allow-partial", action="store_true", help="build a PARTIAL report when runs are missing")
     r.add_argument("--reps", type=_positive, default=None, help="bootstrap resamples (default: the design's)")
     r.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
 
-    st = sub.add_parser("stages", help="the stages the report reads (fresh goals, rollouts, reachability); no training")
-    st.add_argument("--design", choices=design.design_names(), default="full", help="study design (default: full)")
+    st = _sub(
+        sub,
+        "stages",
+        "compute what the report reads besides the runs (fresh goals, rollouts, reachability); no training",
+        "examples:\n  python -m study stages\n  python -m study stages --only fresh_goals --jobs 2",
+    )
+    st.add_argument("--design", type=_design, default="full", help=_DESIGN_HELP)
     st.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
     st.add_argument("--only", action="append", default=None, metavar="STAGE", help="one stage (repeatable)")
     st.add_argument("--jobs", type=_positive, default=None, help="runs evaluated at a time (default: the cores)")
 
-    pl = sub.add_parser("play", help="evaluate a run's shipped policy on its test goals; --render writes a GIF")
+    pl = _sub(
+        sub,
+        "play",
+        "evaluate a run's shipped policy on its test goals (--render also writes a GIF)",
+        "examples:\n  python -m study play --variant core --seed 42\n"
+        "  python -m study play --variant no_her --seed 42 --render no_her.gif",
+    )
     _run_args(pl)
     pl.add_argument(
         "--episodes", type=_positive, default=None, help="test episodes (default: the run's, as in its evaluations)"
@@ -96,9 +178,15 @@ def _run_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+_DESIGN_HELP = "study design: a file name in designs/ (default: full)"
+
+
 def _pipeline_args(p: argparse.ArgumentParser) -> None:
     """The options shared by ``study`` and ``ablation``."""
-    p.add_argument("--design", choices=design.design_names(), default="full", help="study design (default: full)")
+    p.add_argument("--design", type=_design, default="full", help=_DESIGN_HELP)
+    p.add_argument(
+        "--dry-run", action="store_true", help="print what would be trained and what is up to date, then stop"
+    )
     p.add_argument("--jobs", type=_positive, default=None, help="parallel jobs (default: the number of cores)")
     p.add_argument(
         "--group",
@@ -119,14 +207,21 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.episodes is not None:
         overrides["episodes"] = args.episodes
     cfg = load_config(args.variant, args.seed, overrides)
-    from study.train import train_run  # after the config checks: a typo is reported without importing torch
+    from study import schedule  # after the config checks: a typo is reported without importing torch
 
-    out = args.out or design.run_dir(args.results or design.FULL.results_root, cfg.variant, cfg.seed)
-    result = train_run(cfg, out, progress=not args.no_progress, resume=not args.no_resume)
+    out, scratch = schedule.train_target(cfg, args.out, args.results)
+    where = design.rel_path(out)
+    name = f"{cfg.variant} seed {cfg.seed}"
+    if scratch:
+        print(f"{name}: not a run of the full design ({scratch}): writing to {where}, git-ignored", file=sys.stderr)
+    result = schedule.train_into(cfg, out, force=args.force, progress=not args.no_progress, resume=not args.no_resume)
+    if result is None:
+        print(f"{name}: up to date in {where} (complete, same config and training code); nothing trained")
+        return 0
     last = result.evals[-1]
     print(
-        f"{cfg.variant} seed {cfg.seed}: final success {last['success_rate']:.2f} after {last['episode']} "
-        f"episodes, {result.wall_s:.0f} s -> {out}"
+        f"{name}: final success {last['success_rate']:.2f} after {last['episode']} episodes, "
+        f"{result.wall_s:.0f} s -> {where}"
     )
     return 0
 
@@ -164,6 +259,10 @@ def cmd_study(args: argparse.Namespace) -> int:
     from study import schedule
 
     d = schedule.resolve_design(args.design, args.results)
+    if args.dry_run:
+        group = schedule.resolve_group_size(args.executor, args.group)
+        print(schedule.describe_dry_run(d, schedule.plan(d), group))
+        return 0
     try:
         result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress, group=args.group)
     except KeyboardInterrupt:
@@ -177,6 +276,22 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     from study import schedule
 
     d = schedule.resolve_design(args.design, args.results)
+    names = schedule.ablation_variants(d)
+    if args.variant is None:
+        raise ConfigError(
+            f"name the variant: python -m study ablation <variant> (make ablation NAME=<variant>); the variants of "
+            f"the {d.name} design: {', '.join(names)}"
+        )
+    if args.variant != design.BASE_VARIANT and not design.variant_file(args.variant).exists():
+        raise ConfigError(
+            f"unknown variant {args.variant!r}{design.did_you_mean(args.variant, names)}; the variants of the "
+            f"{d.name} design: {', '.join(names)}"
+        )
+    if args.dry_run:
+        group = schedule.resolve_group_size(args.executor, args.group)
+        states = schedule.plan(d, [design.BASE_VARIANT, args.variant])
+        print(schedule.describe_dry_run(d, states, group, ablation=args.variant))
+        return 0
     try:
         result = schedule.run_ablation(
             d, args.variant, args.jobs, args.executor, progress=not args.no_progress, group=args.group
@@ -216,11 +331,9 @@ def cmd_stages(args: argparse.Namespace) -> int:
 def cmd_play(args: argparse.Namespace) -> int:
     if args.render is not None and args.render.suffix.lower() != ".gif":
         raise ConfigError(f"--render writes a GIF: give a path ending in .gif, got {str(args.render)!r}")
-    if args.run is None and not design.variant_file(args.variant).exists():
-        known = ", ".join(design.available_variants())
-        raise ConfigError(f"unknown variant {args.variant!r}; known variants: {known}")
-    folder = args.run or design.run_dir(args.results or design.FULL.results_root, args.variant, args.seed)
-    from study.play import play, write_gif
+    from study.play import locate_run, play, write_gif
+
+    folder = args.run or locate_run(args.results or design.FULL.results_root, args.variant, args.seed).path
 
     res = play(folder, args.episodes, render_episodes=args.render_episodes if args.render else 0)
     n = len(res.seeds)

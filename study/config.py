@@ -217,22 +217,34 @@ def _coerce(key: str, value: Any, source: str) -> Any:
     return value
 
 
+NAMED_ELSEWHERE = {
+    "seed": "a run's seed comes from --seed (python -m study train --seed {value}) or a design's seeds list",
+    "variant": "the variant comes from --variant (python -m study train --variant {value}), i.e. a file name in "
+    "ablations/",
+}
+"""Run fields that no variant file, design override or ``--set`` may set, and where each comes from instead."""
+
+
 def _check_keys(values: dict[str, Any], source: str) -> None:
-    for key in values:
-        if key not in FIELDS or key in ("variant", "seed"):
-            close = difflib.get_close_matches(key, FIELDS, n=1)
+    keys = sorted(k for k in FIELDS if k not in NAMED_ELSEWHERE)
+    for key, value in values.items():
+        if key in NAMED_ELSEWHERE:
+            where = NAMED_ELSEWHERE[key].format(value=value)
+            raise ConfigError(f"{source}: {key!r} cannot be set as a config key: {where}")
+        if key not in FIELDS:
+            close = difflib.get_close_matches(key, keys, n=1)
             hint = f"did you mean {close[0]!r}? " if close else ""
-            raise ConfigError(
-                f"{source}: unknown key {key!r}. {hint}Allowed keys: {', '.join(sorted(FIELDS))} "
-                "(variant and seed come from the file name and the command line)"
-            )
+            raise ConfigError(f"{source}: unknown key {key!r}. {hint}Allowed keys: {', '.join(keys)}")
 
 
 def read_variant_file(path: Path) -> dict[str, Any]:
     """The validated key/value pairs of one variant file (types checked, nothing merged yet)."""
     if not path.exists():
-        known = ", ".join(design.available_variants())
-        raise ConfigError(f"unknown variant {path.stem!r}: no file {path}. Known variants: {known}")
+        names = design.available_variants()
+        raise ConfigError(
+            f"unknown variant {path.stem!r}{design.did_you_mean(path.stem, names)}: no file {path}. "
+            f"Known variants: {', '.join(names)}"
+        )
     try:
         with path.open("rb") as f:
             raw = tomllib.load(f)

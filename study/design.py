@@ -8,6 +8,7 @@ depend on it.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import os
 import tomllib
@@ -21,6 +22,11 @@ ABLATIONS_DIR = Path(os.environ.get("STUDY_ABLATIONS", REPO_ROOT / "ablations"))
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
 # Checkpoints and other regenerable state: never committed (see .gitignore).
 CACHE_ROOT = Path(os.environ.get("STUDY_CACHE", REPO_ROOT / ".cache"))
+
+SCRATCH_ROOT = REPO_ROOT / "results-scratch"
+"""Where ``python -m study train`` writes a run that is not one of the full design's runs (any ``--episodes`` or
+``--set``, a seed or variant the design does not list) unless ``--out`` or ``--results`` names a folder: git
+ignores it, so a trial run never replaces or joins the committed ones in ``results/``."""
 
 DESIGNS_DIR = Path(os.environ.get("STUDY_DESIGNS", REPO_ROOT / "designs"))
 """The design files (``<name>.toml``) and the comparisons they name; STUDY_DESIGNS points at another folder."""
@@ -47,6 +53,12 @@ PREDICTIONS = ("higher", "lower", "two-sided")
 
 class DesignError(ValueError):
     """A design file that cannot be used; the message names the file, the line and the fix."""
+
+
+def did_you_mean(name: object, choices: list[str] | tuple[str, ...]) -> str:
+    """``" (did you mean 'x'?)"`` for the choice closest to a misspelled ``name`` (difflib), else ``""``."""
+    close = difflib.get_close_matches(str(name), list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 @dataclass(frozen=True)
@@ -254,8 +266,9 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
     def check_variant(name: Any, where: str, line: int) -> str:
         if not isinstance(name, str) or name not in known:
             raise DesignError(
-                f"{where} (line {_line_of(text, str(name), line)}): variant {name!r} has no file in "
-                f"{ABLATIONS_DIR}; add ablations/{name}.toml or use one of {sorted(known)}"
+                f"{where} (line {_line_of(text, str(name), line)}): variant {name!r}"
+                f"{did_you_mean(name, sorted(known))} has no file in {ABLATIONS_DIR}; add ablations/{name}.toml or use "
+                f"one of {sorted(known)}"
             )
         return name
 
@@ -379,7 +392,8 @@ def read_design(path: Path) -> Design:
         line = _line_of(text, f'"{v}"', start)
         if v not in known:
             raise DesignError(
-                f"{path}:{line}: unknown variant {v!r}: no file ablations/{v}.toml. Known variants: {', '.join(known)}"
+                f"{path}:{line}: unknown variant {v!r}{did_you_mean(v, known)}: no file ablations/{v}.toml. "
+                f"Known variants: {', '.join(known)}"
             )
         if v in seen:
             raise DesignError(f"{path}:{line}: variant {v!r} is listed twice; remove one of the lines")
@@ -445,7 +459,10 @@ def designs() -> dict[str, Design]:
 def get_design(name: str) -> Design:
     """The design called ``name`` (a file in ``designs/``), with a clear error otherwise."""
     if name not in design_names():
-        raise DesignError(f"unknown study design {name!r}; choose one of {design_names()} (files in {DESIGNS_DIR})")
+        raise DesignError(
+            f"unknown study design {name!r}{did_you_mean(name, design_names())}; choose one of "
+            f"{', '.join(design_names())} (files in {DESIGNS_DIR})"
+        )
     return designs()[name]
 
 

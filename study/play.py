@@ -62,6 +62,52 @@ class PlayResult:
         return pd.read_csv(path).iloc[-1].to_dict()
 
 
+def shipped_seeds(results_root: Path, variant: str) -> list[int]:
+    """The seeds of ``variant`` under ``results_root`` whose run folder ships a policy (a complete run.json and
+    ``actor.safetensors``), ascending."""
+    from study import design
+
+    parent = design.run_dir(results_root, variant, 0).parent
+    seeds = []
+    for p in parent.glob("seed-*") if parent.is_dir() else []:
+        run, seed = RunFolder(p), p.name.removeprefix("seed-")
+        if seed.isdigit() and run.is_complete() and run.actor_file.exists():
+            seeds.append(int(seed))
+    return sorted(seeds)
+
+
+def locate_run(results_root: Path, variant: str, seed: int) -> RunFolder:
+    """The run folder of (``variant``, ``seed``) under ``results_root``, with a message that names what is missing
+    (the results root, the variant's file, or that seed: then the seeds that ship a policy) and the fix."""
+    from study import design
+
+    root = Path(results_root)
+    names = design.available_variants()
+    if variant not in names:
+        raise ConfigError(
+            f"unknown variant {variant!r}{design.did_you_mean(variant, names)}; known variants: {', '.join(names)}"
+        )
+    if not root.is_dir():
+        raise ConfigError(
+            f"results root {root} does not exist: --results names a folder holding runs/<variant>/seed-<seed>/ "
+            f"(default: {design.rel_path(design.FULL.results_root)}/)"
+        )
+    folder = RunFolder(design.run_dir(root, variant, seed))
+    if folder.run_json.exists():
+        return folder  # play says what is wrong with it, if anything
+    seeds = shipped_seeds(root, variant)
+    where = design.rel_path(folder.path.parent)
+    if seeds:
+        raise ConfigError(
+            f"{variant} has no run with seed {seed} in {where}/; the seeds that ship a policy there: "
+            f"{', '.join(map(str, seeds))} (e.g. --seed {seeds[0]})"
+        )
+    raise ConfigError(
+        f"{variant} has no shipped run in {where}/ (no seed-<seed> folder with a finished run); train one: "
+        f"python -m study train --variant {variant} --seed {seed} (or make study)"
+    )
+
+
 def _require_policy(folder: RunFolder) -> dict[str, Any]:
     meta = folder.read_meta()
     seed = folder.path.name.removeprefix("seed-")

@@ -27,6 +27,7 @@ Jobs of other notebooks (the ablation notebooks) read ``results/`` and run on th
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import socket
@@ -39,7 +40,7 @@ from typing import Any, ClassVar
 
 from study.config import ConfigError
 from study.executors import Event, Job, JobResult, LocalExecutor, OnEvent, run_job
-from study.runs import RunWriteError, atomic_write_bytes, atomic_write_text
+from study.runs import RunExistsError, RunWriteError, atomic_write_bytes, atomic_write_text
 
 INSTALL_HINT = (
     "the ray executor needs Ray, an optional extra: pip install '.[ray]' "
@@ -277,12 +278,56 @@ class _Mailbox:
 
 
 # -- the driver side ----------------------------------------------------------------------------------------
-def clear_outputs(job: Job) -> None:
-    """Remove what an earlier attempt of ``job`` left on the driver (a local run does the same as it starts)."""
+RUN_DATA = ("run.json", "evals.csv", "train.csv", "actor.safetensors")
+"""The files of a finished run that the driver never replaces or removes while the run is up to date."""
+
+
+def design_hash(job: Job) -> str:
+    """The config hash the job's design gives its (variant, seed) run: what a retrain of that run trains."""
+    from study import schedule
+
+    p = job.parameters
+    try:
+        d = schedule.resolve_design(p["design"], p["results_root"])
+        return schedule.run_config(d, p["variant"], int(p["seed"])).config_hash()
+    except KeyError as e:
+        raise ValueError(f"job {job.key} has no {e} parameter; it is not a training job of a design") from None
+
+
+def keeps_run(job: Job, files: dict[str, bytes] | None = None) -> bool:
+    """Whether the driver's run folder of ``job`` holds a run that the job's files must not touch.
+
+    True when it holds the design's run, complete and up to date (a job that only executed the notebook of a
+    finished run, or trained it again meanwhile): its run files stay, only the notebook and the log are written.
+    False when the folder holds no complete run, or a complete run of an older config or code version and the
+    returned run (``files``; none: a lost task) is the design's own retrain of it. Otherwise
+    :class:`study.runs.RunExistsError` (:func:`study.runs.check_target`), and nothing is written.
+    """
+    from study.config import TRAINING_CODE_VERSION
+    from study.runs import check_target
+
+    own = design_hash(job)
+    returned = next((v for k, v in (files or {}).items() if PurePosixPath(k).name == "run.json"), None)
+    try:
+        new = json.loads(returned).get("config_hash", own) if returned is not None else own
+    except (ValueError, AttributeError):
+        new = own  # a run.json that is not JSON is an attempt of the design's run that failed
+    fix = "the Ray task returned another run than its design's; nothing of it was written (check the worker's code)"
     folder = Path(job.output).parent
-    (folder / "run.json").unlink(missing_ok=True)  # first: from here on the folder never looks finished
+    if not check_target(folder, own, TRAINING_CODE_VERSION, retrain_hash=own):
+        return True
+    return not check_target(folder, new, TRAINING_CODE_VERSION, retrain_hash=own, fix=fix)
+
+
+def clear_outputs(job: Job, keep_run: bool = False) -> None:
+    """Remove what an earlier attempt of ``job`` left on the driver (a local run does the same as it starts);
+    with ``keep_run``, only the notebooks and the log (the finished run's files stay)."""
+    folder = Path(job.output).parent
+    if not keep_run:
+        (folder / "run.json").unlink(missing_ok=True)  # first: from here on the folder never looks finished
     for name in RUN_FILES:
-        (folder / name).unlink(missing_ok=True)
+        if not (keep_run and name in RUN_DATA):
+            (folder / name).unlink(missing_ok=True)
     Path(job.log).unlink(missing_ok=True)
 
 
@@ -294,9 +339,18 @@ def _probe(address: str, timeout_s: float = 10.0) -> None:
 
 
 def write_outcome(job: Job, files: dict[str, bytes]) -> None:
-    """Write a task's files where a local run of ``job`` writes them: old run files removed, run.json last."""
+    """Write a task's files where a local run of ``job`` writes them: old run files removed, run.json last.
+
+    A complete run on the driver is replaced only by its design's retrain of it (:func:`keeps_run`): while it is
+    up to date only the notebook and the log are written, and a returned run of another config is refused.
+    """
     root = results_root(job)
-    clear_outputs(job)
+    keep = keeps_run(job, files)
+    if keep:
+        files = {k: v for k, v in files.items() if PurePosixPath(k).name not in RUN_DATA}
+    for rel in files:
+        safe_join(root, rel)  # every path is checked before anything is removed
+    clear_outputs(job, keep_run=keep)
     for rel in sorted(files, key=lambda r: (PurePosixPath(r).name == "run.json", r)):
         path = safe_join(root, rel)
         atomic_write_bytes(path, files[rel])  # with the umask's mode, as every local write
@@ -441,14 +495,18 @@ class RayExecutor:
             write_outcome(job, outcome.files)
             if not Path(job.log).exists():  # the job failed before it opened its log
                 atomic_write_text(Path(job.log), f"# {job.key}: no log came back from the worker\n{error}\n")
-        except RunWriteError as e:
-            return JobResult(job, False, wall_s, f"RunWriteError: {e}")
+        except (RunWriteError, RunExistsError) as e:
+            return JobResult(job, False, wall_s, f"{type(e).__name__}: {e}")
         return JobResult(job, outcome.ok, outcome.wall_s if attempts <= 1 else wall_s, error)
 
     def _lost(self, job: Job, error: str) -> JobResult:
         """A job whose task returned nothing: the reason goes to its log, as a local failure's would."""
         try:
-            clear_outputs(job)
+            keep = keeps_run(job)
+        except (ValueError, RunExistsError):
+            keep = True  # when in doubt, a run on the driver stays
+        try:
+            clear_outputs(job, keep_run=keep)
             atomic_write_text(Path(job.log), f"# {job.key}: Ray task failed, no output came back\n{error}\n")
         except (OSError, RunWriteError):
             pass

@@ -33,6 +33,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from study import design
+from study.config import ConfigError
 
 EVAL_COLUMNS = ("episode", "env_steps", "success_rate", "mean_final_distance")
 TRAIN_COLUMNS = (
@@ -80,6 +81,46 @@ class RunWriteError(OSError):
 
 class RunBusyError(RuntimeError):
     """Another process is training the same run folder right now."""
+
+
+class RunExistsError(ConfigError):
+    """The run folder holds a complete run that writing this one would replace; nothing was written."""
+
+
+def check_target(
+    folder: Path,
+    config_hash: str,
+    code_version: int,
+    retrain_hash: str | None = None,
+    force: bool = False,
+    fix: str = "write it elsewhere with --out DIR, or replace that run with --force",
+) -> bool:
+    """Whether a run of ``config_hash`` (training-code ``code_version``) is to be trained into ``folder``.
+
+    The one rule every writer of a run folder follows, so that a complete run is replaced only on purpose:
+
+    - False: the folder holds this run, complete (up to date): there is nothing to train (unless ``force``);
+    - True: the folder holds no complete run (missing, interrupted or failed), or ``force``, or the complete run
+      it holds is to be retrained by its design: ``config_hash == retrain_hash``, the design's own config for that
+      (variant, seed), replacing a run of an older config or training-code version;
+    - otherwise :class:`RunExistsError`, naming the folder, what differs and ``fix``.
+    """
+    run = RunFolder(Path(folder))
+    if not force and run.is_up_to_date(config_hash, code_version):
+        return False
+    meta = run.read_meta()
+    if force or not (meta and meta.get("complete") is True) or config_hash == retrain_hash:
+        return True
+    differs = []
+    if meta.get("config_hash") != config_hash:
+        differs.append(f"config hash {meta.get('config_hash')}, this run's is {config_hash}")
+    if meta.get("code_version") != code_version:
+        differs.append(f"training-code version {meta.get('code_version')}, this code's is {code_version}")
+    what = "; ".join(differs) or "but its evals.csv or train.csv is missing"
+    raise RunExistsError(
+        f"{design.rel_path(run.path)} holds a complete run of another config or code ({what}); nothing was "
+        f"written: {fix}"
+    )
 
 
 @contextmanager

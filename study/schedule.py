@@ -28,7 +28,7 @@ from study import design as design_mod
 from study.config import TRAINING_CODE_VERSION, ConfigError, RunConfig, load_config
 from study.design import Design
 from study.executors import EXECUTORS, Event, Executor, Job, JobResult, LocalExecutor, run_job
-from study.runs import RunFolder, atomic_write_bytes, csv_bytes, machine
+from study.runs import RunFolder, RunResult, atomic_write_bytes, csv_bytes, machine
 
 Status = Literal["done", "missing", "incomplete", "stale"]
 RUN_FILES = ("run.json", "evals.csv", "train.csv", "actor.safetensors", "train.ipynb")
@@ -69,6 +69,35 @@ def run_config(d: Design, variant: str, seed: int, episodes: int | None = None) 
     """The config of one run of ``d``: the variant file, then the design's overrides (then ``episodes``)."""
     overrides = {"episodes": episodes} if episodes is not None else None
     return load_config(variant, seed, overrides=overrides, design_overrides=d.overrides)
+
+
+def train_target(
+    cfg: RunConfig, out: Path | None = None, results: Path | None = None, d: Design | None = None
+) -> tuple[Path, str]:
+    """The run folder ``python -m study train`` writes ``cfg`` to, and why it is the scratch root ('' if not).
+
+    ``out`` when given, else the run's folder under ``results`` when given. Otherwise the folder of that run in
+    the design ``d`` (default: the full design) when ``cfg`` is exactly the design's config of one of its
+    (variant, seed) runs, and under :data:`study.design.SCRATCH_ROOT` (ignored by git) when it is not: any
+    ``--episodes`` or ``--set``, or a variant or seed the design does not list.
+    """
+    if out is not None:
+        return Path(out), ""
+    if results is not None:
+        return design_mod.run_dir(results, cfg.variant, cfg.seed), ""
+    d = d if d is not None else design_mod.FULL
+    own = run_config(d, cfg.variant, cfg.seed)
+    if cfg.variant not in d.variants:
+        why = f"{cfg.variant} is not a variant of the {d.name} design"
+    elif cfg.seed not in d.seeds:
+        why = f"seed {cfg.seed} is not one of the {d.name} design's seeds {list(d.seeds)}"
+    elif cfg.config_hash() != own.config_hash():
+        mine, theirs = cfg.to_dict(), own.to_dict()
+        changed = [f"{k} {theirs.get(k)!r} -> {v!r}" for k, v in mine.items() if theirs.get(k) != v]
+        why = f"its config differs from {d.name}'s: {', '.join(changed) or 'another config hash'}"
+    else:
+        return d.run_dir(cfg.variant, cfg.seed), ""
+    return design_mod.run_dir(design_mod.SCRATCH_ROOT, cfg.variant, cfg.seed), why
 
 
 # -- planning ----------------------------------------------------------------------------------------------
@@ -143,6 +172,57 @@ def describe_plan(states: Sequence[RunState]) -> str:
     return "\n".join(lines)
 
 
+def describe_dry_run(
+    d: Design, states: Sequence[RunState], group_size: int | None = None, ablation: str | None = None
+) -> str:
+    """What ``python -m study study`` (``ablation``: ``python -m study ablation <ablation>``) would do now, read
+    from the files alone: nothing is trained or built.
+
+    The plan's counts, every run it would train (with why, and in how many jobs), the up-to-date runs by
+    variant, the notebooks it would execute and whether the report would be rebuilt (after the stages, and
+    only if no run fails, which the plan cannot foresee).
+    """
+    todo = [s for s in states if s.todo]
+    blocked = {s.key for s in needs_extra(d, todo)}
+    what = f"ablation {ablation!r} ({d.name})" if ablation else f"study {d.name!r}"
+    lines = [f"{what} -> {design_mod.rel_path(d.results_root)} (dry run: nothing is trained or built)"]
+    lines.append(describe_plan(states).splitlines()[0])
+    if todo:
+        n_jobs = len(training_jobs(d, [s for s in todo if s.key not in blocked], group_size or GROUP_SIZE))
+        lines.append(f"would train {len(todo) - len(blocked)} runs in {n_jobs} jobs:")
+        for s in todo:
+            extra = " [skipped: needs the bench extra]" if s.key in blocked else ""
+            lines.append(f"  {s.key}: {s.status}" + (f" ({s.reason})" if s.reason else "") + extra)
+    else:
+        lines.append("would train nothing")
+    done: dict[str, list[int]] = {}
+    for s in states:
+        if not s.todo:
+            done.setdefault(s.variant, []).append(s.seed)
+    if done:
+        lines.append("up to date:")
+        lines += [f"  {v}: seeds {', '.join(map(str, seeds))}" for v, seeds in done.items()]
+    plotted = [s.key for s in states if not s.todo and not s.folder.notebook.exists()]
+    if plotted:
+        lines.append(f"would execute the train notebook of {len(plotted)} finished runs: {', '.join(plotted)}")
+    if ablation:
+        lines.append(f"would execute the ablation notebook {design_mod.rel_path(ablation_job(d, ablation).output)}")
+        return "\n".join(lines)
+    stale = [v for v in ablation_variants(d) if ablation_is_stale(d, v)]
+    if stale:
+        lines.append(f"would execute the ablation notebooks of {', '.join(stale)} (missing or older than their runs)")
+    else:
+        lines.append("ablation notebooks: up to date")
+    if todo or report_is_stale(d):
+        lines.append(f"would run the stages, then rebuild the report in {design_mod.rel_path(d.report_dir)}")
+    else:
+        lines.append(
+            f"would run the stages where an entry is missing or stale; report: "
+            f"{design_mod.rel_path(d.report_dir / 'REPORT.md')} is up to date"
+        )
+    return "\n".join(lines)
+
+
 # -- training one run (what notebooks/train.py calls) -------------------------------------------------------
 def prepare_rerun(folder: RunFolder) -> None:
     """Make a missing, stale or incomplete run folder ready to train again.
@@ -157,28 +237,55 @@ def prepare_rerun(folder: RunFolder) -> None:
         (folder.path / name).unlink(missing_ok=True)
 
 
+def train_into(
+    cfg: RunConfig,
+    out: Path,
+    retrain_hash: str | None = None,
+    force: bool = False,
+    fix: str | None = None,
+    progress: bool = False,
+    resume: bool = True,
+) -> RunResult | None:
+    """Train ``cfg`` into the run folder ``out`` as :func:`study.runs.check_target` allows; None when the
+    folder holds that run, complete, already (nothing is trained).
+
+    Checked again once the folder is locked (another process may have finished it meanwhile); then the
+    folder's old run files are removed (:func:`prepare_rerun`) and the run trains, resuming from a checkpoint
+    of the same config when there is one and ``resume``. A complete run of another config or code version is
+    replaced only when ``force`` or when ``cfg`` is its design's config (``retrain_hash``); otherwise
+    :class:`study.runs.RunExistsError` is raised before anything is written.
+    """
+    from study.runs import check_target, run_lock
+    from study.train import train_run
+
+    out = Path(out)
+    args = (cfg.config_hash(), TRAINING_CODE_VERSION, retrain_hash, force) + ((fix,) if fix else ())
+    if not check_target(out, *args):
+        return None
+    with run_lock(out, design_mod.lock_dir(out)):  # before anything is deleted
+        if not check_target(out, *args):
+            return None  # another process finished it while this one waited
+        if out.is_dir():
+            prepare_rerun(RunFolder(out))
+        return train_run(cfg, out, progress=progress, resume=resume, lock=False)
+
+
 def train_one(
     d: Design, variant: str, seed: int, episodes: int | None = None, progress: bool = False
 ) -> tuple[RunFolder, bool]:
     """Train run (variant, seed) of ``d`` unless it is up to date; returns its folder and whether it trained.
 
     An up-to-date run is never recomputed (running the train notebook by hand on a finished run only plots);
-    an interrupted one resumes from its checkpoint when it has a usable one (see :func:`prepare_rerun`).
+    an interrupted one resumes from its checkpoint when it has a usable one (see :func:`prepare_rerun`); a
+    complete run of an older config or code version is retrained. With ``episodes`` (not the design's config),
+    a complete run of the design is never replaced: :class:`study.runs.RunExistsError`.
     """
-    from study.train import train_run
-
     cfg = run_config(d, variant, seed, episodes)
     folder = RunFolder(d.run_dir(variant, seed))
-    if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
-        return folder, False
-    from study.runs import run_lock
-
-    with run_lock(folder.path, design_mod.lock_dir(folder.path)):  # before anything is deleted
-        if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
-            return folder, False  # another process finished it while this one waited to plan
-        prepare_rerun(folder)
-        train_run(cfg, folder.path, progress=progress, resume=True, lock=False)
-    return folder, True
+    own = run_config(d, variant, seed).config_hash()
+    fix = f"it is {d.name}'s run; train other episodes with python -m study train --episodes N --out DIR"
+    result = train_into(cfg, folder.path, retrain_hash=own, fix=fix, progress=progress)
+    return folder, result is not None
 
 
 def train_group_runs(
@@ -193,17 +300,18 @@ def train_group_runs(
     from contextlib import ExitStack
 
     from study.group import train_group
-    from study.runs import run_lock
+    from study.runs import check_target, run_lock
 
     cfgs = [run_config(d, v, s) for v, s in runs]
     folders = [RunFolder(d.run_dir(v, s)) for v, s in runs]
     with ExitStack() as stack:
         todo = []
         for i, (cfg, folder) in enumerate(zip(cfgs, folders, strict=True)):
-            if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
+            own = cfg.config_hash()  # the design's config: a stale complete run of it is retrained
+            if not check_target(folder.path, own, TRAINING_CODE_VERSION, retrain_hash=own):
                 continue
             stack.enter_context(run_lock(folder.path, design_mod.lock_dir(folder.path)))
-            if folder.is_up_to_date(cfg.config_hash(), TRAINING_CODE_VERSION):
+            if not check_target(folder.path, own, TRAINING_CODE_VERSION, retrain_hash=own):
                 continue  # another process finished it while this one waited
             prepare_rerun(folder)
             todo.append(i)
