@@ -59,6 +59,24 @@ def study_cli(*args: str, cwd: Path = design.REPO_ROOT) -> subprocess.CompletedP
 BAD_INPUTS = [
     ("unknown variant", ["train", "--variant", "cor"], 2, ["unknown variant 'cor'", "Known variants: core"]),
     (
+        "misspelled variant",
+        ["train", "--variant", "pre"],
+        2,
+        ["error: unknown variant 'pre' (did you mean 'per'?): no file", "Known variants: core"],
+    ),
+    (
+        "seed given as a config key",
+        ["train", "--set", "seed=5"],
+        2,
+        ["error: command-line override: 'seed' cannot be set as a config key: a run's seed comes from --seed"],
+    ),
+    (
+        "variant given as a config key",
+        ["train", "--set", "variant=per"],
+        2,
+        ["error: command-line override: 'variant' cannot be set as a config key: the variant comes from --variant"],
+    ),
+    (
         "misspelled key",
         ["train", "--set", "episdoes=30"],
         2,
@@ -95,19 +113,153 @@ BAD_INPUTS = [
         2,
         ["key 'prioritized' = true is not supported with her_sampling = true", "Set prioritized = false"],
     ),
-    ("unknown study design", ["study", "--design", "ful"], 2, ["invalid choice: 'ful'"]),
+    (
+        "misspelled study design",
+        ["study", "--design", "ful"],
+        2,
+        ["error: argument --design: unknown study design 'ful' (did you mean 'full'?); choose one of full, smoke"],
+    ),
+    (
+        "misspelled variant of an ablation",
+        ["ablation", "pre", "--design", "smoke"],
+        2,
+        ["error: unknown variant 'pre' (did you mean 'per'?); the variants of the smoke design: auto_alpha_high"],
+    ),
+    (
+        "ablation without a variant",
+        ["ablation", "--design", "smoke"],
+        2,
+        ["error: name the variant: python -m study ablation <variant> (make ablation NAME=<variant>); the variants"],
+    ),
+    (
+        "play a seed that was not shipped",
+        ["play", "--variant", "core", "--seed", "7"],
+        2,
+        ["error: core has no run with seed 7 in results/runs/core/; the seeds that ship a policy there: 3, 10, 42"],
+    ),
+    (
+        "play a misspelled variant",
+        ["play", "--variant", "no_hre"],
+        2,
+        ["error: unknown variant 'no_hre' (did you mean 'no_her'?); known variants: core"],
+    ),
+    (
+        "play from a results root that does not exist",
+        ["play", "--results", "/nonexistent/results"],
+        2,
+        ["error: results root /nonexistent/results does not exist: --results names a folder holding runs/"],
+    ),
+    ("unknown subcommand option", ["study", "--dryrun"], 2, ["error: unrecognized arguments: --dryrun"]),
 ]
 
 
 @pytest.mark.parametrize("case", BAD_INPUTS, ids=[c[0] for c in BAD_INPUTS])
 def test_bad_input_message_and_exit_code(case, tmp_path):
+    """The first line of stderr is the message (argparse's usage comes after it), with the exit status, no
+    traceback, nothing written; the first fragment starts that line when it starts with 'error:'."""
     _, args, code, fragments = case
     res = study_cli(*args, "--out", str(tmp_path / "run")) if args[0] == "train" else study_cli(*args)
     assert res.returncode == code, res.stderr
+    first = res.stderr.splitlines()[0]
+    assert first.startswith("error: "), res.stderr
+    if fragments[0].startswith("error: "):
+        assert first.startswith(fragments[0]), first
     for fragment in fragments:
         assert fragment in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
     assert not (tmp_path / "run").exists(), "nothing is written for a rejected config"
+
+
+@pytest.mark.parametrize(
+    ("where", "old", "new", "message"),
+    [
+        (
+            "full.toml",
+            '"no_her",',
+            '"no_hre",',
+            "full.toml:11: unknown variant 'no_hre' (did you mean 'no_her'?): no file ablations/no_hre.toml",
+        ),
+        (
+            "comparisons.toml",
+            'variant = "buffer_20k"',
+            'variant = "buffer_2k"',
+            "variant 'buffer_2k' (did you mean 'buffer_20k'?) has no file in",
+        ),
+    ],
+    ids=["design file", "comparisons file"],
+)
+def test_a_misspelled_design_entry_gets_a_suggestion(where, old, new, message, tmp_path):
+    """A variant misspelled in a design file or in the comparisons it names stops every command at once."""
+    designs = tmp_path / "designs"
+    designs.mkdir()
+    for f in (design.REPO_ROOT / "designs").glob("*.toml"):
+        text = f.read_text()
+        (designs / f.name).write_text(text.replace(old, new, 1) if f.name == where else text)
+    assert new in (designs / where).read_text()
+    env = {**os.environ, "STUDY_DESIGNS": str(designs)}
+    res = subprocess.run(
+        [sys.executable, "-m", "study", "variants"], cwd=design.REPO_ROOT, capture_output=True, text=True, env=env
+    )
+    assert res.returncode == 2, res.stderr
+    first = res.stderr.splitlines()[0]
+    assert first.startswith("error: ") and message in first, first
+    assert "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("command", ["train", "variants", "study", "ablation", "report", "stages", "play"])
+def test_every_subcommand_help_has_a_description_and_an_example(command):
+    res = study_cli(command, "--help")
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    usage, description = res.stdout.split("\n\n")[:2]
+    assert usage.startswith(f"usage: python -m study {command}")
+    assert len(description.splitlines()) == 1 and description.endswith("."), description
+    examples = res.stdout.split("example")[-1]
+    assert f"python -m study {command}" in examples, res.stdout
+    if command == "train":
+        assert "results/runs/<variant>/seed-<seed>/" in res.stdout and "results-scratch/" in res.stdout
+
+
+def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path):
+    """On a results root with one finished smoke run: the plan names what would train and what is up to date."""
+    d = dataclasses.replace(design.SMOKE, results_root=tmp_path / "results", report_dir=tmp_path / "results/report")
+    from study import schedule
+
+    schedule.train_one(d, "core", 3)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if "cache" not in p.parts)
+    res = study_cli("study", "--design", "smoke", "--results", str(d.results_root), "--dry-run")
+    assert res.returncode == 0, res.stderr
+    out = res.stdout
+    n = len(d.runs())
+    assert f"{n} runs: 1 done, {n - 1} missing, 0 incomplete, 0 stale" in out
+    assert f"would train {n - 1 - len(schedule.needs_extra(d, schedule.plan(d)))} runs in" in out
+    assert "  core/seed-10: missing (no run.json)" in out and "up to date:\n  core: seeds 3\n" in out
+    assert "would run the stages, then rebuild the report" in out
+    after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if "cache" not in p.parts)
+    assert after == before, "a dry run writes nothing"
+    abl = study_cli("ablation", "per", "--design", "smoke", "--results", str(d.results_root), "--dry-run")
+    assert abl.returncode == 0, abl.stderr
+    assert "4 runs: 1 done, 3 missing" in abl.stdout and "would execute the ablation notebook" in abl.stdout
+
+
+def test_dry_run_of_the_committed_study_trains_nothing():
+    res = study_cli("study", "--dry-run")
+    assert res.returncode == 0, res.stderr
+    n = len(design.FULL.runs())
+    assert f"{n} runs: {n} done, 0 missing, 0 incomplete, 0 stale\nwould train nothing\n" in res.stdout
+
+
+def test_make_ablation_without_a_name_lists_the_variants():
+    res = subprocess.run(
+        ["make", "-s", "ablation", "STUDY=smoke", f"PY={sys.executable}", "STAMP=", "JOBS=1"],
+        cwd=design.REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode != 0
+    first = res.stderr.splitlines()[0]
+    assert first.startswith("error: name the variant:") and "per" in first, res.stderr
+    assert "Traceback" not in res.stderr
 
 
 def test_misspelled_key_in_a_variant_file(tmp_path):
@@ -221,7 +373,7 @@ def test_a_run_folder_being_trained_is_refused_and_left_alone(tmp_path, capsys):
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     capsys.readouterr()
     with run_lock(out, design.lock_dir(out)):  # the first trainer, still running
-        code = cli.main(["train", *TINY, "--no-progress", "--no-resume", "--out", str(out)])
+        code = cli.main(["train", *TINY, "--no-progress", "--no-resume", "--force", "--out", str(out)])
         err = capsys.readouterr().err
         assert code == 1 and "Traceback" not in err
         assert f"{out} is being trained by another process right now (pid {os.getpid()})" in err

@@ -83,7 +83,7 @@ def test_play_refuses_a_folder_without_a_finished_run(tmp_path):
     [
         (["--variant", "no_such_variant"], "unknown variant 'no_such_variant'; known variants: core"),
         (["--render", "out.mp4"], "give a path ending in .gif"),
-        (["--seed", "7"], "is not a run folder"),
+        (["--seed", "7"], "core has no shipped run in "),
     ],
 )
 def test_play_cli_bad_input(argv, message, tmp_path, capsys):
