@@ -80,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     t = _sub(sub, "train", "train one (variant, seed) run and write its run folder", TRAIN_EPILOG)
-    _run_args(t)
+    scratch = design.rel_path(design.SCRATCH_ROOT)
+    _run_args(t, f"{design.rel_path(design.FULL.results_root)}/ for a run of the full design, else {scratch}/")
     t.add_argument("--episodes", type=_positive, default=None, help="training episodes (default: the protocol's)")
     t.add_argument(
         "--set",
@@ -166,16 +167,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _run_args(p: argparse.ArgumentParser) -> None:
+def _run_args(p: argparse.ArgumentParser, results_default: str | None = None) -> None:
     """The options that name one run: ``--variant``, ``--seed``, ``--results`` (shared by train and play)."""
     p.add_argument("--variant", default=design.BASE_VARIANT, help="a file name in ablations/ (default: core)")
     p.add_argument("--seed", type=_seed, default=42, help="run seed (default: 42)")
-    p.add_argument(
-        "--results",
-        type=Path,
-        default=None,
-        help=f"results root (default: {design.FULL.results_root.relative_to(design.REPO_ROOT)}/)",
-    )
+    default = results_default or f"{design.rel_path(design.FULL.results_root)}/"
+    p.add_argument("--results", type=Path, default=None, help=f"results root (default: {default})")
 
 
 _DESIGN_HELP = "study design: a file name in designs/ (default: full)"
@@ -305,12 +302,22 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+def _existing_root(results: Path | None) -> Path | None:
+    """``--results`` of a command that only reads runs: it must exist (a command that trains may create one)."""
+    if results is not None and not results.is_dir():
+        raise ConfigError(
+            f"results root {results} does not exist: --results names a folder holding runs/<variant>/seed-<seed>/ "
+            "(default: the design's)"
+        )
+    return results
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from study import schedule
     from study.analysis.report import render_notebook
     from study.analysis.tables import StudyIncomplete
 
-    d = schedule.resolve_design(args.design, args.results)
+    d = schedule.resolve_design(args.design, _existing_root(args.results))
     try:
         notebook, html = render_notebook(d, allow_partial=args.allow_partial, reps=args.reps)
     except StudyIncomplete as e:
@@ -323,7 +330,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_stages(args: argparse.Namespace) -> int:
     from study import schedule, stages
 
-    d = schedule.resolve_design(args.design, args.results)
+    d = schedule.resolve_design(args.design, _existing_root(args.results))
     stages.run_stages(d, only=tuple(args.only or stages.STAGES), jobs=args.jobs or os.cpu_count() or 1)
     return 0
 

@@ -149,6 +149,18 @@ BAD_INPUTS = [
         2,
         ["error: results root /nonexistent/results does not exist: --results names a folder holding runs/"],
     ),
+    (
+        "report from a results root that does not exist",
+        ["report", "--results", "/nonexistent/results"],
+        2,
+        ["error: results root /nonexistent/results does not exist: --results names a folder holding runs/"],
+    ),
+    (
+        "stages on a results root that does not exist",
+        ["stages", "--results", "/nonexistent/results"],
+        2,
+        ["error: results root /nonexistent/results does not exist: --results names a folder holding runs/"],
+    ),
     ("unknown subcommand option", ["study", "--dryrun"], 2, ["error: unrecognized arguments: --dryrun"]),
 ]
 
