@@ -75,7 +75,12 @@ def test_comparison_of_an_unknown_variant_is_refused_with_file_and_line(folders)
     lines = text.splitlines()
     at = lines.index('variant = "buffer_2k"')
     header = max(i for i in range(at) if lines[i] == "[[comparison]]")
-    refused(designs / "full.toml", f"comparisons.toml:{header + 1}", f"(line {at + 1})", "'buffer_2k' has no file")
+    refused(
+        designs / "full.toml",
+        f"comparisons.toml:{header + 1}",
+        f"(line {at + 1})",
+        "'buffer_2k' (did you mean 'buffer_20k'?) has no file",
+    )
 
 
 def test_duplicate_comparison_is_refused(folders):
