@@ -10,13 +10,14 @@
 #     name: sac-her
 # ---
 
-# %% [markdown]
+# %% [markdown] tags=["notebook-only"]
 # # The study's report
 #
 # Writes `report/` (REPORT.md, figures, data) from the run outputs of a design with
 # `study.analysis.report.write_report`, then shows what it wrote. Every number and verdict comes from package
 # code (`study/analysis/`); this notebook only calls and displays. No model is loaded and no simulator runs: the
 # report rebuilds from the runs' files and what the pipeline stages (`python -m study stages`) wrote next to them.
+# REPORT.html is this notebook with the code and the cells tagged `notebook-only` hidden.
 
 # %% tags=["parameters"]
 design = "smoke"  # study design: "full" or "smoke"
@@ -25,7 +26,7 @@ report_dir = None  # another report folder (None: the design's, or <results_root
 allow_partial = False  # build a PARTIAL report when runs are missing or rejected (else stop with the list)
 reps = None  # bootstrap resamples (None: the design's, 50,000 full / 200 smoke)
 
-# %%
+# %% tags=["notebook-only"]
 import dataclasses
 import warnings
 from pathlib import Path
@@ -35,7 +36,7 @@ import matplotlib
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
 matplotlib.use("Agg")  # the report's figures are files; none is shown inline
-from IPython.display import Image, Markdown, display
+from IPython.display import Markdown, display
 
 from study import design as design_mod
 from study.analysis.report import write_report
@@ -49,11 +50,22 @@ if report_dir is not None:
 report = write_report(study_design, allow_partial=allow_partial, reps=reps)
 print(f"built {design_mod.rel_path(report)}")
 
-# %% [markdown]
+# %% [markdown] tags=["notebook-only"]
 # ## The report, with its figures
 
 # %%
+import base64
+import html
 import re
+
+from IPython.display import HTML
+
+
+def image(path: Path, alt: str) -> HTML:
+    """The PNG embedded in the page, with its alt text (the Markdown's image description)."""
+    data = base64.b64encode(path.read_bytes()).decode()
+    return HTML(f'<img src="data:image/png;base64,{data}" alt="{html.escape(alt)}" width="900">')
+
 
 chunk: list[str] = []
 for line in report.read_text().splitlines():
@@ -61,7 +73,7 @@ for line in report.read_text().splitlines():
     if m:
         display(Markdown("\n".join(chunk)))
         chunk = []
-        display(Image(filename=str(report.parent / m.group(2)), width=900))
+        display(image(report.parent / m.group(2), m.group(1)))
     else:
         chunk.append(line)
 display(Markdown("\n".join(chunk)))

@@ -40,6 +40,7 @@ TIERS: dict[str, str] = {
     "test_analysis_markdown": UNIT,
     "test_analysis_noise": UNIT,
     "test_analysis_figures": UNIT,
+    "test_analysis_findings": UNIT,
     # the documentation's links and tables
     "test_docs": UNIT,
     # unit-level claims too costly for the fast tier: five lockstep agents checked update by update (tens of
@@ -48,6 +49,7 @@ TIERS: dict[str, str] = {
     "test_schedule": PIPELINE,
     # whole runs, notebooks, subprocesses, executors and the committed study
     "test_analysis_report": PIPELINE,
+    "test_analysis_figures_render": PIPELINE,
     "test_bad_input": PIPELINE,
     "test_bench": PIPELINE,
     "test_committed": PIPELINE,

@@ -163,7 +163,7 @@ def test_headline_table_agrees_with_the_csvs(study):
         f = fp[(fp.variant == v) & (fp.metric == "last5")].set_index("aggregate")
         assert r[2] == _fmt(f.loc["iqm", "value"], f.loc["iqm", "ci_low"], f.loc["iqm", "ci_high"])
         o = oa[(oa.variant == v) & (oa.segment == "window") & (oa.metric == "short_term_risk")].iloc[0]
-        assert r[4] == _fmt(o["value"], o["ci_low"], o["ci_high"], 3)
+        assert r[4] == f"{_fmt(o['value'], o['ci_low'], o['ci_high'], 3)} ({int(o['n_runs'])})"
         if v != "core":
             p = sc[sc.variant == v]["p_two_sided"].iloc[0]
             assert r[6].startswith(f"{p:.3g}" if pd.notna(p) else "n/a")

@@ -17,7 +17,9 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
+import matplotlib
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 import pandas as pd
 from rliable import plot_utils
@@ -56,6 +58,8 @@ VERDICT_COLORS = {
 supported one."""
 SUCCESS_COLOR, FAILURE_COLOR = "#117733", "#CC3311"
 DROP_COLOR = "#CC3311"
+NO_DROP_COLOR = "#0077BB"
+"""The evaluations without a drop in the event-aligned figures: blue against the drops' red, whatever the variant."""
 RC = {
     "font.size": 11,
     "axes.titlesize": 11,
@@ -109,93 +113,80 @@ def _band(lo: np.ndarray, hi: np.ndarray, point: np.ndarray) -> np.ndarray:
 
 
 # -- success curves ---------------------------------------------------------------------------------------
-def curves_ax(
-    ax,
+def fig_curve_panels(
     curve_df: pd.DataFrame,
-    variants: Sequence[str],
-    colors: Mapping[str, str],
-    markers: Mapping[str, str],
-    threshold: float,
-    window: tuple[int, int] | None = None,
-    from_episode: float = -math.inf,
-    ylabel: str = "IQM success rate",
-):
-    """IQM success per evaluation with pointwise 95% intervals (rliable's sample-efficiency plot) for the
-    evaluations at or after ``from_episode``; the common window shaded, the threshold dotted."""
-    points, cis, frames = {}, {}, None
-    for v in variants:
-        c = curve_df[(curve_df["variant"] == v) & (curve_df["episode"] >= from_episode)].sort_values("episode")
-        if c.empty:
-            continue
-        frames = c["episode"].to_numpy()
-        points[v] = c["iqm"].to_numpy(float)
-        cis[v] = _band(c["ci_low"], c["ci_high"], points[v])
-    shown = [v for v in variants if v in points]
-    if not shown:
-        return no_data(ax, "no curves")
-    if window is not None:
-        ax.axvspan(window[0], window[1], color="0.96", zorder=0, lw=0)
-    plot_utils.plot_sample_efficiency_curve(
-        frames,
-        {v: points[v] for v in shown},
-        {v: cis[v] for v in shown},
-        algorithms=shown,
-        colors=dict(colors),
-        xlabel="Training episode",
-        ylabel=ylabel,
-        ax=ax,
-        labelsize="large",
-        ticklabelsize="medium",
-        marker="o",
-        linewidth=1.6,
-    )
-    for line, v in zip(ax.get_lines(), shown, strict=False):
-        line.set_marker(markers[v])
-        line.set_markersize(4.5)
-    ax.axhline(threshold, color="0.4", lw=0.8, ls=":", zorder=0)
-    ax.set_xlabel("Training episode", fontsize=11)
-    ax.set_ylabel(ylabel, fontsize=11)
-    return ax
-
-
-def variant_legend_handles(variants: Sequence[str], colors: Mapping, markers: Mapping, counts: Mapping) -> list:
-    """Legend entries of the variants, with their run counts."""
-    return [
-        plt.Line2D([], [], color=colors[v], marker=markers[v], lw=1.6, label=f"{v} ({counts.get(v, 0)} runs)")
-        for v in variants
-    ]
-
-
-def fig_curves(
-    curve_df: pd.DataFrame,
-    variants: Sequence[str],
-    learners: Sequence[str],
-    colors: Mapping,
-    markers: Mapping,
+    panels: Sequence[tuple[str, Sequence[str]]],
     threshold: float,
     window: tuple[int, int],
-    zoom_from: float,
-    zoom_low: float,
+    y_low: float,
+    left_out: Sequence[str] = (),
+    ncols: int = 2,
 ) -> plt.Figure:
-    """The whole run on the left; the second half zoomed on the right for the variants that learn (where the
-    oscillations are); the legend below both panels."""
-    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.4), gridspec_kw={"width_ratios": [1.2, 1]})
-    curves_ax(ax, curve_df, variants, colors, markers, threshold, window)
-    ax.set_ylim(-0.02, 1.04)
-    ax.set_title("whole run")
-    curves_ax(zoom, curve_df, learners, colors, markers, threshold, window, zoom_from, "IQM success rate (zoomed)")
-    zoom.set_ylim(zoom_low, 1.01)
-    left_out = [v for v in variants if v not in learners]
-    note = f"; not shown: {', '.join(left_out)} (below 0.5 throughout)" if left_out else ""
-    zoom.set_title(f"from episode {zoom_from:g}{note}", fontsize=10)
-    counts = curve_df.groupby("variant")["n_runs"].max().to_dict()
-    handles = variant_legend_handles(variants, colors, markers, counts)
-    handles.append(plt.Line2D([], [], color="0.4", lw=0.8, ls=":", label=f"success {threshold:g}"))
-    handles.append(plt.Rectangle((0, 0), 1, 1, color="0.96", label=f"common window ({window[0]}-{window[1]})"))
-    fig.suptitle("Success rate over training: IQM over seeds, shaded pointwise 95% stratified-bootstrap CI")
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    fig.legend(handles=handles, loc="lower center", ncol=min(4, len(handles)), frameon=False)
+    """The success curves as small multiples: one panel per ``(title, variants)`` of ``panels`` (the factor it
+    varies and the variants that vary it, the baseline first), IQM over seeds with a shaded pointwise 95% interval,
+    the same axes in every panel, y from ``y_low`` (where the oscillation is), each panel's legend beside it.
+
+    ``curve_df``: the ``curves`` table (variant, episode, iqm, ci_low, ci_high, n_runs); ``left_out``: the
+    variants off the scale, named in the title."""
+    n = max(1, len(panels))
+    nrows = math.ceil(n / ncols)
+    fig = plt.figure(figsize=(WIDTH, 2.55 * nrows + 0.9))
+    grid = fig.add_gridspec(nrows, 2 * ncols, width_ratios=[3.0, 1.7] * ncols, wspace=0.12, hspace=0.55)
+    first = None
+    x_max = float(curve_df["episode"].max()) if len(curve_df) else 1.0
+    for i in range(nrows * ncols):
+        r, c = divmod(i, ncols)
+        if i >= len(panels):
+            for k in (2 * c, 2 * c + 1):
+                fig.add_subplot(grid[r, k]).set_visible(False)
+            continue
+        title, variants = panels[i]
+        ax = fig.add_subplot(grid[r, 2 * c], sharex=first, sharey=first)
+        first = first or ax
+        legend_ax = fig.add_subplot(grid[r, 2 * c + 1])
+        legend_ax.axis("off")
+        panel_curves_ax(ax, curve_df, variants, threshold, window)
+        ax.set_title(title, fontsize=11, loc="left")
+        ax.set_ylim(y_low, 1.015)
+        ax.set_xlim(0, x_max)
+        ax.set_ylabel("IQM success" if c == 0 else "")
+        ax.set_xlabel("Training episode" if r == nrows - 1 or i + ncols >= len(panels) else "")
+        handles, labels = ax.get_legend_handles_labels()
+        legend_ax.legend(handles, labels, loc="center left", frameon=False, fontsize=10, handlelength=2.2)
+    note = f"; {', '.join(left_out)} stays below {y_low:g} (not shown)" if left_out else ""
+    fig.suptitle(
+        f"Success rate over training, by factor: IQM over seeds, shaded 95% CI;\ngrey: common window "
+        f"({window[0]}-{window[1]}), dotted: success {threshold:g}{note}",
+        fontsize=11,
+        x=0.02,
+        ha="left",
+    )
     return fig
+
+
+PANEL_BASE_COLOR = "#222222"
+PANEL_COLORS = ("#0077BB", "#EE7733", "#009988", "#CC3311", "#AA3377", "#BBBBBB")
+"""The variants of one small-multiple panel after its baseline (black): Paul Tol's vibrant scheme, far apart."""
+PANEL_STYLES = ("-", "--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1)), (0, (3, 1)))
+
+
+def panel_curves_ax(ax, curve_df: pd.DataFrame, variants: Sequence[str], threshold: float, window: tuple[int, int]):
+    """One panel of :func:`fig_curve_panels`: the first variant black and solid, the others in colours and line
+    styles that differ within the panel; the common window shaded, the threshold dotted."""
+    ax.axvspan(window[0], window[1], color="0.93", zorder=0, lw=0)
+    ax.axhline(threshold, color="0.45", lw=0.9, ls=":", zorder=1)
+    for k, v in enumerate(variants):
+        c = curve_df[curve_df["variant"] == v].sort_values("episode")
+        if c.empty:
+            continue
+        color = PANEL_BASE_COLOR if k == 0 else PANEL_COLORS[(k - 1) % len(PANEL_COLORS)]
+        style = "-" if k == 0 else PANEL_STYLES[(k - 1) % len(PANEL_STYLES)]
+        ep, y = c["episode"].to_numpy(float), c["iqm"].to_numpy(float)
+        band = _band(c["ci_low"], c["ci_high"], y)
+        ax.fill_between(ep, band[0], band[1], color=color, alpha=0.13 if k else 0.10, lw=0, zorder=2)
+        ax.plot(ep, y, color=color, ls=style, lw=2.0 if k else 1.7, zorder=3 + k, label=v)
+    ax.grid(True, axis="y", alpha=0.3)
+    return ax
 
 
 # -- interval estimates (forest rows) ---------------------------------------------------------------------
@@ -300,12 +291,15 @@ def fig_profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Map
         for line, st in zip(a.get_lines(), styles * 3, strict=False):
             line.set_linestyle(st)
             line.set_linewidth(2)
-    ax.legend(frameon=False, loc="center left", fontsize=9)
-    if zoom.get_legend() is not None:
-        zoom.get_legend().remove()
+    for a in (ax, zoom):
+        if a.get_legend() is not None:
+            a.get_legend().remove()
     zoom.set_title(rf"$\tau \geq$ {zoom_from:g} (zoomed)")
+    zoom.set_xlabel(r"Final success rate $\tau$", fontsize="large")
     fig.suptitle("Score distributions over runs (performance profiles), shaded 95% CI")
     fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, frameon=False, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=5, fontsize=9.5)
     return fig
 
 
@@ -438,7 +432,7 @@ def fig_noise_floor(points: pd.DataFrame, variants: Sequence[str], colors: Mappi
     handles, labels = ax.get_legend_handles_labels()
     handles.append(plt.Line2D([], [], color="0.3", marker="o", mec="k", ls="none", label="filled: beyond noise"))
     labels.append("filled: beyond noise (p < 0.05 and >= 5 points)")
-    ax.legend(handles, labels, frameon=False, fontsize=8.5, loc="lower right")
+    ax.legend(handles, labels, frameon=False, fontsize=9, loc="upper left", bbox_to_anchor=(1.03, 1.0))
     ax.set_title(
         "Is the oscillation more than the goal sample explains?\n"
         f"One point per run; runs with no variation on the floor ({floor:g})",
@@ -625,8 +619,8 @@ def fig_comparisons(rows: pd.DataFrame, labels: Sequence[str], metric_label: str
     handles.append(plt.Rectangle((0, 0), 1, 1, color="0.9", label="+- minimum detectable effect"))
     ax.text(1.01, 1.0, "prediction", transform=ax.transAxes, fontsize=9, va="bottom", color="0.25")
     fig.suptitle("The hypotheses' comparisons: difference of post-convergence oscillation, verdict by colour")
-    fig.tight_layout(rect=(0, 0.1, 0.93, 1))
-    fig.legend(handles=handles, loc="lower center", ncol=3, frameon=False)
+    fig.tight_layout(rect=(0, 0, 0.93, 1))
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3, frameon=False)
     return fig
 
 
@@ -648,9 +642,22 @@ def dose_ax(ax, per: pd.DataFrame, agg: pd.DataFrame, x: str, color: str, xlabel
     for _, r in ok.iterrows():
         ax.annotate(r["variant"], (r[x], r["value"]), textcoords="offset points", xytext=(5, 5), fontsize=8.5)
     ax.set_xscale("log")
+    log_ticks(ax.xaxis, xs)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     return ax
+
+
+def log_ticks(axis, values: np.ndarray, min_ratio: float = 1.25) -> None:
+    """A log axis labelled at ``values`` (the doses, shape (n,)) in plain numbers, dropping a value within
+    ``min_ratio`` of the previous label so that no two labels overlap; no minor labels."""
+    kept: list[float] = []
+    for v in sorted(float(x) for x in values if np.isfinite(x) and x > 0):
+        if not kept or v / kept[-1] >= min_ratio:
+            kept.append(v)
+    axis.set_major_locator(matplotlib.ticker.FixedLocator(kept))
+    axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:,.0f}" if x >= 10 else f"{x:.2g}"))
+    axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 
 
 def fig_dose_response(per: pd.DataFrame, agg: pd.DataFrame, dose_label: str, metric_label: str) -> plt.Figure:
@@ -674,14 +681,17 @@ EVENT_TITLES = {
 }
 
 
-def events_ax(ax, curves: pd.DataFrame, interval: int, color: str, n_drop: int, n_none: int):
+def events_ax(ax, curves: pd.DataFrame, interval: int, n_drop: int, n_none: int):
     """Mean within-run z of one diagnostic at each lag before drops and before the other evaluations, with 95%
     bands that resample runs; the ``interval`` episodes that produced the evaluated policy shaded."""
-    for is_drop, c, label in ((True, DROP_COLOR, f"before a drop ({n_drop})"), (False, color, f"no drop ({n_none})")):
+    for is_drop, c, ls, label in (
+        (True, DROP_COLOR, "-", f"before a drop ({n_drop})"),
+        (False, NO_DROP_COLOR, "--", f"no drop ({n_none})"),
+    ):
         d = curves[curves["is_drop"] == is_drop].sort_values("lag")
         if d.empty or not np.isfinite(d["mean"]).any():
             continue
-        ax.plot(d["lag"], d["mean"], color=c, lw=1.5, label=label)
+        ax.plot(d["lag"], d["mean"], color=c, ls=ls, lw=1.6, label=label)
         ax.fill_between(d["lag"], d["ci_low"], d["ci_high"], color=c, alpha=0.18, lw=0)
     ax.axvline(0, color="0.3", lw=0.8)
     ax.axhline(0, color="0.6", lw=0.6)
@@ -689,7 +699,7 @@ def events_ax(ax, curves: pd.DataFrame, interval: int, color: str, n_drop: int, 
     return ax
 
 
-def fig_events(curves: pd.DataFrame, variant: str, interval: int, color: str, n_drop: int, n_none: int, n_runs: int):
+def fig_events(curves: pd.DataFrame, variant: str, interval: int, n_drop: int, n_none: int, n_runs: int):
     """Event-aligned diagnostics of one variant, one panel per diagnostic."""
     diags = [d for d in EVENT_TITLES if d in set(curves["diagnostic"])]
     if not diags or n_drop == 0:
@@ -699,7 +709,7 @@ def fig_events(curves: pd.DataFrame, variant: str, interval: int, color: str, n_
         return fig
     fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.0), sharex=True, squeeze=False)
     for ax, diag in zip(axes.flat, diags, strict=False):
-        events_ax(ax, curves[curves["diagnostic"] == diag], interval, color, n_drop, n_none)
+        events_ax(ax, curves[curves["diagnostic"] == diag], interval, n_drop, n_none)
         ax.set_title(EVENT_TITLES[diag], fontsize=10.5)
     for ax in axes.flat[len(diags) :]:
         ax.set_visible(False)
@@ -763,27 +773,29 @@ def fig_training(series: pd.DataFrame, variants: Sequence[str], colors: Mapping,
 
 # -- summary figure ---------------------------------------------------------------------------------------
 def fig_summary(
-    curve_df: pd.DataFrame,
+    final_df: pd.DataFrame,
     agg: pd.DataFrame,
     variants: Sequence[str],
-    learners: Sequence[str],
     colors: Mapping,
     markers: Mapping,
     threshold: float,
     window: tuple[int, int],
-    zoom_low: float,
 ) -> plt.Figure:
-    """The summary's figure: success of the variants that learn over the second half of training, and their
-    short-term risk over the common window."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(WIDTH, 4.0), gridspec_kw={"width_ratios": [1.5, 1]})
-    half = float(curve_df["episode"].max()) / 2 if len(curve_df) else 0.0
-    curves_ax(a, curve_df, learners, colors, markers, threshold, window, half)
-    a.set_ylim(zoom_low, 1.01)
-    a.set_title("IQM success over seeds (95% CI), second half of training", fontsize=10)
-    oscillation_ax(b, agg, "short_term_risk", learners, colors, markers)
-    b.set_yticklabels(list(learners))
-    b.set_xlabel("short-term risk (CVaR of the worst 20% of drops)", fontsize=9.5)
-    b.set_title(f"oscillation: filled {window[0]}-{window[1]}, hollow from first >= {threshold:g}", fontsize=10)
+    """The summary's figure, one row per variant (labelled on the axis, so no legend): final success (IQM of
+    the last five evaluations, 95% CI) and the short-term risk on both windows (95% CI)."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(WIDTH, 0.36 * len(variants) + 1.6), sharey=True)
+    final_ax(a, final_df, "iqm", variants, colors, markers)
+    a.set_yticklabels(list(variants))
+    a.set_xlim(-0.02, 1.02)
+    a.set_xlabel("final success rate, IQM over seeds")
+    a.set_title("How well each variant learns", fontsize=11, loc="left")
+    oscillation_ax(b, agg, "short_term_risk", variants, colors, markers)
+    b.set_xlabel("short-term risk (mean of the worst 20% of falls)")
+    b.set_title(
+        f"How much it oscillates: filled {window[0]}-{window[1]},\nhollow from its first >= {threshold:g}",
+        fontsize=11,
+        loc="left",
+    )
     fig.tight_layout()
     return fig
 

@@ -10,8 +10,11 @@ same tables written to ``data/``; every verdict comes from a rule in code. The p
 from __future__ import annotations
 
 import math
+import re
 import shutil
+import textwrap
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +28,7 @@ from study.analysis import appendix as ap
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import compute, datadict, figures
+from study.analysis import findings as fi
 from study.analysis import inference as inf
 from study.analysis import oscillation as osc
 from study.analysis import sections as sec
@@ -139,6 +143,8 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "tail_runs": f"{max(1, math.ceil(osc.TAIL * len(design.seeds) - 1e-9))} of them",
         "runs_dir": design_mod.rel_path(design.runs_dir),
         "last_k": LAST_K,
+        "toc_marker": TOC_MARKER,
+        "findings": [],
     }
     if not res.variants:
         return ctx | {
@@ -153,6 +159,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
     ctx |= {
         "headline": md_table(sec.HEADLINE_HEADER, sec.headline_rows(res)),
         "summary": sec.summary_lines(res),
+        "findings": fi.findings(t, len(design.seeds)),
         "claim_lists": sec.claim_lists(t["claims"]),
         "final_table": sec.final_table(res, "last5"),
         "last_table": sec.final_table(res, "last"),
@@ -194,11 +201,48 @@ def _post_range(res: Results) -> str:
 
 
 def render(design: Design, data: StudyData, stage: StageData, res: Results, reps: int) -> str:
-    """The text of REPORT.md."""
+    """The text of REPORT.md, its table of contents under the title."""
     text = environment().get_template("report.md.j2").render(**context(design, data, stage, res, reps))
     while "\n\n\n" in text:
         text = text.replace("\n\n\n", "\n\n")
-    return text.strip("\n") + "\n"
+    return text.strip("\n").replace(TOC_MARKER, table_of_contents(text)) + "\n"
+
+
+TOC_MARKER = "<!-- table of contents -->"
+
+
+def heading_slug(text: str, seen: dict[str, int]) -> str:
+    """The anchor a code host (GitHub) gives a Markdown heading: lower case, punctuation dropped, spaces as
+    hyphens, ``-1``, ``-2`` ... for a repeat (``seen`` counts the slugs so far and is updated)."""
+    plain = re.sub(r"\[([^\]]*)\]\([^)]*\)", r"\1", text).replace("`", "").replace("*", "")
+    slug = re.sub(r"[^\w\- ]", "", plain.strip().lower()).replace(" ", "-")
+    n = seen.get(slug, 0)
+    seen[slug] = n + 1
+    return slug if n == 0 else f"{slug}-{n}"
+
+
+def headings(text: str) -> list[tuple[int, str, str]]:
+    """The headings of a Markdown text outside fenced code: ``(level, text, anchor)`` in order."""
+    out, seen, fenced = [], {}, False
+    for line in text.splitlines():
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif not fenced and (m := re.match(r"^(#{1,6}) +(.+?) *$", line)):
+            out.append((len(m.group(1)), m.group(2), heading_slug(m.group(2), seen)))
+    return out
+
+
+def table_of_contents(text: str) -> str:
+    """A table of contents of the report's sections: one line per section (``##``), its subsections (``###``)
+    after it, every one a link to its heading's anchor."""
+    lines: list[str] = []
+    for level, title, anchor in headings(text):
+        link = f"[{title}](#{anchor})"
+        if level == 2:
+            lines.append(f"- **{link}**")
+        elif level == 3 and lines:
+            lines[-1] += (": " if lines[-1].endswith("**") else " · ") + link
+    return "**Contents**\n\n" + "\n".join(lines) if lines else ""
 
 
 # -- figures and files -------------------------------------------------------------------------------------
@@ -246,19 +290,27 @@ def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) 
         learn = sec.learners(res)
         c = t["curves"]
         half = float(c["episode"].max()) / 2
-        zoom_low = _zoom_low(c, learn, half)
         out.append(
             figures.save(
                 figures.fig_summary(
-                    c, t["oscillation_aggregate"], v, learn, colors, markers, THRESHOLD, res.window, zoom_low
+                    t["final_performance"][t["final_performance"]["metric"] == "last5"],
+                    t["oscillation_aggregate"],
+                    v,
+                    colors,
+                    markers,
+                    THRESHOLD,
+                    res.window,
                 ),
                 figdir,
                 "summary",
             )
         )
+        panels = curve_panels(data.design.comparisons, v, learn)
         out.append(
             figures.save(
-                figures.fig_curves(c, v, learn, colors, markers, THRESHOLD, res.window, half, zoom_low),
+                figures.fig_curve_panels(
+                    c, panels, THRESHOLD, res.window, _zoom_low(c, learn, half), [x for x in v if x not in learn]
+                ),
                 figdir,
                 "curves",
             )
@@ -358,7 +410,6 @@ def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) 
                 curves_ev[curves_ev["variant"] == variant],
                 variant,
                 res.interval,
-                colors[variant],
                 int(e["n_drop"].max()),
                 int(e["n_no_drop"].max()),
                 int(e["n_runs"].max()),
@@ -366,6 +417,59 @@ def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) 
             out.append(figures.save(fig, figdir, f"events_{variant}"))
         out.append(figures.save(figures.fig_training(fd["training"], v, colors, SMOOTH), figdir, "training"))
     return out
+
+
+def curve_panels(
+    comparisons: Sequence[design_mod.Comparison], variants: Sequence[str], learners: Sequence[str]
+) -> list[tuple[str, list[str]]]:
+    """The panels of the curves figure: ``(title, variants)``, core first in each, the others in the design's order.
+
+    One panel per question of the comparisons (the factor a hypothesis names: every variant and baseline of its
+    comparisons), one for the other implementation when it has runs, and one for the variants in no comparison; a
+    panel whose variants all appear in another panel joins it (its title too). Only ``learners`` are drawn."""
+    groups: dict[str, tuple[list[str], set[str]]] = {}
+    for c in comparisons:
+        titles, members = groups.setdefault(c.question, ([], set()))
+        if c.hypothesis not in titles:
+            titles.append(c.hypothesis)
+        members.update(c.variants)
+    if sec.IMPLEMENTATION_VARIANT in variants:
+        impl = {sec.IMPLEMENTATION_VARIANT, *sec.IMPLEMENTATION_BASELINES} & set(variants)
+        groups["implementation"] = (["another implementation"], impl)
+    named = set().union(*(m for _, m in groups.values())) if groups else set()
+    others = {v for v in variants if v not in named and v != design_mod.BASE_VARIANT}
+    if others:
+        groups["other variants"] = (["not in a comparison"], others)
+    merged = [(list([q]), list(h), set(m)) for q, (h, m) in groups.items()]
+    while True:
+        pair = next(
+            (
+                (i, j)
+                for i, a in enumerate(merged)
+                for j, b in enumerate(merged)
+                if i != j and a[2] <= b[2] and (a[2] < b[2] or i > j)
+            ),
+            None,
+        )
+        if pair is None:
+            break
+        i, j = pair  # panel i joins panel j, at the earlier place of the two
+        (qa, ha, _), (qb, hb, mb) = merged[i], merged[j]
+        first, second = ((qa, ha), (qb, hb)) if i < j else ((qb, hb), (qa, ha))
+        joined = (first[0] + second[0], first[1] + [h for h in second[1] if h not in first[1]], mb)
+        merged[min(i, j)] = joined
+        del merged[max(i, j)]
+    panels = []
+    for qs, hyps, members in merged:
+        shown = [v for v in variants if v in (members | {design_mod.BASE_VARIANT}) and v in learners]
+        if not [x for x in shown if x != design_mod.BASE_VARIANT]:
+            continue
+        shown.sort(key=lambda v: v != design_mod.BASE_VARIANT)
+        hyp = ", ".join(h for h in hyps if h.startswith("H"))
+        words = ", ".join(q for q in qs if q not in ("implementation", "other variants"))
+        title = f"{hyp}: {words}" if hyp and words else words or hyps[0]
+        panels.append((textwrap.fill(title, 40), shown))
+    return panels
 
 
 def _zoom_low(curves: pd.DataFrame, learn: list[str], half: float) -> float:
@@ -454,18 +558,36 @@ def write_report(design: Design, allow_partial: bool = False, reps: int | None =
 
 
 HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
+FINDINGS_START, FINDINGS_END = "<!-- findings:start -->", "<!-- findings:end -->"
+
+
+def report_findings(report_text: str, report_link: str = "report/REPORT.md") -> list[str]:
+    """The bullets of the report's Findings section, their links into the report made relative to the README
+    (``(#anchor)`` becomes ``(<report_link>#anchor)``)."""
+    if "## Findings" not in report_text:
+        return []
+    body = report_text.split("## Findings", 1)[1].split("\n## ", 1)[0]
+    return [line.replace("](#", f"]({report_link}#") for line in body.splitlines() if line.startswith("- ")]
+
+
+def _region(text: str, start: str, end: str, lines: list[str]) -> str:
+    """``text`` with the lines between the markers ``start`` and ``end`` replaced (unchanged without them)."""
+    if start not in text or end not in text:
+        return text
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return head + start + "\n" + "\n".join(lines) + "\n" + end + tail
 
 
 def refresh_headline(readme: Path, report_text: str) -> bool:
-    """Replace the table between README's headline markers with the report summary's table (atomically).
+    """Replace the table between README's headline markers with the report summary's table, and the bullets
+    between its findings markers with the report's findings (atomically).
 
-    Returns whether the README changed; a README without the markers is left alone.
+    Returns whether the README changed; a region without its markers is left alone.
     """
     if not readme.exists():
         return False
     old = readme.read_text()
-    if HEADLINE_START not in old or HEADLINE_END not in old:
-        return False
     summary = report_text.split("## Summary", 1)[-1]
     table: list[str] = []
     for line in summary.splitlines():
@@ -473,9 +595,8 @@ def refresh_headline(readme: Path, report_text: str) -> bool:
             table.append(line.rstrip())
         elif table:
             break
-    head, rest = old.split(HEADLINE_START, 1)
-    _, tail = rest.split(HEADLINE_END, 1)
-    new = head + HEADLINE_START + "\n" + "\n".join(table) + "\n" + HEADLINE_END + tail
+    new = _region(old, HEADLINE_START, HEADLINE_END, table)
+    new = _region(new, FINDINGS_START, FINDINGS_END, report_findings(report_text))
     if new == old:
         return False
     tmp = readme.with_name(f".{readme.name}.tmp")
@@ -491,17 +612,43 @@ def timed_write(design: Design, **kwargs: Any) -> BuildInfo:
     return BuildInfo(time.perf_counter() - t0, path)
 
 
-def write_html(notebook: Path, html: Path) -> Path:
-    """An HTML rendering of an executed notebook with the code cells hidden (nbconvert, exclude_input)."""
+NOTEBOOK_ONLY = "notebook-only"
+"""The tag of the report notebook's cells that only the notebook shows (its own heading, what it built)."""
+
+
+def write_html(notebook: Path, html: Path, title: str | None = None) -> Path:
+    """An HTML rendering of an executed notebook that works offline: the code cells and the cells tagged
+    :data:`NOTEBOOK_ONLY` hidden, no script loaded from the network, the page titled ``title`` (default: the
+    first level-1 heading), and every heading's anchor the one a code host gives it in REPORT.md, so that the
+    table of contents links work in both."""
     import nbformat
+    from bs4 import BeautifulSoup
     from nbconvert import HTMLExporter
+    from traitlets.config import Config
 
     nb = nbformat.read(str(notebook), as_version=4)
-    body, _ = HTMLExporter(
-        exclude_input=True, exclude_input_prompt=True, exclude_output_prompt=True
-    ).from_notebook_node(nb)
+    config = Config()
+    config.TagRemovePreprocessor.enabled = True
+    config.TagRemovePreprocessor.remove_cell_tags = {NOTEBOOK_ONLY}
+    exporter = HTMLExporter(
+        config=config,
+        template_file=str(TEMPLATES / "report.html.j2"),
+        exclude_input=True,
+        exclude_input_prompt=True,
+        exclude_output_prompt=True,
+    )
+    soup = BeautifulSoup(exporter.from_notebook_node(nb)[0], features="html.parser")
+    seen: dict[str, int] = {}
+    for h in soup.find_all(re.compile(r"^h[1-6]$")):
+        for link in h.select("a.anchor-link"):
+            link.decompose()
+        h["id"] = heading_slug(h.get_text().strip(), seen)
+    first = soup.find("h1")
+    name = title or (first.get_text().strip() if first is not None else html.stem)
+    if soup.title is not None:
+        soup.title.string = name
     tmp = html.with_name(f".{html.name}.tmp")
-    tmp.write_text(body)
+    tmp.write_text(str(soup))
     tmp.replace(html)
     return html
 

@@ -75,7 +75,7 @@ HEADLINE_HEADER = [
     "runs",
     "final success, IQM [95% CI]",
     f"episodes to {THRESHOLD:g}, IQM [95% CI]",
-    "short-term risk, common window, mean [95% CI]",
+    "short-term risk, common window, mean [95% CI] (runs converged)",
     "drop rate, common window",
     "vs core: p (two-sided)",
 ]
@@ -99,12 +99,18 @@ def headline_rows(res: Results) -> list[list[str]]:
                 str(int(f["n_runs"])) if f is not None else "0",
                 ci(f["value"], f["ci_low"], f["ci_high"]) if f is not None else "n/a",
                 ett_text(e),
-                agg_ci(oa, v, "window", "short_term_risk"),
+                f"{agg_ci(oa, v, 'window', 'short_term_risk')} ({converged_runs(oa, v)})",
                 agg_ci(oa, v, "window", "drop_rate", 2),
                 vs,
             ]
         )
     return rows
+
+
+def converged_runs(agg: pd.DataFrame, v: str) -> int:
+    """The runs of ``v`` behind its oscillation numbers over the common window (those converged by its start)."""
+    r = one_row(agg, variant=v, segment="window", metric="short_term_risk")
+    return int(r["n_runs"]) if r is not None else 0
 
 
 def summary_lines(res: Results) -> dict[str, list[str]]:

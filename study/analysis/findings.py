@@ -1,0 +1,292 @@
+"""The report's findings in plain words: a few sentences for a reader who is not the author, at the top of
+REPORT.md and of the README.
+
+Each finding is worded by the computed result it reports: :func:`select` picks the template of a topic by the
+key the tables give (a verdict, an effect, or which lists are non-empty), so that a sentence changes when its
+verdict does and cannot go stale. The templates are data (:data:`TEMPLATES`); a new verdict label is one more
+entry, and a label without an entry falls back to the topic's ``"other"`` template. Every finding names the
+section whose table backs it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import pandas as pd
+
+from study.analysis import claims as cl
+from study.analysis import comparisons as cmp
+from study.analysis import inference as inf
+from study.analysis.markdown import finite, fmt, listing, number_word, pvalue
+from study.design import BASE_VARIANT
+
+IMPLEMENTATION_VARIANT = "sb3_core"
+UNDECIDED = "undecided"
+"""A hypothesis none of whose one-factor comparisons came out supported, reversed or without effect."""
+
+TEMPLATES: dict[str, dict[str, str]] = {
+    "stops": {
+        "removes+reduces": (
+            "**{n_stop} of the {n_changes} changes to the agent remove or reduce the oscillation.** After it "
+            "converges, core's success still falls by about {core_pts} points in its worst drops between "
+            "evaluations; {removes} bring that under {margin_pts} points and {reduces} {reduce_verb} it (each "
+            "against core, p < 0.05; [summary table](#summary))."
+        ),
+        "removes": (
+            "**{n_stop} of the {n_changes} changes to the agent remove the oscillation.** After it converges, core's "
+            "success still falls by about {core_pts} points in its worst drops between evaluations; {removes} bring "
+            "that under {margin_pts} points (each against core, p < 0.05; [summary table](#summary))."
+        ),
+        "reduces": (
+            "**{n_stop} of the {n_changes} changes to the agent reduce the oscillation, none removes it.** After it "
+            "converges, core's success still falls by about {core_pts} points in its worst drops between "
+            "evaluations; {reduces} {reduce_verb} that (each against core, p < 0.05; [summary table](#summary))."
+        ),
+        "none": (
+            "**None of the {n_changes} changes to the agent reduces the oscillation.** After it converges, core's "
+            "success still falls by about {core_pts} points in its worst drops between evaluations, and no variant "
+            "is significantly lower ([summary table](#summary))."
+        ),
+    },
+    "rest": {
+        "worsens": (
+            "**{worsens} make it worse** (significantly above core){same_clause}{unmeasured_clause} "
+            "([summary table](#summary))."
+        ),
+        "same": (
+            "**The other changes do not make a detectable difference:** {same} oscillate about as much as core (no "
+            "significant difference; with {n_seeds} runs each only large differences are detectable)"
+            "{unmeasured_clause} ([summary table](#summary))."
+        ),
+        "none": "**Every change to the agent moves the oscillation**{unmeasured_clause} ([summary table](#summary)).",
+    },
+    "implementation": {
+        cmp.NO_DIFFERENCE: (
+            "**Stable-Baselines3 oscillates too.** Trained with Stable-Baselines3's SAC and HER (`{variant}`), "
+            "the same agent's success falls by about {value_pts} points in its worst drops, against core's "
+            "{core_pts} (p = {p}, no significant difference): the oscillation is not peculiar to this implementation "
+            "([another implementation](#the-same-protocol-in-another-implementation))."
+        ),
+        cmp.LOWER: (
+            "**Stable-Baselines3 oscillates less.** Trained with Stable-Baselines3's SAC and HER (`{variant}`), "
+            "the same agent's success falls by about {value_pts} points in its worst drops, against core's "
+            "{core_pts} (p = {p}) "
+            "([another implementation](#the-same-protocol-in-another-implementation))."
+        ),
+        cmp.HIGHER: (
+            "**Stable-Baselines3 oscillates more.** Trained with Stable-Baselines3's SAC and HER (`{variant}`), "
+            "the same agent's success falls by about {value_pts} points in its worst drops, against core's "
+            "{core_pts} (p = {p}) "
+            "([another implementation](#the-same-protocol-in-another-implementation))."
+        ),
+        cmp.NOT_MEASURED: (
+            "**Stable-Baselines3's oscillation is not measured:** fewer than two of its runs (`{variant}`) converged "
+            "by the common window ([another implementation](#the-same-protocol-in-another-implementation))."
+        ),
+        "other": (
+            "**Stable-Baselines3 (`{variant}`) against core: {effect}** (short-term risk {value} against {core}, "
+            "p = {p}; [another implementation](#the-same-protocol-in-another-implementation))."
+        ),
+    },
+    "hypotheses": {
+        "supported": (
+            "**The paper's explanations of the oscillation: {supported_names} {supported_verb} supported** by a "
+            "comparison that changes only that factor{clauses} ([hypotheses](#hypotheses))."
+        ),
+        "none": (
+            "**None of the paper's {n_hyp} explanations of the oscillation is supported** by a comparison that changes "
+            "only that factor{clauses} ([hypotheses](#hypotheses))."
+        ),
+    },
+    "hypothesis_clause": {
+        inf.REVERSED: "{names} {are} reversed: the oscillation moves the opposite way to the paper's prediction",
+        inf.NO_EFFECT: "{names} {show} no detectable effect",
+        UNDECIDED: "{names} {stay} undecided (inconclusive, or the comparison did not move only its factor)",
+        "other": "{names}: {verdict}",
+    },
+    "claims": {
+        "mixed": (
+            "**Of the paper's other claims, {n_sup} reproduced and {n_not} did not.** Reproduced: {supported}. Not "
+            "reproduced: {not_supported}.{rest} ([the paper's claims](#the-papers-claims))"
+        ),
+        "all": (
+            "**The paper's other claims reproduced:** {supported}.{rest} ([the paper's claims](#the-papers-claims))"
+        ),
+        "none": (
+            "**None of the paper's other claims reproduced:** {not_supported}.{rest} "
+            "([the paper's claims](#the-papers-claims))"
+        ),
+        "open": "**The paper's other claims are not decided yet.**{rest} ([the paper's claims](#the-papers-claims))",
+    },
+}
+
+
+def select(topic: str, key: str) -> str:
+    """The template of ``topic`` for ``key`` (a verdict, an effect or a case name), else the topic's ``"other"``
+    template; a topic without either is an error that names the key and the keys it has."""
+    options = TEMPLATES[topic]
+    if key in options:
+        return options[key]
+    if "other" in options:
+        return options["other"]
+    raise KeyError(f"no finding template for {key!r} in {topic!r} (has {sorted(options)}); add one to TEMPLATES")
+
+
+def _points(x: float) -> str:
+    """A success-rate difference in points ('23' for 0.227), 'n/a' when not finite."""
+    return f"{100 * float(x):.0f}" if finite(x) else "n/a"
+
+
+def _names(variants: Sequence[str]) -> str:
+    return listing([f"`{v}`" for v in variants])
+
+
+def _plural(n: int, one: str, many: str) -> str:
+    return one if n == 1 else many
+
+
+def oscillation_findings(screen: pd.DataFrame, core_risk: float, n_seeds: int) -> list[str]:
+    """Two findings from the screen against core (variant, variant_mean, p_two_sided, effect): what lowers the
+    oscillation, and what does not. ``core_risk``: core's short-term risk over the common window."""
+    sc = screen[screen["variant"] != IMPLEMENTATION_VARIANT]
+    lower = sc[sc["effect"] == cmp.LOWER]
+    removes = lower.loc[lower["variant_mean"] < cmp.EQUIVALENCE_MARGIN, "variant"].tolist()
+    reduces = lower.loc[lower["variant_mean"] >= cmp.EQUIVALENCE_MARGIN, "variant"].tolist()
+    worsens = sc.loc[sc["effect"] == cmp.HIGHER, "variant"].tolist()
+    same = sc.loc[sc["effect"] == cmp.NO_DIFFERENCE, "variant"].tolist()
+    unmeasured = sc.loc[sc["effect"] == cmp.NOT_MEASURED, "variant"].tolist()
+    key = "+".join(k for k, x in (("removes", removes), ("reduces", reduces)) if x) or "none"
+    stops = select("stops", key).format(
+        n_stop=number_word(len(removes) + len(reduces)).capitalize(),
+        reduce_verb=_plural(len(reduces), "lowers", "lower"),
+        n_changes=len(sc),
+        core_pts=_points(core_risk),
+        margin_pts=f"{100 * cmp.EQUIVALENCE_MARGIN:.0f}",
+        removes=_names(removes),
+        reduces=_names(reduces),
+    )
+    unmeasured_clause = (
+        f"; {_names(unmeasured)} never {_plural(len(unmeasured), 'converges', 'converge')}, so "
+        f"{_plural(len(unmeasured), 'it has', 'they have')} no oscillation to measure"
+        if unmeasured
+        else ""
+    )
+    rest = select("rest", "worsens" if worsens else "same" if same else "none").format(
+        worsens=_names(worsens),
+        same=_names(same),
+        same_clause=f"; {_names(same)} show no significant difference" if same else "",
+        unmeasured_clause=unmeasured_clause,
+        n_seeds=number_word(n_seeds),
+    )
+    return [stops, rest]
+
+
+def implementation_finding(screen: pd.DataFrame, core_risk: float) -> list[str]:
+    """The other implementation against core (its screen row), or nothing when it has no runs in the study."""
+    row = screen[screen["variant"] == IMPLEMENTATION_VARIANT]
+    if row.empty:
+        return []
+    r = row.iloc[0]
+    return [
+        select("implementation", str(r["effect"])).format(
+            variant=IMPLEMENTATION_VARIANT,
+            value=fmt(r["variant_mean"], 2),
+            core=fmt(core_risk, 2),
+            value_pts=_points(r["variant_mean"]),
+            core_pts=_points(core_risk),
+            p=pvalue(r["p_two_sided"]),
+            effect=r["effect"],
+        )
+    ]
+
+
+def hypothesis_verdicts(comparisons: pd.DataFrame) -> dict[str, tuple[str, str]]:
+    """Per hypothesis of the paper (H1, H2, ...): ``(question, verdict)`` over its one-factor comparisons of the
+    primary metric: supported if one is, else reversed if one is, else no detectable effect if every one was
+    tested without effect, else undecided."""
+    prim = comparisons[comparisons["primary"] & comparisons["hypothesis"].astype(str).str.startswith("H")]
+    out = {}
+    for h, g in prim.groupby("hypothesis", sort=True):
+        one = g[g["also_moves"].fillna("") == ""]
+        verdicts = set(one["verdict"])
+        if inf.SUPPORTED in verdicts:
+            v = inf.SUPPORTED
+        elif inf.REVERSED in verdicts:
+            v = inf.REVERSED
+        elif verdicts and verdicts <= {inf.NO_EFFECT}:
+            v = inf.NO_EFFECT
+        else:
+            v = UNDECIDED
+        out[str(h)] = (str(g["question"].iloc[0]), v)
+    return out
+
+
+def hypotheses_finding(comparisons: pd.DataFrame) -> list[str]:
+    """One finding on the paper's hypotheses, a clause per verdict."""
+    verdicts = hypothesis_verdicts(comparisons)
+    if not verdicts:
+        return []
+    by: dict[str, list[str]] = {}
+    for h, (q, v) in verdicts.items():
+        by.setdefault(v, []).append(f"{h} ({q})")
+    supported = by.pop(inf.SUPPORTED, [])
+    verbs = {"are": ("is", "are"), "show": ("shows", "show"), "stay": ("stays", "stay")}
+    clauses = [
+        select("hypothesis_clause", v).format(
+            names=listing(names), verdict=v, **{k: _plural(len(names), *w) for k, w in verbs.items()}
+        )
+        for v, names in by.items()
+    ]
+    return [
+        select("hypotheses", "supported" if supported else "none").format(
+            supported_names=listing(supported),
+            supported_verb=_plural(len(supported), "is", "are"),
+            n_hyp=number_word(len(verdicts)),
+            clauses="; " + "; ".join(clauses) if clauses else "",
+        )
+    ]
+
+
+def _claim_texts(c: pd.DataFrame) -> str:
+    out = []
+    for n, t in zip(c["claim"], c["text"], strict=True):
+        t = str(t).rstrip(".")
+        t = t[0].lower() + t[1:] if len(t) > 1 and t[1].islower() else t
+        out.append(f"{t[:-1]}; claim {n})" if t.endswith(")") else f"{t} (claim {n})")
+    return listing(out)
+
+
+def claims_finding(claims: pd.DataFrame) -> list[str]:
+    """One finding on the paper's other claims (claim, text, verdict): what reproduced and what did not."""
+    if claims.empty:
+        return []
+    sup = claims[claims["verdict"] == cl.SUPPORTED]
+    nots = claims[claims["verdict"] == cl.NOT_SUPPORTED]
+    others = claims[~claims["verdict"].isin([cl.SUPPORTED, cl.NOT_SUPPORTED])]
+    counts = others["verdict"].value_counts()
+    rest = " The rest: " + listing([f"{number_word(n)} {v}" for v, n in counts.items()]) + "." if len(others) else ""
+    key = "mixed" if len(sup) and len(nots) else "all" if len(sup) else "none" if len(nots) else "open"
+    return [
+        select("claims", key).format(
+            n_sup=number_word(len(sup)),
+            n_not=number_word(len(nots)),
+            supported=_claim_texts(sup),
+            not_supported=_claim_texts(nots),
+            rest=rest,
+        )
+    ]
+
+
+def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int) -> list[str]:
+    """The findings, in order: what lowers the oscillation, what does not, the other implementation, the paper's
+    hypotheses, the paper's other claims. ``tables``: the result tables (screen, oscillation_aggregate,
+    comparisons, claims) of :func:`study.analysis.analyze.analyze`."""
+    agg = tables["oscillation_aggregate"]
+    base = agg[(agg["variant"] == BASE_VARIANT) & (agg["segment"] == "window") & (agg["metric"] == "short_term_risk")]
+    core_risk = float(base["value"].iloc[0]) if len(base) else float("nan")
+    screen = tables["screen"]
+    out = oscillation_findings(screen, core_risk, n_seeds) if len(screen) else []
+    out += implementation_finding(screen, core_risk) if len(screen) else []
+    out += hypotheses_finding(tables["comparisons"]) if len(tables["comparisons"]) else []
+    out += claims_finding(tables["claims"])
+    return out

@@ -1,0 +1,155 @@
+"""The plain-word findings are selected by the verdicts they report (a flipped verdict changes the sentence), and the
+report's table of contents links every heading with the anchor a code host gives it."""
+
+import pandas as pd
+import pytest
+
+from study.analysis import comparisons as cmp
+from study.analysis import findings as fi
+from study.analysis import inference as inf
+from study.analysis.report import (
+    FINDINGS_END,
+    FINDINGS_START,
+    heading_slug,
+    headings,
+    refresh_headline,
+    report_findings,
+    table_of_contents,
+)
+
+
+def screen(effects: dict[str, tuple[str, float]]) -> pd.DataFrame:
+    return pd.DataFrame(
+        [
+            {"variant": v, "variant_mean": m, "p_two_sided": 0.01 if e in (cmp.LOWER, cmp.HIGHER) else 0.5, "effect": e}
+            for v, (e, m) in effects.items()
+        ]
+    )
+
+
+def comparisons(verdicts: list[tuple[str, str, str, str]]) -> pd.DataFrame:
+    """(hypothesis, question, verdict, also_moves) per primary comparison."""
+    return pd.DataFrame(
+        [
+            {"hypothesis": h, "question": q, "verdict": v, "also_moves": a or None, "primary": True}
+            for h, q, v, a in verdicts
+        ]
+    )
+
+
+def tables(**kw) -> dict[str, pd.DataFrame]:
+    base = {
+        "screen": screen(
+            {
+                "fixed_alpha": (cmp.LOWER, 0.0),
+                "reservoir": (cmp.LOWER, 0.07),
+                "per": (cmp.NO_DIFFERENCE, 0.3),
+                "no_her": (cmp.NOT_MEASURED, float("nan")),
+                "sb3_core": (cmp.NO_DIFFERENCE, 0.3),
+            }
+        ),
+        "oscillation_aggregate": pd.DataFrame(
+            [{"variant": "core", "segment": "window", "metric": "short_term_risk", "value": 0.227}]
+        ),
+        "comparisons": comparisons(
+            [
+                ("H1", "old transitions", inf.REVERSED, ""),
+                ("H3", "entropy adaptation", inf.NO_EFFECT, ""),
+                ("H3", "entropy adaptation", inf.UNTESTED, "the level"),
+                ("storage", "copies", inf.NO_EFFECT, ""),
+            ]
+        ),
+        "claims": pd.DataFrame(
+            [
+                {"claim": "1", "text": "All five seeds reach 90% final success.", "verdict": "not supported"},
+                {"claim": "3", "text": "Success oscillates late in training (core).", "verdict": "supported"},
+                {"claim": "2 (seed 42)", "text": "Seed 42 is fast.", "verdict": "descriptive"},
+            ]
+        ),
+    }
+    return base | kw
+
+
+def test_findings_read_as_plain_sentences_backed_by_a_section():
+    out = fi.findings(tables(), n_seeds=5)
+    assert 3 <= len(out) <= 5
+    assert all(f.startswith("**") and "](#" in f for f in out)
+    stops, rest, impl, hyp, claims = out
+    assert "`fixed_alpha` bring that under 3 points and `reservoir` lowers it" in stops and "23 points" in stops
+    assert "`per` oscillate about as much as core" in rest and "`no_her` never converges" in rest
+    assert "`sb3_core`" not in stops + rest and impl.startswith("**Stable-Baselines3 oscillates too.**")
+    assert hyp.startswith("**None of the paper's two explanations")  # storage is not one of the paper's
+    assert "H1 (old transitions) is reversed" in hyp and "H3 (entropy adaptation) shows no detectable effect" in hyp
+    assert "success oscillates late in training (core; claim 3)" in claims and "(claim 1)" in claims
+    assert "one descriptive" in claims
+
+
+def test_a_flipped_verdict_changes_its_finding():
+    before = fi.findings(tables(), n_seeds=5)
+    flipped = tables(
+        screen=screen(
+            {
+                "fixed_alpha": (cmp.NO_DIFFERENCE, 0.2),
+                "reservoir": (cmp.HIGHER, 0.4),
+                "sb3_core": (cmp.LOWER, 0.01),
+            }
+        ),
+        comparisons=comparisons([("H1", "old transitions", inf.SUPPORTED, ""), ("H3", "entropy", inf.REVERSED, "")]),
+    )
+    after = fi.findings(flipped, n_seeds=5)
+    assert after[0].startswith("**None of the 2 changes to the agent reduces the oscillation.**")
+    assert after[1].startswith("**`reservoir` make it worse**")
+    assert after[2].startswith("**Stable-Baselines3 oscillates less.**")
+    assert after[3].startswith("**The paper's explanations of the oscillation: H1 (old transitions) is supported**")
+    assert "H3 (entropy) is reversed" in after[3]
+    assert all(a != b for a, b in zip(before[:4], after[:4], strict=True))
+
+
+def test_a_verdict_without_its_own_template_falls_back_and_a_topic_without_one_says_so():
+    assert fi.select("implementation", "a new label") == fi.TEMPLATES["implementation"]["other"]
+    out = fi.implementation_finding(screen({"sb3_core": ("a new label", 0.2)}), 0.2)
+    assert "a new label" in out[0]
+    with pytest.raises(KeyError, match="no finding template for 'a new label' in 'stops'"):
+        fi.select("stops", "a new label")
+
+
+def test_hypothesis_verdict_needs_a_one_factor_comparison():
+    c = comparisons([("H3", "entropy", inf.SUPPORTED, "the level"), ("H3", "entropy", inf.NO_EFFECT, "")])
+    assert fi.hypothesis_verdicts(c) == {"H3": ("entropy", inf.NO_EFFECT)}
+    c = comparisons([("H4", "share", inf.INCONCLUSIVE, ""), ("H4", "share", inf.NO_EFFECT, "")])
+    assert fi.hypothesis_verdicts(c) == {"H4": ("share", fi.UNDECIDED)}
+
+
+@pytest.mark.parametrize(
+    ("heading", "slug"),
+    [
+        ("SAC+HER on FetchReach-v4: reproduction and oscillation study (full design)",
+         "sacher-on-fetchreach-v4-reproduction-and-oscillation-study-full-design"),
+        ("The paper's claims", "the-papers-claims"),
+        ("The 2x2 HER factorial", "the-2x2-her-factorial"),
+        ("Every `sb3_core` run", "every-sb3_core-run"),
+    ],
+)  # fmt: skip
+def test_heading_anchors_are_a_code_hosts(heading, slug):
+    assert heading_slug(heading, {}) == slug
+
+
+def test_the_table_of_contents_links_every_section_and_subsection():
+    text = "# T\n\n## Summary\n\n### The variants\n\n```\n## not a heading\n```\n\n## Results\n\n### A\n\n### A\n"
+    toc = table_of_contents(text)
+    assert toc.splitlines()[2:] == [
+        "- **[Summary](#summary)**: [The variants](#the-variants)",
+        "- **[Results](#results)**: [A](#a) · [A](#a-1)",
+    ]
+    assert [h[2] for h in headings(text)] == ["t", "summary", "the-variants", "results", "a", "a-1"]
+
+
+def test_the_readme_gets_the_report_findings_with_links_into_the_report(tmp_path):
+    report = "# T\n\n## Findings\n\n- **One.** See [it](#summary).\n- Two.\n\n## Summary\n\n| a |\n|---|\n"
+    assert report_findings(report) == ["- **One.** See [it](report/REPORT.md#summary).", "- Two."]
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# R\n\n{FINDINGS_START}\n- old\n{FINDINGS_END}\n\nrest\n")
+    assert refresh_headline(readme, report)
+    assert readme.read_text() == (
+        f"# R\n\n{FINDINGS_START}\n- **One.** See [it](report/REPORT.md#summary).\n- Two.\n{FINDINGS_END}\n\nrest\n"
+    )
