@@ -42,10 +42,8 @@ print(
     f"{variant} seed {seed} ({design}): {'trained' if trained else 'up to date, not retrained'} -> "
     f"{design_mod.rel_path(folder.path)}"
 )
-print(
-    f"config hash {cfg.config_hash()}: {cfg.episodes} episodes of {cfg.max_episode_steps} steps, "
-    f"{cfg.updates_per_episode} updates per episode, her={cfg.her}, buffer {cfg.buffer_size}"
-)
+print(f"config hash {cfg.config_hash()}: {cfg.episodes} episodes of {cfg.max_episode_steps} steps, "
+      f"{cfg.updates_per_episode} updates per episode, her={cfg.her}, buffer {cfg.buffer_size}")
 
 # %% [markdown]
 # ## Evaluation curve

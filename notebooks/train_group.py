@@ -38,9 +38,7 @@ study_design = schedule.resolve_design(design, results_root)
 pairs = [schedule.parse_run_key(key) for key in runs]
 outcome = schedule.train_group_runs(study_design, pairs)
 for key, (folder, trained) in zip(runs, outcome, strict=True):
-    print(
-        f"{key} ({design}): {'trained' if trained else 'up to date, not retrained'} -> {design_mod.rel_path(folder.path)}"
-    )
+    print(f"{key} ({design}): {'trained' if trained else 'up to date, not retrained'} -> {design_mod.rel_path(folder.path)}")
 
 # %% [markdown]
 # ## Evaluation curves
