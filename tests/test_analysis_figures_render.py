@@ -37,14 +37,15 @@ def _legends(fig: plt.Figure) -> list:
 
 
 def layout_problems(fig: plt.Figure) -> list[str]:
-    """Every legend that overlaps an axis label, a title or a panel that shows data (a legend in an axes of its
-    own, turned off, is outside every panel)."""
+    """Every legend that overlaps an axis label, a tick label, a title or a panel that shows data (a legend in an
+    axes of its own, turned off, is outside every panel)."""
     fig.canvas.draw()
     r = fig.canvas.get_renderer()
     labels = [fig._suptitle, fig._supxlabel, fig._supylabel]
     panels = [ax for ax in fig.axes if ax.get_visible() and ax.axison]
     for ax in panels:
         labels += [ax.xaxis.label, ax.yaxis.label, ax.title, ax._left_title, ax._right_title]
+        labels += [*ax.get_xticklabels(), *ax.get_yticklabels()]
     labels = [t for t in labels if t is not None and t.get_visible() and t.get_text().strip()]
     out = []
     for legend in _legends(fig):

@@ -130,8 +130,8 @@ def fig_curve_panels(
     variants off the scale, named in the title."""
     n = max(1, len(panels))
     nrows = math.ceil(n / ncols)
-    fig = plt.figure(figsize=(WIDTH, 2.55 * nrows + 0.9))
-    grid = fig.add_gridspec(nrows, 2 * ncols, width_ratios=[3.0, 1.7] * ncols, wspace=0.12, hspace=0.55)
+    fig = plt.figure(figsize=(1.1 * WIDTH, 2.6 * nrows + 0.9))
+    grid = fig.add_gridspec(nrows, 2 * ncols, width_ratios=[3.0, 2.0] * ncols, wspace=0.12, hspace=0.55)
     first = None
     x_max = float(curve_df["episode"].max()) if len(curve_df) else 1.0
     for i in range(nrows * ncols):
@@ -150,13 +150,14 @@ def fig_curve_panels(
         ax.set_ylim(y_low, 1.015)
         ax.set_xlim(0, x_max)
         ax.set_ylabel("IQM success" if c == 0 else "")
+        ax.tick_params(labelleft=c == 0)  # the same y axis in every panel: labelled on the left only
         ax.set_xlabel("Training episode" if r == nrows - 1 or i + ncols >= len(panels) else "")
         handles, labels = ax.get_legend_handles_labels()
         legend_ax.legend(handles, labels, loc="center left", frameon=False, fontsize=10, handlelength=2.2)
-    note = f"; {', '.join(left_out)} stays below {y_low:g} (not shown)" if left_out else ""
+    note = f"; not shown: {', '.join(left_out)} (never reaches 0.5)" if left_out else ""
     fig.suptitle(
-        f"Success rate over training, by factor: IQM over seeds, shaded 95% CI;\ngrey: common window "
-        f"({window[0]}-{window[1]}), dotted: success {threshold:g}{note}",
+        f"Success rate over training, by factor: IQM over seeds, shaded 95% CI, y from {y_low:g};\ngrey: common "
+        f"window ({window[0]}-{window[1]}), dotted: success {threshold:g}{note}",
         fontsize=11,
         x=0.02,
         ha="left",
@@ -173,7 +174,7 @@ PANEL_STYLES = ("-", "--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1)), (0, (3, 1)))
 def panel_curves_ax(ax, curve_df: pd.DataFrame, variants: Sequence[str], threshold: float, window: tuple[int, int]):
     """One panel of :func:`fig_curve_panels`: the first variant black and solid, the others in colours and line
     styles that differ within the panel; the common window shaded, the threshold dotted."""
-    ax.axvspan(window[0], window[1], color="0.93", zorder=0, lw=0)
+    ax.axvspan(window[0], window[1], color="0.94", zorder=0, lw=0)
     ax.axhline(threshold, color="0.45", lw=0.9, ls=":", zorder=1)
     for k, v in enumerate(variants):
         c = curve_df[curve_df["variant"] == v].sort_values("episode")
@@ -183,7 +184,7 @@ def panel_curves_ax(ax, curve_df: pd.DataFrame, variants: Sequence[str], thresho
         style = "-" if k == 0 else PANEL_STYLES[(k - 1) % len(PANEL_STYLES)]
         ep, y = c["episode"].to_numpy(float), c["iqm"].to_numpy(float)
         band = _band(c["ci_low"], c["ci_high"], y)
-        ax.fill_between(ep, band[0], band[1], color=color, alpha=0.13 if k else 0.10, lw=0, zorder=2)
+        ax.fill_between(ep, band[0], band[1], color=color, alpha=0.13 if k else 0.08, lw=0, zorder=2)
         ax.plot(ep, y, color=color, ls=style, lw=2.0 if k else 1.7, zorder=3 + k, label=v)
     ax.grid(True, axis="y", alpha=0.3)
     return ax

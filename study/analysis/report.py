@@ -289,7 +289,6 @@ def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) 
             return out
         learn = sec.learners(res)
         c = t["curves"]
-        half = float(c["episode"].max()) / 2
         out.append(
             figures.save(
                 figures.fig_summary(
@@ -309,7 +308,12 @@ def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) 
         out.append(
             figures.save(
                 figures.fig_curve_panels(
-                    c, panels, THRESHOLD, res.window, _zoom_low(c, learn, half), [x for x in v if x not in learn]
+                    c,
+                    panels,
+                    THRESHOLD,
+                    res.window,
+                    _window_low(c, learn, res.window),
+                    [x for x in v if x not in learn],
                 ),
                 figdir,
                 "curves",
@@ -472,10 +476,12 @@ def curve_panels(
     return panels
 
 
-def _zoom_low(curves: pd.DataFrame, learn: list[str], half: float) -> float:
-    d = curves[curves["variant"].isin(learn) & (curves["episode"] >= half)]
-    low = float(np.nanmin(np.where(np.isfinite(d["ci_low"]), d["ci_low"], d["iqm"]))) if len(d) else 0.0
-    return max(-0.02, math.floor((low - 0.03) * 20) / 20)
+def _window_low(curves: pd.DataFrame, learn: list[str], window: tuple[int, int]) -> float:
+    """The lower end of the curves figure's y axis: a little below the lowest IQM of the variants that learn over
+    the common window, so that their oscillation there fills the panels (a multiple of 0.05, at most 0.8)."""
+    d = curves[curves["variant"].isin(learn) & (curves["episode"] >= window[0]) & (curves["episode"] <= window[1])]
+    low = float(np.nanmin(d["iqm"])) if len(d) else 0.0
+    return min(0.8, max(0.0, math.floor((low - 0.05) * 20) / 20))
 
 
 def copy_rollouts(stage: StageData, figdir: Path) -> None:
