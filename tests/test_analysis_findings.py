@@ -76,7 +76,7 @@ def test_findings_read_as_plain_sentences_backed_by_a_section():
     assert all(f.startswith("**") and "](#" in f for f in out)
     stops, rest, impl, hyp, claims = out
     assert "`fixed_alpha` bring that under 3 points and `reservoir` lowers it" in stops and "23 points" in stops
-    assert "`per` oscillate about as much as core" in rest and "`no_her` never converges" in rest
+    assert "no significant difference from core:** `per` (" in rest and "`no_her` never converges" in rest
     assert "`sb3_core`" not in stops + rest and impl.startswith("**Stable-Baselines3 oscillates too.**")
     assert hyp.startswith("**None of the paper's two explanations")  # storage is not one of the paper's
     assert "H1 (old transitions) is reversed" in hyp and "H3 (entropy adaptation) shows no detectable effect" in hyp

@@ -15,7 +15,7 @@ from study import design as design_mod
 from study import stages
 from study.analysis import datadict
 from study.analysis.markdown import parse_tables
-from study.analysis.report import write_report
+from study.analysis.report import heading_slug, write_report
 from study.analysis.tables import StudyIncomplete, check_run, expected_run, load_study
 
 VARIANTS = ("core", "large_buffer", "fixed_alpha")
@@ -75,6 +75,7 @@ def test_sections_in_order_summary_first_and_an_appendix(study):
     text = report.read_text()
     heads = [h for h in text.splitlines() if h.startswith("## ")]
     assert heads == [
+        "## Findings",
         "## Summary",
         "## Results",
         "## Oscillations",
@@ -97,12 +98,26 @@ def test_sections_in_order_summary_first_and_an_appendix(study):
 def test_summary_is_plain_words_within_one_screen(study):
     _, report = study
     text = report.read_text()
-    summary = text[text.index("## Summary") : text.index("## Results")]
+    summary = text[text.index("## Summary") : text.index("### The variants")]
     assert "Removes the oscillation" in summary or "Reduces it" in summary or "Worsens it" in summary
-    assert "The paper's hypotheses" in summary and "(figures/summary.png)" in summary
+    assert "The paper's hypotheses" in summary
+    glossary = text[text.index("### The variants") : text.index("## Results")]
+    assert "| `large_buffer` | synthetic: large buffer |" in glossary and "(figures/summary.png)" in glossary
     assert "| variant | runs | final success" in summary
     assert len(summary.splitlines()) < 45
     assert "Reproduced" not in summary or "H1" not in summary.split("reproduced")[0]  # hypotheses are not claims
+
+
+def test_the_report_opens_with_its_contents_and_findings(study):
+    _, report = study
+    text = report.read_text()
+    top = text[: text.index("## Summary")]
+    anchors = re.findall(r"\]\(#([^)]+)\)", top)
+    for line in text.splitlines():
+        if line.startswith(("## ", "### ")):
+            assert heading_slug(line.lstrip("#").strip(), {}) in anchors, f"{line} is not in the contents"
+    findings = top[top.index("## Findings") :]
+    assert 3 <= findings.count("\n- ") <= 5
 
 
 def test_runs_without_a_shipped_policy_are_not_shown(study):

@@ -140,6 +140,23 @@ def test_the_html_rendering_keeps_escaped_pipes_in_their_cell():
     assert "|TD| + 1e-6</td>" in (D.report_dir / "REPORT.html").read_text()
 
 
+def test_the_committed_html_works_offline_is_titled_and_describes_every_image():
+    from bs4 import BeautifulSoup
+    from test_analysis_figures_render import network_references
+
+    html = (D.report_dir / "REPORT.html").read_text()
+    assert network_references(html) == []
+    soup = BeautifulSoup(html, "html.parser")
+    title = next(line for line in (D.report_dir / "REPORT.md").read_text().splitlines() if line.startswith("# "))
+    assert soup.title.string == title[2:]
+    images = soup.find_all("img")
+    assert len(images) >= 30 and all(len(img.get("alt", "")) > 20 for img in images)
+    assert "No description has been provided" not in html and "The study's report" not in html
+    ids = {tag["id"] for tag in soup.find_all(id=True)}
+    toc = [a["href"][1:] for a in soup.find_all("a", href=True) if a["href"].startswith("#")]
+    assert len(toc) >= 20 and set(toc) <= ids, sorted(set(toc) - ids)
+
+
 def test_the_report_names_no_absolute_path_of_the_machine_that_built_it():
     import re
 

@@ -149,7 +149,12 @@ def rollouts_context(res: Results) -> dict[str, Any] | None:
             for _, r in ro.iterrows()
         ],
     )
-    gifs = " ".join(f"![{r['variant']} rollouts](figures/{r['gif']})" for _, r in ro.iterrows() if r["gif"])
+    gifs = " ".join(
+        f"![animation of the first test episodes of {r['variant']} seed {r['seed']}: the robot arm moving its "
+        f"gripper towards the red target](figures/{r['gif']})"
+        for _, r in ro.iterrows()
+        if r["gif"]
+    )
     return {"table": table, "gifs": gifs}
 
 

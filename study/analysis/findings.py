@@ -54,9 +54,8 @@ TEMPLATES: dict[str, dict[str, str]] = {
             "([summary table](#summary))."
         ),
         "same": (
-            "**The other changes do not make a detectable difference:** {same} oscillate about as much as core (no "
-            "significant difference; with {n_seeds} runs each only large differences are detectable)"
-            "{unmeasured_clause} ([summary table](#summary))."
+            "**The other changes show no significant difference from core:** {same} (with at most {n_seeds} runs "
+            "each, only large differences are detectable){unmeasured_clause} ([summary table](#summary))."
         ),
         "none": "**Every change to the agent moves the oscillation**{unmeasured_clause} ([summary table](#summary)).",
     },
