@@ -18,9 +18,9 @@ from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
 from study.analysis.markdown import finite, fmt, listing, number_word, pvalue
+from study.analysis.sections import IMPLEMENTATION_VARIANT
 from study.design import BASE_VARIANT
 
-IMPLEMENTATION_VARIANT = "sb3_core"
 UNDECIDED = "undecided"
 """A hypothesis none of whose one-factor comparisons came out supported, reversed or without effect."""
 
