@@ -70,10 +70,16 @@ class Comparison:
     """train.csv diagnostics that must not differ."""
     also_moves: str = ""
     """Other factors the comparison moves ('' for a one-factor comparison)."""
+    family: str = ""
+    """The family of tests it is corrected with ('' : its hypothesis)."""
 
     @property
     def variants(self) -> tuple[str, str]:
         return (self.variant, self.baseline)
+
+    @property
+    def family_name(self) -> str:
+        return self.family or self.hypothesis
 
     @property
     def one_factor(self) -> bool:
@@ -105,6 +111,30 @@ class Factorial:
 
 
 @dataclass(frozen=True)
+class Rules:
+    """How the comparisons are judged: the corrections of the families, the equivalence margins and the
+    tolerances of the held diagnostics (the ``[rules]`` table of the comparisons file)."""
+
+    screen_correction: str = "fdr_bh"
+    """Correction of the screen (every variant against core, one family): statsmodels method name."""
+    hypothesis_correction: str = "holm"
+    """Correction of each family of hypothesis comparisons."""
+    level: float = 0.05
+    """Level of every family (the false-discovery rate q for Benjamini-Hochberg)."""
+    margins: dict[str, float] = field(default_factory=dict)
+    """Equivalence margin per oscillation metric, in the metric's unit."""
+    margins_from_version: int = 0
+    """The training-code version from which the margins were fixed before the runs: equivalence verdicts on
+    runs of earlier versions are post hoc."""
+    held_tolerance: dict[str, float] = field(default_factory=dict)
+    """A held diagnostic also passes when the difference of late means is within this, in its own unit."""
+
+
+RULE_KEYS = {"screen_correction", "hypothesis_correction", "level", "margins", "margins_from_version", "held_tolerance"}
+CORRECTION_METHODS = ("holm", "fdr_bh")
+
+
+@dataclass(frozen=True)
 class Design:
     """A set of (variant, seed) runs, the config overrides they share, where their outputs go, and the
     comparisons of the hypotheses that its variants can test."""
@@ -133,6 +163,8 @@ class Design:
     """Every comparison of the design's comparisons file, whether or not its variants are in the design."""
     declared_dose_responses: tuple[DoseResponse, ...] = ()
     declared_factorials: tuple[Factorial, ...] = ()
+    rules: Rules = field(default_factory=Rules)
+    """How the comparisons are judged (from the comparisons file)."""
     source: Path | None = None
     """The design file this design was read from."""
 
@@ -230,18 +262,56 @@ COMPARISON_KEYS = {
     "moved",
     "held",
     "also_moves",
+    "family",
 }
 
 
+def read_rules(raw: dict[str, Any], path: Path, text: str) -> Rules:
+    """The ``[rules]`` table of a comparisons file (defaults: :class:`Rules`), validated."""
+    r = raw.get("rules", {})
+    line = _line_of(text, "[rules]")
+    if not isinstance(r, dict):
+        raise DesignError(f"{path}:{line}: 'rules' must be a table ([rules])")
+    extra = set(r) - RULE_KEYS
+    if extra:
+        raise DesignError(f"{path}:{line}: unknown key {sorted(extra)[0]!r} in [rules]; allowed: {sorted(RULE_KEYS)}")
+    for key in ("screen_correction", "hypothesis_correction"):
+        if key in r and r[key] not in CORRECTION_METHODS:
+            raise DesignError(f"{path}:{line}: [rules] {key} must be one of {list(CORRECTION_METHODS)}, got {r[key]!r}")
+    level = r.get("level", 0.05)
+    if not isinstance(level, float) or not 0 < level < 1:
+        raise DesignError(f"{path}:{line}: [rules] level must be a number between 0 and 1, got {level!r}")
+    tables = {}
+    for key in ("margins", "held_tolerance"):
+        t = r.get(key, {})
+        if not isinstance(t, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in t.values()
+        ):
+            raise DesignError(f"{path}:{line}: [rules.{key}] must map names to positive numbers, got {t!r}")
+        tables[key] = {str(k): float(v) for k, v in t.items()}
+    version = r.get("margins_from_version", 0)
+    if not isinstance(version, int) or isinstance(version, bool) or version < 0:
+        raise DesignError(f"{path}:{line}: [rules] margins_from_version must be a non-negative integer")
+    return Rules(
+        screen_correction=r.get("screen_correction", "fdr_bh"),
+        hypothesis_correction=r.get("hypothesis_correction", "holm"),
+        level=level,
+        margins=tables["margins"],
+        margins_from_version=version,
+        held_tolerance=tables["held_tolerance"],
+    )
+
+
 def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResponse, ...], tuple[Factorial, ...]]:
-    """The comparisons, dose-responses and factorials of a comparisons file, validated.
+    """The comparisons, dose-responses and factorials of a comparisons file, validated (its ``[rules]``:
+    :func:`read_rules`).
 
     Refused (:class:`DesignError`, naming the file and line): unknown keys, a prediction other than
     :data:`PREDICTIONS`, a variant with no file in ``ablations/``, a comparison of a variant with itself, and a
     (variant, baseline) pair declared twice.
     """
     raw, text = _read_toml(path)
-    unknown = set(raw) - {"comparison", "dose_response", "factorial"}
+    unknown = set(raw) - {"comparison", "dose_response", "factorial", "rules"}
     if unknown:
         key = sorted(unknown)[0]
         raise DesignError(
@@ -293,6 +363,7 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
                 moved=tuple(entry.get("moved", ())),
                 held=tuple(entry.get("held", ())),
                 also_moves=str(entry.get("also_moves", "")),
+                family=str(entry.get("family", "")),
             )
         )
     doses: list[DoseResponse] = []
@@ -403,8 +474,11 @@ def read_design(path: Path) -> Design:
             f"{path}:{_line_of(text, key)}: unknown key {key!r} in [rollouts]; allowed: {sorted(ROLLOUT_KEYS)}"
         )
     comparisons: tuple = ((), (), ())
+    rules = Rules()
     if "comparisons" in raw:
-        comparisons = read_comparisons(path.parent / _need(raw, "comparisons", str, where))
+        cpath = path.parent / _need(raw, "comparisons", str, where)
+        comparisons = read_comparisons(cpath)
+        rules = _rules_of(cpath)
     return Design(
         name=path.stem,
         variants=tuple(variants),
@@ -422,8 +496,14 @@ def read_design(path: Path) -> Design:
         declared_comparisons=comparisons[0],
         declared_dose_responses=comparisons[1],
         declared_factorials=comparisons[2],
+        rules=rules,
         source=path,
     )
+
+
+def _rules_of(path: Path) -> Rules:
+    raw, text = _read_toml(path)
+    return read_rules(raw, path, text)
 
 
 def design_names() -> list[str]:

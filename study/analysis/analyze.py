@@ -15,7 +15,7 @@ import pandas as pd
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import events as ev_mod
-from study.analysis import noise
+from study.analysis import margin, noise
 from study.analysis import oscillation as osc
 from study.analysis import reachability as reach
 from study.analysis import stats as st
@@ -23,7 +23,9 @@ from study.analysis.tables import StageData, StudyData, curve_array
 from study.design import BASE_VARIANT
 
 REPORT_SEED = 20200607
-"""Seed of every bootstrap and Monte Carlo draw of the report (a fixed number makes it rebuild identically)."""
+"""Root seed of every bootstrap and Monte Carlo draw of the report: each table draws from its own stream, seeded by
+this number and the table's name, and each of its rows (variant, comparison, run) from a child of it
+(:class:`study.analysis.stats.TableSeed`), so a cited row does not move when runs of other variants are added."""
 TAUS = np.linspace(0.0, 1.0, 101)
 LATE_COLUMNS = (
     "alpha",
@@ -53,6 +55,10 @@ class Results:
     figure_data: dict[str, pd.DataFrame] = field(default_factory=dict)
     """Tables only figures read (event-aligned curves, training series, noise-floor points)."""
     interval: int = 20
+    margin: float = 0.05
+    """The equivalence margin of the short-term risk (the design's rules)."""
+    post_hoc: bool = True
+    """The equivalence margins were fixed after these runs were trained."""
 
 
 def evaluations_table(data: StudyData, window: tuple[int, int]) -> pd.DataFrame:
@@ -105,7 +111,7 @@ def per_run_table(data: StudyData) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*cols, "n_evaluations", "last_episode"])
 
 
-def sample_efficiency(per_run: pd.DataFrame, interval: int, reps: int, rng: np.random.Generator) -> pd.DataFrame:
+def sample_efficiency(per_run: pd.DataFrame, interval: int, reps: int, rng: st.RandomState) -> pd.DataFrame:
     """IQM over runs of episodes-to-threshold (a run that never reaches it counts as last episode +
     one interval: censored) and of the normalized AUC, with 95% intervals, and how many runs reached it."""
     cols = ["variant", "metric", "aggregate", "value", "ci_low", "ci_high", "n_runs", "n_reached"]
@@ -172,8 +178,13 @@ def noise_points(osc_per_run: pd.DataFrame) -> pd.DataFrame:
 
 
 def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = REPORT_SEED) -> Results:
-    """Compute every table of the report from ``data`` and the stage outputs with ``reps`` bootstrap resamples."""
-    rng = np.random.default_rng(random_state)
+    """Compute every table of the report from ``data`` and the stage outputs with ``reps`` bootstrap resamples.
+
+    Every table draws from ``st.table_seed(random_state, <its name>)``."""
+
+    def seed(name: str) -> st.TableSeed:
+        return st.table_seed(random_state, name)
+
     design = data.design
     window = tuple(int(e) for e in design.window)
     res = Results(variants=data.variants, reps=reps, window=window)
@@ -183,19 +194,20 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
         episodes[v], curves[v] = curve_array(data.evals, v)
     intervals = [int(np.median(np.diff(e))) for e in episodes.values() if len(e) > 1]
     res.interval = intervals[0] if intervals else 20
-    # core's final performance is the first draw from the report's random state (tests/test_committed.py)
-    t["final_performance"] = st.final_performance(curves, reps, rng) if curves else pd.DataFrame()
+    t["final_performance"] = st.final_performance(curves, reps, seed("final_performance")) if curves else pd.DataFrame()
     t["evaluations"] = evaluations_table(data, window)
     per_run = per_run_table(data)
     t["per_run"] = per_run
     t["curves"] = (
-        st.iqm_curves(curves, episodes, reps, rng)
+        st.iqm_curves(curves, episodes, reps, seed("curves"))
         if curves
         else pd.DataFrame(columns=["variant", "episode", "iqm", "ci_low", "ci_high", "mean", "n_runs"])
     )
-    t["sample_efficiency"] = sample_efficiency(per_run, res.interval, reps, rng)
+    t["sample_efficiency"] = sample_efficiency(per_run, res.interval, reps, seed("sample_efficiency"))
     finals = {v: per_run.loc[per_run["variant"] == v, ["final_last5"]].to_numpy(float) for v in data.variants}
-    res.profiles, res.profile_cis = st.performance_profiles(finals, TAUS, reps, rng) if finals else ({}, {})
+    res.profiles, res.profile_cis = (
+        st.performance_profiles(finals, TAUS, reps, seed("performance_profiles")) if finals else ({}, {})
+    )
     t["performance_profiles"] = pd.DataFrame(
         [
             {
@@ -211,28 +223,39 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
         columns=["variant", "tau", "fraction", "ci_low", "ci_high"],
     )
     t["probability_of_improvement"] = st.probability_of_improvement(
-        finals if BASE_VARIANT in finals else {}, BASE_VARIANT, reps, rng
+        finals if BASE_VARIANT in finals else {}, BASE_VARIANT, reps, seed("probability_of_improvement")
     )
-    o = osc.per_run(data.evals, window, rng)
+    o = osc.per_run(data.evals, window, seed("oscillation_per_run"))
     t["oscillation_per_run"] = o
-    t["oscillation_aggregate"] = osc.aggregate(o, reps, rng)
+    t["oscillation_aggregate"] = osc.aggregate(o, reps, seed("oscillation_aggregate"))
     res.figure_data["noise_points"] = noise_points(o)
     t["across_runs"] = across_runs_table(per_run)
 
     late = cmp.late_means(data.train, LATE_COLUMNS)
     t["late_diagnostics"] = late
     declared = list(design.declared_comparisons)
-    t["manipulation_checks"] = cmp.manipulation_checks(late, declared, reps, rng)
-    t["comparisons"] = cmp.evaluate_comparisons(o, declared, design.variants, t["manipulation_checks"], reps, rng)
-    t["screen"] = cmp.screen(o, data.variants, BASE_VARIANT, reps, rng)
-    t["factorial"] = cmp.factorial_table(o, list(design.declared_factorials), design.variants, reps, rng)
-    t["dose_response"], t["dose_response_aggregate"] = cmp.dose_response_tables(
-        o, late, list(design.declared_dose_responses), reps, rng
+    rules = design.rules
+    t["manipulation_checks"] = cmp.manipulation_checks(
+        late, declared, reps, seed("manipulation_checks"), rules.held_tolerance
     )
+    post_hoc = margins_post_hoc(data.runs, rules.margins_from_version)
+    res.margin = rules.margins.get(cmp.PRIMARY_METRIC, cmp.EQUIVALENCE_MARGIN)
+    res.post_hoc = post_hoc
+    t["comparisons"] = cmp.evaluate_comparisons(
+        o, declared, design.variants, t["manipulation_checks"], reps, seed("comparisons"), rules, post_hoc
+    )
+    t["screen"] = cmp.screen(o, data.variants, BASE_VARIANT, reps, seed("screen"), rules)
+    t["factorial"] = cmp.factorial_table(o, list(design.declared_factorials), design.variants, reps, seed("factorial"))
+    t["dose_response"], t["dose_response_aggregate"] = cmp.dose_response_tables(
+        o, late, list(design.declared_dose_responses), reps, seed("dose_response_aggregate")
+    )
+    t["margin_account"] = margin.final_distance_table(t["evaluations"], o)
+    t["margin_correlations"] = margin.correlations(t["margin_account"], seed("margin_correlations"))
+    t["margin_drops"] = margin.drop_trajectory(t["evaluations"], BASE_VARIANT)
 
     windows = ev_mod.event_windows(data.evals, data.train, window)
-    t["event_aligned"] = ev_mod.event_effects(windows, res.interval, reps, rng)
-    res.figure_data["event_curves"] = ev_mod.event_curves(windows, reps, rng)
+    t["event_aligned"] = ev_mod.event_effects(windows, res.interval, reps, seed("event_aligned"))
+    res.figure_data["event_curves"] = ev_mod.event_curves(windows, reps, seed("event_curves"))
     res.figure_data["training"] = st.training_series(data.train, TRAIN_PANELS, SMOOTH)
 
     gaps = noise.fresh_goal_gaps(stage.fresh, data.evals)
@@ -247,7 +270,7 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     rows = cl.claim_final(per_run, fp, design.seeds, n_test, stage.fresh) if len(fp) else []
     rows += cl.claim_speed(per_run, t["curves"], design.seeds)
     rows += cl.claim_oscillation(o, window)
-    rows += cl.claim_dynamics(trends, reps, rng)
+    rows += cl.claim_dynamics(trends, reps, seed("claims"))
     summary = reach.summarize(stage.reach_goals)
     t["reachability"] = summary
     t["reachability_goals"] = stage.reach_goals
@@ -255,3 +278,12 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     t["claims"] = pd.DataFrame(rows, columns=list(cl.COLUMNS))
     t["rollouts"] = stage.rollouts
     return res
+
+
+def margins_post_hoc(runs: pd.DataFrame, from_version: int) -> bool:
+    """Whether an equivalence verdict on ``runs`` is post hoc: some run was trained by a code version older than
+    the one from which the design file fixed the margins (``Rules.margins_from_version``)."""
+    if "code_version" not in runs or runs.empty:
+        return True
+    versions = pd.to_numeric(runs["code_version"], errors="coerce")
+    return bool(versions.isna().any() or (versions < from_version).any())

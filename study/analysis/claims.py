@@ -118,9 +118,10 @@ def claim_final(
 def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: Sequence[int] = ()) -> list[dict]:
     """Claim 2: high success after ~200 episodes (seed 42), ~300 (seed 1000); mean above 90% after ~250.
 
-    The per-seed parts are descriptive. The mean over seeds must *stay* at >= 0.9: the claim holds when the mean
-    curve is at or above 0.9 at every evaluation from some episode no later than 250 + ``TIME_TOLERANCE`` to the
-    end of training. It is judged only when every seed in ``seeds`` (the design's) is present.
+    The per-seed parts are descriptive. The mean over seeds is judged by two readings, each a row: 'stays' (the
+    mean curve is at or above 0.9 at every evaluation from some episode no later than 250 + ``TIME_TOLERANCE`` to
+    the end of training) and 'first' (the mean first reaches 0.9 no later than that; the paper adds 'despite some
+    oscillations'). It is judged only when every seed in ``seeds`` (the design's) is present.
     """
     rows = []
     core = per_run[per_run["variant"] == BASE_VARIANT].set_index("seed")
@@ -138,14 +139,25 @@ def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: Sequence[int
         )
         rows.append(_row(f"2 (seed {seed})", text, m, ep, math.nan, math.nan, DESCRIPTIVE, rule))
     text = "The mean over seeds is above 90% after about 250 episodes."
-    rule = (
-        f"supported if the mean success over seeds is >= {THRESHOLD:g} at every evaluation from some episode no "
-        f"later than 250 + {TIME_TOLERANCE} to the end of training; not supported otherwise; inconclusive while a "
-        "seed is missing"
+    limit = 250 + TIME_TOLERANCE
+    rule_stay = (
+        f"reading 'stays above': supported if the mean success over seeds is >= {THRESHOLD:g} at every evaluation "
+        f"from some episode no later than {limit} (250 + {TIME_TOLERANCE}) to the end of training; not supported "
+        "otherwise; inconclusive while a seed is missing"
+    )
+    rule_first = (
+        f"reading 'first crossing' (the paper adds 'despite some oscillations'): supported if the mean success over "
+        f"seeds first reaches {THRESHOLD:g} at an evaluation no later than episode {limit} (250 + {TIME_TOLERANCE}); "
+        "not supported otherwise; inconclusive while a seed is missing"
     )
     c = curves[curves["variant"] == BASE_VARIANT].sort_values("episode")
     if c.empty:
-        rows.append(_row("2 (mean)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule))
+        rows.append(
+            _row("2 (mean, stays)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule_stay)
+        )
+        rows.append(
+            _row("2 (mean, first)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule_first)
+        )
         return rows
     ep, mean = c["episode"].to_numpy(float), c["mean"].to_numpy(float)
     above = mean >= THRESHOLD - 1e-9
@@ -153,11 +165,12 @@ def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: Sequence[int
     below_idx = np.flatnonzero(~above)
     stay = 0 if not len(below_idx) else below_idx[-1] + 1
     stays_from = float(ep[stay]) if stay < len(ep) else math.nan
-    v = SUPPORTED if math.isfinite(stays_from) and stays_from <= 250 + TIME_TOLERANCE else NOT_SUPPORTED
+    first = float(ep[above][0]) if above.any() else math.nan
+    v_stay = SUPPORTED if math.isfinite(stays_from) and stays_from <= limit else NOT_SUPPORTED
+    v_first = SUPPORTED if math.isfinite(first) and first <= limit else NOT_SUPPORTED
     missing = [s for s in seeds if s not in set(core.index)]
     if missing:
-        v = INCONCLUSIVE
-    first = float(ep[above][0]) if above.any() else math.nan
+        v_stay = v_first = INCONCLUSIVE
     if math.isfinite(first):
         later = ep >= first
         k = int((~above & later).sum())
@@ -176,7 +189,8 @@ def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: Sequence[int
         m = f"the mean over seeds never reaches {THRESHOLD:g}"
     if missing:
         m += f"; seeds {', '.join(map(str, missing))} not yet run"
-    rows.append(_row("2 (mean)", text, m, stays_from, math.nan, math.nan, v, rule))
+    rows.append(_row("2 (mean, stays)", text, m, stays_from, math.nan, math.nan, v_stay, rule_stay))
+    rows.append(_row("2 (mean, first)", text, m, first, math.nan, math.nan, v_first, rule_first))
     return rows
 
 

@@ -5,11 +5,14 @@ A comparison (``study.design.Comparison``) names a variant, its baseline, the fa
 direction of the variant's post-convergence oscillation, the train.csv diagnostics that must move (``moved``)
 and those that must not (``held``), and ``also_moves`` when it moves a second factor. Each comparison is tested
 on the per-run oscillation metrics of :mod:`study.analysis.oscillation` by :func:`study.analysis.inference.compare`
-and judged by :func:`study.analysis.inference.verdict`; the primary metric (:data:`PRIMARY_METRIC` on the
-primary segment) decides, the others are the same test as a robustness check.
+and judged by :func:`study.analysis.inference.verdict` within its family (``Comparison.family_name``), corrected
+by the design's rules (``study.design.Rules``: Holm for each family of hypothesis comparisons, Benjamini-Hochberg
+for the screen against core); the primary metric (:data:`PRIMARY_METRIC` on the primary segment) decides, the
+others are the same test as a robustness check, and the same test over every run's window (``window_all``) is
+the sensitivity analysis of survivorship.
 
 Manipulation check (:data:`MANIPULATION_RULE`): the late-training mean (last :data:`LATE_EPISODES` episodes) of
-each diagnostic per run, variant minus baseline.
+each diagnostic per run, the variant's mean against the baseline's per-seed range.
 """
 
 from __future__ import annotations
@@ -22,26 +25,39 @@ import numpy as np
 import pandas as pd
 
 from study.analysis import inference as inf
-from study.analysis.oscillation import PRIMARY_SEGMENT, SEGMENTS
-from study.analysis.stats import RandomState, interval_estimates
+from study.analysis.oscillation import PRIMARY_SEGMENT, SENSITIVITY_SEGMENT
+from study.analysis.stats import RandomState, interval_estimates, sub_state
+from study.design import Rules
 
 PRIMARY_METRIC = "short_term_risk"
 """The oscillation metric on which every verdict rests: the CVaR of the worst 20% of drops between evaluations."""
 METRICS = ("short_term_risk", "drop_rate", "long_term_risk", "std")
 """Metrics tested for every comparison (the primary first); the dispersion IQR is not among them (it misses
 rare crashes)."""
-EQUIVALENCE_MARGIN = 0.03
-"""A difference in short-term risk too small to matter: 3 points of success, about one binomial standard error
-of a 100-goal success rate at 0.9. Reported as the runs per arm that would rule it out at the observed spread."""
+EQUIVALENCE_MARGIN = 0.05
+"""The default equivalence margin of the short-term risk (the design file's ``[rules.margins]`` decides): 5 points
+of success, about 1.7 binomial standard errors of a 100-goal success rate at 0.9."""
+TESTED_SEGMENTS = (PRIMARY_SEGMENT, SENSITIVITY_SEGMENT, "post")
+"""The segments every comparison is tested on: the primary window (runs converged by its start), the same window
+over every run (sensitivity to survivorship) and each run's own window from its first >= 0.9."""
 LATE_EPISODES = 100
 """Manipulation checks and late diagnostics average the last 100 training episodes of each run."""
-MOVED_RELATIVE = 0.10
-HELD_RELATIVE = 0.10
+WEAK_DIAGNOSTICS = {
+    "relabel_goal_dist": (
+        "weak: the relabeled goal's distance to the original goal is about 3 cm under both 'final' and 'future' "
+        "once the arm holds the goal; what H2 names, the distance between the relabeled goals and the env's goal "
+        "distribution, is not logged by these runs"
+    )
+}
+"""Diagnostics whose check is a weak stand-in for the quantity the hypothesis names (shown with the reason)."""
 MANIPULATION_RULE = (
-    f"a *moved* diagnostic passes when the 95% interval of the difference of late means (last {LATE_EPISODES} "
-    f"episodes of each run) excludes 0 and the difference is more than {MOVED_RELATIVE:.0%} of the baseline's mean; "
-    f"a *held* diagnostic passes when the difference is within {HELD_RELATIVE:.0%} of the baseline's mean. The "
-    "comparison passes when every listed diagnostic passes; otherwise its verdict is *untested*."
+    f"per run, the mean of each diagnostic over its last {LATE_EPISODES} training episodes. A *moved* diagnostic "
+    "passes when the variant's mean lies outside the range of the baseline's per-seed means and the 95% interval "
+    "of the difference excludes 0; a *held* diagnostic passes when the variant's mean lies within that range, or "
+    "within the tolerance the design file states in the diagnostic's own unit (entropy: nats). A relative "
+    "tolerance is not used: the zero of a differential entropy is arbitrary, and a learned temperature is not "
+    "constant across seeds. The comparison passes when every listed diagnostic passes; otherwise its verdict is "
+    "*untested*."
 )
 NOT_IN_STUDY = "not in this study yet"
 DIAGNOSTIC_NAMES = {
@@ -86,16 +102,26 @@ MANIPULATION_COLUMNS = (
     "difference",
     "ci_low",
     "ci_high",
-    "relative",
+    "baseline_min",
+    "baseline_max",
+    "tolerance",
     "passes",
+    "note",
 )
 
 
 def manipulation_checks(
-    late: pd.DataFrame, comparisons: Sequence[Any], reps: int, random_state: RandomState
+    late: pd.DataFrame,
+    comparisons: Sequence[Any],
+    reps: int,
+    random_state: RandomState,
+    tolerance: dict[str, float] | None = None,
 ) -> pd.DataFrame:
     """One row per comparison and listed diagnostic (columns :data:`MANIPULATION_COLUMNS`), for the comparisons
-    whose two variants have runs in ``late`` (the table of :func:`late_means`)."""
+    whose two variants have runs in ``late`` (the table of :func:`late_means`), by :data:`MANIPULATION_RULE`.
+
+    ``tolerance``: per diagnostic, the difference of means a held diagnostic may show, in its own unit."""
+    tolerance = tolerance or {}
     rows = []
     present = set(late["variant"])
     for c in comparisons:
@@ -105,17 +131,22 @@ def manipulation_checks(
             for d in diags:
                 x = late.loc[late["variant"] == c.variant, d].to_numpy(float) if d in late else np.array([np.nan])
                 y = late.loc[late["variant"] == c.baseline, d].to_numpy(float) if d in late else np.array([np.nan])
-                lo, hi = inf.bootstrap_difference(x, y, reps, random_state)
+                lo, hi = inf.bootstrap_difference(
+                    x, y, reps, sub_state(random_state, c.hypothesis, c.variant, c.baseline, d)
+                )
                 xm = float(np.nanmean(x)) if np.isfinite(x).any() else math.nan
                 ym = float(np.nanmean(y)) if np.isfinite(y).any() else math.nan
-                rel = abs(xm - ym) / abs(ym) if math.isfinite(ym) and ym != 0 else math.nan
+                yf = y[np.isfinite(y)]
+                bmin, bmax = (float(yf.min()), float(yf.max())) if len(yf) else (math.nan, math.nan)
+                tol = float(tolerance.get(d, math.nan))
+                inside = math.isfinite(xm) and math.isfinite(bmin) and bmin <= xm <= bmax
                 if not (math.isfinite(xm) and math.isfinite(ym)):
                     ok = False
                 elif role == "moved":
                     excludes = math.isfinite(lo) and (lo > 0 or hi < 0)
-                    ok = bool(excludes and (rel > MOVED_RELATIVE if math.isfinite(rel) else xm != ym))
+                    ok = bool(excludes and not inside) if len(yf) > 1 else xm != ym
                 else:
-                    ok = bool(rel <= HELD_RELATIVE if math.isfinite(rel) else xm == ym)
+                    ok = bool(inside or (math.isfinite(tol) and abs(xm - ym) <= tol))
                 rows.append(
                     {
                         "hypothesis": _hypotheses(c),
@@ -128,8 +159,11 @@ def manipulation_checks(
                         "difference": xm - ym,
                         "ci_low": lo,
                         "ci_high": hi,
-                        "relative": rel,
+                        "baseline_min": bmin,
+                        "baseline_max": bmax,
+                        "tolerance": tol,
                         "passes": ok,
+                        "note": WEAK_DIAGNOSTICS.get(d, ""),
                     }
                 )
     return pd.DataFrame(rows, columns=list(MANIPULATION_COLUMNS))
@@ -138,6 +172,7 @@ def manipulation_checks(
 # -- the comparisons -------------------------------------------------------------------------------------
 COMPARISON_COLUMNS = (
     "hypothesis",
+    "family",
     "question",
     "variant",
     "baseline",
@@ -158,6 +193,13 @@ COMPARISON_COLUMNS = (
     "p_predicted",
     "p_two_sided",
     "p_min",
+    "correction",
+    "family_size",
+    "p_adjusted",
+    "survives",
+    "margin",
+    "p_equivalence",
+    "at_floor",
     "sd",
     "mde",
     "runs_for_margin",
@@ -179,18 +221,27 @@ def evaluate_comparisons(
     manipulation: pd.DataFrame,
     reps: int,
     random_state: RandomState,
+    rules: Rules | None = None,
+    post_hoc: bool = True,
 ) -> pd.DataFrame:
-    """Every declared comparison x segment (window, post) x metric of :data:`METRICS`: the tests and the verdict.
+    """Every declared comparison x segment of :data:`TESTED_SEGMENTS` x metric of :data:`METRICS`: the tests,
+    the family correction and the verdict.
 
-    ``status``: 'tested' when both variants have runs; :data:`NOT_IN_STUDY` when one is not in the design;
-    'no usable runs yet' when it is but has no run. Columns :data:`COMPARISON_COLUMNS`; ``primary`` marks the
-    row whose verdict is the comparison's.
+    The one-factor comparisons of a family (``Comparison.family_name``) with both variants in the design are
+    corrected together per segment and metric by ``rules.hypothesis_correction`` at ``rules.level``; a comparison
+    that moves a second factor is in no family (it gets no verdict). ``post_hoc``: the equivalence margins were
+    fixed after these runs were trained. ``status``: 'tested' when both variants have runs;
+    :data:`NOT_IN_STUDY` when one is not in the design; 'no usable runs yet' when it is but has no run. Columns
+    :data:`COMPARISON_COLUMNS`; ``primary`` marks the row whose verdict is the comparison's.
     """
-    rows = []
+    rules = rules or Rules(margins={PRIMARY_METRIC: EQUIVALENCE_MARGIN})
+    rows: list[dict[str, Any]] = []
+    tests: list[inf.ComparisonTest | None] = []
     present = set(osc["variant"])
     for c in comparisons:
         base = {
             "hypothesis": _hypotheses(c),
+            "family": c.family_name if not c.also_moves else "",
             "question": c.question,
             "variant": c.variant,
             "baseline": c.baseline,
@@ -200,21 +251,21 @@ def evaluate_comparisons(
         }
         missing = [v for v in (c.variant, c.baseline) if v not in design_variants]
         empty = [v for v in (c.variant, c.baseline) if v in design_variants and v not in present]
-        if missing or empty:
-            status = NOT_IN_STUDY if missing else "no usable runs yet"
-            who = ", ".join(missing or empty)
+        if missing:
             rows.append(
                 base
                 | {
-                    "status": status,
+                    "family": "",
+                    "status": NOT_IN_STUDY,
                     "segment": PRIMARY_SEGMENT,
                     "metric": PRIMARY_METRIC,
                     "primary": True,
                     "manipulation": "n/a",
                     "verdict": inf.UNTESTED,
-                    "reason": f"{status}: {who}",
+                    "reason": f"{NOT_IN_STUDY}: {', '.join(missing)}",
                 }
             )
+            tests.append(None)
             continue
         m = manipulation[(manipulation["variant"] == c.variant) & (manipulation["baseline"] == c.baseline)]
         m = m[m["hypothesis"] == _hypotheses(c)]
@@ -223,18 +274,21 @@ def evaluate_comparisons(
         untested = ""
         if c.also_moves:
             untested = f"also moves {c.also_moves}"
+        elif empty:
+            untested = f"no usable runs yet: {', '.join(empty)}"
         elif failed:
             untested = f"manipulation check fails ({', '.join(failed)})"
-        for segment in (s for s in SEGMENTS if s != "whole"):
+        for segment in TESTED_SEGMENTS:
             for metric in METRICS:
                 x = _osc_values(osc, c.variant, segment, metric)
                 y = _osc_values(osc, c.baseline, segment, metric)
-                t = inf.compare(x, y, c.predicted, reps, random_state)
-                v, why = inf.verdict(t, untested)
+                margin = rules.margins.get(metric, math.nan)
+                state = sub_state(random_state, c.hypothesis, c.variant, c.baseline, segment, metric)
+                t = inf.compare(x, y, c.predicted, reps, state, margin)
                 rows.append(
                     base
                     | {
-                        "status": "tested",
+                        "status": "no usable runs yet" if empty else "tested",
                         "segment": segment,
                         "metric": metric,
                         "primary": segment == PRIMARY_SEGMENT and metric == PRIMARY_METRIC,
@@ -248,22 +302,52 @@ def evaluate_comparisons(
                         "p_predicted": t.p_predicted,
                         "p_two_sided": t.p_two_sided,
                         "p_min": t.p_min,
+                        "margin": t.margin,
+                        "p_equivalence": t.p_equivalence,
+                        "at_floor": t.at_floor,
                         "sd": t.sd,
                         "mde": t.mde,
-                        "runs_for_margin": inf.runs_for_effect(
-                            EQUIVALENCE_MARGIN, t.sd, "two-sided" if c.predicted == "two-sided" else "greater"
-                        )
-                        if metric == PRIMARY_METRIC
+                        "runs_for_margin": inf.runs_for_effect(margin, t.sd, "two-sided")
+                        if math.isfinite(margin)
                         else math.nan,
                         "manipulation": manip,
-                        "verdict": v,
-                        "reason": why,
+                        "_untested": untested,
                     }
                 )
-    return pd.DataFrame(rows, columns=list(COMPARISON_COLUMNS))
+                tests.append(t)
+    out = pd.DataFrame(rows)
+    if "_untested" not in out:
+        out["_untested"] = ""
+    out["correction"] = ""
+    out["family_size"] = np.nan
+    out["p_adjusted"] = np.nan
+    out["survives"] = False
+    in_family = (out["family"].fillna("") != "").to_numpy()
+    for _, g in out[in_family].groupby(["family", "segment", "metric"], sort=False):
+        idx = g.index.to_numpy()
+        fo = inf.judge_family(
+            g["p_two_sided"].to_numpy(float), g["p_min"].to_numpy(float), rules.hypothesis_correction, rules.level
+        )
+        out.loc[idx, "correction"] = fo.name
+        out.loc[idx, "family_size"] = fo.size
+        out.loc[idx, "p_adjusted"] = fo.adjusted
+        out.loc[idx, "survives"] = fo.reject
+        for k, i in enumerate(idx):
+            t = tests[i]
+            assert t is not None
+            v, why = inf.verdict(t, str(out.at[i, "_untested"]), fo, k, post_hoc)
+            out.at[i, "verdict"], out.at[i, "reason"] = v, why
+    for i in np.flatnonzero(~in_family):
+        t = tests[i]
+        if t is not None:
+            v, why = inf.verdict(t, str(out.at[i, "_untested"]) or "in no family")
+            out.at[i, "verdict"], out.at[i, "reason"] = v, why
+    out["survives"] = out["survives"].astype(bool) & (out["verdict"].isin([inf.SUPPORTED, inf.REVERSED]))
+    return out.drop(columns=["_untested"]).reindex(columns=list(COMPARISON_COLUMNS))
 
 
 SCREEN_COLUMNS = (
+    "segment",
     "variant",
     "baseline",
     "n_runs",
@@ -274,53 +358,89 @@ SCREEN_COLUMNS = (
     "ci_low",
     "ci_high",
     "p_two_sided",
+    "p_min",
+    "correction",
+    "p_adjusted",
+    "survives",
     "effect",
 )
 LOWER, HIGHER, NO_DIFFERENCE, NOT_MEASURED = "lower", "higher", "no significant difference", "not measured"
+NOT_AFTER_CORRECTION = "p < 0.05, not after correction"
+SCREEN_SEGMENTS = (PRIMARY_SEGMENT, SENSITIVITY_SEGMENT)
 
 
 def screen(
-    osc: pd.DataFrame, variants: Sequence[str], baseline: str, reps: int, random_state: RandomState
+    osc: pd.DataFrame,
+    variants: Sequence[str],
+    baseline: str,
+    reps: int,
+    random_state: RandomState,
+    rules: Rules | None = None,
 ) -> pd.DataFrame:
-    """Every variant against ``baseline`` on the primary metric and segment, two-sided: which variants oscillate
-    less or more (descriptive, for the summary; a variant changes several things at once, so this names no cause).
+    """Every variant against ``baseline`` on the primary metric, two-sided, on the primary segment and over every
+    run's window (:data:`SCREEN_SEGMENTS`): which variants oscillate less or more (descriptive, for the summary; a
+    variant changes several things at once, so this names no cause).
 
-    ``effect``: 'lower' / 'higher' when the exact permutation test gives p < 0.05, else 'no significant
-    difference'; 'not measured' when a side has fewer than two runs with a value (a variant that never converges
-    has no post-convergence oscillation)."""
+    The tests of one segment are one family, judged by ``rules.screen_correction`` (Benjamini-Hochberg) at
+    ``rules.level``. ``effect``: 'lower' / 'higher' when the test survives the correction; :data:`NOT_AFTER_CORRECTION`
+    when p < level but it does not survive; 'no significant difference' otherwise; 'not measured' when a side has
+    fewer than two runs with a value on the primary segment (a variant that never converges has no
+    post-convergence oscillation; it is not in the family)."""
+    rules = rules or Rules()
     rows = []
-    for v in variants:
-        if v == baseline:
-            continue
-        x = _osc_values(osc, v, PRIMARY_SEGMENT, PRIMARY_METRIC)
-        y = _osc_values(osc, baseline, PRIMARY_SEGMENT, PRIMARY_METRIC)
-        t = inf.compare(x, y, "two-sided", reps, random_state)
-        if not math.isfinite(t.p_two_sided):
-            effect = NOT_MEASURED
-        elif t.p_two_sided < inf.ALPHA:
-            effect = LOWER if t.difference < 0 else HIGHER
-        else:
-            effect = NO_DIFFERENCE
-        rows.append(
-            {
-                "variant": v,
-                "baseline": baseline,
-                "n_runs": t.n,
-                "n_runs_baseline": t.m,
-                "variant_mean": t.variant_mean,
-                "baseline_mean": t.baseline_mean,
-                "difference": t.difference,
-                "ci_low": t.ci_low,
-                "ci_high": t.ci_high,
-                "p_two_sided": t.p_two_sided,
-                "effect": effect,
-            }
-        )
+    measured = {
+        v
+        for v in variants
+        if np.isfinite(_osc_values(osc, v, PRIMARY_SEGMENT, PRIMARY_METRIC)).sum() >= 2 and v != baseline
+    }
+    for segment in SCREEN_SEGMENTS:
+        seg_rows = []
+        for v in variants:
+            if v == baseline:
+                continue
+            # over every run's window, a variant is measured only where it is on the primary segment: a variant
+            # whose runs never converge has no oscillation to measure, whichever runs are counted
+            x = _osc_values(osc, v, segment, PRIMARY_METRIC) if v in measured else np.zeros(0)
+            y = _osc_values(osc, baseline, segment, PRIMARY_METRIC)
+            t = inf.compare(x, y, "two-sided", reps, sub_state(random_state, segment, v, baseline))
+            seg_rows.append(
+                {
+                    "segment": segment,
+                    "variant": v,
+                    "baseline": baseline,
+                    "n_runs": t.n,
+                    "n_runs_baseline": t.m,
+                    "variant_mean": t.variant_mean,
+                    "baseline_mean": t.baseline_mean,
+                    "difference": t.difference,
+                    "ci_low": t.ci_low,
+                    "ci_high": t.ci_high,
+                    "p_two_sided": t.p_two_sided,
+                    "p_min": t.p_min,
+                    "correction": "",
+                    "p_adjusted": math.nan,
+                    "survives": False,
+                    "effect": NOT_MEASURED,
+                }
+            )
+        tested = [r for r in seg_rows if math.isfinite(r["p_two_sided"])]
+        fo = inf.judge_family([r["p_two_sided"] for r in tested], [r["p_min"] for r in tested], rules.screen_correction)
+        for k, r in enumerate(tested):
+            r["correction"], r["p_adjusted"], r["survives"] = fo.name, float(fo.adjusted[k]), bool(fo.reject[k])
+            if fo.reject[k]:
+                r["effect"] = LOWER if r["difference"] < 0 else HIGHER
+            elif r["p_two_sided"] < rules.level:
+                r["effect"] = NOT_AFTER_CORRECTION
+            else:
+                r["effect"] = NO_DIFFERENCE
+        rows += seg_rows
     return pd.DataFrame(rows, columns=list(SCREEN_COLUMNS))
 
 
 # -- the 2x2 factorial -----------------------------------------------------------------------------------
-FACTORIAL_COLUMNS = ("factorial", "effect", "label", "value", "ci_low", "ci_high", "cells", "status")
+FACTORIAL_COLUMNS = ("factorial", "segment", "effect", "label", "value", "ci_low", "ci_high", "cells", "status", "note")
+FACTORIAL_SEGMENTS = (PRIMARY_SEGMENT, SENSITIVITY_SEGMENT)
+AT_FLOOR_NOTE = "both cells at the floor (no fall in any run): this effect carries no information"
 
 
 def _levels(cells: dict) -> tuple[list, list]:
@@ -331,6 +451,10 @@ def _levels(cells: dict) -> tuple[list, list]:
     return a, b
 
 
+def _at_floor(cells: dict[tuple[int, int], np.ndarray], *keys: tuple[int, int]) -> bool:
+    return all(len(cells[k]) and bool(np.all(cells[k] <= inf.FLOOR + 1e-12)) for k in keys)
+
+
 def factorial_table(
     osc: pd.DataFrame,
     factorials: Sequence[Any],
@@ -339,54 +463,74 @@ def factorial_table(
     random_state: RandomState,
     metric: str = PRIMARY_METRIC,
 ) -> pd.DataFrame:
-    """Main effects of the two factors and their interaction on ``metric`` (primary segment), with 95% intervals.
+    """Main effects of the two factors, their interaction and factor B's effect at each level of A, on ``metric``
+    (per segment of :data:`FACTORIAL_SEGMENTS`), with 95% intervals.
 
     The effect of a factor is its second level minus its first (the order of ``Factorial.cells``), averaged over
     the other factor's levels; the interaction is how much factor A's effect changes from B's first to its
-    second level. Columns :data:`FACTORIAL_COLUMNS`; ``status`` is 'tested', or names the cells not in the
-    design (:data:`NOT_IN_STUDY`) or without runs.
+    second level. ``note`` says when an effect's cells are all at the floor (:data:`AT_FLOOR_NOTE`). ``cells``
+    names each cell's variant and its runs with a value. Columns :data:`FACTORIAL_COLUMNS`; ``status`` is
+    'tested', or names the cells not in the design (:data:`NOT_IN_STUDY`) or without runs.
     """
     rows = []
     for f in factorials:
         levels_a, levels_b = _levels(dict(f.cells))
-        cells = {
-            (i + 1, j + 1): _osc_values(osc, f.cells[(a, b)], PRIMARY_SEGMENT, metric)
-            for i, a in enumerate(levels_a)
-            for j, b in enumerate(levels_b)
-        }
-        names = " | ".join(f"{a}, {b}: {f.cells[(a, b)]}" for a in levels_a for b in levels_b)
-        empty = [
-            f.cells[(a, b)]
-            for i, a in enumerate(levels_a)
-            for j, b in enumerate(levels_b)
-            if not np.isfinite(cells[(i + 1, j + 1)]).any()
-        ]
-        absent = [v for v in f.cells.values() if v not in design_variants]
-        if absent:
-            status = f"{NOT_IN_STUDY}: {', '.join(absent)}"
-        elif empty:
-            status = f"no usable runs yet: {', '.join(empty)}"
-        else:
-            status = "tested"
-        point, ci = inf.factorial_effects(cells, reps, random_state)
-        labels = (
-            f"{f.factor_a}: {levels_a[1]} - {levels_a[0]}",
-            f"{f.factor_b}: {levels_b[1]} - {levels_b[0]}",
-            f"interaction: change of the {f.factor_a} effect from {f.factor_b} {levels_b[0]} to {levels_b[1]}",
-        )
-        for k, (eff, label) in enumerate(zip(inf.FACTORIAL_EFFECTS, labels, strict=True)):
-            rows.append(
-                {
-                    "factorial": f.name,
-                    "effect": eff,
-                    "label": label,
-                    "value": float(point[k]),
-                    "ci_low": float(ci[0, k]),
-                    "ci_high": float(ci[1, k]),
-                    "cells": names,
-                    "status": status,
-                }
+        for segment in FACTORIAL_SEGMENTS:
+            cells = {
+                (i + 1, j + 1): _osc_values(osc, f.cells[(a, b)], segment, metric)
+                for i, a in enumerate(levels_a)
+                for j, b in enumerate(levels_b)
+            }
+            finite = {k: v[np.isfinite(v)] for k, v in cells.items()}
+            names = " | ".join(
+                f"{a}, {b}: {f.cells[(a, b)]} ({len(finite[(i + 1, j + 1)])} runs)"
+                for i, a in enumerate(levels_a)
+                for j, b in enumerate(levels_b)
             )
+            empty = [
+                f.cells[(a, b)]
+                for i, a in enumerate(levels_a)
+                for j, b in enumerate(levels_b)
+                if not len(finite[(i + 1, j + 1)])
+            ]
+            absent = [v for v in f.cells.values() if v not in design_variants]
+            if absent:
+                status = f"{NOT_IN_STUDY}: {', '.join(absent)}"
+            elif empty:
+                status = f"no usable runs yet: {', '.join(empty)}"
+            else:
+                status = "tested"
+
+            point, ci = inf.factorial_effects(cells, reps, sub_state(random_state, f.name, segment))
+            labels = (
+                f"{f.factor_a}: {levels_a[1]} - {levels_a[0]}",
+                f"{f.factor_b}: {levels_b[1]} - {levels_b[0]}",
+                f"interaction: change of the {f.factor_a} effect from {f.factor_b} {levels_b[0]} to {levels_b[1]}",
+                f"{f.factor_b} ({levels_b[1]} - {levels_b[0]}) at {f.factor_a} {levels_a[0]}",
+                f"{f.factor_b} ({levels_b[1]} - {levels_b[0]}) at {f.factor_a} {levels_a[1]}",
+            )
+            notes = (
+                "",
+                "",
+                "",
+                AT_FLOOR_NOTE if _at_floor(finite, (1, 1), (1, 2)) else "",
+                AT_FLOOR_NOTE if _at_floor(finite, (2, 1), (2, 2)) else "",
+            )
+            for k, (eff, label) in enumerate(zip(inf.FACTORIAL_EFFECTS, labels, strict=True)):
+                rows.append(
+                    {
+                        "factorial": f.name,
+                        "segment": segment,
+                        "effect": eff,
+                        "label": label,
+                        "value": float(point[k]),
+                        "ci_low": float(ci[0, k]),
+                        "ci_high": float(ci[1, k]),
+                        "cells": names,
+                        "status": status,
+                        "note": notes[k],
+                    }
+                )
     return pd.DataFrame(rows, columns=list(FACTORIAL_COLUMNS))
 
 
@@ -440,7 +584,9 @@ def dose_response_tables(
             finite = vals[np.isfinite(vals)]
             lo = hi = math.nan
             if len(finite) >= 2:
-                _, ci = interval_estimates({"m": finite[:, None]}, lambda a: a.mean(0), reps, random_state)
+                _, ci = interval_estimates(
+                    {"m": finite[:, None]}, lambda a: a.mean(0), reps, sub_state(random_state, dr.hypothesis, v)
+                )
                 lo, hi = float(ci["m"][0][0]), float(ci["m"][1][0])
             agg.append(
                 {

@@ -16,7 +16,7 @@ import pandas as pd
 
 from study.analysis import inference as inf
 from study.analysis.oscillation import DROP, segments
-from study.analysis.stats import THRESHOLD, RandomState
+from study.analysis.stats import THRESHOLD, RandomState, sub_state
 
 EVENT_COLUMNS = ("alpha", "entropy", "critic_loss", "mean_q", "sample_age_mean", "relabel_goal_dist")
 BEFORE, AFTER = 40, 20
@@ -112,7 +112,9 @@ def event_effects(windows: pd.DataFrame, interval: int, reps: int, random_state:
     rows = []
     for (variant, diag), g in per_event.groupby(["variant", "diagnostic"], sort=False):
         d = g["is_drop"].to_numpy(bool)
-        res = inf.cluster_bootstrap_difference(g["z"].to_numpy(float), d, g["seed"].to_numpy(), reps, random_state)
+        res = inf.cluster_bootstrap_difference(
+            g["z"].to_numpy(float), d, g["seed"].to_numpy(), reps, sub_state(random_state, variant, diag)
+        )
         zd, zn = g.loc[d, "z"], g.loc[~d, "z"]
         vd, vn = g.loc[d, "value"], g.loc[~d, "value"]
         rows.append(
@@ -146,7 +148,7 @@ def event_curves(windows: pd.DataFrame, reps: int, random_state: RandomState) ->
     rows = []
     for variant, gv in windows.groupby("variant", sort=False):
         seeds = np.array(sorted(gv["seed"].unique()))
-        weights = inf.cluster_weights(len(seeds), reps, random_state).astype(float)
+        weights = inf.cluster_weights(len(seeds), reps, sub_state(random_state, variant)).astype(float)
         for (diag, is_drop), g in gv.groupby(["diagnostic", "is_drop"], sort=False):
             ok = g[np.isfinite(g["z"].to_numpy(float))]
             lags = np.sort(windows["lag"].unique())

@@ -14,9 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats as sps
+from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.power import TTestIndPower
 
-from study.analysis.stats import CI_SIZE, RandomState, interval_estimates
+from study.analysis.stats import CI_SIZE, RandomState, as_generator, interval_estimates
 
 ALPHA = 0.05
 """Significance level of every test of a comparison."""
@@ -28,10 +29,8 @@ PREDICTIONS = ("higher", "lower", "two-sided")
 
 SUPPORTED = "supported"
 REVERSED = "reversed"
-NO_EFFECT = "no detectable effect"
 INCONCLUSIVE = "inconclusive"
 UNTESTED = "untested"
-VERDICTS = (SUPPORTED, REVERSED, NO_EFFECT, INCONCLUSIVE, UNTESTED)
 
 
 def _finite(a: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -40,7 +39,7 @@ def _finite(a: np.ndarray | Sequence[float]) -> np.ndarray:
 
 
 def _rng(random_state: RandomState) -> np.random.Generator:
-    return random_state if isinstance(random_state, np.random.Generator) else np.random.default_rng(random_state)
+    return as_generator(random_state)
 
 
 # -- permutation test --------------------------------------------------------------------------------------
@@ -53,23 +52,30 @@ def n_splits(n: int, m: int) -> int:
     return math.comb(n + m, n)
 
 
+def _abs_mean_difference(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.abs(np.mean(x, axis=axis) - np.mean(y, axis=axis))
+
+
 def permutation_p(x: np.ndarray, y: np.ndarray, alternative: str, random_state: RandomState = 0) -> float:
     """p-value of the permutation test of ``mean(x) - mean(y)`` (scipy.stats.permutation_test).
 
-    ``alternative``: 'greater' (x above y), 'less' or 'two-sided'. Exact (every split of the pooled runs,
+    ``alternative``: 'greater' (x above y), 'less' or 'two-sided'. The two-sided p-value is the share of splits
+    whose ``|mean(x) - mean(y)|`` is at least the observed one (not twice the smaller one-sided p-value, which
+    can exceed what the splits allow when the two groups differ in size). Exact (every split of the pooled runs,
     the observed one included) when there are at most :data:`EXACT_LIMIT` splits; 5 vs 5 has 252, so the
-    smallest attainable one-sided p-value is 1/252 and the two-sided one 2/252. NaN with fewer than two runs on
-    a side.
+    smallest attainable one-sided p-value is 1/252 and the two-sided one 2/252 (a split and its mirror have the
+    same ``|difference|``). NaN with fewer than two runs on a side.
     """
     x, y = _finite(x), _finite(y)
     if min(len(x), len(y)) < 2:
         return math.nan
     exact = n_splits(len(x), len(y)) <= EXACT_LIMIT
+    two = alternative == "two-sided"
     res = sps.permutation_test(
         (x, y),
-        _mean_difference,
+        _abs_mean_difference if two else _mean_difference,
         permutation_type="independent",
-        alternative=alternative,
+        alternative="greater" if two else alternative,
         vectorized=True,
         n_resamples=np.inf if exact else 100_000,
         rng=None if exact else _rng(random_state),
@@ -78,11 +84,81 @@ def permutation_p(x: np.ndarray, y: np.ndarray, alternative: str, random_state: 
 
 
 def smallest_p(n: int, m: int, alternative: str) -> float:
-    """The smallest p-value an exact permutation test of ``n`` vs ``m`` runs can give (1/252 one-sided for 5 vs 5)."""
+    """The smallest p-value an exact permutation test of ``n`` vs ``m`` runs can give: ``1 / C(n + m, n)``
+    one-sided; two-sided (by ``|difference|``) twice that when ``n == m`` (a split and its mirror tie) and the
+    same otherwise. 5 vs 5: 1/252 and 2/252; 2 vs 5: 1/21 either way; 2 vs 4: 1/15."""
     if min(n, m) < 1:
         return math.nan
     p = 1 / n_splits(n, m)
-    return min(1.0, 2 * p) if alternative == "two-sided" else p
+    return min(1.0, 2 * p) if alternative == "two-sided" and n == m else p
+
+
+def tost_p(x: np.ndarray, y: np.ndarray, margin: float, random_state: RandomState = 0) -> float:
+    """Equivalence within ``+-margin``: two one-sided exact permutation tests (TOST) of ``mean(x) - mean(y)``.
+
+    H0-: the difference is at most ``-margin`` (tested on ``x + margin`` against ``y``, 'greater'); H0+: it is
+    at least ``+margin`` (``x - margin`` against ``y``, 'less'). The p-value is the larger of the two: both
+    nulls are rejected at level a when it is below a. Shifting one sample by the margin assumes the margin is a
+    shift of location. NaN with fewer than two runs a side or a margin that is not positive.
+    """
+    x, y = _finite(x), _finite(y)
+    if min(len(x), len(y)) < 2 or not (math.isfinite(margin) and margin > 0):
+        return math.nan
+    p_low = permutation_p(x + margin, y, "greater", random_state)
+    p_high = permutation_p(x - margin, y, "less", random_state)
+    return float(max(p_low, p_high))
+
+
+# -- families of tests -----------------------------------------------------------------------------------
+CORRECTIONS = {"holm": "Holm", "fdr_bh": "Benjamini-Hochberg"}
+"""The corrections a family can be judged by (statsmodels ``multipletests`` method names) and their names."""
+
+
+@dataclass(frozen=True)
+class FamilyOutcome:
+    """A family of tests judged together by one correction (arrays in the order of the family's tests)."""
+
+    method: str
+    level: float
+    reject: np.ndarray
+    """``(k,)`` bool: the test survives the correction."""
+    adjusted: np.ndarray
+    """``(k,)`` corrected p-values (statsmodels)."""
+    reachable: np.ndarray
+    """``(k,)`` bool: the test would survive if every test of the family gave its smallest attainable p-value;
+    a test that is not reachable cannot survive whatever its data."""
+
+    @property
+    def size(self) -> int:
+        return len(self.reject)
+
+    @property
+    def testable(self) -> bool:
+        """Some test of the family can survive with the run counts it has."""
+        return bool(self.reachable.any())
+
+    @property
+    def name(self) -> str:
+        return f"{CORRECTIONS[self.method]} over {self.size} test{'s' if self.size != 1 else ''} at {self.level:g}"
+
+
+def judge_family(p: Sequence[float], p_min: Sequence[float], method: str, level: float = ALPHA) -> FamilyOutcome:
+    """Correct the p-values ``p (k,)`` of one family by ``method`` ('holm' or 'fdr_bh', statsmodels
+    ``multipletests``) at ``level``, and say which tests could survive at all: the correction applied to the
+    smallest attainable p-values ``p_min (k,)`` (both corrections are monotone, so no data reject more). A NaN
+    p-value (a test that could not run) counts as 1: it keeps its place in the family and never survives."""
+    if method not in CORRECTIONS:
+        raise ValueError(f"unknown correction {method!r}; use one of {sorted(CORRECTIONS)}")
+    p_arr = np.nan_to_num(np.asarray(p, float), nan=1.0)
+    pm = np.nan_to_num(np.asarray(p_min, float), nan=1.0)
+    if len(p_arr) != len(pm):
+        raise ValueError(f"{len(p_arr)} p-values but {len(pm)} smallest attainable p-values")
+    if len(p_arr) == 0:
+        empty = np.zeros(0, bool)
+        return FamilyOutcome(method, level, empty, np.zeros(0), empty)
+    reject, adjusted, _, _ = multipletests(p_arr, alpha=level, method=method)
+    best, _, _, _ = multipletests(pm, alpha=level, method=method)
+    return FamilyOutcome(method, level, np.asarray(reject, bool), np.asarray(adjusted, float), np.asarray(best, bool))
 
 
 # -- power ------------------------------------------------------------------------------------------------
@@ -167,6 +243,11 @@ def bootstrap_difference(
 
 
 # -- one comparison ---------------------------------------------------------------------------------------
+FLOOR = 0.0
+"""The floor of every oscillation metric (short-term risk, drop rate, long-term risk, standard deviation): a run
+whose success never falls between evaluations scores at most 0."""
+
+
 @dataclass(frozen=True)
 class ComparisonTest:
     """Everything the verdict of one comparison rests on (variant minus baseline)."""
@@ -187,13 +268,19 @@ class ComparisonTest:
     p_predicted: float
     """One-sided exact permutation p-value in the predicted direction (two-sided when none is predicted)."""
     p_two_sided: float
-    """Two-sided exact permutation p-value."""
+    """Two-sided exact permutation p-value, by ``|difference|``: the p-value every verdict uses."""
     p_min: float
-    """Smallest p-value attainable in the predicted direction with these run counts."""
+    """Smallest two-sided p-value attainable with these run counts (:func:`smallest_p`)."""
     sd: float
     """Pooled standard deviation of the runs."""
     mde: float
-    """Minimum detectable effect at 80% power, level 0.05, for the predicted direction."""
+    """Minimum detectable effect at 80% power, level 0.05, two-sided: a description of power, never a verdict."""
+    margin: float = math.nan
+    """Equivalence margin of the metric (NaN: none declared)."""
+    p_equivalence: float = math.nan
+    """TOST p-value of equivalence within ``+-margin`` (:func:`tost_p`)."""
+    at_floor: bool = False
+    """Every run of both sides is at the metric's floor (:data:`FLOOR`): the comparison carries no information."""
 
 
 def _alternative(predicted: str) -> str:
@@ -202,8 +289,16 @@ def _alternative(predicted: str) -> str:
     return {"higher": "greater", "lower": "less", "two-sided": "two-sided"}[predicted]
 
 
-def compare(x: np.ndarray, y: np.ndarray, predicted: str, reps: int, random_state: RandomState) -> ComparisonTest:
-    """Difference of means with its bootstrap interval, the permutation tests and the minimum detectable effect.
+def compare(
+    x: np.ndarray,
+    y: np.ndarray,
+    predicted: str,
+    reps: int,
+    random_state: RandomState,
+    margin: float = math.nan,
+) -> ComparisonTest:
+    """Difference of means with its bootstrap interval, the permutation tests, the equivalence test against
+    ``margin`` and the minimum detectable effect.
 
     ``x (n,)``: the variant's per-run values, ``y (m,)``: the baseline's; ``predicted``: 'higher', 'lower'
     (the variant's value against the baseline's) or 'two-sided'.
@@ -215,6 +310,7 @@ def compare(x: np.ndarray, y: np.ndarray, predicted: str, reps: int, random_stat
     bm = float(y.mean()) if m else math.nan
     lo, hi = bootstrap_difference(x, y, reps, random_state)
     sd = pooled_sd(x, y)
+    floor = bool(n and m and np.all(x <= FLOOR + 1e-12) and np.all(y <= FLOOR + 1e-12))
     return ComparisonTest(
         predicted=predicted,
         n=n,
@@ -226,37 +322,86 @@ def compare(x: np.ndarray, y: np.ndarray, predicted: str, reps: int, random_stat
         ci_high=hi,
         p_predicted=permutation_p(x, y, alt, random_state),
         p_two_sided=permutation_p(x, y, "two-sided", random_state),
-        p_min=smallest_p(n, m, alt),
+        p_min=smallest_p(n, m, "two-sided"),
         sd=sd,
-        mde=minimum_detectable_effect(sd, n, m, alt),
+        mde=minimum_detectable_effect(sd, n, m, "two-sided"),
+        margin=float(margin),
+        p_equivalence=tost_p(x, y, margin, random_state),
+        at_floor=floor,
     )
 
 
 VERDICT_RULE = (
-    f"*supported*: the exact permutation test is significant (p < {ALPHA:g}) in the predicted direction (for a "
-    "comparison with no predicted direction: two-sided); *reversed*: a direction was predicted and the two-sided "
-    f"test is significant (p < {ALPHA:g}) the other way; *no detectable effect*: not significant, and the 95% "
-    "interval of the difference lies within plus or minus the minimum detectable effect (the difference this "
-    f"comparison detects with {POWER:.0%} power at its observed spread), so an effect of that size is ruled out "
-    "but not a smaller one; *inconclusive*: otherwise; *untested*: the comparison moves a second factor, its "
-    "manipulation check fails, or a side has fewer than two runs."
+    f"Each test is the exact permutation test of the difference of means, two-sided by |difference| (the share "
+    f"of all splits of the runs whose |difference| is at least the observed one). *untested*: the comparison "
+    "moves a second factor, its manipulation check fails, a side has fewer than two runs, the smallest p-value "
+    f"its run counts allow is above {ALPHA:g} (*too few runs*), or it cannot survive its family's correction "
+    "even if every test of the family gave its smallest attainable p-value (*untested at this family size*); "
+    "*supported* / *reversed*: the test survives its family's correction, the difference in the predicted "
+    "direction (or any direction when none is predicted) / against it; *equivalent*: it does not survive, and "
+    f"two one-sided exact permutation tests (TOST) reject a difference beyond the margin fixed in the design file "
+    f"(p < {ALPHA:g}; *post hoc* when the margin was fixed after the runs were trained); *no information*: every "
+    "run of both sides is at the metric's floor (no fall at all), where neither a difference nor an equivalence "
+    "can be read; *inconclusive*: otherwise. The minimum detectable effect (80% power) describes the test's power "
+    "and decides nothing."
 )
 """The verdict rule in words (the report states it; :func:`verdict` applies it)."""
+EQUIVALENT = "equivalent"
+NO_INFORMATION = "no information"
+VERDICTS = (SUPPORTED, REVERSED, EQUIVALENT, NO_INFORMATION, INCONCLUSIVE, UNTESTED)
+TOO_FEW_RUNS = "too few runs"
+FAMILY_SIZE = "untested at this family size"
 
 
-def verdict(t: ComparisonTest, untested_reason: str = "") -> tuple[str, str]:
-    """The verdict of :data:`VERDICT_RULE` for the test ``t`` and its reason in words."""
+def verdict(
+    t: ComparisonTest,
+    untested_reason: str = "",
+    family: FamilyOutcome | None = None,
+    index: int = 0,
+    post_hoc: bool = False,
+) -> tuple[str, str]:
+    """The verdict of :data:`VERDICT_RULE` for the test ``t`` (the ``index``-th test of ``family``; no family:
+    judged alone at :data:`ALPHA`) and its reason in words. ``post_hoc``: the equivalence margin was fixed after
+    the runs were trained (an equivalence verdict says so)."""
     if untested_reason:
         return UNTESTED, untested_reason
     if min(t.n, t.m) < 2 or not math.isfinite(t.p_two_sided):
         return UNTESTED, f"fewer than two runs on a side ({t.n} vs {t.m})"
-    if t.p_predicted < ALPHA:
-        return SUPPORTED, f"p = {t.p_predicted:.3g} in the predicted direction"
-    if t.predicted != "two-sided" and t.p_two_sided < ALPHA:
-        return REVERSED, f"p = {t.p_two_sided:.3g} (two-sided), opposite to the prediction"
-    if math.isfinite(t.ci_low) and math.isfinite(t.mde) and -t.mde <= t.ci_low and t.ci_high <= t.mde:
-        return NO_EFFECT, f"not significant; the interval lies within +-{t.mde:.3g} (the minimum detectable effect)"
-    return INCONCLUSIVE, "not significant, and the interval reaches beyond the minimum detectable effect"
+    if t.p_min > ALPHA:
+        return UNTESTED, f"{TOO_FEW_RUNS} ({t.n} vs {t.m}: smallest attainable p = {t.p_min:.3g})"
+    if family is None:
+        family = judge_family([t.p_two_sided], [t.p_min], "holm")
+        index = 0
+    where = family.name
+    if not family.testable:
+        return UNTESTED, (
+            f"{FAMILY_SIZE}: no test of the family can survive {where} with its run counts "
+            f"(smallest attainable p = {t.p_min:.3g})"
+        )
+    if not family.reachable[index]:
+        return UNTESTED, f"{FAMILY_SIZE}: smallest attainable p = {t.p_min:.3g} cannot survive {where}"
+    p = f"p = {t.p_two_sided:.3g} two-sided"
+    if family.reject[index]:
+        agrees = t.predicted == "two-sided" or (t.difference > 0) == (t.predicted == "higher")
+        adj = f"survives {where} (adjusted p = {family.adjusted[index]:.3g})"
+        if agrees:
+            return SUPPORTED, f"{p}, {adj}" + ("" if t.predicted == "two-sided" else ", in the predicted direction")
+        return REVERSED, f"{p}, {adj}, opposite to the prediction ({t.predicted})"
+    if t.at_floor:
+        return NO_INFORMATION, "every run of both sides is at the floor (no fall at all): no equivalence verdict"
+    if math.isfinite(t.p_equivalence) and t.p_equivalence < ALPHA:
+        label = EQUIVALENT + (" (post hoc)" if post_hoc else "")
+        return label, (
+            f"{p} does not survive {where}; TOST within +-{t.margin:g}: p = {t.p_equivalence:.3g}"
+            + ("; the margin was fixed after these runs were trained" if post_hoc else "")
+        )
+    sig = f"{p} < {family.level:g} but does not survive {where}" if t.p_two_sided < ALPHA else f"{p}, not significant"
+    eq = (
+        f"not shown equivalent within +-{t.margin:g} (TOST p = {t.p_equivalence:.3g})"
+        if math.isfinite(t.p_equivalence)
+        else "no equivalence margin"
+    )
+    return INCONCLUSIVE, f"{sig} (adjusted p = {family.adjusted[index]:.3g}); {eq}"
 
 
 # -- cluster bootstrap ------------------------------------------------------------------------------------
@@ -339,30 +484,39 @@ def cluster_bootstrap_means(
 
 
 # -- the 2x2 factorial ------------------------------------------------------------------------------------
-FACTORIAL_EFFECTS = ("main_a", "main_b", "interaction")
+FACTORIAL_EFFECTS = ("main_a", "main_b", "interaction", "b_at_a1", "b_at_a2")
 
 
 def factorial_contrasts(c11: np.ndarray, c12: np.ndarray, c21: np.ndarray, c22: np.ndarray) -> np.ndarray:
-    """Main effects and interaction of a 2x2 design from the per-run values of its cells: ``(3, k)``.
+    """Main effects, interaction and simple effects of a 2x2 design from the per-run values of its cells: ``(5, k)``.
 
     ``cij`` is ``(runs, k)`` at level i of factor A and level j of factor B (1 = the first level). Main effect
     of A = mean over B of (A level 2 - A level 1); of B likewise; interaction = (c22 - c12) - (c21 - c11): how
-    much A's effect changes between B's levels.
+    much A's effect changes between B's levels; then B's effect at A's first level (c12 - c11) and at its second
+    (c22 - c21).
     """
     m11, m12, m21, m22 = (np.mean(c, axis=0) for c in (c11, c12, c21, c22))
-    return np.stack([((m21 - m11) + (m22 - m12)) / 2, ((m12 - m11) + (m22 - m21)) / 2, (m22 - m12) - (m21 - m11)])
+    return np.stack(
+        [
+            ((m21 - m11) + (m22 - m12)) / 2,
+            ((m12 - m11) + (m22 - m21)) / 2,
+            (m22 - m12) - (m21 - m11),
+            m12 - m11,
+            m22 - m21,
+        ]
+    )
 
 
 def factorial_effects(
     cells: Mapping[tuple[int, int], np.ndarray], reps: int, random_state: RandomState
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Point estimates ``(3,)`` and 95% intervals ``(2, 3)`` of :func:`factorial_contrasts`, the runs of each
+    """Point estimates ``(5,)`` and 95% intervals ``(2, 5)`` of :func:`factorial_contrasts`, the runs of each
     cell resampled independently (rliable's stratified bootstrap).
 
     ``cells[(i, j)]`` is the ``(runs,)`` values at level i of A and j of B, i, j in {1, 2}.
     """
     arrays = [_finite(cells[k])[:, None] for k in ((1, 1), (1, 2), (2, 1), (2, 2))]
     if min(len(a) for a in arrays) == 0:
-        return np.full(3, np.nan), np.full((2, 3), np.nan)
+        return np.full(len(FACTORIAL_EFFECTS), np.nan), np.full((2, len(FACTORIAL_EFFECTS)), np.nan)
     p, c = interval_estimates({"f": arrays}, lambda *a: factorial_contrasts(*a).reshape(-1), reps, random_state)
     return np.asarray(p["f"], float), np.asarray(c["f"], float)

@@ -18,6 +18,8 @@ evaluation interval: a rate that does not grow with the window's length), the st
 
 Segments of a curve (:data:`SEGMENTS`): ``window``, the evaluations at episodes ``window[0]..window[1]``
 (inclusive), the same for every run (the primary segment: every run is measured on the same evaluations);
+``window_all``, the same evaluations for every run whether or not it had converged by the window's start (the
+sensitivity analysis of survivorship: a run not converged by then is counted with its window as it is);
 ``post``, from the run's own first evaluation at >= THRESHOLD to the end (a sensitivity analysis: its length
 differs between runs and early learning jitter can fall inside it); ``whole``, every evaluation. A run that has
 not reached THRESHOLD by the window's first episode has no window metrics (there is no converged policy to
@@ -39,7 +41,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-from study.analysis.stats import THRESHOLD, RandomState, interval_estimates
+from study.analysis.stats import THRESHOLD, RandomState, TableSeed, as_generator, interval_estimates, sub_state
 
 TAIL = 0.2
 """CVaR tail: the worst 20% of drops, drawdowns or runs (justified in the module docstring)."""
@@ -54,9 +56,11 @@ N_SIM = 4000
 ALPHA_LEVEL = 0.05
 _EPS = 1e-9
 
-SEGMENTS = ("window", "post", "whole")
-"""'window': the common evaluations of every run; 'post': from the first evaluation at >= THRESHOLD to the end;
+SEGMENTS = ("window", "window_all", "post", "whole")
+"""'window': the common evaluations of every run converged by the window's start; 'window_all': the same
+evaluations of every run, converged or not; 'post': from the first evaluation at >= THRESHOLD to the end;
 'whole': every evaluation."""
+SENSITIVITY_SEGMENT = "window_all"
 PRIMARY_SEGMENT = "window"
 
 
@@ -189,7 +193,7 @@ def dispersion_test(x: np.ndarray, n: int, random_state: RandomState, n_sim: int
     if obs_var <= 0 or noise_var <= 0:
         ratio = 0.0 if obs_var <= 0 else math.inf
         return DispersionTest(float(p), obs_var, noise_var, ratio, excess, 1.0)
-    rng = random_state if isinstance(random_state, np.random.Generator) else np.random.default_rng(random_state)
+    rng = as_generator(random_state)
     sims = rng.multivariate_hypergeometric(np.full(m, n), int(counts.sum()), size=n_sim)
     stat = np.var(counts, ddof=1)
     sim_stat = np.var(sims, axis=1, ddof=1)
@@ -258,8 +262,14 @@ def segments(
     ep, x = np.asarray(episodes), np.asarray(x, float)
     reached = first_reach(ep, x, threshold)
     post = np.isfinite(reached) & (ep >= (reached if math.isfinite(reached) else np.inf))
-    win = in_window(ep, window) & bool(math.isfinite(reached) and reached <= window[0])
-    return {"window": (ep[win], x[win]), "post": (ep[post], x[post]), "whole": (ep, x)}
+    every = in_window(ep, window)
+    win = every & bool(math.isfinite(reached) and reached <= window[0])
+    return {
+        "window": (ep[win], x[win]),
+        "window_all": (ep[every], x[every]),
+        "post": (ep[post], x[post]),
+        "whole": (ep, x),
+    }
 
 
 def per_run(
@@ -275,7 +285,8 @@ def per_run(
     at >= ``threshold`` (``converged_at``), the metrics, the dispersion test, significant (p < 0.05) and flagged
     (significant and an excess SD of at least ``EXCESS_SD``).
     """
-    rng = random_state if isinstance(random_state, np.random.Generator) else np.random.default_rng(random_state)
+    if isinstance(random_state, int):
+        random_state = TableSeed(random_state)
     rows = []
     for (variant, seed), g in evals.groupby(["variant", "seed"], sort=False):
         g = g.sort_values("episode")
@@ -291,7 +302,7 @@ def per_run(
                 "end_episode": float(sep[-1]) if len(sep) else math.nan,
                 "converged_at": reached,
             }
-            row.update(curve_metrics(seg, n, rng, tail))
+            row.update(curve_metrics(seg, n, as_generator(sub_state(random_state, variant, seed, segment)), tail))
             rows.append(row)
     return pd.DataFrame(rows, columns=list(PER_RUN_COLUMNS))
 
@@ -318,7 +329,9 @@ def aggregate(per_run_df: pd.DataFrame, reps: int, random_state: RandomState) ->
                     rows.append(_agg_row(variant, segment, AGG_METRICS[j], math.nan, math.nan, math.nan, 0))
                 continue
             x = vals[use][:, cols]
-            pts, cis = interval_estimates({"x": x}, lambda a: np.mean(a, axis=0), reps, random_state)
+            pts, cis = interval_estimates(
+                {"x": x}, lambda a: np.mean(a, axis=0), reps, sub_state(random_state, variant, segment, *cols)
+            )
             for i, j in enumerate(cols):
                 rows.append(
                     _agg_row(variant, segment, AGG_METRICS[j], pts["x"][i], cis["x"][0, i], cis["x"][1, i], len(x))

@@ -19,7 +19,7 @@ from study.analysis import figures
 from study.analysis import inference as inf
 from study.analysis.analyze import REPORT_SEED, Results, bootstrap_coverage
 from study.analysis.markdown import ci, fmt, listing, md_table, number_word, pct, pvalue, signed, signed_ci
-from study.analysis.stats import THRESHOLD
+from study.analysis.stats import THRESHOLD, table_seed
 from study.analysis.tables import StudyData
 from study.design import BASE_VARIANT
 
@@ -33,7 +33,11 @@ METRIC_LABELS = {
     "long_term_risk": "long-term risk",
     "std": "standard deviation",
 }
-SEGMENT_LABELS = {"window": "common window", "post": "from the first >= 0.9"}
+SEGMENT_LABELS = {
+    "window": "common window",
+    "window_all": "common window, every run",
+    "post": "from the first >= 0.9",
+}
 
 
 def rows_where(df: pd.DataFrame, **eq: Any) -> pd.DataFrame:
@@ -48,9 +52,13 @@ def one_row(df: pd.DataFrame, **eq: Any) -> pd.Series | None:
     return r.iloc[0] if len(r) else None
 
 
-def agg_ci(agg: pd.DataFrame, v: str, segment: str, metric: str, digits: int = 3) -> str:
+def agg_ci(agg: pd.DataFrame, v: str, segment: str, metric: str, digits: int = 3, runs: bool = False) -> str:
+    """The mean [95% CI] of ``metric``; with ``runs``, followed by the number of runs it rests on."""
     r = one_row(agg, variant=v, segment=segment, metric=metric)
-    return ci(r["value"], r["ci_low"], r["ci_high"], digits) if r is not None else "n/a"
+    if r is None:
+        return "n/a"
+    text = ci(r["value"], r["ci_low"], r["ci_high"], digits)
+    return f"{text}, {int(r['n_runs'])} run{'s' if int(r['n_runs']) != 1 else ''}" if runs else text
 
 
 def ett_text(e: pd.Series | None) -> str:
@@ -75,9 +83,9 @@ HEADLINE_HEADER = [
     "runs",
     "final success, IQM [95% CI]",
     f"episodes to {THRESHOLD:g}, IQM [95% CI]",
-    "short-term risk, common window, mean [95% CI]",
+    "short-term risk, common window, mean [95% CI], runs",
     "drop rate, common window",
-    "vs core: p (two-sided)",
+    "vs core: p (two-sided; BH over the screen)",
 ]
 
 
@@ -89,17 +97,19 @@ def headline_rows(res: Results) -> list[list[str]]:
     for v in res.variants:
         f = one_row(fp, variant=v, metric="last5", aggregate="iqm")
         e = one_row(se, variant=v, metric="episodes_to_threshold")
-        s = one_row(sc, variant=v)
+        s = one_row(sc, variant=v, segment="window")
         vs = "(baseline)" if v == BASE_VARIANT else (pvalue(s["p_two_sided"]) if s is not None else "n/a")
         if s is not None and s["effect"] in (cmp.LOWER, cmp.HIGHER):
-            vs += f" ({s['effect']})"
+            vs += f" ({s['effect']}, survives)"
+        elif s is not None and s["effect"] == cmp.NOT_AFTER_CORRECTION:
+            vs += " (not after correction)"
         rows.append(
             [
                 v,
                 str(int(f["n_runs"])) if f is not None else "0",
                 ci(f["value"], f["ci_low"], f["ci_high"]) if f is not None else "n/a",
                 ett_text(e),
-                agg_ci(oa, v, "window", "short_term_risk"),
+                agg_ci(oa, v, "window", "short_term_risk", runs=True),
                 agg_ci(oa, v, "window", "drop_rate", 2),
                 vs,
             ]
@@ -107,19 +117,45 @@ def headline_rows(res: Results) -> list[list[str]]:
     return rows
 
 
+def _verdict_part(r: pd.Series) -> str:
+    head = f"`{r['variant']}` vs `{r['baseline']}`: **{r['verdict']}**"
+    if r["verdict"] in (inf.SUPPORTED, inf.REVERSED):
+        return head + (
+            f" (difference {signed(r['difference'], 3)}, p = {pvalue(r['p_two_sided'])} two-sided, survives "
+            f"{r['correction']}; predicted {r['predicted']})"
+        )
+    return head + f" ({r['reason']})"
+
+
 def summary_lines(res: Results) -> dict[str, list[str]]:
-    """The summary's plain-word findings, each a sentence built from the screen and comparison tables."""
+    """The summary's verdicts, each a sentence built from the screen and comparison tables."""
     t = res.tables
     sc, comp = t["screen"], t["comparisons"]
+    sc = sc[sc["segment"] == "window"]
     base = one_row(t["oscillation_aggregate"], variant=BASE_VARIANT, segment="window", metric="short_term_risk")
     base_v = fmt(base["value"], 2) if base is not None else "n/a"
-    out: dict[str, list[str]] = {"removes": [], "reduces": [], "worsens": [], "same": [], "unmeasured": []}
+    out: dict[str, list[str]] = {
+        "removes": [],
+        "reduces": [],
+        "worsens": [],
+        "uncorrected": [],
+        "same": [],
+        "unmeasured": [],
+    }
     for _, r in sc.iterrows():
-        what = f"`{r['variant']}` ({fmt(r['variant_mean'], 2)} against core's {base_v}, p = {pvalue(r['p_two_sided'])})"
+        what = (
+            f"`{r['variant']}` ({fmt(r['variant_mean'], 2)} against core's {base_v}, p = {pvalue(r['p_two_sided'])}, "
+            f"adjusted {pvalue(r['p_adjusted'])})"
+        )
         if r["effect"] == cmp.LOWER:
-            out["removes" if r["variant_mean"] < cmp.EQUIVALENCE_MARGIN else "reduces"].append(what)
+            out["removes" if r["variant_mean"] < res.margin else "reduces"].append(what)
         elif r["effect"] == cmp.HIGHER:
             out["worsens"].append(what)
+        elif r["effect"] == cmp.NOT_AFTER_CORRECTION:
+            out["uncorrected"].append(
+                f"`{r['variant']}` ({'lower' if r['difference'] < 0 else 'higher'}, {fmt(r['variant_mean'], 2)} on "
+                f"{int(r['n_runs'])} runs, p = {pvalue(r['p_two_sided'])}, adjusted {pvalue(r['p_adjusted'])})"
+            )
         elif r["effect"] == cmp.NO_DIFFERENCE:
             out["same"].append(f"`{r['variant']}` (p = {pvalue(r['p_two_sided'])})")
         else:
@@ -130,17 +166,7 @@ def summary_lines(res: Results) -> dict[str, list[str]]:
         tested = g[g["status"] == "tested"]
         one = tested[tested["also_moves"].fillna("") == ""]
         absent = g[g["status"] != "tested"]
-        parts = [
-            f"`{r['variant']}` vs `{r['baseline']}`: **{r['verdict']}** ("
-            + (
-                f"the variant oscillates {'less' if r['difference'] < 0 else 'more'}, p = "
-                f"{pvalue(r['p_two_sided'])} two-sided; predicted {r['predicted']}"
-                if r["verdict"] == inf.REVERSED
-                else f"p = {pvalue(r['p_predicted'])}, predicted {r['predicted']}"
-            )
-            + ")"
-            for _, r in one.iterrows()
-        ]
+        parts = [_verdict_part(r) for _, r in one.iterrows()]
         parts += [
             f"`{r['variant']}` vs `{r['baseline']}` moves a second factor: untested (difference "
             f"{signed(r['difference'], 2)}, p = {pvalue(r['p_two_sided'])} two-sided)"
@@ -150,15 +176,107 @@ def summary_lines(res: Results) -> dict[str, list[str]]:
         if len(absent):
             n_one = int((absent["also_moves"].fillna("") == "").sum())
             parts.append(
-                f"{len(absent)} comparison{'s' if len(absent) > 1 else ''} not in this study yet"
+                f"{len(absent)} comparison{'s' if len(absent) > 1 else ''} not tested yet"
                 + (f" ({n_one} of them one-factor)" if n_one != len(absent) else "")
             )
         q = g["question"].iloc[0]
-        lines.append(f"{h} ({q}): " + "; ".join(parts) + ".")
+        corr = one["correction"].dropna()
+        fam = f" [{corr.iloc[0]}]" if len(corr) and corr.iloc[0] else ""
+        lines.append(f"{h} ({q}){fam}: " + "; ".join(parts) + ".")
     out["hypotheses"] = lines
     supported = prim[(prim["verdict"] == inf.SUPPORTED) & (prim["also_moves"].fillna("") == "")]
     hs = sorted(set(supported["hypothesis"]))
     out["survivors"] = [", ".join(hs)] if hs else []
+    h3 = h3_reading(res)
+    out["h3"] = [h3] if h3 else []
+    diff = sensitivity_differences(res)
+    out["sensitivity"] = diff
+    return out
+
+
+H3_TEXT = "the automatic entropy balance"
+"""The paper's words for its hypothesis 3 (section 5.2)."""
+
+
+def h3_reading(res: Results) -> str:
+    """What the paper's H3 (the oscillation comes from the automatic entropy balance) comes to, in one paragraph
+    built from the H3 comparisons and the temperature 2x2: '' when the comparisons are not in the study."""
+    c = res.tables["comparisons"]
+    prim = c[c["primary"] & (c["hypothesis"] == "H3")]
+    bal = one_row(prim, variant="auto_alpha_high", baseline="core")
+    low = one_row(prim, variant="fixed_alpha_low", baseline="core")
+    high = one_row(prim, variant="auto_alpha_high", baseline="fixed_alpha")
+    if bal is None or bal["status"] != "tested":
+        return ""
+    parts = [
+        f"The paper attributes the oscillation to {H3_TEXT}: the entropy level that the automatic temperature "
+        f"keeps. Moving that balance alone (target entropy +1.9 instead of -4 nats, alpha learned in both: "
+        f"`auto_alpha_high` vs `core`) changes the short-term risk by {signed(bal['difference'], 3)} "
+        f"({fmt(bal['variant_mean'], 3)} against {fmt(bal['baseline_mean'], 3)}, p = {pvalue(bal['p_two_sided'])} "
+        f"two-sided): **{bal['verdict']}**"
+        + (f", surviving {bal['correction']}" if bal["verdict"] in (inf.SUPPORTED, inf.REVERSED) else "")
+        + "."
+    ]
+    for r, where in ((low, "at core's low level (`fixed_alpha_low` vs `core`)"), (high, "at the high level")):
+        if r is None or r["status"] != "tested":
+            continue
+        parts.append(
+            f"Removing the adaptation {where}: difference {signed(r['difference'], 3)}, **{r['verdict']}** "
+            f"({r['reason']})."
+        )
+    f = res.tables["factorial"]
+    g = f[(f["factorial"] == TEMPERATURE_FACTORIAL) & (f["segment"] == "window")].set_index("effect")
+    if len(g) and g["status"].iloc[0] == "tested":
+        lv, ad = g.loc["main_a"], g.loc["main_b"]
+        parts.append(
+            f"In the level x adaptation 2x2 the level effect is {signed_ci(lv['value'], lv['ci_low'], lv['ci_high'])} "
+            f"and the adaptation effect {signed_ci(ad['value'], ad['ci_low'], ad['ci_high'])}"
+            + (
+                "; at the high level both cells are at the floor, so the adaptation effect rests on the low level alone"
+                if g.loc["b_at_a2", "note"]
+                else ""
+            )
+            + "."
+        )
+    if bal["verdict"] == inf.SUPPORTED and not any(
+        r is not None and r["verdict"] == inf.SUPPORTED for r in (low, high)
+    ):
+        parts.append(
+            "So in this study H3 comes to the *level* of the balance: the oscillation goes with the low entropy that "
+            "the default target holds, and no test shows that the adaptation itself matters."
+        )
+    return " ".join(parts)
+
+
+TEMPERATURE_FACTORIAL = "temperature level x adaptation"
+"""The name of the 2x2 of the temperature variants in designs/comparisons.toml."""
+
+
+def sensitivity_differences(res: Results) -> list[str]:
+    """One sentence per comparison or screen row whose verdict differs between the primary segment (runs
+    converged by the window's start) and every run's window."""
+    out = []
+    c = res.tables["comparisons"]
+    c = c[(c["metric"] == cmp.PRIMARY_METRIC) & (c["status"] == "tested")]
+    for (h, v, b), g in c.groupby(["hypothesis", "variant", "baseline"], sort=False):
+        p, a = one_row(g, segment="window"), one_row(g, segment="window_all")
+        if p is None or a is None or p["verdict"] == a["verdict"]:
+            continue
+        out.append(
+            f"{h} `{v}` vs `{b}`: **{p['verdict']}** on the runs converged by the window ({int(p['n_runs'])} vs "
+            f"{int(p['n_runs_baseline'])}), **{a['verdict']}** over every run ({int(a['n_runs'])} vs "
+            f"{int(a['n_runs_baseline'])}: difference {signed(a['difference'], 3)}, p = {pvalue(a['p_two_sided'])})"
+        )
+    sc = res.tables["screen"]
+    for v, g in sc.groupby("variant", sort=False):
+        p, a = one_row(g, segment="window"), one_row(g, segment="window_all")
+        if p is None or a is None or p["effect"] == a["effect"]:
+            continue
+        out.append(
+            f"screen `{v}` vs core: *{p['effect']}* on the converged runs ({int(p['n_runs'])}), *{a['effect']}* over "
+            f"every run ({int(a['n_runs'])}: {fmt(a['variant_mean'], 3)} against {fmt(a['baseline_mean'], 3)}, "
+            f"p = {pvalue(a['p_two_sided'])})"
+        )
     return out
 
 
@@ -219,7 +337,9 @@ def few_runs_text(data: StudyData, res: Results) -> str:
         f"A run-level event with probability 10% (a seed that fails, say) is absent from all {n} seeds with "
         f"probability {pct(0.9**n)}, so 'no seed failed' says little about how often seeds fail. An exact "
         f"permutation test of {n} against {n} runs has {inf.n_splits(n, n)} splits: its smallest one-sided p-value "
-        f"is 1/{inf.n_splits(n, n)} = {pvalue(inf.smallest_p(n, n, 'greater'))}."
+        f"is 1/{inf.n_splits(n, n)} = {pvalue(inf.smallest_p(n, n, 'greater'))} and its smallest two-sided one (by "
+        f"|difference|, where a split and its mirror tie) {pvalue(inf.smallest_p(n, n, 'two-sided'))}; 2 against "
+        f"{n} runs has {inf.n_splits(2, n)} splits and cannot go below {pvalue(inf.smallest_p(2, n, 'two-sided'))}."
     )
     if n >= 2:
         cov = bootstrap_coverage(n, np.random.default_rng(REPORT_SEED + 1))
@@ -249,6 +369,7 @@ def oscillation_table(res: Results) -> str:
                 agg_ci(agg, v, "window", "std"),
                 agg_ci(agg, v, "post", "short_term_risk"),
                 agg_ci(agg, v, "post", "drop_rate", 2),
+                agg_ci(agg, v, "window_all", "short_term_risk", runs=True),
             ]
         )
     return md_table(
@@ -261,6 +382,7 @@ def oscillation_table(res: Results) -> str:
             "std",
             "short-term risk from first >= 0.9",
             "drops per interval from first >= 0.9",
+            "short-term risk, every run's window (runs)",
         ],
         rows,
     )
@@ -268,9 +390,11 @@ def oscillation_table(res: Results) -> str:
 
 def screen_table(res: Results) -> str:
     sc = res.tables["screen"]
-    return md_table(
-        ["variant", "runs", "short-term risk", "core", "difference [95% CI]", "p (two-sided, exact)", "result"],
-        [
+    w, a = sc[sc["segment"] == "window"], sc[sc["segment"] == "window_all"].set_index("variant")
+    rows = []
+    for _, r in w.iterrows():
+        al = a.loc[r["variant"]] if r["variant"] in a.index else None
+        rows.append(
             [
                 r["variant"],
                 f"{r['n_runs']} vs {r['n_runs_baseline']}",
@@ -278,10 +402,32 @@ def screen_table(res: Results) -> str:
                 fmt(r["baseline_mean"], 3),
                 signed_ci(r["difference"], r["ci_low"], r["ci_high"]),
                 pvalue(r["p_two_sided"]),
+                pvalue(r["p_min"]),
+                pvalue(r["p_adjusted"]),
                 r["effect"],
+                (
+                    f"{fmt(al['variant_mean'], 3)} ({al['n_runs']} vs {al['n_runs_baseline']}), p = "
+                    f"{pvalue(al['p_two_sided'])}: {al['effect']}"
+                    + (" (**differs**)" if al["effect"] != r["effect"] else "")
+                )
+                if al is not None
+                else "n/a",
             ]
-            for _, r in sc.iterrows()
+        )
+    return md_table(
+        [
+            "variant",
+            "runs",
+            "short-term risk",
+            "core",
+            "difference [95% CI]",
+            "p (two-sided, exact)",
+            "smallest attainable p",
+            "BH-adjusted p",
+            "result (BH, q = 0.05)",
+            "over every run's window",
         ],
+        rows,
     )
 
 
@@ -405,42 +551,90 @@ def comparison_label(r: pd.Series) -> str:
 def comparisons_table(res: Results) -> str:
     c = res.tables["comparisons"]
     prim = c[c["primary"]]
+    alls = c[(c["segment"] == "window_all") & (c["metric"] == cmp.PRIMARY_METRIC)]
     rows = []
     for _, r in prim.iterrows():
         tested = r["status"] == "tested"
+        a = one_row(alls, hypothesis=r["hypothesis"], variant=r["variant"], baseline=r["baseline"])
+        sens = "-"
+        if a is not None and isinstance(a["verdict"], str):
+            sens = f"{a['verdict']} ({int(a['n_runs'])} vs {int(a['n_runs_baseline'])})"
+            if a["verdict"] != r["verdict"]:
+                sens += " **differs**"
         rows.append(
             [
                 r["hypothesis"],
-                r["question"],
                 f"`{r['variant']}` vs `{r['baseline']}`",
                 r["factor"] + (f"; **also moves** {r['also_moves']}" if r["also_moves"] else ""),
                 r["predicted"],
                 f"{int(r['n_runs'])} vs {int(r['n_runs_baseline'])}" if tested else "-",
                 signed_ci(r["difference"], r["ci_low"], r["ci_high"]) if tested else "-",
-                pvalue(r["p_predicted"]) if tested else "-",
+                pvalue(r["p_two_sided"]) if tested else "-",
+                pvalue(r["p_min"]) if tested else "-",
+                pvalue(r["p_adjusted"]) if tested and math.isfinite(r["p_adjusted"]) else "-",
+                pvalue(r["p_equivalence"]) if tested and math.isfinite(r["p_equivalence"]) else "-",
                 fmt(r["mde"], 3) if tested else "-",
-                f"{int(r['runs_for_margin'])}" if tested and math.isfinite(r["runs_for_margin"]) else "-",
                 r["manipulation"],
                 f"**{r['verdict']}**: {r['reason']}",
+                sens,
             ]
         )
     return md_table(
         [
             "H",
-            "question",
             "comparison",
             "factor moved",
             "predicted",
             "runs",
             "difference [95% CI]",
-            "p (predicted direction)",
-            "MDE (80% power)",
-            f"runs per arm to rule out {cmp.EQUIVALENCE_MARGIN:g}",
+            "p (two-sided, exact)",
+            "smallest attainable p",
+            "Holm-adjusted p (family)",
+            f"TOST p (+-{res.margin:g})",
+            "MDE (80% power; not a verdict)",
             "manipulation check",
             "verdict",
+            "over every run's window",
         ],
         rows,
     )
+
+
+def family_table(res: Results) -> str:
+    """One row per family of hypothesis comparisons and for the screen: its tests, correction and outcome."""
+    c = res.tables["comparisons"]
+    prim = c[c["primary"] & (c["family"].fillna("") != "")]
+    rows = []
+    for fam, g in prim.groupby("family", sort=False):
+        ok = g["verdict"].isin([inf.SUPPORTED, inf.REVERSED])
+        family_untested = g["reason"].astype(str).str.contains("no test of the family can survive").any()
+        rows.append(
+            [
+                fam,
+                listing([f"`{v}` vs `{b}`" for v, b in zip(g["variant"], g["baseline"], strict=True)]),
+                str(g["correction"].iloc[0]),
+                pvalue(float(g["p_min"].min())),
+                inf.FAMILY_SIZE
+                if family_untested
+                else (
+                    listing([f"`{v}` vs `{b}`" for v, b in zip(g["variant"][ok], g["baseline"][ok], strict=True)])
+                    or "none"
+                ),
+            ]
+        )
+    sc = res.tables["screen"]
+    w = sc[(sc["segment"] == "window") & (sc["correction"].fillna("") != "")]
+    if len(w):
+        rows.append(
+            [
+                "screen against core",
+                f"{len(w)} variants with a measured oscillation",
+                str(w["correction"].iloc[0]),
+                pvalue(float(w["p_min"].min())),
+                listing([f"`{v}`" for v in w.loc[w["survives"].astype(bool), "variant"]]) or "none",
+            ]
+        )
+    return md_table(["family", "tests", "correction", "smallest attainable p", "survive"], rows)
 
 
 def robustness_table(res: Results) -> str:
@@ -448,12 +642,12 @@ def robustness_table(res: Results) -> str:
     tested = c[c["status"] == "tested"]
     rows = []
     for (h, v, b), g in tested.groupby(["hypothesis", "variant", "baseline"], sort=False):
-        for segment in ("window", "post"):
+        for segment in cmp.TESTED_SEGMENTS:
             row = [h, f"`{v}` vs `{b}`", SEGMENT_LABELS[segment]]
             for metric in cmp.METRICS:
                 r = one_row(g, segment=segment, metric=metric)
                 row.append(
-                    f"{signed(r['difference'], 3)}, p = {pvalue(r['p_predicted'])}: {r['verdict']}"
+                    f"{signed(r['difference'], 3)}, p = {pvalue(r['p_two_sided'])}: {r['verdict']}"
                     if r is not None
                     else "n/a"
                 )
@@ -466,7 +660,18 @@ def manipulation_table(res: Results) -> str:
     if m.empty:
         return ""
     return md_table(
-        ["H", "comparison", "diagnostic", "must", "variant", "baseline", "difference [95% CI]", "relative", "passes"],
+        [
+            "H",
+            "comparison",
+            "diagnostic",
+            "must",
+            "variant",
+            "baseline",
+            "baseline's per-seed range",
+            "tolerance",
+            "difference [95% CI]",
+            "passes",
+        ],
         [
             [
                 r["hypothesis"],
@@ -475,13 +680,23 @@ def manipulation_table(res: Results) -> str:
                 "move" if r["role"] == "moved" else "stay",
                 f"{r['variant_mean']:.4g}",
                 f"{r['baseline_mean']:.4g}",
+                f"{r['baseline_min']:.4g} to {r['baseline_max']:.4g}",
+                f"{r['tolerance']:g}" if r["role"] == "held" and math.isfinite(r["tolerance"]) else "-",
                 signed_ci(r["difference"], r["ci_low"], r["ci_high"], 4),
-                pct(r["relative"], 0),
-                "yes" if r["passes"] else "**no**",
+                ("yes" if r["passes"] else "**no**") + (" (weak check)" if r["note"] else ""),
             ]
             for _, r in m.iterrows()
         ],
     )
+
+
+def weak_checks(res: Results) -> list[str]:
+    """The reasons of the weak manipulation checks in use ('diagnostic: reason')."""
+    m = res.tables["manipulation_checks"]
+    if m.empty:
+        return []
+    w = m[m["note"].fillna("") != ""].drop_duplicates("diagnostic")
+    return [f"{cmp.DIAGNOSTIC_NAMES.get(d, d)}: {n}" for d, n in zip(w["diagnostic"], w["note"], strict=True)]
 
 
 def hypothesis_sentences(res: Results) -> list[str]:
@@ -492,17 +707,16 @@ def hypothesis_sentences(res: Results) -> list[str]:
     for _, r in prim.iterrows():
         s = (
             f"{r['hypothesis']} ({r['question']}), `{r['variant']}` minus `{r['baseline']}`: short-term risk "
-            f"{fmt(r['variant_mean'], 3)} against {fmt(r['baseline_mean'], 3)}, difference {signed(r['difference'])} "
-            f"(95% CI {signed(r['ci_low'])} to {signed(r['ci_high'])}); exact permutation test in the predicted "
-            f"direction ({r['predicted']}) p = {pvalue(r['p_predicted'])}, two-sided p = {pvalue(r['p_two_sided'])}; "
-            f"the smallest difference these runs detect with 80% power is {fmt(r['mde'], 3)}. **{r['verdict']}**: "
-            f"{r['reason']}."
+            f"{fmt(r['variant_mean'], 3)} against {fmt(r['baseline_mean'], 3)} ({int(r['n_runs'])} vs "
+            f"{int(r['n_runs_baseline'])} runs), difference {signed(r['difference'])} (95% CI {signed(r['ci_low'])} "
+            f"to {signed(r['ci_high'])}); exact permutation test p = {pvalue(r['p_two_sided'])} two-sided (smallest "
+            f"attainable {pvalue(r['p_min'])}). **{r['verdict']}**: {r['reason']}."
         )
-        if math.isfinite(r["runs_for_margin"]) and r["mde"] > cmp.EQUIVALENCE_MARGIN:
-            s += (
-                f" Ruling out a difference of {cmp.EQUIVALENCE_MARGIN:g} at this spread would need about "
-                f"{int(r['runs_for_margin'])} runs per arm: with {int(r['n_runs'])} seeds that margin is out of reach."
-            )
+        if math.isfinite(r["mde"]):
+            s += f" At this spread the test detects a difference of {fmt(r['mde'], 3)} with 80% power (not a verdict)"
+            if math.isfinite(r["runs_for_margin"]) and r["mde"] > r["margin"]:
+                s += f"; ruling out +-{r['margin']:g} would need about {int(r['runs_for_margin'])} runs per arm"
+            s += "."
         out.append(s)
     return out
 
@@ -538,15 +752,108 @@ def factorial_context(res: Results) -> list[dict[str, str]]:
     f = res.tables["factorial"]
     out = []
     for name, g in f.groupby("factorial", sort=False):
-        status = g["status"].iloc[0]
-        table = md_table(
-            ["effect", "value [95% CI]"],
-            [[r["label"], signed_ci(r["value"], r["ci_low"], r["ci_high"])] for _, r in g.iterrows()],
-        )
+        w, a = g[g["segment"] == "window"], g[g["segment"] == "window_all"].set_index("effect")
+        status = w["status"].iloc[0]
+        rows = []
+        for _, r in w.iterrows():
+            al = a.loc[r["effect"]] if r["effect"] in a.index else None
+            rows.append(
+                [
+                    r["label"],
+                    signed_ci(r["value"], r["ci_low"], r["ci_high"]) + (f" ({r['note']})" if r["note"] else ""),
+                    signed_ci(al["value"], al["ci_low"], al["ci_high"]) if al is not None else "n/a",
+                ]
+            )
+        table = md_table(["effect", "value [95% CI], runs converged by the window", "over every run's window"], rows)
         out.append(
-            {"name": name, "status": status, "cells": g["cells"].iloc[0], "table": table if status == "tested" else ""}
+            {
+                "name": name,
+                "status": status,
+                "cells": w["cells"].iloc[0],
+                "cells_all": a["cells"].iloc[0] if len(a) else "",
+                "table": table if status == "tested" else "",
+            }
         )
     return out
+
+
+# -- the margin account ------------------------------------------------------------------------------------
+def margin_context(res: Results) -> dict[str, Any] | None:
+    """The margin account's tables and numbers (:mod:`study.analysis.margin`); None without converged runs."""
+    from study.analysis import margin
+
+    ma, corr, drops = res.tables["margin_account"], res.tables["margin_correlations"], res.tables["margin_drops"]
+    d = ma[np.isfinite(ma["median_final_distance_cm"])]
+    if d.empty:
+        return None
+    rows = []
+    for v in res.variants:
+        g = d[d["variant"] == v]
+        if g.empty:
+            continue
+        rows.append(
+            [
+                v,
+                str(len(g)),
+                str(int(g["n_converged_evals"].sum())),
+                fmt(float(g["median_final_distance_cm"].median()), 2),
+                f"{g['median_final_distance_cm'].min():.2f} - {g['median_final_distance_cm'].max():.2f}",
+                fmt(float(g["short_term_risk"].median()), 3),
+                str(int(np.isfinite(g["short_term_risk"]).sum())),
+            ]
+        )
+    per_variant = md_table(
+        [
+            "variant",
+            "runs",
+            "converged evaluations",
+            "final distance (cm), median of the runs' medians",
+            "range over runs",
+            "short-term risk, median",
+            "runs with a risk",
+        ],
+        rows,
+    )
+    corr_table = md_table(
+        ["scope", "risk over", "n", "Spearman rho", "p", "method"],
+        [
+            [
+                r["scope"],
+                SEGMENT_LABELS.get(r["risk"], r["risk"]),
+                str(int(r["n"])),
+                fmt(r["rho"], 2),
+                pvalue(r["p_value"]),
+                r["method"],
+            ]
+            for _, r in corr.iterrows()
+        ],
+    )
+    traj = md_table(
+        ["evaluation relative to the drop", "drops", "mean final distance (cm)", "mean success"],
+        [
+            [f"{int(r['lag']):+d}", str(int(r["n_drops"])), fmt(r["mean_distance_cm"], 2), pct(r["mean_success_rate"])]
+            for _, r in drops.iterrows()
+        ],
+    )
+    ref = float(drops["reference_distance_cm"].iloc[0]) if len(drops) else math.nan
+    at0 = one_row(drops, lag=0)
+    pick = {(r["scope"], r["risk"]): r for _, r in corr.iterrows()}
+    med = pick.get(("variant medians", "window"))
+    within = pick.get(("within variants", "window"))
+    return {
+        "converged": f"{margin.CONVERGED_SUCCESS:g}",
+        "threshold_cm": f"{margin.SUCCESS_DISTANCE_CM:g}",
+        "per_variant": per_variant,
+        "correlations": corr_table,
+        "trajectory": traj,
+        "reference": fmt(ref, 2),
+        "at_drop": fmt(at0["mean_distance_cm"], 2) if at0 is not None else "n/a",
+        "n_drops": int(at0["n_drops"]) if at0 is not None else 0,
+        "rho_medians": fmt(med["rho"], 2) if med is not None else "n/a",
+        "p_medians": pvalue(med["p_value"]) if med is not None else "n/a",
+        "rho_within": fmt(within["rho"], 2) if within is not None else "n/a",
+        "p_within": pvalue(within["p_value"]) if within is not None else "n/a",
+    }
 
 
 def dose_context(res: Results) -> list[dict[str, str]]:
@@ -637,7 +944,7 @@ def implementation_table(res: Results, data: StudyData) -> pd.DataFrame:
         return pd.DataFrame(columns=cols)
     pr, o = res.tables["per_run"], res.tables["oscillation_per_run"]
     w = o[o["segment"] == "window"]
-    rng = np.random.default_rng(REPORT_SEED + 2)
+    rng = table_seed(REPORT_SEED, "implementations")
     rows = []
     for b in IMPLEMENTATION_BASELINES:
         if b not in res.variants:
@@ -649,7 +956,7 @@ def implementation_table(res: Results, data: StudyData) -> pd.DataFrame:
         ):
             x = table.loc[table["variant"] == IMPLEMENTATION_VARIANT, col].to_numpy(float)
             y = table.loc[table["variant"] == b, col].to_numpy(float)
-            t = inf.compare(x, y, "two-sided", res.reps, rng)
+            t = inf.compare(x, y, "two-sided", res.reps, rng.child(b, metric))
             rows.append(
                 {
                     "variant": IMPLEMENTATION_VARIANT,

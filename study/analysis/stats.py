@@ -17,7 +17,9 @@ a 0.2 ms aggregate costs 10 s per call.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -34,12 +36,62 @@ LAST_K = 5
 THRESHOLD = 0.9
 """A run has 'converged' when its success rate first reaches this value."""
 
-RandomState = np.random.Generator | int
+
+@dataclass(frozen=True)
+class TableSeed:
+    """The random state of one table of the report, or of one row of it: the root seed and a path of names.
+
+    Its stream is ``numpy.random.SeedSequence`` over the root seed and the SHA-256 of the names, so a row's draws
+    depend on its own names only: adding a variant, a run of another variant or another table moves no other
+    row. Functions that loop over variants or runs take a child per key (:func:`sub_state`)."""
+
+    root: int
+    names: tuple[str, ...] = ()
+
+    def child(self, *names: object) -> TableSeed:
+        return TableSeed(self.root, (*self.names, *(str(n) for n in names)))
+
+    def sequence(self) -> np.random.SeedSequence:
+        digest = hashlib.sha256("\x1f".join(self.names).encode()).digest()
+        words = np.frombuffer(digest, dtype="<u4").tolist()
+        return np.random.SeedSequence([int(self.root), *words])
+
+    def generator(self) -> np.random.Generator:
+        return np.random.default_rng(self.sequence())
+
+    def seed_int(self) -> int:
+        """A seed for numpy's legacy global state (which rliable draws from): ``[0, 2**32)``."""
+        return int(self.sequence().generate_state(1)[0])
+
+
+RandomState = np.random.Generator | int | TableSeed
+
+
+def table_seed(root: int, name: str) -> TableSeed:
+    """The random state of the report's table ``name`` under the root seed ``root``."""
+    return TableSeed(int(root), (name,))
+
+
+def sub_state(random_state: RandomState, *names: object) -> RandomState:
+    """The random state of one key (variant, run, comparison) of a table: a child of a :class:`TableSeed`;
+    a generator or an integer is passed on as it is (draws then follow each other in order)."""
+    return random_state.child(*names) if isinstance(random_state, TableSeed) else random_state
+
+
+def as_generator(random_state: RandomState) -> np.random.Generator:
+    """A numpy generator from any random state (a generator is returned as it is)."""
+    if isinstance(random_state, np.random.Generator):
+        return random_state
+    if isinstance(random_state, TableSeed):
+        return random_state.generator()
+    return np.random.default_rng(random_state)
 
 
 def _seed_from(random_state: RandomState) -> int:
     if isinstance(random_state, np.random.Generator):
         return int(random_state.integers(0, 2**31 - 1))
+    if isinstance(random_state, TableSeed):
+        return random_state.seed_int()
     return int(random_state)
 
 
@@ -129,7 +181,7 @@ def interval_estimates(
             points[key] = np.atleast_1d(func(*arrays))
             intervals[key] = np.full((2, *points[key].shape), np.nan)
             continue
-        with seeded(random_state):
+        with seeded(sub_state(random_state, key)):
             p, c = rly.get_interval_estimates(
                 {key: scores}, func, reps=reps, confidence_interval_size=ci_size, random_state=None
             )
@@ -330,7 +382,7 @@ def performance_profiles(
             profiles[v] = score_distribution(s, taus)
             cis[v] = np.full((2, len(taus)), np.nan)
             continue
-        with seeded(random_state):
+        with seeded(sub_state(random_state, v)):
             p, c = rly.create_performance_profile({v: s}, taus, custom_profile_func=score_distribution, reps=reps)
         profiles[v], cis[v] = np.asarray(p[v]), np.asarray(c[v])
     return profiles, cis
