@@ -83,7 +83,7 @@ def per_run_tables(res: Results) -> dict[str, str]:
         ],
     )
     rows = []
-    for _, r in o[o["segment"] != "whole"].iterrows():
+    for _, r in o[o["segment"].isin(["window", "post"])].iterrows():
         rows.append(
             [
                 r["variant"],

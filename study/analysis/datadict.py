@@ -144,7 +144,8 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "seed": _S,
             "segment": (
                 "-",
-                "`window`: the design's common episodes (for a run that reached 0.9 by its first episode); `post`: "
+                "`window`: the design's common episodes (for a run that reached 0.9 by its first episode); "
+                "`window_all`: the same episodes for every run, converged or not (the sensitivity analysis); `post`: "
                 "from the first evaluation with success >= 0.9 to the end; `whole`: all evaluations",
             ),
             "start_episode": ("episodes", "first episode of the segment; empty when the segment is empty"),
@@ -183,7 +184,7 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "Mean over runs of the oscillation metrics, with 95% intervals.",
         {
             "variant": _V,
-            "segment": ("-", "`window`, `post` or `whole`, as in oscillation_per_run.csv"),
+            "segment": ("-", "`window`, `window_all`, `post` or `whole`, as in oscillation_per_run.csv"),
             "metric": ("-", "a column of oscillation_per_run.csv"),
             "value": ("as the metric", "mean over the runs whose segment is long enough"),
             "ci_low": _CI_LO,
@@ -206,25 +207,40 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         },
     ),
     "screen.csv": (
-        "Every variant against core on the short-term risk over the common window (descriptive).",
+        "Every variant against core on the short-term risk over the common window (descriptive), one family per "
+        "segment judged by Benjamini-Hochberg.",
         {
+            "segment": ("-", "`window` (runs converged by its start) or `window_all` (every run)"),
             "variant": _V,
             "baseline": ("-", "core"),
-            "n_runs": ("runs", "runs of the variant with a window (converged by its start)"),
-            "n_runs_baseline": ("runs", "runs of core with a window"),
+            "n_runs": ("runs", "runs of the variant with a value on the segment"),
+            "n_runs_baseline": ("runs", "runs of core with a value"),
             "variant_mean": ("fraction", "mean short-term risk of the variant"),
             "baseline_mean": ("fraction", "mean short-term risk of core"),
             "difference": ("fraction", "variant_mean - baseline_mean"),
             "ci_low": ("fraction", "95% percentile bootstrap interval, runs of each side resampled independently"),
             "ci_high": ("fraction", "upper end of that interval"),
-            "p_two_sided": ("probability", "exact two-sided permutation test of the difference of means (scipy)"),
-            "effect": ("-", "`lower` / `higher` (p < 0.05), `no significant difference` or `not measured`"),
+            "p_two_sided": (
+                "probability",
+                "exact permutation test, two-sided by |difference of means| (share of all splits at least as far)",
+            ),
+            "p_min": ("probability", "smallest p_two_sided these run counts allow (2/252 for 5 vs 5, 1/21 for 2 vs 5)"),
+            "correction": ("-", "the family's correction (Benjamini-Hochberg over the segment's measured variants)"),
+            "p_adjusted": ("probability", "Benjamini-Hochberg adjusted p-value (statsmodels multipletests)"),
+            "survives": ("bool", "rejected by the correction at q = 0.05"),
+            "effect": (
+                "-",
+                "`lower` / `higher` (survives), `p < 0.05, not after correction`, `no significant difference` or "
+                "`not measured`",
+            ),
         },
     ),
     "comparisons.csv": (
-        "The hypotheses' comparisons (designs/comparisons.toml): tests and verdicts per segment and metric.",
+        "The hypotheses' comparisons (designs/comparisons.toml): tests, family corrections and verdicts per segment "
+        "and metric.",
         {
             "hypothesis": ("-", "H1-H4 (paper section 5.2) or `storage` (a question of the study)"),
+            "family": ("-", "the family it is corrected with (empty: in no family, a comparison moving two factors)"),
             "question": ("-", "the hypothesis in a few words"),
             "variant": _V,
             "baseline": ("-", "the variant it is compared with"),
@@ -232,7 +248,7 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "predicted": ("-", "the variant's oscillation against the baseline's: `higher`, `lower`, `two-sided`"),
             "also_moves": ("-", "other factors the comparison moves (then untested); empty for one factor"),
             "status": ("-", "`tested`, `not in this study yet` or `no usable runs yet`"),
-            "segment": ("-", "`window` or `post`, as in oscillation_per_run.csv"),
+            "segment": ("-", "`window`, `window_all` (every run) or `post`, as in oscillation_per_run.csv"),
             "metric": ("-", "the oscillation metric tested"),
             "primary": ("bool", "the row whose verdict is the comparison's (short-term risk, common window)"),
             "n_runs": ("runs", "runs of the variant with a value"),
@@ -242,14 +258,25 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "difference": ("as the metric", "variant_mean - baseline_mean"),
             "ci_low": ("as the metric", "95% percentile bootstrap interval, runs of each side resampled"),
             "ci_high": ("as the metric", "upper end of that interval"),
-            "p_predicted": ("probability", "exact permutation test, one-sided in the predicted direction"),
-            "p_two_sided": ("probability", "exact permutation test, two-sided"),
-            "p_min": ("probability", "smallest p_predicted these run counts can give (1/252 for 5 vs 5)"),
+            "p_predicted": ("probability", "exact permutation test, one-sided in the predicted direction (shown only)"),
+            "p_two_sided": ("probability", "exact permutation test, two-sided by |difference|: the verdict's test"),
+            "p_min": ("probability", "smallest p_two_sided these run counts can give (2/252 for 5 vs 5)"),
+            "correction": ("-", "the family's correction, its size and level (Holm)"),
+            "family_size": ("tests", "one-factor comparisons in the family"),
+            "p_adjusted": ("probability", "Holm-adjusted p-value within the family (statsmodels multipletests)"),
+            "survives": ("bool", "supported or reversed after the family's correction"),
+            "margin": ("as the metric", "equivalence margin of the metric (designs/comparisons.toml [rules.margins])"),
+            "p_equivalence": ("probability", "TOST: larger of the two one-sided exact permutation tests at +-margin"),
+            "at_floor": ("bool", "every run of both sides at the metric's floor (0: no fall): no information"),
             "sd": ("as the metric", "pooled standard deviation of the runs"),
-            "mde": ("as the metric", "minimum detectable effect: 80% power at level 0.05 (t-test, statsmodels)"),
-            "runs_for_margin": ("runs", "runs per arm that detect a difference of 0.03 at this spread"),
+            "mde": ("as the metric", "minimum detectable effect, two-sided, 80% power at 0.05 (t-test): power only"),
+            "runs_for_margin": ("runs", "runs per arm that detect a difference of the margin at this spread"),
             "manipulation": ("-", "`pass`, `fail: <diagnostics>`, `none declared` or `n/a`"),
-            "verdict": ("-", "supported, reversed, no detectable effect, inconclusive or untested (rule in REPORT.md)"),
+            "verdict": (
+                "-",
+                "supported, reversed, equivalent (post hoc), no information, inconclusive or untested (rule in "
+                "REPORT.md)",
+            ),
             "reason": ("-", "what the verdict rests on"),
         },
     ),
@@ -266,21 +293,66 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "difference": ("as the diagnostic", "variant_mean - baseline_mean"),
             "ci_low": ("as the diagnostic", "95% percentile bootstrap interval, runs of each side resampled"),
             "ci_high": ("as the diagnostic", "upper end of that interval"),
-            "relative": ("fraction", "abs(difference) / abs(baseline_mean)"),
-            "passes": ("bool", "the rule in REPORT.md (moved: interval excludes 0 and relative > 10%; held: <= 10%)"),
+            "baseline_min": ("as the diagnostic", "lowest of the baseline's per-seed late means"),
+            "baseline_max": ("as the diagnostic", "highest of the baseline's per-seed late means"),
+            "tolerance": ("as the diagnostic", "held tolerance in the diagnostic's unit (design file); empty if none"),
+            "passes": (
+                "bool",
+                "the rule in REPORT.md (moved: outside the baseline's per-seed range and the interval excludes 0; "
+                "held: inside the range or within the tolerance)",
+            ),
+            "note": ("-", "why the check is weak, where it is"),
         },
     ),
     "factorial.csv": (
-        "The 2x2 HER factorial: main effects and interaction on the short-term risk over the common window.",
+        "The 2x2 factorials: main effects, interaction and factor b's effect at each level of a, on the short-term "
+        "risk over the common window and over every run's window.",
         {
             "factorial": ("-", "name of the factorial (designs/comparisons.toml)"),
-            "effect": ("-", "`main_a`, `main_b` or `interaction`"),
+            "segment": ("-", "`window` or `window_all`"),
+            "effect": ("-", "`main_a`, `main_b`, `interaction`, `b_at_a1` or `b_at_a2`"),
             "label": ("-", "the effect in words (second level minus first)"),
             "value": ("fraction", "the effect: difference of cell means"),
             "ci_low": ("fraction", "95% percentile bootstrap interval, runs of each cell resampled"),
             "ci_high": ("fraction", "upper end of that interval"),
-            "cells": ("-", "levels and variant of every cell"),
+            "cells": ("-", "levels, variant and runs with a value of every cell"),
             "status": ("-", "`tested`, or the cells not in the study yet or without runs"),
+            "note": ("-", "set when both cells of a simple effect are at the floor (no information)"),
+        },
+    ),
+    "margin_account.csv": (
+        "Per run: the final gripper-goal distance at its converged evaluations (success >= 0.99) and its "
+        "short-term risk.",
+        {
+            "variant": _V,
+            "seed": _S,
+            "n_converged_evals": ("evaluations", "evaluations with success >= 0.99"),
+            "median_final_distance_cm": ("cm", "median over those of evals.csv mean_final_distance"),
+            "mean_final_distance_cm": ("cm", "mean over those of evals.csv mean_final_distance"),
+            "short_term_risk": ("fraction", "short-term risk over the common window (empty: not converged by it)"),
+            "short_term_risk_all_runs": ("fraction", "short-term risk over the common window, every run"),
+        },
+    ),
+    "margin_correlations.csv": (
+        "Spearman correlation of the converged final distance with the short-term risk.",
+        {
+            "scope": ("-", "`variant medians`, `runs pooled` or `within variants`"),
+            "risk": ("-", "`window` (converged runs) or `window_all` (every run)"),
+            "n": ("variants or runs", "how many points the correlation is over"),
+            "rho": ("-", "Spearman correlation (within variants: mean of the per-variant correlations)"),
+            "p_value": ("probability", "two-sided permutation p-value (within variants: permuted inside each)"),
+            "method": ("-", "how rho and p are computed"),
+        },
+    ),
+    "margin_drops.csv": (
+        "Core's mean final distance at the evaluations around each drop of its common window.",
+        {
+            "variant": _V,
+            "lag": ("evaluations", "position relative to the drop (0: the evaluation that dropped)"),
+            "n_drops": ("drops", "drops with an evaluation at that lag"),
+            "mean_distance_cm": ("cm", "mean over drops of evals.csv mean_final_distance"),
+            "mean_success_rate": ("fraction", "mean over drops of the success rate"),
+            "reference_distance_cm": ("cm", "mean over the window's evaluations that are not drops"),
         },
     ),
     "dose_response.csv": (

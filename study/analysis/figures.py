@@ -48,7 +48,9 @@ PALETTE = (
 VERDICT_COLORS = {
     "supported": "#117733",
     "reversed": "#AA4499",
-    "no detectable effect": "#0077BB",
+    "equivalent": "#0077BB",
+    "equivalent (post hoc)": "#77AADD",
+    "no information": "#DDCC77",
     "inconclusive": "#999999",
     "untested": "#CCCCCC",
 }

@@ -840,7 +840,43 @@ def margin_context(res: Results) -> dict[str, Any] | None:
     pick = {(r["scope"], r["risk"]): r for _, r in corr.iterrows()}
     med = pick.get(("variant medians", "window"))
     within = pick.get(("within variants", "window"))
+    reading = []
+    if med is not None and math.isfinite(med["rho"]):
+        clear = math.isfinite(med["p_value"]) and med["p_value"] < inf.ALPHA
+        reading.append(
+            f"Over the variants' medians the parking distance and the short-term risk have a Spearman correlation of "
+            f"{fmt(med['rho'], 2)} (p = {pvalue(med['p_value'])}): "
+            + (
+                ("a variant that parks farther from the goal oscillates more" if med["rho"] > 0 else "the reverse")
+                if clear
+                else "no clear association"
+            )
+            + "."
+        )
+    if within is not None and math.isfinite(within["rho"]):
+        clear = math.isfinite(within["p_value"]) and within["p_value"] < inf.ALPHA
+        reading.append(
+            f"Within variants it is {fmt(within['rho'], 2)} (p = {pvalue(within['p_value'])}): "
+            + (
+                "the association holds between runs of one variant too."
+                if clear
+                else "between the runs of one variant it is not distinguishable from none, so the association is "
+                "one between variants (what a variant changes moves both), not shown run by run."
+            )
+        )
+    if at0 is not None and math.isfinite(at0["mean_distance_cm"]) and math.isfinite(ref):
+        reading.append(
+            f"At core's drops the mean final distance is {fmt(at0['mean_distance_cm'], 2)} cm against {fmt(ref, 2)} cm "
+            "at its other window evaluations"
+            + (
+                f", still below the {margin.SUCCESS_DISTANCE_CM:g} cm threshold on average: the drops look like goals "
+                "pushed just over the threshold, not gross failures."
+                if at0["mean_distance_cm"] < margin.SUCCESS_DISTANCE_CM
+                else "."
+            )
+        )
     return {
+        "reading": " ".join(reading),
         "converged": f"{margin.CONVERGED_SUCCESS:g}",
         "threshold_cm": f"{margin.SUCCESS_DISTANCE_CM:g}",
         "per_variant": per_variant,
@@ -1006,3 +1042,37 @@ def implementation_context(res: Results) -> dict[str, str] | None:
                 header, [r + [""] * (len(header) - len(r)) if len(r) < len(header) else r[: len(header)] for r in rows]
             )
     return {"table": table, "differences": doc, "doc": design_mod.rel_path(IMPLEMENTATIONS_DOC)}
+
+
+# -- the rules of the statistics -------------------------------------------------------------------------
+def correction_rule(rules: design_mod.Rules) -> str:
+    """The families and their corrections in words (the report and docs/protocol.md state it)."""
+    return (
+        f"The screen against core is one family per segment, judged by {inf.CORRECTIONS[rules.screen_correction]} "
+        f"at q = {rules.level:g} (statsmodels `multipletests`); the one-factor comparisons of each hypothesis form a "
+        f"small confirmatory family declared in `designs/comparisons.toml` (its `family`, by default its "
+        f"hypothesis), judged by {inf.CORRECTIONS[rules.hypothesis_correction]} at {rules.level:g}. A comparison "
+        "that moves a second factor is in no family and gets no verdict. A test that could not survive its family's "
+        "correction even if every test of the family gave its smallest attainable p-value is *untested at this "
+        "family size*; each family is corrected on its own, so adding a family changes no other family's verdicts."
+    )
+
+
+def statistics_context(res: Results, design: design_mod.Design) -> dict[str, Any]:
+    """The template's names for the statistical sections: families, margins, sensitivity, weak checks, the margin
+    account."""
+    rules = design.rules
+    margins = ", ".join(f"{METRIC_LABELS.get(k, k)} {v:g}" for k, v in rules.margins.items()) or "none"
+    tol = ", ".join(f"{k} {v:g}" for k, v in rules.held_tolerance.items()) or "none"
+    return {
+        "correction_rule": correction_rule(rules),
+        "family_table": family_table(res),
+        "margins": margins,
+        "held_tolerance": tol,
+        "post_hoc": res.post_hoc,
+        "margins_version": rules.margins_from_version,
+        "weak_checks": weak_checks(res),
+        "margin_account": margin_context(res),
+        "min_p_2v5": pvalue(inf.smallest_p(2, 5, "two-sided")),
+        "h3_text": H3_TEXT,
+    }
