@@ -41,6 +41,39 @@ def test_permutation_p_equals_brute_force_enumeration():
     assert inf.permutation_p(x, y, "less") == pytest.approx(np.mean(stats_ <= observed + 1e-12))
 
 
+def test_two_sided_p_counts_splits_by_absolute_difference_not_by_doubling():
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(0.8, 1, 2), rng.normal(0, 1, 5)
+    pooled = np.concatenate([x, y])
+    observed = abs(x.mean() - y.mean())
+    stats_ = []
+    for idx in itertools.combinations(range(7), 2):
+        mask = np.zeros(7, bool)
+        mask[list(idx)] = True
+        stats_.append(abs(pooled[mask].mean() - pooled[~mask].mean()))
+    assert len(stats_) == inf.n_splits(2, 5) == 21
+    assert inf.permutation_p(x, y, "two-sided") == pytest.approx(np.mean(np.array(stats_) >= observed - 1e-12))
+
+
+@pytest.mark.parametrize(
+    ("n", "m", "two_sided"),
+    [(5, 5, 2 / 252), (2, 5, 1 / 21), (2, 4, 1 / 15), (4, 5, 1 / 126), (3, 3, 2 / 20)],
+)
+def test_smallest_attainable_p_is_reached_by_fully_separated_runs(n, m, two_sided):
+    assert inf.smallest_p(n, m, "two-sided") == pytest.approx(two_sided)
+    assert inf.smallest_p(n, m, "greater") == pytest.approx(1 / math.comb(n + m, n))
+    x, y = np.arange(n) + 100.0, np.arange(m, dtype=float)  # x far above every y: the most extreme split
+    assert inf.permutation_p(x, y, "two-sided") == pytest.approx(two_sided)
+    assert inf.permutation_p(x, y, "greater") == pytest.approx(1 / math.comb(n + m, n))
+
+
+def test_doubling_the_one_sided_p_would_overstate_the_smallest_two_sided_p():
+    x, y = np.array([10.0, 11.0]), np.arange(5, dtype=float)
+    one = inf.permutation_p(x, y, "greater")
+    assert one == pytest.approx(1 / 21)
+    assert inf.permutation_p(x, y, "two-sided") == pytest.approx(1 / 21) and 2 * one == pytest.approx(2 / 21)
+
+
 def test_permutation_p_drops_nan_and_needs_two_runs_a_side():
     assert inf.permutation_p(np.append(HIGH, np.nan), LOW, "greater") == pytest.approx(1 / 252)
     assert math.isnan(inf.permutation_p(np.array([1.0]), LOW, "greater"))
@@ -98,20 +131,94 @@ def test_reversed_when_significant_the_other_way():
     assert _verdict(HIGH, LOW, "lower") == inf.REVERSED
 
 
-def test_no_detectable_effect_when_the_interval_lies_within_the_mde():
+def test_equivalent_when_both_one_sided_tests_reject_the_margin():
     y = np.array([0.20, 0.22, 0.18, 0.21, 0.19])
     x = y[::-1] + 0.001
-    t = inf.compare(x, y, "higher", 500, 0)
+    t = inf.compare(x, y, "higher", 500, 0, margin=0.05)
+    assert t.p_equivalence == pytest.approx(1 / 252)  # shifted by the margin, every x run is beyond every y run
+    assert inf.verdict(t)[0] == inf.EQUIVALENT
+    assert inf.verdict(t, post_hoc=True)[0] == "equivalent (post hoc)"
+    assert inf.verdict(inf.compare(x, y, "higher", 500, 0, margin=0.01))[0] == inf.INCONCLUSIVE  # margin too tight
+
+
+def test_the_mde_is_never_a_verdict():
+    y = np.array([0.20, 0.22, 0.18, 0.21, 0.19])
+    x = y[::-1] + 0.001
+    t = inf.compare(x, y, "higher", 500, 0)  # no margin declared: the interval within the MDE decides nothing
     assert -t.mde <= t.ci_low and t.ci_high <= t.mde
-    assert inf.verdict(t)[0] == inf.NO_EFFECT
-
-
-def test_inconclusive_when_the_interval_reaches_beyond_the_mde():
-    x, y = np.array([0.0, 0.0, 0.0, 0.0, 10.0]), np.zeros(5)
-    t = inf.compare(x, y, "higher", 2000, 0)
-    assert t.p_predicted == pytest.approx(126 / 252)  # the runs with 10 in x: half the splits
-    assert t.ci_high > t.mde
     assert inf.verdict(t)[0] == inf.INCONCLUSIVE
+
+
+def test_tost_p_of_known_splits():
+    x, y = np.array([0.0, 0.1]), np.array([0.0, 0.1, 0.05])
+    # shifted by +-1 every x run lies beyond every y run: each one-sided test gives its smallest p, 1 / C(5, 2)
+    assert inf.tost_p(x, y, 1.0) == pytest.approx(1 / 10)
+    assert inf.tost_p(x, y, 0.001) > 0.2  # a margin inside the noise is not rejected
+    assert math.isnan(inf.tost_p(x, y, 0.0))
+
+
+def test_both_arms_at_the_floor_carry_no_information():
+    t = inf.compare(np.zeros(5), np.zeros(5), "higher", 500, 0, margin=0.05)
+    assert t.at_floor and t.mde == 0 and t.p_equivalence < 0.05
+    assert inf.verdict(t)[0] == inf.NO_INFORMATION  # not 'equivalent': a floor is no evidence about the factor
+
+
+def test_inconclusive_when_not_significant_and_not_equivalent():
+    x, y = np.array([0.0, 0.0, 0.0, 0.0, 10.0]), np.zeros(5)
+    t = inf.compare(x, y, "higher", 2000, 0, margin=0.05)
+    assert t.p_predicted == pytest.approx(126 / 252)  # the runs with 10 in x: half the splits
+    assert inf.verdict(t)[0] == inf.INCONCLUSIVE
+
+
+def test_too_few_runs_when_the_smallest_attainable_p_is_above_the_level():
+    x, y = np.array([10.0, 11.0]), np.arange(4, dtype=float)  # 2 vs 4: at best 1/15 = 0.067
+    v, why = inf.verdict(inf.compare(x, y, "higher", 500, 0))
+    assert v == inf.UNTESTED and "too few runs" in why and "0.0667" in why
+
+
+# -- families ---------------------------------------------------------------------------------------------
+def test_holm_family_of_known_p_values():
+    fo = inf.judge_family([0.01, 0.04, 0.03], [0.004] * 3, "holm", 0.05)
+    # Holm: 0.01 <= 0.05/3 rejects; then 0.03 > 0.05/2 stops
+    assert fo.reject.tolist() == [True, False, False]
+    assert fo.adjusted.tolist() == pytest.approx([0.03, 0.06, 0.06])
+    assert fo.testable and fo.reachable.all()
+
+
+def test_benjamini_hochberg_family_of_known_p_values():
+    p = [0.00794] * 3 + [0.0476] + [0.2] * 8  # twelve tests, as the screen against core
+    fo = inf.judge_family(p, [0.00794] * 12, "fdr_bh", 0.05)
+    assert fo.reject.tolist() == [True] * 3 + [False] * 9  # 0.0476 > 4/12 * 0.05
+    assert inf.judge_family(p, [0.00794] * 12, "holm", 0.05).reject.sum() == 0  # 0.00794 > 0.05/12
+
+
+def test_a_family_that_no_data_could_reject_is_untested_at_this_family_size():
+    fo = inf.judge_family([0.00794] * 12, [0.00794] * 12, "holm", 0.05)
+    assert not fo.testable
+    t = inf.compare(HIGH, LOW, "higher", 500, 0)
+    v, why = inf.verdict(t, family=fo, index=0)
+    assert v == inf.UNTESTED and inf.FAMILY_SIZE in why
+    alone = inf.judge_family([t.p_two_sided], [t.p_min], "holm", 0.05)
+    assert inf.verdict(t, family=alone)[0] == inf.SUPPORTED
+
+
+def test_a_test_that_cannot_survive_its_family_is_untested_even_if_others_can():
+    # two 2 vs 5 tests (smallest p 1/21) with one 5 vs 5 test: even at their best, Holm stops at 1/21 > 0.05/2
+    fo = inf.judge_family([0.00794, 1 / 21, 0.5], [2 / 252, 1 / 21, 1 / 21], "holm", 0.05)
+    assert fo.testable and fo.reachable.tolist() == [True, False, False]
+    alone = inf.judge_family([1 / 21, 1 / 21], [1 / 21, 1 / 21], "holm", 0.05)
+    assert not alone.testable  # the two alone: no data can reject either
+
+
+def test_adding_a_family_changes_no_other_familys_verdicts():
+    a = inf.judge_family([0.01, 0.2], [0.004, 0.004], "holm")
+    both = [inf.judge_family(p, [0.004] * len(p), "holm") for p in ([0.01, 0.2], [0.001, 0.002, 0.003])]
+    assert both[0].reject.tolist() == a.reject.tolist() and both[0].adjusted.tolist() == a.adjusted.tolist()
+
+
+def test_unknown_correction_is_refused():
+    with pytest.raises(ValueError, match="correction"):
+        inf.judge_family([0.1], [0.01], "bonferroni-ish")
 
 
 def test_untested_when_a_second_factor_moves_or_runs_are_missing():
@@ -187,11 +294,19 @@ def test_cluster_bootstrap_means_of_several_quantities():
 
 
 # -- the 2x2 factorial ------------------------------------------------------------------------------------
+def test_factorial_simple_effects_of_known_cell_means():
+    cells = {(1, 1): np.array([1.0, 1.0]), (1, 2): np.array([3.0, 3.0]), (2, 1): np.zeros(2), (2, 2): np.zeros(2)}
+    point, _ = inf.factorial_effects(cells, 200, 0)
+    assert point[3] == pytest.approx(2.0) and point[4] == pytest.approx(0.0)  # B's effect at each level of A
+    assert point[1] == pytest.approx(1.0)  # the main effect averages the two
+
+
 def test_factorial_effects_of_known_cell_means():
     cells = {(1, 1): np.zeros(4), (1, 2): np.ones(4), (2, 1): np.full(4, 2.0), (2, 2): np.full(4, 5.0)}
     point, ci = inf.factorial_effects(cells, 200, 0)
-    np.testing.assert_allclose(point, [3.0, 2.0, 2.0])  # main A, main B, interaction (5 - 1) - (2 - 0)
-    np.testing.assert_allclose(ci, [[3.0, 2.0, 2.0], [3.0, 2.0, 2.0]])  # no spread: zero-width intervals
+    # main A, main B, interaction (5 - 1) - (2 - 0), B at A's first level (1 - 0), B at A's second (5 - 2)
+    np.testing.assert_allclose(point, [3.0, 2.0, 2.0, 1.0, 3.0])
+    np.testing.assert_allclose(ci, [point, point])  # no spread: zero-width intervals
 
 
 def test_factorial_intervals_contain_the_truth_with_noise():

@@ -18,7 +18,7 @@ def _osc(values: dict[str, list[float]], segment: str = "window") -> pd.DataFram
     rows = []
     for v, xs in values.items():
         for i, x in enumerate(xs):
-            for seg in (segment, "post"):
+            for seg in (segment, "window_all", "post"):
                 rows.append(
                     {
                         "variant": v,
@@ -92,6 +92,55 @@ def test_a_held_diagnostic_that_moves_fails():
     assert not m.set_index("diagnostic").loc["relabeled_frac", "passes"]
 
 
+def test_a_held_scalar_passes_inside_the_baselines_per_seed_range_or_within_its_tolerance():
+    h3 = Comparison("H3", "entropy", "low", "core", "adaptation removed", "lower", (), ("alpha", "entropy"))
+    core = {"alpha": [0.0103, 0.0151, 0.0130, 0.0119, 0.0212], "entropy": [-4.00, -3.99, -3.97, -4.15, -3.88]}
+    inside = {"alpha": [0.0150] * 5, "entropy": [-3.95, -3.90, -4.00, -4.05, -3.98]}
+    m = cmp.manipulation_checks(_late({"core": core, "low": inside}), [h3], 200, 0).set_index("diagnostic")
+    assert m["passes"].all()  # 10% relative would fail alpha (0.0150 vs mean 0.0143 is 5%: passes either way)
+    assert m.loc["alpha", "baseline_min"] == pytest.approx(0.0103)
+    assert m.loc["alpha", "baseline_max"] == pytest.approx(0.0212)
+    below = {"alpha": [0.0100] * 5, "entropy": [-3.46] * 5}  # alpha just under the range, entropy 0.54 nats above
+    m = cmp.manipulation_checks(_late({"core": core, "low": below}), [h3], 200, 0).set_index("diagnostic")
+    assert not m["passes"].any()
+    tol = {"alpha": 0.005, "entropy": 0.6}  # tolerances in the diagnostics' own units
+    m = cmp.manipulation_checks(_late({"core": core, "low": below}), [h3], 200, 0, tol).set_index("diagnostic")
+    assert m["passes"].all() and m.loc["entropy", "tolerance"] == 0.6
+    m = cmp.manipulation_checks(_late({"core": core, "low": below}), [h3], 200, 0, {"entropy": 0.5})
+    assert not m.set_index("diagnostic").loc["entropy", "passes"]
+
+
+def test_a_moved_scalar_must_leave_the_baselines_range():
+    c = Comparison("H1", "old", "big", "core", "history", "higher", ("sample_age_mean",), ())
+    near = {"sample_age_mean": [25.2, 25.4, 25.3, 25.1, 25.3]}  # the interval excludes 0, but inside the range
+    assert not cmp.manipulation_checks(_late({"core": AGE, "big": near}), [c], 200, 0)["passes"].iloc[0]
+    assert cmp.manipulation_checks(_late({"core": AGE, "big": OLD}), [c], 200, 0)["passes"].iloc[0]
+
+
+def test_a_weak_diagnostic_is_labelled():
+    c = Comparison("H2", "goals", "fut", "fin", "source", "lower", ("relabel_goal_dist",), ())
+    late = _late({"fin": {"relabel_goal_dist": [0.03] * 5}, "fut": {"relabel_goal_dist": [0.031] * 5}})
+    assert "weak" in cmp.manipulation_checks(late, [c], 100, 0)["note"].iloc[0]
+
+
+def test_comparisons_are_corrected_within_their_family_only():
+    hi = [c + 0.3 for c in CORE]
+    comps = [Comparison("H1", "q", f"v{i}", "core", "f", "higher", (), ()) for i in range(3)] + [
+        Comparison("H9", "q", "w", "core", "f", "higher", (), ())
+    ]
+    o = _osc({"core": CORE, "v0": hi, "v1": CORE[::-1], "v2": CORE, "w": hi})
+    m = cmp.manipulation_checks(_late({v: AGE for v in ("core", "v0", "v1", "v2", "w")}), comps, 100, 0)
+    c = cmp.evaluate_comparisons(o, comps, ["core", "v0", "v1", "v2", "w"], m, 100, 0)
+    prim = c[c["primary"]].set_index("variant")
+    assert prim.loc["v0", "family_size"] == 3 and prim.loc["w", "family_size"] == 1
+    assert prim.loc["v0", "p_adjusted"] == pytest.approx(3 * 2 / 252)  # Holm: the smallest p times 3
+    assert prim.loc["w", "p_adjusted"] == pytest.approx(2 / 252)
+    assert prim.loc["v0", "verdict"] == prim.loc["w", "verdict"] == inf.SUPPORTED
+    alone = cmp.evaluate_comparisons(o, comps[:3], ["core", "v0", "v1", "v2"], m, 100, 0)
+    a = alone[alone["primary"]].set_index("variant")
+    assert a.loc["v0", "p_adjusted"] == prim.loc["v0", "p_adjusted"]  # adding family H9 changed nothing in H1
+
+
 def test_a_second_factor_and_absent_variants_leave_comparisons_untested():
     h3 = Comparison("H3", "entropy", "fixed_alpha", "core", "temperature", "lower", (), (), "the temperature's level")
     h2 = Comparison("H2", "goal mismatch", "future_k1", "final_k1", "goal source", "lower", (), ())
@@ -117,14 +166,28 @@ def test_every_metric_and_both_windows_are_tested():
     o = _osc({"core": CORE, "large_buffer": [c + 0.2 for c in CORE]})
     m = cmp.manipulation_checks(_late({"core": AGE, "large_buffer": OLD}), [H1], 100, 0)
     c = cmp.evaluate_comparisons(o, [H1], ["core", "large_buffer"], m, 100, 0)
-    assert set(zip(c["segment"], c["metric"], strict=True)) == {(s, x) for s in ("window", "post") for x in cmp.METRICS}
+    assert set(zip(c["segment"], c["metric"], strict=True)) == {
+        (s, x) for s in ("window", "window_all", "post") for x in cmp.METRICS
+    }
     assert c["primary"].sum() == 1 and "dispersion_iqr" not in set(c["metric"])
 
 
 def test_screen_names_lower_higher_and_unmeasured():
     o = _osc({"core": CORE, "a": [0.0] * 5, "b": [c + 0.3 for c in CORE], "c": CORE[::-1], "d": [math.nan] * 5})
-    sc = cmp.screen(o, ["core", "a", "b", "c", "d"], "core", 200, 0).set_index("variant")["effect"]
-    assert sc.to_dict() == {"a": cmp.LOWER, "b": cmp.HIGHER, "c": cmp.NO_DIFFERENCE, "d": cmp.NOT_MEASURED}
+    sc = cmp.screen(o, ["core", "a", "b", "c", "d"], "core", 200, 0)
+    w = sc[sc["segment"] == "window"].set_index("variant")
+    assert w["effect"].to_dict() == {"a": cmp.LOWER, "b": cmp.HIGHER, "c": cmp.NO_DIFFERENCE, "d": cmp.NOT_MEASURED}
+    # Benjamini-Hochberg over the three measured variants: 2/252 for a and b survive at ranks 1-2 of 3
+    assert w.loc["a", "p_adjusted"] == pytest.approx(1.5 * 2 / 252) and w.loc["a", "survives"]
+    assert "Benjamini-Hochberg over 3 tests" in w.loc["a", "correction"]
+
+
+def test_a_screen_result_below_005_that_does_not_survive_the_correction_says_so():
+    # 'e' has 2 runs (smallest p 1/21 = 0.048, reached); with 11 variants at p = 1 it is not significant after BH
+    values = {"core": CORE, "e": [0.9, 0.95]} | {f"n{i}": CORE for i in range(11)}
+    sc = cmp.screen(_osc(values), list(values), "core", 200, 0)
+    e = sc[(sc["segment"] == "window") & (sc["variant"] == "e")].iloc[0]
+    assert e["p_two_sided"] == pytest.approx(1 / 21) and e["effect"] == cmp.NOT_AFTER_CORRECTION
 
 
 def test_factorial_table_of_known_cells_and_absent_cells():
@@ -135,12 +198,30 @@ def test_factorial_table_of_known_cells_and_absent_cells():
         {("final", "0.5"): "a", ("final", "0.8"): "b", ("future", "0.5"): "c", ("future", "0.8"): "d"},
     )
     o = _osc({"a": [0.0] * 5, "b": [1.0] * 5, "c": [2.0] * 5, "d": [5.0] * 5})
-    t = cmp.factorial_table(o, [f], ["a", "b", "c", "d"], 100, 0).set_index("effect")
+    full = cmp.factorial_table(o, [f], ["a", "b", "c", "d"], 100, 0)
+    t = full[full["segment"] == "window"].set_index("effect")
     assert t.loc["main_a", "value"] == pytest.approx(3.0) and t.loc["main_b", "value"] == pytest.approx(2.0)
     assert t.loc["interaction", "value"] == pytest.approx(2.0) and (t["status"] == "tested").all()
+    assert t.loc["b_at_a1", "value"] == pytest.approx(1.0) and t.loc["b_at_a2", "value"] == pytest.approx(3.0)
     assert t.loc["main_a", "label"] == "goal source: future - final"
+    assert "a (5 runs)" in t.loc["main_a", "cells"]
+    assert (t["note"] == "").all()
     absent = cmp.factorial_table(o[o.variant != "d"], [f], ["a", "b", "c"], 100, 0)
     assert absent["status"].iloc[0] == f"{cmp.NOT_IN_STUDY}: d" and absent["value"].isna().all()
+
+
+def test_a_factorial_level_whose_two_cells_are_at_the_floor_carries_no_information():
+    f = Factorial(
+        "T",
+        "level",
+        "temperature",
+        {("low", "fixed"): "a", ("low", "learned"): "b", ("high", "fixed"): "c", ("high", "learned"): "d"},
+    )
+    o = _osc({"a": [0.3] * 5, "b": CORE, "c": [0.0] * 5, "d": [0.0] * 5})
+    t = cmp.factorial_table(o, [f], ["a", "b", "c", "d"], 100, 0)
+    t = t[t["segment"] == "window"].set_index("effect")
+    assert t.loc["b_at_a2", "note"] == cmp.AT_FLOOR_NOTE and t.loc["b_at_a1", "note"] == ""
+    assert t.loc["b_at_a1", "value"] == pytest.approx(np.mean(CORE) - 0.3)
 
 
 def test_dose_response_tables():
@@ -207,17 +288,27 @@ def _curves(means):
     )
 
 
-def test_claim_speed_mean_must_stay_above_the_threshold():
+def _speed(means, seeds=(42, 1000)):
     per_run = pd.DataFrame({"variant": "core", "seed": [42, 1000], "episodes_to_threshold": [240.0, np.nan]})
-    rows = {r["claim"]: r for r in cl.claim_speed(per_run, _curves([0.8, 0.91, 0.95, 0.97]), (42, 1000))}
-    assert rows["2 (mean)"]["verdict"] == cl.SUPPORTED and rows["2 (mean)"]["value"] == 260
+    return {r["claim"]: r for r in cl.claim_speed(per_run, _curves(means), seeds)}
+
+
+def test_claim_speed_mean_is_judged_by_both_readings():
+    rows = _speed([0.8, 0.91, 0.95, 0.97])  # episodes 240, 260, ...: first >= 0.9 at 260 and stays
+    assert rows["2 (mean, stays)"]["verdict"] == cl.SUPPORTED and rows["2 (mean, stays)"]["value"] == 260
+    assert rows["2 (mean, first)"]["verdict"] == cl.SUPPORTED and rows["2 (mean, first)"]["value"] == 260
     assert rows["2 (seed 42)"]["verdict"] == rows["2 (seed 1000)"]["verdict"] == cl.DESCRIPTIVE
-    # above 0.9 at one evaluation, then below again at the end: not held over the window
-    dips = cl.claim_speed(per_run, _curves([0.8, 0.95, 0.85, 0.97, 0.85]), (42, 1000))[-1]
-    assert dips["verdict"] == cl.NOT_SUPPORTED and "below 0.9 at 2 of the 4 evaluations" in dips["measured"]
-    late = cl.claim_speed(per_run, _curves([0.5] * 6 + [0.95]), (42, 1000))[-1]  # stays above only from 360
-    assert late["verdict"] == cl.NOT_SUPPORTED
-    assert cl.claim_speed(per_run, _curves([0.95] * 4), (42, 1000, 3))[-1]["verdict"] == cl.INCONCLUSIVE
+    # above 0.9 at 260, then below again at the end: first crossing in time, but it does not stay
+    dips = _speed([0.8, 0.95, 0.85, 0.97, 0.85])
+    assert dips["2 (mean, stays)"]["verdict"] == cl.NOT_SUPPORTED
+    assert "below 0.9 at 2 of the 4 evaluations" in dips["2 (mean, stays)"]["measured"]
+    assert dips["2 (mean, first)"]["verdict"] == cl.SUPPORTED and dips["2 (mean, first)"]["value"] == 260
+    late = _speed([0.5] * 6 + [0.95])  # first (and from then on) at 360: beyond 250 + 60 either way
+    assert late["2 (mean, stays)"]["verdict"] == late["2 (mean, first)"]["verdict"] == cl.NOT_SUPPORTED
+    edge = _speed([0.5, 0.5, 0.5, 0.95, 0.5, 0.95])  # first at 300 (within 310), stays only from 340
+    assert edge["2 (mean, first)"]["verdict"] == cl.SUPPORTED and edge["2 (mean, stays)"]["verdict"] == cl.NOT_SUPPORTED
+    missing = _speed([0.95] * 4, seeds=(42, 1000, 3))
+    assert missing["2 (mean, stays)"]["verdict"] == missing["2 (mean, first)"]["verdict"] == cl.INCONCLUSIVE
 
 
 def test_claim_oscillation_counts_runs_beyond_noise_on_the_window():

@@ -2,7 +2,7 @@
 
 Nothing here trains. The deterministic tables are recomputed from the committed runs and stage outputs and compared
 as text with the committed CSVs; of the bootstrap tables, core's final-performance rows are recomputed with the
-report's random state (core is the first variant to draw from it), which is a one-variant check of the whole chain.
+table's own random state (seeded by the report's root seed and the table's name), a one-variant check of the chain.
 Every Markdown table of the report and of the README renders (each row has its header's number of cells).
 """
 
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 
-import numpy as np
 import pandas as pd
 import pytest
 
@@ -91,9 +90,8 @@ def test_deterministic_tables_rebuild_identically(data):
 
 def test_core_final_performance_rebuilds_identically_with_the_report_random_state(data):
     assert len(data.seeds(design.BASE_VARIANT)) >= 2, "core needs two committed runs for its bootstrap"
-    assert data.variants[0] == design.BASE_VARIANT  # the first variant to draw from the report's random state
     _, curves = curve_array(data.evals, design.BASE_VARIANT)
-    rng = np.random.default_rng(an.REPORT_SEED)
+    rng = st.table_seed(an.REPORT_SEED, "final_performance")  # core's rows depend on no other variant
     ours = st.final_performance({design.BASE_VARIANT: curves}, D.bootstrap_reps, rng)
     lines = committed("final_performance.csv").splitlines()
     header, rows = lines[0], [ln for ln in lines[1:] if ln.startswith(f"{design.BASE_VARIANT},")]

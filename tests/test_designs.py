@@ -48,8 +48,20 @@ def test_the_committed_designs_read_and_their_comparisons_fit():
     # every hypothesis of the paper has a one-factor comparison declared
     one_factor = {c.hypothesis for c in full.declared_comparisons if c.one_factor}
     assert {"H1", "H2", "H3", "H4"} <= one_factor
-    (hera,) = smoke.factorials
-    assert sorted(hera.cells) == [("final", "0.5"), ("final", "0.8"), ("future", "0.5"), ("future", "0.8")]
+    temp, her = smoke.factorials  # in the order of designs/comparisons.toml
+    assert sorted(her.cells) == [("final", "0.5"), ("final", "0.8"), ("future", "0.5"), ("future", "0.8")]
+    assert temp.cells[("low", "learned")] == "core" and temp.cells[("high", "fixed")] == "fixed_alpha"
+    h3 = {(c.variant, c.baseline) for c in full.declared_comparisons if c.hypothesis == "H3" and c.one_factor}
+    assert ("auto_alpha_high", "core") in h3  # the entropy balance alone
+    assert full.rules.hypothesis_correction == "holm" and full.rules.screen_correction == "fdr_bh"
+    assert full.rules.margins["short_term_risk"] == 0.05 and full.rules.held_tolerance["entropy"] > 0
+
+
+def test_rules_with_an_unknown_correction_are_refused(folders):
+    _, designs = folders
+    path = designs / "comparisons.toml"
+    path.write_text(path.read_text().replace('hypothesis_correction = "holm"', 'hypothesis_correction = "sidak"'))
+    refused(designs / "full.toml", "comparisons.toml", "hypothesis_correction must be one of")
 
 
 def test_unknown_variant_is_refused_with_file_and_line(folders):
