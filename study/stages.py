@@ -9,7 +9,8 @@ policy, written under the design's results root so that the report reads files o
   goals, a GIF of the first episodes each (``rollout_<variant>.gif``), stills of the first episode
   (``stills_<variant>.npz``) and ``rollouts.csv``.
 - **reachability** (``<results>/reachability.csv`` and ``reachability.json``): claim 6's scripted controller on
-  sampled goals, on the stock env and with the paper's initial slide.
+  sampled goals, on the stock env and with the paper's initial slide, each on FetchReach-v4 and on v4 with v3's
+  reset rebuilt (:func:`v3_reset_env`: gymnasium-robotics 1.4 no longer builds FetchReach-v3).
 
 Each stage is incremental like the runs: an entry is kept while the run it was computed from is unchanged
 (the same config hash and training-code version in its run.json, and the same stage parameters), and only
@@ -439,25 +440,78 @@ GAIN = 10.0
 N_GOALS = 1000
 STEPS = 100
 SEED = 2024
-CONFIGS = ("stock", "paper_slide")
-REACH_COLUMNS = ("config", "goal", "goal_x", "goal_y", "goal_z", "reached", "steps_to_reach", "min_distance")
+CONFIGS = ("stock", "paper_slide", "v3_reset", "v3_reset_paper_slide")
+"""The env configurations of the reachability check: stock v4, v4 with the paper's initial slide, and the same two
+with v3's reset rebuilt on the v4 class."""
+STOCK_SLIDE = (0.4049, 0.48, 0.0)
+"""FetchReach's own initial slide joints (the robot base at x = 0.405, y = 0.48 m)."""
+REACH_COLUMNS = (
+    "config",
+    "goal",
+    "goal_x",
+    "goal_y",
+    "goal_z",
+    "base_x",
+    "base_y",
+    "base_z",
+    "start_x",
+    "start_y",
+    "start_z",
+    "reached",
+    "steps_to_reach",
+    "min_distance",
+)
 
 
-def reach_goals(n_goals: int, initial_slide: Sequence[float] | None, steps: int = STEPS, seed: int = SEED):
+def v3_reset_env(max_episode_steps: int, initial_slide: Sequence[float] | None = None) -> Any:
+    """FetchReach on the v4 class with v3's reset: ``_reset_sim`` calls ``mj_resetData`` and ``mj_forward`` only,
+    without restoring the state that ``_env_setup`` built (gymnasium-robotics issue 251, fixed in v4 by pull
+    request 256 restoring ``initial_time``, ``initial_qpos`` and ``initial_qvel`` after ``mj_resetData``).
+
+    After a reset the joints are at the model's defaults, so the robot base is at the origin, while the goals are
+    still sampled around the gripper position ``_env_setup`` reached with the base on its initial slide
+    (``initial_slide``; None: FetchReach's own, :data:`STOCK_SLIDE`)."""
+    import gymnasium as gym
+
+    from study import envs
+
+    class V3ResetFetchReach(envs._SlideFetchReach):
+        def _reset_sim(self) -> bool:
+            self._mujoco.mj_resetData(self.model, self.data)
+            self._mujoco.mj_forward(self.model, self.data)
+            return True
+
+    env = V3ResetFetchReach(tuple(STOCK_SLIDE if initial_slide is None else initial_slide))
+    return gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
+
+
+def reach_goals(
+    n_goals: int,
+    initial_slide: Sequence[float] | None,
+    steps: int = STEPS,
+    seed: int = SEED,
+    v3_reset: bool = False,
+) -> pd.DataFrame:
     """Try ``n_goals`` goals (resets of one env seeded once with ``seed``) with the proportional controller: one
     row per goal. A goal is *reached* when the env reports ``is_success`` (distance below its 0.05 m threshold)
-    at some step within ``steps``; the episode stops there. Gripper action 0.
+    at some step within ``steps``; the episode stops there. Gripper action 0. ``v3_reset``: on
+    :func:`v3_reset_env` instead of FetchReach-v4.
 
-    Columns: goal (index), goal_x/y/z (m), reached (bool), steps_to_reach (NaN if not reached), min_distance (m).
+    Columns: goal (index), goal_x/y/z (m), base_x/y/z (the robot base's slide joints after the reset, m),
+    start_x/y/z (the gripper after the reset, m), reached (bool), steps_to_reach (NaN if not reached),
+    min_distance (m).
     """
     from study import envs
 
-    env = envs.make_env(steps, initial_slide=initial_slide)
+    env = v3_reset_env(steps, initial_slide) if v3_reset else envs.make_env(steps, initial_slide=initial_slide)
+    u = env.unwrapped
     rows = []
     try:
         for i in range(n_goals):
             o, _ = env.reset(seed=seed) if i == 0 else env.reset()
             goal = o["desired_goal"].copy()
+            start = o["achieved_goal"].copy()
+            base = [float(u._utils.get_joint_qpos(u.model, u.data, f"robot0:slide{k}")[0]) for k in range(3)]
             best, reached_at = math.inf, math.nan
             for t in range(steps):
                 a = np.zeros(4, np.float32)
@@ -473,6 +527,12 @@ def reach_goals(n_goals: int, initial_slide: Sequence[float] | None, steps: int 
                     "goal_x": float(goal[0]),
                     "goal_y": float(goal[1]),
                     "goal_z": float(goal[2]),
+                    "base_x": base[0],
+                    "base_y": base[1],
+                    "base_z": base[2],
+                    "start_x": float(start[0]),
+                    "start_y": float(start[1]),
+                    "start_z": float(start[2]),
                     "reached": not math.isnan(reached_at),
                     "steps_to_reach": reached_at,
                     "min_distance": best,
@@ -484,12 +544,13 @@ def reach_goals(n_goals: int, initial_slide: Sequence[float] | None, steps: int 
 
 
 def reachability(n_goals: int = N_GOALS, steps: int = STEPS, seed: int = SEED) -> pd.DataFrame:
-    """:func:`reach_goals` for the stock env and the paper's slide, same seed: columns ``REACH_COLUMNS``."""
+    """:func:`reach_goals` for every configuration of :data:`CONFIGS`, same seed: columns ``REACH_COLUMNS``."""
     from study import envs
 
     parts = []
-    for name, slide in (("stock", None), ("paper_slide", envs.PAPER_SLIDE)):
-        df = reach_goals(n_goals, slide, steps, seed)
+    for name in CONFIGS:
+        slide = envs.PAPER_SLIDE if name.endswith("paper_slide") else None
+        df = reach_goals(n_goals, slide, steps, seed, v3_reset=name.startswith("v3_reset"))
         df.insert(0, "config", name)
         parts.append(df)
     return pd.concat(parts, ignore_index=True)[list(REACH_COLUMNS)]
@@ -505,6 +566,7 @@ def reach_params(n_goals: int = N_GOALS, steps: int = STEPS, seed: int = SEED) -
         "steps": steps,
         "seed": seed,
         "gain": GAIN,
+        "configs": list(CONFIGS),
         "gymnasium-robotics": pk["gymnasium-robotics"],
         "mujoco": pk["mujoco"],
     }
@@ -544,7 +606,7 @@ def run_reachability(d: Design, n_goals: int = N_GOALS, steps: int = STEPS, log:
             df = reachability(n_goals, steps)
             atomic_write_text(path, df.to_csv(index=False, float_format="%.6g", lineterminator="\n"))
             atomic_write_text(_params_file(path), json.dumps(params, indent=2, sort_keys=True) + "\n")
-            log(f"reachability: {2 * n_goals} goals ({time.perf_counter() - t0:.0f} s)")
+            log(f"reachability: {len(CONFIGS) * n_goals} goals ({time.perf_counter() - t0:.0f} s)")
     return pd.read_csv(path)
 
 

@@ -341,31 +341,40 @@ def test_claim_oscillation_counts_runs_beyond_noise_on_the_window():
 def test_claim_reachability_rule():
     from study.analysis.reachability import wilson
 
-    def summary(k):
+    def row(config, k, base=(0.0, 0.0)):
         lo, hi = wilson(k, 1000)
+        return {
+            "config": config,
+            "n_goals": 1000,
+            "n_reached": k,
+            "fraction": k / 1000,
+            "ci_low": lo,
+            "ci_high": hi,
+            "base_x": base[0],
+            "base_y": base[1],
+            "base_z": 0.0,
+            "goal_to_base": 1.5,
+        }
+
+    def summary(fix, bug=175, base=(0.0, 0.0)):
         return pd.DataFrame(
             [
-                {
-                    "config": "stock",
-                    "n_goals": 1000,
-                    "n_reached": 1000,
-                    "fraction": 1.0,
-                    "ci_low": 0.996,
-                    "ci_high": 1.0,
-                },
-                {
-                    "config": "paper_slide",
-                    "n_goals": 1000,
-                    "n_reached": k,
-                    "fraction": k / 1000,
-                    "ci_low": lo,
-                    "ci_high": hi,
-                },
+                row("stock", 1000, (0.405, 0.48)),
+                row("paper_slide", 1000, (-0.2, 0.2)),
+                row("v3_reset", bug, base),
+                row("v3_reset_paper_slide", fix, base),
             ]
         )
 
     assert cl.claim_reachability(summary(1000))[0]["verdict"] == cl.SUPPORTED
     assert cl.claim_reachability(summary(900))[0]["verdict"] == cl.NOT_SUPPORTED
     assert cl.claim_reachability(summary(985))[0]["verdict"] == cl.INCONCLUSIVE
+    # vacuous: the rebuilt v3 reaches every goal without the fix
+    assert cl.claim_reachability(summary(1000, bug=1000))[0]["verdict"] == cl.INCONCLUSIVE
+    # a rebuild whose base is not at the origin after reset is not v3
+    assert cl.claim_reachability(summary(1000, base=(0.405, 0.48)))[0]["verdict"] == cl.INCONCLUSIVE
+    v4_only = summary(1000).iloc[:2]
+    only = cl.claim_reachability(v4_only)[0]
+    assert only["verdict"] == cl.INCONCLUSIVE and "has not rebuilt v3" in only["measured"]
     empty = pd.DataFrame(columns=["config", "n_goals", "n_reached", "fraction", "ci_low", "ci_high"])
     assert cl.claim_reachability(empty)[0]["verdict"] == cl.INCONCLUSIVE

@@ -133,7 +133,9 @@ def test_reachability_on_a_few_goals_and_its_reuse(study, monkeypatch):
     goals = stages.reachability(n_goals=4, steps=50)
     assert list(goals.columns) == list(stages.REACH_COLUMNS)
     assert (goals.groupby("config").size() == 4).all()
-    assert goals["reached"].all() and (goals["min_distance"] < 0.05).all()
+    v4 = goals[~goals["config"].str.startswith("v3_reset")]  # v3's own slide leaves most goals out of reach
+    assert v4["reached"].all() and (v4["min_distance"] < 0.05).all()
+    assert goals.loc[goals["config"] == "v3_reset_paper_slide", "reached"].all()
     stock, slide = goals[goals.config == "stock"], goals[goals.config == "paper_slide"]
     assert (stock["goal_x"].to_numpy() != slide["goal_x"].to_numpy()).all()  # the slide moved the robot
     monkeypatch.setattr(stages, "reachability", lambda n, steps: goals.assign(goal_x=-1.0))
@@ -153,3 +155,23 @@ def test_a_shipped_policy_on_fresh_goals():
     res = play(folder, seeds=stages.fresh_seeds(42, 10))
     assert len(res.seeds) == 10 and 0 <= res.success_rate <= 1
     assert res.seeds != envs.test_seeds(42, 10)
+
+
+def test_v3_reset_rebuilt_on_v4_leaves_the_base_at_the_origin_and_the_goals_where_v4_samples_them():
+    """v3's described state (gymnasium-robotics issue 251, Gymnasium issue 1262): after reset the base slides are 0
+    while the goal distribution is v4's; the paper's slide moves the goals, not the base after reset."""
+    v4 = stages.reach_goals(6, None, steps=30)
+    v3 = stages.reach_goals(6, None, steps=30, v3_reset=True)
+    fix = stages.reach_goals(6, envs.PAPER_SLIDE, steps=30, v3_reset=True)
+    assert v4["base_x"].to_numpy() == pytest.approx([0.4049] * 6, abs=1e-3)
+    assert v4["base_y"].to_numpy() == pytest.approx([0.48] * 6, abs=1e-3)
+    assert (v3[["base_x", "base_y", "base_z"]].abs().to_numpy() < 1e-9).all()
+    assert (fix[["base_x", "base_y", "base_z"]].abs().to_numpy() < 1e-9).all()
+    # the same seeded goal draws: v3 samples its goals around v4's initial gripper position
+    for c in ("goal_x", "goal_y", "goal_z"):
+        assert v3[c].to_numpy() == pytest.approx(v4[c].to_numpy())
+    # the paper's slide (-0.2, 0.2) puts the setup's gripper, and so the goals, 0.605 m nearer in x, 0.28 m in y
+    shift = (v4[["goal_x", "goal_y"]].to_numpy() - fix[["goal_x", "goal_y"]].to_numpy()).mean(axis=0)
+    assert list(shift) == pytest.approx([0.6049, 0.28], abs=0.01)
+    # from the origin most of v4's goals are out of the arm's reach within 30 steps; with the slide they are not
+    assert v3["reached"].mean() < 0.5 and fix["reached"].all() and v4["reached"].all()

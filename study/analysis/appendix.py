@@ -159,15 +159,18 @@ def reachability_context(res: Results, stage: StageData) -> dict[str, Any] | Non
         return None
     p = stage.reach_params or {}
     table = md_table(
-        ["env", "goals reached", "fraction [95% CI]", "median steps"],
+        ["env", "goals reached", "fraction [95% CI]", "median steps", "robot base after reset (m)", "goal to base (m)"],
         [
             [
                 r["config"],
                 f"{r['n_reached']}/{r['n_goals']}",
                 ci(r["fraction"], r["ci_low"], r["ci_high"], 3),
                 fmt(r["median_steps"], 0),
+                f"({fmt(r['base_x'], 3)}, {fmt(r['base_y'], 3)}, {fmt(r['base_z'], 3)})",
+                fmt(r["goal_to_base"], 2),
             ]
             for _, r in s.iterrows()
+            if int(r["n_goals"])
         ],
     )
     return {

@@ -327,29 +327,78 @@ def claim_dynamics(trends: pd.DataFrame, reps: int, random_state: RandomState) -
     return rows
 
 
+V3_DESCRIPTION = (
+    "v3's reset (gymnasium-robotics issue 251) restores none of the state its setup built, so after a reset the "
+    "robot base is at the origin (issue 1262 of Gymnasium: 'Base position after reset: 0,0,0') while the goals are "
+    "still sampled around the gripper of a base at (0.405, 0.48)"
+)
+
+
 def claim_reachability(summary: pd.DataFrame) -> list[dict]:
-    """Claim 6: the initial slide fix makes all targets reachable."""
+    """Claim 6: the initial slide fix makes all targets reachable.
+
+    The paper's env is FetchReach-v3, whose reset left the robot base at the origin; gymnasium-robotics 1.4 no
+    longer builds it, so the reachability stage rebuilds v3's reset on the v4 class (``v3_reset`` and
+    ``v3_reset_paper_slide``). The claim is judged there: on v4 the base is already where the goals are, so both
+    slide positions reach every goal and the claim would be vacuous. The rebuilt state is checked against v3's
+    description: the base must be at the origin after every reset (``base_x``, ``base_y`` of the summary)."""
     text = "The initial slide position [-0.2, 0.2, 0.0] makes all targets reachable."
     rule = (
-        f"supported if the scripted controller reaches >= {REACH_FRACTION:g} of the goals with the paper's slide; "
-        f"not supported if the Wilson 95% CI lies below {REACH_FRACTION:g}; inconclusive otherwise"
+        f"judged on v3's reset rebuilt on the v4 class: supported if the scripted controller reaches >= "
+        f"{REACH_FRACTION:g} of the goals with the paper's slide and the rebuilt v3 without it does not (else the "
+        f"claim is vacuous: inconclusive); not supported if the Wilson 95% CI with the slide lies below "
+        f"{REACH_FRACTION:g}; inconclusive otherwise, or when the rebuilt base is not at the origin after reset"
     )
-    s = summary.set_index("config")
-    if summary.empty or "paper_slide" not in s.index or int(s.loc["paper_slide", "n_goals"]) == 0:
-        return [_row("6", text, "the reachability stage has not run", *[math.nan] * 3, INCONCLUSIVE, rule)]
-    p = s.loc["paper_slide"]
-    st = s.loc["stock"]
-    if p["fraction"] >= REACH_FRACTION:
-        v = SUPPORTED
-    elif p["ci_high"] < REACH_FRACTION:
+    s = summary.set_index("config") if len(summary) else summary
+    have = set(s.index) if len(summary) else set()
+
+    def n(name: str) -> int:
+        return int(s.loc[name, "n_goals"]) if name in have else 0
+
+    def part(name: str, label: str) -> str:
+        r = s.loc[name]
+        return (
+            f"{label}: {int(r['n_reached'])}/{int(r['n_goals'])} goals reached "
+            f"({_ci(r['ci_low'], r['ci_high'], pct=False, fmt='.3f')})"
+        )
+
+    if not n("v3_reset_paper_slide") or not n("v3_reset"):
+        m = "the reachability stage has not rebuilt v3's reset"
+        if n("paper_slide") and n("stock"):
+            m += "; on v4: " + part("paper_slide", "paper slide") + ", " + part("stock", "stock")
+        return [_row("6", text, m, math.nan, math.nan, math.nan, INCONCLUSIVE, rule)]
+    fix, bug = s.loc["v3_reset_paper_slide"], s.loc["v3_reset"]
+    base_ok = all(
+        math.isfinite(float(r["base_x"])) and max(abs(float(r["base_x"])), abs(float(r["base_y"]))) < 1e-6
+        for r in (fix, bug)
+    )
+    if not base_ok:
+        v = INCONCLUSIVE
+    elif fix["fraction"] >= REACH_FRACTION:
+        v = INCONCLUSIVE if bug["fraction"] >= REACH_FRACTION else SUPPORTED
+    elif fix["ci_high"] < REACH_FRACTION:
         v = NOT_SUPPORTED
     else:
         v = INCONCLUSIVE
     m = (
-        f"paper slide: {int(p['n_reached'])}/{int(p['n_goals'])} goals reached "
-        f"({_ci(p['ci_low'], p['ci_high'], pct=False, fmt='.3f')}); stock v4: "
-        f"{int(st['n_reached'])}/{int(st['n_goals'])} ({_ci(st['ci_low'], st['ci_high'], pct=False, fmt='.3f')})"
+        f"on v3's reset rebuilt on v4 ({V3_DESCRIPTION}): "
+        + part("v3_reset_paper_slide", "paper slide")
+        + ", "
+        + part("v3_reset", "v3's own slide")
+        + (
+            f"; base after reset at ({float(bug['base_x']):.3f}, {float(bug['base_y']):.3f}) m in every episode, the "
+            f"goals {float(bug['goal_to_base']):.2f} m from it (with the paper's slide "
+            f"{float(fix['goal_to_base']):.2f} m)"
+            if base_ok
+            else "; the rebuilt base is not at the origin after reset, so the rebuild does not match v3"
+        )
     )
-    if st["fraction"] >= REACH_FRACTION:
-        m += ". The stock v4 env already reaches them: on v4 the slide fix is not needed (v4 fixed the v3 bug)"
-    return [_row("6", text, m, p["fraction"], p["ci_low"], p["ci_high"], v, rule)]
+    if n("paper_slide") and n("stock"):
+        m += (
+            ". On v4 itself: "
+            + part("paper_slide", "paper slide")
+            + ", "
+            + part("stock", "stock")
+            + " (the base is restored at every reset: the fix is not needed there)"
+        )
+    return [_row("6", text, m, fix["fraction"], fix["ci_low"], fix["ci_high"], v, rule)]

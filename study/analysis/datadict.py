@@ -473,13 +473,22 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
     "reachability.csv": (
         "Claim 6: share of sampled goals a scripted proportional controller reaches within 100 steps.",
         {
-            "config": ("-", "`stock` FetchReach-v4, or `paper_slide` (initial slide [-0.2, 0.2, 0.0])"),
+            "config": (
+                "-",
+                "`stock` FetchReach-v4, `paper_slide` (initial slide [-0.2, 0.2, 0.0]), and `v3_reset`, "
+                "`v3_reset_paper_slide`: the same on the v4 class with v3's reset rebuilt",
+            ),
             "n_goals": ("goals", "goals tried"),
             "n_reached": ("goals", "goals where the env reported success at some step"),
             "fraction": ("fraction", "n_reached / n_goals"),
             "ci_low": ("fraction", "Wilson 95% interval, lower end"),
             "ci_high": ("fraction", "Wilson 95% interval, upper end"),
             "median_steps": ("steps", "median steps to reach, over reached goals"),
+            "base_x": ("m", "robot base slide joint x after the resets (mean over goals)"),
+            "base_y": ("m", "robot base slide joint y after the resets (mean over goals)"),
+            "base_z": ("m", "robot base slide joint z after the resets (mean over goals)"),
+            "base_spread": ("m", "largest distance of one reset's base from that mean (0: the same every reset)"),
+            "goal_to_base": ("m", "mean horizontal distance from the base after reset to the goal"),
         },
     ),
     "rollouts.csv": (
