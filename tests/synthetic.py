@@ -73,6 +73,13 @@ COMPARISONS = (
 """One one-factor comparison, one that moves a second factor, one whose variants are not in the design."""
 
 
+RULES = design_mod.Rules(
+    margins={"short_term_risk": 0.05},
+    held_tolerance={"relabeled_frac": 0.02, "sample_age_mean": 1.0},
+)
+"""The real design's rules in small: Holm per family, BH over the screen, the held tolerances of two diagnostics."""
+
+
 def synthetic_design(
     tmp: Path, variants=("core", "large_buffer", "future_k4", "fixed_alpha"), seeds=SEEDS, **kwargs
 ) -> Design:
@@ -86,6 +93,7 @@ def synthetic_design(
         "bootstrap_reps": 100,
         "window": WINDOW,
         "declared_comparisons": COMPARISONS,
+        "rules": RULES,
     }
     return Design(**(fields | kwargs))
 

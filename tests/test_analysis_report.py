@@ -163,9 +163,10 @@ def test_headline_table_agrees_with_the_csvs(study):
         f = fp[(fp.variant == v) & (fp.metric == "last5")].set_index("aggregate")
         assert r[2] == _fmt(f.loc["iqm", "value"], f.loc["iqm", "ci_low"], f.loc["iqm", "ci_high"])
         o = oa[(oa.variant == v) & (oa.segment == "window") & (oa.metric == "short_term_risk")].iloc[0]
-        assert r[4] == _fmt(o["value"], o["ci_low"], o["ci_high"], 3)
+        n = int(o["n_runs"])
+        assert r[4] == _fmt(o["value"], o["ci_low"], o["ci_high"], 3) + f", {n} run{'s' if n != 1 else ''}"
         if v != "core":
-            p = sc[sc.variant == v]["p_two_sided"].iloc[0]
+            p = sc[(sc.variant == v) & (sc.segment == "window")]["p_two_sided"].iloc[0]
             assert r[6].startswith(f"{p:.3g}" if pd.notna(p) else "n/a")
 
 
@@ -179,15 +180,22 @@ def test_claims_and_comparisons_tables_agree_with_the_csvs(study):
     assert not claims["claim"].astype(str).str.startswith("5").any()  # the hypotheses have their own section
     comp = pd.read_csv(d.report_dir / "data" / "comparisons.csv")
     prim = comp[comp.primary]
-    rows = _table_after(text, "| H | question | comparison")
+    rows = _table_after(text, "| H | comparison | factor moved")
     assert [r[0] for r in rows] == prim["hypothesis"].tolist()
-    assert [r[-1].split("**")[1] for r in rows] == prim["verdict"].tolist()
+    assert [r[-2].split("**")[1] for r in rows] == prim["verdict"].tolist()
     for r, (_, h) in zip(rows, prim.iterrows(), strict=True):
         if h["status"] == "tested":
-            assert r[6] == _fmt(h["difference"], h["ci_low"], h["ci_high"], 3, sign=True)
+            assert r[5] == _fmt(h["difference"], h["ci_low"], h["ci_high"], 3, sign=True)
     by_pair = prim.set_index("variant")
     assert by_pair.loc["large_buffer", "manipulation"] == "pass"
-    assert by_pair.loc["large_buffer", "verdict"] in ("supported", "reversed", "no detectable effect", "inconclusive")
+    assert by_pair.loc["large_buffer", "verdict"] in (
+        "supported",
+        "reversed",
+        "equivalent (post hoc)",
+        "no information",
+        "inconclusive",
+        "untested",
+    )
     assert by_pair.loc["fixed_alpha", "verdict"] == "untested"  # also moves the temperature's level
     assert by_pair.loc["future_k1", "status"] == "not in this study yet"
 
