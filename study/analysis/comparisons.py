@@ -161,7 +161,7 @@ def manipulation_checks(
                         "ci_high": hi,
                         "baseline_min": bmin,
                         "baseline_max": bmax,
-                        "tolerance": tol,
+                        "tolerance": tol if role == "held" else math.nan,
                         "passes": ok,
                         "note": WEAK_DIAGNOSTICS.get(d, ""),
                     }

@@ -748,6 +748,10 @@ def entropy_sentence(res: Results) -> str:
     )
 
 
+def _excludes_zero(r: pd.Series) -> bool:
+    return bool(math.isfinite(r["ci_low"]) and (r["ci_low"] > 0 or r["ci_high"] < 0))
+
+
 def factorial_context(res: Results) -> list[dict[str, str]]:
     f = res.tables["factorial"]
     out = []
@@ -757,12 +761,15 @@ def factorial_context(res: Results) -> list[dict[str, str]]:
         rows = []
         for _, r in w.iterrows():
             al = a.loc[r["effect"]] if r["effect"] in a.index else None
+            every = "n/a"
+            if al is not None:
+                every = signed_ci(al["value"], al["ci_low"], al["ci_high"])
+                if _excludes_zero(r) != _excludes_zero(al):
+                    now = "no longer" if _excludes_zero(r) else "now"
+                    every += f" **differs** (the interval {now} excludes 0)"
+            note = r["note"] if isinstance(r["note"], str) and r["note"] else ""
             rows.append(
-                [
-                    r["label"],
-                    signed_ci(r["value"], r["ci_low"], r["ci_high"]) + (f" ({r['note']})" if r["note"] else ""),
-                    signed_ci(al["value"], al["ci_low"], al["ci_high"]) if al is not None else "n/a",
-                ]
+                [r["label"], signed_ci(r["value"], r["ci_low"], r["ci_high"]) + (f" ({note})" if note else ""), every]
             )
         table = md_table(["effect", "value [95% CI], runs converged by the window", "over every run's window"], rows)
         out.append(
