@@ -31,7 +31,16 @@ def comparisons(verdicts: list[tuple[str, str, str, str]]) -> pd.DataFrame:
     """(hypothesis, question, verdict, also_moves) per primary comparison."""
     return pd.DataFrame(
         [
-            {"hypothesis": h, "question": q, "verdict": v, "also_moves": a or None, "primary": True}
+            {
+                "hypothesis": h,
+                "question": q,
+                "variant": f"{h.lower()}_arm",
+                "baseline": "core",
+                "factor": f"the factor {h} names",
+                "verdict": v,
+                "also_moves": a or None,
+                "primary": True,
+            }
             for h, q, v, a in verdicts
         ]
     )
@@ -54,9 +63,9 @@ def tables(**kw) -> dict[str, pd.DataFrame]:
         "comparisons": comparisons(
             [
                 ("H1", "old transitions", inf.REVERSED, ""),
-                ("H3", "entropy adaptation", inf.NO_EFFECT, ""),
+                ("H3", "entropy adaptation", inf.EQUIVALENT, ""),
                 ("H3", "entropy adaptation", inf.UNTESTED, "the level"),
-                ("storage", "copies", inf.NO_EFFECT, ""),
+                ("storage", "copies", inf.EQUIVALENT, ""),
             ]
         ),
         "claims": pd.DataFrame(
@@ -75,11 +84,12 @@ def test_findings_read_as_plain_sentences_backed_by_a_section():
     assert 3 <= len(out) <= 5
     assert all(f.startswith("**") and "](#" in f for f in out)
     stops, rest, impl, hyp, claims = out
-    assert "`fixed_alpha` bring that under 3 points and `reservoir` lowers it" in stops and "23 points" in stops
+    margin = f"{100 * cmp.EQUIVALENCE_MARGIN:.0f}"
+    assert f"`fixed_alpha` brings that under {margin} points and `reservoir` lowers it" in stops and "23 points" in stops
     assert "no significant difference from core:** `per` (" in rest and "`no_her` never converges" in rest
     assert "`sb3_core`" not in stops + rest and impl.startswith("**Stable-Baselines3 oscillates too.**")
     assert hyp.startswith("**None of the paper's two explanations")  # storage is not one of the paper's
-    assert "H1 (old transitions) is reversed" in hyp and "H3 (entropy adaptation) shows no detectable effect" in hyp
+    assert "H1 (old transitions) is reversed" in hyp and "H3 (entropy adaptation) shows no difference beyond the equivalence margin" in hyp
     assert "success oscillates late in training (core; claim 3)" in claims and "(claim 1)" in claims
     assert "one descriptive" in claims
 
@@ -101,8 +111,16 @@ def test_a_flipped_verdict_changes_its_finding():
     assert after[1].startswith("**`reservoir` make it worse**")
     assert after[2].startswith("**Stable-Baselines3 oscillates less.**")
     assert after[3].startswith("**The paper's explanations of the oscillation: H1 (old transitions) is supported**")
+    assert "(`h1_arm` vs `core`: the factor H1 names)" in after[3]
     assert "H3 (entropy) is reversed" in after[3]
     assert all(a != b for a, b in zip(before[:4], after[:4], strict=True))
+
+
+def test_a_difference_that_does_not_survive_the_correction_is_named_as_such():
+    t = tables(screen=screen({"fixed_alpha": (cmp.LOWER, 0.0), "reservoir": (cmp.NOT_AFTER_CORRECTION, 0.07)}))
+    stops, rest = fi.findings(t, n_seeds=5)[:2]
+    assert "`reservoir`" not in stops and "surviving the correction over the screen" in stops
+    assert "`reservoir` differs from core at p < 0.05 but not after the correction" in rest
 
 
 def test_a_verdict_without_its_own_template_falls_back_and_a_topic_without_one_says_so():
@@ -114,9 +132,9 @@ def test_a_verdict_without_its_own_template_falls_back_and_a_topic_without_one_s
 
 
 def test_hypothesis_verdict_needs_a_one_factor_comparison():
-    c = comparisons([("H3", "entropy", inf.SUPPORTED, "the level"), ("H3", "entropy", inf.NO_EFFECT, "")])
-    assert fi.hypothesis_verdicts(c) == {"H3": ("entropy", inf.NO_EFFECT)}
-    c = comparisons([("H4", "share", inf.INCONCLUSIVE, ""), ("H4", "share", inf.NO_EFFECT, "")])
+    c = comparisons([("H3", "entropy", inf.SUPPORTED, "the level"), ("H3", "entropy", inf.EQUIVALENT, "")])
+    assert fi.hypothesis_verdicts(c) == {"H3": ("entropy", inf.EQUIVALENT)}
+    c = comparisons([("H4", "share", inf.INCONCLUSIVE, ""), ("H4", "share", inf.EQUIVALENT, "")])
     assert fi.hypothesis_verdicts(c) == {"H4": ("share", fi.UNDECIDED)}
 
 

@@ -29,35 +29,40 @@ TEMPLATES: dict[str, dict[str, str]] = {
         "removes+reduces": (
             "**{n_stop} of the {n_changes} changes to the agent remove or reduce the oscillation.** After it "
             "converges, core's success still falls by about {core_pts} points in its worst drops between "
-            "evaluations; {removes} bring that under {margin_pts} points and {reduces} {reduce_verb} it (each "
-            "against core, p < 0.05; [summary table](#summary))."
+            "evaluations; {removes} {remove_verb} that under {margin_pts} points and {reduces} {reduce_verb} it (each "
+            "against core, surviving the correction over the screen; [summary table](#summary))."
         ),
         "removes": (
             "**{n_stop} of the {n_changes} changes to the agent remove the oscillation.** After it converges, core's "
-            "success still falls by about {core_pts} points in its worst drops between evaluations; {removes} bring "
-            "that under {margin_pts} points (each against core, p < 0.05; [summary table](#summary))."
+            "success still falls by about {core_pts} points in its worst drops between evaluations; {removes} {remove_verb} "
+            "that under {margin_pts} points (each against core, surviving the correction over the screen; "
+            "[summary table](#summary))."
         ),
         "reduces": (
             "**{n_stop} of the {n_changes} changes to the agent reduce the oscillation, none removes it.** After it "
             "converges, core's success still falls by about {core_pts} points in its worst drops between "
-            "evaluations; {reduces} {reduce_verb} that (each against core, p < 0.05; [summary table](#summary))."
+            "evaluations; {reduces} {reduce_verb} that (each against core, surviving the correction over the screen; "
+            "[summary table](#summary))."
         ),
         "none": (
             "**None of the {n_changes} changes to the agent reduces the oscillation.** After it converges, core's "
             "success still falls by about {core_pts} points in its worst drops between evaluations, and no variant "
-            "is significantly lower ([summary table](#summary))."
+            "is lower after the correction over the screen ([summary table](#summary))."
         ),
     },
     "rest": {
         "worsens": (
-            "**{worsens} make it worse** (significantly above core){same_clause}{unmeasured_clause} "
+            "**{worsens} make it worse** (significantly above core){same_clause}{nac_clause}{unmeasured_clause} "
             "([summary table](#summary))."
         ),
         "same": (
             "**The other changes show no significant difference from core:** {same} (with at most {n_seeds} runs "
-            "each, only large differences are detectable){unmeasured_clause} ([summary table](#summary))."
+            "each, only large differences are detectable){nac_clause}{unmeasured_clause} ([summary table](#summary))."
         ),
-        "none": "**Every change to the agent moves the oscillation**{unmeasured_clause} ([summary table](#summary)).",
+        "none": (
+            "**Every change to the agent moves the oscillation**{nac_clause}{unmeasured_clause} "
+            "([summary table](#summary))."
+        ),
     },
     "implementation": {
         cmp.NO_DIFFERENCE: (
@@ -90,7 +95,8 @@ TEMPLATES: dict[str, dict[str, str]] = {
     "hypotheses": {
         "supported": (
             "**The paper's explanations of the oscillation: {supported_names} {supported_verb} supported** by a "
-            "comparison that changes only that factor{clauses} ([hypotheses](#hypotheses))."
+            "comparison that changes only that factor and survives its family's correction ({details}){clauses} "
+            "([hypotheses](#hypotheses))."
         ),
         "none": (
             "**None of the paper's {n_hyp} explanations of the oscillation is supported** by a comparison that changes "
@@ -99,7 +105,10 @@ TEMPLATES: dict[str, dict[str, str]] = {
     },
     "hypothesis_clause": {
         inf.REVERSED: "{names} {are} reversed: the oscillation moves the opposite way to the paper's prediction",
-        inf.NO_EFFECT: "{names} {show} no detectable effect",
+        inf.EQUIVALENT: "{names} {show} no difference beyond the equivalence margin",
+        inf.EQUIVALENT + " (post hoc)": (
+            "{names} {show} no difference beyond the equivalence margin (a margin fixed after these runs: post hoc)"
+        ),
         UNDECIDED: "{names} {stay} undecided (inconclusive, or the comparison did not move only its factor)",
         "other": "{names}: {verdict}",
     },
@@ -154,10 +163,12 @@ def oscillation_findings(screen: pd.DataFrame, core_risk: float, n_seeds: int) -
     worsens = sc.loc[sc["effect"] == cmp.HIGHER, "variant"].tolist()
     same = sc.loc[sc["effect"] == cmp.NO_DIFFERENCE, "variant"].tolist()
     unmeasured = sc.loc[sc["effect"] == cmp.NOT_MEASURED, "variant"].tolist()
+    not_after = sc.loc[sc["effect"] == cmp.NOT_AFTER_CORRECTION, "variant"].tolist()
     key = "+".join(k for k, x in (("removes", removes), ("reduces", reduces)) if x) or "none"
     stops = select("stops", key).format(
         n_stop=number_word(len(removes) + len(reduces)).capitalize(),
         reduce_verb=_plural(len(reduces), "lowers", "lower"),
+        remove_verb=_plural(len(removes), "brings", "bring"),
         n_changes=len(sc),
         core_pts=_points(core_risk),
         margin_pts=f"{100 * cmp.EQUIVALENCE_MARGIN:.0f}",
@@ -175,6 +186,12 @@ def oscillation_findings(screen: pd.DataFrame, core_risk: float, n_seeds: int) -
         same=_names(same),
         same_clause=f"; {_names(same)} show no significant difference" if same else "",
         unmeasured_clause=unmeasured_clause,
+        nac_clause=(
+            f"; {_names(not_after)} {_plural(len(not_after), 'differs', 'differ')} from core at p < 0.05 but not "
+            "after the correction for the screen's many tests"
+            if not_after
+            else ""
+        ),
         n_seeds=number_word(n_seeds),
     )
     return [stops, rest]
@@ -201,8 +218,8 @@ def implementation_finding(screen: pd.DataFrame, core_risk: float) -> list[str]:
 
 def hypothesis_verdicts(comparisons: pd.DataFrame) -> dict[str, tuple[str, str]]:
     """Per hypothesis of the paper (H1, H2, ...): ``(question, verdict)`` over its one-factor comparisons of the
-    primary metric: supported if one is, else reversed if one is, else no detectable effect if every one was
-    tested without effect, else undecided."""
+    primary metric: supported if one is, else reversed if one is, else equivalent if every one was shown
+    equivalent within its margin, else undecided."""
     prim = comparisons[comparisons["primary"] & comparisons["hypothesis"].astype(str).str.startswith("H")]
     out = {}
     for h, g in prim.groupby("hypothesis", sort=True):
@@ -212,8 +229,8 @@ def hypothesis_verdicts(comparisons: pd.DataFrame) -> dict[str, tuple[str, str]]
             v = inf.SUPPORTED
         elif inf.REVERSED in verdicts:
             v = inf.REVERSED
-        elif verdicts and verdicts <= {inf.NO_EFFECT}:
-            v = inf.NO_EFFECT
+        elif verdicts and all(str(x).startswith(inf.EQUIVALENT) for x in verdicts):
+            v = inf.EQUIVALENT + (" (post hoc)" if any("post hoc" in str(x) for x in verdicts) else "")
         else:
             v = UNDECIDED
         out[str(h)] = (str(g["question"].iloc[0]), v)
@@ -229,6 +246,14 @@ def hypotheses_finding(comparisons: pd.DataFrame) -> list[str]:
     for h, (q, v) in verdicts.items():
         by.setdefault(v, []).append(f"{h} ({q})")
     supported = by.pop(inf.SUPPORTED, [])
+    details = "; ".join(
+        f"`{r['variant']}` vs `{r['baseline']}`: {r['factor']}" if "factor" in r else f"`{r['variant']}`"
+        for _, r in comparisons[
+            comparisons["primary"]
+            & (comparisons["verdict"] == inf.SUPPORTED)
+            & (comparisons["also_moves"].fillna("") == "")
+        ].iterrows()
+    )
     verbs = {"are": ("is", "are"), "show": ("shows", "show"), "stay": ("stays", "stay")}
     clauses = [
         select("hypothesis_clause", v).format(
@@ -240,6 +265,7 @@ def hypotheses_finding(comparisons: pd.DataFrame) -> list[str]:
         select("hypotheses", "supported" if supported else "none").format(
             supported_names=listing(supported),
             supported_verb=_plural(len(supported), "is", "are"),
+            details=details,
             n_hyp=number_word(len(verdicts)),
             clauses="; " + "; ".join(clauses) if clauses else "",
         )
