@@ -85,11 +85,13 @@ def test_findings_read_as_plain_sentences_backed_by_a_section():
     assert all(f.startswith("**") and "](#" in f for f in out)
     stops, rest, impl, hyp, claims = out
     margin = f"{100 * cmp.EQUIVALENCE_MARGIN:.0f}"
-    assert f"`fixed_alpha` brings that under {margin} points and `reservoir` lowers it" in stops and "23 points" in stops
+    assert f"`fixed_alpha` brings that under {margin} points and `reservoir` lowers it" in stops
+    assert "23 points" in stops
     assert "no significant difference from core:** `per` (" in rest and "`no_her` never converges" in rest
     assert "`sb3_core`" not in stops + rest and impl.startswith("**Stable-Baselines3 oscillates too.**")
     assert hyp.startswith("**None of the paper's two explanations")  # storage is not one of the paper's
-    assert "H1 (old transitions) is reversed" in hyp and "H3 (entropy adaptation) shows no difference beyond the equivalence margin" in hyp
+    assert "H1 (old transitions) is reversed" in hyp
+    assert "H3 (entropy adaptation) shows no difference beyond the equivalence margin" in hyp
     assert "success oscillates late in training (core; claim 3)" in claims and "(claim 1)" in claims
     assert "one descriptive" in claims
 
