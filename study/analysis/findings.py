@@ -35,8 +35,8 @@ TEMPLATES: dict[str, dict[str, str]] = {
         "removes": (
             "**{n_stop} of the {n_changes} changes to the agent remove the oscillation.** After it converges, core's "
             "success still falls by about {core_pts} points in its worst drops between evaluations; {removes} "
-            "{remove_verb} that under {margin_pts} points (each against core, surviving the correction over the screen; "
-            "[summary table](#summary))."
+            "{remove_verb} that under {margin_pts} points (each against core, surviving the correction over the "
+            "screen; [summary table](#summary))."
         ),
         "reduces": (
             "**{n_stop} of the {n_changes} changes to the agent reduce the oscillation, none removes it.** After it "
