@@ -173,3 +173,12 @@ def test_the_readme_gets_the_report_findings_with_links_into_the_report(tmp_path
     assert readme.read_text() == (
         f"# R\n\n{FINDINGS_START}\n- **One.** See [it](report/REPORT.md#summary).\n- Two.\n{FINDINGS_END}\n\nrest\n"
     )
+
+
+def test_findings_read_the_common_window_only_when_the_screen_has_a_sensitivity_segment():
+    base = tables()
+    sc = base["screen"].assign(segment="window")
+    other = sc.assign(segment="window_all", effect=cmp.HIGHER)
+    both = fi.findings(tables(screen=pd.concat([sc, other], ignore_index=True)), n_seeds=5)
+    assert both == fi.findings(tables(screen=sc), n_seeds=5)
+    assert both[0].count("`fixed_alpha`") == 1

@@ -295,20 +295,29 @@ def _speed(means, seeds=(42, 1000)):
 
 def test_claim_speed_mean_is_judged_by_both_readings():
     rows = _speed([0.8, 0.91, 0.95, 0.97])  # episodes 240, 260, ...: first >= 0.9 at 260 and stays
-    assert rows["2 (mean, stays)"]["verdict"] == cl.SUPPORTED and rows["2 (mean, stays)"]["value"] == 260
-    assert rows["2 (mean, first)"]["verdict"] == cl.SUPPORTED and rows["2 (mean, first)"]["value"] == 260
+    assert rows["2 (mean, stays above)"]["verdict"] == cl.SUPPORTED and rows["2 (mean, stays above)"]["value"] == 260
+    assert (
+        rows["2 (mean, first crossing)"]["verdict"] == cl.SUPPORTED and rows["2 (mean, first crossing)"]["value"] == 260
+    )
     assert rows["2 (seed 42)"]["verdict"] == rows["2 (seed 1000)"]["verdict"] == cl.DESCRIPTIVE
     # above 0.9 at 260, then below again at the end: first crossing in time, but it does not stay
     dips = _speed([0.8, 0.95, 0.85, 0.97, 0.85])
-    assert dips["2 (mean, stays)"]["verdict"] == cl.NOT_SUPPORTED
-    assert "below 0.9 at 2 of the 4 evaluations" in dips["2 (mean, stays)"]["measured"]
-    assert dips["2 (mean, first)"]["verdict"] == cl.SUPPORTED and dips["2 (mean, first)"]["value"] == 260
+    assert dips["2 (mean, stays above)"]["verdict"] == cl.NOT_SUPPORTED
+    assert "below 0.9 at 2 of the 4 evaluations" in dips["2 (mean, stays above)"]["measured"]
+    assert (
+        dips["2 (mean, first crossing)"]["verdict"] == cl.SUPPORTED and dips["2 (mean, first crossing)"]["value"] == 260
+    )
     late = _speed([0.5] * 6 + [0.95])  # first (and from then on) at 360: beyond 250 + 60 either way
-    assert late["2 (mean, stays)"]["verdict"] == late["2 (mean, first)"]["verdict"] == cl.NOT_SUPPORTED
+    assert late["2 (mean, stays above)"]["verdict"] == late["2 (mean, first crossing)"]["verdict"] == cl.NOT_SUPPORTED
     edge = _speed([0.5, 0.5, 0.5, 0.95, 0.5, 0.95])  # first at 300 (within 310), stays only from 340
-    assert edge["2 (mean, first)"]["verdict"] == cl.SUPPORTED and edge["2 (mean, stays)"]["verdict"] == cl.NOT_SUPPORTED
+    assert (
+        edge["2 (mean, first crossing)"]["verdict"] == cl.SUPPORTED
+        and edge["2 (mean, stays above)"]["verdict"] == cl.NOT_SUPPORTED
+    )
     missing = _speed([0.95] * 4, seeds=(42, 1000, 3))
-    assert missing["2 (mean, stays)"]["verdict"] == missing["2 (mean, first)"]["verdict"] == cl.INCONCLUSIVE
+    assert (
+        missing["2 (mean, stays above)"]["verdict"] == missing["2 (mean, first crossing)"]["verdict"] == cl.INCONCLUSIVE
+    )
 
 
 def test_claim_oscillation_counts_runs_beyond_noise_on_the_window():

@@ -153,10 +153,12 @@ def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: Sequence[int
     c = curves[curves["variant"] == BASE_VARIANT].sort_values("episode")
     if c.empty:
         rows.append(
-            _row("2 (mean, stays)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule_stay)
+            _row("2 (mean, stays above)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule_stay)
         )
         rows.append(
-            _row("2 (mean, first)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule_first)
+            _row(
+                "2 (mean, first crossing)", text, "no core runs", math.nan, math.nan, math.nan, INCONCLUSIVE, rule_first
+            )
         )
         return rows
     ep, mean = c["episode"].to_numpy(float), c["mean"].to_numpy(float)
@@ -189,8 +191,8 @@ def claim_speed(per_run: pd.DataFrame, curves: pd.DataFrame, seeds: Sequence[int
         m = f"the mean over seeds never reaches {THRESHOLD:g}"
     if missing:
         m += f"; seeds {', '.join(map(str, missing))} not yet run"
-    rows.append(_row("2 (mean, stays)", text, m, stays_from, math.nan, math.nan, v_stay, rule_stay))
-    rows.append(_row("2 (mean, first)", text, m, first, math.nan, math.nan, v_first, rule_first))
+    rows.append(_row("2 (mean, stays above)", text, m, stays_from, math.nan, math.nan, v_stay, rule_stay))
+    rows.append(_row("2 (mean, first crossing)", text, m, first, math.nan, math.nan, v_first, rule_first))
     return rows
 
 

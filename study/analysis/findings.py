@@ -277,6 +277,7 @@ def _claim_texts(c: pd.DataFrame) -> str:
     for n, t in zip(c["claim"], c["text"], strict=True):
         t = str(t).rstrip(".")
         t = t[0].lower() + t[1:] if len(t) > 1 and t[1].islower() else t
+        n = str(n).replace(" (", ", ").rstrip(")")  # "2 (mean, first crossing)" -> "2, mean, first crossing"
         out.append(f"{t[:-1]}; claim {n})" if t.endswith(")") else f"{t} (claim {n})")
     return listing(out)
 
@@ -310,6 +311,8 @@ def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int) -> list[str]:
     base = agg[(agg["variant"] == BASE_VARIANT) & (agg["segment"] == "window") & (agg["metric"] == "short_term_risk")]
     core_risk = float(base["value"].iloc[0]) if len(base) else float("nan")
     screen = tables["screen"]
+    if "segment" in screen:  # the primary window only: the every-run sensitivity rows are the report's, not these
+        screen = screen[screen["segment"] == "window"]
     out = oscillation_findings(screen, core_risk, n_seeds) if len(screen) else []
     out += implementation_finding(screen, core_risk) if len(screen) else []
     out += hypotheses_finding(tables["comparisons"]) if len(tables["comparisons"]) else []
