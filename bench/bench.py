@@ -24,6 +24,8 @@ Rows:
    in its own subprocess.
 6. the study floor: every run of the full design at (physics floor + update floor), over the cores, vs the
    extrapolated time, alone and in groups (the SB3 runs at SB3's time).
+7. the cost of pinned CPU numerics (:mod:`study.numerics`): the SAC update and one acting call with the pinned
+   settings vs without, each side in fresh subprocesses, alternately (:func:`bench_pinning`).
 """
 
 from __future__ import annotations
@@ -39,16 +41,21 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-import mujoco
-import numpy as np
-import torch
+from study import numerics
 
-from agents import SAC, SACConfig, configure_cpu
-from study import design, envs, fastobs
-from study.analysis.compute import run_floor_s
-from study.config import load_config
-from study.train import Trainer, train_run
+numerics.pin()  # before numpy, torch and mujoco load, as `python -m study` (study.numerics)
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from agents import SAC, SACConfig, configure_cpu  # noqa: E402
+from study import design, envs, fastobs  # noqa: E402
+from study.analysis.compute import run_floor_s  # noqa: E402
+from study.config import load_config  # noqa: E402
+from study.train import Trainer, train_run  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 B, OBS, GOAL, ACT, H, E = 64, 10, 3, 4, 256, 2
@@ -488,6 +495,48 @@ def bench_memory(variant: str, episodes: int) -> dict[str, float]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+# -- 7. pinned numerics -----------------------------------------------------------------------------------------
+def pinning_child(reps: int, n: int) -> None:
+    """In a fresh process, its environment set by :func:`bench_pinning`: the medians over ``reps`` timings of ``n``
+    SAC updates (batch 64) and of ``n`` acting calls (batch 1), and the numerics in force, as one JSON line."""
+    configure_cpu(1)  # as every study job: one thread, subnormals flushed
+    agent, batch = make_agent(), random_batch()
+    x = batch[0][:1]
+
+    def act() -> float:
+        t = time.perf_counter()
+        for _ in range(n):
+            agent.act(x)
+        return (time.perf_counter() - t) / n
+
+    update_s = statistics.median(time_update(agent, batch, n) for _ in range(reps))
+    act_s = statistics.median(act() for _ in range(reps))
+    f = numerics.in_force()
+    print(json.dumps({"update_s": update_s, "act_s": act_s, "pinned": f["pinned"], "mkl_cnr": f["mkl_cnr"]}))
+
+
+def bench_pinning(reps: int, n: int = 200, rounds: int = 2) -> dict[str, Any]:
+    """The SAC update and one acting call, pinned (:data:`study.numerics.SETTINGS`, ``STUDY_PIN_NUMERICS=1``) vs
+    unpinned (``STUDY_PIN_NUMERICS=0``, none of the settings): ``rounds`` subprocesses of each side, alternately,
+    each the median of ``reps`` timings; medians over the rounds, ratios pinned / unpinned."""
+    base = {k: v for k, v in os.environ.items() if k not in numerics.SETTINGS}
+    sides = {"unpinned": base | {numerics.FORCE_ENV: "0"}, "pinned": base | {numerics.FORCE_ENV: "1"}}
+    got: dict[str, list[dict[str, Any]]] = {side: [] for side in sides}
+    for _ in range(rounds):
+        for side, env in sides.items():
+            cmd = [sys.executable, str(Path(__file__)), "--pin-child", str(reps), "--episodes", str(n)]
+            out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
+            got[side].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    r: dict[str, Any] = {"rounds": rounds, "reps": reps, "n": n}
+    for side, rows in got.items():
+        r[f"{side}_update_s"] = statistics.median(row["update_s"] for row in rows)
+        r[f"{side}_act_s"] = statistics.median(row["act_s"] for row in rows)
+        r[f"{side}_in_force"] = {"pinned": rows[0]["pinned"], "mkl_cnr": rows[0]["mkl_cnr"]}
+    r["update_ratio"] = r["pinned_update_s"] / r["unpinned_update_s"]
+    r["act_ratio"] = r["pinned_act_s"] / r["unpinned_act_s"]
+    return r
+
+
 # -- the table ---------------------------------------------------------------------------------------------------
 def machine() -> str:
     model = "?"
@@ -537,11 +586,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-interval", type=int, default=20, help="evaluation cadence of the protocol runs")
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--group-seeds", type=int, default=5, help="seeds of the lockstep group (the study's groups: 5)")
-    skippable = "env,update,trained_update,eval,protocol,group_run,memory"
+    skippable = "env,update,trained_update,eval,protocol,group_run,memory,pinning"
     p.add_argument("--skip", default="", help=f"comma-separated rows to skip: {skippable}")
     p.add_argument("--json", type=Path, help="also write the measurements here")
     p.add_argument("--out", type=Path, help="keep the table (table.md) and the measurements (bench.json) in DIR")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
+    p.add_argument("--pin-child", type=int, help=argparse.SUPPRESS)
     p.add_argument("--table-from", type=Path, help="print the table of a --json file instead of measuring")
     p.add_argument(
         "--floor",
@@ -555,6 +605,9 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.memory_child:
         memory_child(args.memory_child, args.episodes)
+        return
+    if args.pin_child:
+        pinning_child(args.pin_child, args.episodes)
         return
     if args.table_from:
         r = json.loads(args.table_from.read_text())
@@ -607,6 +660,10 @@ def main(argv: list[str] | None = None) -> None:
         r["mem_core"] = bench_memory("core", 5)
         r["mem_large"] = bench_memory("large_buffer", 5)
         r["mem_stock"] = bench_memory("core:stock", 5)
+        save()
+    if "pinning" not in skip:
+        log("pinned numerics vs unpinned ...")
+        r["pinning"] = bench_pinning(args.reps)
         save()
     r["machine"] = machine()
     save()
@@ -731,6 +788,13 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
                 f"  in groups of {r['group_run']['n_seeds']} runs, {sb3_runs} SB3 runs alone (as `make study` trains)"
             )
             add((what, ms(study_e), ms(floor), f"{study_e / floor:.2f}x", "<= 1.3x"))
+    if "pinning" in r:
+        pn = r["pinning"]
+        cnr = f"MKL CNR {pn['pinned_in_force']['mkl_cnr']} vs {pn['unpinned_in_force']['mkl_cnr']}"
+        what = f"SAC update, pinned CPU numerics vs unpinned ({cnr}; the cost of pinning)"
+        add((what, ms(pn["pinned_update_s"]), ms(pn["unpinned_update_s"]), f"{pn['update_ratio']:.2f}x", ""))
+        what = "  one acting call (batch 1), pinned vs unpinned"
+        add((what, ms(pn["pinned_act_s"]), ms(pn["unpinned_act_s"]), f"{pn['act_ratio']:.2f}x", ""))
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |" for row in rows]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")

@@ -25,6 +25,10 @@ results_root = None  # another results root (None: the design's)
 jobs = None  # parallel training jobs for missing runs (None: the number of cores)
 
 # %%
+from study import numerics
+
+numerics.pin()  # first, before numpy/torch/mujoco load: the CPU kernels of pinned runs (study.numerics)
+
 import warnings
 
 import matplotlib.pyplot as plt

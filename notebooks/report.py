@@ -26,6 +26,10 @@ allow_partial = False  # build a PARTIAL report when runs are missing or rejecte
 reps = None  # bootstrap resamples (None: the design's, 50,000 full / 200 smoke)
 
 # %%
+from study import numerics
+
+numerics.pin()  # first, before numpy/torch/mujoco load: the CPU kernels of pinned runs (study.numerics)
+
 import dataclasses
 import warnings
 from pathlib import Path

@@ -25,6 +25,10 @@ results_root = None  # write under another results root (None: the design's)
 episodes = None  # override the number of training episodes (None: the design's)
 
 # %%
+from study import numerics
+
+numerics.pin()  # first, before numpy/torch/mujoco load: the CPU kernels of pinned runs (study.numerics)
+
 import warnings
 
 import matplotlib.pyplot as plt

@@ -24,6 +24,10 @@ design = "smoke"  # study design: "full" or "smoke" (config overrides and result
 results_root = None  # write under another results root (None: the design's)
 
 # %%
+from study import numerics
+
+numerics.pin()  # first, before numpy/torch/mujoco load: the CPU kernels of pinned runs (study.numerics)
+
 import warnings
 
 import matplotlib.pyplot as plt

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path, PurePosixPath
 from typing import Any, ClassVar
 
+from study import numerics
 from study.config import ConfigError
 from study.executors import Event, Job, JobResult, LocalExecutor, OnEvent, run_job
 from study.runs import RunWriteError, atomic_write_bytes, atomic_write_text
@@ -207,6 +208,7 @@ def _run_attempt(
     root, cache, scratch = workspace(job, storage)
     saved = {k: os.environ.get(k) for k in ("STUDY_CACHE", "CUDA_VISIBLE_DEVICES")}
     os.environ["STUDY_CACHE"] = str(cache)  # the notebook's kernel reads it at import: checkpoints go there
+    numerics.pin()  # the kernel started below gets the pinned environment from its start (study.numerics)
     if not _task_gpu_ids():  # a task that reserved no GPU must not use one (device "auto" would take it)
         os.environ["CUDA_VISIBLE_DEVICES"] = ""
     start = time.perf_counter()

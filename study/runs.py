@@ -209,7 +209,15 @@ def package_versions() -> dict[str, str]:
 
 
 def machine() -> dict[str, Any]:
-    return {"platform": platform.platform(), "processor": platform.machine(), "cpus": os.cpu_count()}
+    """The platform, architecture, CPU model (/proc/cpuinfo ``model name``) and core count of this machine."""
+    from study.numerics import cpu_model
+
+    return {
+        "platform": platform.platform(),
+        "processor": platform.machine(),
+        "cpu_model": cpu_model(),
+        "cpus": os.cpu_count(),
+    }
 
 
 @dataclass

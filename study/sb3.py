@@ -253,8 +253,9 @@ class SB3Trainer:
     def __init__(self, cfg: RunConfig) -> None:
 
         from agents import configure_cpu, pick_device
-        from study import envs
+        from study import envs, numerics
 
+        numerics.require(TRAINING_CODE_VERSION)  # a pinned version trains only where the libraries loaded pinned
         sb3 = require_sb3()
         from stable_baselines3 import SAC, HerReplayBuffer
         from stable_baselines3.common.buffers import DictReplayBuffer
@@ -416,6 +417,7 @@ def _callback(trainer: SB3Trainer, on_episode: Callable[[SB3Trainer], None] | No
 def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
     """run.json of an sb3 run: the keys of :func:`study.train.run_meta`, the SB3 version and its settings."""
     from agents import subnormals_flushed
+    from study import numerics
 
     cfg = trainer.cfg
     meta = {
@@ -428,6 +430,7 @@ def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> d
         "commit": code_commit(),
         "packages": package_versions() | {"stable-baselines3": trainer.sb3_version},
         "machine": machine(),
+        "numerics": numerics.in_force(),
         "device": str(trainer.device),
         "subnormals_flushed": subnormals_flushed(),
         "status": status,

@@ -30,7 +30,7 @@ from agents import (
     pick_device,
     subnormals_flushed,
 )
-from study import checkpoint, design, envs, fastobs, guard
+from study import checkpoint, design, envs, fastobs, guard, numerics
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
     EVAL_COLUMNS,
@@ -111,6 +111,7 @@ class Trainer:
     """State and steps of one training run (env, eval envs, agent, buffer, logs, counters)."""
 
     def __init__(self, cfg: RunConfig, device: torch.device | None = None) -> None:
+        numerics.require(TRAINING_CODE_VERSION)  # a pinned version trains only where the libraries loaded pinned
         self.cfg = cfg
         self.seeds = derive_seeds(cfg.seed)
         configure_cpu(cfg.torch_threads)
@@ -288,6 +289,7 @@ def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **ext
         "commit": code_commit(),
         "packages": package_versions(),
         "machine": machine(),
+        "numerics": numerics.in_force(),
         "device": str(trainer.device),
         "subnormals_flushed": subnormals_flushed(),
         "status": status,

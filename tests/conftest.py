@@ -15,7 +15,11 @@ treated as ``pipeline``, so that a new file never slows down the fast tier unnot
 
 from __future__ import annotations
 
-import pytest
+from study import numerics
+
+numerics.pin()  # before the test modules import numpy, torch or mujoco: the session trains as `python -m study`
+
+import pytest  # noqa: E402
 
 UNIT = "unit"
 PIPELINE = "pipeline"
@@ -63,6 +67,8 @@ TIERS: dict[str, str] = {
     "test_train": PIPELINE,
     "test_validation": PIPELINE,
     "test_variants": PIPELINE,
+    # the pinned CPU numerics: short runs in subprocesses, and the cross-machine fixture retrained
+    "test_numerics": PIPELINE,
 }
 """Tier of each test module (file name without ``.py``)."""
 
