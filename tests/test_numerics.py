@@ -1,0 +1,197 @@
+"""Pinned CPU numerics (study.numerics): untouched at training-code version 2, set and read back on the pinned
+path, refused where a library loaded first, the report unchanged under them, and the cross-machine fixture
+retrained byte for byte.
+
+Every check runs in fresh subprocesses: the libraries read the settings once, when they load. The x86-64 checks
+(the settings the libraries report, the fixture's bytes) are for the pin's domain, x86-64 CPUs with AVX2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from study import numerics
+from study.config import TRAINING_CODE_VERSION
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "fixtures"))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import pinned_run  # noqa: E402
+
+TINY = {
+    "episodes": 4,
+    "max_episode_steps": 10,
+    "eval_episodes": 3,
+    "eval_interval": 2,
+    "updates_per_episode": 5,
+    "batch_size": 16,
+}
+TINY_SET = [a for k, v in TINY.items() if k != "episodes" for a in ("--set", f"{k}={v}")]
+RUN_FILES = ("evals.csv", "train.csv", "actor.safetensors")
+X86_AVX2 = platform.machine().lower() in ("x86_64", "amd64") and numerics.cpu_flags()["avx2"]
+pin_domain = pytest.mark.skipif(
+    not X86_AVX2, reason=f"the pinned baseline is x86-64 with AVX2; this machine is {platform.machine()}"
+)
+
+
+def clean_env(**extra: str) -> dict[str, str]:
+    """This environment without any of the pinned settings or the force switch, the worktree on the path."""
+    drop = {*numerics.SETTINGS, numerics.FORCE_ENV}
+    return {k: v for k, v in os.environ.items() if k not in drop} | {"PYTHONPATH": str(ROOT)} | extra
+
+
+def python(code: str, env: dict[str, str], check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def last_json(proc: subprocess.CompletedProcess):
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+IN_FORCE = "import json, numpy, torch\nprint(json.dumps(numerics.in_force()))"
+
+
+def test_at_the_current_version_the_pin_leaves_the_environment_and_a_runs_bytes_as_they_were(tmp_path):
+    assert TRAINING_CODE_VERSION < numerics.PINNED_FROM_VERSION  # the version-2 study trains unpinned
+    code = (
+        "import json, os\nbefore = dict(os.environ)\nfrom study import numerics\npinned = numerics.pin()\n"
+        "print(json.dumps([pinned, dict(os.environ) == before]))"
+    )
+    assert last_json(python(code, clean_env())) == [False, True]
+
+    # `python -m study train` (the pin at its entry) against the same run in a process that never pins
+    cli = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "study", "train", "--seed", "7", "--episodes", "4", *TINY_SET, "--no-progress"]
+    subprocess.run([*cmd, "--out", str(cli)], cwd=ROOT, env=clean_env(), check=True, capture_output=True)
+    bare = tmp_path / "bare"
+    code = (
+        "from study.config import load_config\nfrom study.train import train_run\n"
+        f"train_run(load_config('core', 7, {TINY!r}), {str(bare)!r}, progress=False)"
+    )
+    python(code, clean_env())
+    for name in RUN_FILES:
+        assert (cli / name).read_bytes() == (bare / name).read_bytes(), name
+    meta = json.loads((cli / "run.json").read_text())
+    assert meta["numerics"]["pinned"] is False
+    assert set(meta["numerics"]["settings"].values()) == {None}
+    assert meta["machine"]["cpu_model"] == numerics.cpu_model()
+
+
+@pin_domain
+def test_the_pinned_path_sets_every_setting_and_the_libraries_report_them_in_force():
+    pinned = last_json(python(f"from study import numerics\nassert numerics.pin(3)\n{IN_FORCE}", clean_env()))
+    assert pinned["pinned"] is True and pinned["settings"] == numerics.SETTINGS
+    assert pinned["torch_cpu_capability"] == "AVX2"
+    assert pinned["mkl_cnr"] == "COMPATIBLE"  # MKL runs its reproducible branch (unpinned: OFF, below)
+    assert pinned["openblas_core"] == "Haswell"
+    assert pinned["numpy_dispatch"] and not {"X86_V4", "AVX512_ICL", "AVX512_SPR"} & set(pinned["numpy_dispatch"])
+
+    unpinned = last_json(python(f"from study import numerics\nassert not numerics.pin(2)\n{IN_FORCE}", clean_env()))
+    assert unpinned["pinned"] is False and unpinned["mkl_cnr"] == "OFF"
+    # STUDY_PIN_NUMERICS=0 keeps even a pinned version unpinned (the benchmark's reference side)
+    off = python("from study import numerics\nprint(numerics.pin(3))", clean_env(STUDY_PIN_NUMERICS="0"))
+    assert off.stdout.strip() == "False"
+
+
+def test_a_process_whose_libraries_loaded_before_the_pin_refuses_to_train():
+    trainer = (
+        "from study.config import load_config\nfrom study.train import Trainer\n"
+        f"Trainer(load_config('core', 1, {TINY!r}))"
+    )
+    forced = clean_env(STUDY_PIN_NUMERICS="1")
+
+    late = python(f"import numpy\nfrom study import numerics\nnumerics.pin()\n{trainer}", forced, check=False)
+    assert late.returncode != 0
+    assert "NumericsError" in late.stderr and "numpy loaded before study.numerics.pin() ran" in late.stderr
+
+    python(f"from study import numerics\nnumerics.pin()\nimport numpy\n{trainer}", forced)  # pinned first: trains
+    # a process started with the settings (a notebook kernel, a pool worker) may import numpy before anything else
+    python(f"import numpy\n{trainer}", forced | numerics.SETTINGS)
+
+    never = python("from study import numerics\nnumerics.require(3)", clean_env(), check=False)
+    assert "NumericsError" in never.stderr and "does not hold the pinned settings" in never.stderr
+
+
+REPORT = """
+import sys
+from study import numerics
+numerics.pin()
+sys.path.insert(0, {tests!r})
+from pathlib import Path
+import synthetic as sy
+from study import design as design_mod
+from study.analysis.report import write_report
+tmp = Path({tmp!r})
+design_mod.ABLATIONS_DIR = sy.write_ablations(tmp / "ablations")
+d = sy.synthetic_design(tmp, variants=("core", "no_her"), seeds=(3, 10))
+sy.write_study(d)
+write_report(d, reps=50)
+print(d.report_dir)
+"""
+
+
+def test_the_report_builds_unchanged_under_the_pin(tmp_path):
+    """The same synthetic study reported pinned and unpinned, in the same folder: the same files, byte for byte."""
+    work, reports = tmp_path / "study", {}
+    for side, force in (("pinned", "1"), ("unpinned", "0")):
+        shutil.rmtree(work, ignore_errors=True)
+        out = python(REPORT.format(tests=str(ROOT / "tests"), tmp=str(work)), clean_env(STUDY_PIN_NUMERICS=force))
+        reports[side] = tmp_path / side
+        shutil.move(out.stdout.strip().splitlines()[-1], reports[side])
+    names = sorted(p.relative_to(reports["pinned"]) for p in reports["pinned"].rglob("*") if p.is_file())
+    assert names and names == sorted(
+        p.relative_to(reports["unpinned"]) for p in reports["unpinned"].rglob("*") if p.is_file()
+    )
+    differ = [str(n) for n in names if not filecmp.cmp(reports["pinned"] / n, reports["unpinned"] / n, shallow=False)]
+    assert differ == []
+
+
+@pin_domain
+def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
+    """tests/fixtures/pinned-core-seed42 (see its README): retrained here under the pin, the same bytes."""
+    made = json.loads((pinned_run.FIXTURE / "made.json").read_text())
+    from study.runs import package_versions
+
+    here = package_versions()
+    assert {k: here.get(k) for k in made["packages"]} == made["packages"], (
+        "the installed packages are not the ones the fixture was made with (requirements.lock): install the lock, "
+        "or, after a deliberate lock change, regenerate it with `python tests/fixtures/pinned_run.py`"
+    )
+    files = pinned_run.train(tmp_path / "run")
+    meta = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert meta["numerics"]["pinned"] is True and meta["config_hash"] == made["config_hash"]
+    made_on, cpu = made["machine"]["cpu_model"], numerics.cpu_model()
+    for name in pinned_run.COMPARED:
+        assert files[name] == (pinned_run.FIXTURE / name).read_bytes(), (
+            f"{name} differs from the fixture made on {made_on!r} (numerics {made['numerics']}); this CPU is "
+            f"{cpu!r} (numerics {meta['numerics']})"
+        )
+    actor = hashlib.sha256((tmp_path / "run" / "actor.safetensors").read_bytes()).hexdigest()
+    assert files["actor.sha256"].decode().strip() == actor
+
+
+@pin_domain
+def test_the_bench_row_times_the_pinned_against_the_unpinned_path():
+    import bench
+
+    r = bench.bench_pinning(reps=1, n=2, rounds=1)
+    assert r["pinned_in_force"] == {"pinned": True, "mkl_cnr": "COMPATIBLE"}
+    assert r["unpinned_in_force"] == {"pinned": False, "mkl_cnr": "OFF"}
+    assert r["pinned_update_s"] > 0 and r["unpinned_update_s"] > 0 and r["update_ratio"] > 0
+    text = bench.table({"pinning": r}, argparse.Namespace(episodes=2, seed=42))
+    assert "SAC update, pinned CPU numerics vs unpinned (MKL CNR COMPATIBLE vs OFF" in text
