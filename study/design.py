@@ -35,6 +35,7 @@ TRAINING_SOURCES = (
     "study/group.py",
     "study/checkpoint.py",
     "study/sb3.py",
+    "study/numerics.py",
     "requirements.lock",
     "requirements-bench.lock",
 )
