@@ -7,9 +7,12 @@ numpy its SIMD loops. Two CPUs then compute different low bits and a run's files
 
 - ``ATEN_CPU_CAPABILITY=avx2``: ATen's AVX2 kernels (no AVX-512 ones; they use no approximate rcp/rsqrt
   instructions, whose results differ between vendors);
-- ``MKL_CBWR=COMPATIBLE``: MKL's conditional numerical reproducibility on its SSE2 branch without rcpps/rsqrtps,
-  the one branch MKL documents for Intel *and* non-Intel CPUs (its AVX2 branch is for Intel CPUs only: on an AMD
-  CPU MKL silently runs its ``AUTO`` branch instead, which MKL's verbose mode shows as ``CNR:AUTO``);
+- ``MKL_CBWR=AVX2``: MKL's conditional numerical reproducibility (fixed cache sizes, deterministic reductions) on
+  its AVX2 branch, the same results on every Intel CPU with AVX2, AVX-512 ones included. MKL documents branches
+  other than ``AUTO`` and ``COMPATIBLE`` for Intel CPUs only: on an AMD CPU it runs its ``AUTO`` branch instead
+  (its verbose mode then reports ``CNR:AUTO``), so Intel against AMD stays to be checked. ``COMPATIBLE`` (SSE2,
+  documented for both vendors) is not used: under it the lockstep group's batched products no longer give each
+  member's own bits (a group's runs would differ from the same runs alone), and it is MKL's slowest branch;
 - ``ONEDNN_MAX_CPU_ISA`` / ``DNNL_MAX_CPU_ISA=AVX2``: oneDNN's kernels (training creates no oneDNN primitive
   today; pinned so that one never changes the bytes unnoticed);
 - ``OPENBLAS_CORETYPE=Haswell``: OpenBLAS's AVX2 kernels for numpy's BLAS;
@@ -46,7 +49,7 @@ benchmark's unpinned side; run.json then records ``pinned: false``)."""
 
 SETTINGS: dict[str, str] = {
     "ATEN_CPU_CAPABILITY": "avx2",
-    "MKL_CBWR": "COMPATIBLE",
+    "MKL_CBWR": "AVX2",
     "ONEDNN_MAX_CPU_ISA": "AVX2",
     "DNNL_MAX_CPU_ISA": "AVX2",
     "OPENBLAS_CORETYPE": "Haswell",

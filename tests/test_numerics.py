@@ -46,6 +46,14 @@ pin_domain = pytest.mark.skipif(
 )
 
 
+def cpu_vendor() -> str:
+    """``vendor_id`` of /proc/cpuinfo (``GenuineIntel``, ``AuthenticAMD``), empty where there is none."""
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
+        if line.startswith("vendor_id"):
+            return line.split(":", 1)[1].strip()
+    return ""
+
+
 def clean_env(**extra: str) -> dict[str, str]:
     """This environment without any of the pinned settings or the force switch, the worktree on the path."""
     drop = {*numerics.SETTINGS, numerics.FORCE_ENV}
@@ -97,7 +105,8 @@ def test_the_pinned_path_sets_every_setting_and_the_libraries_report_them_in_for
     pinned = last_json(python(f"from study import numerics\nassert numerics.pin(3)\n{IN_FORCE}", clean_env()))
     assert pinned["pinned"] is True and pinned["settings"] == numerics.SETTINGS
     assert pinned["torch_cpu_capability"] == "AVX2"
-    assert pinned["mkl_cnr"] == "COMPATIBLE"  # MKL runs its reproducible branch (unpinned: OFF, below)
+    # MKL runs its reproducible AVX2 branch on an Intel CPU, its AUTO branch on any other (unpinned: OFF, below)
+    assert pinned["mkl_cnr"] in (("AVX2", "AUTO") if cpu_vendor() == "GenuineIntel" else ("AUTO",))
     assert pinned["openblas_core"] == "Haswell"
     assert pinned["numpy_dispatch"] and not {"X86_V4", "AVX512_ICL", "AVX512_SPR"} & set(pinned["numpy_dispatch"])
 
@@ -125,6 +134,53 @@ def test_a_process_whose_libraries_loaded_before_the_pin_refuses_to_train():
 
     never = python("from study import numerics\nnumerics.require(3)", clean_env(), check=False)
     assert "NumericsError" in never.stderr and "does not hold the pinned settings" in never.stderr
+
+
+LOCKSTEP = """
+from study import numerics
+assert numerics.pin(3)
+import torch
+from agents.ensemble import LockstepSAC
+from agents.sac import SAC, SACConfig
+
+def agent(seed):
+    torch.manual_seed(seed)
+    return SAC(SACConfig(obs_dim=10, goal_dim=3, act_dim=4), [-1.0] * 4, [1.0] * 4), torch.get_rng_state()
+
+seeds = [11, 22, 33]
+alone, states = map(list, zip(*(agent(s) for s in seeds)))
+twins, twin_states = zip(*(agent(s) for s in seeds))
+gens = [torch.Generator() for _ in seeds]
+for g, st in zip(gens, twin_states):
+    g.set_state(st)
+lock = LockstepSAC(list(twins), gens)
+data = torch.Generator().manual_seed(0)
+S, B = len(seeds), 64
+for it in range(5):
+    x, nx = torch.randn(S, B, 13, generator=data), torch.randn(S, B, 13, generator=data)
+    act = torch.rand(S, B, 4, generator=data) * 2 - 1
+    rew = -(torch.rand(S, B, generator=data) > 0.5).float()
+    x1, x100 = torch.randn(S, 1, 13, generator=data), torch.randn(S, 100, 13, generator=data)
+    expected = []
+    for i, a in enumerate(alone):
+        torch.set_rng_state(states[i])
+        acts = a.act(x1[i]), a.act(x100[i], deterministic=True)
+        expected.append((*acts, *a.update(x[i], act[i], rew[i], nx[i], None)))
+        states[i] = torch.get_rng_state()
+    got = (lock.act(x1), lock.act(x100, deterministic=True), *lock.update(x, act, rew, nx, None))
+    for i, e in enumerate(expected):
+        for name, mine, theirs in zip(("act", "deterministic act", "diagnostics", "td"), e, got):
+            assert torch.equal(mine, theirs[i]), (it, i, name)
+print(numerics.in_force()["mkl_cnr"])
+"""
+
+
+@pin_domain
+def test_under_the_pin_each_seed_in_lockstep_still_equals_its_agent_alone():
+    """A group's runs give the files of the same runs alone (tests/test_ensemble.py), under the pin too: acting
+    (batch 1 and 100) and 5 updates of 3 seeds in lockstep against each agent alone, bit for bit."""
+    out = python(LOCKSTEP, clean_env())
+    assert out.stdout.strip().splitlines()[-1] in ("AVX2", "AUTO")
 
 
 REPORT = """
@@ -190,8 +246,8 @@ def test_the_bench_row_times_the_pinned_against_the_unpinned_path():
     import bench
 
     r = bench.bench_pinning(reps=1, n=2, rounds=1)
-    assert r["pinned_in_force"] == {"pinned": True, "mkl_cnr": "COMPATIBLE"}
+    assert r["pinned_in_force"]["pinned"] is True and r["pinned_in_force"]["mkl_cnr"] in ("AVX2", "AUTO")
     assert r["unpinned_in_force"] == {"pinned": False, "mkl_cnr": "OFF"}
     assert r["pinned_update_s"] > 0 and r["unpinned_update_s"] > 0 and r["update_ratio"] > 0
     text = bench.table({"pinning": r}, argparse.Namespace(episodes=2, seed=42))
-    assert "SAC update, pinned CPU numerics vs unpinned (MKL CNR COMPATIBLE vs OFF" in text
+    assert f"SAC update, pinned CPU numerics vs unpinned (MKL CNR {r['pinned_in_force']['mkl_cnr']} vs OFF" in text
