@@ -5,8 +5,8 @@ or AVX-512), MKL its sgemm/sgemv kernels (with an AMD or Intel dispatch), OpenBL
 numpy its SIMD loops. Two CPUs then compute different low bits and a run's files differ from the first update.
 :data:`SETTINGS` are each library's documented switch, set to a path every x86-64 CPU with AVX2 has:
 
-- ``ATEN_CPU_CAPABILITY=avx2``: ATen's AVX2 kernels (no AVX-512 ones; they use no approximate rcp/rsqrt
-  instructions, whose results differ between vendors);
+- ``ATEN_CPU_CAPABILITY=avx2``: ATen's AVX2 kernels, not its AVX-512 ones (its AVX2 float code uses no
+  approximate rcp/rsqrt instructions, whose results differ between vendors);
 - ``MKL_CBWR=AVX2``: MKL's conditional numerical reproducibility (fixed cache sizes, deterministic reductions) on
   its AVX2 branch, the same results on every Intel CPU with AVX2, AVX-512 ones included. MKL documents branches
   other than ``AUTO`` and ``COMPATIBLE`` for Intel CPUs only: on an AMD CPU it runs its ``AUTO`` branch instead
