@@ -12,7 +12,12 @@ address once and then performs the same numpy and MuJoCo operations, in the same
    ``(1, 0, 1, 0)``, the blocked gripper; the mocap is reset to its welded body and moved by the delta
    (``mocap_set_action``); the model has no actuators, so ``ctrl_set_action`` writes nothing;
 3. ``mj_step`` with the env's ``n_substeps``;
-4. ``_step_callback``: both finger joints' qpos set to 0, then ``mj_forward``;
+4. ``_step_callback``: both finger joints' qpos set to 0, then ``mj_forward``; of what ``mj_forward``
+   computes, the observation and the next step read only the positions (``mj_kinematics``: body, site and mocap
+   frames) and the com-based quantities the site Jacobian uses (``mj_comPos``), and ``mj_step`` recomputes
+   everything else from the state (qpos, qvel, warm-start), which ``mj_forward`` does not write: so
+   :class:`FastFetch` calls those two stages alone (``mj_forward`` in full for an env that renders, whose
+   cameras and lights it also places);
 5. ``_get_obs``: grip position, the last two robot joints' qpos, the grip site's linear velocity
    ``(jacp @ qvel) * dt`` and the last two joints' qvel ``* dt``.
 
@@ -24,7 +29,6 @@ steps and resets. Resets go through the wrapped env's ``reset`` (its seeding and
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 from typing import Any
 
@@ -89,6 +93,7 @@ class FastFetch:
             mocap = m.body_mocapid[a]
             self.welds.append((int(mocap), int(b)) if mocap != -1 else (int(m.body_mocapid[b]), int(a)))
         self.jacp = np.zeros((3, m.nv))
+        self.full_forward = u.render_mode is not None  # rendering reads cameras and lights as well
 
     # -- the env's computations, name look-ups resolved ------------------------------------------------------
     def observation(self, d: mujoco.MjData | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +133,11 @@ class FastFetch:
         qpos = d.qpos
         for adr in self.finger_qpos:  # _step_callback: the gripper is blocked
             qpos[adr] = 0.0
-        mujoco.mj_forward(m, d)
+        if self.full_forward:
+            mujoco.mj_forward(m, d)
+        else:  # the stages of mj_forward that the observation and the next step read
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
         return self.observation(d)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any, Any]:
@@ -173,28 +182,51 @@ class BatchFetch:
 
     ``n`` separate envs cost one ``MjModel`` each (about 9 MB of meshes and buffers, 15 MB per env in all, so
     1.5 GB for the 100 test episodes, and a cold cache at every step since each step touches another model).
-    Here each episode is reset by the one env (its seeding and goal sampling, ``env.reset(seed=s)``), its state
-    is copied into the episode's own ``MjData`` (``copy.copy``: every field, warm-start included), and every
-    step applies the same operations to that ``MjData`` on the shared, read-only model. Success is the env's
-    own ``_is_success`` against the episode's goal. ``tests/test_fastpath.py`` proves the results identical to
-    ``n`` separate envs stepped by ``env.step``.
+    Here each episode is reset by the one env (its seeding and goal sampling, ``env.reset(seed=s)``) the first
+    time its seed is asked for; the reset's observation and the simulator state that ``mj_step`` reads
+    (``mjSTATE_INTEGRATION``: time, qpos, qvel, warm-start, mocap, controls and applied forces) are kept, since a
+    seed's reset is the same at every evaluation. Each later reset writes that state into the episode's own
+    ``MjData`` (reused, never reallocated) and runs ``mj_forward``, as the env's reset ends. Every step applies
+    the same operations to that ``MjData`` on the shared, read-only model. Success is the env's own
+    ``_is_success`` against the episode's goal. ``tests/test_fastpath.py`` proves the results identical to
+    ``n`` separate envs stepped by ``env.step``, evaluation after evaluation.
     """
+
+    STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+    """The parts of ``MjData`` a reset restores: everything ``mj_step`` reads that ``mj_forward`` does not compute."""
 
     def __init__(self, env: gym.Env, n: int) -> None:
         self.fast = FastFetch(env)
-        self.datas = [self.fast.data] * n  # replaced by copies at every reset
+        m = self.fast.model
+        self.datas = [mujoco.MjData(m) for _ in range(n)]
         self.goals = np.zeros((n, 3))
+        self._resets: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._state_size = mujoco.mj_stateSize(m, self.STATE)
 
     def __len__(self) -> int:
         return len(self.datas)
 
+    def _reset_of(self, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(observation, achieved, desired, state)`` of the env reset with ``seed`` (computed once)."""
+        if seed not in self._resets:
+            f = self.fast
+            obs, achieved, desired = f.reset(seed=seed)
+            state = np.empty(self._state_size)
+            mujoco.mj_getState(f.model, f.data, state, self.STATE)
+            self._resets[seed] = (obs.copy(), achieved.copy(), desired.copy(), state)
+        return self._resets[seed]
+
     def reset(self, seeds: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Episode ``i`` reset with ``seeds[i]``: ``(observation (n, 10), achieved (n, 3), desired (n, 3))``."""
+        if len(seeds) != len(self.datas):
+            raise ValueError(f"{len(seeds)} seeds for {len(self.datas)} episodes; pass one seed per episode")
+        m = self.fast.model
         out = []
-        f = self.fast
-        for i, s in enumerate(seeds):
-            out.append(f.reset(seed=s))
-            self.datas[i] = copy.copy(f.data)  # MjData.__copy__ is mj_copyData into a new MjData
+        for d, s in zip(self.datas, seeds, strict=True):
+            obs, achieved, desired, state = self._reset_of(s)
+            mujoco.mj_setState(m, d, state, self.STATE)
+            mujoco.mj_forward(m, d)
+            out.append((obs, achieved, desired))
         obs, achieved, desired = (np.stack(x) for x in zip(*out, strict=True))
         self.goals = desired.copy()
         return obs, achieved, desired

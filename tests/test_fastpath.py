@@ -40,6 +40,7 @@ def _lockstep(slide=None, episodes: int = 6, steps: int = 100, dtype=np.float32,
         assert np.array_equal(ref.unwrapped.data.qpos, env.unwrapped.data.qpos)
         assert np.array_equal(ref.unwrapped.data.qvel, env.unwrapped.data.qvel)
         assert np.array_equal(ref.unwrapped.data.mocap_pos, env.unwrapped.data.mocap_pos)
+        assert np.array_equal(ref.unwrapped.data.qacc_warmstart, env.unwrapped.data.qacc_warmstart)
     return compared
 
 
@@ -88,31 +89,65 @@ def test_training_and_evaluation_identical_with_and_without_the_fast_path(tmp_pa
 
 
 def test_batched_evaluation_identical_to_separate_envs(monkeypatch):
-    """BatchFetch (one model, one MjData per episode) sees exactly what 12 stock envs stepped by env.step see."""
+    """BatchFetch (one model, one MjData per episode, resets restored from the first) sees exactly what 12 stock
+    envs stepped by env.step see, evaluation after evaluation, down to the simulator state at the last step."""
     from study import fastobs
     from study.envs import EvalEnvs, test_seeds
 
     w = np.random.default_rng(3).normal(size=(13, 4))
 
-    def recording_policy(log):
+    def recording_policy(log, evaluation):
         def policy(x):
             log.append(x.copy())
-            return np.tanh(x @ w * 3.0).astype(np.float32)  # varied actions, saturating at times
+            return np.tanh(x @ w * (3.0 + evaluation)).astype(np.float32)  # varied actions, saturating at times
 
         return policy
 
-    seen, results = {}, {}
+    seen, results, states = {}, {}, {}
     for enabled in (True, False):
         monkeypatch.setattr(fastobs, "ENABLED", enabled)
-        ev = EvalEnvs(test_seeds(9, 12), max_episode_steps=60)
+        ev = EvalEnvs(test_seeds(9, 12), max_episode_steps=100)
         assert (ev._batch is not None) == enabled
-        seen[enabled] = []
-        results[enabled] = [ev.run(recording_policy(seen[enabled])) for _ in range(2)]  # twice: resets work
+        seen[enabled], results[enabled], states[enabled] = [], [], []
+        for k in range(3):  # three evaluations: the later resets restore the first one's states
+            results[enabled].append(ev.run(recording_policy(seen[enabled], k)))
+            datas = ev._batch.datas if enabled else [env.unwrapped.data for env in ev.envs]
+            states[enabled].append([(d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy()) for d in datas])
         ev.close()
-    assert len(seen[True]) == len(seen[False]) == 120
+    assert len(seen[True]) == len(seen[False]) == 300
     for a, b in zip(seen[True], seen[False], strict=True):
         assert np.array_equal(a, b)
     for a, b in zip(results[True], results[False], strict=True):
         assert np.array_equal(a.successes, b.successes)
         assert np.array_equal(a.final_distances, b.final_distances)
-    assert np.array_equal(results[True][0].final_distances, results[True][1].final_distances)
+    for fast_eval, stock_eval in zip(states[True], states[False], strict=True):
+        for fast_state, stock_state in zip(fast_eval, stock_eval, strict=True):
+            assert all(np.array_equal(x, y) for x, y in zip(fast_state, stock_state, strict=True))
+    assert not np.array_equal(results[True][0].final_distances, results[True][1].final_distances)
+
+
+def test_batched_resets_are_the_env_resets(monkeypatch):
+    """A restored reset is the env's reset: the same observation, and the same state mj_step reads."""
+    import mujoco
+
+    from study.envs import test_seeds
+    from study.fastobs import BatchFetch
+
+    seeds = test_seeds(4, 5)
+    batch = BatchFetch(make_env(100), len(seeds))
+    first = batch.reset(seeds)
+    batch.step(np.ones((len(seeds), 4), np.float32))  # the episodes move away from their resets
+    again = batch.reset(seeds)
+    ref = FastFetch(make_env(100))
+    size = mujoco.mj_stateSize(ref.model, BatchFetch.STATE)
+    for i, s in enumerate(seeds):
+        o = ref.reset(seed=s)
+        for k in range(3):
+            assert np.array_equal(first[k][i], o[k]) and np.array_equal(again[k][i], o[k])
+        want, got = np.empty(size), np.empty(size)
+        mujoco.mj_getState(ref.model, ref.data, want, BatchFetch.STATE)
+        mujoco.mj_getState(ref.model, batch.datas[i], got, BatchFetch.STATE)
+        assert np.array_equal(want, got)
+        assert np.array_equal(ref.data.site_xpos, batch.datas[i].site_xpos)
+    with pytest.raises(ValueError, match="one seed per episode"):
+        batch.reset(seeds[:2])
