@@ -37,7 +37,7 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
-from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_gaussian
+from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_action, squashed_gaussian
 from agents.sac import SAC, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
 
 _ALIGN = 64
@@ -68,6 +68,84 @@ class _SeedLinear(torch.autograd.Function):
         dw = torch.bmm(g.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
         db = g.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
         return dx, dw, db
+
+
+def _aligned(x: torch.Tensor, act_dim: int) -> bool:
+    """Whether each seed's block of an ``(S, B, act_dim)`` action tensor is a multiple of :data:`_ALIGN`."""
+    return (x.shape[1] * act_dim) % _ALIGN == 0
+
+
+def _actions(
+    mean: torch.Tensor,
+    log_std: torch.Tensor,
+    generators: list[torch.Generator],
+    deterministic: bool,
+    scale: torch.Tensor,
+    bias: torch.Tensor,
+) -> torch.Tensor:
+    """Each seed's action ``(S, B, A)`` from its pre-tanh mean and log-std ``(S, B, A)``, as its agent acts alone.
+
+    Stochastic: seed ``s``'s noise is ``randn`` from ``generators[s]`` (the draw the lone agent makes from the
+    global generator), then :func:`agents.networks.squashed_action`; deterministic: ``tanh(mean)``, scaled.
+    The elementwise operators run on the whole stack only when each seed's block is aligned (module docstring).
+    """
+    A = mean.shape[-1]
+    if deterministic:
+        if _aligned(mean, A):
+            return torch.tanh(mean) * scale + bias
+        return torch.stack([torch.tanh(m) * scale + bias for m in mean])
+    eps = [torch.randn(mean.shape[1:], generator=g) for g in generators]
+    if _aligned(mean, A):
+        return squashed_action(mean, log_std, torch.stack(eps), scale, bias)
+    return torch.stack([squashed_action(mean[s], log_std[s], e, scale, bias) for s, e in enumerate(eps)])
+
+
+class LockstepActor:
+    """The actors of ``S`` agents stacked for acting: one call per step serves every agent, bit for bit its own.
+
+    A snapshot of the agents' actor weights when built (build it again after their weights change). Acting needs
+    no gradient, so the layers are plain ``baddbmm`` over the weights' transposed view, each seed's slice the
+    GEMM of its ``nn.Linear`` (as :class:`_SeedLinear`'s forward).
+    """
+
+    def __init__(self, agents: list[SAC], generators: list[torch.Generator]) -> None:
+        """Stack the actors of ``agents`` (one network shape, CPU); seed ``s`` draws noise from ``generators[s]``."""
+        if not agents or len(generators) != len(agents):
+            raise ValueError("a lockstep actor needs at least one agent and one generator per agent")
+        if len({_shape(a) for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
+            raise ValueError("a lockstep actor needs agents of one network shape on the CPU")
+        first = agents[0].actor
+        if any(
+            not (
+                torch.equal(a.actor.action_scale, first.action_scale)
+                and torch.equal(a.actor.action_bias, first.action_bias)
+            )
+            for a in agents
+        ):
+            raise ValueError("a lockstep actor needs agents of one action space")
+        self.generators = list(generators)
+        self.act_dim = agents[0].cfg.act_dim
+        self.action_scale, self.action_bias = first.action_scale, first.action_bias
+        linears = [a.actor.linear_layers() for a in agents]
+        with torch.no_grad():
+            self.w = [torch.stack([ls[i].weight for ls in linears]).transpose(1, 2) for i in range(len(linears[0]))]
+            self.b = [torch.stack([ls[i].bias for ls in linears]).unsqueeze(1) for i in range(len(linears[0]))]
+
+    @torch.inference_mode()
+    def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: each seed's :meth:`SAC.act`."""
+        h = x
+        for w, b in zip(self.w[:-1], self.b[:-1], strict=True):
+            h = F.relu(torch.baddbmm(b, h, w))
+        mean, log_std = torch.baddbmm(self.b[-1], h, self.w[-1]).chunk(2, dim=-1)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return _actions(mean, log_std, self.generators, deterministic, self.action_scale, self.action_bias)
+
+
+def _shape(agent: SAC) -> tuple[int, int, int, tuple[int, ...]]:
+    """What fixes an agent's network shapes: input, goal and action sizes, hidden widths."""
+    c = agent.cfg
+    return (c.obs_dim, c.goal_dim, c.act_dim, tuple(c.hidden_sizes))
 
 
 class _Param:
@@ -224,7 +302,7 @@ class LockstepSAC:
         return torch.baddbmm(bs[-1].value(), h, ws[-1].value()).view(S, 2, B)
 
     def _aligned(self, x: torch.Tensor) -> bool:
-        return (x.shape[1] * self.cfg.act_dim) % _ALIGN == 0
+        return _aligned(x, self.cfg.act_dim)
 
     def _sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterized actions ``(S, B, A)`` and log-probabilities ``(S, B)``, seed ``s``'s noise its own."""
@@ -236,15 +314,11 @@ class LockstepSAC:
         out = [squashed_gaussian(mean[s], log_std[s], e, scale, bias) for s, e in enumerate(eps)]
         return torch.stack([a for a, _ in out]), torch.stack([lp for _, lp in out])
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: one call for every seed."""
-        if not deterministic:
-            return self._sample(x)[0]
-        mean, _ = self._actor(x)
-        if self._aligned(x):
-            return torch.tanh(mean) * self.action_scale + self.action_bias
-        return torch.stack([torch.tanh(m) * self.action_scale + self.action_bias for m in mean])
+        mean, log_std = self._actor(x)
+        return _actions(mean, log_std, self.generators, deterministic, self.action_scale, self.action_bias)
 
     # -- the update -----------------------------------------------------------------------------------------
     @property

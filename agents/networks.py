@@ -31,6 +31,13 @@ def squashed_gaussian(
     return torch.tanh(u) * scale + bias, log_prob
 
 
+def squashed_action(
+    mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor, scale: torch.Tensor, bias: torch.Tensor
+) -> torch.Tensor:
+    """The action of :func:`squashed_gaussian` alone (``(..., A)``), by the same operators, without its log-prob."""
+    return torch.tanh(mean + log_std.exp() * eps) * scale + bias
+
+
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
     """ReLU MLP ``in_dim -> hidden... -> out_dim``."""
     layers: list[nn.Module] = []
@@ -83,6 +90,11 @@ class Actor(nn.Module):
         """
         mean, log_std = self(x)
         return squashed_gaussian(mean, log_std, torch.randn_like(mean), self.action_scale, self.action_bias)
+
+    def sample_action(self, x: torch.Tensor) -> torch.Tensor:
+        """The action of :meth:`sample` (``(B, act_dim)``, the same noise draw) without its log-probability."""
+        mean, log_std = self(x)
+        return squashed_action(mean, log_std, torch.randn_like(mean), self.action_scale, self.action_bias)
 
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
         """The evaluation action ``tanh(mu) * scale + bias``, ``(B, act_dim)``."""

@@ -142,12 +142,16 @@ class SAC:
             return self._fixed_alpha
         return self.log_alpha.detach().exp()
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        """Actions ``(B, act_dim)`` for inputs ``(B, obs_dim + goal_dim)``."""
+        """Actions ``(B, act_dim)`` for inputs ``(B, obs_dim + goal_dim)`` (inference tensors: no autograd).
+
+        The stochastic action is :meth:`Actor.sample`'s, the same noise draw and operators, without computing
+        the log-probability that acting discards.
+        """
         if deterministic:
             return self.actor.deterministic(x)
-        return self.actor.sample(x)[0]
+        return self.actor.sample_action(x)
 
     def update(
         self,

@@ -3,12 +3,13 @@
 At batch 64 a SAC update is bound by per-operator overhead, so ``S`` runs whose updates share every operator
 (:class:`agents.ensemble.LockstepSAC`) cost far less than ``S`` runs updating alone. Everything else stays the
 run's own: each run keeps its :class:`study.train.RunSession` (trainer, train env, replay buffer, evaluation
-envs, logs, checkpoint, run folder) and collects and evaluates with its own :class:`agents.sac.SAC`, with torch's
-global generator set to the run's own noise stream while it draws. The lockstep update is bit-identical per run
-to the run's agent updating alone and writes its weights back into every agent at each episode's end, so a run
-trained in a group writes the same evals.csv, train.csv and actor.safetensors, byte for byte, as the run trained
-alone (``tests/test_group.py``): grouping is how runs are scheduled, not what they compute, and it needs no
-``TRAINING_CODE_VERSION`` bump. run.json records the group a run was trained in.
+envs, logs, checkpoint, run folder) and evaluates with its own :class:`agents.sac.SAC`, with torch's global
+generator set to the run's own noise stream while it draws; the members collect together, acting in one call
+per step (:class:`agents.ensemble.LockstepActor`, each member's noise drawn from its own stream). The lockstep
+update is bit-identical per run to the run's agent updating alone and writes its weights back into every agent
+at each episode's end, so a run trained in a group writes the same evals.csv, train.csv and actor.safetensors,
+byte for byte, as the run trained alone (``tests/test_group.py``): grouping is how runs are scheduled, not what
+they compute, and it needs no ``TRAINING_CODE_VERSION`` bump. run.json records the group a run was trained in.
 
 Runs may share a group when :func:`group_key` agrees: the agent's hyperparameters and the episode schedule.
 Replay (HER mode, prioritized or not, buffer size) may differ: a uniform-replay run's loss is weighted by ones
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.ensemble import LockstepSAC
+from agents.ensemble import LockstepActor, LockstepSAC
 from agents.hyperparams import HYPERPARAMS
 from study import design, guard
 from study.config import RunConfig
@@ -147,15 +148,28 @@ class _Group:
                     self.drop(i, e)
                     break
 
+    def collect(self) -> dict[int, dict[str, Any]]:
+        """One episode of every active member, acting in one call per step (:class:`LockstepActor`).
+
+        Member ``i``'s actions are its agent's, drawn from its own stream ``generators[i]``; its env, episode
+        and buffer are its own. Returns each member's collection row.
+        """
+        members = list(self.active)
+        trainers = [self.sessions[i].trainer for i in members]
+        actor = LockstepActor([t.agent for t in trainers], [self.generators[i] for i in members])
+        episodes = [t.start_episode() for t in trainers]
+        for step in range(trainers[0].cfg.max_episode_steps):
+            x = torch.stack([t.policy_input(e, step) for t, e in zip(trainers, episodes, strict=True)])
+            actions = actor.act(x[:, None]).numpy()  # (S, 1, act_dim)
+            for j, (t, e) in enumerate(zip(trainers, episodes, strict=True)):
+                t.env_step(e, step, actions[j, 0])
+        return {i: t.end_collect(e) for i, t, e in zip(members, trainers, episodes, strict=True)}
+
     def step(self) -> None:
-        """One episode of every active member: collect alone, update in lockstep, log and evaluate alone."""
-        rows: dict[int, dict[str, Any]] = {}
-        collect_s: dict[int, float] = {}
-        for i in self.active:
-            t0 = time.perf_counter()
-            with self.own_rng(i):
-                rows[i] = self.sessions[i].trainer.collect_episode()
-            collect_s[i] = time.perf_counter() - t0
+        """One episode of every active member: collect and update in lockstep, log and evaluate alone."""
+        t0 = time.perf_counter()
+        rows = self.collect()
+        collect_s = dict.fromkeys(rows, (time.perf_counter() - t0) / max(1, len(rows)))
         t1 = time.perf_counter()
         summaries = self._updates()
         update_s = (time.perf_counter() - t1) / max(1, len(self.active))

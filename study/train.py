@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -107,6 +108,20 @@ def batch_diagnostics(batch, episode: int) -> dict[str, float]:
     return out
 
 
+@dataclass
+class Episode:
+    """The arrays of one episode being collected: ``obs (T + 1, obs_dim)``, ``ag (T + 1, goal_dim)``,
+    ``actions (T, act_dim)`` (float32), its ``goal (goal_dim,)``, the env's step function, return and success."""
+
+    obs: np.ndarray
+    ag: np.ndarray
+    actions: np.ndarray
+    goal: np.ndarray
+    step: fastobs.StepFn
+    ret: float = 0.0
+    success: Any = 0.0
+
+
 class Trainer:
     """State and steps of one training run (env, eval envs, agent, buffer, logs, counters)."""
 
@@ -148,29 +163,46 @@ class Trainer:
 
     def collect_episode(self) -> dict[str, float]:
         """One episode with the stochastic policy, stored in the buffer; returns success and return."""
+        episode = self.start_episode()
+        for t in range(self.cfg.max_episode_steps):
+            self.env_step(episode, t, self.agent.act(self.policy_input(episode, t)[None])[0].cpu().numpy())
+        return self.end_collect(episode)
+
+    # -- collect_episode in steps, so that a group's members can act in one call per step ----------------
+    def start_episode(self) -> Episode:
+        """Reset the train env (seeded at the first episode) and the arrays of the episode to collect."""
         T = self.cfg.max_episode_steps
         if self.env_seeded:
             o, _ = self.env.reset()
         else:
             o, _ = self.env.reset(seed=self.seeds["env"])
             self.env_seeded = True
-        obs = np.empty((T + 1, self.obs_dim), np.float32)
-        ag = np.empty((T + 1, self.goal_dim), np.float32)
-        actions = np.empty((T, self.act_dim), np.float32)
-        goal = o["desired_goal"].astype(np.float32)
-        obs[0], ag[0] = o["observation"], o["achieved_goal"]
-        ret, success = 0.0, 0.0
-        step = fastobs.stepper(self.env)  # env.step's numbers without its per-step name look-ups
-        for t in range(T):
-            x = self._tensor(np.concatenate([obs[t], goal]))[None]
-            a = self.agent.act(x)[0].cpu().numpy()
-            obs[t + 1], ag[t + 1], r, success = step(a)
-            actions[t] = a
-            ret += float(r)
+        ep = Episode(
+            obs=np.empty((T + 1, self.obs_dim), np.float32),
+            ag=np.empty((T + 1, self.goal_dim), np.float32),
+            actions=np.empty((T, self.act_dim), np.float32),
+            goal=o["desired_goal"].astype(np.float32),
+            step=fastobs.stepper(self.env),  # env.step's numbers without its per-step name look-ups
+        )
+        ep.obs[0], ep.ag[0] = o["observation"], o["achieved_goal"]
+        return ep
+
+    def policy_input(self, episode: Episode, t: int) -> torch.Tensor:
+        """The policy's input at step ``t``: observation and goal, ``(obs_dim + goal_dim,)`` float32."""
+        return self._tensor(np.concatenate([episode.obs[t], episode.goal]))
+
+    def env_step(self, episode: Episode, t: int, action: np.ndarray) -> None:
+        """Step the train env with ``action (act_dim,)`` float32 and record step ``t``."""
+        episode.obs[t + 1], episode.ag[t + 1], r, episode.success = episode.step(action)
+        episode.actions[t] = action
+        episode.ret += float(r)
+
+    def end_collect(self, episode: Episode) -> dict[str, float]:
+        """Count the episode and store it in the buffer; returns success and return."""
         self.episode += 1
-        self.env_steps += T
-        self.buffer.add_episode(obs, ag, goal, actions, self.episode)
-        return {"train_success": float(success), "episode_return": ret}
+        self.env_steps += self.cfg.max_episode_steps
+        self.buffer.add_episode(episode.obs, episode.ag, episode.goal, episode.actions, self.episode)
+        return {"train_success": float(episode.success), "episode_return": episode.ret}
 
     def ready_to_update(self) -> bool:
         """Whether this episode has updates: the buffer holds one batch and the config asks for updates."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from agents.ensemble import LockstepSAC
+from agents.ensemble import LockstepActor, LockstepSAC
 from agents.sac import SAC, SACConfig
 
 LOW, HIGH = [-1.0] * 4, [1.0] * 4
@@ -101,3 +101,43 @@ def test_agents_at_other_steps_or_configs_are_refused():
     c.update(x, torch.zeros(64, 4), torch.zeros(64), x)
     with pytest.raises(ValueError, match="same number of optimizer steps"):
         LockstepSAC([a, c], g)
+
+
+def test_acting_draws_the_action_of_sample_without_its_log_prob():
+    """``act`` (action only, inference mode) gives ``Actor.sample``'s action and leaves the stream where it does."""
+    agent, state = _agent(5, True)
+    x = torch.Generator().manual_seed(1)
+    for _ in range(200):
+        for batch in (1, 100):
+            inputs = torch.randn(batch, 13, generator=x) * 3
+            torch.set_rng_state(state)
+            with torch.no_grad():
+                expected = agent.actor.sample(inputs)[0]
+            after = torch.get_rng_state()
+            torch.set_rng_state(state)
+            assert torch.equal(agent.act(inputs), expected)
+            assert torch.equal(torch.get_rng_state(), after)
+            state = after
+
+
+@pytest.mark.parametrize("batch", [1, 16, 100])
+def test_a_lockstep_actor_acts_as_each_agent_alone(batch):
+    """One call for every member: each member's stochastic and deterministic actions and noise stream its own."""
+    agents, states = zip(*(_agent(s, s % 2 == 0) for s in SEEDS), strict=True)  # learned and fixed alpha mixed
+    states = list(states)
+    gens = []
+    for st in states:
+        g = torch.Generator()
+        g.set_state(st)
+        gens.append(g)
+    actor = LockstepActor(list(agents), gens)
+    data = torch.Generator().manual_seed(2)
+    for it in range(30):
+        x = torch.randn(len(SEEDS), batch, 13, generator=data) * 2
+        stochastic, deterministic = actor.act(x), actor.act(x, deterministic=True)
+        for i, agent in enumerate(agents):
+            torch.set_rng_state(states[i])
+            assert torch.equal(stochastic[i], agent.act(x[i])), (it, i)
+            assert torch.equal(deterministic[i], agent.act(x[i], deterministic=True)), (it, i)
+            states[i] = torch.get_rng_state()
+            assert torch.equal(gens[i].get_state(), states[i]), (it, i, "noise stream")
