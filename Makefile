@@ -11,13 +11,13 @@ STUDY ?= full
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 NAME ?= per
 EXECUTOR ?= local
-# runs per training job, updates in lockstep (empty: 5 with the local executor, 1 with ray); same files as alone
+# runs per training job, updates in lockstep (empty: 15 with the local executor, 1 with ray); same files as alone
 GROUP ?=
 GROUP_ARG := $(if $(GROUP),--group $(GROUP),)
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}'
-	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), GROUP=N runs per job (default 5; 1: alone), NAME=<variant> for ablation, EXECUTOR=local|ray (ray: Ray tasks on RAY_ADDRESS or a local instance)"
+	@echo "  variables: STUDY=full|smoke (default full), JOBS=N (default: cores), GROUP=N runs per job (default 15; 1: alone), NAME=<variant> for ablation, EXECUTOR=local|ray (ray: Ray tasks on RAY_ADDRESS or a local instance)"
 
 # The venv is rebuilt from the lock file whenever the lock file or pyproject.toml changes.
 # torch==2.13.0 goes first so that nothing can pull a CUDA build.

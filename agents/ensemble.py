@@ -34,11 +34,13 @@ CPU only.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch.nn import functional as F
 
 from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_action, squashed_gaussian
-from agents.sac import SAC, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
+from agents.sac import SAC, SACConfig, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
 
 _ALIGN = 64
 """Elementwise transcendental operators run on the whole stack when each seed's block is a multiple of this."""
@@ -68,6 +70,15 @@ class _SeedLinear(torch.autograd.Function):
         dw = torch.bmm(g.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
         db = g.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
         return dx, dw, db
+
+
+PER_MEMBER = ("alpha_init", "learn_alpha", "target_entropy")
+"""The agent settings that may differ between the members of one lockstep group: the temperature's."""
+
+
+def shared_config(cfg: SACConfig) -> SACConfig:
+    """``cfg`` with the :data:`PER_MEMBER` settings at their defaults: what the members of a group must share."""
+    return dataclasses.replace(cfg, **{f.name: f.default for f in dataclasses.fields(cfg) if f.name in PER_MEMBER})
 
 
 def _aligned(x: torch.Tensor, act_dim: int) -> bool:
@@ -203,14 +214,21 @@ class LockstepSAC:
         """
         if not agents:
             raise ValueError("a lockstep group needs at least one agent")
-        if len({a.cfg for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
-            raise ValueError("a lockstep group needs agents of one SACConfig on the CPU")
+        if len({shared_config(a.cfg) for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
+            raise ValueError(
+                "a lockstep group needs agents of one SACConfig on the CPU (they may differ only in "
+                + ", ".join(PER_MEMBER)
+                + ")"
+            )
         if len(generators) != len(agents):
             raise ValueError("one generator per agent")
         self.agents = agents
         self.cfg = cfg = agents[0].cfg
         self.n_seeds = len(agents)
-        self.target_entropy = agents[0].target_entropy
+        # the temperature, member by member: learned (a log-alpha leaf each, their Adam) or fixed at alpha_init
+        self.learned = [s for s, a in enumerate(agents) if a.cfg.learn_alpha]
+        self.alpha_leaves = [agents[s].log_alpha.detach().clone().requires_grad_(True) for s in self.learned]
+        self.target_entropy = torch.tensor([[agents[s].target_entropy] for s in self.learned])  # (L, 1)
         self.generators = list(generators)
         first = agents[0].actor
         self.action_scale, self.action_bias = first.action_scale, first.action_bias
@@ -227,7 +245,6 @@ class LockstepSAC:
         self.target_b = [
             _Param([a.critic_target.linear_layers()[i].bias for a in agents], "members", False) for i in range(n)
         ]
-        self.log_alpha = _Param([a.log_alpha for a in agents], "stack", cfg.learn_alpha)
         # the same parameter order as the lone agent's optimizers
         self.actor_groups = [p for pair in zip(self.actor_w, self.actor_b, strict=True) for p in pair]
         self.critic_groups = [p for pair in zip(self.critic_w, self.critic_b, strict=True) for p in pair]
@@ -238,8 +255,8 @@ class LockstepSAC:
         cpu = torch.device("cpu")
         self.actor_optimizer = make_adam(self.actor_params, cfg.actor_lr, cpu)
         self.critic_optimizer = make_adam(self.critic_params, cfg.critic_lr, cpu)
-        self.alpha_optimizer = make_adam(self.log_alpha.leaves, cfg.alpha_lr, cpu) if cfg.learn_alpha else None
-        self._fixed_alpha = torch.full((self.n_seeds,), cfg.alpha_init)
+        self.alpha_optimizer = make_adam(self.alpha_leaves, cfg.alpha_lr, cpu) if self.learned else None
+        self._fixed_alpha = [a._fixed_alpha for a in agents]  # each 0-d, exactly its alpha_init as alone
         self._load_optimizer_states()
 
     # -- the agents' state in and out -----------------------------------------------------------------------
@@ -247,8 +264,6 @@ class LockstepSAC:
         """(agent's parameters, the matching groups, optimizer name) per optimizer, in parameter order."""
         pairs = [(agent.actor_params, self.actor_groups, "actor_optimizer")]
         pairs.append((agent.critic_params, self.critic_groups, "critic_optimizer"))
-        if self.alpha_optimizer is not None:
-            pairs.append(([agent.log_alpha], [self.log_alpha], "alpha_optimizer"))
         return pairs
 
     def _load_optimizer_states(self) -> None:
@@ -264,6 +279,12 @@ class LockstepSAC:
                 moments = {key: group.join_states([st[key] for st in states]) for key in ("exp_avg", "exp_avg_sq")}
                 for i, leaf in enumerate(group.leaves):
                     mine.state[leaf] = {"step": states[0]["step"].clone()} | {k2: v[i] for k2, v in moments.items()}
+        states = [self.agents[s].alpha_optimizer.state.get(self.agents[s].log_alpha) for s in self.learned]
+        if any(states):
+            if not all(states) or len({float(st["step"]) for st in states}) != 1:
+                raise ValueError("lockstep agents must have taken the same number of optimizer steps")
+            for leaf, st in zip(self.alpha_leaves, states, strict=True):
+                self.alpha_optimizer.state[leaf] = {k: v.clone() for k, v in st.items()}
 
     @torch.no_grad()
     def write_back(self) -> None:
@@ -281,6 +302,12 @@ class LockstepSAC:
                         }
             for p, group in zip(agent.target_params, self.target_groups, strict=True):
                 p.copy_(group.take(group.leaf(s), s).reshape(p.shape))
+        for s, leaf in zip(self.learned, self.alpha_leaves, strict=True):
+            agent = self.agents[s]
+            agent.log_alpha.copy_(leaf)
+            st = self.alpha_optimizer.state.get(leaf)
+            if st:
+                agent.alpha_optimizer.state[agent.log_alpha] = {k: v.clone() for k, v in st.items()}
 
     # -- the networks ---------------------------------------------------------------------------------------
     def _actor(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -323,13 +350,11 @@ class LockstepSAC:
     # -- the update -----------------------------------------------------------------------------------------
     @property
     def alpha(self) -> torch.Tensor:
-        """Each seed's temperature ``(S,)``, no gradient."""
-        if self.alpha_optimizer is None:
-            return self._fixed_alpha
-        return torch.stack([self._log_alpha(s).detach().exp() for s in range(self.n_seeds)])
-
-    def _log_alpha(self, s: int) -> torch.Tensor:
-        return self.log_alpha.take(self.log_alpha.leaf(s), s)
+        """Each seed's temperature ``(S,)``, no gradient: ``exp(log_alpha)`` seed by seed, or its fixed value."""
+        alpha = list(self._fixed_alpha)
+        for s, leaf in zip(self.learned, self.alpha_leaves, strict=True):
+            alpha[s] = leaf.detach().exp()
+        return torch.stack(alpha)
 
     def update(
         self,
@@ -371,16 +396,17 @@ class LockstepSAC:
         self.actor_optimizer.step()
 
         log_prob = log_prob.detach()
+        alpha_loss = torch.zeros(S)  # a fixed temperature has no loss, as alone
         if self.alpha_optimizer is not None:
-            exp_log_alpha = torch.stack([self._log_alpha(s).exp() for s in range(S)])  # exp seed by seed
-            alpha_loss = temperature_loss(exp_log_alpha[:, None], log_prob, self.target_entropy)
-            for leaf in self.log_alpha.leaves:
+            learned = self.learned
+            exp_log_alpha = torch.stack([leaf.exp() for leaf in self.alpha_leaves])  # exp seed by seed
+            # each learned seed's loss against its own target entropy ((L, 1): the same bits as its scalar)
+            losses = temperature_loss(exp_log_alpha[:, None], log_prob[learned], self.target_entropy)
+            for leaf in self.alpha_leaves:
                 leaf.grad = None
-            alpha_loss.sum().backward()
+            losses.sum().backward()
             self.alpha_optimizer.step()
-            alpha_loss = alpha_loss.detach()
-        else:
-            alpha_loss = torch.zeros(S)
+            alpha_loss[learned] = losses.detach()
 
         polyak_update(self.target_params, self.critic_params, self.cfg.tau)
         entropy = -log_prob.mean(1)

@@ -105,7 +105,7 @@ def _pipeline_args(p: argparse.ArgumentParser) -> None:
         type=_positive,
         default=None,
         help="runs trained together per job, updates in lockstep, same files as alone "
-        "(default: 5 with the local executor, 1 with ray)",
+        "(default: 15 with the local executor, 1 with ray)",
     )
     p.add_argument(
         "--executor", choices=sorted(EXECUTORS), default="local", help="where runs execute (default: local processes)"

@@ -11,9 +11,11 @@ at each episode's end, so a run trained in a group writes the same evals.csv, tr
 byte for byte, as the run trained alone (``tests/test_group.py``): grouping is how runs are scheduled, not what
 they compute, and it needs no ``TRAINING_CODE_VERSION`` bump. run.json records the group a run was trained in.
 
-Runs may share a group when :func:`group_key` agrees: the agent's hyperparameters and the episode schedule.
-Replay (HER mode, prioritized or not, buffer size) may differ: a uniform-replay run's loss is weighted by ones
-when it shares an update with a prioritized one, which changes no bit. CPU only.
+Runs may share a group when :func:`group_key` agrees: the network shapes, the optimizers' settings, the batch
+size and the episode schedule. The temperature is each member's own (learned or fixed, its initial value and
+target entropy: :data:`agents.ensemble.PER_MEMBER`), and so is replay (HER mode, prioritized or not, buffer
+size): a uniform-replay run's loss is weighted by ones when it shares an update with a prioritized one, which
+changes no bit. CPU only.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.ensemble import LockstepActor, LockstepSAC
+from agents.ensemble import PER_MEMBER, LockstepActor, LockstepSAC
 from agents.hyperparams import HYPERPARAMS
 from study import design, guard
 from study.config import RunConfig
@@ -44,9 +46,10 @@ SCHEDULE_FIELDS = (
     "implementation",
 )
 """The run config's fields that fix when updates happen and on what (besides the agent's hyperparameters)."""
-GROUP_FIELDS = (*HYPERPARAMS, *SCHEDULE_FIELDS)
+GROUP_FIELDS = (*(h for h in HYPERPARAMS if h not in PER_MEMBER), *SCHEDULE_FIELDS)
 """Config fields that must agree between the runs of one group: the agent's hyperparameters
-(:data:`agents.sac.HYPERPARAMS`, so a new one joins the key by being declared) and the episode schedule."""
+(:data:`agents.hyperparams.HYPERPARAMS`, so a new one joins the key by being declared) except the temperature's
+settings, which each member keeps (:data:`agents.ensemble.PER_MEMBER`), and the episode schedule."""
 
 
 class GroupError(RuntimeError):

@@ -228,8 +228,11 @@ def train_job(d: Design, variant: str, seed: int) -> Job:
     )
 
 
-GROUP_SIZE = 5
-"""Runs per group by default (:func:`plan_groups`): the design's five seeds of one variant."""
+GROUP_SIZE = 15
+"""Runs per group by default (:func:`plan_groups`): three variants of five seeds. At the protocol's settings a
+run in a group of 15 costs about 6.5 minutes of one core (collection and evaluation its own, the update shared:
+its per-seed cost falls from 3.8 ms at 5 members to about 2.7 ms at 15 and flattens beyond), so a group finishes
+in about 2 hours; the 65 runs of our agent then make five groups, which two jobs share about evenly."""
 
 
 def group_job(d: Design, states: Sequence[RunState]) -> Job:
@@ -247,27 +250,36 @@ def group_job(d: Design, states: Sequence[RunState]) -> Job:
 def plan_groups(d: Design, states: Sequence[RunState], size: int = GROUP_SIZE) -> list[list[RunState]]:
     """The runs to train, in groups of at most ``size`` that may share lockstep updates (plan order kept).
 
-    Greedy in the plan's variant-major order: a run joins the open group of its :func:`study.group.group_key`
-    and a full group closes. For the full design this gives each variant's five seeds together (the seeds of a
-    variant share its agent config), and every Stable-Baselines3 run alone.
+    A variant's runs to train go into one group whole (split only when they are more than ``size``): greedy in
+    the plan's variant-major order, a variant joins the open group of its :func:`study.group.group_key` when it
+    fits and opens a new one otherwise, so a finished group commits whole variants. The variants of our agent
+    share one key (the temperature and replay settings are each member's own); every Stable-Baselines3 run is
+    alone.
     """
     from study.group import group_key
 
+    todo = [(st, run_config(d, st.variant, st.seed)) for st in states if st.todo]
+    units: dict[tuple[str, tuple], list[RunState]] = {}  # each variant's runs to train, by key, in plan order
+    for st, cfg in todo:
+        if cfg.implementation != "sb3":
+            units.setdefault((st.variant, group_key(cfg)), []).append(st)
     groups: list[list[RunState]] = []
     open_groups: dict[tuple, list[RunState]] = {}
-    for st in states:
-        if not st.todo:
-            continue
-        cfg = run_config(d, st.variant, st.seed)
+    for st, cfg in todo:
         if cfg.implementation == "sb3":  # trained by Stable-Baselines3 (study.sb3), never in lockstep: alone
             groups.append([st])
             continue
         key = group_key(cfg)
-        g = open_groups.get(key)
-        if g is None or len(g) >= size:
-            g = open_groups[key] = []
-            groups.append(g)
-        g.append(st)
+        runs = units[(st.variant, key)]
+        if runs[0] is not st:  # the variant was placed at its first run
+            continue
+        for k in range(0, len(runs), size):
+            chunk = runs[k : k + size]
+            g = open_groups.get(key)
+            if g is None or len(g) + len(chunk) > size:
+                g = open_groups[key] = []
+                groups.append(g)
+            g.extend(chunk)
     return groups
 
 

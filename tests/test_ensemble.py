@@ -12,10 +12,14 @@ LOW, HIGH = [-1.0] * 4, [1.0] * 4
 SEEDS = [11, 22, 33, 44, 55]
 
 
-def _agent(seed: int, learn_alpha: bool) -> tuple[SAC, torch.Tensor]:
+# the temperature settings of the study's variants: core, fixed_alpha, fixed_alpha_low, auto_alpha_high
+TEMPERATURES = [{}, {"learn_alpha": False}, {"learn_alpha": False, "alpha_init": 0.01}, {"target_entropy": 1.9}]
+
+
+def _agent(seed: int, learn_alpha: bool = True, **settings) -> tuple[SAC, torch.Tensor]:
     """An agent built as the Trainer builds it, and the global RNG state it then draws noise from."""
     torch.manual_seed(seed)
-    agent = SAC(SACConfig(obs_dim=10, goal_dim=3, act_dim=4, learn_alpha=learn_alpha), LOW, HIGH)
+    agent = SAC(SACConfig(obs_dim=10, goal_dim=3, act_dim=4, learn_alpha=learn_alpha, **settings), LOW, HIGH)
     return agent, torch.get_rng_state()
 
 
@@ -29,12 +33,21 @@ def _equal(a, b) -> bool:
     return a == b
 
 
-@pytest.mark.parametrize(("learn_alpha", "weighted"), [(True, False), (True, True), (False, False)])
-def test_each_seed_in_lockstep_equals_its_agent_alone(learn_alpha, weighted):
+@pytest.mark.parametrize(
+    ("temperatures", "weighted"),
+    [
+        ([{}], False),
+        ([{}], True),
+        ([{"learn_alpha": False}], False),
+        (TEMPERATURES, True),  # every temperature setting of the study in one group, members' settings their own
+    ],
+)
+def test_each_seed_in_lockstep_equals_its_agent_alone(temperatures, weighted):
     """Acting (batch 1), evaluating (batch 100) and 40 updates (batch 64); then the agents' full state."""
-    alone, states = zip(*(_agent(s, learn_alpha) for s in SEEDS), strict=True)
+    settings = [temperatures[i % len(temperatures)] for i in range(len(SEEDS))]
+    alone, states = zip(*(_agent(s, **t) for s, t in zip(SEEDS, settings, strict=True)), strict=True)
     states = list(states)
-    twins, twin_states = zip(*(_agent(s, learn_alpha) for s in SEEDS), strict=True)
+    twins, twin_states = zip(*(_agent(s, **t) for s, t in zip(SEEDS, settings, strict=True)), strict=True)
     gens = []
     for st in twin_states:
         g = torch.Generator()
@@ -92,10 +105,13 @@ def test_a_group_can_start_from_trained_agents():
 
 def test_agents_at_other_steps_or_configs_are_refused():
     a, sa = _agent(1, True)
-    b, sb = _agent(2, False)
+    b, sb = _agent(2, True, hidden_sizes=(64, 64))
     g = [torch.Generator(), torch.Generator()]
     with pytest.raises(ValueError, match="SACConfig"):
         LockstepSAC([a, b], g)
+    with pytest.raises(ValueError, match="network shape"):
+        LockstepActor([a, b], g)
+    LockstepSAC([a, _agent(2, False, alpha_init=0.01)[0]], g)  # the temperature's settings may differ
     c, _ = _agent(3, True)
     x = torch.randn(64, 13)
     c.update(x, torch.zeros(64, 4), torch.zeros(64), x)
@@ -141,3 +157,39 @@ def test_a_lockstep_actor_acts_as_each_agent_alone(batch):
             assert torch.equal(deterministic[i], agent.act(x[i], deterministic=True)), (it, i)
             states[i] = torch.get_rng_state()
             assert torch.equal(gens[i].get_state(), states[i]), (it, i, "noise stream")
+
+
+def test_a_mixed_temperature_group_can_start_from_trained_agents():
+    """Learned and fixed temperatures after two updates alone (a resumed group): stacked, they go on exactly."""
+    data = torch.Generator().manual_seed(7)
+    batches = [
+        (torch.randn(64, 13, generator=data), torch.rand(64, 4, generator=data), -torch.rand(64, generator=data))
+        for _ in range(4)
+    ]
+    pairs = [(_agent(s, **t), _agent(s, **t)) for s, t in zip(SEEDS, TEMPERATURES, strict=False)]
+    expected, gens, twins = [], [], []
+    for (agent, state), (twin, twin_state) in pairs:
+        outs = []
+        for k, (x, a, r) in enumerate(batches):
+            for who, st in ((agent, state), (twin, twin_state)) if k < 2 else ((agent, state),):
+                torch.set_rng_state(st)
+                out = who.update(x, a, r, x.flip(0))
+                if who is agent:
+                    state = torch.get_rng_state()
+                    outs.append(out)
+                else:
+                    twin_state = torch.get_rng_state()
+        expected.append(outs[2:])
+        g = torch.Generator()
+        g.set_state(twin_state)
+        gens.append(g)
+        twins.append(twin)
+    lock = LockstepSAC(twins, gens)
+    for k in (2, 3):
+        x, a, r = (torch.stack([t] * len(twins)) for t in batches[k])
+        d, td = lock.update(x, a, r, x.flip(1))
+        for i, outs in enumerate(expected):
+            assert torch.equal(d[i], outs[k - 2][0]) and torch.equal(td[i], outs[k - 2][1]), (k, i)
+    lock.write_back()
+    for ((agent, _), _), twin in zip(pairs, twins, strict=True):
+        assert _equal(agent.state_dict(), twin.state_dict())

@@ -60,34 +60,35 @@ def test_a_group_of_the_mechanism_variants_writes_what_each_writes_alone(tmp_pat
         _same_files(a, g)
 
 
-@pytest.mark.parametrize("variant", ["fixed_alpha_low", "auto_alpha_high"])
-def test_temperature_variants_group_across_seeds_and_match_alone(tmp_path, variant):
-    cfgs = _cfgs([(variant, 3), (variant, 42)])
-    alone = _alone(tmp_path, cfgs)
-    grouped = [tmp_path / "group" / str(c.seed) for c in cfgs]
-    train_group(cfgs, grouped, progress=False)
-    for a, g in zip(alone, grouped, strict=True):
-        _same_files(a, g)
+def test_a_group_of_the_default_size_mixing_every_variant_writes_what_each_writes_alone(tmp_path):
+    """GROUP_SIZE runs: every variant of our agent (temperatures learned and fixed, each its own, and every
+    replay), with more seeds of two of them, in one group."""
+    from study import design, schedule
 
-
-def test_fixed_temperature_group_matches_alone(tmp_path):
-    cfgs = _cfgs([("fixed_alpha", 3), ("fixed_alpha", 42)])
+    ours = [v for v in design.FULL.variants if load_config(v, 3).implementation == "ours"]
+    runs = [(v, 3) for v in ours] + [("fixed_alpha_low", 42), ("core", 10), ("auto_alpha_high", 42)]
+    runs = runs[: schedule.GROUP_SIZE]
+    assert len(runs) == schedule.GROUP_SIZE and {"fixed_alpha", "auto_alpha_high", "per", "reservoir"} <= set(ours)
+    cfgs = _cfgs(runs)
     alone = _alone(tmp_path, cfgs)
-    grouped = [tmp_path / "group" / str(c.seed) for c in cfgs]
+    grouped = [tmp_path / "group" / c.variant / str(c.seed) for c in cfgs]
     train_group(cfgs, grouped, progress=False)
     for a, g in zip(alone, grouped, strict=True):
         _same_files(a, g)
 
 
 def test_runs_that_cannot_share_a_group_are_refused_with_the_reason():
-    with pytest.raises(GroupError, match="learn_alpha"):
-        check_groupable(_cfgs([("core", 3), ("fixed_alpha", 3)]))
-    with pytest.raises(GroupError, match="target_entropy"):
-        check_groupable(_cfgs([("core", 3), ("auto_alpha_high", 3)]))
-    with pytest.raises(GroupError, match="alpha_init"):
-        check_groupable(_cfgs([("fixed_alpha", 3), ("fixed_alpha_low", 3)]))
+    core = load_config("core", 3, TINY)
+    with pytest.raises(GroupError, match="hidden_sizes"):
+        check_groupable([core, load_config("core", 10, TINY | {"hidden_sizes": [64, 64]})])
+    with pytest.raises(GroupError, match="updates_per_episode"):
+        check_groupable([core, load_config("no_her", 10, TINY | {"updates_per_episode": 3})])
     with pytest.raises(GroupError, match="twice"):
         check_groupable(_cfgs([("core", 3), ("core", 3)]))
+    with pytest.raises(GroupError, match="no lockstep update"):
+        check_groupable(_cfgs([("core", 3), ("sb3_core", 3)]))
+    # the temperature is each member's own: every temperature variant joins core's group
+    check_groupable(_cfgs([("core", 3), ("fixed_alpha", 3), ("fixed_alpha_low", 3), ("auto_alpha_high", 3)]))
 
 
 def test_a_group_resumes_from_checkpoints_at_different_episodes(tmp_path):

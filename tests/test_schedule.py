@@ -188,22 +188,44 @@ def test_ablation_of_core_is_refused(tiny):
         schedule.run_ablation(tiny, "core", progress=False)
 
 
-def test_the_full_design_trains_each_variant_in_one_group_and_sb3_runs_alone(tmp_path):
-    """A variant's five seeds share its agent config: one lockstep group each; Stable-Baselines3 runs alone."""
+def test_the_full_design_trains_whole_variants_per_group_and_sb3_runs_alone(tmp_path):
+    """Our agent's variants share one group key: groups of GROUP_SIZE runs, each variant's five seeds in one;
+    Stable-Baselines3 runs alone."""
     d = schedule.resolve_design("full", tmp_path / "results")  # an empty root: every run is missing
     groups = schedule.plan_groups(d, schedule.plan(d))
     keys = [[s.key for s in g] for g in groups]
     sb3 = [v for v in d.variants if schedule.run_config(d, v, d.seeds[0]).implementation == "sb3"]
     ours = [v for v in d.variants if v not in sb3]
     assert sb3 and len(ours) >= 6
-    assert keys[: len(ours)] == [[f"{v}/seed-{s}" for s in d.seeds] for v in ours]
-    assert keys[len(ours) :] == [[f"{v}/seed-{s}"] for v in sb3 for s in d.seeds]
+    per_group = schedule.GROUP_SIZE // len(d.seeds)
+    assert schedule.GROUP_SIZE % len(d.seeds) == 0 and per_group > 1
+    whole = [ours[k : k + per_group] for k in range(0, len(ours), per_group)]
+    assert keys[: len(whole)] == [[f"{v}/seed-{s}" for v in vs for s in d.seeds] for vs in whole]
+    assert keys[len(whole) :] == [[f"{v}/seed-{s}"] for v in sb3 for s in d.seeds]
     assert sorted(k for g in keys for k in g) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
     jobs = schedule.training_jobs(d, schedule.plan(d))
-    assert [j.notebook for j in jobs] == ["train_group"] * len(ours) + ["train"] * len(sb3) * len(d.seeds)
+    assert [j.notebook for j in jobs] == ["train_group"] * len(whole) + ["train"] * len(sb3) * len(d.seeds)
     assert jobs[1].parameters["runs"] == keys[1] and jobs[1].output.parent == d.logs_dir
     # one run per job when asked, and finished runs never join a group
     assert [j.key for j in schedule.training_jobs(d, schedule.plan(d), 1)][:2] == ["core/seed-3", "core/seed-10"]
+
+
+def test_a_variant_is_never_split_between_groups_it_fits_in(tmp_path):
+    """With core's first two seeds done, no_her's five seeds still go into one group, whole."""
+    import dataclasses
+
+    d = schedule.resolve_design("full", tmp_path / "results")
+    states = [
+        dataclasses.replace(s, status="done") if s.variant == "core" and s.seed in d.seeds[:2] else s
+        for s in schedule.plan(d)
+    ]
+    groups = [[(s.variant, s.seed) for s in g] for g in schedule.plan_groups(d, states, 10)]
+    assert groups[0] == [("core", s) for s in d.seeds[2:]] + [("no_her", s) for s in d.seeds]
+    assert groups[1] == [("future_k4", s) for s in d.seeds] + [("per", s) for s in d.seeds]
+    for v in {v for g in groups for v, _ in g} - {"sb3_core"}:  # each of our variants is whole in one group
+        assert sum(1 for g in groups if any(x == v for x, _ in g)) == 1, v
+    # a variant with more runs than a group holds is split in groups of that size
+    assert [len(g) for g in schedule.plan_groups(d, states, 2)][:3] == [2, 1, 2]
 
 
 def test_group_size_follows_the_executor():
