@@ -48,6 +48,22 @@ _ALIGN = 64
 _BLOCK = 16
 """A parameter is one stacked leaf when each seed's block is a multiple of this many floats (64 bytes)."""
 
+_SMALL_BMM = 400
+"""ATen computes a batched product whose ``rows * contraction * columns`` is below this with its own loop, not
+the BLAS GEMM that ``F.linear`` calls (another summation order): such a layer runs seed by seed."""
+
+
+def _seed_linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Each seed's ``F.linear``: ``x (S, B, in)``, ``w (S, out, in)``, ``b (S, 1, out)`` -> ``(S, B, out)``.
+
+    One ``baddbmm`` over the weights' transposed view (each slice the GEMM ``F.linear`` computes), or seed by
+    seed where ATen would not take the GEMM for a slice (:data:`_SMALL_BMM`, e.g. acting at batch 1 through a
+    narrow layer).
+    """
+    if x.shape[1] * x.shape[2] * w.shape[1] < _SMALL_BMM:
+        return torch.stack([F.linear(x[s], w[s], b[s, 0]) for s in range(x.shape[0])])
+    return torch.baddbmm(b, x, w.transpose(1, 2))
+
 
 class _SeedLinear(torch.autograd.Function):
     """``S`` seeds' ``nn.Linear`` layers, ``(S, B, in) x (S, out, in) + (S, 1, out) -> (S, B, out)``.
@@ -61,7 +77,7 @@ class _SeedLinear(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:  # noqa: D102
         ctx.save_for_backward(x, w)
-        return torch.baddbmm(b, x, w.transpose(1, 2))
+        return _seed_linear(x, w, b)
 
     @staticmethod
     def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # noqa: D102
@@ -115,8 +131,8 @@ class LockstepActor:
     """The actors of ``S`` agents stacked for acting: one call per step serves every agent, bit for bit its own.
 
     A snapshot of the agents' actor weights when built (build it again after their weights change). Acting needs
-    no gradient, so the layers are plain ``baddbmm`` over the weights' transposed view, each seed's slice the
-    GEMM of its ``nn.Linear`` (as :class:`_SeedLinear`'s forward).
+    no gradient, so the layers are :func:`_seed_linear` (as :class:`_SeedLinear`'s forward), each seed's slice
+    the GEMM of its ``nn.Linear``.
     """
 
     def __init__(self, agents: list[SAC], generators: list[torch.Generator]) -> None:
@@ -139,7 +155,7 @@ class LockstepActor:
         self.action_scale, self.action_bias = first.action_scale, first.action_bias
         linears = [a.actor.linear_layers() for a in agents]
         with torch.no_grad():
-            self.w = [torch.stack([ls[i].weight for ls in linears]).transpose(1, 2) for i in range(len(linears[0]))]
+            self.w = [torch.stack([ls[i].weight for ls in linears]) for i in range(len(linears[0]))]
             self.b = [torch.stack([ls[i].bias for ls in linears]).unsqueeze(1) for i in range(len(linears[0]))]
 
     @torch.inference_mode()
@@ -147,8 +163,8 @@ class LockstepActor:
         """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: each seed's :meth:`SAC.act`."""
         h = x
         for w, b in zip(self.w[:-1], self.b[:-1], strict=True):
-            h = F.relu(torch.baddbmm(b, h, w))
-        mean, log_std = torch.baddbmm(self.b[-1], h, self.w[-1]).chunk(2, dim=-1)
+            h = F.relu(_seed_linear(h, w, b))
+        mean, log_std = _seed_linear(h, self.w[-1], self.b[-1]).chunk(2, dim=-1)
         log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         return _actions(mean, log_std, self.generators, deterministic, self.action_scale, self.action_bias)
 

@@ -136,10 +136,12 @@ def test_acting_draws_the_action_of_sample_without_its_log_prob():
             state = after
 
 
-@pytest.mark.parametrize("batch", [1, 16, 100])
-def test_a_lockstep_actor_acts_as_each_agent_alone(batch):
-    """One call for every member: each member's stochastic and deterministic actions and noise stream its own."""
-    agents, states = zip(*(_agent(s, s % 2 == 0) for s in SEEDS), strict=True)  # learned and fixed alpha mixed
+@pytest.mark.parametrize(("batch", "hidden"), [(1, (256, 256)), (16, (256, 256)), (100, (256, 256)), (1, (32, 32))])
+def test_a_lockstep_actor_acts_as_each_agent_alone(batch, hidden):
+    """One call for every member: each member's stochastic and deterministic actions and noise stream its own
+    (at batch 1 through a 32-wide layer, a product ATen would compute by its own loop: seed by seed)."""
+    # learned and fixed alpha mixed
+    agents, states = zip(*(_agent(s, s % 2 == 0, hidden_sizes=hidden) for s in SEEDS), strict=True)
     states = list(states)
     gens = []
     for st in states:

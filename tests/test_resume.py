@@ -290,3 +290,39 @@ def schedule_design(root: Path) -> design.Design:
     from study import schedule
 
     return schedule.resolve_design(dataclasses.replace(design.SMOKE, variants=("core",)), root)
+
+
+def test_a_group_stopped_mid_episode_resumes_to_the_runs_trained_alone(tmp_path, monkeypatch):
+    """A group of mixed members (learned and fixed temperatures, prioritized replay) is stopped while its
+    members write their episode-4 checkpoints (two have written it, two hold episode 2); started again, it catches
+    up and writes each run's files as trained alone."""
+    import json
+
+    from study.group import train_group
+
+    runs = [("core", 3), ("fixed_alpha", 3), ("auto_alpha_high", 3), ("per", 3)]
+    cfgs = [load_config(v, s, {**TINY, "episodes": 6}) for v, s in runs]
+    alone = []
+    for c in cfgs:
+        alone.append(tmp_path / "alone" / c.variant)
+        train_run(c, alone[-1], progress=False)
+    grouped = [tmp_path / "group" / c.variant for c in cfgs]
+    real = checkpoint.save
+
+    def save_then_stop(trainer, path, wall_s, resumed_from=None):
+        real(trainer, path, wall_s, resumed_from)
+        if trainer.episode == 4 and trainer.cfg.variant == "fixed_alpha":
+            raise KeyboardInterrupt  # as a stopped process: nothing after this point runs
+
+    monkeypatch.setattr(checkpoint, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        train_group(cfgs, grouped, progress=False)
+    monkeypatch.setattr(checkpoint, "save", real)
+    assert [checkpoint.read(checkpoint.path_for(g))["episode"] for g in grouped] == [4, 4, 2, 2]
+    assert not any(json.loads((g / "run.json").read_text())["complete"] for g in grouped)
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        for name in ("evals.csv", "train.csv", "actor.safetensors"):
+            assert (a / name).read_bytes() == (g / name).read_bytes(), (g, name)
+    resumed = [json.loads((g / "run.json").read_text()).get("resumed_from") for g in grouped]
+    assert resumed == [[4], [4], [2], [2]]
