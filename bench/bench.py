@@ -14,7 +14,8 @@ Rows:
    backward passes (shapes listed in :func:`matmul_shapes`), each preallocated and timed alone in a loop;
    alone, and per seed of 5 seeds in lockstep (:class:`agents.ensemble.LockstepSAC`, as the study trains);
    and at a real training state, per seed in lockstep and alone, and alone trained without flushing subnormal
-   floats (:func:`bench_trained_update`).
+   floats (:func:`bench_trained_update`); and per seed in lockstep groups of 5, 10 and 25 seeds, side by side
+   with the floor (:func:`bench_group_sizes`).
 3. evaluation of 100 test episodes x 100 steps: :class:`study.envs.EvalEnvs` (one batched policy call per step,
    the fast step) vs a plain loop, one env and one policy call at a time, through ``env.step``.
 4. a scaled protocol run of core (``--episodes``, same cadence) vs the study's Stable-Baselines3 run
@@ -51,6 +52,8 @@ from study.config import load_config
 from study.train import Trainer, train_run
 
 ROOT = Path(__file__).resolve().parents[1]
+ROWS = ("env", "update", "group_sizes", "trained_update", "eval", "protocol", "group_run", "memory")
+"""The rows ``--skip`` and ``--only`` name, in the order they are measured."""
 B, OBS, GOAL, ACT, H, E = 64, 10, 3, 4, 256, 2
 PROTOCOL_EPISODES = 500
 N_CORES = 2
@@ -256,6 +259,41 @@ def bench_lockstep(reps: int, n_seeds: int = 5, n: int = 100) -> dict[str, float
     return {"per_seed_s": ours, "floor_s": floor, "ratio": ratio, "n_seeds": S}
 
 
+GROUP_SIZES = (5, 10, 25)
+"""The lockstep group sizes of the group-size rows."""
+
+
+def bench_group_sizes(reps: int, sizes: tuple[int, ...] = GROUP_SIZES, n: int = 40) -> dict[str, object]:
+    """Per-seed time of one lockstep update in groups of each of ``sizes`` seeds, and the matmul floor, all
+    interleaved in every repetition (so that the load hits every size alike); medians over ``reps``."""
+    locks = {S: (lockstep_agents(S), lockstep_batch(S)) for S in sizes}
+    for lock, batch in locks.values():
+        for _ in range(3):
+            lock.update(*batch)
+
+    def per_seed(S: int) -> float:
+        lock, batch = locks[S]
+        t = time.perf_counter()
+        for _ in range(n):
+            lock.update(*batch)
+        return (time.perf_counter() - t) / n / S
+
+    times: dict[int, list[float]] = {S: [] for S in sizes}
+    floors: list[float] = []
+    for _ in range(reps):
+        for S in sizes:
+            times[S].append(per_seed(S))
+        floors.append(matmul_floor())
+    rows = {
+        str(S): {
+            "per_seed_s": statistics.median(ts),
+            "ratio": statistics.median(t / f for t, f in zip(ts, floors, strict=True)),
+        }
+        for S, ts in times.items()
+    }
+    return {"sizes": rows, "floor_s": statistics.median(floors)}
+
+
 def trained_trainers(seeds: list[int], episodes: int, flush: bool = True) -> list[Trainer]:
     """Core runs of ``seeds`` trained ``episodes`` episodes each (alone: the same state a group reaches), with
     subnormal floats flushed as the study trains, or (``flush=False``) as training did before it flushed them."""
@@ -431,6 +469,7 @@ def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, floa
     last = [r.evals[-1]["success_rate"] for r in results]
     return {
         "n_seeds": n_seeds,
+        "episodes": episodes,
         "wall_s": wall,
         "per_seed_s": wall / n_seeds,
         "extrapolated_per_seed_s": extrapolated / n_seeds,
@@ -533,12 +572,13 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--reps", type=int, default=5, help="repetitions of each micro-benchmark (median)")
     p.add_argument("--eval-reps", type=int, default=3, help="repetitions of the evaluation benchmark")
-    p.add_argument("--episodes", type=int, default=60, help="episodes of the scaled protocol run")
+    p.add_argument("--episodes", type=int, default=40, help="episodes of the scaled protocol runs (ours, SB3)")
+    p.add_argument("--group-episodes", type=int, default=25, help="episodes of the scaled group run")
     p.add_argument("--eval-interval", type=int, default=20, help="evaluation cadence of the protocol runs")
     p.add_argument("--seed", type=int, default=42)
     p.add_argument("--group-seeds", type=int, default=5, help="seeds of the lockstep group (the study's groups: 5)")
-    skippable = "env,update,trained_update,eval,protocol,group_run,memory"
-    p.add_argument("--skip", default="", help=f"comma-separated rows to skip: {skippable}")
+    p.add_argument("--skip", default="", help=f"comma-separated rows to skip: {','.join(ROWS)}")
+    p.add_argument("--only", default="", help="comma-separated rows to measure, the others skipped (a quick run)")
     p.add_argument("--json", type=Path, help="also write the measurements here")
     p.add_argument("--out", type=Path, help="keep the table (table.md) and the measurements (bench.json) in DIR")
     p.add_argument("--memory-child", help=argparse.SUPPRESS)
@@ -563,6 +603,12 @@ def main(argv: list[str] | None = None) -> None:
         return
     configure_cpu(1)  # as every study job: one thread, subnormals flushed
     skip = set(filter(None, args.skip.split(",")))
+    only = set(filter(None, args.only.split(",")))
+    unknown = sorted((skip | only) - set(ROWS))
+    if unknown:
+        p.error(f"unknown row(s) {', '.join(unknown)}: the rows are {', '.join(ROWS)}")
+    if only:
+        skip |= set(ROWS) - only
     r: dict[str, dict] = {"args": {"episodes": args.episodes, "reps": args.reps, "seed": args.seed}}
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
 
@@ -579,6 +625,10 @@ def main(argv: list[str] | None = None) -> None:
         r["update"] = bench_update(args.reps)
         save()
         r["lockstep"] = bench_lockstep(args.reps, args.group_seeds)
+        save()
+    if "group_sizes" not in skip:
+        log(f"update in lockstep groups of {', '.join(map(str, GROUP_SIZES))} seeds ...")
+        r["group_sizes"] = bench_group_sizes(args.reps)
         save()
     if "trained_update" not in skip:
         log("update at a trained state ...")
@@ -599,8 +649,8 @@ def main(argv: list[str] | None = None) -> None:
         except ImportError as e:  # study.sb3.SB3MissingError names the install command
             log(str(e))
     if "group_run" not in skip:
-        log(f"protocol run, {args.episodes} episodes: a group of {args.group_seeds} seeds in lockstep ...")
-        r["group_run"] = run_group(args.episodes, args.group_seeds, args.eval_interval)
+        log(f"protocol run, {args.group_episodes} episodes: a group of {args.group_seeds} seeds in lockstep ...")
+        r["group_run"] = run_group(args.group_episodes, args.group_seeds, args.eval_interval)
         save()
     if "memory" not in skip:
         log("memory ...")
@@ -642,6 +692,11 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         en = r["lockstep"]
         what = f"  in lockstep, {en['n_seeds']} seeds (as the study trains), per seed"
         add((what, ms(en["per_seed_s"]), ms(en["floor_s"]), f"{en['ratio']:.2f}x", "<= 2x"))
+    if "group_sizes" in r:
+        gs = r["group_sizes"]
+        for k, (size, row) in enumerate(gs["sizes"].items()):
+            what = f"{'  ' if k else ''}SAC update in lockstep, group of {size} seeds (side by side), per seed"
+            add((what, ms(row["per_seed_s"]), ms(gs["floor_s"]), f"{row['ratio']:.2f}x", "<= 2x" if k else ""))
     if "trained_update" in r:
         tu = r["trained_update"]
         what = f"at a trained state (core, {tu['episodes']} episodes): in lockstep, {tu['n_seeds']} seeds, per seed"
@@ -692,10 +747,10 @@ def table(r: dict[str, dict], args: argparse.Namespace) -> str:
         add(("  one evaluation (100 episodes)", ms(o["eval_s_each"]), ms(s["eval_s_each"]), ratio, ""))
     if "group_run" in r and "sb3" in r:
         en, s = r["group_run"], r["sb3"]
-        what = f"  a group of {en['n_seeds']} seeds in one process (as the study trains): per seed"
-        add((what, ms(en["per_seed_s"]), ms(s["wall_s"]), f"{en['per_seed_s'] / s['wall_s']:.2f}x", "<= 0.4x"))
+        episodes = en.get("episodes", args.episodes)
+        what = f"  a group of {en['n_seeds']} seeds in one process, {episodes} episodes: per seed, extrapolated"
         ratio = f"{en['extrapolated_per_seed_s'] / s['extrapolated_s']:.2f}x"
-        add(("    extrapolated, per seed", ms(en["extrapolated_per_seed_s"]), ms(s["extrapolated_s"]), ratio, ""))
+        add((what, ms(en["extrapolated_per_seed_s"]), ms(s["extrapolated_s"]), ratio, "<= 0.4x"))
         add(
             (
                 "    mean success of its seeds at the last evaluation",

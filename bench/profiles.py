@@ -8,7 +8,8 @@ runs with one thread, as every study job does. Three profiles:
    of :func:`bench.matmul_floor` (the update's 28 matrix products alone, operands preallocated and hot);
 2. one evaluation (100 test episodes x 100 steps, :class:`study.envs.EvalEnvs`) with a trained policy (the
    committed ``results/runs/core/seed-<seed>`` actor when it is there, else a fresh one), by ``cProfile``: the
-   seconds inside ``mj_step``, inside the blocked gripper's ``mj_forward``, in the policy, and the rest;
+   seconds inside ``mj_step``, inside the positions recomputed after the gripper is blocked
+   (``mj_kinematics`` and ``mj_comPos``), in the policy, and the rest;
 3. the training env step (:class:`study.fastobs.FastFetch`, random actions), split the same way.
 
 The profilers add their own overhead to the Python side (the "rest" rows); the totals without a profiler are
@@ -84,7 +85,7 @@ def profile_update(n_seeds: int, n: int = 50) -> str:
 
 
 def split(fn: Callable[[], float], policy_name: str | None) -> tuple[float, dict[str, float]]:
-    """``fn``'s wall time without a profiler, and its cProfile seconds in mj_step, mj_forward, the policy.
+    """``fn``'s wall time without a profiler, and its cProfile seconds in mj_step, the positions, the policy.
 
     ``fn`` returns the seconds of its own that are not to be counted (the env resets between episodes); they
     are taken out of both totals, each as that run of ``fn`` measured them.
@@ -96,10 +97,11 @@ def split(fn: Callable[[], float], policy_name: str | None) -> tuple[float, dict
     uncounted = prof.runcall(fn)
     st = pstats.Stats(prof).stats  # (file, line, name) -> (cc, nc, tottime, cumtime, callers)
     total = max(v[3] for v in st.values()) - uncounted
-    got = {"mj_step": 0.0, "mj_forward": 0.0, "policy": 0.0}
+    got = {"mj_step": 0.0, "positions": 0.0, "policy": 0.0}
+    builtins = {"mj_step": "mj_step", "mj_forward": "positions", "mj_kinematics": "positions", "mj_comPos": "positions"}
     for (_, _, name), (_, _, tt, ct, _) in st.items():
-        for k in ("mj_step", "mj_forward"):
-            if name == f"<built-in method mujoco._functions.{k}>":
+        for fn, k in builtins.items():
+            if name == f"<built-in method mujoco._functions.{fn}>":
                 got[k] += tt
         if policy_name is not None and name == policy_name:
             got["policy"] += ct
@@ -111,7 +113,7 @@ def split(fn: Callable[[], float], policy_name: str | None) -> tuple[float, dict
 def split_rows(wall: float, got: dict[str, float], unit: float) -> list[tuple[str, ...]]:
     names = {
         "mj_step": "mj_step x20 (the physics)",
-        "mj_forward": "mj_forward after the gripper is blocked (the env's step callback)",
+        "positions": "mj_kinematics + mj_comPos after the gripper is blocked (the env's step callback)",
         "policy": "the batched policy (one call per step for all 100 episodes)",
         "rest": "the rest: action, mocap, observation, success (Python, numpy)",
     }

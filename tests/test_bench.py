@@ -7,6 +7,8 @@ import math
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
 import profiles  # noqa: E402
@@ -53,6 +55,20 @@ def test_profiles_find_the_physics_and_the_update_operators():
     assert float(matmul.split("|")[2].split()[0]) > 0  # the profiler's bmm/baddbmm events were matched
     step = profiles.profile_env_step(n=100)
     rows = {r[1].split()[0]: r for r in (line.split("|") for line in step.splitlines() if line.startswith("| "))}
-    seconds = {k: float(rows[k][2]) for k in ("mj_step", "mj_forward", "the")}  # "the rest"
-    assert seconds["mj_forward"] > 0  # the builtins were found by name in cProfile's table
+    seconds = {k: float(rows[k][2]) for k in ("mj_step", "mj_kinematics", "the")}  # "the rest"
+    assert seconds["mj_kinematics"] > 0  # the builtins were found by name in cProfile's table
     assert seconds["mj_step"] == max(seconds.values())  # 20 substeps of physics outweigh the rest of a step
+
+
+def test_group_size_rows_and_the_quick_mode(capsys):
+    r = {"group_sizes": bench.bench_group_sizes(reps=1, sizes=(2, 3), n=1)}
+    assert set(r["group_sizes"]["sizes"]) == {"2", "3"} and r["group_sizes"]["floor_s"] > 0
+    assert all(row["per_seed_s"] > 0 and row["ratio"] > 0 for row in r["group_sizes"]["sizes"].values())
+    text = bench.table(r, argparse.Namespace(episodes=60, seed=42))
+    assert "group of 2 seeds (side by side), per seed" in text and "group of 3 seeds" in text
+    with pytest.raises(SystemExit):
+        bench.main(["--only", "env,bogus"])
+    assert "unknown row(s) bogus" in capsys.readouterr().err
+    bench.main(["--only", "env", "--reps", "1"])  # one row measured, the others skipped
+    out = capsys.readouterr().out
+    assert "env step (FastFetch) vs mj_step x20" in out and "SAC update" not in out and "evaluation" not in out

@@ -147,3 +147,62 @@ def test_a_diverging_member_fails_alone_and_the_others_finish(tmp_path, monkeypa
     assert "episode 3" in meta["reason"]
     for a, g in zip(alone, [grouped[0], grouped[2]], strict=True):
         _same_files(a, g)
+
+
+MEMORY_SCRIPT = """
+import json, sys, tempfile
+from pathlib import Path
+import numpy as np
+from agents import configure_cpu
+from study import checkpoint
+from study.config import load_config
+from study.train import Trainer
+
+def status(key):
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+
+configure_cpu(1)
+tmp = Path(tempfile.mkdtemp())
+keep, out = [], {}
+for k, v in enumerate(["core", "core", "per", "future_k4", "large_buffer"]):  # the first pays the one-time costs
+    before = status("VmRSS")
+    t = Trainer(load_config(v, k))
+    t.eval_envs.reset()
+    t.collect_episode()
+    buf = t.buffer
+    for a in vars(buf).values():
+        if isinstance(a, np.ndarray):
+            a.fill(a.flat[0] if a.size else 0)  # every page written: the buffer as if full
+    buf.size = buf.capacity
+    member = status("VmRSS") - before
+    Path("/proc/self/clear_refs").write_text("5")  # the peak from here on
+    at = status("VmRSS")
+    checkpoint.save(t, tmp / "ck.pt", 0.0)
+    out[f"{v}-{k}"] = {"member": member, "checkpoint": status("VmHWM") - at, "buffer": buf.nbytes}
+    keep.append(t)
+print(json.dumps(out))
+"""
+
+
+def test_memory_of_each_kind_of_member_and_of_its_checkpoint():
+    """A group's peak memory is its process plus, per member, its trainer with a full buffer, plus the largest
+    member's checkpoint while it is written (members write theirs one after another). Measured in a fresh process:
+    a member of core's buffer size (core, per, future_k4) stays under 100 MiB, a large_buffer member under its
+    138 MiB buffer + 100 MiB, and writing a checkpoint takes at most twice the buffer + 32 MiB on top."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT], capture_output=True, text=True, check=True)
+    m = json.loads(res.stdout.strip().splitlines()[-1])
+    mib = 2**20
+    for name, row in m.items():
+        print(f"{name}: member {row['member'] / mib:.0f} MiB, checkpoint +{row['checkpoint'] / mib:.0f} MiB")
+    for name in ("core-1", "per-2", "future_k4-3"):
+        assert m[name]["member"] < 100 * mib, name
+    large = m["large_buffer-4"]
+    assert 0.9 * large["buffer"] < large["member"] < large["buffer"] + 100 * mib
+    assert large["checkpoint"] > large["buffer"]  # the measurement sees the checkpoint's bytes
+    for name, row in m.items():
+        assert row["checkpoint"] < 2 * row["buffer"] + 32 * mib, name
