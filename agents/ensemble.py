@@ -163,7 +163,7 @@ class LockstepActor:
         """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: each seed's :meth:`SAC.act`."""
         h = x
         for w, b in zip(self.w[:-1], self.b[:-1], strict=True):
-            h = F.relu(_seed_linear(h, w, b))
+            h = F.relu(_seed_linear(h, w, b), inplace=True)
         mean, log_std = _seed_linear(h, self.w[-1], self.b[-1]).chunk(2, dim=-1)
         log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         return _actions(mean, log_std, self.generators, deterministic, self.action_scale, self.action_bias)
@@ -330,7 +330,7 @@ class LockstepSAC:
         """Pre-tanh mean and log-std ``(S, B, A)`` for inputs ``(S, B, in)``."""
         h = x
         for w, b in zip(self.actor_w[:-1], self.actor_b[:-1], strict=True):
-            h = F.relu(_SeedLinear.apply(h, w.value(), b.value()))
+            h = F.relu(_SeedLinear.apply(h, w.value(), b.value()), inplace=True)  # _SeedLinear saves its inputs only
         head = _SeedLinear.apply(h, self.actor_w[-1].value(), self.actor_b[-1].value())
         mean, log_std = head.chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
@@ -341,7 +341,7 @@ class LockstepSAC:
         h = torch.cat([x, a], dim=-1)
         h = h.unsqueeze(1).expand(S, 2, B, h.shape[-1]).reshape(2 * S, B, h.shape[-1])
         for w, b in zip(ws[:-1], bs[:-1], strict=True):
-            h = F.relu(torch.baddbmm(b.value(), h, w.value()))
+            h = F.relu(torch.baddbmm(b.value(), h, w.value()), inplace=True)  # baddbmm saves its inputs only
         return torch.baddbmm(bs[-1].value(), h, ws[-1].value()).view(S, 2, B)
 
     def _aligned(self, x: torch.Tensor) -> bool:
