@@ -229,15 +229,19 @@ def train_job(d: Design, variant: str, seed: int) -> Job:
 
 
 GROUP_SIZE = 15
-"""Runs per group by default (:func:`plan_groups`): three variants of five seeds. At the protocol's settings a
-run in a group of 15 costs about 6.5 minutes of one core (collection and evaluation its own, the update shared:
-its per-seed cost falls from 3.8 ms at 5 members to about 2.7 ms at 15 and flattens beyond), so a group finishes
-in about 2 hours; the 65 runs of our agent then make five groups, which two jobs share about evenly."""
+"""Runs per group by default (:func:`plan_groups`): three variants' five seeds. A member's collection and
+evaluation stay its own while its updates share every operator (their per-seed cost falls with the group's size
+and flattens beyond about 25: ``make bench``'s group-size rows), so at the protocol's settings a run in a group
+of 15 costs about 6 to 7 minutes of one core and the group about 2 hours; the 65 runs of our agent make five
+groups, which two jobs share about evenly."""
 
 
 def group_job(d: Design, states: Sequence[RunState]) -> Job:
     """Executing ``notebooks/train_group.py`` for runs trained together; its notebook and log go to the logs."""
-    name = "group-" + "-".join(f"{s.variant}-{s.seed}" for s in states)
+    by_variant: dict[str, list[str]] = {}  # each variant once, then its seeds: short names for groups of 15
+    for s in states:
+        by_variant.setdefault(s.variant, []).append(str(s.seed))
+    name = "group-" + "-".join(f"{v}-{'-'.join(seeds)}" for v, seeds in by_variant.items())
     return Job(
         key=" + ".join(s.key for s in states),
         notebook="train_group",

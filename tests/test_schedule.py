@@ -206,6 +206,10 @@ def test_the_full_design_trains_whole_variants_per_group_and_sb3_runs_alone(tmp_
     jobs = schedule.training_jobs(d, schedule.plan(d))
     assert [j.notebook for j in jobs] == ["train_group"] * len(whole) + ["train"] * len(sb3) * len(d.seeds)
     assert jobs[1].parameters["runs"] == keys[1] and jobs[1].output.parent == d.logs_dir
+    # a group's log names each variant once, then its seeds: far below the 255 bytes of a file name
+    seeds = "-".join(map(str, d.seeds))
+    assert jobs[0].output.name == "group-" + "-".join(f"{v}-{seeds}" for v in whole[0]) + ".ipynb"
+    assert all(len(j.output.name) < 128 for j in jobs)
     # one run per job when asked, and finished runs never join a group
     assert [j.key for j in schedule.training_jobs(d, schedule.plan(d), 1)][:2] == ["core/seed-3", "core/seed-10"]
 
