@@ -74,8 +74,8 @@ def test_smoke_study_is_complete(smoke):
     d, result = smoke
     assert result.exit_code == 0, result.summary()
     assert job_runs(result.trained) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
-    # trained in lockstep groups of at most five runs that share an agent config (per seed, the variants of
-    # core's agent; each temperature variant's seeds together); Stable-Baselines3 runs alone
+    # trained in lockstep groups of at most GROUP_SIZE runs that share a group key (our agent's variants, each
+    # variant's seeds whole in one group); Stable-Baselines3 runs alone
     for r in result.trained:
         runs = r.job.key.split(" + ")
         sb3 = [k for k in runs if schedule.run_config(d, *_variant_seed(k)).implementation == "sb3"]
