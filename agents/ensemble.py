@@ -9,6 +9,10 @@ operator serves all seeds: the actor's linear layers become ``torch.baddbmm`` ov
 seeds of each seed's own loss (so each seed's gradient is exactly its own loss's), and one fused Adam step serves each
 stacked parameter (Adam and the Polyak update are elementwise: a seed's numbers depend only on its own slices).
 
+The agents share their network shapes and optimizer settings; the temperature's settings (:data:`PER_MEMBER`:
+learned or fixed, initial alpha, target entropy) are each member's own. :class:`LockstepActor` serves acting
+the same way (one call per step for every member).
+
 It is built from ``S`` :class:`agents.sac.SAC` agents and a generator per agent holding the torch RNG state
 the agent would draw its noise from, and it writes its state back into them (:meth:`LockstepSAC.write_back`),
 so a seed trained in a group is the same run, bit for bit, as the seed trained alone: ``tests/test_ensemble.py``
