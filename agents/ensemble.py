@@ -9,6 +9,10 @@ operator serves all seeds: the actor's linear layers become ``torch.baddbmm`` ov
 seeds of each seed's own loss (so each seed's gradient is exactly its own loss's), and one fused Adam step serves each
 stacked parameter (Adam and the Polyak update are elementwise: a seed's numbers depend only on its own slices).
 
+The agents share their network shapes and optimizer settings; the temperature's settings (:data:`PER_MEMBER`:
+learned or fixed, initial alpha, target entropy) are each member's own. :class:`LockstepActor` serves acting
+the same way (one call per step for every member).
+
 It is built from ``S`` :class:`agents.sac.SAC` agents and a generator per agent holding the torch RNG state
 the agent would draw its noise from, and it writes its state back into them (:meth:`LockstepSAC.write_back`),
 so a seed trained in a group is the same run, bit for bit, as the seed trained alone: ``tests/test_ensemble.py``
@@ -34,17 +38,35 @@ CPU only.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch.nn import functional as F
 
-from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_gaussian
-from agents.sac import SAC, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
+from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_action, squashed_gaussian
+from agents.sac import SAC, SACConfig, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
 
 _ALIGN = 64
 """Elementwise transcendental operators run on the whole stack when each seed's block is a multiple of this."""
 
 _BLOCK = 16
 """A parameter is one stacked leaf when each seed's block is a multiple of this many floats (64 bytes)."""
+
+_SMALL_BMM = 400
+"""ATen computes a batched product whose ``rows * contraction * columns`` is below this with its own loop, not
+the BLAS GEMM that ``F.linear`` calls (another summation order): such a layer runs seed by seed."""
+
+
+def _seed_linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Each seed's ``F.linear``: ``x (S, B, in)``, ``w (S, out, in)``, ``b (S, 1, out)`` -> ``(S, B, out)``.
+
+    One ``baddbmm`` over the weights' transposed view (each slice the GEMM ``F.linear`` computes), or seed by
+    seed where ATen would not take the GEMM for a slice (:data:`_SMALL_BMM`, e.g. acting at batch 1 through a
+    narrow layer).
+    """
+    if x.shape[1] * x.shape[2] * w.shape[1] < _SMALL_BMM:
+        return torch.stack([F.linear(x[s], w[s], b[s, 0]) for s in range(x.shape[0])])
+    return torch.baddbmm(b, x, w.transpose(1, 2))
 
 
 class _SeedLinear(torch.autograd.Function):
@@ -59,7 +81,7 @@ class _SeedLinear(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:  # noqa: D102
         ctx.save_for_backward(x, w)
-        return torch.baddbmm(b, x, w.transpose(1, 2))
+        return _seed_linear(x, w, b)
 
     @staticmethod
     def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # noqa: D102
@@ -68,6 +90,93 @@ class _SeedLinear(torch.autograd.Function):
         dw = torch.bmm(g.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
         db = g.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
         return dx, dw, db
+
+
+PER_MEMBER = ("alpha_init", "learn_alpha", "target_entropy")
+"""The agent settings that may differ between the members of one lockstep group: the temperature's."""
+
+
+def shared_config(cfg: SACConfig) -> SACConfig:
+    """``cfg`` with the :data:`PER_MEMBER` settings at their defaults: what the members of a group must share."""
+    return dataclasses.replace(cfg, **{f.name: f.default for f in dataclasses.fields(cfg) if f.name in PER_MEMBER})
+
+
+def _aligned(x: torch.Tensor, act_dim: int) -> bool:
+    """Whether each seed's block of an ``(S, B, act_dim)`` action tensor is a multiple of :data:`_ALIGN`."""
+    return (x.shape[1] * act_dim) % _ALIGN == 0
+
+
+def _actions(
+    mean: torch.Tensor,
+    log_std: torch.Tensor,
+    generators: list[torch.Generator],
+    deterministic: bool,
+    scale: torch.Tensor,
+    bias: torch.Tensor,
+) -> torch.Tensor:
+    """Each seed's action ``(S, B, A)`` from its pre-tanh mean and log-std ``(S, B, A)``, as its agent acts alone.
+
+    Stochastic: seed ``s``'s noise is ``randn`` from ``generators[s]`` (the draw the lone agent makes from the
+    global generator), then :func:`agents.networks.squashed_action`; deterministic: ``tanh(mean)``, scaled.
+    The elementwise operators run on the whole stack only when each seed's block is aligned (module docstring).
+    """
+    A = mean.shape[-1]
+    if deterministic:
+        if _aligned(mean, A):
+            return torch.tanh(mean) * scale + bias
+        return torch.stack([torch.tanh(m) * scale + bias for m in mean])
+    eps = [torch.randn(mean.shape[1:], generator=g) for g in generators]
+    if _aligned(mean, A):
+        return squashed_action(mean, log_std, torch.stack(eps), scale, bias)
+    return torch.stack([squashed_action(mean[s], log_std[s], e, scale, bias) for s, e in enumerate(eps)])
+
+
+class LockstepActor:
+    """The actors of ``S`` agents stacked for acting: one call per step serves every agent, bit for bit its own.
+
+    A snapshot of the agents' actor weights when built (build it again after their weights change). Acting needs
+    no gradient, so the layers are :func:`_seed_linear` (as :class:`_SeedLinear`'s forward), each seed's slice
+    the GEMM of its ``nn.Linear``.
+    """
+
+    def __init__(self, agents: list[SAC], generators: list[torch.Generator]) -> None:
+        """Stack the actors of ``agents`` (one network shape, CPU); seed ``s`` draws noise from ``generators[s]``."""
+        if not agents or len(generators) != len(agents):
+            raise ValueError("a lockstep actor needs at least one agent and one generator per agent")
+        if len({_shape(a) for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
+            raise ValueError("a lockstep actor needs agents of one network shape on the CPU")
+        first = agents[0].actor
+        if any(
+            not (
+                torch.equal(a.actor.action_scale, first.action_scale)
+                and torch.equal(a.actor.action_bias, first.action_bias)
+            )
+            for a in agents
+        ):
+            raise ValueError("a lockstep actor needs agents of one action space")
+        self.generators = list(generators)
+        self.act_dim = agents[0].cfg.act_dim
+        self.action_scale, self.action_bias = first.action_scale, first.action_bias
+        linears = [a.actor.linear_layers() for a in agents]
+        with torch.no_grad():
+            self.w = [torch.stack([ls[i].weight for ls in linears]) for i in range(len(linears[0]))]
+            self.b = [torch.stack([ls[i].bias for ls in linears]).unsqueeze(1) for i in range(len(linears[0]))]
+
+    @torch.inference_mode()
+    def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: each seed's :meth:`SAC.act`."""
+        h = x
+        for w, b in zip(self.w[:-1], self.b[:-1], strict=True):
+            h = F.relu(_seed_linear(h, w, b), inplace=True)
+        mean, log_std = _seed_linear(h, self.w[-1], self.b[-1]).chunk(2, dim=-1)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return _actions(mean, log_std, self.generators, deterministic, self.action_scale, self.action_bias)
+
+
+def _shape(agent: SAC) -> tuple[int, int, int, tuple[int, ...]]:
+    """What fixes an agent's network shapes: input, goal and action sizes, hidden widths."""
+    c = agent.cfg
+    return (c.obs_dim, c.goal_dim, c.act_dim, tuple(c.hidden_sizes))
 
 
 class _Param:
@@ -125,14 +234,21 @@ class LockstepSAC:
         """
         if not agents:
             raise ValueError("a lockstep group needs at least one agent")
-        if len({a.cfg for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
-            raise ValueError("a lockstep group needs agents of one SACConfig on the CPU")
+        if len({shared_config(a.cfg) for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
+            raise ValueError(
+                "a lockstep group needs agents of one SACConfig on the CPU (they may differ only in "
+                + ", ".join(PER_MEMBER)
+                + ")"
+            )
         if len(generators) != len(agents):
             raise ValueError("one generator per agent")
         self.agents = agents
         self.cfg = cfg = agents[0].cfg
         self.n_seeds = len(agents)
-        self.target_entropy = agents[0].target_entropy
+        # the temperature, member by member: learned (a log-alpha leaf each, their Adam) or fixed at alpha_init
+        self.learned = [s for s, a in enumerate(agents) if a.cfg.learn_alpha]
+        self.alpha_leaves = [agents[s].log_alpha.detach().clone().requires_grad_(True) for s in self.learned]
+        self.target_entropy = torch.tensor([[agents[s].target_entropy] for s in self.learned])  # (L, 1)
         self.generators = list(generators)
         first = agents[0].actor
         self.action_scale, self.action_bias = first.action_scale, first.action_bias
@@ -149,7 +265,6 @@ class LockstepSAC:
         self.target_b = [
             _Param([a.critic_target.linear_layers()[i].bias for a in agents], "members", False) for i in range(n)
         ]
-        self.log_alpha = _Param([a.log_alpha for a in agents], "stack", cfg.learn_alpha)
         # the same parameter order as the lone agent's optimizers
         self.actor_groups = [p for pair in zip(self.actor_w, self.actor_b, strict=True) for p in pair]
         self.critic_groups = [p for pair in zip(self.critic_w, self.critic_b, strict=True) for p in pair]
@@ -160,8 +275,8 @@ class LockstepSAC:
         cpu = torch.device("cpu")
         self.actor_optimizer = make_adam(self.actor_params, cfg.actor_lr, cpu)
         self.critic_optimizer = make_adam(self.critic_params, cfg.critic_lr, cpu)
-        self.alpha_optimizer = make_adam(self.log_alpha.leaves, cfg.alpha_lr, cpu) if cfg.learn_alpha else None
-        self._fixed_alpha = torch.full((self.n_seeds,), cfg.alpha_init)
+        self.alpha_optimizer = make_adam(self.alpha_leaves, cfg.alpha_lr, cpu) if self.learned else None
+        self._fixed_alpha = [a._fixed_alpha for a in agents]  # each 0-d, exactly its alpha_init as alone
         self._load_optimizer_states()
 
     # -- the agents' state in and out -----------------------------------------------------------------------
@@ -169,8 +284,6 @@ class LockstepSAC:
         """(agent's parameters, the matching groups, optimizer name) per optimizer, in parameter order."""
         pairs = [(agent.actor_params, self.actor_groups, "actor_optimizer")]
         pairs.append((agent.critic_params, self.critic_groups, "critic_optimizer"))
-        if self.alpha_optimizer is not None:
-            pairs.append(([agent.log_alpha], [self.log_alpha], "alpha_optimizer"))
         return pairs
 
     def _load_optimizer_states(self) -> None:
@@ -186,6 +299,12 @@ class LockstepSAC:
                 moments = {key: group.join_states([st[key] for st in states]) for key in ("exp_avg", "exp_avg_sq")}
                 for i, leaf in enumerate(group.leaves):
                     mine.state[leaf] = {"step": states[0]["step"].clone()} | {k2: v[i] for k2, v in moments.items()}
+        states = [self.agents[s].alpha_optimizer.state.get(self.agents[s].log_alpha) for s in self.learned]
+        if any(states):
+            if not all(states) or len({float(st["step"]) for st in states}) != 1:
+                raise ValueError("lockstep agents must have taken the same number of optimizer steps")
+            for leaf, st in zip(self.alpha_leaves, states, strict=True):
+                self.alpha_optimizer.state[leaf] = {k: v.clone() for k, v in st.items()}
 
     @torch.no_grad()
     def write_back(self) -> None:
@@ -203,13 +322,19 @@ class LockstepSAC:
                         }
             for p, group in zip(agent.target_params, self.target_groups, strict=True):
                 p.copy_(group.take(group.leaf(s), s).reshape(p.shape))
+        for s, leaf in zip(self.learned, self.alpha_leaves, strict=True):
+            agent = self.agents[s]
+            agent.log_alpha.copy_(leaf)
+            st = self.alpha_optimizer.state.get(leaf)
+            if st:
+                agent.alpha_optimizer.state[agent.log_alpha] = {k: v.clone() for k, v in st.items()}
 
     # -- the networks ---------------------------------------------------------------------------------------
     def _actor(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pre-tanh mean and log-std ``(S, B, A)`` for inputs ``(S, B, in)``."""
         h = x
         for w, b in zip(self.actor_w[:-1], self.actor_b[:-1], strict=True):
-            h = F.relu(_SeedLinear.apply(h, w.value(), b.value()))
+            h = F.relu(_SeedLinear.apply(h, w.value(), b.value()), inplace=True)  # _SeedLinear saves its inputs only
         head = _SeedLinear.apply(h, self.actor_w[-1].value(), self.actor_b[-1].value())
         mean, log_std = head.chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
@@ -220,11 +345,11 @@ class LockstepSAC:
         h = torch.cat([x, a], dim=-1)
         h = h.unsqueeze(1).expand(S, 2, B, h.shape[-1]).reshape(2 * S, B, h.shape[-1])
         for w, b in zip(ws[:-1], bs[:-1], strict=True):
-            h = F.relu(torch.baddbmm(b.value(), h, w.value()))
+            h = F.relu(torch.baddbmm(b.value(), h, w.value()), inplace=True)  # baddbmm saves its inputs only
         return torch.baddbmm(bs[-1].value(), h, ws[-1].value()).view(S, 2, B)
 
     def _aligned(self, x: torch.Tensor) -> bool:
-        return (x.shape[1] * self.cfg.act_dim) % _ALIGN == 0
+        return _aligned(x, self.cfg.act_dim)
 
     def _sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterized actions ``(S, B, A)`` and log-probabilities ``(S, B)``, seed ``s``'s noise its own."""
@@ -236,26 +361,20 @@ class LockstepSAC:
         out = [squashed_gaussian(mean[s], log_std[s], e, scale, bias) for s, e in enumerate(eps)]
         return torch.stack([a for a, _ in out]), torch.stack([lp for _, lp in out])
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: one call for every seed."""
-        if not deterministic:
-            return self._sample(x)[0]
-        mean, _ = self._actor(x)
-        if self._aligned(x):
-            return torch.tanh(mean) * self.action_scale + self.action_bias
-        return torch.stack([torch.tanh(m) * self.action_scale + self.action_bias for m in mean])
+        mean, log_std = self._actor(x)
+        return _actions(mean, log_std, self.generators, deterministic, self.action_scale, self.action_bias)
 
     # -- the update -----------------------------------------------------------------------------------------
     @property
     def alpha(self) -> torch.Tensor:
-        """Each seed's temperature ``(S,)``, no gradient."""
-        if self.alpha_optimizer is None:
-            return self._fixed_alpha
-        return torch.stack([self._log_alpha(s).detach().exp() for s in range(self.n_seeds)])
-
-    def _log_alpha(self, s: int) -> torch.Tensor:
-        return self.log_alpha.take(self.log_alpha.leaf(s), s)
+        """Each seed's temperature ``(S,)``, no gradient: ``exp(log_alpha)`` seed by seed, or its fixed value."""
+        alpha = list(self._fixed_alpha)
+        for s, leaf in zip(self.learned, self.alpha_leaves, strict=True):
+            alpha[s] = leaf.detach().exp()
+        return torch.stack(alpha)
 
     def update(
         self,
@@ -297,16 +416,17 @@ class LockstepSAC:
         self.actor_optimizer.step()
 
         log_prob = log_prob.detach()
+        alpha_loss = torch.zeros(S)  # a fixed temperature has no loss, as alone
         if self.alpha_optimizer is not None:
-            exp_log_alpha = torch.stack([self._log_alpha(s).exp() for s in range(S)])  # exp seed by seed
-            alpha_loss = temperature_loss(exp_log_alpha[:, None], log_prob, self.target_entropy)
-            for leaf in self.log_alpha.leaves:
+            learned = self.learned
+            exp_log_alpha = torch.stack([leaf.exp() for leaf in self.alpha_leaves])  # exp seed by seed
+            # each learned seed's loss against its own target entropy ((L, 1): the same bits as its scalar)
+            losses = temperature_loss(exp_log_alpha[:, None], log_prob[learned], self.target_entropy)
+            for leaf in self.alpha_leaves:
                 leaf.grad = None
-            alpha_loss.sum().backward()
+            losses.sum().backward()
             self.alpha_optimizer.step()
-            alpha_loss = alpha_loss.detach()
-        else:
-            alpha_loss = torch.zeros(S)
+            alpha_loss[learned] = losses.detach()
 
         polyak_update(self.target_params, self.critic_params, self.cfg.tau)
         entropy = -log_prob.mean(1)

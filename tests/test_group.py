@@ -60,34 +60,35 @@ def test_a_group_of_the_mechanism_variants_writes_what_each_writes_alone(tmp_pat
         _same_files(a, g)
 
 
-@pytest.mark.parametrize("variant", ["fixed_alpha_low", "auto_alpha_high"])
-def test_temperature_variants_group_across_seeds_and_match_alone(tmp_path, variant):
-    cfgs = _cfgs([(variant, 3), (variant, 42)])
-    alone = _alone(tmp_path, cfgs)
-    grouped = [tmp_path / "group" / str(c.seed) for c in cfgs]
-    train_group(cfgs, grouped, progress=False)
-    for a, g in zip(alone, grouped, strict=True):
-        _same_files(a, g)
+def test_a_group_of_the_default_size_mixing_every_variant_writes_what_each_writes_alone(tmp_path):
+    """GROUP_SIZE runs: every variant of our agent (temperatures learned and fixed, each its own, and every
+    replay), with more seeds of two of them, in one group."""
+    from study import design, schedule
 
-
-def test_fixed_temperature_group_matches_alone(tmp_path):
-    cfgs = _cfgs([("fixed_alpha", 3), ("fixed_alpha", 42)])
+    ours = [v for v in design.FULL.variants if load_config(v, 3).implementation == "ours"]
+    runs = [(v, 3) for v in ours] + [("fixed_alpha_low", 42), ("core", 10), ("auto_alpha_high", 42)]
+    runs = runs[: schedule.GROUP_SIZE]
+    assert len(runs) == schedule.GROUP_SIZE and {"fixed_alpha", "auto_alpha_high", "per", "reservoir"} <= set(ours)
+    cfgs = _cfgs(runs)
     alone = _alone(tmp_path, cfgs)
-    grouped = [tmp_path / "group" / str(c.seed) for c in cfgs]
+    grouped = [tmp_path / "group" / c.variant / str(c.seed) for c in cfgs]
     train_group(cfgs, grouped, progress=False)
     for a, g in zip(alone, grouped, strict=True):
         _same_files(a, g)
 
 
 def test_runs_that_cannot_share_a_group_are_refused_with_the_reason():
-    with pytest.raises(GroupError, match="learn_alpha"):
-        check_groupable(_cfgs([("core", 3), ("fixed_alpha", 3)]))
-    with pytest.raises(GroupError, match="target_entropy"):
-        check_groupable(_cfgs([("core", 3), ("auto_alpha_high", 3)]))
-    with pytest.raises(GroupError, match="alpha_init"):
-        check_groupable(_cfgs([("fixed_alpha", 3), ("fixed_alpha_low", 3)]))
+    core = load_config("core", 3, TINY)
+    with pytest.raises(GroupError, match="hidden_sizes"):
+        check_groupable([core, load_config("core", 10, TINY | {"hidden_sizes": [64, 64]})])
+    with pytest.raises(GroupError, match="updates_per_episode"):
+        check_groupable([core, load_config("no_her", 10, TINY | {"updates_per_episode": 3})])
     with pytest.raises(GroupError, match="twice"):
         check_groupable(_cfgs([("core", 3), ("core", 3)]))
+    with pytest.raises(GroupError, match="no lockstep update"):
+        check_groupable(_cfgs([("core", 3), ("sb3_core", 3)]))
+    # the temperature is each member's own: every temperature variant joins core's group
+    check_groupable(_cfgs([("core", 3), ("fixed_alpha", 3), ("fixed_alpha_low", 3), ("auto_alpha_high", 3)]))
 
 
 def test_a_group_resumes_from_checkpoints_at_different_episodes(tmp_path):
@@ -146,3 +147,62 @@ def test_a_diverging_member_fails_alone_and_the_others_finish(tmp_path, monkeypa
     assert "episode 3" in meta["reason"]
     for a, g in zip(alone, [grouped[0], grouped[2]], strict=True):
         _same_files(a, g)
+
+
+MEMORY_SCRIPT = """
+import json, sys, tempfile
+from pathlib import Path
+import numpy as np
+from agents import configure_cpu
+from study import checkpoint
+from study.config import load_config
+from study.train import Trainer
+
+def status(key):
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+
+configure_cpu(1)
+tmp = Path(tempfile.mkdtemp())
+keep, out = [], {}
+for k, v in enumerate(["core", "core", "per", "future_k4", "large_buffer"]):  # the first pays the one-time costs
+    before = status("VmRSS")
+    t = Trainer(load_config(v, k))
+    t.eval_envs.reset()
+    t.collect_episode()
+    buf = t.buffer
+    for a in vars(buf).values():
+        if isinstance(a, np.ndarray):
+            a.fill(a.flat[0] if a.size else 0)  # every page written: the buffer as if full
+    buf.size = buf.capacity
+    member = status("VmRSS") - before
+    Path("/proc/self/clear_refs").write_text("5")  # the peak from here on
+    at = status("VmRSS")
+    checkpoint.save(t, tmp / "ck.pt", 0.0)
+    out[f"{v}-{k}"] = {"member": member, "checkpoint": status("VmHWM") - at, "buffer": buf.nbytes}
+    keep.append(t)
+print(json.dumps(out))
+"""
+
+
+def test_memory_of_each_kind_of_member_and_of_its_checkpoint():
+    """A group's peak memory is its process plus, per member, its trainer with a full buffer, plus the largest
+    member's checkpoint while it is written (members write theirs one after another). Measured in a fresh process:
+    a member of core's buffer size (core, per, future_k4) stays under 100 MiB, a large_buffer member under its
+    138 MiB buffer + 100 MiB, and writing a checkpoint takes at most twice the buffer + 32 MiB on top."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT], capture_output=True, text=True, check=True)
+    m = json.loads(res.stdout.strip().splitlines()[-1])
+    mib = 2**20
+    for name, row in m.items():
+        print(f"{name}: member {row['member'] / mib:.0f} MiB, checkpoint +{row['checkpoint'] / mib:.0f} MiB")
+    for name in ("core-1", "per-2", "future_k4-3"):
+        assert m[name]["member"] < 100 * mib, name
+    large = m["large_buffer-4"]
+    assert 0.9 * large["buffer"] < large["member"] < large["buffer"] + 100 * mib
+    assert large["checkpoint"] > large["buffer"]  # the measurement sees the checkpoint's bytes
+    for name, row in m.items():
+        assert row["checkpoint"] < 2 * row["buffer"] + 32 * mib, name
