@@ -250,13 +250,15 @@ def package_versions() -> dict[str, str]:
 
 
 def machine() -> dict[str, Any]:
-    """The platform, architecture, CPU model (/proc/cpuinfo ``model name``) and core count of this machine."""
-    from study.numerics import cpu_model
+    """The platform, architecture, CPU model and vendor (/proc/cpuinfo ``model name``, ``vendor_id``) and core
+    count of this machine."""
+    from study.numerics import cpu_model, cpu_vendor
 
     return {
         "platform": platform.platform(),
         "processor": platform.machine(),
         "cpu_model": cpu_model(),
+        "cpu_vendor": cpu_vendor(),
         "cpus": os.cpu_count(),
     }
 

@@ -217,9 +217,28 @@ def test_the_report_builds_unchanged_under_the_pin(tmp_path):
     assert differ == []
 
 
+def first_difference(ours: bytes, theirs: bytes) -> str:
+    """Where two CSV files first differ: 'row R, column C (ours vs theirs)', or 'equal'."""
+    a, b = ours.decode().splitlines(), theirs.decode().splitlines()
+    header = a[0].split(",") if a else []
+    for i, (x, y) in enumerate(zip(a, b, strict=False)):
+        if x != y:
+            for j, (u, v) in enumerate(zip(x.split(","), y.split(","), strict=False)):
+                if u != v:
+                    col = header[j] if j < len(header) else str(j)
+                    return f"row {i}, column {col} ({u} here vs {v} in the fixture)"
+            return f"row {i}"
+    return "equal" if len(a) == len(b) else f"{len(a)} rows here vs {len(b)} in the fixture"
+
+
 @pin_domain
 def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
-    """tests/fixtures/pinned-core-seed42 (see its README): retrained here under the pin, the same bytes."""
+    """tests/fixtures/pinned-core-seed42 (see its README): retrained here under the pin, the same bytes.
+
+    On a CPU of the fixture's vendor the bytes must match. On another vendor the pin is not yet known to suffice
+    (its README says why): there the comparison is made all the same and a difference is reported as an expected
+    failure naming the first differing row and column, so that every machine that runs the suite records the
+    cross-vendor result without failing on half of them."""
     made = json.loads((pinned_run.FIXTURE / "made.json").read_text())
     from study.runs import package_versions
 
@@ -232,13 +251,22 @@ def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     meta = json.loads((tmp_path / "run" / "run.json").read_text())
     assert meta["numerics"]["pinned"] is True and meta["config_hash"] == made["config_hash"]
     made_on, cpu = made["machine"]["cpu_model"], numerics.cpu_model()
-    for name in pinned_run.COMPARED:
-        assert files[name] == (pinned_run.FIXTURE / name).read_bytes(), (
-            f"{name} differs from the fixture made on {made_on!r} (numerics {made['numerics']}); this CPU is "
-            f"{cpu!r} (numerics {meta['numerics']})"
-        )
     actor = hashlib.sha256((tmp_path / "run" / "actor.safetensors").read_bytes()).hexdigest()
     assert files["actor.sha256"].decode().strip() == actor
+    differ = {
+        name: first_difference(files[name], (pinned_run.FIXTURE / name).read_bytes())
+        for name in pinned_run.COMPARED
+        if files[name] != (pinned_run.FIXTURE / name).read_bytes()
+    }
+    if differ and numerics.cpu_vendor() != made["machine"]["cpu_vendor"]:
+        pytest.xfail(
+            f"cross-vendor bytes differ: this CPU {cpu!r} ({numerics.cpu_vendor()}), the fixture's {made_on!r} "
+            f"({made['machine']['cpu_vendor']}): {differ}"
+        )
+    assert not differ, (
+        f"differs from the fixture made on {made_on!r} (numerics {made['numerics']}); this CPU is {cpu!r} "
+        f"(numerics {meta['numerics']}): {differ}"
+    )
 
 
 @pin_domain
