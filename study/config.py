@@ -20,6 +20,7 @@ from typing import Any
 
 from agents.hyperparams import HYPERPARAMS, SACHyperparams
 from study import design
+from study.errors import ConfigError
 
 TRAINING_CODE_VERSION = 2
 """Bump when a change alters what training computes: finished runs with another version become stale."""
@@ -28,10 +29,6 @@ HER_MODES = ("none", "final", "future")
 BUFFER_POLICIES = ("fifo", "reservoir")
 IMPLEMENTATIONS = ("ours", "sb3")
 DEVICES = ("auto", "cpu", "cuda")
-
-
-class ConfigError(ValueError):
-    """A config value or file that cannot be used; the message says what to change."""
 
 
 @dataclass(frozen=True, kw_only=True)

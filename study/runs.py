@@ -33,7 +33,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from study import design
-from study.config import ConfigError
+from study.errors import ConfigError
 
 EVAL_COLUMNS = ("episode", "env_steps", "success_rate", "mean_final_distance")
 TRAIN_COLUMNS = (
