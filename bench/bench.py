@@ -19,7 +19,8 @@ Rows:
 3. evaluation of 100 test episodes x 100 steps: :class:`study.envs.EvalEnvs` (one batched policy call per step,
    the fast step) vs a plain loop, one env and one policy call at a time, through ``env.step``.
 4. a scaled protocol run of core (``--episodes``, same cadence) vs the study's Stable-Baselines3 run
-   (``sb3_core``, :mod:`study.sb3`), extrapolated to 500; alone, and per seed of a group of 5 seeds
+   (``sb3_core``, :mod:`study.sb3`), extrapolated to 500; alone, and per seed of a group as large as the
+   study's groups
    (:func:`study.group.train_group`, as ``make study`` trains).
 5. peak resident memory (``VmHWM``, the process's own high-water mark) of a core and a large_buffer run, each
    in its own subprocess.
@@ -56,6 +57,7 @@ from agents import SAC, SACConfig, configure_cpu  # noqa: E402
 from study import design, envs, fastobs  # noqa: E402
 from study.analysis.compute import run_floor_s  # noqa: E402
 from study.config import load_config  # noqa: E402
+from study.schedule import GROUP_SIZE  # noqa: E402
 from study.train import Trainer, train_run  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -625,7 +627,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--group-episodes", type=int, default=25, help="episodes of the scaled group run")
     p.add_argument("--eval-interval", type=int, default=20, help="evaluation cadence of the protocol runs")
     p.add_argument("--seed", type=int, default=42)
-    p.add_argument("--group-seeds", type=int, default=5, help="seeds of the lockstep group (the study's groups: 5)")
+    p.add_argument(
+        "--group-seeds", type=int, default=GROUP_SIZE, help=f"seeds of the lockstep group (the study's: {GROUP_SIZE})"
+    )
     p.add_argument("--skip", default="", help=f"comma-separated rows to skip: {','.join(ROWS)}")
     p.add_argument("--only", default="", help="comma-separated rows to measure, the others skipped (a quick run)")
     p.add_argument("--json", type=Path, help="also write the measurements here")
