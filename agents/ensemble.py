@@ -44,7 +44,17 @@ import torch
 from torch.nn import functional as F
 
 from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_action, squashed_gaussian
-from agents.sac import SAC, SACConfig, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
+from agents.sac import (
+    DIAGNOSTICS,
+    SAC,
+    SACConfig,
+    actor_loss,
+    critic_loss,
+    make_adam,
+    polyak_update,
+    soft_target,
+    temperature_loss,
+)
 
 _ALIGN = 64
 """Elementwise transcendental operators run on the whole stack when each seed's block is a multiple of this."""
@@ -429,7 +439,12 @@ class LockstepSAC:
             alpha_loss[learned] = losses.detach()
 
         polyak_update(self.target_params, self.critic_params, self.cfg.tau)
-        entropy = -log_prob.mean(1)
-        mean_q = qf.detach().reshape(S, -1).mean(1)
-        diagnostics = torch.stack([qf_loss.detach(), pi_loss.detach(), alpha, alpha_loss, entropy, mean_q], dim=1)
-        return diagnostics, td.detach()
+        values = {
+            "critic_loss": qf_loss.detach(),
+            "actor_loss": pi_loss.detach(),
+            "alpha": alpha,
+            "alpha_loss": alpha_loss,
+            "entropy": -log_prob.mean(1),
+            "mean_q": qf.detach().reshape(S, -1).mean(1),
+        }
+        return torch.stack([values[name] for name in DIAGNOSTICS], dim=1), td.detach()

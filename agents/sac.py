@@ -19,7 +19,10 @@ from agents.hyperparams import SACHyperparams
 from agents.networks import Actor, TwinCritic
 
 DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "mean_q")
-"""Names of the per-update diagnostics returned by :meth:`SAC.update`, in order."""
+"""Names of the per-update diagnostics returned by :meth:`SAC.update`, in order (and by the ensemble's update).
+
+A new one is a name here and its value in each agent's update; the trainer writes it to the train.csv column of
+that name, which the study's run-file schema must register."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -205,10 +208,15 @@ class SAC:
             alpha_loss = torch.zeros((), device=self.device)
 
         polyak_update(self.target_params, self.critic_params, self.cfg.tau)
-        diagnostics = torch.stack(
-            [qf_loss.detach(), pi_loss.detach(), alpha, alpha_loss, -log_prob.mean(), qf.detach().mean()]
-        )
-        return diagnostics, td.detach()
+        values = {
+            "critic_loss": qf_loss.detach(),
+            "actor_loss": pi_loss.detach(),
+            "alpha": alpha,
+            "alpha_loss": alpha_loss,
+            "entropy": -log_prob.mean(),
+            "mean_q": qf.detach().mean(),
+        }
+        return torch.stack([values[name] for name in DIAGNOSTICS]), td.detach()
 
     # -- state for checkpoints and shipped policies -------------------------------------------------------
     def state_dict(self) -> dict[str, object]:

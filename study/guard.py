@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from agents import DIAGNOSTICS, SAC
+from study import schema
 
 
 class NonFiniteError(RuntimeError):
@@ -43,15 +44,18 @@ def check_episode(agent: SAC, values: np.ndarray, episode: int, updates_done: in
 
     Args:
         agent: the agent after the episode's updates.
-        values: ``(n, len(DIAGNOSTICS))`` diagnostics of the episode's ``n`` updates, in order.
+        values: ``(n, len(DIAGNOSTICS))`` diagnostics of the episode's ``n`` updates, in order; those whose
+            train.csv column is ``finite_when_updating`` (:mod:`study.schema`) must be finite.
         episode: the training episode (1-based, as in train.csv).
         updates_done: the run's update counter after the episode (the last row is update ``updates_done``).
     """
     first_update = updates_done - len(values) + 1
-    bad = ~np.isfinite(values).all(axis=1)
+    checked = set(schema.train().flagged("finite_when_updating"))
+    cols = [j for j, n in enumerate(DIAGNOSTICS) if n in checked]
+    bad = ~np.isfinite(values[:, cols]).all(axis=1)
     if bad.any():
         i = int(np.argmax(bad))
-        names = [n for n, v in zip(DIAGNOSTICS, values[i], strict=True) if not math.isfinite(float(v))]
+        names = [n for n, v in zip(DIAGNOSTICS, values[i], strict=True) if n in checked and not math.isfinite(float(v))]
         before = f"; the update before: {_fmt(values[i - 1])}" if i > 0 else ""
         raise NonFiniteError(
             f"non-finite {', '.join(names)} at episode {episode}, update {first_update + i} of the run "

@@ -2,8 +2,10 @@
 
 Layout of ``results/runs/<variant>/seed-<seed>/``:
 
-- ``evals.csv``  one row per evaluation (see ``EVAL_COLUMNS``);
-- ``train.csv``  one row per training episode (see ``TRAIN_COLUMNS``);
+- ``evals.csv``  one row per evaluation;
+- ``train.csv``  one row per training episode;
+- ``eval_goals.csv`` one row per (evaluation, test goal), from training-code version 3 on (the columns of every
+  file, their units and the version from which each is required: :mod:`study.schema`);
 - ``run.json``   resolved config, config hash, training-code version, code commit, package versions, device,
   timings, ``status`` and a ``complete`` flag that is true only in the very last write of a finished run;
 - ``actor.safetensors`` the final actor weights (a shipped policy).
@@ -32,32 +34,15 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from study import design
+from study import design, schema
 from study.errors import ConfigError
 
-EVAL_COLUMNS = ("episode", "env_steps", "success_rate", "mean_final_distance")
-TRAIN_COLUMNS = (
-    "episode",
-    "env_steps",
-    "updates",
-    "train_success",
-    "episode_return",
-    "critic_loss",
-    "actor_loss",
-    "alpha",
-    "alpha_loss",
-    "entropy",
-    "mean_q",
-    "buffer_fill",
-    "sample_age_mean",
-    "sample_age_p90",
-    "relabeled_frac",
-    "relabeled_reward0_frac",
-    "relabel_goal_dist",
-    "per_weight_mean",
-    "per_weight_max",
-    "per_beta",
-)
+EVAL_COLUMNS = schema.EVALS.names
+"""The evals.csv header the current code writes (:data:`study.schema.EVALS`, every registered column)."""
+TRAIN_COLUMNS = schema.TRAIN.names
+"""The train.csv header the current code writes (:data:`study.schema.TRAIN`, every registered column)."""
+EVAL_GOALS_COLUMNS = schema.EVAL_GOALS.names
+"""The eval_goals.csv header the current code writes (:data:`study.schema.EVAL_GOALS`)."""
 PACKAGES = (
     "torch",
     "numpy",
@@ -263,6 +248,53 @@ def machine() -> dict[str, Any]:
     }
 
 
+def run_meta(
+    cfg: Any,
+    status: str,
+    wall_s: float,
+    *,
+    device: str,
+    timings: dict[str, float],
+    eval_wall_s: list[float],
+    episodes_done: int,
+    packages: dict[str, str] | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
+    """The contents of run.json, whoever trained the run (:mod:`study.train`, :mod:`study.sb3`).
+
+    The config ``cfg`` (a :class:`study.config.RunConfig`) with its hash, the training-code version and identity,
+    the commit, the package versions (``packages`` replaces them, e.g. with the SB3 version added), the machine,
+    the numerics in force, ``device``, whether subnormals are flushed, ``status``, ``wall_s``, ``timings`` (with
+    ``eval_wall_s``, the seconds of every evaluation), ``episodes_done``, ``complete`` (true only for a finished
+    run), then ``extra``.
+    """
+    from agents import subnormals_flushed
+    from study import numerics
+    from study.config import TRAINING_CODE_VERSION
+
+    meta = {
+        "variant": cfg.variant,
+        "seed": cfg.seed,
+        "config": cfg.to_dict(),
+        "config_hash": cfg.config_hash(),
+        "code_version": TRAINING_CODE_VERSION,
+        "training_identity": training_identity(),
+        "commit": code_commit(),
+        "packages": package_versions() if packages is None else packages,
+        "machine": machine(),
+        "numerics": numerics.in_force(),
+        "device": device,
+        "subnormals_flushed": subnormals_flushed(),
+        "status": status,
+        "wall_s": round(wall_s, 3),
+        "timings": {k: round(v, 3) for k, v in timings.items()} | {"eval_wall_s": eval_wall_s},
+        "episodes_done": episodes_done,
+        "complete": status == "complete",
+    }
+    meta.update(extra)
+    return meta
+
+
 @dataclass
 class RunResult:
     """What a finished run returns besides its files."""
@@ -291,6 +323,10 @@ class RunFolder:
     @property
     def train_csv(self) -> Path:
         return self.path / "train.csv"
+
+    @property
+    def eval_goals_csv(self) -> Path:
+        return self.path / "eval_goals.csv"
 
     @property
     def run_json(self) -> Path:
@@ -332,13 +368,19 @@ class RunFolder:
 
 
 # -- validation of a finished run folder (the report builder reads nothing that fails it) ----------------------
-LOSS_COLUMNS = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "mean_q")
+LOSS_COLUMNS = schema.TRAIN.flagged("finite_when_updating")
 """train.csv columns that must be finite in every episode that ran gradient updates."""
-COUNTER_COLUMNS = ("episode", "env_steps", "updates", "buffer_fill")
+COUNTER_COLUMNS = schema.TRAIN.flagged("counter")
+"""train.csv columns that hold whole numbers in every row."""
 
 
-def _csv_structure(path: Path, columns: tuple[str, ...]) -> str | None:
-    """Why ``path`` is not a whole CSV written by :func:`csv_bytes` with ``columns``; None when it is."""
+def _csv_structure(path: Path, registry: schema.RunFile, version: int) -> str | None:
+    """Why ``path`` is not a whole CSV written by :func:`csv_bytes` with the columns of ``registry`` that a run of
+    training-code ``version`` may hold; None when it is.
+
+    The header must hold every column the version requires (``since <= version``), may hold newer registered
+    ones, nothing else, and in the registry's order; every line must have one field per header column.
+    """
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
@@ -347,14 +389,23 @@ def _csv_structure(path: Path, columns: tuple[str, ...]) -> str | None:
         return f"{path.name} is truncated (it does not end with a complete line)"
     lines = text[:-1].split("\n")
     header = tuple(lines[0].split(","))
-    if header != columns:
-        missing = [c for c in columns if c not in header]
-        extra = [c for c in header if c not in columns]
+    required = registry.required(version)
+    missing = [c for c in required if c not in header]
+    extra = [c for c in header if c not in registry]
+    if missing or extra:
         what = (f"lacks columns {missing}" if missing else "") + (
             f"{' and ' if missing else ''}has unexpected columns {extra}" if extra else ""
         )
-        return f"{path.name} {what or 'has its columns in another order'} (expected {list(columns)})"
-    n = len(columns)
+        optional = [c for c in registry.names if c not in required]
+        may = f", and may hold {optional}" if optional else ""
+        return (
+            f"{path.name} {what} (a run of training-code version {version} holds {list(required)}{may}, in this "
+            "order: study/schema.py)"
+        )
+    in_order = tuple(c for c in registry.names if c in header)
+    if header != in_order:
+        return f"{path.name} has its columns in another order or twice (expected {list(in_order)}: study/schema.py)"
+    n = len(header)
     for i, line in enumerate(lines[1:], start=2):
         if line.count(",") != n - 1:
             return f"{path.name} line {i} has {line.count(',') + 1} fields, expected {n} (a truncated or edited file)"
@@ -387,7 +438,8 @@ def validate_run(folder: Path, expected_config_hash: str | None, expected_evals:
     (ending with a full line, every line with one field per column) with exactly the expected columns, numeric
     values, finite counters; ``expected_evals`` evaluations at episodes 0, eval_interval, ...; success rates
     finite and in [0, 1]; final distances finite and >= 0; one train.csv row per episode; train success in
-    [0, 1]; no infinite value anywhere; finite losses in every episode that ran gradient updates.
+    [0, 1]; no infinite value anywhere; finite losses in every episode that ran gradient updates;
+    eval_goals.csv whole and numeric where present, and present where the version requires it.
     """
     from study.config import TRAINING_CODE_VERSION, ConfigError, config_from_dict  # config imports nothing of runs
 
@@ -424,16 +476,20 @@ def validate_run(folder: Path, expected_config_hash: str | None, expected_evals:
             f"config hash {meta.get('config_hash')!r} differs from the design's {expected_config_hash!r}: trained "
             "with another config or design (e.g. smoke results, or the variant file changed since); retrain it"
         )
-    problems += _validate_evals(run, cfg, expected_evals)
-    problems += _validate_train(run, cfg)
+    version = meta.get("code_version")
+    version = version if isinstance(version, int) else TRAINING_CODE_VERSION
+    problems += _validate_evals(run, cfg, expected_evals, version)
+    problems += _validate_train(run, cfg, version)
+    problems += _validate_eval_goals(run, version)
     return problems
 
 
-def _validate_evals(run: RunFolder, cfg: Any, expected_evals: int | None) -> list[str]:
+def _validate_evals(run: RunFolder, cfg: Any, expected_evals: int | None, version: int) -> list[str]:
     problems: list[str] = []
     if not run.evals_csv.exists():
         return ["evals.csv is missing"]
-    why = _csv_structure(run.evals_csv, EVAL_COLUMNS)
+    registry = schema.evals()
+    why = _csv_structure(run.evals_csv, registry, version)
     if why:
         return [why]
     df = pd.read_csv(run.evals_csv)
@@ -441,7 +497,7 @@ def _validate_evals(run: RunFolder, cfg: Any, expected_evals: int | None) -> lis
         return problems
     if expected_evals is not None and len(df) != expected_evals:
         problems.append(f"evals.csv has {len(df)} evaluations, the design expects {expected_evals}")
-    if _integers(df, ("episode", "env_steps"), "evals.csv", problems) and cfg is not None:
+    if _integers(df, _present(registry.flagged("counter"), df), "evals.csv", problems) and cfg is not None:
         want = np.arange(len(df)) * cfg.eval_interval
         if not np.array_equal(df["episode"].to_numpy(), want):
             problems.append(f"evals.csv episodes are not 0, {cfg.eval_interval}, {2 * cfg.eval_interval}, ...")
@@ -454,11 +510,12 @@ def _validate_evals(run: RunFolder, cfg: Any, expected_evals: int | None) -> lis
     return problems
 
 
-def _validate_train(run: RunFolder, cfg: Any) -> list[str]:
+def _validate_train(run: RunFolder, cfg: Any, version: int) -> list[str]:
     problems: list[str] = []
     if not run.train_csv.exists():
         return ["train.csv is missing"]
-    why = _csv_structure(run.train_csv, TRAIN_COLUMNS)
+    registry = schema.train()
+    why = _csv_structure(run.train_csv, registry, version)
     if why:
         return [why]
     df = pd.read_csv(run.train_csv)
@@ -470,7 +527,7 @@ def _validate_train(run: RunFolder, cfg: Any) -> list[str]:
     if np.isinf(values).any():
         cols = [c for c in df.columns if np.isinf(df[c].to_numpy(float)).any()]
         problems.append(f"train.csv has infinite values in columns {cols}")
-    if not _integers(df, COUNTER_COLUMNS, "train.csv", problems):
+    if not _integers(df, _present(registry.flagged("counter"), df), "train.csv", problems):
         return problems
     if not np.array_equal(df["episode"].to_numpy(), np.arange(1, len(df) + 1)):
         problems.append("train.csv episodes are not 1, 2, 3, ...")
@@ -480,8 +537,34 @@ def _validate_train(run: RunFolder, cfg: Any) -> list[str]:
     if not np.isfinite(df["episode_return"].to_numpy(float)).all():
         problems.append("train.csv episode_return has values that are not finite")
     updated = np.diff(df["updates"].to_numpy(float), prepend=0.0) > 0
-    losses = df.loc[updated, list(LOSS_COLUMNS)].to_numpy(float)
+    loss_columns = list(_present(registry.flagged("finite_when_updating"), df))
+    losses = df.loc[updated, loss_columns].to_numpy(float)
     if not np.isfinite(losses).all():
-        cols = [c for c in LOSS_COLUMNS if not np.isfinite(df.loc[updated, c].to_numpy(float)).all()]
+        cols = [c for c in loss_columns if not np.isfinite(df.loc[updated, c].to_numpy(float)).all()]
         problems.append(f"train.csv has missing or non-finite {cols} in episodes that ran gradient updates")
+    return problems
+
+
+def _present(columns: tuple[str, ...], df: pd.DataFrame) -> tuple[str, ...]:
+    return tuple(c for c in columns if c in df.columns)
+
+
+def _validate_eval_goals(run: RunFolder, version: int) -> list[str]:
+    """eval_goals.csv: required from the version that requires any of its columns; checked wherever present."""
+    registry = schema.eval_goals()
+    required = registry.required(version)
+    if not run.eval_goals_csv.exists():
+        return ["eval_goals.csv is missing"] if required else []
+    why = _csv_structure(run.eval_goals_csv, registry, version)
+    if why:
+        return [why]
+    problems: list[str] = []
+    df = pd.read_csv(run.eval_goals_csv)
+    if not _numeric(df, "eval_goals.csv", problems):
+        return problems
+    _integers(df, tuple(c for c in registry.flagged("counter") if c in required), "eval_goals.csv", problems)
+    for c in (c for c in ("final_distance", "min_distance") if c in required):
+        v = df[c].to_numpy(float)
+        if not (np.isfinite(v).all() and (v >= 0).all()):
+            problems.append(f"eval_goals.csv {c} has values that are not finite numbers >= 0")
     return problems

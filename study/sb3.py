@@ -36,21 +36,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from study import runs, schema
 from study.config import TRAINING_CODE_VERSION, RunConfig, check_sb3_config
 from study.runs import (
-    EVAL_COLUMNS,
-    TRAIN_COLUMNS,
     RunFolder,
     RunResult,
     RunWriteError,
     atomic_write_bytes,
-    code_commit,
     csv_bytes,
-    machine,
     package_versions,
     progress_bar,
     run_lock,
-    training_identity,
 )
 
 if TYPE_CHECKING:
@@ -332,8 +328,8 @@ class SB3Trainer:
 
         from study.guard import FIX, NonFiniteError
 
-        names = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "mean_q")
-        bad = [n for n in names if not math.isfinite(row[n])]
+        names = schema.train().flagged("finite_when_updating")
+        bad = [n for n in names if not math.isfinite(row.get(n, math.nan))]
         params = [p.detach().reshape(-1) for p in self.model.policy.parameters()]
         if self.model.log_ent_coef is not None:
             params.append(self.model.log_ent_coef.detach().reshape(-1))
@@ -387,10 +383,10 @@ class SB3Trainer:
                 on_episode(self)
 
     def evals_bytes(self) -> bytes:
-        return csv_bytes(self.evals, EVAL_COLUMNS)
+        return csv_bytes(self.evals, schema.evals().names)
 
     def train_bytes(self) -> bytes:
-        return csv_bytes(self.train_rows, TRAIN_COLUMNS)
+        return csv_bytes(self.train_rows, schema.train().names)
 
 
 def _callback(trainer: SB3Trainer, on_episode: Callable[[SB3Trainer], None] | None) -> Any:
@@ -415,34 +411,21 @@ def _callback(trainer: SB3Trainer, on_episode: Callable[[SB3Trainer], None] | No
 
 
 def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
-    """run.json of an sb3 run: the keys of :func:`study.train.run_meta`, the SB3 version and its settings."""
-    from agents import subnormals_flushed
-    from study import numerics
-
+    """run.json of an sb3 run: the keys of :func:`study.runs.run_meta`, the SB3 version and its settings."""
     cfg = trainer.cfg
-    meta = {
-        "variant": cfg.variant,
-        "seed": cfg.seed,
-        "config": cfg.to_dict(),
-        "config_hash": cfg.config_hash(),
-        "code_version": TRAINING_CODE_VERSION,
-        "training_identity": training_identity(),
-        "commit": code_commit(),
-        "packages": package_versions() | {"stable-baselines3": trainer.sb3_version},
-        "machine": machine(),
-        "numerics": numerics.in_force(),
-        "device": str(trainer.device),
-        "subnormals_flushed": subnormals_flushed(),
-        "status": status,
-        "wall_s": round(wall_s, 3),
-        "timings": {k: round(v, 3) for k, v in trainer.timings.items()} | {"eval_wall_s": trainer.eval_wall_s},
-        "episodes_done": trainer.episode,
-        "complete": status == "complete",
-        "implementation": cfg.implementation,
-        "sb3_settings": {k: list(v) if isinstance(v, tuple) else v for k, v in trainer.settings.items()},
-    }
-    meta.update(extra)
-    return meta
+    return runs.run_meta(
+        cfg,
+        status,
+        wall_s,
+        device=str(trainer.device),
+        timings=trainer.timings,
+        eval_wall_s=trainer.eval_wall_s,
+        episodes_done=trainer.episode,
+        packages=package_versions() | {"stable-baselines3": trainer.sb3_version},
+        implementation=cfg.implementation,
+        sb3_settings={k: list(v) if isinstance(v, tuple) else v for k, v in trainer.settings.items()},
+        **extra,
+    )
 
 
 def train_run(

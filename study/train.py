@@ -29,24 +29,17 @@ from agents import (
     SACConfig,
     configure_cpu,
     pick_device,
-    subnormals_flushed,
 )
-from study import checkpoint, design, envs, fastobs, guard, numerics
+from study import checkpoint, design, envs, fastobs, guard, numerics, runs, schema
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
-    EVAL_COLUMNS,
-    TRAIN_COLUMNS,
     RunFolder,
     RunResult,
     RunWriteError,
     atomic_write_bytes,
-    code_commit,
     csv_bytes,
-    machine,
-    package_versions,
     progress_bar,
     run_lock,
-    training_identity,
 )
 
 
@@ -245,11 +238,17 @@ class Trainer:
     def episode_summary(self, values: np.ndarray, batch) -> dict[str, float]:
         """The train.csv figures of an episode's updates: ``values (updates, len(DIAGNOSTICS))``, its last batch.
 
-        Runs the divergence guard first (the agent must hold the weights after the episode's updates).
+        Each of the agent's diagnostics is reduced over the updates as its train.csv column says (the mean, or the
+        last update's value: :attr:`study.schema.Column.reduce`). Runs the divergence guard first (the agent must
+        hold the weights after the episode's updates).
         """
         guard.check_episode(self.agent, values, self.episode, self.updates)  # once per episode, one host sync
-        out = dict(zip(DIAGNOSTICS, values.mean(0).tolist(), strict=True))
-        out["alpha"] = float(values[-1, DIAGNOSTICS.index("alpha")])
+        registry = schema.train()
+        means = values.mean(0).tolist()
+        out = {
+            name: float(values[-1, i]) if registry.column(name).reduce == "last" else means[i]
+            for i, name in enumerate(DIAGNOSTICS)
+        }
         out.update(batch_diagnostics(batch, self.episode))
         if isinstance(self.buffer, PrioritizedReplayBuffer):
             out["per_beta"] = self.buffer.beta  # the beta of the last batch
@@ -303,35 +302,24 @@ class Trainer:
         self.eval_wall_s.append(round(dt, 3))
 
     def evals_bytes(self) -> bytes:
-        return csv_bytes(self.evals, EVAL_COLUMNS)
+        return csv_bytes(self.evals, schema.evals().names)
 
     def train_bytes(self) -> bytes:
-        return csv_bytes(self.train_rows, TRAIN_COLUMNS)
+        return csv_bytes(self.train_rows, schema.train().names)
 
 
 def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
-    """The contents of run.json. ``complete`` is true only for a finished run."""
-    meta = {
-        "variant": cfg.variant,
-        "seed": cfg.seed,
-        "config": cfg.to_dict(),
-        "config_hash": cfg.config_hash(),
-        "code_version": TRAINING_CODE_VERSION,
-        "training_identity": training_identity(),
-        "commit": code_commit(),
-        "packages": package_versions(),
-        "machine": machine(),
-        "numerics": numerics.in_force(),
-        "device": str(trainer.device),
-        "subnormals_flushed": subnormals_flushed(),
-        "status": status,
-        "wall_s": round(wall_s, 3),
-        "timings": {k: round(v, 3) for k, v in trainer.timings.items()} | {"eval_wall_s": trainer.eval_wall_s},
-        "episodes_done": trainer.episode,
-        "complete": status == "complete",
-    }
-    meta.update(extra)
-    return meta
+    """The contents of run.json (:func:`study.runs.run_meta`). ``complete`` is true only for a finished run."""
+    return runs.run_meta(
+        cfg,
+        status,
+        wall_s,
+        device=str(trainer.device),
+        timings=trainer.timings,
+        eval_wall_s=trainer.eval_wall_s,
+        episodes_done=trainer.episode,
+        **extra,
+    )
 
 
 class RunSession:
