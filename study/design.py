@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from study import schema
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 # STUDY_ABLATIONS points at another set of variant files (the pipeline tests edit a copy).
 ABLATIONS_DIR = Path(os.environ.get("STUDY_ABLATIONS", REPO_ROOT / "ablations"))
@@ -321,8 +323,9 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
     :func:`read_rules`).
 
     Refused (:class:`DesignError`, naming the file and line): unknown keys, a prediction other than
-    :data:`PREDICTIONS`, a variant with no file in ``ablations/``, a comparison of a variant with itself, and a
-    (variant, baseline) pair declared twice.
+    :data:`PREDICTIONS`, a variant with no file in ``ablations/``, a comparison of a variant with itself, a
+    (variant, baseline) pair declared twice, and a ``moved`` or ``held`` diagnostic (or a held tolerance) that is
+    not a manipulation diagnostic of :mod:`study.schema` (a train.csv column with a late mean).
     """
     raw, text = _read_toml(path)
     unknown = set(raw) - {"comparison", "dose_response", "factorial", "rules"}
@@ -344,6 +347,24 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
             )
         return name
 
+    diagnostics = schema.manipulation_diagnostics()
+
+    def check_diagnostics(names: Any, where: str, role: str) -> tuple[str, ...]:
+        if not isinstance(names, list) or not all(isinstance(d, str) for d in names):
+            raise DesignError(f"{where}: {role!r} must be a list of train.csv diagnostic names, got {names!r}")
+        for d in names:
+            if d not in diagnostics:
+                raise DesignError(
+                    f"{where}: {role} diagnostic {d!r}{did_you_mean(d, diagnostics)} is not a manipulation "
+                    f"diagnostic (a train.csv column with a late mean in study/schema.py); known: "
+                    f"{', '.join(diagnostics)}"
+                )
+        return tuple(names)
+
+    rules_line = _line_of(text, "[rules.held_tolerance]")
+    tolerated = raw.get("rules", {}).get("held_tolerance", {}) if isinstance(raw.get("rules"), dict) else {}
+    if isinstance(tolerated, dict):
+        check_diagnostics(list(tolerated), f"{path}:{rules_line}: [rules.held_tolerance]", "held_tolerance")
     comparisons: list[Comparison] = []
     seen: dict[tuple[str, str], int] = {}
     for n, entry in enumerate(raw.get("comparison", [])):
@@ -364,6 +385,8 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
                 "remove one of them"
             )
         seen[variant, baseline] = line
+        moved = check_diagnostics(entry.get("moved", ()), f"{where} ({variant} vs {baseline})", "moved")
+        held = check_diagnostics(entry.get("held", ()), f"{where} ({variant} vs {baseline})", "held")
         predicted = _need(entry, "predicted", str, where)
         if predicted not in PREDICTIONS:
             raise DesignError(f"{where}: 'predicted' must be one of {list(PREDICTIONS)}, got {predicted!r}")
@@ -375,8 +398,8 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
                 baseline=baseline,
                 factor=_need(entry, "factor", str, where),
                 predicted=predicted,
-                moved=tuple(entry.get("moved", ())),
-                held=tuple(entry.get("held", ())),
+                moved=moved,
+                held=held,
                 also_moves=str(entry.get("also_moves", "")),
                 family=str(entry.get("family", "")),
             )

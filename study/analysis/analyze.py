@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from study import schema
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import events as ev_mod
@@ -27,17 +28,11 @@ REPORT_SEED = 20200607
 this number and the table's name, and each of its rows (variant, comparison, run) from a child of it
 (:class:`study.analysis.stats.TableSeed`), so a cited row does not move when runs of other variants are added."""
 TAUS = np.linspace(0.0, 1.0, 101)
-LATE_COLUMNS = (
-    "alpha",
-    "entropy",
-    "sample_age_mean",
-    "sample_age_p90",
-    "relabeled_frac",
-    "relabel_goal_dist",
-    "relabeled_reward0_frac",
-)
-"""The train.csv diagnostics averaged over the last episodes of every run (manipulation checks, late levels)."""
-TRAIN_PANELS = ("alpha", "entropy", "critic_loss", "actor_loss", "mean_q", "sample_age_mean")
+LATE_COLUMNS = schema.TRAIN.role("late")
+"""The train.csv diagnostics averaged over the last episodes of every run (manipulation checks, late levels):
+the ``late`` role of :mod:`study.schema` (read there at each analysis)."""
+TRAIN_PANELS = schema.TRAIN.role("train_panel")
+"""The panels of the training-diagnostics figure: the ``train_panel`` role of :mod:`study.schema`."""
 SMOOTH = 10
 """Rolling mean (episodes) of the training-diagnostics figure."""
 
@@ -231,7 +226,7 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     res.figure_data["noise_points"] = noise_points(o)
     t["across_runs"] = across_runs_table(per_run)
 
-    late = cmp.late_means(data.train, LATE_COLUMNS)
+    late = cmp.late_means(data.train, schema.train().role("late"))
     t["late_diagnostics"] = late
     declared = list(design.declared_comparisons)
     rules = design.rules
@@ -256,7 +251,7 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     windows = ev_mod.event_windows(data.evals, data.train, window)
     t["event_aligned"] = ev_mod.event_effects(windows, res.interval, reps, seed("event_aligned"))
     res.figure_data["event_curves"] = ev_mod.event_curves(windows, reps, seed("event_curves"))
-    res.figure_data["training"] = st.training_series(data.train, TRAIN_PANELS, SMOOTH)
+    res.figure_data["training"] = st.training_series(data.train, schema.train().role("train_panel"), SMOOTH)
 
     gaps = noise.fresh_goal_gaps(stage.fresh, data.evals)
     t["fresh_goals"] = gaps

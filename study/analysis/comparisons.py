@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from study import schema
 from study.analysis import inference as inf
 from study.analysis.oscillation import PRIMARY_SEGMENT, SENSITIVITY_SEGMENT
 from study.analysis.stats import RandomState, interval_estimates, sub_state
@@ -42,14 +43,9 @@ TESTED_SEGMENTS = (PRIMARY_SEGMENT, SENSITIVITY_SEGMENT, "post")
 over every run (sensitivity to survivorship) and each run's own window from its first >= 0.9."""
 LATE_EPISODES = 100
 """Manipulation checks and late diagnostics average the last 100 training episodes of each run."""
-WEAK_DIAGNOSTICS = {
-    "relabel_goal_dist": (
-        "weak: the relabeled goal's distance to the original goal is about 3 cm under both 'final' and 'future' "
-        "once the arm holds the goal; what H2 names, the distance between the relabeled goals and the env's goal "
-        "distribution, is not logged by these runs"
-    )
-}
-"""Diagnostics whose check is a weak stand-in for the quantity the hypothesis names (shown with the reason)."""
+WEAK_DIAGNOSTICS = schema.weak_diagnostics()
+"""Diagnostics whose check is a weak stand-in for the quantity the hypothesis names (shown with the reason): the
+``weak`` notes of :mod:`study.schema`."""
 MANIPULATION_RULE = (
     f"per run, the mean of each diagnostic over its last {LATE_EPISODES} training episodes. A *moved* diagnostic "
     "passes when the variant's mean lies outside the range of the baseline's per-seed means and the 95% interval "
@@ -60,16 +56,8 @@ MANIPULATION_RULE = (
     "*untested*."
 )
 NOT_IN_STUDY = "not in this study yet"
-DIAGNOSTIC_NAMES = {
-    "alpha": "temperature alpha",
-    "entropy": "policy entropy (nats)",
-    "sample_age_mean": "mean sampled age (episodes)",
-    "sample_age_p90": "90th percentile of sampled age (episodes)",
-    "relabeled_frac": "relabeled share of sampled batches",
-    "relabel_goal_dist": "relabeled-goal distance to the original goal (m)",
-    "relabeled_reward0_frac": "relabeled samples with reward 0",
-    "buffer_fill": "buffer fill (entries)",
-}
+DIAGNOSTIC_NAMES = schema.diagnostic_names()
+"""A train.csv diagnostic's name in the text: the ``phrase`` of its column in :mod:`study.schema`."""
 
 
 def _hypotheses(c: Any) -> str:
@@ -122,6 +110,7 @@ def manipulation_checks(
 
     ``tolerance``: per diagnostic, the difference of means a held diagnostic may show, in its own unit."""
     tolerance = tolerance or {}
+    weak = schema.weak_diagnostics()
     rows = []
     present = set(late["variant"])
     for c in comparisons:
@@ -163,7 +152,7 @@ def manipulation_checks(
                         "baseline_max": bmax,
                         "tolerance": tol if role == "held" else math.nan,
                         "passes": ok,
-                        "note": WEAK_DIAGNOSTICS.get(d, ""),
+                        "note": weak.get(d, ""),
                     }
                 )
     return pd.DataFrame(rows, columns=list(MANIPULATION_COLUMNS))

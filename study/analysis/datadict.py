@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from study import schema
 from study.analysis.markdown import md_table
 
 _V = ("-", "variant name (a file in `ablations/`)")
@@ -21,19 +22,27 @@ _CI_LO = (
 _CI_HI = ("same as value", "upper end of that interval")
 _N = ("runs", "number of runs the estimate is computed from")
 
+
+def run_columns(registry: schema.RunFile, names: tuple[str, ...] | None = None) -> dict[str, tuple[str, str]]:
+    """The columns ``names`` (default: all) of a run file as (unit, meaning), from :mod:`study.schema`."""
+    names = registry.names if names is None else names
+    return {n: (registry.column(n).unit, registry.column(n).meaning) for n in names}
+
+
+FROM_RUN_FILES: dict[str, tuple[str, str | None]] = {
+    "evaluations.csv": ("evals.csv", None),
+    "late_diagnostics.csv": ("train.csv", "late"),
+}
+"""Report CSVs whose columns include those of a run file: (the run file, the schema role; None: every column)."""
+
+
 FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
     "evaluations.csv": (
         "Every evaluation of every usable run (the raw `evals.csv` files, stacked).",
         {
             "variant": _V,
             "seed": _S,
-            "episode": ("episodes", "training episodes completed when the evaluation ran (0 = untrained)"),
-            "env_steps": ("steps", "environment steps of training so far"),
-            "success_rate": ("fraction", "share of the fixed test episodes that succeed at their final step"),
-            "mean_final_distance": (
-                "m",
-                "mean distance between gripper and goal at the final step of the test episodes",
-            ),
+            **run_columns(schema.EVALS),
             "eval_episodes": ("episodes", "test episodes behind each success rate (n), from run.json"),
             "binomial_se": ("fraction", "sqrt(p(1-p)/n): binomial standard error of the success rate"),
             "wilson_low": ("fraction", "Wilson 95% interval of the success rate from n test episodes, lower end"),
@@ -386,13 +395,7 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         {
             "variant": _V,
             "seed": _S,
-            "alpha": ("-", "temperature alpha"),
-            "entropy": ("nats", "policy entropy estimate"),
-            "sample_age_mean": ("episodes", "mean age of the sampled buffer entries"),
-            "sample_age_p90": ("episodes", "90th percentile of the sampled entries' age"),
-            "relabeled_frac": ("fraction", "share of sampled transitions that carry a relabeled goal"),
-            "relabel_goal_dist": ("m", "mean distance between the relabeled goal and the episode's original goal"),
-            "relabeled_reward0_frac": ("fraction", "share of relabeled samples with reward 0 (success)"),
+            **run_columns(schema.TRAIN, schema.TRAIN.role("late")),
         },
     ),
     "event_aligned.csv": (
@@ -577,11 +580,27 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
 }
 
 
+def file_columns(name: str) -> dict[str, tuple[str, str]]:
+    """The documented columns of report CSV ``name``: its entry in :data:`FILES`, with the run-file columns of
+    :data:`FROM_RUN_FILES` as the schema registers them now (a column registered later is documented too)."""
+    cols = FILES[name][1]
+    if name not in FROM_RUN_FILES:
+        return cols
+    file, role = FROM_RUN_FILES[name]
+    registry = schema.run_file(file)
+    fresh = run_columns(registry, registry.names if role is None else registry.role(role))
+    keys = list(cols)
+    first = next((i for i, k in enumerate(keys) if k in registry), len(keys))
+    rest = {k: v for k, v in cols.items() if k not in registry and keys.index(k) >= first}
+    return {**{k: cols[k] for k in keys[:first]}, **fresh, **rest}
+
+
 def check_documented(name: str, df: pd.DataFrame) -> None:
     """Raise if ``name`` or one of its columns is not in the dictionary."""
     if name not in FILES:
         raise KeyError(f"{name} is not in the data dictionary (study/analysis/datadict.py)")
-    missing = [c for c in df.columns if c not in FILES[name][1]]
+    documented = file_columns(name)
+    missing = [c for c in df.columns if c not in documented]
     if missing:
         raise KeyError(f"{name}: columns {missing} are not in the data dictionary (study/analysis/datadict.py)")
 
@@ -599,7 +618,11 @@ def write_readme(path: Path, written: list[str]) -> None:
         "",
     ]
     for name in written:
-        desc, cols = FILES[name]
+        desc, cols = FILES[name][0], file_columns(name)
+        csv = Path(path).parent / name
+        if csv.exists():  # the columns the file holds (a run-file column no run has yet is not in it)
+            held = set(pd.read_csv(csv, nrows=0).columns)
+            cols = {c: v for c, v in cols.items() if c in held}
         lines += [f"## `{name}`", "", desc, ""]
         lines.append(md_table(["column", "unit", "meaning"], [[f"`{c}`", u, m] for c, (u, m) in cols.items()]))
     path.write_text("\n".join(lines))

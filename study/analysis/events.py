@@ -14,11 +14,13 @@ import math
 import numpy as np
 import pandas as pd
 
+from study import schema
 from study.analysis import inference as inf
 from study.analysis.oscillation import DROP, segments
 from study.analysis.stats import THRESHOLD, RandomState, sub_state
 
-EVENT_COLUMNS = ("alpha", "entropy", "critic_loss", "mean_q", "sample_age_mean", "relabel_goal_dist")
+EVENT_COLUMNS = schema.TRAIN.role("event")
+"""The event-aligned diagnostics: the ``event`` role of :mod:`study.schema` (read there at each call)."""
 BEFORE, AFTER = 40, 20
 """Episodes shown before and after the evaluation that closes a window."""
 WINDOW_COLUMNS = ("variant", "seed", "eval_episode", "is_drop", "drop_size", "lag", "diagnostic", "value", "z")
@@ -28,7 +30,7 @@ def event_windows(
     evals: pd.DataFrame,
     train: pd.DataFrame,
     window: tuple[int, int],
-    columns: tuple[str, ...] = EVENT_COLUMNS,
+    columns: tuple[str, ...] | None = None,
     threshold: float = THRESHOLD,
     drop: float = DROP,
 ) -> pd.DataFrame:
@@ -38,8 +40,11 @@ def event_windows(
     kept with ``lag = episode - e_t``. ``z`` is the value standardized within its run: minus the run's mean and
     divided by its standard deviation over the training episodes of the window, so that runs with different
     scales can be pooled (a z of +1 is one within-run standard deviation above the run's own window mean).
+    ``columns``: the diagnostics (default: the schema's ``event`` role); one that ``train`` lacks is left out.
     Columns :data:`WINDOW_COLUMNS`.
     """
+    columns = schema.train().role("event") if columns is None else columns
+    columns = tuple(c for c in columns if c in train.columns)
     out = []
     for (variant, seed), ev in evals.groupby(["variant", "seed"], sort=False):
         ev = ev.sort_values("episode")

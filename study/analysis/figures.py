@@ -24,6 +24,8 @@ import numpy as np
 import pandas as pd
 from rliable import plot_utils
 
+from study import schema
+
 WIDTH = 10.0
 """Figure width in inches: the PNGs are rendered at page width of a code host (1500 px at 150 dpi)."""
 DPI = 150
@@ -674,14 +676,34 @@ def fig_dose_response(per: pd.DataFrame, agg: pd.DataFrame, dose_label: str, met
 
 
 # -- event-aligned diagnostics ------------------------------------------------------------------------------
-EVENT_TITLES = {
-    "alpha": "Temperature alpha",
-    "entropy": "Policy entropy",
-    "critic_loss": "Critic loss",
-    "mean_q": "Mean Q",
-    "sample_age_mean": "Mean sampled age",
-    "relabel_goal_dist": "Relabeled-goal distance",
-}
+def event_titles() -> dict[str, str]:
+    """The event-aligned figure's panels (the schema's ``event`` role) -> their titles."""
+    registry = schema.train()
+    return {name: registry.column(name).title for name in registry.role("event")}
+
+
+EVENT_TITLES = event_titles()
+PANEL_COLUMNS = 3
+"""Panels per row of the training-diagnostics and event-aligned grids (rows: as many as the panels need)."""
+
+
+def panel_grid(n: int, width: float, row_height: float, **kwargs) -> tuple[plt.Figure, np.ndarray]:
+    """A figure of ``ceil(n / PANEL_COLUMNS)`` rows of :data:`PANEL_COLUMNS` axes, ``row_height`` inches each;
+    the axes beyond the ``n``-th are hidden and the one above each hidden axis shows its x tick labels.
+    Returns ``(fig, axes (rows, PANEL_COLUMNS))``."""
+    rows = max(1, math.ceil(n / PANEL_COLUMNS))
+    fig, axes = plt.subplots(rows, PANEL_COLUMNS, figsize=(width, row_height * rows), squeeze=False, **kwargs)
+    for k in range(n, rows * PANEL_COLUMNS):
+        axes.flat[k].set_visible(False)
+        if k >= PANEL_COLUMNS:
+            axes.flat[k - PANEL_COLUMNS].tick_params(labelbottom=True)
+    return fig, axes
+
+
+def bottom_axes(axes: np.ndarray, n: int) -> list:
+    """The lowest of the first ``n`` axes of each column of ``axes (rows, columns)``: where the x label goes."""
+    cols = axes.shape[1]
+    return [axes.flat[max(k for k in range(n) if k % cols == j)] for j in range(min(cols, n))]
 
 
 def events_ax(ax, curves: pd.DataFrame, interval: int, n_drop: int, n_none: int):
@@ -704,16 +726,17 @@ def events_ax(ax, curves: pd.DataFrame, interval: int, n_drop: int, n_none: int)
 
 def fig_events(curves: pd.DataFrame, variant: str, interval: int, n_drop: int, n_none: int, n_runs: int):
     """Event-aligned diagnostics of one variant, one panel per diagnostic."""
-    diags = [d for d in EVENT_TITLES if d in set(curves["diagnostic"])]
+    titles = event_titles()
+    diags = [d for d in titles if d in set(curves["diagnostic"])]
     if not diags or n_drop == 0:
         fig, ax = plt.subplots(figsize=(WIDTH, 1.4))
         ax.axis("off")
         no_data(ax, f"{variant}: no drop in the common window, no event to align on")
         return fig
-    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.0), sharex=True, squeeze=False)
+    fig, axes = panel_grid(len(titles), WIDTH, 3.0, sharex=True)  # one slot per registered panel
     for ax, diag in zip(axes.flat, diags, strict=False):
         events_ax(ax, curves[curves["diagnostic"] == diag], interval, n_drop, n_none)
-        ax.set_title(EVENT_TITLES[diag], fontsize=10.5)
+        ax.set_title(titles[diag], fontsize=10.5)
     for ax in axes.flat[len(diags) :]:
         ax.set_visible(False)
     for ax in axes[-1]:
@@ -731,14 +754,13 @@ def fig_events(curves: pd.DataFrame, variant: str, interval: int, n_drop: int, n
 
 
 # -- training diagnostics -----------------------------------------------------------------------------------
-TRAIN_PANELS = {
-    "alpha": ("Temperature alpha (log scale)", "log"),
-    "entropy": ("Policy entropy estimate (nats)", "linear"),
-    "critic_loss": ("Critic loss (log scale)", "log"),
-    "actor_loss": ("Actor (policy) loss", "linear"),
-    "mean_q": ("Mean Q", "linear"),
-    "sample_age_mean": ("Mean sampled age (episodes, log)", "log"),
-}
+def train_panels() -> dict[str, tuple[str, str]]:
+    """The training-diagnostics figure's panels (the schema's ``train_panel`` role) -> (title, y scale)."""
+    registry = schema.train()
+    return {name: (registry.column(name).label, registry.column(name).scale) for name in registry.role("train_panel")}
+
+
+TRAIN_PANELS = train_panels()
 
 
 def training_ax(ax, series: pd.DataFrame, variants: Sequence[str], colors: Mapping, scale: str):
@@ -756,12 +778,13 @@ def training_ax(ax, series: pd.DataFrame, variants: Sequence[str], colors: Mappi
 
 def fig_training(series: pd.DataFrame, variants: Sequence[str], colors: Mapping, smooth: int) -> plt.Figure:
     """Training diagnostics per variant, one panel per diagnostic."""
-    fig, axes = plt.subplots(2, 3, figsize=(WIDTH, 6.2), sharex=True)
-    for ax, (col, (title, scale)) in zip(axes.flat, TRAIN_PANELS.items(), strict=True):
+    panels = train_panels()
+    fig, axes = panel_grid(len(panels), WIDTH, 3.1, sharex=True)
+    for ax, (col, (title, scale)) in zip(axes.flat, panels.items(), strict=False):
         training_ax(ax, series[series["diagnostic"] == col], variants, colors, scale)
         ax.set_title(title, fontsize=10)
         ax.tick_params(labelsize=9)
-    for ax in axes[-1]:
+    for ax in bottom_axes(axes, len(panels)):
         ax.set_xlabel("Training episode")
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.tight_layout(rect=(0, 0.06, 1, 0.95))
@@ -868,14 +891,13 @@ def fig_rollouts(rows: Sequence[tuple[str, np.ndarray, Sequence[int], bool]]) ->
 
 
 # -- the train and ablation notebooks ------------------------------------------------------------------------
-DIAGNOSTIC_PANELS = (
-    ("critic_loss", "critic loss"),
-    ("actor_loss", "actor loss"),
-    ("alpha", "temperature alpha"),
-    ("entropy", "policy entropy (nats)"),
-    ("mean_q", "mean Q"),
-    ("train_success", "training success"),
-)
+def diagnostic_panels() -> tuple[tuple[str, str], ...]:
+    """The notebooks' diagnostics panels (the schema's ``notebook_panel`` role): (column, label) pairs."""
+    registry = schema.train()
+    return tuple((name, registry.column(name).phrase) for name in registry.role("notebook_panel"))
+
+
+DIAGNOSTIC_PANELS = diagnostic_panels()
 
 
 def _ax(ax):
@@ -898,10 +920,15 @@ def plot_eval_curve(evals: pd.DataFrame, ax=None, title: str = ""):
 
 
 def plot_diagnostics(train: pd.DataFrame, axes=None):
-    """One panel per training diagnostic of ``DIAGNOSTIC_PANELS`` against training episodes."""
+    """One panel per training diagnostic of :func:`diagnostic_panels` against training episodes (a column the
+    run's train.csv lacks is left out); ``axes``: at least one per panel, or None for a grid of rows of three."""
+    panels = tuple((c, label) for c, label in diagnostic_panels() if c in train.columns)
     if axes is None:
-        _, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True, constrained_layout=True)
-    for ax, (col, label) in zip(np.ravel(axes), DIAGNOSTIC_PANELS, strict=False):
+        rows = max(1, math.ceil(len(panels) / 3))
+        _, axes = plt.subplots(rows, 3, figsize=(11, 2.75 * rows), sharex=True, constrained_layout=True)
+    if np.size(axes) < len(panels):
+        raise ValueError(f"plot_diagnostics draws {len(panels)} panels but was given {np.size(axes)} axes")
+    for ax, (col, label) in zip(np.ravel(axes), panels, strict=False):
         ax.plot(train["episode"], train[col], lw=1)
         ax.set_title(label)
     for ax in np.atleast_2d(axes)[-1]:

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from study import stages
+from study import schema, stages
 from study.design import Design, rel_path
-from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, validate_run
+from study.runs import RunFolder, validate_run
 
 
 class StudyIncomplete(RuntimeError):
@@ -116,7 +116,8 @@ class StudyData:
     """One row per evaluation: variant, seed, episode, env_steps, success_rate, mean_final_distance,
     eval_episodes (test episodes behind each success rate)."""
     train: pd.DataFrame
-    """One row per training episode: variant, seed and every column of ``TRAIN_COLUMNS``."""
+    """One row per training episode: variant, seed and the registered train.csv columns (:mod:`study.schema`)
+    that any usable run's file holds, in file order (NaN for a run whose file lacks one: :func:`runs_lacking`)."""
     runs: pd.DataFrame
     """One row per usable run: variant, seed and provenance from run.json (see ``RUN_FIELDS``)."""
     problems: list[RunProblem] = field(default_factory=list)
@@ -219,11 +220,11 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
         rf = RunFolder(folder)
         meta = rf.read_meta() or {}
         n_eval = int(meta.get("config", {}).get("eval_episodes", 0)) or math.nan
-        e = pd.read_csv(rf.evals_csv)[list(EVAL_COLUMNS)]
+        e = read_run_csv(rf.evals_csv, schema.evals())
         e.insert(0, "seed", seed)
         e.insert(0, "variant", variant)
         e["eval_episodes"] = n_eval
-        t = pd.read_csv(rf.train_csv)[list(TRAIN_COLUMNS)]
+        t = read_run_csv(rf.train_csv, schema.train())
         t.insert(0, "seed", seed)
         t.insert(0, "variant", variant)
         evals.append(e)
@@ -236,15 +237,68 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
             "Train them (python -m study study --design "
             f"{design.name}) or build a partial report with --allow-partial."
         )
-    eval_cols = ["variant", "seed", *EVAL_COLUMNS, "eval_episodes"]
-    train_cols = ["variant", "seed", *TRAIN_COLUMNS]
     return StudyData(
         design=design,
-        evals=pd.concat(evals, ignore_index=True) if evals else pd.DataFrame(columns=eval_cols),
-        train=pd.concat(train, ignore_index=True) if train else pd.DataFrame(columns=train_cols),
+        evals=stack_runs(evals, schema.evals(), ("eval_episodes",)),
+        train=stack_runs(train, schema.train()),
         runs=pd.DataFrame(runs) if runs else pd.DataFrame(columns=["variant", "seed", *RUN_FIELDS, "eval_episodes"]),
         problems=problems,
     )
+
+
+def read_run_csv(path: Path, registry: schema.RunFile) -> pd.DataFrame:
+    """The registered columns of one run file that it holds, in file order (a validated file holds no other)."""
+    df = pd.read_csv(path)
+    return df[[c for c in registry.names if c in df.columns]]
+
+
+def stack_runs(frames: list[pd.DataFrame], registry: schema.RunFile, after: tuple[str, ...] = ()) -> pd.DataFrame:
+    """Per-run tables (variant, seed, then columns of ``registry``, then ``after``) stacked: the registered columns
+    any of them holds in file order (NaN where a run's file lacks one). With no run: the columns of the current
+    training-code version."""
+    from study.config import TRAINING_CODE_VERSION
+
+    if not frames:
+        return pd.DataFrame(columns=["variant", "seed", *registry.required(TRAINING_CODE_VERSION), *after])
+    out = pd.concat(frames, ignore_index=True)
+    held = [c for c in registry.names if c in out.columns]
+    return out[["variant", "seed", *held, *after]]
+
+
+def runs_lacking(table: pd.DataFrame, column: str) -> list[tuple[str, int]]:
+    """The runs ``(variant, seed)`` of a tidy table (columns variant, seed, ...) that hold no value of ``column``:
+    their file lacks it (a run of an older training-code version) or it is empty in every row (code that does
+    not compute it). In the table's order; every run when the table has no such column."""
+    runs = table[["variant", "seed"]].drop_duplicates()
+    if column not in table.columns:
+        return [(str(v), int(s)) for v, s in runs.itertuples(index=False)]
+    has = pd.to_numeric(table[column], errors="coerce").notna().groupby([table["variant"], table["seed"]]).any()
+    return [(str(v), int(s)) for v, s in runs.itertuples(index=False) if not has.get((v, s), False)]
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """The runs an analysis left out because they lack a column it needs."""
+
+    analysis: str
+    column: str
+    runs: tuple[tuple[str, int], ...]
+
+    def __str__(self) -> str:
+        names = ", ".join(f"{v} seed {s}" for v, s in self.runs)
+        return f"{self.analysis} needs the column {self.column!r}, which {len(self.runs)} runs lack: {names}"
+
+
+def with_column(table: pd.DataFrame, column: str, analysis: str) -> tuple[pd.DataFrame, Skipped | None]:
+    """``table`` without the runs that lack ``column`` (:func:`runs_lacking`), and which those are (None when
+    every run has it): what an analysis that needs ``column`` reads, and what the report names as skipped."""
+    lacking = runs_lacking(table, column)
+    if not lacking:
+        return table, None
+    drop = pd.MultiIndex.from_tuples(lacking, names=["variant", "seed"])
+    keys = pd.MultiIndex.from_arrays([table["variant"].astype(str), table["seed"].astype(int)])
+    kept = table[~keys.isin(drop)]
+    return kept, Skipped(analysis, column, tuple(lacking))
 
 
 def curve_array(evals: pd.DataFrame, variant: str, column: str = "success_rate") -> tuple[np.ndarray, np.ndarray]:
