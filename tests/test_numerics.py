@@ -250,6 +250,22 @@ def first_difference(ours: bytes, theirs: bytes) -> str:
     return "equal" if len(a) == len(b) else f"{len(a)} rows here vs {len(b)} in the fixture"
 
 
+def on_columns(data: bytes, header: list[str]) -> bytes:
+    """A CSV's bytes restricted to the columns ``header``, in that order (every one of them must be in it)."""
+    lines = data.decode().splitlines()
+    have = lines[0].split(",")
+    assert [c for c in have if c in header] == header, f"the file's columns {have} do not hold {header} in order"
+    idx = [have.index(c) for c in header]
+    return "".join(",".join(line.split(",")[i] for i in idx) + "\n" for line in lines).encode()
+
+
+def test_on_columns_keeps_the_named_columns_and_their_bytes():
+    data = b"episode,a,new,b\n1,0.5,,2\n2,0.25,,3\n"
+    assert on_columns(data, ["episode", "a", "b"]) == b"episode,a,b\n1,0.5,2\n2,0.25,3\n"
+    with pytest.raises(AssertionError, match="do not hold"):
+        on_columns(data, ["b", "a"])
+
+
 @pin_domain
 def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     """tests/fixtures/pinned-core-seed42 (see its README): retrained here under the pin, the same bytes.
@@ -257,7 +273,8 @@ def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     On a CPU of the fixture's vendor the bytes must match. On another vendor the pin is not yet known to suffice
     (its README says why): there the comparison is made all the same and a difference is reported as an expected
     failure naming the first differing row and column, so that every machine that runs the suite records the
-    cross-vendor result without failing on half of them."""
+    cross-vendor result without failing on half of them. The CSVs are compared on the fixture's columns: a column
+    registered after the fixture was made (empty in a run of the fixture's version) is not part of it."""
     made = json.loads((pinned_run.FIXTURE / "made.json").read_text())
     from study.runs import package_versions
 
@@ -272,11 +289,10 @@ def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     made_on, cpu = made["machine"]["cpu_model"], numerics.cpu_model()
     actor = hashlib.sha256((tmp_path / "run" / "actor.safetensors").read_bytes()).hexdigest()
     assert files["actor.sha256"].decode().strip() == actor
-    differ = {
-        name: first_difference(files[name], (pinned_run.FIXTURE / name).read_bytes())
-        for name in pinned_run.COMPARED
-        if files[name] != (pinned_run.FIXTURE / name).read_bytes()
-    }
+    fixture = {name: (pinned_run.FIXTURE / name).read_bytes() for name in pinned_run.COMPARED}
+    for name in ("train.csv", "evals.csv"):
+        files[name] = on_columns(files[name], fixture[name].decode().split("\n", 1)[0].split(","))
+    differ = {name: first_difference(files[name], fixture[name]) for name in fixture if files[name] != fixture[name]}
     if differ and numerics.cpu_vendor() != made["machine"]["cpu_vendor"]:
         unverified_vendor(f"the fixture made on {made_on!r} ({made['machine']['cpu_vendor']}) differs here: {differ}")
     assert not differ, (

@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from study import design, sb3, schedule
-from study.config import ConfigError, load_config
+from study import design, sb3, schedule, schema
+from study.config import TRAINING_CODE_VERSION, ConfigError, load_config
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, validate_run
 
 NEEDS_SB3 = f"needs the bench extra: {sb3.INSTALL}"
@@ -200,7 +200,7 @@ def test_the_run_folder_has_the_schema_of_every_run_and_validates(tiny_runs):
     assert (train["relabeled_frac"] == 0.5).all()  # SB3 relabels exactly half of each batch
     empty = ["sample_age_mean", "sample_age_p90", "relabel_goal_dist", "per_weight_mean", "per_weight_max", "per_beta"]
     assert train[empty].isna().all().all()
-    filled = [c for c in TRAIN_COLUMNS if c not in empty]
+    filled = [c for c in schema.train().required(TRAINING_CODE_VERSION) if c not in empty]
     assert train[filled].notna().all().all()
 
 

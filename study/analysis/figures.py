@@ -928,6 +928,8 @@ def plot_diagnostics(train: pd.DataFrame, axes=None):
         _, axes = plt.subplots(rows, 3, figsize=(11, 2.75 * rows), sharex=True, constrained_layout=True)
     if np.size(axes) < len(panels):
         raise ValueError(f"plot_diagnostics draws {len(panels)} panels but was given {np.size(axes)} axes")
+    for ax in np.ravel(axes)[len(panels) :]:
+        ax.set_visible(False)
     for ax, (col, label) in zip(np.ravel(axes), panels, strict=False):
         ax.plot(train["episode"], train[col], lw=1)
         ax.set_title(label)
