@@ -140,7 +140,8 @@ HASHED_UNLESS_DEFAULT: dict[str, Any] = {
     "target_entropy": None,
     "implementation": "ours",
 }
-"""Options added after the first study's runs, with the default at which they stay out of the config hash."""
+"""Options that enter the config hash only when set away from the default given here: a run that leaves them at
+their default hashes as a config without them, so a new option goes here and keeps every existing run current."""
 
 FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
 _HINTS = typing.get_type_hints(RunConfig)
