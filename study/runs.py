@@ -41,8 +41,6 @@ EVAL_COLUMNS = schema.EVALS.names
 """The evals.csv header the current code writes (:data:`study.schema.EVALS`, every registered column)."""
 TRAIN_COLUMNS = schema.TRAIN.names
 """The train.csv header the current code writes (:data:`study.schema.TRAIN`, every registered column)."""
-EVAL_GOALS_COLUMNS = schema.EVAL_GOALS.names
-"""The eval_goals.csv header the current code writes (:data:`study.schema.EVAL_GOALS`)."""
 PACKAGES = (
     "torch",
     "numpy",
@@ -368,12 +366,6 @@ class RunFolder:
 
 
 # -- validation of a finished run folder (the report builder reads nothing that fails it) ----------------------
-LOSS_COLUMNS = schema.TRAIN.flagged("finite_when_updating")
-"""train.csv columns that must be finite in every episode that ran gradient updates."""
-COUNTER_COLUMNS = schema.TRAIN.flagged("counter")
-"""train.csv columns that hold whole numbers in every row."""
-
-
 def _csv_structure(path: Path, registry: schema.RunFile, version: int) -> str | None:
     """Why ``path`` is not a whole CSV written by :func:`csv_bytes` with the columns of ``registry`` that a run of
     training-code ``version`` may hold; None when it is.

@@ -226,7 +226,8 @@ def test_play_reproduces_the_last_evaluation_exactly(tiny_runs):
     res = play(folder)
     assert res.success_rate == last["success_rate"]
     text = f"{float(res.final_distances.mean()):.9g}"
-    assert text == (folder / "evals.csv").read_text().splitlines()[-1].split(",")[-1]
+    lines = (folder / "evals.csv").read_text().splitlines()
+    assert text == lines[-1].split(",")[lines[0].split(",").index("mean_final_distance")]
 
 
 def test_the_shipped_actor_is_sb3s_actor_bit_for_bit():
