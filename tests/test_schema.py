@@ -39,6 +39,13 @@ NEW = schema.Column(
 """A diagnostic the committed runs do not have, required from the next training-code version on."""
 
 
+RUN_JSON_KEYS = (
+    "variant", "seed", "config", "config_hash", "code_version", "training_identity", "commit", "packages", "machine",
+    "numerics", "device", "subnormals_flushed", "status", "wall_s", "timings", "episodes_done", "complete",
+)  # fmt: skip
+"""The keys of a run.json of our trainer (:func:`study.runs.run_meta`; an sb3 run adds its own two)."""
+
+
 def committed_folder() -> Path:
     folder = design.run_dir(design.FULL.results_root, *COMMITTED)
     if not (folder / "run.json").exists():
@@ -218,6 +225,7 @@ def test_a_new_diagnostic_is_written_validated_skipped_where_missing_and_drawn(e
     assert train_new.loc[updated, extended.name].notna().all() and updated.any()
     assert train_new.loc[~updated, extended.name].isna().all()  # no batch, no value: an empty cell
     assert validate_run(out, cfg.config_hash(), cfg.n_evaluations) == []
+    assert list(json.loads((out / "run.json").read_text())) == sorted(RUN_JSON_KEYS)  # written with sorted keys
 
     folder = committed_folder()
     frames = [tidy(folder, *COMMITTED, schema.train()), tidy(out, "core", 3, schema.train())]
