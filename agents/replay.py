@@ -51,6 +51,8 @@ class Batch(NamedTuple):
     """(B, G) the episode's own (original) goal."""
     weights: np.ndarray | None = None
     """(B,) float32 importance weights (prioritized replay only)."""
+    next_achieved_goal: np.ndarray | None = None
+    """(B, G) the achieved goal at t+1, the one ``reward`` is computed from (set by every buffer's ``gather``)."""
 
 
 class ReplayBuffer:
@@ -173,6 +175,7 @@ class ReplayBuffer:
             stored_episode=self.episode[idx],
             relabeled=self.relabeled[idx],
             desired_goal=self.desired_goal[idx],
+            next_achieved_goal=self.next_achieved_goal[idx],
         )
 
     def sample(self, batch_size: int) -> Batch:

@@ -9,7 +9,8 @@ when the run completes. It holds:
 - the replay buffer from its own ``state_dict()`` (any buffer class: arrays, counters, sampler RNG state);
   arrays whose first axis is the capacity are stored only up to the fill level while the buffer is not full
   (the rest is still the constructor's content, restored from a fresh buffer);
-- the counters (episode, updates, env steps), the evals and train log rows so far, timings and elapsed wall time;
+- the counters (episode, updates, env steps), the evals, train and eval_goals log rows so far, whether the run
+  records its instruments, timings and elapsed wall time;
 - the random states: torch's CPU generator (and CUDA's on a CUDA device), the training env's ``np_random`` and
   its action space's RNG. The training env is seeded only at its first reset and every later reset draws its
   goal from ``np_random`` (``_reset_sim`` calls ``mj_resetData``, so no MuJoCo state survives an episode
@@ -18,8 +19,8 @@ when the run completes. It holds:
 Format: ``torch.save`` of a dict of tensors and plain containers (dict, list, tuple, str, int, float, bool,
 None; numpy arrays become tensors), read back with ``torch.load(weights_only=True)``, which refuses anything
 that would need unpickling arbitrary code. A checkpoint whose format version, config hash, training-code
-version or device differs from the run's is ignored (with a note on stderr) and replaced at the next
-checkpoint; so is one that cannot be read.
+version, device or instruments setting differs from the run's (a checkpoint of code before the instruments has
+none) is ignored (with a note on stderr) and replaced at the next checkpoint; so is one that cannot be read.
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ class Resumable(Protocol):
     env_steps: int
     evals: list[dict[str, Any]]
     train_rows: list[dict[str, Any]]
+    eval_goal_rows: list[dict[str, Any]]
+    instruments: bool
     eval_wall_s: list[float]
     timings: dict[str, float]
 
@@ -184,6 +187,8 @@ def trainer_state(trainer: Resumable, wall_s: float, resumed_from: list[int]) ->
         "env_steps": trainer.env_steps,
         "evals": trainer.evals,
         "train_rows": trainer.train_rows,
+        "eval_goal_rows": trainer.eval_goal_rows,
+        "instruments": trainer.instruments,
         "eval_wall_s": trainer.eval_wall_s,
         "timings": trainer.timings,
         "wall_s": wall_s,
@@ -220,7 +225,12 @@ def read(path: Path) -> dict[str, Any]:
 def check_matches(state: dict[str, Any], trainer: Resumable, path: Path) -> None:
     """Raise :class:`CheckpointError` unless ``state`` was written by a run of the same config and device."""
     cfg = trainer.cfg
-    expected = {"config_hash": cfg.config_hash(), "code_version": TRAINING_CODE_VERSION, "device": str(trainer.device)}
+    expected = {
+        "config_hash": cfg.config_hash(),
+        "code_version": TRAINING_CODE_VERSION,
+        "device": str(trainer.device),
+        "instruments": trainer.instruments,  # a checkpoint of older code has no eval_goals rows to carry on
+    }
     for key, want in expected.items():
         if state.get(key) != want:
             raise CheckpointError(f"checkpoint {path} was written with {key} {state.get(key)!r}, this run has {want!r}")
@@ -239,6 +249,7 @@ def restore(trainer: Resumable, state: dict[str, Any]) -> None:
     trainer.env_steps = int(state["env_steps"])
     trainer.evals = list(state["evals"])
     trainer.train_rows = list(state["train_rows"])
+    trainer.eval_goal_rows = list(state["eval_goal_rows"])
     trainer.eval_wall_s = list(state["eval_wall_s"])
     trainer.timings = dict(state["timings"])
     torch.set_rng_state(state["rng"]["torch"])

@@ -37,6 +37,7 @@ TRAINING_SOURCES = (
     "study/envs.py",
     "study/fastobs.py",
     "study/guard.py",
+    "study/instruments.py",
     "study/train.py",
     "study/group.py",
     "study/checkpoint.py",

@@ -99,6 +99,10 @@ class EvalResult:
     """(n,) bool per-episode success."""
     final_distances: np.ndarray
     """(n,) float final distances."""
+    min_distances: np.ndarray | None = None
+    """(n,) float minimum distance (m) over the states after each step, the final one included (not the reset)."""
+    first_inputs: np.ndarray | None = None
+    """(n, obs_dim + goal_dim) float32 the policy's input at each test episode's first state (its first call)."""
 
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -153,34 +157,44 @@ class EvalEnvs:
         return tuple(np.stack([o[k] for o in obs]) for k in ("observation", "achieved_goal", "desired_goal"))
 
     def run(self, policy: PolicyFn, frames: Callable[[int, list[gym.Env]], None] | None = None) -> EvalResult:
-        """Run one test episode in every env with ``policy``; return success rate and final distances.
+        """Run one test episode in every env with ``policy``; return success rate, final and minimum distances.
 
         ``frames(t, envs)`` is called after the reset (``t = -1``) and after every step ``t = 0 .. T-1``.
         """
         T = self.max_episode_steps
         if self._batch is not None and frames is None:
             obs, achieved, desired = self._batch.reset(self.seeds)
+            first = None
+            closest = np.full(len(self), np.inf)
             for _ in range(T):
-                actions = policy(np.concatenate([obs, desired], axis=1).astype(np.float32))
+                x = np.concatenate([obs, desired], axis=1).astype(np.float32)
+                first = x if first is None else first
+                actions = policy(x)
                 obs, achieved, is_success = self._batch.step(actions)
+                closest = np.minimum(closest, np.linalg.norm(achieved - desired, axis=1))
             success = is_success.astype(bool)
             dist = np.linalg.norm(achieved - desired, axis=1)
-            return EvalResult(float(success.mean()), float(dist.mean()), success, dist)
+            return EvalResult(float(success.mean()), float(dist.mean()), success, dist, closest, first)
         obs, achieved, desired = self._reset_envs()
         if frames is not None:
             frames(-1, self.envs)
         success = np.zeros(len(self), bool)
+        first = None
+        closest = np.full(len(self), np.inf)
         steps = [fastobs.stepper(env) for env in self.envs]  # env.step's numbers, ids resolved once
         for t in range(T):
-            actions = policy(np.concatenate([obs, desired], axis=1).astype(np.float32))
+            x = np.concatenate([obs, desired], axis=1).astype(np.float32)
+            first = x if first is None else first
+            actions = policy(x)
             for i, step in enumerate(steps):
                 obs[i], achieved[i], _, is_success = step(actions[i])
                 if t == T - 1:
                     success[i] = bool(is_success)
+            closest = np.minimum(closest, np.linalg.norm(achieved - desired, axis=1))
             if frames is not None:
                 frames(t, self.envs)
         dist = np.linalg.norm(achieved - desired, axis=1)
-        return EvalResult(float(success.mean()), float(dist.mean()), success, dist)
+        return EvalResult(float(success.mean()), float(dist.mean()), success, dist, closest, first)
 
     def close(self) -> None:
         if self._batch is not None:

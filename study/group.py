@@ -240,6 +240,7 @@ def train_group(
     progress: bool = True,
     resume: bool = True,
     lock: bool = True,
+    instruments: bool = True,
 ) -> list[RunResult | None]:
     """Train the runs ``cfgs`` in one process with lockstep updates; each writes its run folder in ``out_dirs``.
 
@@ -247,7 +248,8 @@ def train_group(
     checkpoints first train alone until all are level). A member that fails is marked failed in its run.json
     and the others go on; then :class:`GroupError` names the failed runs. Returns each run's result
     (None for a failed one). With ``lock`` (the default) every run folder is locked while the group trains
-    (a caller that holds the locks passes ``lock=False``).
+    (a caller that holds the locks passes ``lock=False``). ``instruments`` is each run's
+    (:class:`study.train.Trainer`).
     """
     cfgs = list(cfgs)
     check_groupable(cfgs)
@@ -261,7 +263,7 @@ def train_group(
                 stack.enter_context(run_lock(Path(out), design.lock_dir(Path(out))))
         sessions, generators = [], []
         for cfg, out in zip(cfgs, dirs, strict=True):
-            sessions.append(RunSession(cfg, out, resume, extra={"group": names}))
+            sessions.append(RunSession(cfg, out, resume, extra={"group": names}, instruments=instruments))
             device = sessions[-1].trainer.device
             if device.type != "cpu":
                 raise GroupError(f"runs are grouped on the CPU only ({run_name(cfg)} is on {device}); use --group 1")

@@ -4,6 +4,7 @@ Layout of ``results/runs/<variant>/seed-<seed>/``:
 
 - ``evals.csv``  one row per evaluation (see ``EVAL_COLUMNS``);
 - ``train.csv``  one row per training episode (see ``TRAIN_COLUMNS``);
+- ``eval_goals.csv`` one row per (evaluation, test goal) (see ``EVAL_GOAL_COLUMNS``; runs of older code lack it);
 - ``run.json``   resolved config, config hash, training-code version, code commit, package versions, device,
   timings, ``status`` and a ``complete`` flag that is true only in the very last write of a finished run;
 - ``actor.safetensors`` the final actor weights (a shipped policy).
@@ -35,7 +36,13 @@ from tqdm.auto import tqdm
 from study import design
 from study.errors import ConfigError
 
-EVAL_COLUMNS = ("episode", "env_steps", "success_rate", "mean_final_distance")
+EVAL_INSTRUMENTS = ("initial_q",)
+"""evals.csv columns of the instruments (:mod:`study.instruments`), after the columns every run has."""
+TRAIN_INSTRUMENTS = ("original_reward0_frac", "boundary_frac", "goal_energy_distance")
+"""train.csv columns of the instruments (:mod:`study.instruments`), after the columns every run has."""
+EVAL_COLUMNS = ("episode", "env_steps", "success_rate", "mean_final_distance", *EVAL_INSTRUMENTS)
+EVAL_GOAL_COLUMNS = ("episode", "goal", "final_distance", "min_distance")
+"""eval_goals.csv: one row per evaluation (its training episode, as in evals.csv) and test goal (0..n-1)."""
 TRAIN_COLUMNS = (
     "episode",
     "env_steps",
@@ -57,7 +64,10 @@ TRAIN_COLUMNS = (
     "per_weight_mean",
     "per_weight_max",
     "per_beta",
+    *TRAIN_INSTRUMENTS,
 )
+OPTIONAL_COLUMNS = frozenset(EVAL_INSTRUMENTS + TRAIN_INSTRUMENTS)
+"""Columns a run folder of older code lacks: a file without exactly these (all of them) is still valid."""
 PACKAGES = (
     "torch",
     "numpy",
@@ -293,6 +303,10 @@ class RunFolder:
         return self.path / "train.csv"
 
     @property
+    def eval_goals_csv(self) -> Path:
+        return self.path / "eval_goals.csv"
+
+    @property
     def run_json(self) -> Path:
         return self.path / "run.json"
 
@@ -338,7 +352,10 @@ COUNTER_COLUMNS = ("episode", "env_steps", "updates", "buffer_fill")
 
 
 def _csv_structure(path: Path, columns: tuple[str, ...]) -> str | None:
-    """Why ``path`` is not a whole CSV written by :func:`csv_bytes` with ``columns``; None when it is."""
+    """Why ``path`` is not a whole CSV written by :func:`csv_bytes` with ``columns``; None when it is.
+
+    A header of ``columns`` without exactly the :data:`OPTIONAL_COLUMNS` (a run of older code) is whole too.
+    """
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
@@ -347,6 +364,9 @@ def _csv_structure(path: Path, columns: tuple[str, ...]) -> str | None:
         return f"{path.name} is truncated (it does not end with a complete line)"
     lines = text[:-1].split("\n")
     header = tuple(lines[0].split(","))
+    older = tuple(c for c in columns if c not in OPTIONAL_COLUMNS)  # what a run of older code wrote
+    if header == older:
+        columns = older
     if header != columns:
         missing = [c for c in columns if c not in header]
         extra = [c for c in header if c not in columns]

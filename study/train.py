@@ -31,10 +31,11 @@ from agents import (
     pick_device,
     subnormals_flushed,
 )
-from study import checkpoint, design, envs, fastobs, guard, numerics
+from study import checkpoint, design, envs, fastobs, guard, instruments, numerics
 from study.config import TRAINING_CODE_VERSION, RunConfig
 from study.runs import (
     EVAL_COLUMNS,
+    EVAL_GOAL_COLUMNS,
     TRAIN_COLUMNS,
     RunFolder,
     RunResult,
@@ -84,11 +85,12 @@ def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, rewar
     return ReplayBuffer(*sizes, relabel=cfg.her, rng=rng)
 
 
-def batch_diagnostics(batch, episode: int) -> dict[str, float]:
+def batch_diagnostics(batch, episode: int, reference: instruments.GoalReference | None = None) -> dict[str, float]:
     """Replay-composition (H1) and relabeling (H2) figures of one sampled batch.
 
     Ages are in episodes: ``episode - stored_episode`` (0 = collected in the current episode).
-    Relabel figures are NaN when the batch holds no relabeled row.
+    Relabel figures are NaN when the batch holds no relabeled row. With the run's ``reference`` goals, the
+    instruments' batch figures too (:func:`study.instruments.batch_instruments`).
     """
     age = episode - batch.stored_episode
     rel = batch.relabeled
@@ -105,6 +107,8 @@ def batch_diagnostics(batch, episode: int) -> dict[str, float]:
     if batch.weights is not None:
         out["per_weight_mean"] = float(batch.weights.mean())
         out["per_weight_max"] = float(batch.weights.max())
+    if reference is not None:
+        out.update(instruments.batch_instruments(batch, reference))
     return out
 
 
@@ -123,9 +127,14 @@ class Episode:
 
 
 class Trainer:
-    """State and steps of one training run (env, eval envs, agent, buffer, logs, counters)."""
+    """State and steps of one training run (env, eval envs, agent, buffer, logs, counters).
 
-    def __init__(self, cfg: RunConfig, device: torch.device | None = None) -> None:
+    With ``instruments`` (the default) the run also records the figures of :mod:`study.instruments` (their
+    train.csv and evals.csv columns, eval_goals.csv); without, those columns stay empty and eval_goals.csv has
+    no rows. Either way the run computes the same numbers: the instruments draw from no training stream.
+    """
+
+    def __init__(self, cfg: RunConfig, device: torch.device | None = None, instruments: bool = True) -> None:
         numerics.require(TRAINING_CODE_VERSION)  # a pinned version trains only where the libraries loaded pinned
         self.cfg = cfg
         self.seeds = derive_seeds(cfg.seed)
@@ -149,11 +158,14 @@ class Trainer:
         rng = np.random.default_rng(self.seeds["buffer"])
         self.buffer = make_buffer(cfg, self.obs_dim, self.goal_dim, self.act_dim, self.reward, rng)
         self.eval_envs = envs.EvalEnvs(envs.test_seeds(cfg.seed, cfg.eval_episodes), cfg.max_episode_steps)
+        self.instruments = instruments
+        self.goal_reference = _goal_reference(cfg.seed) if instruments else None
         self.episode = 0
         self.updates = 0
         self.env_steps = 0
         self.evals: list[dict[str, Any]] = []
         self.train_rows: list[dict[str, Any]] = []
+        self.eval_goal_rows: list[dict[str, Any]] = []
         self.eval_wall_s: list[float] = []
         self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
         self.env_seeded = False
@@ -250,7 +262,7 @@ class Trainer:
         guard.check_episode(self.agent, values, self.episode, self.updates)  # once per episode, one host sync
         out = dict(zip(DIAGNOSTICS, values.mean(0).tolist(), strict=True))
         out["alpha"] = float(values[-1, DIAGNOSTICS.index("alpha")])
-        out.update(batch_diagnostics(batch, self.episode))
+        out.update(batch_diagnostics(batch, self.episode, self.goal_reference))
         if isinstance(self.buffer, PrioritizedReplayBuffer):
             out["per_beta"] = self.buffer.beta  # the beta of the last batch
         return out
@@ -261,7 +273,12 @@ class Trainer:
             self.buffer.update_priorities(batch.indices, td.cpu().numpy())  # one host transfer per update
 
     def evaluate(self) -> dict[str, Any]:
-        """Deterministic evaluation on the run's fixed test goals; appends and returns the evals row."""
+        """Deterministic evaluation on the run's fixed test goals; appends and returns the evals row.
+
+        With the instruments, also ``initial_q``: both critics' Q of the deterministic action at each test
+        episode's first state, averaged over the two critics and the test episodes; and the evaluation's
+        eval_goals.csv rows.
+        """
         agent = self.agent
 
         def policy(x: np.ndarray) -> np.ndarray:
@@ -274,6 +291,11 @@ class Trainer:
             "success_rate": res.success_rate,
             "mean_final_distance": res.mean_final_distance,
         }
+        if self.instruments:
+            with torch.inference_mode():
+                x0 = self._tensor(res.first_inputs)
+                row["initial_q"] = float(agent.critic(x0, agent.act(x0, deterministic=True)).mean())
+            self.eval_goal_rows += instruments.eval_goal_rows(self.episode, res.final_distances, res.min_distances)
         self.evals.append(row)
         return row
 
@@ -307,6 +329,19 @@ class Trainer:
 
     def train_bytes(self) -> bytes:
         return csv_bytes(self.train_rows, TRAIN_COLUMNS)
+
+    def eval_goals_bytes(self) -> bytes:
+        return csv_bytes(self.eval_goal_rows, EVAL_GOAL_COLUMNS)
+
+
+_GOAL_REFERENCES: dict[int, instruments.GoalReference] = {}
+
+
+def _goal_reference(seed: int) -> instruments.GoalReference:
+    """The run's reference goals (:class:`study.instruments.GoalReference`), built once per seed and process."""
+    if seed not in _GOAL_REFERENCES:
+        _GOAL_REFERENCES[seed] = instruments.GoalReference.for_run(seed)
+    return _GOAL_REFERENCES[seed]
 
 
 def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
@@ -342,11 +377,16 @@ class RunSession:
     """
 
     def __init__(
-        self, cfg: RunConfig, out_dir: Path | None, resume: bool = True, extra: dict[str, Any] | None = None
+        self,
+        cfg: RunConfig,
+        out_dir: Path | None,
+        resume: bool = True,
+        extra: dict[str, Any] | None = None,
+        instruments: bool = True,
     ) -> None:
         self.cfg = cfg
         self.start = time.perf_counter()
-        self.trainer = trainer = Trainer(cfg)
+        self.trainer = trainer = Trainer(cfg, instruments=instruments)
         self.folder = folder = RunFolder(Path(out_dir)) if out_dir is not None else None
         self.ckpt = checkpoint.path_for(folder.path) if folder is not None and cfg.checkpoint_every > 0 else None
         if folder is not None:  # a run killed during an atomic write leaves its temporary file behind
@@ -398,11 +438,16 @@ class RunSession:
 
 
 def train_run(
-    cfg: RunConfig, out_dir: Path | None = None, progress: bool = True, resume: bool = True, lock: bool = True
+    cfg: RunConfig,
+    out_dir: Path | None = None,
+    progress: bool = True,
+    resume: bool = True,
+    lock: bool = True,
+    instruments: bool = True,
 ) -> RunResult:
     """Train one run of ``cfg``; when ``out_dir`` is given, write its run folder there (atomically).
 
-    evals.csv and train.csv are rewritten at every evaluation so that progress is visible; run.json says
+    evals.csv, train.csv and eval_goals.csv are rewritten at every evaluation so that progress is visible; run.json says
     ``complete: false`` until the last write. With ``out_dir``, a checkpoint is written every
     ``cfg.checkpoint_every`` episodes (:mod:`study.checkpoint`) and removed when the run completes; with
     ``resume`` (the default) a checkpoint of the same config is picked up, so a run killed at any point and
@@ -410,16 +455,17 @@ def train_run(
     A run that raises (e.g. :class:`study.guard.NonFiniteError`) is marked ``failed`` with the reason in run.json.
     With ``lock`` (the default) the run folder is locked while it trains (:func:`study.runs.run_lock`; a
     caller that already holds the lock passes ``lock=False``). A config with ``implementation = "sb3"`` is
-    trained by Stable-Baselines3 instead (:func:`study.sb3.train_run`, the same run folder).
+    trained by Stable-Baselines3 instead (:func:`study.sb3.train_run`, the same run folder). ``instruments``
+    (the default) records :mod:`study.instruments`' figures (see :class:`Trainer`).
     """
     if cfg.implementation == "sb3":
         from study import sb3
 
-        return sb3.train_run(cfg, out_dir, progress, resume, lock)
+        return sb3.train_run(cfg, out_dir, progress, resume, lock, instruments)
     if out_dir is not None and lock:
         with run_lock(Path(out_dir), design.lock_dir(Path(out_dir))):
-            return train_run(cfg, out_dir, progress, resume, lock=False)
-    session = RunSession(cfg, out_dir, resume)
+            return train_run(cfg, out_dir, progress, resume, lock=False, instruments=instruments)
+    session = RunSession(cfg, out_dir, resume, instruments=instruments)
     trainer = session.trainer
     try:
         with progress_bar(f"{cfg.variant} seed {cfg.seed}", trainer.episode, cfg.episodes, progress) as bar:
@@ -442,6 +488,8 @@ def train_run(
 def _write_csvs(folder: RunFolder, trainer: Trainer) -> None:
     atomic_write_bytes(folder.evals_csv, trainer.evals_bytes())
     atomic_write_bytes(folder.train_csv, trainer.train_bytes())
+    if trainer.instruments:
+        atomic_write_bytes(folder.eval_goals_csv, trainer.eval_goals_bytes())
 
 
 def _mark_failed(

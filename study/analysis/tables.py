@@ -219,11 +219,11 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
         rf = RunFolder(folder)
         meta = rf.read_meta() or {}
         n_eval = int(meta.get("config", {}).get("eval_episodes", 0)) or math.nan
-        e = pd.read_csv(rf.evals_csv)[list(EVAL_COLUMNS)]
+        e = pd.read_csv(rf.evals_csv).reindex(columns=list(EVAL_COLUMNS))  # older runs: empty instruments
         e.insert(0, "seed", seed)
         e.insert(0, "variant", variant)
         e["eval_episodes"] = n_eval
-        t = pd.read_csv(rf.train_csv)[list(TRAIN_COLUMNS)]
+        t = pd.read_csv(rf.train_csv).reindex(columns=list(TRAIN_COLUMNS))
         t.insert(0, "seed", seed)
         t.insert(0, "variant", variant)
         evals.append(e)

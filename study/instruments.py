@@ -1,0 +1,121 @@
+"""Instruments of a run: figures recorded beside training that change nothing it computes.
+
+Nothing here draws from a training random stream (torch's generator, the buffer's sampler, the train env or
+its action space): a run with its instruments on computes, bit for bit, what it computes with them off
+(``tests/test_instruments.py``).
+
+- Of the last sampled batch of each training episode (train.csv, :func:`batch_instruments`):
+  ``original_reward0_frac``, the share of reward-0 rows among the rows that keep their episode's own goal (NaN
+  when every row is relabeled); ``boundary_frac``, the share of rows whose achieved goal at t+1 (the one the
+  reward is computed from) lies within :data:`BOUNDARY_BAND` of the row's goal (the goal it is trained on,
+  original or relabeled, so that the reward-0 boundary at 5 cm lies in the band's middle);
+  ``goal_energy_distance``, the energy distance (:func:`energy_distance`) between the batch's relabeled goals
+  and the run's :class:`GoalReference` (NaN when no row is relabeled).
+- Of every evaluation: ``initial_q`` in evals.csv (:func:`initial_q`) and the rows of eval_goals.csv
+  (:func:`eval_goal_rows`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+BOUNDARY_BAND = (0.03, 0.07)
+"""Distances (m) between a row's achieved goal and its goal that count as boundary data, both ends included."""
+GOAL_SAMPLE_SIZE = 1000
+"""Goals in a run's :class:`GoalReference`."""
+GOAL_SEED_KEY = 0x60A1
+"""Mixed with the run seed into the seed of the reference goals' own generator (no training stream)."""
+
+
+def goal_seed(run_seed: int) -> int:
+    """The seed of a run's reference goals, derived from the run seed apart from every training stream."""
+    return int(np.random.SeedSequence([run_seed, GOAL_SEED_KEY]).generate_state(1)[0])
+
+
+def sample_goals(seed: int, n: int = GOAL_SAMPLE_SIZE) -> np.ndarray:
+    """``(n, 3)`` float64 goals drawn by the env's own ``_sample_goal`` from a dedicated env seeded with ``seed``.
+
+    The env is built, reset once with ``seed`` (its own generator; the reset draws one goal, discarded), asked
+    for ``n`` more goals and closed: no other env's or library's random state is read or advanced.
+    """
+    from study import envs
+
+    env = envs.make_env()
+    try:
+        env.reset(seed=seed)
+        u = env.unwrapped
+        return np.stack([np.asarray(u._sample_goal(), np.float64) for _ in range(n)])
+    finally:
+        env.close()
+
+
+def energy_distance(x: np.ndarray, y: np.ndarray, yy: float | None = None) -> float:
+    """The energy distance (m) ``2 E|X - Y| - E|X - X'| - E|Y - Y'|`` of the samples ``x (n, d)``, ``y (m, d)``.
+
+    Euclidean distances; each expectation is the mean over all pairs of the two samples (the V-statistic,
+    pairs of a point with itself included), so the value is >= 0 and 0 for equal samples. ``yy`` is
+    ``E|Y - Y'|`` when the caller has it already (:attr:`GoalReference.self_distance`).
+    """
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y, np.float64)
+    if yy is None:
+        yy = float(cdist(y, y).mean())
+    return float(2.0 * cdist(x, y).mean() - cdist(x, x).mean() - yy)
+
+
+@dataclass(frozen=True)
+class GoalReference:
+    """A run's fixed sample of the env's goal distribution: ``goals (GOAL_SAMPLE_SIZE, 3)`` float64."""
+
+    goals: np.ndarray
+    self_distance: float
+    """``E|Y - Y'|`` over the sample (all pairs), computed once."""
+
+    @classmethod
+    def for_run(cls, run_seed: int, n: int = GOAL_SAMPLE_SIZE) -> GoalReference:
+        goals = sample_goals(goal_seed(run_seed), n)
+        goals.setflags(write=False)  # shared by the runs of one seed in a process
+        return cls(goals, float(cdist(goals, goals).mean()))
+
+    def distance(self, goals: np.ndarray) -> float:
+        """:func:`energy_distance` of ``goals (n, 3)`` to this sample (m)."""
+        return energy_distance(goals, self.goals, self.self_distance)
+
+
+def batch_instruments(batch: Any, reference: GoalReference) -> dict[str, float]:
+    """``original_reward0_frac``, ``boundary_frac`` and ``goal_energy_distance`` of one sampled batch.
+
+    ``batch`` is an :class:`agents.replay.Batch` of ``B`` rows (``reward (B,)``, ``relabeled (B,)``, ``goal``
+    and ``next_achieved_goal (B, G)``).
+    """
+    rel = np.asarray(batch.relabeled, bool)
+    ag = batch.next_achieved_goal
+    if ag is None or len(ag) != len(rel):
+        raise ValueError(
+            "the batch carries no next_achieved_goal for each of its rows: build it with the buffer's gather"
+        )
+    dist = np.linalg.norm(np.asarray(ag, np.float64) - np.asarray(batch.goal, np.float64), axis=1)
+    low, high = BOUNDARY_BAND
+    out = {
+        "original_reward0_frac": math.nan,
+        "boundary_frac": float(((dist >= low) & (dist <= high)).mean()),
+        "goal_energy_distance": math.nan,
+    }
+    if (~rel).any():
+        out["original_reward0_frac"] = float((batch.reward[~rel] == 0).mean())
+    if rel.any():
+        out["goal_energy_distance"] = reference.distance(batch.goal[rel])
+    return out
+
+
+def eval_goal_rows(episode: int, final_distances: np.ndarray, min_distances: np.ndarray) -> list[dict[str, Any]]:
+    """eval_goals.csv's rows of one evaluation at training episode ``episode``: one per test goal ``(n,)``."""
+    return [
+        {"episode": episode, "goal": g, "final_distance": float(f), "min_distance": float(m)}
+        for g, (f, m) in enumerate(zip(final_distances, min_distances, strict=True))
+    ]
