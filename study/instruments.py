@@ -90,16 +90,32 @@ class GoalReference:
 def batch_instruments(batch: Any, reference: GoalReference) -> dict[str, float]:
     """``original_reward0_frac``, ``boundary_frac`` and ``goal_energy_distance`` of one sampled batch.
 
-    ``batch`` is an :class:`agents.replay.Batch` of ``B`` rows (``reward (B,)``, ``relabeled (B,)``, ``goal``
-    and ``next_achieved_goal (B, G)``).
+    ``batch`` is an :class:`agents.replay.Batch` (its ``reward``, ``relabeled``, ``goal`` and
+    ``next_achieved_goal``); see :func:`row_instruments`.
     """
-    rel = np.asarray(batch.relabeled, bool)
-    ag = batch.next_achieved_goal
-    if ag is None or len(ag) != len(rel):
+    if batch.next_achieved_goal is None:
+        raise ValueError("the batch carries no next_achieved_goal: build it with the replay buffer's gather")
+    return row_instruments(batch.reward, batch.relabeled, batch.goal, batch.next_achieved_goal, reference)
+
+
+def row_instruments(
+    reward: np.ndarray,
+    relabeled: np.ndarray,
+    goal: np.ndarray,
+    next_achieved_goal: np.ndarray,
+    reference: GoalReference,
+) -> dict[str, float]:
+    """The batch figures of ``B`` rows: ``reward (B,)`` (the env's: 0 success, -1 failure), ``relabeled (B,)``
+    bool, the goal each row is trained on ``goal (B, G)`` and the achieved goal at t+1 ``next_achieved_goal (B, G)``.
+    """
+    rel = np.asarray(relabeled, bool)
+    reward = np.asarray(reward).reshape(-1)
+    if not (len(reward) == len(rel) == len(goal) == len(next_achieved_goal)):
         raise ValueError(
-            "the batch carries no next_achieved_goal for each of its rows: build it with the buffer's gather"
+            f"rows of unequal length: reward {len(reward)}, relabeled {len(rel)}, goal {len(goal)}, "
+            f"next_achieved_goal {len(next_achieved_goal)}"
         )
-    dist = np.linalg.norm(np.asarray(ag, np.float64) - np.asarray(batch.goal, np.float64), axis=1)
+    dist = np.linalg.norm(np.asarray(next_achieved_goal, np.float64) - np.asarray(goal, np.float64), axis=1)
     low, high = BOUNDARY_BAND
     out = {
         "original_reward0_frac": math.nan,
@@ -107,9 +123,9 @@ def batch_instruments(batch: Any, reference: GoalReference) -> dict[str, float]:
         "goal_energy_distance": math.nan,
     }
     if (~rel).any():
-        out["original_reward0_frac"] = float((batch.reward[~rel] == 0).mean())
+        out["original_reward0_frac"] = float((reward[~rel] == 0).mean())
     if rel.any():
-        out["goal_energy_distance"] = reference.distance(batch.goal[rel])
+        out["goal_energy_distance"] = reference.distance(np.asarray(goal)[rel])
     return out
 
 

@@ -17,8 +17,11 @@ half the sum of the two critics' mean squared errors, ours is the sum), ``actor_
 SB3's own loss is on ``log alpha``) and ``mean_q`` (both critics at the batch's actions) come from wrappers that
 read SB3's tensors without changing them. ``relabeled_frac`` is the share of the last batch that SB3 relabels
 (``int(her_ratio * batch) / batch``, exactly 0.5 for k = 1) and ``relabeled_reward0_frac`` the share of those rows
-with reward 0. SB3 does not expose which stored transitions it sampled, so ``sample_age_*`` and
-``relabel_goal_dist`` stay empty, and so do the PER columns (no prioritized replay).
+with reward 0. Of the instruments (:mod:`study.instruments`), SB3's last batch gives all three batch figures
+(its relabeled rows are its last ``int(her_ratio * batch)``; the achieved goal at t+1 is its next observation's),
+and the evaluation gives ``initial_q`` (SB3's two critics at the deterministic action) and eval_goals.csv. SB3
+does not expose which stored transitions it sampled, so ``sample_age_*`` and ``relabel_goal_dist`` stay empty,
+and so do the PER columns (no prioritized replay).
 
 Stable-Baselines3 is an optional extra (``requirements-bench.lock``). This module imports it only when a run
 is trained; without it :func:`require_sb3` raises :class:`SB3MissingError` with the install command. An sb3 run
@@ -39,6 +42,7 @@ import numpy as np
 from study.config import TRAINING_CODE_VERSION, RunConfig, check_sb3_config
 from study.runs import (
     EVAL_COLUMNS,
+    EVAL_GOAL_COLUMNS,
     TRAIN_COLUMNS,
     RunFolder,
     RunResult,
@@ -172,10 +176,12 @@ class _Probe:
     whose actions need no gradient). ``replay_buffer.sample`` keeps the last batch.
     """
 
-    def __init__(self, model: Any) -> None:
+    def __init__(self, model: Any, reference: Any = None) -> None:
         import torch
 
         self.model = model
+        self.reference = reference
+        """The run's :class:`study.instruments.GoalReference`, or None without the instruments."""
         self.steps: list[torch.Tensor] = []
         self.q: list[torch.Tensor] = []
         self.batch: Any = None
@@ -236,7 +242,10 @@ class _Probe:
         return out
 
     def batch_figures(self) -> dict[str, float]:
-        """Relabeled share and its reward-0 share in the last batch (SB3 puts its relabeled rows last)."""
+        """Relabeled share and its reward-0 share in the last batch (SB3 puts its relabeled rows last); with the
+        instruments, their batch figures (:func:`study.instruments.batch_instruments`)."""
+        from study import instruments
+
         buffer = self.model.replay_buffer
         rewards = self.batch.rewards.detach().cpu().numpy().reshape(-1)
         n = len(rewards)
@@ -244,16 +253,22 @@ class _Probe:
         out = {"relabeled_frac": n_virtual / n, "relabeled_reward0_frac": math.nan}
         if n_virtual:
             out["relabeled_reward0_frac"] = float((rewards[n - n_virtual :] == 0).mean())
+        if self.reference is not None:
+            goal = self.batch.observations["desired_goal"].detach().cpu().numpy()
+            ag = self.batch.next_observations["achieved_goal"].detach().cpu().numpy()
+            relabeled = np.arange(n) >= n - n_virtual
+            out.update(instruments.row_instruments(rewards, relabeled, goal, ag, self.reference))
         return out
 
 
 class SB3Trainer:
     """One sb3 run: SB3's SAC on the train env, the run's evaluation envs, and the logs the run folder gets."""
 
-    def __init__(self, cfg: RunConfig) -> None:
+    def __init__(self, cfg: RunConfig, instruments: bool = True) -> None:
 
         from agents import configure_cpu, pick_device
         from study import envs, numerics
+        from study.instruments import GoalReference
 
         numerics.require(TRAINING_CODE_VERSION)  # a pinned version trains only where the libraries loaded pinned
         sb3 = require_sb3()
@@ -272,10 +287,12 @@ class SB3Trainer:
         self.model = SAC("MultiInputPolicy", env, replay_buffer_class=buffer_class, device=self.device, **self.settings)
         self.settings["replay_buffer_class"] = buffer_class.__name__
         self.target_entropy = float(self.model.target_entropy)
-        self.probe = _Probe(self.model)
+        self.instruments = instruments
+        self.probe = _Probe(self.model, GoalReference.for_run(cfg.seed) if instruments else None)
         self.episode = 0
         self.evals: list[dict[str, Any]] = []
         self.train_rows: list[dict[str, Any]] = []
+        self.eval_goal_rows: list[dict[str, Any]] = []
         self.eval_wall_s: list[float] = []
         self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
         self.on_evaluation: Callable[[], None] | None = None
@@ -342,8 +359,12 @@ class SB3Trainer:
             raise NonFiniteError(f"{what} at episode {self.episode} (update {self.model._n_updates} of the run). {FIX}")
 
     def evaluate(self) -> dict[str, Any]:
-        """The project's evaluation: the run's fixed test goals, SB3's actor's deterministic action ``tanh(mu)``."""
+        """The project's evaluation: the run's fixed test goals, SB3's actor's deterministic action ``tanh(mu)``;
+        with the instruments, ``initial_q`` (both critics' mean, as :meth:`study.train.Trainer.evaluate`) and the
+        evaluation's eval_goals.csv rows."""
         import torch
+
+        from study import instruments
 
         actor, device, goal_dim = self.model.actor, self.model.device, self.goal_dim
 
@@ -358,6 +379,12 @@ class SB3Trainer:
             "success_rate": res.success_rate,
             "mean_final_distance": res.mean_final_distance,
         }
+        if self.instruments:
+            with torch.no_grad():  # the probe's critic hook records only the updates' calls, with gradients
+                obs = obs_dict(torch.from_numpy(res.first_inputs).to(device), goal_dim)
+                q = self.model.critic(obs, actor(obs, deterministic=True))
+                row["initial_q"] = float(torch.cat(q, dim=1).mean())
+            self.eval_goal_rows += instruments.eval_goal_rows(self.episode, res.final_distances, res.min_distances)
         self.evals.append(row)
         return row
 
@@ -391,6 +418,9 @@ class SB3Trainer:
 
     def train_bytes(self) -> bytes:
         return csv_bytes(self.train_rows, TRAIN_COLUMNS)
+
+    def eval_goals_bytes(self) -> bytes:
+        return csv_bytes(self.eval_goal_rows, EVAL_GOAL_COLUMNS)
 
 
 def _callback(trainer: SB3Trainer, on_episode: Callable[[SB3Trainer], None] | None) -> Any:
@@ -446,30 +476,38 @@ def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> d
 
 
 def train_run(
-    cfg: RunConfig, out_dir: Path | None = None, progress: bool = True, resume: bool = True, lock: bool = True
+    cfg: RunConfig,
+    out_dir: Path | None = None,
+    progress: bool = True,
+    resume: bool = True,
+    lock: bool = True,
+    instruments: bool = True,
 ) -> RunResult:
     """Train the sb3 run ``cfg``; with ``out_dir``, write its run folder there (as :func:`study.train.train_run`).
 
     The CSVs are rewritten at every evaluation and run.json says ``complete: false`` until the last write; the
     final actor is written as :func:`actor_weights`. ``resume`` is accepted for the caller's signature, but an
     sb3 run has no checkpoint and always starts from episode 0. A run that raises is marked ``failed``.
+    ``instruments`` as in :class:`SB3Trainer`.
     """
     from study import checkpoint, design
 
     if out_dir is not None and lock:
         with run_lock(Path(out_dir), design.lock_dir(Path(out_dir))):
-            return train_run(cfg, out_dir, progress, resume, lock=False)
+            return train_run(cfg, out_dir, progress, resume, lock=False, instruments=instruments)
     check_sb3_config(cfg)
     start = time.perf_counter()
     folder = RunFolder(Path(out_dir)) if out_dir is not None else None
     if folder is not None:
         checkpoint.remove_partial_files(folder.path)
-    trainer = SB3Trainer(cfg)
+    trainer = SB3Trainer(cfg, instruments)
 
     def write_csvs() -> None:
         if folder is not None:
             atomic_write_bytes(folder.evals_csv, trainer.evals_bytes())
             atomic_write_bytes(folder.train_csv, trainer.train_bytes())
+            if trainer.instruments:
+                atomic_write_bytes(folder.eval_goals_csv, trainer.eval_goals_bytes())
 
     trainer.on_evaluation = write_csvs
     if folder is not None:

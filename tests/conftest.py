@@ -59,6 +59,7 @@ TIERS: dict[str, str] = {
     "test_committed": PIPELINE,
     "test_designs": PIPELINE,
     "test_group": PIPELINE,
+    "test_instruments": PIPELINE,
     "test_pipeline": PIPELINE,
     "test_play": PIPELINE,
     "test_ray": PIPELINE,

@@ -13,7 +13,7 @@ from study.group import GroupError, check_groupable, train_group
 from study.train import train_run
 
 TINY = {"episodes": 4, "eval_episodes": 4, "eval_interval": 2, "max_episode_steps": 30, "updates_per_episode": 6}
-OUTPUTS = ("evals.csv", "train.csv", "actor.safetensors")
+OUTPUTS = ("evals.csv", "train.csv", "eval_goals.csv", "actor.safetensors")
 # uniform and prioritized replay, HER final and future, no HER, a larger buffer, and two seeds of one variant
 MIXED = [("core", 3), ("per", 3), ("future_k4", 3), ("no_her", 3), ("large_buffer", 3), ("core", 10)]
 # the mechanism variants that share core's agent: sampling-time final and future, a larger and a reservoir buffer

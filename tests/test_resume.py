@@ -121,7 +121,7 @@ def test_sigkill_at_several_points_then_resume_is_byte_identical(tmp_path):
     # the uninterrupted run, in this process: the same config through the same train_run the CLI calls
     train_run(load_config("core", 3, {**OVERRIDES, "episodes": EPISODES}), ref_out, progress=False)
     print("\n".join(report))
-    for name in ("evals.csv", "train.csv"):
+    for name in ("evals.csv", "train.csv", "eval_goals.csv"):
         assert (out / name).read_bytes() == (ref_out / name).read_bytes(), name
     assert (out / "actor.safetensors").read_bytes() == (ref_out / "actor.safetensors").read_bytes()
     meta = (out / "run.json").read_text()
@@ -138,8 +138,8 @@ def tiny(variant: str = "core", **extra) -> object:
     return load_config(variant, 5, {**TINY, **extra})
 
 
-def run_bytes(out: Path) -> tuple[bytes, bytes]:
-    return (out / "evals.csv").read_bytes(), (out / "train.csv").read_bytes()
+def run_bytes(out: Path) -> tuple[bytes, bytes, bytes]:
+    return tuple((out / name).read_bytes() for name in ("evals.csv", "train.csv", "eval_goals.csv"))
 
 
 @pytest.mark.parametrize(
@@ -161,6 +161,7 @@ def test_checkpoint_round_trip_continues_identically(variant):
     for _ in range(3):
         b.step_episode()
     assert a.evals_bytes() == b.evals_bytes() and a.train_bytes() == b.train_bytes()
+    assert a.eval_goals_bytes() == b.eval_goals_bytes() and len(a.eval_goal_rows) == 4 * 3  # 4 evaluations, 3 goals
 
 
 def test_trimmed_buffer_checkpoint_is_small():
@@ -194,6 +195,26 @@ def test_checkpoint_of_another_config_is_ignored(tmp_path, capsys, monkeypatch):
     cfg = tiny()
     train_run(cfg, out, progress=False)
     assert "config_hash" in capsys.readouterr().err
+    ref = tmp_path / "ref"
+    train_run(cfg, ref, progress=False)
+    assert run_bytes(out) == run_bytes(ref)
+
+
+@pytest.mark.parametrize("older", [True, False], ids=["without eval_goals rows", "instruments off"])
+def test_a_checkpoint_without_the_instruments_rows_is_ignored(tmp_path, capsys, monkeypatch, older):
+    """A checkpoint that cannot carry eval_goals.csv on (written by code before the instruments, or by a run with
+    them off) is not resumed: the run starts over and ends with the files of an uninterrupted run."""
+    cfg, out = tiny(), tmp_path / "run"
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint, "remove", lambda path: None)
+        train_run(cfg, out, progress=False, instruments=not older)
+    path = checkpoint.path_for(out)
+    if older:  # as code before the instruments wrote it: no rows, no setting
+        state = checkpoint.read(path)
+        del state["eval_goal_rows"], state["instruments"]
+        path.write_bytes(checkpoint.to_bytes(state))
+    train_run(cfg, out, progress=False)
+    assert "instruments" in capsys.readouterr().err
     ref = tmp_path / "ref"
     train_run(cfg, ref, progress=False)
     assert run_bytes(out) == run_bytes(ref)
@@ -322,7 +343,7 @@ def test_a_group_stopped_mid_episode_resumes_to_the_runs_trained_alone(tmp_path,
     assert not any(json.loads((g / "run.json").read_text())["complete"] for g in grouped)
     train_group(cfgs, grouped, progress=False)
     for a, g in zip(alone, grouped, strict=True):
-        for name in ("evals.csv", "train.csv", "actor.safetensors"):
+        for name in ("evals.csv", "train.csv", "eval_goals.csv", "actor.safetensors"):
             assert (a / name).read_bytes() == (g / name).read_bytes(), (g, name)
     resumed = [json.loads((g / "run.json").read_text()).get("resumed_from") for g in grouped]
     assert resumed == [[4], [4], [2], [2]]
