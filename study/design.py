@@ -158,6 +158,8 @@ class Design:
     seeds: tuple[int, ...]
     results_root: Path
     report_dir: Path
+    extra_seeds: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    """Seeds some variants are trained on beyond ``seeds`` (the ``[[extra_seeds]]`` of the design file)."""
     overrides: dict[str, Any] = field(default_factory=dict)
     """Config values applied on top of each variant file (empty for the real study)."""
     bootstrap_reps: int = 50_000
@@ -224,9 +226,13 @@ class Design:
     def run_dir(self, variant: str, seed: int) -> Path:
         return run_dir(self.results_root, variant, seed)
 
+    def seeds_of(self, variant: str) -> tuple[int, ...]:
+        """The seeds ``variant`` is trained on: the design's ``seeds``, then its extra seeds, if any."""
+        return self.seeds + self.extra_seeds.get(variant, ())
+
     def runs(self) -> list[tuple[str, int]]:
-        """Every (variant, seed) of the design, variant-major."""
-        return [(v, s) for v in self.variants for s in self.seeds]
+        """Every (variant, seed) of the design (extra seeds included), variant-major."""
+        return [(v, s) for v in self.variants for s in self.seeds_of(v)]
 
 
 def run_dir(results_root: Path, variant: str, seed: int) -> Path:
@@ -434,16 +440,62 @@ DESIGN_KEYS = {
     "bootstrap_reps",
     "overrides",
     "rollouts",
+    "extra_seeds",
 }
 ROLLOUT_KEYS = {"seed", "episodes", "stride", "size"}
+EXTRA_SEED_KEYS = {"seeds", "variants"}
+
+
+def read_extra_seeds(
+    raw: Any, variants: list[str], seeds: list[int], path: Path, text: str
+) -> dict[str, tuple[int, ...]]:
+    """The ``[[extra_seeds]]`` entries of a design file (one ``[extra_seeds]`` table or a list of them): each gives
+    its ``variants`` (of the design) the ``seeds`` beyond the design's; by variant, in the order given.
+
+    Refused (:class:`DesignError`, naming the file and line): unknown keys, a variant not in the design's
+    ``variants``, a seed that is not a non-negative integer, a seed that is one of the design's ``seeds`` or
+    that a variant gets twice.
+    """
+    entries = [raw] if isinstance(raw, dict) else raw
+    line = _line_of(text, "extra_seeds")
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise DesignError(f"{path}:{line}: 'extra_seeds' must be a table [extra_seeds] or tables [[extra_seeds]]")
+    out: dict[str, list[int]] = {}
+    for n, entry in enumerate(entries):
+        where = f"{path}:{line}: extra_seeds {n + 1}"
+        extra = set(entry) - EXTRA_SEED_KEYS
+        if extra:
+            raise DesignError(f"{where}: unknown key {sorted(extra)[0]!r}; allowed: {sorted(EXTRA_SEED_KEYS)}")
+        more = _need(entry, "seeds", list, where)
+        if not more or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in more):
+            raise DesignError(f"{where}: 'seeds' must be a non-empty list of non-negative integers, got {more!r}")
+        shared = sorted(set(more) & set(seeds))
+        if shared:
+            raise DesignError(f"{where}: seeds {shared} are the design's seeds already; list only the extra ones")
+        names = _need(entry, "variants", list, where)
+        if not names:
+            raise DesignError(f"{where}: 'variants' must name at least one variant of the design")
+        for v in names:
+            if v not in variants:
+                at = _line_of(text, f'"{v}"', line)
+                raise DesignError(
+                    f"{path}:{at}: extra_seeds {n + 1}: variant {v!r}"
+                    f"{did_you_mean(v, variants)} is not in the design's variants; add it to 'variants' or remove it"
+                )
+            have = out.setdefault(v, [])
+            twice = sorted(set(have) & set(more)) or sorted({s for s in more if more.count(s) > 1})
+            if twice:
+                raise DesignError(f"{where}: variant {v!r} gets seeds {twice} twice; list each seed once")
+            have.extend(more)
+    return {v: tuple(s) for v, s in out.items()}
 
 
 def read_design(path: Path) -> Design:
     """The design of one file ``designs/<name>.toml``, validated (see ``designs/full.toml`` for the keys).
 
     Refused (:class:`DesignError`, naming the file and line): unknown keys, a variant with no file in
-    ``ablations/``, a variant or seed listed twice, and anything the comparisons file refuses. ``variants =
-    "all"`` takes every file in ``ablations/``.
+    ``ablations/``, a variant or seed listed twice, bad extra seeds (:func:`read_extra_seeds`) and anything the
+    comparisons file refuses. ``variants = "all"`` takes every file in ``ablations/``.
     """
     raw, text = _read_toml(path)
     extra = set(raw) - DESIGN_KEYS
@@ -478,6 +530,7 @@ def read_design(path: Path) -> Design:
         raise DesignError(f"{path}:{_line_of(text, 'seeds')}: 'seeds' must be a list of non-negative integers")
     if len(set(seeds)) != len(seeds):
         raise DesignError(f"{path}:{_line_of(text, 'seeds')}: a seed is listed twice in {seeds}")
+    extra_seeds = read_extra_seeds(raw["extra_seeds"], variants, seeds, path, text) if "extra_seeds" in raw else {}
     window = raw.get("window", [300, 500])
     if not (isinstance(window, list) and len(window) == 2 and all(isinstance(w, int) for w in window)) or not (
         0 <= window[0] < window[1]
@@ -501,6 +554,7 @@ def read_design(path: Path) -> Design:
         seeds=tuple(seeds),
         results_root=REPO_ROOT / _need(raw, "results", str, where),
         report_dir=REPO_ROOT / _need(raw, "report", str, where),
+        extra_seeds=extra_seeds,
         overrides=dict(raw.get("overrides", {})),
         bootstrap_reps=int(raw.get("bootstrap_reps", 50_000)),
         rollout_seed=int(rollouts.get("seed", 42)),

@@ -89,8 +89,9 @@ def train_target(
     own = run_config(d, cfg.variant, cfg.seed)
     if cfg.variant not in d.variants:
         why = f"{cfg.variant} is not a variant of the {d.name} design"
-    elif cfg.seed not in d.seeds:
-        why = f"seed {cfg.seed} is not one of the {d.name} design's seeds {list(d.seeds)}"
+    elif cfg.seed not in d.seeds_of(cfg.variant):
+        seeds = list(d.seeds_of(cfg.variant))
+        why = f"seed {cfg.seed} is not one of the {d.name} design's seeds of {cfg.variant} {seeds}"
     elif cfg.config_hash() != own.config_hash():
         mine, theirs = cfg.to_dict(), own.to_dict()
         changed = [f"{k} {theirs.get(k)!r} -> {v!r}" for k, v in mine.items() if theirs.get(k) != v]
@@ -161,7 +162,7 @@ def plan(d: Design, variants: Iterable[str] | None = None) -> list[RunState]:
     every config first means a broken variant file stops the study before anything trains.
     """
     names = list(variants) if variants is not None else list(d.variants)
-    return [run_state(d, v, s) for v in names for s in d.seeds]
+    return [run_state(d, v, s) for v in names for s in d.seeds_of(v)]
 
 
 def describe_plan(states: Sequence[RunState]) -> str:
@@ -440,7 +441,7 @@ def is_older(out: Path, inputs: Iterable[Path]) -> bool:
 def ablation_is_stale(d: Design, variant: str) -> bool:
     """Missing, or older than its source or than a run.json of the runs it shows (make-style)."""
     inputs = [design_mod.NOTEBOOKS_DIR / "ablation.py", Path(__file__).parent / "analysis" / "figures.py"]
-    inputs += [d.run_dir(v, s) / "run.json" for v in (design_mod.BASE_VARIANT, variant) for s in d.seeds]
+    inputs += [d.run_dir(v, s) / "run.json" for v in (design_mod.BASE_VARIANT, variant) for s in d.seeds_of(v)]
     return is_older(ablation_job(d, variant).output, inputs)
 
 
@@ -744,7 +745,7 @@ def run_study(
     nb_jobs += [
         ablation_job(d, v)
         for v in ablation_variants(d)
-        if not any(f"{w}/seed-{s}" in failed_keys for w in (design_mod.BASE_VARIANT, v) for s in d.seeds)
+        if not any(f"{w}/seed-{s}" in failed_keys for w in (design_mod.BASE_VARIANT, v) for s in d.seeds_of(w))
         and ablation_is_stale(d, v)
     ]
     result.notebooks = run_jobs(nb_jobs, ex, f"{d.name}: notebooks", progress)

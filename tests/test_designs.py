@@ -173,3 +173,115 @@ def test_a_new_variant_joins_the_study_with_one_file_and_one_line(tmp_path, fold
     assert evals["episode"].tolist() == [0, 2, 4]
     assert (results / "ablations" / "my_idea.ipynb").is_file()
     assert "my_idea" in (results / "report" / "REPORT.md").read_text()
+
+
+# -- per-variant extra seeds -------------------------------------------------------------------------------------
+EXTRA_DESIGN = """description = "core and per, two seeds; core and fixed_alpha get more"
+results = "{results}"
+report = "{results}/report"
+seeds = [3, 10]
+variants = ["core", "per", "fixed_alpha"]
+window = [2, 4]
+
+[overrides]
+episodes = 4
+eval_interval = 2
+
+[[extra_seeds]]
+seeds = [1, 2]
+variants = ["core", "fixed_alpha"]
+
+[[extra_seeds]]
+seeds = [7]
+variants = ["{last}"]
+"""
+
+
+def extra_design(designs: Path, results: Path, last: str = "core", **replace: str) -> Path:
+    text = EXTRA_DESIGN.format(results=results, last=last)
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    path = designs / "extra.toml"
+    path.write_text(text)
+    return path
+
+
+def test_extra_seeds_join_the_run_list_the_plan_the_dry_run_and_the_missing_runs(tmp_path, folders):
+    from study import schedule
+    from study.analysis.tables import load_study
+
+    results = tmp_path / "results"
+    d = design.read_design(extra_design(folders[1], results))
+    assert d.extra_seeds == {"core": (1, 2, 7), "fixed_alpha": (1, 2)}
+    assert d.seeds_of("core") == (3, 10, 1, 2, 7) and d.seeds_of("per") == (3, 10)
+    want = [("core", s) for s in (3, 10, 1, 2, 7)] + [("per", 3), ("per", 10)]
+    want += [("fixed_alpha", s) for s in (3, 10, 1, 2)]
+    assert d.runs() == want
+    states = schedule.plan(d)
+    assert [(s.variant, s.seed) for s in states] == want and {s.status for s in states} == {"missing"}
+    dry = schedule.describe_dry_run(d, states)
+    assert "11 runs: 0 done, 11 missing" in dry and "fixed_alpha/seed-2: missing" in dry and "core/seed-7" in dry
+    assert "per/seed-1:" not in dry and "per/seed-7" not in dry
+    partial = load_study(d, allow_partial=True)
+    assert sorted((p.variant, p.seed) for p in partial.problems) == sorted(want)
+    # `python -m study train` writes an extra seed's run into the design's results, another seed to scratch
+    cfg = schedule.run_config(d, "fixed_alpha", 2)
+    assert schedule.train_target(cfg, d=d) == (d.run_dir("fixed_alpha", 2), "")
+    out, why = schedule.train_target(schedule.run_config(d, "per", 2), d=d)
+    assert out.is_relative_to(design.SCRATCH_ROOT) and "seeds of per [3, 10]" in why
+
+
+def test_an_extra_seeds_run_json_makes_the_ablation_notebook_stale(tmp_path, folders):
+    import os
+
+    from study import schedule
+
+    d = design.read_design(extra_design(folders[1], tmp_path / "results"))
+    for v in ("per", "fixed_alpha"):
+        notebook = schedule.ablation_job(d, v).output
+        notebook.parent.mkdir(parents=True, exist_ok=True)
+        notebook.write_text("{}")
+    assert not any(schedule.ablation_is_stale(d, v) for v in ("per", "fixed_alpha"))  # no run.json is newer
+    later = notebook.stat().st_mtime + 10
+
+    def finish(variant, seed):
+        run_json = d.run_dir(variant, seed) / "run.json"
+        run_json.parent.mkdir(parents=True)
+        run_json.write_text("{}")
+        os.utime(run_json, (later, later))
+
+    finish("fixed_alpha", 2)  # an extra seed of fixed_alpha: its notebook shows that run, per's does not
+    assert schedule.ablation_is_stale(d, "fixed_alpha") and not schedule.ablation_is_stale(d, "per")
+    finish("core", 7)  # an extra seed of the base variant: every notebook shows it
+    assert schedule.ablation_is_stale(d, "per")
+
+
+def test_extra_seeds_of_a_variant_not_in_the_design_are_refused_with_its_name(tmp_path, folders):
+    path = extra_design(folders[1], tmp_path, last="future_k4")
+    line = path.read_text().splitlines().index('variants = ["future_k4"]') + 1
+    refused(path, f"extra.toml:{line}", "variant 'future_k4'", "is not in the design's variants")
+    refused(extra_design(folders[1], tmp_path, last="fixed_alfa"), "(did you mean 'fixed_alpha'?)")
+
+
+@pytest.mark.parametrize(
+    "old, new, fragment",
+    [
+        ("seeds = [7]", "seeds = [10]", "seeds [10] are the design's seeds already"),
+        ("seeds = [7]", "seeds = [2]", "variant 'core' gets seeds [2] twice"),
+        ("seeds = [7]", "seeds = [7, 7]", "gets seeds [7] twice"),
+        ("seeds = [7]", 'seeds = ["7"]', "must be a non-empty list of non-negative integers"),
+        ("seeds = [7]", "seeds = [7]\nvariant = 1", "unknown key 'variant'"),
+        ('variants = ["core"]', "variants = []", "must name at least one variant"),
+    ],
+)
+def test_bad_extra_seeds_are_refused(tmp_path, folders, old, new, fragment):
+    refused(extra_design(folders[1], tmp_path, **{old: new}), "extra.toml:", fragment)
+
+
+def test_a_single_extra_seeds_table_and_the_committed_designs():
+    text = EXTRA_DESIGN.split("[[extra_seeds]]")[0] + '[extra_seeds]\nseeds = [5]\nvariants = ["per"]\n'
+    assert design.read_extra_seeds({"seeds": [5], "variants": ["per"]}, ["core", "per"], [3], Path("x"), text) == {
+        "per": (5,)
+    }
+    for d in design.designs().values():  # the committed designs give no variant extra seeds (yet)
+        assert d.extra_seeds == {} and d.runs() == [(v, s) for v in d.variants for s in d.seeds]

@@ -39,7 +39,7 @@ TINY = {
     "batch_size": 16,
 }
 TINY_SET = [a for k, v in TINY.items() if k != "episodes" for a in ("--set", f"{k}={v}")]
-RUN_FILES = ("evals.csv", "train.csv", "actor.safetensors")
+RUN_FILES = ("evals.csv", "train.csv", "eval_goals.csv", "actor.safetensors")
 X86_AVX2 = platform.machine().lower() in ("x86_64", "amd64") and numerics.cpu_flags()["avx2"]
 pin_domain = pytest.mark.skipif(
     not X86_AVX2, reason=f"the pinned baseline is x86-64 with AVX2; this machine is {platform.machine()}"
@@ -250,9 +250,23 @@ def first_difference(ours: bytes, theirs: bytes) -> str:
     return "equal" if len(a) == len(b) else f"{len(a)} rows here vs {len(b)} in the fixture"
 
 
+def fixture_columns(ours: bytes, theirs: bytes) -> bytes:
+    """The CSV ``ours`` cut to the columns of the fixture's ``theirs``, each field's text as written: columns
+    appended to a run file after the fixture was made are not compared (regenerate the fixture to pin them too)."""
+    a, b = ours.decode().splitlines(), theirs.decode().splitlines()
+    if not a or not b:
+        return ours
+    header, wanted = a[0].split(","), b[0].split(",")
+    if not set(wanted) <= set(header):
+        return ours  # a column of the fixture is missing here: compared whole, the difference is reported
+    keep = [header.index(c) for c in wanted]
+    return "".join(",".join(line.split(",")[i] for i in keep) + "\n" for line in a).encode()
+
+
 @pin_domain
 def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
-    """tests/fixtures/pinned-core-seed42 (see its README): retrained here under the pin, the same bytes.
+    """tests/fixtures/pinned-core-seed42 (see its README): retrained here under the pin, the same bytes in the
+    fixture's columns (:func:`fixture_columns`).
 
     On a CPU of the fixture's vendor the bytes must match. On another vendor the pin is not yet known to suffice
     (its README says why): there the comparison is made all the same and a difference is reported as an expected
@@ -272,10 +286,10 @@ def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     made_on, cpu = made["machine"]["cpu_model"], numerics.cpu_model()
     actor = hashlib.sha256((tmp_path / "run" / "actor.safetensors").read_bytes()).hexdigest()
     assert files["actor.sha256"].decode().strip() == actor
+    pinned = {name: (pinned_run.FIXTURE / name).read_bytes() for name in pinned_run.COMPARED}
+    files = {n: fixture_columns(v, pinned[n]) if n.endswith(".csv") else v for n, v in files.items()}
     differ = {
-        name: first_difference(files[name], (pinned_run.FIXTURE / name).read_bytes())
-        for name in pinned_run.COMPARED
-        if files[name] != (pinned_run.FIXTURE / name).read_bytes()
+        name: first_difference(files[name], pinned[name]) for name in pinned_run.COMPARED if files[name] != pinned[name]
     }
     if differ and numerics.cpu_vendor() != made["machine"]["cpu_vendor"]:
         unverified_vendor(f"the fixture made on {made_on!r} ({made['machine']['cpu_vendor']}) differs here: {differ}")

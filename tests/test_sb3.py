@@ -204,6 +204,26 @@ def test_the_run_folder_has_the_schema_of_every_run_and_validates(tiny_runs):
     assert train[filled].notna().all().all()
 
 
+def test_the_instruments_change_nothing_sb3_computes_and_eval_goals_agree_with_evals(tiny_runs, tmp_path):
+    from study.runs import EVAL_INSTRUMENTS, TRAIN_INSTRUMENTS
+    from study.train import train_run
+
+    cfg, (folder, _), _ = tiny_runs
+    train_run(cfg, tmp_path, progress=False, instruments=False)
+    for name, new in (("train.csv", TRAIN_INSTRUMENTS), ("evals.csv", EVAL_INSTRUMENTS)):
+        on, off = pd.read_csv(folder / name), pd.read_csv(tmp_path / name)
+        old = [c for c in on.columns if c not in new]
+        assert on[old].equals(off[old]) and off[list(new)].isna().all().all() and on[list(new)].notna().all().all()
+    assert (folder / "actor.safetensors").read_bytes() == (tmp_path / "actor.safetensors").read_bytes()
+    assert not (tmp_path / "eval_goals.csv").exists()
+    goals = pd.read_csv(folder / "eval_goals.csv").groupby("episode")
+    evals = pd.read_csv(folder / "evals.csv")
+    assert goals.ngroups == len(evals) and (goals.size() == cfg.eval_episodes).all()
+    np.testing.assert_allclose(goals["final_distance"].mean(), evals["mean_final_distance"], rtol=1e-8)
+    success = goals["final_distance"].apply(lambda d: (d < 0.05).mean()).to_numpy()
+    np.testing.assert_array_equal(success, evals["success_rate"].to_numpy())
+
+
 def test_run_json_records_the_implementation_and_the_sb3_version(tiny_runs):
     from importlib import metadata
 
@@ -226,7 +246,8 @@ def test_play_reproduces_the_last_evaluation_exactly(tiny_runs):
     res = play(folder)
     assert res.success_rate == last["success_rate"]
     text = f"{float(res.final_distances.mean()):.9g}"
-    assert text == (folder / "evals.csv").read_text().splitlines()[-1].split(",")[-1]
+    header, *_, row = (folder / "evals.csv").read_text().splitlines()
+    assert text == row.split(",")[header.split(",").index("mean_final_distance")]
 
 
 def test_the_shipped_actor_is_sb3s_actor_bit_for_bit():

@@ -19,7 +19,10 @@ import pandas as pd
 
 from study import stages
 from study.design import Design, rel_path
-from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, validate_run
+from study.runs import EVAL_COLUMNS, EVAL_INSTRUMENTS, TRAIN_COLUMNS, RunFolder, validate_run
+
+EVAL_BASE_COLUMNS = tuple(c for c in EVAL_COLUMNS if c not in EVAL_INSTRUMENTS)
+"""The evals.csv columns of :attr:`StudyData.evals`, those of every run (the instruments' are read where used)."""
 
 
 class StudyIncomplete(RuntimeError):
@@ -132,9 +135,9 @@ class StudyData:
         return [v for v in self.design.variants if v in present]
 
     def seeds(self, variant: str) -> list[int]:
-        """Seeds of ``variant`` with a usable run, in design order."""
+        """Seeds of ``variant`` with a usable run, in design order (its extra seeds last)."""
         present = set(self.runs.loc[self.runs["variant"] == variant, "seed"])
-        return [s for s in self.design.seeds if s in present]
+        return [s for s in self.design.seeds_of(variant) if s in present]
 
 
 RUN_FIELDS = (
@@ -219,11 +222,11 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
         rf = RunFolder(folder)
         meta = rf.read_meta() or {}
         n_eval = int(meta.get("config", {}).get("eval_episodes", 0)) or math.nan
-        e = pd.read_csv(rf.evals_csv).reindex(columns=list(EVAL_COLUMNS))  # older runs: empty instruments
+        e = pd.read_csv(rf.evals_csv)[list(EVAL_BASE_COLUMNS)]
         e.insert(0, "seed", seed)
         e.insert(0, "variant", variant)
         e["eval_episodes"] = n_eval
-        t = pd.read_csv(rf.train_csv).reindex(columns=list(TRAIN_COLUMNS))
+        t = pd.read_csv(rf.train_csv).reindex(columns=list(TRAIN_COLUMNS))  # older runs: instruments empty
         t.insert(0, "seed", seed)
         t.insert(0, "variant", variant)
         evals.append(e)
@@ -236,7 +239,7 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
             "Train them (python -m study study --design "
             f"{design.name}) or build a partial report with --allow-partial."
         )
-    eval_cols = ["variant", "seed", *EVAL_COLUMNS, "eval_episodes"]
+    eval_cols = ["variant", "seed", *EVAL_BASE_COLUMNS, "eval_episodes"]
     train_cols = ["variant", "seed", *TRAIN_COLUMNS]
     return StudyData(
         design=design,
@@ -272,7 +275,7 @@ def load_evals(d: Design, variants: list[str] | tuple[str, ...]) -> pd.DataFrame
     """Tidy evaluations of every run of ``variants`` in ``d``: variant, seed and the evals.csv columns."""
     frames = []
     for v in variants:
-        for s in d.seeds:
+        for s in d.seeds_of(v):
             frames.append(read_evals(RunFolder(d.run_dir(v, s))).assign(variant=v, seed=s))
     df = pd.concat(frames, ignore_index=True)
     cols = ["variant", "seed"]
