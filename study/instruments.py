@@ -24,6 +24,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial.distance import cdist
 
+TRAIN_FIGURES = ("original_reward0_frac", "boundary_frac", "goal_energy_distance")
+"""The train.csv columns this module fills (registered in :data:`study.schema.TRAIN`)."""
+EVAL_FIGURES = ("initial_q",)
+"""The evals.csv columns this module fills (registered in :data:`study.schema.EVALS`); and eval_goals.csv."""
 BOUNDARY_BAND = (0.03, 0.07)
 """Distances (m) between a row's achieved goal and its goal that count as boundary data, both ends included."""
 GOAL_SAMPLE_SIZE = 1000

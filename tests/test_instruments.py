@@ -13,9 +13,9 @@ import scipy.stats
 import torch
 
 from agents import FinalSampleReplayBuffer, FutureReplayBuffer, PrioritizedReplayBuffer, ReplayBuffer
-from study import envs, instruments
+from study import envs, instruments, schema
 from study.config import load_config
-from study.runs import EVAL_COLUMNS, EVAL_GOAL_COLUMNS, EVAL_INSTRUMENTS, TRAIN_COLUMNS, TRAIN_INSTRUMENTS
+from study.instruments import EVAL_FIGURES, TRAIN_FIGURES
 from study.train import Trainer, train_run
 
 TINY = {"episodes": 4, "eval_episodes": 5, "eval_interval": 2, "max_episode_steps": 25, "updates_per_episode": 6}
@@ -36,16 +36,15 @@ def test_with_the_instruments_a_run_computes_what_it_computes_without_them(tmp_p
     on, off = tmp_path / "on", tmp_path / "off"
     train_run(cfg, on, progress=False)
     train_run(cfg, off, progress=False, instruments=False)
-    old_train = tuple(c for c in TRAIN_COLUMNS if c not in TRAIN_INSTRUMENTS)
-    old_evals = tuple(c for c in EVAL_COLUMNS if c not in EVAL_INSTRUMENTS)
+    old_train, old_evals = schema.train().required(2), schema.evals().required(2)  # the version-2 columns
     assert columns((on / "train.csv").read_bytes(), old_train) == columns((off / "train.csv").read_bytes(), old_train)
     assert columns((on / "evals.csv").read_bytes(), old_evals) == columns((off / "evals.csv").read_bytes(), old_evals)
     assert (on / "actor.safetensors").read_bytes() == (off / "actor.safetensors").read_bytes()
     # on: the figures are there (every batch of these variants has original and relabeled rows); off: empty
     train_on, train_off = pd.read_csv(on / "train.csv"), pd.read_csv(off / "train.csv")
     updated = train_on["updates"].diff().fillna(train_on["updates"]) > 0
-    assert updated.sum() >= 2 and train_on.loc[updated, list(TRAIN_INSTRUMENTS)].notna().all().all()
-    assert train_off[list(TRAIN_INSTRUMENTS)].isna().all().all()
+    assert updated.sum() >= 2 and train_on.loc[updated, list(TRAIN_FIGURES)].notna().all().all()
+    assert train_off[list(TRAIN_FIGURES)].isna().all().all()
     assert pd.read_csv(on / "evals.csv")["initial_q"].notna().all()
     assert pd.read_csv(off / "evals.csv")["initial_q"].isna().all()
     assert (on / "eval_goals.csv").exists() and not (off / "eval_goals.csv").exists()
@@ -57,7 +56,7 @@ def test_eval_goals_csv_agrees_with_evals_csv_and_the_env_threshold(tmp_path):
     train_run(cfg, tmp_path, progress=False)
     evals = pd.read_csv(tmp_path / "evals.csv")
     goals = pd.read_csv(tmp_path / "eval_goals.csv")
-    assert tuple(goals.columns) == EVAL_GOAL_COLUMNS
+    assert tuple(goals.columns) == schema.eval_goals().names
     assert goals["episode"].tolist() == [e for e in evals["episode"] for _ in range(cfg.eval_episodes)]
     assert goals["goal"].tolist() == list(range(cfg.eval_episodes)) * len(evals)
     assert (goals["min_distance"] <= goals["final_distance"]).all()
@@ -214,3 +213,10 @@ def test_the_reference_goals_are_the_envs_own_goal_draws():
     assert ref.goals.shape == (instruments.GOAL_SAMPLE_SIZE, 3)
     half = (ref.goals.max(0) - ref.goals.min(0)) / 2  # FetchReach's goals: a 30 cm cube around the gripper
     np.testing.assert_allclose(half, envs.make_env().unwrapped.target_range, atol=0.01)
+
+
+def test_the_instruments_columns_are_registered_from_version_3_on():
+    for registry, names in ((schema.train(), TRAIN_FIGURES), (schema.evals(), EVAL_FIGURES)):
+        assert all(registry.column(c).since == 3 for c in names)
+    assert schema.eval_goals().required(3) == ("episode", "goal", "final_distance", "min_distance")
+    assert schema.eval_goals().required(2) == ()

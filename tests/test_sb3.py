@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from study import design, sb3, schedule
-from study.config import ConfigError, load_config
+from study import design, sb3, schedule, schema
+from study.config import TRAINING_CODE_VERSION, ConfigError, load_config
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, validate_run
 
 NEEDS_SB3 = f"needs the bench extra: {sb3.INSTALL}"
@@ -200,17 +200,17 @@ def test_the_run_folder_has_the_schema_of_every_run_and_validates(tiny_runs):
     assert (train["relabeled_frac"] == 0.5).all()  # SB3 relabels exactly half of each batch
     empty = ["sample_age_mean", "sample_age_p90", "relabel_goal_dist", "per_weight_mean", "per_weight_max", "per_beta"]
     assert train[empty].isna().all().all()
-    filled = [c for c in TRAIN_COLUMNS if c not in empty]
+    filled = [c for c in schema.train().required(TRAINING_CODE_VERSION) if c not in empty]
     assert train[filled].notna().all().all()
 
 
 def test_the_instruments_change_nothing_sb3_computes_and_eval_goals_agree_with_evals(tiny_runs, tmp_path):
-    from study.runs import EVAL_INSTRUMENTS, TRAIN_INSTRUMENTS
+    from study.instruments import EVAL_FIGURES, TRAIN_FIGURES
     from study.train import train_run
 
     cfg, (folder, _), _ = tiny_runs
     train_run(cfg, tmp_path, progress=False, instruments=False)
-    for name, new in (("train.csv", TRAIN_INSTRUMENTS), ("evals.csv", EVAL_INSTRUMENTS)):
+    for name, new in (("train.csv", TRAIN_FIGURES), ("evals.csv", EVAL_FIGURES)):
         on, off = pd.read_csv(folder / name), pd.read_csv(tmp_path / name)
         old = [c for c in on.columns if c not in new]
         assert on[old].equals(off[old]) and off[list(new)].isna().all().all() and on[list(new)].notna().all().all()
