@@ -77,12 +77,11 @@ def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, rewar
     return ReplayBuffer(*sizes, relabel=cfg.her, rng=rng)
 
 
-def batch_diagnostics(batch, episode: int, reference: instruments.GoalReference | None = None) -> dict[str, float]:
+def batch_diagnostics(batch, episode: int) -> dict[str, float]:
     """Replay-composition (H1) and relabeling (H2) figures of one sampled batch.
 
     Ages are in episodes: ``episode - stored_episode`` (0 = collected in the current episode).
-    Relabel figures are NaN when the batch holds no relabeled row. With the run's ``reference`` goals, the
-    instruments' batch figures too (:func:`study.instruments.batch_instruments`).
+    Relabel figures are NaN when the batch holds no relabeled row.
     """
     age = episode - batch.stored_episode
     rel = batch.relabeled
@@ -99,8 +98,6 @@ def batch_diagnostics(batch, episode: int, reference: instruments.GoalReference 
     if batch.weights is not None:
         out["per_weight_mean"] = float(batch.weights.mean())
         out["per_weight_max"] = float(batch.weights.max())
-    if reference is not None:
-        out.update(instruments.batch_instruments(batch, reference))
     return out
 
 
@@ -260,7 +257,9 @@ class Trainer:
             name: float(values[-1, i]) if registry.column(name).reduce == "last" else means[i]
             for i, name in enumerate(DIAGNOSTICS)
         }
-        out.update(batch_diagnostics(batch, self.episode, self.goal_reference))
+        out.update(batch_diagnostics(batch, self.episode))
+        if self.goal_reference is not None:  # the instruments' figures of the same batch
+            out.update(instruments.batch_instruments(batch, self.goal_reference))
         if isinstance(self.buffer, PrioritizedReplayBuffer):
             out["per_beta"] = self.buffer.beta  # the beta of the last batch
         return out
