@@ -41,21 +41,30 @@ def goal_seed(run_seed: int) -> int:
     return int(np.random.SeedSequence([run_seed, GOAL_SEED_KEY]).generate_state(1)[0])
 
 
-def sample_goals(seed: int, n: int = GOAL_SAMPLE_SIZE) -> np.ndarray:
-    """``(n, 3)`` float64 goals drawn by the env's own ``_sample_goal`` from a dedicated env seeded with ``seed``.
+def sample_goals(seed: int, n: int = GOAL_SAMPLE_SIZE, env: Any = None) -> np.ndarray:
+    """``(n, 3)`` float64 goals drawn by the env's own ``_sample_goal`` from a generator seeded with ``seed``.
 
-    The env is built, reset once with ``seed`` (its own generator; the reset draws one goal, discarded), asked
-    for ``n`` more goals and closed: no other env's or library's random state is read or advanced.
+    The generator is the one ``env.reset(seed=seed)`` would seed (gymnasium's ``seeding.np_random``), so the
+    goals are those of that reset and the resets after it. It is lent to ``env`` (a FetchReach env; a new one
+    when None) for the draws only: the env's own generator is put back untouched, nothing else is read or
+    advanced, and the env's simulation state is not used (a goal depends on the initial gripper position and
+    the target range only).
     """
+    from gymnasium.utils import seeding
+
     from study import envs
 
-    env = envs.make_env()
+    own = env is None
+    env = envs.make_env() if own else env
+    u = env.unwrapped
+    saved = u._np_random
+    u._np_random, _ = seeding.np_random(seed)
     try:
-        env.reset(seed=seed)
-        u = env.unwrapped
         return np.stack([np.asarray(u._sample_goal(), np.float64) for _ in range(n)])
     finally:
-        env.close()
+        u._np_random = saved
+        if own:
+            env.close()
 
 
 def energy_distance(x: np.ndarray, y: np.ndarray, yy: float | None = None) -> float:
@@ -81,8 +90,9 @@ class GoalReference:
     """``E|Y - Y'|`` over the sample (all pairs), computed once."""
 
     @classmethod
-    def for_run(cls, run_seed: int, n: int = GOAL_SAMPLE_SIZE) -> GoalReference:
-        goals = sample_goals(goal_seed(run_seed), n)
+    def for_run(cls, run_seed: int, n: int = GOAL_SAMPLE_SIZE, env: Any = None) -> GoalReference:
+        """The reference of the run with seed ``run_seed`` (:func:`sample_goals` of :func:`goal_seed`)."""
+        goals = sample_goals(goal_seed(run_seed), n, env)
         goals.setflags(write=False)  # shared by the runs of one seed in a process
         return cls(goals, float(cdist(goals, goals).mean()))
 

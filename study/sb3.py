@@ -283,7 +283,7 @@ class SB3Trainer:
         self.settings["replay_buffer_class"] = buffer_class.__name__
         self.target_entropy = float(self.model.target_entropy)
         self.instruments = instruments
-        self.probe = _Probe(self.model, GoalReference.for_run(cfg.seed) if instruments else None)
+        self.probe = _Probe(self.model, GoalReference.for_run(cfg.seed, env=env) if instruments else None)
         self.episode = 0
         self.evals: list[dict[str, Any]] = []
         self.train_rows: list[dict[str, Any]] = []

@@ -148,7 +148,7 @@ class Trainer:
         self.buffer = make_buffer(cfg, self.obs_dim, self.goal_dim, self.act_dim, self.reward, rng)
         self.eval_envs = envs.EvalEnvs(envs.test_seeds(cfg.seed, cfg.eval_episodes), cfg.max_episode_steps)
         self.instruments = instruments
-        self.goal_reference = _goal_reference(cfg.seed) if instruments else None
+        self.goal_reference = _goal_reference(cfg.seed, self.env) if instruments else None
         self.episode = 0
         self.updates = 0
         self.env_steps = 0
@@ -334,10 +334,11 @@ class Trainer:
 _GOAL_REFERENCES: dict[int, instruments.GoalReference] = {}
 
 
-def _goal_reference(seed: int) -> instruments.GoalReference:
-    """The run's reference goals (:class:`study.instruments.GoalReference`), built once per seed and process."""
+def _goal_reference(seed: int, env: Any) -> instruments.GoalReference:
+    """The run's reference goals (:class:`study.instruments.GoalReference`, drawn with the train ``env``'s
+    ``_sample_goal`` from their own generator), built once per seed and process."""
     if seed not in _GOAL_REFERENCES:
-        _GOAL_REFERENCES[seed] = instruments.GoalReference.for_run(seed)
+        _GOAL_REFERENCES[seed] = instruments.GoalReference.for_run(seed, env=env)
     return _GOAL_REFERENCES[seed]
 
 

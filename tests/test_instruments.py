@@ -200,14 +200,17 @@ def test_the_energy_distance_is_scipys_in_one_dimension_and_zero_only_for_equal_
 
 
 def test_the_reference_goals_are_the_envs_own_goal_draws():
-    """sample_goals(seed) continues the goal stream of an env reset with ``seed``: its later resets' goals."""
+    """sample_goals(seed) draws the goals of an env reset with ``seed`` and of the resets after it, and leaves the
+    generator of the env it borrows as it was."""
     seed = instruments.goal_seed(42)
     goals = instruments.sample_goals(seed, 5)
     env = envs.make_env()
-    env.reset(seed=seed)
-    resets = np.stack([env.reset()[0]["desired_goal"] for _ in range(5)])
+    resets = [env.reset(seed=seed)[0]["desired_goal"]] + [env.reset()[0]["desired_goal"] for _ in range(4)]
+    np.testing.assert_array_equal(goals, np.stack(resets))
+    state = env.unwrapped.np_random.bit_generator.state
+    np.testing.assert_array_equal(instruments.sample_goals(seed, 5, env), goals)  # with a borrowed env: the same
+    assert env.unwrapped.np_random.bit_generator.state == state
     env.close()
-    np.testing.assert_array_equal(goals, resets)
     assert instruments.goal_seed(42) != instruments.goal_seed(43)
     ref = instruments.GoalReference.for_run(42)
     assert ref.goals.shape == (instruments.GOAL_SAMPLE_SIZE, 3)
