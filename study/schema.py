@@ -159,8 +159,8 @@ EVALS = RunFile(
         Column(
             "initial_q",
             "-",
-            "the critics' mean Q of the deterministic policy's action at the first state of each test episode, "
-            "averaged over the test episodes",
+            "the critics' mean Q (both twin critics averaged, as mean_q) of the deterministic policy's action at "
+            "the first state of each test episode, averaged over the test episodes",
             since=3,
             title="Initial Q",
             phrase="initial Q of the evaluated policy",
@@ -352,7 +352,9 @@ TRAIN = RunFile(
         Column(
             "boundary_frac",
             "fraction",
-            "in the episode's last batch, the share of rows whose achieved goal lies 3-7 cm from the desired goal",
+            "in the episode's last batch, the share of rows whose achieved goal at t+1 (the one the reward is "
+            "computed from) lies 3-7 cm (both ends included) from the goal the row is trained on (original or "
+            "relabeled)",
             since=3,
             title="Boundary share",
             phrase="share of sampled rows 3-7 cm from their goal",
@@ -360,7 +362,9 @@ TRAIN = RunFile(
         Column(
             "goal_energy_distance",
             "m",
-            "energy distance between the last batch's relabeled goals and a fixed sample of the env's goals",
+            "energy distance 2E|X-Y| - E|X-X'| - E|Y-Y'| (V-statistic) between the last batch's relabeled goals and "
+            "1,000 goals of the env's own goal distribution drawn once per run (study/instruments.py); empty when "
+            "no row is relabeled",
             since=3,
             title="Goal energy distance",
             phrase="energy distance of the relabeled goals to the env's goals (m)",
@@ -375,7 +379,13 @@ EVAL_GOALS = RunFile(
         Column("episode", "episodes", "the evaluation's training episode (as in evals.csv)", since=3, counter=True),
         Column("goal", "-", "test episode index (0 .. eval_episodes - 1)", since=3, counter=True),
         Column("final_distance", "m", "gripper-goal distance at the test episode's final step", since=3),
-        Column("min_distance", "m", "minimum gripper-goal distance over the test episode's steps", since=3),
+        Column(
+            "min_distance",
+            "m",
+            "minimum gripper-goal distance over the states after each of the test episode's steps (the final one "
+            "included, the reset state not)",
+            since=3,
+        ),
     ),
 )
 

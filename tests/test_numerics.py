@@ -39,7 +39,7 @@ TINY = {
     "batch_size": 16,
 }
 TINY_SET = [a for k, v in TINY.items() if k != "episodes" for a in ("--set", f"{k}={v}")]
-RUN_FILES = ("evals.csv", "train.csv", "actor.safetensors")
+RUN_FILES = ("evals.csv", "train.csv", "eval_goals.csv", "actor.safetensors")
 X86_AVX2 = platform.machine().lower() in ("x86_64", "amd64") and numerics.cpu_flags()["avx2"]
 pin_domain = pytest.mark.skipif(
     not X86_AVX2, reason=f"the pinned baseline is x86-64 with AVX2; this machine is {platform.machine()}"

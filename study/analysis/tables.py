@@ -133,9 +133,9 @@ class StudyData:
         return [v for v in self.design.variants if v in present]
 
     def seeds(self, variant: str) -> list[int]:
-        """Seeds of ``variant`` with a usable run, in design order."""
+        """Seeds of ``variant`` with a usable run, in design order (its extra seeds last)."""
         present = set(self.runs.loc[self.runs["variant"] == variant, "seed"])
-        return [s for s in self.design.seeds if s in present]
+        return [s for s in self.design.seeds_of(variant) if s in present]
 
 
 RUN_FIELDS = (
@@ -326,7 +326,7 @@ def load_evals(d: Design, variants: list[str] | tuple[str, ...]) -> pd.DataFrame
     """Tidy evaluations of every run of ``variants`` in ``d``: variant, seed and the evals.csv columns."""
     frames = []
     for v in variants:
-        for s in d.seeds:
+        for s in d.seeds_of(v):
             frames.append(read_evals(RunFolder(d.run_dir(v, s))).assign(variant=v, seed=s))
     df = pd.concat(frames, ignore_index=True)
     cols = ["variant", "seed"]
