@@ -9,6 +9,7 @@ import importlib
 from typing import Any
 
 _WHERE = {
+    "AnchoredReplayBuffer": "agents.replay",
     "Batch": "agents.replay",
     "FinalSampleReplayBuffer": "agents.replay",
     "FutureReplayBuffer": "agents.replay",
@@ -16,6 +17,7 @@ _WHERE = {
     "ReplayBuffer": "agents.replay",
     "ReservoirReplayBuffer": "agents.replay",
     "linear_beta": "agents.replay",
+    "Behaviour": "agents.sac",
     "DIAGNOSTICS": "agents.sac",
     "SAC": "agents.sac",
     "SACConfig": "agents.sac",
@@ -26,6 +28,10 @@ _WHERE = {
     "HYPERPARAMS": "agents.hyperparams",
     "SACHyperparams": "agents.hyperparams",
     "SumTree": "agents.sumtree",
+    "dynamic_relabel_probability": "agents.behaviour",
+    "matching_log_scale": "agents.behaviour",
+    "schedule_value": "agents.behaviour",
+    "tanh_gaussian_entropy": "agents.behaviour",
 }
 
 __all__ = sorted(_WHERE)

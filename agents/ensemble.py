@@ -39,12 +39,13 @@ CPU only.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import torch
 from torch.nn import functional as F
 
 from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_action, squashed_gaussian
-from agents.sac import SAC, SACConfig, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
+from agents.sac import SAC, Behaviour, SACConfig, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
 
 _ALIGN = 64
 """Elementwise transcendental operators run on the whole stack when each seed's block is a multiple of this."""
@@ -172,6 +173,24 @@ class LockstepActor:
         log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         return _actions(mean, log_std, self.generators, deterministic, self.action_scale, self.action_bias)
 
+    @torch.inference_mode()
+    def act_behaviour(self, x: torch.Tensor, log_scales: Sequence[float]) -> Behaviour:
+        """Each seed's :meth:`SAC.act_behaviour` with its own ``log_scales[s]``: fields ``(S, B, act_dim)``."""
+        h = x
+        for w, b in zip(self.w[:-1], self.b[:-1], strict=True):
+            h = F.relu(_seed_linear(h, w, b), inplace=True)
+        mean, log_std = _seed_linear(h, self.w[-1], self.b[-1]).chunk(2, dim=-1)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        if any(c != 0.0 for c in log_scales):  # per seed, as each agent adds its own scale alone
+            log_std = torch.stack([ls + c if c != 0.0 else ls for ls, c in zip(log_std, log_scales, strict=True)])
+        eps = torch.stack([torch.randn(mean.shape[1:], generator=g) for g in self.generators])
+        scale, bias = self.action_scale, self.action_bias
+        if _aligned(mean, mean.shape[-1]):
+            action = squashed_action(mean, log_std, eps, scale, bias)
+        else:
+            action = torch.stack([squashed_action(mean[s], log_std[s], eps[s], scale, bias) for s in range(len(eps))])
+        return Behaviour(action, mean, log_std, eps)
+
 
 def _shape(agent: SAC) -> tuple[int, int, int, tuple[int, ...]]:
     """What fixes an agent's network shapes: input, goal and action sizes, hidden widths."""
@@ -245,8 +264,9 @@ class LockstepSAC:
         self.agents = agents
         self.cfg = cfg = agents[0].cfg
         self.n_seeds = len(agents)
-        # the temperature, member by member: learned (a log-alpha leaf each, their Adam) or fixed at alpha_init
-        self.learned = [s for s, a in enumerate(agents) if a.cfg.learn_alpha]
+        # the temperature, member by member: learned (a log-alpha leaf each, their Adam) or fixed (at alpha_init,
+        # or where SAC.fix_alpha fixed it)
+        self.learned = [s for s, a in enumerate(agents) if a.alpha_optimizer is not None]
         self.alpha_leaves = [agents[s].log_alpha.detach().clone().requires_grad_(True) for s in self.learned]
         self.target_entropy = torch.tensor([[agents[s].target_entropy] for s in self.learned])  # (L, 1)
         self.generators = list(generators)

@@ -525,3 +525,78 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self.max_priority = float(state["max_priority"])  # type: ignore[arg-type]
         self.n_sampled = int(state["n_sampled"])  # type: ignore[arg-type]
         self.beta = float(state["beta"])  # type: ignore[arg-type]
+
+
+class AnchoredReplayBuffer:
+    """A buffer whose batches mix in a frozen anchor: every entry of the first ``anchor_episodes`` episodes.
+
+    ``main`` is any buffer of this module without priorities (it stores and samples as it would alone). While
+    the episodes stored are ``1..anchor_episodes``, each one is also written to ``anchor``, a store large enough
+    to hold all of them (a :class:`ReplayBuffer` with the main buffer's relabeling, so that it holds the same
+    entries, stored copies included, whatever the main buffer has overwritten since). After episode
+    ``anchor_episodes`` the anchor is frozen (never written again) and every batch is ``batch_size - anchor_rows``
+    rows of ``main.sample`` followed by ``anchor_rows`` rows drawn uniformly, with replacement, from the anchor
+    by the anchor's own generator. The rows keep their ``stored_episode``, so sampled-age figures count them.
+    Before that, batches are ``main``'s alone. ``len`` and the fill level are the main buffer's.
+    """
+
+    def __init__(self, main: ReplayBuffer, anchor: ReplayBuffer, anchor_episodes: int, anchor_rows: int) -> None:
+        if isinstance(main, PrioritizedReplayBuffer):
+            raise ValueError("an anchored buffer mixes uniform batches; a prioritized main buffer is not supported")
+        if anchor_episodes < 1 or anchor_rows < 1:
+            raise ValueError(f"anchor_episodes and anchor_rows must be >= 1, got {anchor_episodes}, {anchor_rows}")
+        self.main = main
+        self.anchor = anchor
+        self.anchor_episodes = int(anchor_episodes)
+        self.anchor_rows = int(anchor_rows)
+        self.last_episode = 0
+        """The training episode of the most recent :meth:`add_episode`."""
+
+    def __len__(self) -> int:
+        return len(self.main)
+
+    @property
+    def nbytes(self) -> int:
+        return self.main.nbytes + self.anchor.nbytes
+
+    @property
+    def frozen(self) -> bool:
+        """Whether the anchor phase is over: the anchor is complete and batches mix it in."""
+        return self.last_episode > self.anchor_episodes
+
+    def add_episode(
+        self,
+        obs: np.ndarray,
+        achieved_goal: np.ndarray,
+        desired_goal: np.ndarray,
+        action: np.ndarray,
+        episode: int,
+    ) -> np.ndarray:
+        """Store one episode in the main buffer (and, up to ``anchor_episodes``, in the anchor); main positions."""
+        idx = self.main.add_episode(obs, achieved_goal, desired_goal, action, episode)
+        if episode <= self.anchor_episodes:
+            self.anchor.add_episode(obs, achieved_goal, desired_goal, action, episode)
+        self.last_episode = int(episode)
+        return idx
+
+    def sample(self, batch_size: int) -> Batch:
+        """``batch_size`` rows: the main buffer's, with the last ``anchor_rows`` from the anchor once frozen."""
+        if not self.frozen:
+            return self.main.sample(batch_size)
+        if self.anchor_rows >= batch_size:
+            raise ValueError(f"anchor_rows ({self.anchor_rows}) must be below the batch size ({batch_size})")
+        a = self.main.sample(batch_size - self.anchor_rows)
+        b = self.anchor.sample(self.anchor_rows)
+        return Batch(*(np.concatenate([x, y]) for x, y in zip(a[:-1], b[:-1], strict=True)), weights=None)
+
+    def state_dict(self) -> dict[str, object]:
+        return {
+            "main": self.main.state_dict(),
+            "anchor": self.anchor.state_dict(),
+            "last_episode": self.last_episode,
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.main.load_state_dict(state["main"])  # type: ignore[arg-type]
+        self.anchor.load_state_dict(state["anchor"])  # type: ignore[arg-type]
+        self.last_episode = int(state["last_episode"])  # type: ignore[arg-type]

@@ -12,11 +12,12 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
 from agents.hyperparams import SACHyperparams
-from agents.networks import Actor, TwinCritic
+from agents.networks import Actor, TwinCritic, squashed_action
 
 DIAGNOSTICS = ("critic_loss", "actor_loss", "alpha", "alpha_loss", "entropy", "mean_q")
 """Names of the per-update diagnostics returned by :meth:`SAC.update`, in order."""
@@ -109,6 +110,19 @@ def pick_device(requested: str = "auto") -> torch.device:
     return torch.device("cpu")
 
 
+class Behaviour(NamedTuple):
+    """One collection step's draw: the action and what its log-probability is computed from, each ``(..., A)``."""
+
+    action: torch.Tensor
+    """``tanh(mean + exp(log_std) * eps) * scale + bias``."""
+    mean: torch.Tensor
+    """The policy's pre-tanh mean."""
+    log_std: torch.Tensor
+    """The behaviour's pre-tanh log-std: the policy's plus ``log c`` (the std scale's log)."""
+    eps: torch.Tensor
+    """The standard normal noise drawn."""
+
+
 class SAC:
     """Actor, twin critics, target critics, temperature and their optimizers."""
 
@@ -134,6 +148,8 @@ class SAC:
         self.critic_optimizer = make_adam(self.critic_params, cfg.critic_lr, self.device)
         self.alpha_optimizer = make_adam([self.log_alpha], cfg.alpha_lr, self.device) if cfg.learn_alpha else None
         self._fixed_alpha = torch.tensor(cfg.alpha_init, device=self.device)
+        self.alpha_fixed_at: float | None = None
+        """The value :meth:`fix_alpha` fixed a learned temperature at (None while it is learned or never was)."""
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -152,6 +168,29 @@ class SAC:
         if deterministic:
             return self.actor.deterministic(x)
         return self.actor.sample_action(x)
+
+    @torch.inference_mode()
+    def act_behaviour(self, x: torch.Tensor, log_scale: float = 0.0) -> Behaviour:
+        """A stochastic action for inputs ``x (B, obs_dim + goal_dim)`` with the pre-tanh std scaled by
+        ``exp(log_scale)``, and what its log-probability needs (:class:`Behaviour`, each ``(B, act_dim)``).
+
+        At ``log_scale = 0`` the action is :meth:`act`'s, bit for bit: the same noise draw and operators.
+        """
+        mean, log_std = self.actor(x)
+        if log_scale != 0.0:
+            log_std = log_std + log_scale
+        eps = torch.randn_like(mean)
+        action = squashed_action(mean, log_std, eps, self.actor.action_scale, self.actor.action_bias)
+        return Behaviour(action, mean, log_std, eps)
+
+    def fix_alpha(self, value: float) -> None:
+        """From now on the temperature is ``value``, fixed: the temperature optimizer is dropped, so no update
+        changes it (the state a ``learn_alpha=False`` agent with ``alpha_init=value`` is in)."""
+        self.alpha_optimizer = None
+        self._fixed_alpha = torch.tensor(value, device=self.device)
+        with torch.no_grad():
+            self.log_alpha.fill_(math.log(value))
+        self.alpha_fixed_at = float(value)
 
     def update(
         self,
@@ -223,9 +262,13 @@ class SAC:
         }
         if self.alpha_optimizer is not None:
             state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
+        if self.alpha_fixed_at is not None:
+            state["alpha_fixed_at"] = self.alpha_fixed_at
         return state
 
     def load_state_dict(self, state: dict[str, object]) -> None:
+        if state.get("alpha_fixed_at") is not None:  # a learned temperature that was fixed during training
+            self.fix_alpha(float(state["alpha_fixed_at"]))  # type: ignore[arg-type]
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])

@@ -9,7 +9,8 @@ when the run completes. It holds:
 - the replay buffer from its own ``state_dict()`` (any buffer class: arrays, counters, sampler RNG state);
   arrays whose first axis is the capacity are stored only up to the fill level while the buffer is not full
   (the rest is still the constructor's content, restored from a fresh buffer);
-- the counters (episode, updates, env steps), the evals and train log rows so far, timings and elapsed wall time;
+- the counters (episode, updates, env steps), the evals and train log rows so far, timings and elapsed wall time,
+  and the last episode's policy inputs (from which a scaled behaviour chooses its std scale);
 - the random states: torch's CPU generator (and CUDA's on a CUDA device), the training env's ``np_random`` and
   its action space's RNG. The training env is seeded only at its first reset and every later reset draws its
   goal from ``np_random`` (``_reset_sim`` calls ``mj_resetData``, so no MuJoCo state survives an episode
@@ -192,6 +193,7 @@ def trainer_state(trainer: Resumable, wall_s: float, resumed_from: list[int]) ->
         "buffer": buffer_state(trainer.buffer),
         "env": env_state(trainer.env),
         "rng": _rng_state(trainer.device),
+        "recent_inputs": getattr(trainer, "recent_inputs", None),
     }
 
 
@@ -241,6 +243,8 @@ def restore(trainer: Resumable, state: dict[str, Any]) -> None:
     trainer.train_rows = list(state["train_rows"])
     trainer.eval_wall_s = list(state["eval_wall_s"])
     trainer.timings = dict(state["timings"])
+    if hasattr(trainer, "recent_inputs"):  # the last episode's policy inputs (a scaled behaviour reads them)
+        trainer.recent_inputs = state.get("recent_inputs")
     torch.set_rng_state(state["rng"]["torch"])
     if "cuda" in state["rng"]:
         torch.cuda.set_rng_state(state["rng"]["cuda"], trainer.device)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import hashlib
 import json
 import tomllib
@@ -89,6 +90,33 @@ class RunConfig(SACHyperparams):
     """'auto' (CUDA when available), 'cpu' or 'cuda'."""
     implementation: str = "ours"
     """Which code trains the run: 'ours' (agents/ and study/train.py) or 'sb3' (Stable-Baselines3)."""
+    behaviour_entropy_schedule: str = ""
+    """A CSV (columns episode,entropy; a path relative to the repository root, written by ``python -m
+    study.entropy_schedule``) that the behaviour's entropy follows: each episode the collecting policy's pre-tanh
+    std is scaled so that its entropy estimate meets the schedule at the same fraction of the run
+    (:func:`agents.behaviour.matching_log_scale`). The update is unchanged. Empty: the policy collects unscaled."""
+    alpha_switch_fraction: float | None = None
+    """With learn_alpha = true: the temperature is learned for this fraction of the episodes (0.5: episodes
+    1-250 of 500) and fixed at alpha_switch_value from the next episode's updates on. None: no switch."""
+    alpha_switch_value: float = 0.2
+    """The temperature fixed at the switch. Only with alpha_switch_fraction."""
+    train_reward_threshold: float | None = None
+    """Success threshold (m) of the training env's reward, success and HER relabeling (the env's own
+    compute_reward with its distance_threshold set); evaluation keeps the protocol's 0.05. None: the env's 0.05."""
+    anchor_fraction: float | None = None
+    """Every entry of this fraction of the episodes (0.2: episodes 1-100 of 500) is kept in a frozen store, from
+    which anchor_rows of every batch are drawn from the next episode on (:class:`agents.AnchoredReplayBuffer`).
+    None: no anchor."""
+    anchor_rows: int = 13
+    """Rows of every batch drawn from the anchor. Only with anchor_fraction."""
+    her_dynamic: bool = False
+    """With relabeling at sampling time: each sampled row is relabeled with probability 0.8 - 0.6 x the mean
+    train_success of the last (up to) 20 episodes, the current one included, fixed within an episode's updates
+    (:func:`agents.behaviour.dynamic_relabel_probability`), instead of her_k/(her_k+1)."""
+
+    def episode_at(self, fraction: float) -> int:
+        """The episode that ends ``fraction`` of the run (at least 1): 100 for 0.2 of 500, 1 for 0.2 of 4."""
+        return max(1, math.floor(fraction * self.episodes + 0.5))
 
     @property
     def samples_relabels(self) -> bool:
@@ -139,6 +167,13 @@ HASHED_UNLESS_DEFAULT: dict[str, Any] = {
     "buffer_policy": "fifo",
     "target_entropy": None,
     "implementation": "ours",
+    "behaviour_entropy_schedule": "",
+    "alpha_switch_fraction": None,
+    "alpha_switch_value": 0.2,
+    "train_reward_threshold": None,
+    "anchor_fraction": None,
+    "anchor_rows": 13,
+    "her_dynamic": False,
 }
 """Options added after the first study's runs, with the default at which they stay out of the config hash."""
 
@@ -172,7 +207,23 @@ _RANGES: dict[str, tuple[str, typing.Callable[[Any], bool]]] = {
     "device": (f"one of {list(DEVICES)}", lambda v: v in DEVICES),
     "buffer_policy": (f"one of {list(BUFFER_POLICIES)}", lambda v: v in BUFFER_POLICIES),
     "implementation": (f"one of {list(IMPLEMENTATIONS)}", lambda v: v in IMPLEMENTATIONS),
+    "alpha_switch_fraction": ("a number in (0, 1)", lambda v: 0 < v < 1),
+    "alpha_switch_value": ("a number > 0", lambda v: v > 0),
+    "train_reward_threshold": ("a number > 0 (metres)", lambda v: v > 0),
+    "anchor_fraction": ("a number in (0, 1)", lambda v: 0 < v < 1),
+    "anchor_rows": ("an integer >= 1", lambda v: v >= 1),
 }
+ARM_DEFAULTS = {
+    k: HASHED_UNLESS_DEFAULT[k]
+    for k in (
+        "behaviour_entropy_schedule",
+        "alpha_switch_fraction",
+        "train_reward_threshold",
+        "anchor_fraction",
+        "her_dynamic",
+    )
+}
+"""The collection, temperature, reward and replay arms' switches (each off at its default)."""
 
 
 def _type_name(tp: Any) -> str:
@@ -284,10 +335,64 @@ def check_sb3_config(cfg: RunConfig) -> None:
         )
 
 
+def schedule_path(cfg: RunConfig) -> Path:
+    """The behaviour entropy schedule's file (``behaviour_entropy_schedule`` under the repository root)."""
+    return design.REPO_ROOT / cfg.behaviour_entropy_schedule
+
+
+def _check_arms(cfg: RunConfig, explicit: dict[str, str]) -> None:
+    """Reject arm options that the config cannot use (ConfigError naming the key and the fix)."""
+
+    def src(*keys: str) -> str:
+        return next((explicit[k] for k in keys if k in explicit), "config")
+
+    if cfg.implementation != "ours":
+        on = [k for k, default in ARM_DEFAULTS.items() if getattr(cfg, k) != default]
+        if on:
+            raise ConfigError(
+                f"{src(*on)}: keys {on} are not available with implementation = {cfg.implementation!r} (only our "
+                'agent has them). Remove them, or set implementation = "ours"'
+            )
+    if cfg.behaviour_entropy_schedule and not schedule_path(cfg).is_file():
+        raise ConfigError(
+            f"{src('behaviour_entropy_schedule')}: key 'behaviour_entropy_schedule' names "
+            f"{cfg.behaviour_entropy_schedule!r}, which is not a file under the repository root. Write it with "
+            "`python -m study.entropy_schedule --variant <variant> --out <path>` or fix the path"
+        )
+    if cfg.alpha_switch_fraction is not None and not cfg.learn_alpha:
+        raise ConfigError(
+            f"{src('alpha_switch_fraction', 'learn_alpha')}: key 'alpha_switch_fraction' switches a learned "
+            "temperature to a fixed one, but learn_alpha is false. Remove 'alpha_switch_fraction', or set "
+            "learn_alpha = true"
+        )
+    for key, needs in (("alpha_switch_value", "alpha_switch_fraction"), ("anchor_rows", "anchor_fraction")):
+        if key in explicit and getattr(cfg, needs) is None:
+            raise ConfigError(f"{explicit[key]}: key {key!r} only applies with {needs!r}. Remove it, or set {needs!r}")
+    if cfg.anchor_fraction is not None:
+        where = src("anchor_fraction")
+        if cfg.samples_relabels or cfg.prioritized or cfg.buffer_policy != "fifo":
+            raise ConfigError(
+                f"{where}: key 'anchor_fraction' needs the uniform FIFO store (her = \"final\" with stored copies "
+                "or her = \"none\", not prioritized, buffer_policy = \"fifo\"). Remove 'anchor_fraction' or "
+                "those keys"
+            )
+        if cfg.anchor_rows >= cfg.batch_size:
+            raise ConfigError(
+                f"{src('anchor_rows', 'batch_size')}: key 'anchor_rows' ({cfg.anchor_rows}) must be below "
+                f"batch_size ({cfg.batch_size}). Lower anchor_rows"
+            )
+    if cfg.her_dynamic and not cfg.samples_relabels:
+        raise ConfigError(
+            f"{src('her_dynamic')}: key 'her_dynamic' sets the relabel share at sampling time, but goals are not "
+            'relabeled at sampling time. Set her = "future", or her = "final" with her_sampling = true'
+        )
+
+
 def _check_combinations(cfg: RunConfig, explicit: dict[str, str]) -> None:
     """Reject keys set explicitly (``explicit`` maps key -> source) that the config does not use."""
     if cfg.implementation == "sb3":
         check_sb3_config(cfg)
+    _check_arms(cfg, explicit)
     if not cfg.prioritized:
         for key in PER_KEYS:
             if key in explicit:

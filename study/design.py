@@ -40,6 +40,7 @@ TRAINING_SOURCES = (
     "study/train.py",
     "study/group.py",
     "study/checkpoint.py",
+    "study/entropy_schedule.py",
     "study/sb3.py",
     "study/numerics.py",
     "requirements.lock",

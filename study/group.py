@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from agents.ensemble import PER_MEMBER, LockstepActor, LockstepSAC
+from agents.sac import Behaviour
 from agents.hyperparams import HYPERPARAMS
 from study import design, guard
 from study.config import RunConfig
@@ -161,10 +162,13 @@ class _Group:
         trainers = [self.sessions[i].trainer for i in members]
         actor = LockstepActor([t.agent for t in trainers], [self.generators[i] for i in members])
         episodes = [t.start_episode() for t in trainers]
+        log_scales = [e.log_scale for e in episodes]  # each member's behaviour std scale (0: its policy's own)
         for step in range(trainers[0].cfg.max_episode_steps):
             x = torch.stack([t.policy_input(e, step) for t, e in zip(trainers, episodes, strict=True)])
-            actions = actor.act(x[:, None]).numpy()  # (S, 1, act_dim)
+            b = actor.act_behaviour(x[:, None], log_scales)  # fields (S, 1, act_dim)
+            actions = b.action.numpy()
             for j, (t, e) in enumerate(zip(trainers, episodes, strict=True)):
+                t.record_behaviour(e, Behaviour(*(f[j] for f in b)))
                 t.env_step(e, step, actions[j, 0])
         return {i: t.end_collect(e) for i, t, e in zip(members, trainers, episodes, strict=True)}
 
@@ -190,6 +194,8 @@ class _Group:
         ready = [i for i in self.active if trainers[i].ready_to_update()]
         if not ready:
             return {}
+        if [i for i in ready if trainers[i].prepare_updates()]:  # a temperature became fixed: new lockstep agents
+            self.parts = []  # the agents hold every member's state (written back after the last updates)
         if sorted(ready) != sorted(self.members()):
             self.rebuild(ready)
         cfg = trainers[ready[0]].cfg

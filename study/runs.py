@@ -57,7 +57,13 @@ TRAIN_COLUMNS = (
     "per_weight_mean",
     "per_weight_max",
     "per_beta",
+    "behaviour_entropy",
+    "action_std",
+    "behaviour_std_scale",
 )
+BEHAVIOUR_COLUMNS = ("behaviour_entropy", "action_std", "behaviour_std_scale")
+"""train.csv's behaviour columns, written by runs of this code; a train.csv without exactly these (the committed
+version-2 runs) is still valid."""
 PACKAGES = (
     "torch",
     "numpy",
@@ -459,6 +465,8 @@ def _validate_train(run: RunFolder, cfg: Any) -> list[str]:
     if not run.train_csv.exists():
         return ["train.csv is missing"]
     why = _csv_structure(run.train_csv, TRAIN_COLUMNS)
+    if why and _csv_structure(run.train_csv, tuple(c for c in TRAIN_COLUMNS if c not in BEHAVIOUR_COLUMNS)) is None:
+        why = None  # a run folder written before the behaviour columns existed
     if why:
         return [why]
     df = pd.read_csv(run.train_csv)

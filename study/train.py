@@ -21,6 +21,8 @@ from safetensors.torch import save as safetensors_bytes
 from agents import (
     DIAGNOSTICS,
     SAC,
+    AnchoredReplayBuffer,
+    Behaviour,
     FinalSampleReplayBuffer,
     FutureReplayBuffer,
     PrioritizedReplayBuffer,
@@ -28,11 +30,15 @@ from agents import (
     ReservoirReplayBuffer,
     SACConfig,
     configure_cpu,
+    dynamic_relabel_probability,
+    matching_log_scale,
     pick_device,
+    schedule_value,
     subnormals_flushed,
+    tanh_gaussian_entropy,
 )
 from study import checkpoint, design, envs, fastobs, guard, numerics
-from study.config import TRAINING_CODE_VERSION, RunConfig
+from study.config import TRAINING_CODE_VERSION, RunConfig, schedule_path
 from study.runs import (
     EVAL_COLUMNS,
     TRAIN_COLUMNS,
@@ -81,7 +87,23 @@ def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, rewar
         )
     if cfg.buffer_policy == "reservoir":
         return ReservoirReplayBuffer(*sizes, relabel=cfg.her, rng=rng)
+    if cfg.anchor_fraction is not None:
+        n = cfg.episode_at(cfg.anchor_fraction)
+        anchor_sizes = (n * cfg.max_episode_steps * cfg.entries_per_transition, *sizes[1:])
+        anchor = ReplayBuffer(*anchor_sizes, relabel=cfg.her, rng=np.random.default_rng(arm_seed(cfg.seed, ANCHOR)))
+        return AnchoredReplayBuffer(ReplayBuffer(*sizes, relabel=cfg.her, rng=rng), anchor, n, cfg.anchor_rows)
     return ReplayBuffer(*sizes, relabel=cfg.her, rng=rng)
+
+
+ANCHOR, BEHAVIOUR = 0xA4C0, 0xBE4A
+"""Tags of the arms' own random streams (:func:`arm_seed`)."""
+MC_DRAWS = 1600
+"""Monte-Carlo draws (states x draws per state) of the entropy estimate that chooses a behaviour's std scale."""
+
+
+def arm_seed(seed: int, tag: int, *more: int) -> np.random.SeedSequence:
+    """A seed for an arm's own generator, from the run seed, the arm's tag and ``more`` (never a training stream)."""
+    return np.random.SeedSequence([seed, tag, *more])
 
 
 def batch_diagnostics(batch, episode: int) -> dict[str, float]:
@@ -111,7 +133,8 @@ def batch_diagnostics(batch, episode: int) -> dict[str, float]:
 @dataclass
 class Episode:
     """The arrays of one episode being collected: ``obs (T + 1, obs_dim)``, ``ag (T + 1, goal_dim)``,
-    ``actions (T, act_dim)`` (float32), its ``goal (goal_dim,)``, the env's step function, return and success."""
+    ``actions (T, act_dim)`` (float32), its ``goal (goal_dim,)``, the env's step function, return and success,
+    and the behaviour's std scale and draws."""
 
     obs: np.ndarray
     ag: np.ndarray
@@ -120,6 +143,10 @@ class Episode:
     step: fastobs.StepFn
     ret: float = 0.0
     success: Any = 0.0
+    log_scale: float = 0.0
+    """log of the behaviour's pre-tanh std scale this episode (0: the policy's own)."""
+    draws: list[Behaviour] | None = None
+    """The behaviour's draw at each step so far (mean, log-std and noise, each ``(1, act_dim)``)."""
 
 
 class Trainer:
@@ -134,6 +161,8 @@ class Trainer:
         self.device = device if device is not None else pick_device(cfg.device)
         self.env = envs.make_env(cfg.max_episode_steps)
         self.env.action_space.seed(self.seeds["action_space"])
+        if cfg.train_reward_threshold is not None:  # the training env's reward, success and relabeling; not eval's
+            self.env.unwrapped.distance_threshold = cfg.train_reward_threshold
         self.reward = envs.reward_fn(self.env)
         spaces = self.env.observation_space
         self.obs_dim = spaces["observation"].shape[0]
@@ -157,6 +186,14 @@ class Trainer:
         self.eval_wall_s: list[float] = []
         self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
         self.env_seeded = False
+        self.entropy_schedule = None
+        if cfg.behaviour_entropy_schedule:
+            from study.entropy_schedule import read_schedule
+
+            self.entropy_schedule = read_schedule(schedule_path(cfg))
+        self.recent_inputs: np.ndarray | None = None
+        """The policy inputs ``(T, obs_dim + goal_dim)`` of the last collected episode (checkpointed)."""
+        self.last_success = 0.0
 
     # -- the three steps of Algorithm 1 -------------------------------------------------------------------
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
@@ -166,7 +203,9 @@ class Trainer:
         """One episode with the stochastic policy, stored in the buffer; returns success and return."""
         episode = self.start_episode()
         for t in range(self.cfg.max_episode_steps):
-            self.env_step(episode, t, self.agent.act(self.policy_input(episode, t)[None])[0].cpu().numpy())
+            b = self.agent.act_behaviour(self.policy_input(episode, t)[None], episode.log_scale)
+            self.record_behaviour(episode, b)
+            self.env_step(episode, t, b.action[0].cpu().numpy())
         return self.end_collect(episode)
 
     # -- collect_episode in steps, so that a group's members can act in one call per step ----------------
@@ -186,7 +225,55 @@ class Trainer:
             step=fastobs.stepper(self.env),  # env.step's numbers without its per-step name look-ups
         )
         ep.obs[0], ep.ag[0] = o["observation"], o["achieved_goal"]
+        ep.draws = []
+        if self.entropy_schedule is not None:
+            ep.log_scale = self.behaviour_log_scale(np.concatenate([ep.obs[0], ep.goal]))
         return ep
+
+    def behaviour_log_scale(self, start_input: np.ndarray) -> float:
+        """log of the pre-tanh std scale of the coming episode's behaviour: the one whose entropy estimate meets
+        the schedule at this fraction of the run.
+
+        The estimate (:func:`agents.behaviour.matching_log_scale`, its method stated there) is taken over the
+        episode's start input ``(obs_dim + goal_dim,)`` and the last episode's inputs under the current policy,
+        with :data:`MC_DRAWS` noise draws from the episode's own generator (:func:`arm_seed`: run seed, tag,
+        episode), so it draws nothing from a training stream and needs no state of its own.
+        """
+        episode = self.episode + 1
+        target = schedule_value(self.entropy_schedule, episode, self.cfg.episodes)
+        ref = start_input[None]
+        if self.recent_inputs is not None:
+            ref = np.concatenate([ref, self.recent_inputs])
+        with torch.inference_mode():
+            mean, log_std = (t.cpu().numpy() for t in self.agent.actor(self._tensor(ref)))
+        rng = np.random.default_rng(arm_seed(self.cfg.seed, BEHAVIOUR, episode))
+        eps = rng.standard_normal((len(ref), max(1, MC_DRAWS // len(ref)), self.act_dim))
+        scale = self.agent.actor.action_scale.cpu().numpy()
+        log_scale, _ = matching_log_scale(mean, log_std, target, eps, scale)
+        return log_scale
+
+    def record_behaviour(self, episode: Episode, b: Behaviour) -> None:
+        """Keep a step's draw (fields ``(1, act_dim)``) for the episode's behaviour figures."""
+        episode.draws.append(b)
+
+    def behaviour_figures(self, episode: Episode) -> dict[str, float]:
+        """train.csv's behaviour columns of a collected episode.
+
+        ``behaviour_entropy``: ``-mean_t log pi_c(a_t | s_t)`` over the episode's steps, the behaviour's own
+        log-density at its own draws (:func:`agents.behaviour.tanh_gaussian_entropy`, float64);
+        ``action_std``: the std (ddof 0) over the steps of each of the first three action dimensions, averaged;
+        ``behaviour_std_scale``: ``exp(log_scale)``.
+        """
+        out = {"behaviour_entropy": math.nan}
+        if episode.draws:
+            mean, log_std, eps = (
+                torch.cat([getattr(b, f) for b in episode.draws]).cpu().numpy() for f in ("mean", "log_std", "eps")
+            )
+            scale = self.agent.actor.action_scale.cpu().numpy()
+            out["behaviour_entropy"] = tanh_gaussian_entropy(mean, log_std, eps[:, None, :], 0.0, scale)
+        out["action_std"] = float(episode.actions[:, :3].astype(np.float64).std(axis=0).mean())
+        out["behaviour_std_scale"] = math.exp(episode.log_scale)
+        return out
 
     def policy_input(self, episode: Episode, t: int) -> torch.Tensor:
         """The policy's input at step ``t``: observation and goal, ``(obs_dim + goal_dim,)`` float32."""
@@ -203,7 +290,12 @@ class Trainer:
         self.episode += 1
         self.env_steps += self.cfg.max_episode_steps
         self.buffer.add_episode(episode.obs, episode.ag, episode.goal, episode.actions, self.episode)
-        return {"train_success": float(episode.success), "episode_return": episode.ret}
+        self.recent_inputs = np.concatenate(
+            [episode.obs[:-1], np.broadcast_to(episode.goal, (len(episode.actions), self.goal_dim))], axis=1
+        )
+        self.last_success = float(episode.success)
+        row = {"train_success": float(episode.success), "episode_return": episode.ret}
+        return row | self.behaviour_figures(episode)
 
     def ready_to_update(self) -> bool:
         """Whether this episode has updates: the buffer holds one batch and the config asks for updates."""
@@ -224,6 +316,7 @@ class Trainer:
         """
         if not self.ready_to_update():
             return {}
+        self.prepare_updates()
         diags = []
         batch = None
         for _ in range(self.cfg.updates_per_episode):
@@ -232,6 +325,24 @@ class Trainer:
             diags.append(d)
             self.after_update_checked(batch, td, diags)
         return self.episode_summary(torch.stack(diags).cpu().numpy(), batch)
+
+    def prepare_updates(self) -> bool:
+        """Set what the arms change before an episode's updates; True when the agent's temperature became fixed.
+
+        The temperature switch (``alpha_switch_fraction``) fixes alpha from the first episode after that fraction
+        of the run; the dynamic HER share (``her_dynamic``) sets the buffer's relabel probability from the last
+        20 episodes' successes, this one's included.
+        """
+        cfg = self.cfg
+        switched = False
+        if cfg.alpha_switch_fraction is not None and self.agent.alpha_fixed_at is None:
+            if self.episode > cfg.episode_at(cfg.alpha_switch_fraction):
+                self.agent.fix_alpha(cfg.alpha_switch_value)
+                switched = True
+        if cfg.her_dynamic:
+            successes = [r["train_success"] for r in self.train_rows] + [self.last_success]
+            self.buffer.relabel_p = dynamic_relabel_probability(successes)
+        return switched
 
     def after_update_checked(self, batch, td: torch.Tensor, diags: list[torch.Tensor]) -> None:
         """:meth:`after_update`, then count the update; a refused priority is reported as the divergence it is."""
