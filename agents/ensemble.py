@@ -45,7 +45,17 @@ import torch
 from torch.nn import functional as F
 
 from agents.networks import LOG_STD_MAX, LOG_STD_MIN, squashed_action, squashed_gaussian
-from agents.sac import SAC, Behaviour, SACConfig, actor_loss, critic_loss, make_adam, polyak_update, soft_target, temperature_loss
+from agents.sac import (
+    SAC,
+    Behaviour,
+    SACConfig,
+    actor_loss,
+    critic_loss,
+    make_adam,
+    polyak_update,
+    soft_target,
+    temperature_loss,
+)
 
 _ALIGN = 64
 """Elementwise transcendental operators run on the whole stack when each seed's block is a multiple of this."""

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import math
 import hashlib
 import json
+import math
 import tomllib
 import typing
 from dataclasses import dataclass
@@ -373,7 +373,7 @@ def _check_arms(cfg: RunConfig, explicit: dict[str, str]) -> None:
         if cfg.samples_relabels or cfg.prioritized or cfg.buffer_policy != "fifo":
             raise ConfigError(
                 f"{where}: key 'anchor_fraction' needs the uniform FIFO store (her = \"final\" with stored copies "
-                "or her = \"none\", not prioritized, buffer_policy = \"fifo\"). Remove 'anchor_fraction' or "
+                'or her = "none", not prioritized, buffer_policy = "fifo"). Remove \'anchor_fraction\' or '
                 "those keys"
             )
         if cfg.anchor_rows >= cfg.batch_size:

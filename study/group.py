@@ -30,8 +30,8 @@ import numpy as np
 import torch
 
 from agents.ensemble import PER_MEMBER, LockstepActor, LockstepSAC
-from agents.sac import Behaviour
 from agents.hyperparams import HYPERPARAMS
+from agents.sac import Behaviour
 from study import design, guard
 from study.config import RunConfig
 from study.runs import RunResult, progress_bar, run_lock

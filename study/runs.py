@@ -57,13 +57,12 @@ TRAIN_COLUMNS = (
     "per_weight_mean",
     "per_weight_max",
     "per_beta",
-    "behaviour_entropy",
-    "action_std",
-    "behaviour_std_scale",
 )
 BEHAVIOUR_COLUMNS = ("behaviour_entropy", "action_std", "behaviour_std_scale")
-"""train.csv's behaviour columns, written by runs of this code; a train.csv without exactly these (the committed
-version-2 runs) is still valid."""
+"""train.csv's behaviour columns, appended after :data:`TRAIN_COLUMNS` by runs of this code; a train.csv without
+exactly these (the committed version-2 runs) is still valid."""
+TRAIN_COLUMNS_WITH_BEHAVIOUR = (*TRAIN_COLUMNS, *BEHAVIOUR_COLUMNS)
+"""The columns of a train.csv our trainer writes."""
 PACKAGES = (
     "torch",
     "numpy",
@@ -460,13 +459,21 @@ def _validate_evals(run: RunFolder, cfg: Any, expected_evals: int | None) -> lis
     return problems
 
 
+def _train_columns(path: Path) -> tuple[str, ...]:
+    """The columns a train.csv must have: with the behaviour columns where its header has any of them, else
+    without (a run folder written before they existed)."""
+    try:
+        header = path.read_text().split("\n", 1)[0].split(",")
+    except (OSError, UnicodeDecodeError):
+        return TRAIN_COLUMNS
+    return TRAIN_COLUMNS_WITH_BEHAVIOUR if set(BEHAVIOUR_COLUMNS) & set(header) else TRAIN_COLUMNS
+
+
 def _validate_train(run: RunFolder, cfg: Any) -> list[str]:
     problems: list[str] = []
     if not run.train_csv.exists():
         return ["train.csv is missing"]
-    why = _csv_structure(run.train_csv, TRAIN_COLUMNS)
-    if why and _csv_structure(run.train_csv, tuple(c for c in TRAIN_COLUMNS if c not in BEHAVIOUR_COLUMNS)) is None:
-        why = None  # a run folder written before the behaviour columns existed
+    why = _csv_structure(run.train_csv, _train_columns(run.train_csv))
     if why:
         return [why]
     df = pd.read_csv(run.train_csv)

@@ -41,7 +41,7 @@ from study import checkpoint, design, envs, fastobs, guard, numerics
 from study.config import TRAINING_CODE_VERSION, RunConfig, schedule_path
 from study.runs import (
     EVAL_COLUMNS,
-    TRAIN_COLUMNS,
+    TRAIN_COLUMNS_WITH_BEHAVIOUR,
     RunFolder,
     RunResult,
     RunWriteError,
@@ -417,7 +417,7 @@ class Trainer:
         return csv_bytes(self.evals, EVAL_COLUMNS)
 
     def train_bytes(self) -> bytes:
-        return csv_bytes(self.train_rows, TRAIN_COLUMNS)
+        return csv_bytes(self.train_rows, TRAIN_COLUMNS_WITH_BEHAVIOUR)
 
 
 def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:

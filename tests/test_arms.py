@@ -279,7 +279,7 @@ def test_the_arms_keep_every_committed_variants_hash_and_stay_out_of_the_full_de
             assert schedule_path(cfg).is_file()
 
 
-# -- checkpoints and groups ----------------------------------------------------------------------------------------------
+# -- checkpoints and groups ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize("variant", ARMS)
 def test_an_arm_resumed_from_a_checkpoint_continues_identically(variant):
     """Save after 3 episodes (before the switch at 4, after the anchor froze at 2), restore into a fresh trainer:

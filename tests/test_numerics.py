@@ -250,6 +250,15 @@ def first_difference(ours: bytes, theirs: bytes) -> str:
     return "equal" if len(a) == len(b) else f"{len(a)} rows here vs {len(b)} in the fixture"
 
 
+def fixture_columns(ours: bytes, theirs: bytes) -> bytes:
+    """The CSV ``ours`` cut to the columns of ``theirs``, in their order: the fixture's columns of a run of this code
+    (which appends columns the fixture predates, e.g. train.csv's behaviour columns)."""
+    lines = ours.decode().splitlines()
+    header = lines[0].split(",")
+    keep = [header.index(c) for c in theirs.decode().split("\n", 1)[0].split(",") if c in header]
+    return "".join(",".join(line.split(",")[j] for j in keep) + "\n" for line in lines).encode()
+
+
 @pin_domain
 def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     """tests/fixtures/pinned-core-seed42 (see its README): retrained here under the pin, the same bytes.
@@ -272,6 +281,7 @@ def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     made_on, cpu = made["machine"]["cpu_model"], numerics.cpu_model()
     actor = hashlib.sha256((tmp_path / "run" / "actor.safetensors").read_bytes()).hexdigest()
     assert files["actor.sha256"].decode().strip() == actor
+    files["train.csv"] = fixture_columns(files["train.csv"], (pinned_run.FIXTURE / "train.csv").read_bytes())
     differ = {
         name: first_difference(files[name], (pinned_run.FIXTURE / name).read_bytes())
         for name in pinned_run.COMPARED

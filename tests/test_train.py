@@ -8,7 +8,7 @@ import pytest
 
 from study import envs
 from study.config import load_config
-from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS
+from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS_WITH_BEHAVIOUR
 from study.train import Trainer, train_run
 
 TINY = {"eval_episodes": 4, "eval_interval": 1, "max_episode_steps": 15, "updates_per_episode": 10}
@@ -34,7 +34,7 @@ def test_run_folder_contents(tmp_path):
     out = short_run(tmp_path, 3, "r")
     evals = pd.read_csv(out / "evals.csv")
     train = pd.read_csv(out / "train.csv")
-    assert tuple(evals.columns) == EVAL_COLUMNS and tuple(train.columns) == TRAIN_COLUMNS
+    assert tuple(evals.columns) == EVAL_COLUMNS and tuple(train.columns) == TRAIN_COLUMNS_WITH_BEHAVIOUR
     assert evals["episode"].tolist() == [0, 1, 2, 3]
     assert evals["env_steps"].tolist() == [0, 15, 30, 45]
     # updates start once the buffer holds one batch of 64 (2 x 15 entries per episode): after episode 3

@@ -23,7 +23,7 @@ from agents import (
 )
 from study import design, envs
 from study.config import ConfigError, load_config
-from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS
+from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, TRAIN_COLUMNS_WITH_BEHAVIOUR
 from study.train import Trainer, train_run
 
 VARIANT_FILES = sorted(design.ABLATIONS_DIR.glob("*.toml"))
@@ -73,7 +73,9 @@ def test_variant_smoke_run(path, tmp_path):
     assert meta["config"] == cfg.to_dict() and meta["config_hash"] == cfg.config_hash()
     evals = pd.read_csv(out / "evals.csv")
     train = pd.read_csv(out / "train.csv")
-    assert tuple(evals.columns) == EVAL_COLUMNS and tuple(train.columns) == TRAIN_COLUMNS
+    assert tuple(evals.columns) == EVAL_COLUMNS and tuple(train.columns) == (
+        TRAIN_COLUMNS if cfg.implementation == "sb3" else TRAIN_COLUMNS_WITH_BEHAVIOUR
+    )
     assert evals["episode"].tolist() == [0, 2, 4] and evals["success_rate"].between(0, 1).all()
     assert train["episode"].tolist() == [1, 2, 3, 4]
     trained = train[train["updates"] > 0]
@@ -93,8 +95,19 @@ def test_variant_smoke_run(path, tmp_path):
     if not cfg.learn_alpha:
         fixed = np.float32(cfg.alpha_init)
         assert (trained["alpha"].astype(np.float32) == fixed).all() and (trained["alpha_loss"] == 0).all()
+    elif cfg.alpha_switch_fraction is not None:  # learned until the switch, then fixed
+        late = trained["episode"] > cfg.episode_at(cfg.alpha_switch_fraction)
+        assert late.any() and (~late).any()
+        assert (trained.loc[~late, "alpha"].astype(np.float32) != np.float32(cfg.alpha_init)).all()
+        fixed = np.float32(cfg.alpha_switch_value)
+        assert (trained.loc[late, "alpha"].astype(np.float32) == fixed).all() and (
+            trained.loc[late, "alpha_loss"] == 0
+        ).all()
     else:
         assert (trained["alpha"].astype(np.float32) != np.float32(cfg.alpha_init)).all()
+    if cfg.implementation == "ours":  # every run of our agent logs its behaviour
+        assert train[["behaviour_entropy", "action_std", "behaviour_std_scale"]].notna().all().all()
+        assert (train["behaviour_std_scale"] == 1.0).all() == (not cfg.behaviour_entropy_schedule)
     if cfg.samples_relabels:  # relabeled at sampling time: about k/(k+1) of each batch of 8
         assert trained["relabeled_frac"].between(0, 1).all() and trained["relabeled_frac"].mean() > 0.2
 
