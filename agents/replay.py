@@ -590,7 +590,12 @@ class AnchoredReplayBuffer:
             raise ValueError(f"anchor_rows ({self.anchor_rows}) must be below the batch size ({batch_size})")
         a = self.main.sample(batch_size - self.anchor_rows)
         b = self.anchor.sample(self.anchor_rows)
-        return Batch(*(np.concatenate([x, y]) for x, y in zip(a[:-1], b[:-1], strict=True)), weights=None)
+        rows = {
+            name: np.concatenate([x, y])
+            for name, x, y in zip(Batch._fields, a, b, strict=True)
+            if x is not None and y is not None
+        }
+        return Batch(**rows)
 
     def state_dict(self) -> dict[str, object]:
         return {
