@@ -254,12 +254,9 @@ def read_run_csv(path: Path, registry: schema.RunFile) -> pd.DataFrame:
 
 def stack_runs(frames: list[pd.DataFrame], registry: schema.RunFile, after: tuple[str, ...] = ()) -> pd.DataFrame:
     """Per-run tables (variant, seed, then columns of ``registry``, then ``after``) stacked: the registered columns
-    any of them holds in file order (NaN where a run's file lacks one). With no run: the columns of the current
-    training-code version."""
-    from study.config import TRAINING_CODE_VERSION
-
+    any of them holds in file order (NaN where a run's file lacks one). With no run: every registered column."""
     if not frames:
-        return pd.DataFrame(columns=["variant", "seed", *registry.required(TRAINING_CODE_VERSION), *after])
+        return pd.DataFrame(columns=["variant", "seed", *registry.names, *after])
     out = pd.concat(frames, ignore_index=True)
     held = [c for c in registry.names if c in out.columns]
     return out[["variant", "seed", *held, *after]]
