@@ -237,7 +237,8 @@ class Trainer:
         The estimate (:func:`agents.behaviour.matching_log_scale`, its method stated there) is taken over the
         episode's start input ``(obs_dim + goal_dim,)`` and the last episode's inputs under the current policy,
         with :data:`MC_DRAWS` noise draws from the episode's own generator (:func:`arm_seed`: run seed, tag,
-        episode), so it draws nothing from a training stream and needs no state of its own.
+        episode): it draws nothing from a training stream, and its one state, the last episode's inputs, is in
+        the checkpoint.
         """
         episode = self.episode + 1
         target = schedule_value(self.entropy_schedule, episode, self.cfg.episodes)
