@@ -14,8 +14,9 @@ import pandas as pd
 
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
+from study.analysis import compute, margin, noise
 from study.analysis import events as ev_mod
-from study.analysis import margin, noise
+from study.analysis import implementation as impl
 from study.analysis import oscillation as osc
 from study.analysis import reachability as reach
 from study.analysis import stats as st
@@ -59,6 +60,9 @@ class Results:
     """The equivalence margin of the short-term risk (the design's rules)."""
     post_hoc: bool = True
     """The equivalence margins were fixed after these runs were trained."""
+    bootstrap_coverage: float = float("nan")
+    """Simulated coverage of the nominal 95% percentile-bootstrap interval of a mean from as many normal runs as
+    the design has seeds (:func:`bootstrap_coverage`; NaN with fewer than two seeds)."""
 
 
 def evaluations_table(data: StudyData, window: tuple[int, int]) -> pd.DataFrame:
@@ -277,6 +281,11 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     rows += cl.claim_reachability(summary)
     t["claims"] = pd.DataFrame(rows, columns=list(cl.COLUMNS))
     t["rollouts"] = stage.rollouts
+    t["implementations"] = impl.implementation_table(per_run, o, data.variants, reps, seed("implementations"))
+    t["compute"] = compute.compute_table(design, data.runs)
+    n = len(design.seeds)
+    if n >= 2:
+        res.bootstrap_coverage = bootstrap_coverage(n, np.random.default_rng(random_state + 1))
     return res
 
 

@@ -27,6 +27,7 @@ import pandas as pd
 from study.analysis import inference as inf
 from study.analysis.oscillation import PRIMARY_SEGMENT, SENSITIVITY_SEGMENT
 from study.analysis.stats import RandomState, interval_estimates, sub_state
+from study.analysis.tablespec import columns
 from study.design import Rules
 
 PRIMARY_METRIC = "short_term_risk"
@@ -91,23 +92,7 @@ def late_means(train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPI
     return pd.DataFrame(rows, columns=["variant", "seed", *cols])
 
 
-MANIPULATION_COLUMNS = (
-    "hypothesis",
-    "variant",
-    "baseline",
-    "diagnostic",
-    "role",
-    "variant_mean",
-    "baseline_mean",
-    "difference",
-    "ci_low",
-    "ci_high",
-    "baseline_min",
-    "baseline_max",
-    "tolerance",
-    "passes",
-    "note",
-)
+MANIPULATION_COLUMNS = columns("manipulation_checks")
 
 
 def manipulation_checks(
@@ -170,43 +155,7 @@ def manipulation_checks(
 
 
 # -- the comparisons -------------------------------------------------------------------------------------
-COMPARISON_COLUMNS = (
-    "hypothesis",
-    "family",
-    "question",
-    "variant",
-    "baseline",
-    "factor",
-    "predicted",
-    "also_moves",
-    "status",
-    "segment",
-    "metric",
-    "primary",
-    "n_runs",
-    "n_runs_baseline",
-    "variant_mean",
-    "baseline_mean",
-    "difference",
-    "ci_low",
-    "ci_high",
-    "p_predicted",
-    "p_two_sided",
-    "p_min",
-    "correction",
-    "family_size",
-    "p_adjusted",
-    "survives",
-    "margin",
-    "p_equivalence",
-    "at_floor",
-    "sd",
-    "mde",
-    "runs_for_margin",
-    "manipulation",
-    "verdict",
-    "reason",
-)
+COMPARISON_COLUMNS = columns("comparisons")
 
 
 def _osc_values(osc: pd.DataFrame, variant: str, segment: str, metric: str) -> np.ndarray:
@@ -346,24 +295,7 @@ def evaluate_comparisons(
     return out.drop(columns=["_untested"]).reindex(columns=list(COMPARISON_COLUMNS))
 
 
-SCREEN_COLUMNS = (
-    "segment",
-    "variant",
-    "baseline",
-    "n_runs",
-    "n_runs_baseline",
-    "variant_mean",
-    "baseline_mean",
-    "difference",
-    "ci_low",
-    "ci_high",
-    "p_two_sided",
-    "p_min",
-    "correction",
-    "p_adjusted",
-    "survives",
-    "effect",
-)
+SCREEN_COLUMNS = columns("screen")
 LOWER, HIGHER, NO_DIFFERENCE, NOT_MEASURED = "lower", "higher", "no significant difference", "not measured"
 NOT_AFTER_CORRECTION = "p < 0.05, not after correction"
 SCREEN_SEGMENTS = (PRIMARY_SEGMENT, SENSITIVITY_SEGMENT)
@@ -438,7 +370,7 @@ def screen(
 
 
 # -- the 2x2 factorial -----------------------------------------------------------------------------------
-FACTORIAL_COLUMNS = ("factorial", "segment", "effect", "label", "value", "ci_low", "ci_high", "cells", "status", "note")
+FACTORIAL_COLUMNS = columns("factorial")
 FACTORIAL_SEGMENTS = (PRIMARY_SEGMENT, SENSITIVITY_SEGMENT)
 AT_FLOOR_NOTE = "both cells at the floor (no fall in any run): this effect carries no information"
 
@@ -535,18 +467,8 @@ def factorial_table(
 
 
 # -- the dose-response -----------------------------------------------------------------------------------
-DOSE_COLUMNS = ("hypothesis", "variant", "dose", "dose_label", "seed", "sample_age_mean", "value")
-DOSE_AGG_COLUMNS = (
-    "hypothesis",
-    "variant",
-    "dose",
-    "dose_label",
-    "sample_age_mean",
-    "value",
-    "ci_low",
-    "ci_high",
-    "n_runs",
-)
+DOSE_COLUMNS = columns("dose_response")
+DOSE_AGG_COLUMNS = columns("dose_response_aggregate")
 
 
 def dose_response_tables(

@@ -18,9 +18,10 @@ from typing import Any
 
 import pandas as pd
 
+from study.analysis.tablespec import columns
 from study.design import BASE_VARIANT, Design
 
-COLUMNS = ("quantity", "value", "unit", "how")
+COLUMNS = columns("compute")
 
 
 def run_steps(cfg: Any) -> tuple[int, int]:

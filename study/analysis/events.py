@@ -17,6 +17,7 @@ import pandas as pd
 from study.analysis import inference as inf
 from study.analysis.oscillation import DROP, segments
 from study.analysis.stats import THRESHOLD, RandomState, sub_state
+from study.analysis.tablespec import columns
 
 EVENT_COLUMNS = ("alpha", "entropy", "critic_loss", "mean_q", "sample_age_mean", "relabel_goal_dist")
 BEFORE, AFTER = 40, 20
@@ -76,21 +77,7 @@ def event_windows(
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame(columns=list(WINDOW_COLUMNS))
 
 
-EFFECT_COLUMNS = (
-    "variant",
-    "diagnostic",
-    "n_runs",
-    "n_drop",
-    "n_no_drop",
-    "drop_value",
-    "no_drop_value",
-    "drop_z",
-    "no_drop_z",
-    "difference_z",
-    "ci_low",
-    "ci_high",
-    "defined",
-)
+EFFECT_COLUMNS = columns("event_aligned")
 
 
 def event_effects(windows: pd.DataFrame, interval: int, reps: int, random_state: RandomState) -> pd.DataFrame:

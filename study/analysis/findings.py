@@ -17,8 +17,8 @@ import pandas as pd
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
+from study.analysis.implementation import IMPLEMENTATION_VARIANT
 from study.analysis.markdown import finite, fmt, listing, number_word, pvalue
-from study.analysis.sections import IMPLEMENTATION_VARIANT
 from study.design import BASE_VARIANT
 
 UNDECIDED = "undecided"

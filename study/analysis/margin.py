@@ -23,6 +23,7 @@ from scipy import stats as sps
 
 from study.analysis.oscillation import PRIMARY_SEGMENT, SENSITIVITY_SEGMENT
 from study.analysis.stats import RandomState, as_generator, sub_state
+from study.analysis.tablespec import columns
 
 CONVERGED_SUCCESS = 0.99
 """An evaluation counts as converged for the margin account when at least 99 of its 100 goals succeed."""
@@ -33,15 +34,7 @@ PERMUTATIONS = 20_000
 LAGS = (-2, -1, 0, 1, 2)
 """Evaluations around a drop in the trajectory table (0: the evaluation that dropped)."""
 
-DISTANCE_COLUMNS = (
-    "variant",
-    "seed",
-    "n_converged_evals",
-    "median_final_distance_cm",
-    "mean_final_distance_cm",
-    "short_term_risk",
-    "short_term_risk_all_runs",
-)
+DISTANCE_COLUMNS = columns("margin_account")
 
 
 def final_distance_table(evaluations: pd.DataFrame, osc_per_run: pd.DataFrame) -> pd.DataFrame:
@@ -127,7 +120,7 @@ def _spearman_test(x: np.ndarray, y: np.ndarray, random_state: RandomState, n: i
     return float((1 + np.sum(np.abs(dist) >= abs(rho) - 1e-12)) / (1 + n))
 
 
-CORRELATION_COLUMNS = ("scope", "risk", "n", "rho", "p_value", "method")
+CORRELATION_COLUMNS = columns("margin_correlations")
 
 
 def correlations(table: pd.DataFrame, random_state: RandomState) -> pd.DataFrame:
@@ -177,7 +170,7 @@ def correlations(table: pd.DataFrame, random_state: RandomState) -> pd.DataFrame
     return pd.DataFrame(rows, columns=list(CORRELATION_COLUMNS))
 
 
-TRAJECTORY_COLUMNS = ("variant", "lag", "n_drops", "mean_distance_cm", "mean_success_rate", "reference_distance_cm")
+TRAJECTORY_COLUMNS = columns("margin_drops")
 
 
 def drop_trajectory(evaluations: pd.DataFrame, variant: str) -> pd.DataFrame:

@@ -18,19 +18,9 @@ import pandas as pd
 from statsmodels.stats.proportion import test_proportions_2indep
 
 from study.analysis.inference import ALPHA
+from study.analysis.tablespec import columns
 
-GAP_COLUMNS = (
-    "variant",
-    "seed",
-    "fixed_episodes",
-    "fixed_success_rate",
-    "fresh_episodes",
-    "fresh_success_rate",
-    "gap",
-    "binomial_se",
-    "gap_se",
-    "p_value",
-)
+GAP_COLUMNS = columns("fresh_goals")
 
 
 def fresh_goal_gaps(fresh: pd.DataFrame, evals: pd.DataFrame) -> pd.DataFrame:
@@ -75,15 +65,7 @@ def fresh_goal_gaps(fresh: pd.DataFrame, evals: pd.DataFrame) -> pd.DataFrame:
     )
 
 
-SUMMARY_COLUMNS = (
-    "variant",
-    "n_runs",
-    "mean_gap",
-    "rms_gap",
-    "rms_binomial_se",
-    "max_abs_gap",
-    "n_beyond",
-)
+SUMMARY_COLUMNS = columns("fresh_goals_summary")
 
 
 def fresh_goal_summary(gaps: pd.DataFrame) -> pd.DataFrame:

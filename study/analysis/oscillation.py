@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from study.analysis.stats import THRESHOLD, RandomState, TableSeed, as_generator, interval_estimates, sub_state
+from study.analysis.tablespec import columns
 
 TAIL = 0.2
 """CVaR tail: the worst 20% of drops, drawdowns or runs (justified in the module docstring)."""
@@ -240,19 +241,7 @@ def curve_metrics(
     return out
 
 
-PER_RUN_COLUMNS = (
-    "variant",
-    "seed",
-    "segment",
-    "start_episode",
-    "end_episode",
-    "converged_at",
-    "n_points",
-    *CURVE_METRICS,
-    *TEST_FIELDS,
-    "significant",
-    "flagged",
-)
+PER_RUN_COLUMNS = columns("oscillation_per_run")
 
 
 def segments(

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 from statsmodels.stats.proportion import proportion_confint
 
+from study.analysis.tablespec import columns
 from study.stages import CONFIGS
 
 
@@ -32,20 +33,7 @@ def wilson_arrays(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.clip(np.asarray(lo, float), 0, 1), np.clip(np.asarray(hi, float), 0, 1)
 
 
-SUMMARY_COLUMNS = (
-    "config",
-    "n_goals",
-    "n_reached",
-    "fraction",
-    "ci_low",
-    "ci_high",
-    "median_steps",
-    "base_x",
-    "base_y",
-    "base_z",
-    "base_spread",
-    "goal_to_base",
-)
+SUMMARY_COLUMNS = columns("reachability")
 
 
 def _mean(g: pd.DataFrame, col: str) -> float:

@@ -27,8 +27,9 @@ from study import design as design_mod
 from study.analysis import appendix as ap
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import compute, datadict, figures
+from study.analysis import datadict, figures, tablespec
 from study.analysis import findings as fi
+from study.analysis import implementation as impl
 from study.analysis import inference as inf
 from study.analysis import oscillation as osc
 from study.analysis import sections as sec
@@ -47,39 +48,8 @@ from study.analysis.tables import StageData, StudyData, load_stage_outputs, load
 from study.design import Design
 
 TEMPLATES = Path(__file__).with_name("templates")
-CSV_ORDER = (
-    "evaluations",
-    "per_run",
-    "final_performance",
-    "curves",
-    "sample_efficiency",
-    "performance_profiles",
-    "probability_of_improvement",
-    "oscillation_per_run",
-    "oscillation_aggregate",
-    "across_runs",
-    "screen",
-    "comparisons",
-    "manipulation_checks",
-    "factorial",
-    "margin_account",
-    "margin_correlations",
-    "margin_drops",
-    "dose_response",
-    "dose_response_aggregate",
-    "late_diagnostics",
-    "event_aligned",
-    "fresh_goals",
-    "fresh_goals_summary",
-    "training_trends",
-    "claims",
-    "reachability",
-    "rollouts",
-    "implementations",
-    "compute",
-    "runs",
-    "missing_runs",
-)
+CSV_ORDER = tuple(tablespec.OUTPUT_TABLES)
+"""The CSVs of ``report/data/``, in the order of the output-table registry (:mod:`study.analysis.tablespec`)."""
 
 
 @dataclass
@@ -441,9 +411,9 @@ def curve_panels(
         if c.hypothesis not in titles:
             titles.append(c.hypothesis)
         members.update(c.variants)
-    if sec.IMPLEMENTATION_VARIANT in variants:
-        impl = {sec.IMPLEMENTATION_VARIANT, *sec.IMPLEMENTATION_BASELINES} & set(variants)
-        groups["implementation"] = (["another implementation"], impl)
+    if impl.IMPLEMENTATION_VARIANT in variants:
+        impl_members = {impl.IMPLEMENTATION_VARIANT, *impl.IMPLEMENTATION_BASELINES} & set(variants)
+        groups["implementation"] = (["another implementation"], impl_members)
     named = set().union(*(m for _, m in groups.values())) if groups else set()
     others = {v for v in variants if v not in named and v != design_mod.BASE_VARIANT}
     if others:
@@ -523,6 +493,7 @@ def write_csvs(res: Results, data: StudyData, datadir: Path) -> list[str]:
     tables = dict(res.tables)
     tables["runs"] = data.runs
     tables["missing_runs"] = missing_runs_table(data)
+    tablespec.check_registered(list(tables))
     written = []
     for name in CSV_ORDER:
         if name not in tables:
@@ -548,14 +519,12 @@ def write_report(design: Design, allow_partial: bool = False, reps: int | None =
     stage = load_stage_outputs(design, data)
     out = design.report_dir
     res = analyze(data, stage, reps)
-    res.tables["implementations"] = sec.implementation_table(res, data)
     figdir = out / "figures"
     if figdir.exists():
         for old in [*figdir.glob("*.png"), *figdir.glob("*.pdf"), *figdir.glob("*.gif")]:
             old.unlink()
     make_figures(res, data, stage, figdir)
     copy_rollouts(stage, figdir)
-    res.tables["compute"] = compute.compute_table(design, data.runs)
     write_csvs(res, data, out / "data")
     report = out / "REPORT.md"
     tmp = report.with_name(".REPORT.md.tmp")

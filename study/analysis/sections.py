@@ -17,15 +17,12 @@ from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import figures
 from study.analysis import inference as inf
-from study.analysis.analyze import REPORT_SEED, Results, bootstrap_coverage
+from study.analysis.analyze import Results
 from study.analysis.markdown import ci, fmt, listing, md_table, number_word, pct, pvalue, signed, signed_ci
-from study.analysis.stats import THRESHOLD, table_seed
+from study.analysis.stats import THRESHOLD
 from study.analysis.tables import StudyData
 from study.design import BASE_VARIANT
 
-IMPLEMENTATION_VARIANT = "sb3_core"
-"""The variant trained by another implementation; the report's section on it appears only when it has runs."""
-IMPLEMENTATION_BASELINES = ("final_k1", BASE_VARIANT)
 IMPLEMENTATIONS_DOC = design_mod.REPO_ROOT / "docs" / "implementations.md"
 METRIC_LABELS = {
     "short_term_risk": "short-term risk",
@@ -342,7 +339,7 @@ def few_runs_text(data: StudyData, res: Results) -> str:
         f"{n} runs has {inf.n_splits(2, n)} splits and cannot go below {pvalue(inf.smallest_p(2, n, 'two-sided'))}."
     )
     if n >= 2:
-        cov = bootstrap_coverage(n, np.random.default_rng(REPORT_SEED + 1))
+        cov = res.bootstrap_coverage
         text += (
             f" The percentile bootstrap is optimistic with so few runs: in a simulation with {n} normal runs (code: "
             f"`bootstrap_coverage`), its nominal 95% interval for the mean covered the true mean {pct(cov)} of the "
@@ -967,57 +964,6 @@ def events_context(res: Results) -> dict[str, Any]:
 
 
 # -- another implementation ------------------------------------------------------------------------------
-def implementation_table(res: Results, data: StudyData) -> pd.DataFrame:
-    """``sb3_core`` against each of :data:`IMPLEMENTATION_BASELINES` present: final success, episodes to 0.9 and
-    short-term risk over the window, with two-sided exact permutation tests."""
-    cols = [
-        "variant",
-        "baseline",
-        "metric",
-        "variant_mean",
-        "baseline_mean",
-        "difference",
-        "ci_low",
-        "ci_high",
-        "p_two_sided",
-        "n_runs",
-        "n_runs_baseline",
-    ]
-    if IMPLEMENTATION_VARIANT not in res.variants:
-        return pd.DataFrame(columns=cols)
-    pr, o = res.tables["per_run"], res.tables["oscillation_per_run"]
-    w = o[o["segment"] == "window"]
-    rng = table_seed(REPORT_SEED, "implementations")
-    rows = []
-    for b in IMPLEMENTATION_BASELINES:
-        if b not in res.variants:
-            continue
-        for metric, table, col in (
-            ("final success (last five)", pr, "final_last5"),
-            (f"episodes to {THRESHOLD:g}", pr, "episodes_to_threshold"),
-            ("short-term risk, common window", w, "short_term_risk"),
-        ):
-            x = table.loc[table["variant"] == IMPLEMENTATION_VARIANT, col].to_numpy(float)
-            y = table.loc[table["variant"] == b, col].to_numpy(float)
-            t = inf.compare(x, y, "two-sided", res.reps, rng.child(b, metric))
-            rows.append(
-                {
-                    "variant": IMPLEMENTATION_VARIANT,
-                    "baseline": b,
-                    "metric": metric,
-                    "variant_mean": t.variant_mean,
-                    "baseline_mean": t.baseline_mean,
-                    "difference": t.difference,
-                    "ci_low": t.ci_low,
-                    "ci_high": t.ci_high,
-                    "p_two_sided": t.p_two_sided,
-                    "n_runs": t.n,
-                    "n_runs_baseline": t.m,
-                }
-            )
-    return pd.DataFrame(rows, columns=cols)
-
-
 def implementation_context(res: Results) -> dict[str, str] | None:
     t = res.tables.get("implementations")
     if t is None or t.empty:
