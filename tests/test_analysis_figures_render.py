@@ -94,7 +94,7 @@ def rendered(tmp_path_factory):
         stage = load_stage_outputs(d, data)
         res = analyze(data, stage, 50)
         mp.setattr(figures, "save", check_then_save)
-        rp.make_figures(res, data, stage, tmp / "figures")
+        figures.make_figures(res, data, stage, tmp / "figures")
     return out
 
 
@@ -132,7 +132,7 @@ def test_curve_panels_follow_the_declared_factors():
     full = design_mod.get_design("full")
     variants = list(full.variants)
     learners = [v for v in variants if v != "no_her"]
-    panels = rp.curve_panels(full.comparisons, variants, learners)
+    panels = figures.curve_panels(full.comparisons, variants, learners)
     assert all(shown[0] == "core" for _, shown in panels)
     assert all(2 <= len(shown) <= 6 for _, shown in panels), panels
     drawn = {v for _, shown in panels for v in shown}
@@ -143,7 +143,9 @@ def test_curve_panels_follow_the_declared_factors():
     # a new arm of a declared factor lands in that factor's panel; a new factor gets a panel of its own
     more = (*full.comparisons, _comparison("H1", "old transitions", "huge_buffer", "core"))
     more += (_comparison("H5", "target update speed", "fast_target", "core"),)
-    panels = rp.curve_panels(more, [*variants, "huge_buffer", "fast_target"], [*learners, "huge_buffer", "fast_target"])
+    panels = figures.curve_panels(
+        more, [*variants, "huge_buffer", "fast_target"], [*learners, "huge_buffer", "fast_target"]
+    )
     titles = {t.replace("\n", " "): s for t, s in panels}
     assert "huge_buffer" in next(s for t, s in titles.items() if t.startswith("H1"))
     assert titles["H5: target update speed"] == ["core", "fast_target"]
@@ -156,7 +158,7 @@ def test_a_panel_whose_variants_another_holds_joins_it():
         _comparison("H4", "share", "future_k4", "future_k1"),
     )
     v = ["core", "final_k1", "future_k1", "final_k4", "future_k4"]
-    panels = rp.curve_panels(comps, v, v)
+    panels = figures.curve_panels(comps, v, v)
     assert len(panels) == 1
     title, shown = panels[0]
     assert title.replace("\n", " ") == "H2, H4: goal source, share" and shown == v

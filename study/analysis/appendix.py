@@ -13,24 +13,16 @@ from typing import Any
 import pandas as pd
 
 from study import design as design_mod
+from study.analysis import views
 from study.analysis.analyze import REPORT_SEED, Results
-from study.analysis.markdown import ci, fmt, md_table
-from study.analysis.sections import SEGMENT_LABELS, agg_ci
-from study.analysis.stats import THRESHOLD
+from study.analysis.markdown import md_table
+from study.analysis.sections import agg_ci
 from study.analysis.tables import StageData, StudyData
 from study.design import BASE_VARIANT, Design
 from study.runs import code_commit, package_versions
 
 
 # -- claims and appendix ----------------------------------------------------------------------------------
-def claims_table(res: Results) -> str:
-    c = res.tables["claims"]
-    return md_table(
-        ["claim", "the paper says", "measured", "verdict", "rule"],
-        [[r["claim"], r["text"], r["measured"], f"**{r['verdict']}**", r["rule"]] for _, r in c.iterrows()],
-    )
-
-
 def _description(variant: str) -> str:
     """The ``description`` of a variant file (read as TOML: the report resolves no config)."""
     path = design_mod.variant_file(variant)
@@ -49,8 +41,8 @@ def setup_context(data: StudyData) -> dict[str, Any]:
         r = first.iloc[0]
         meta = json.loads((data.design.run_dir(r["variant"], int(r["seed"])) / "run.json").read_text())
         cfg = meta.get("config", {})
-    variants = md_table(
-        ["variant", "what it changes"], [[f"`{v}`", _variant_text(data, v)] for v in data.design.variants]
+    variants = views.table(
+        pd.DataFrame([{"variant": v, "description": _variant_text(data, v)} for v in data.design.variants]), "variants"
     )
     return {"cfg": cfg, "variant_table": variants}
 
@@ -64,56 +56,6 @@ def _variant_text(data: StudyData, v: str) -> str:
         if desc:
             return str(desc)
     return _description(v)
-
-
-def per_run_tables(res: Results) -> dict[str, str]:
-    pr, o = res.tables["per_run"], res.tables["oscillation_per_run"]
-    per_run = md_table(
-        ["variant", "seed", "final (last)", "final (last five)", f"episodes to {THRESHOLD:g}", "normalized AUC"],
-        [
-            [
-                r["variant"],
-                str(r["seed"]),
-                fmt(r["final_last"]),
-                fmt(r["final_last5"]),
-                fmt(r["episodes_to_threshold"], 0),
-                fmt(r["normalized_auc"]),
-            ]
-            for _, r in pr.iterrows()
-        ],
-    )
-    rows = []
-    for _, r in o[o["segment"].isin(["window", "post"])].iterrows():
-        rows.append(
-            [
-                r["variant"],
-                str(r["seed"]),
-                SEGMENT_LABELS[r["segment"]],
-                f"{fmt(r['start_episode'], 0)}-{fmt(r['end_episode'], 0)}",
-                str(int(r["n_points"])),
-                fmt(r["short_term_risk"], 3),
-                fmt(r["drop_rate"], 2),
-                fmt(r["long_term_risk"], 3),
-                fmt(r["std"], 3),
-                fmt(r["dispersion_iqr"], 3),
-            ]
-        )
-    osc_table = md_table(
-        [
-            "variant",
-            "seed",
-            "segment",
-            "episodes",
-            "evaluations",
-            "short-term risk",
-            "drops per interval",
-            "long-term risk",
-            "std",
-            "dispersion (IQR, secondary)",
-        ],
-        rows,
-    )
-    return {"per_run": per_run, "oscillation": osc_table}
 
 
 def whole_curve_table(res: Results) -> str:
@@ -135,20 +77,7 @@ def rollouts_context(res: Results) -> dict[str, Any] | None:
     ro = res.tables["rollouts"]
     if ro is None or ro.empty:
         return None
-    table = md_table(
-        ["policy", "success on the test goals (played)", "last evaluation (evals.csv)", "reproduced", "GIF"],
-        [
-            [
-                f"`{r['variant']}` seed {r['seed']}",
-                f"{r['success_rate']:.2f} of {r['test_episodes']} "
-                f"(mean final distance {r['mean_final_distance']:.3f} m)",
-                f"{r['last_eval_success_rate']:.2f} at episode {r['last_eval_episode']}",
-                "yes" if r["reproduced"] else "**no**",
-                f"[figures/{r['gif']}](figures/{r['gif']})" if r["gif"] else f"not rendered ({r['render_error']})",
-            ]
-            for _, r in ro.iterrows()
-        ],
-    )
+    table = views.table(ro, "rollouts")
     gifs = " ".join(
         f"![animation of the first test episodes of {r['variant']} seed {r['seed']}: the robot arm moving its "
         f"gripper towards the red target](figures/{r['gif']})"
@@ -163,21 +92,7 @@ def reachability_context(res: Results, stage: StageData) -> dict[str, Any] | Non
     if s.empty or int(s["n_goals"].sum()) == 0:
         return None
     p = stage.reach_params or {}
-    table = md_table(
-        ["env", "goals reached", "fraction [95% CI]", "median steps", "robot base after reset (m)", "goal to base (m)"],
-        [
-            [
-                r["config"],
-                f"{r['n_reached']}/{r['n_goals']}",
-                ci(r["fraction"], r["ci_low"], r["ci_high"], 3),
-                fmt(r["median_steps"], 0),
-                f"({fmt(r['base_x'], 3)}, {fmt(r['base_y'], 3)}, {fmt(r['base_z'], 3)})",
-                fmt(r["goal_to_base"], 2),
-            ]
-            for _, r in s.iterrows()
-            if int(r["n_goals"])
-        ],
-    )
+    table = views.table(s, "reachability")
     return {
         "table": table,
         "n_goals": f"{int(s['n_goals'].iloc[0]):,}",
@@ -233,29 +148,20 @@ def provenance_context(design: Design, data: StudyData, res: Results, reps: int)
         + ", ".join(f"{k} {here.get(k, 'n/a')}" for k in ("numpy", "pandas", "rliable", "scipy", "matplotlib"))
         + "."
     )
-    table = ""
-    if len(runs):
-        table = md_table(
-            ["variant", "seed", "wall time (s)", "device", "config hash", "commit"],
-            [
-                [
-                    r["variant"],
-                    str(r["seed"]),
-                    f"{r['wall_s']:.0f}" if r["wall_s"] is not None else "n/a",
-                    str(r["device"]),
-                    str(r["config_hash"]),
-                    str(r["commit"])[:12],
-                ]
-                for _, r in runs.iterrows()
-            ],
-        )
-    missing = ""
-    if data.problems:
-        missing = md_table(
-            ["variant", "seed", "status", "reasons"],
-            [[p.variant, str(p.seed), p.status, "; ".join(p.reasons)] for p in data.problems],
-        )
+    table = views.table(runs, "runs") if len(runs) else ""
+    missing = views.table(missing_runs_table(data), "missing_runs") if data.problems else ""
     return {"lines": lines, "table": table, "missing": missing, "compute": compute_text(res)}
+
+
+def missing_runs_table(data: StudyData) -> pd.DataFrame:
+    """The runs of the design that are not in the report (missing or rejected), and why."""
+    return pd.DataFrame(
+        [
+            {"variant": p.variant, "seed": p.seed, "status": p.status, "reasons": "; ".join(p.reasons)}
+            for p in data.problems
+        ],
+        columns=["variant", "seed", "status", "reasons"],
+    )
 
 
 def identity_counts(runs: pd.DataFrame) -> list[tuple[str, int]]:

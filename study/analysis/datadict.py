@@ -1,7 +1,8 @@
-"""The data dictionary of ``report/data/``: every CSV, every column, its unit and how it is computed.
+"""The data dictionary of ``report/data/``: every CSV, every column, its unit and how it is computed, from the
+registry of output tables (:mod:`study.analysis.tablespec`).
 
-:func:`write_readme` refuses to write a CSV column that is not documented here, so the dictionary cannot
-fall behind the files.
+:func:`check_documented` refuses a CSV column that is not in the registry, so the dictionary cannot fall behind
+the files.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from study.analysis.markdown import md_table
+from study.analysis import views
 from study.analysis.tablespec import OUTPUT_TABLES
 
 FILES = {f"{name}.csv": entry for name, entry in OUTPUT_TABLES.items()}
@@ -18,12 +19,13 @@ FILES = {f"{name}.csv": entry for name, entry in OUTPUT_TABLES.items()}
 
 
 def check_documented(name: str, df: pd.DataFrame) -> None:
-    """Raise if ``name`` or one of its columns is not in the dictionary."""
-    if name not in FILES:
-        raise KeyError(f"{name} is not in the data dictionary (study/analysis/datadict.py)")
-    missing = [c for c in df.columns if c not in FILES[name][1]]
+    """Raise if ``name`` (a CSV file name) or one of its columns is not in the registry of output tables."""
+    table = name.removesuffix(".csv")
+    if table not in OUTPUT_TABLES:
+        raise KeyError(f"{name} is not in the data dictionary: add {table!r} to study/analysis/tablespec.py")
+    missing = [c for c in df.columns if c not in OUTPUT_TABLES[table][1]]
     if missing:
-        raise KeyError(f"{name}: columns {missing} are not in the data dictionary (study/analysis/datadict.py)")
+        raise KeyError(f"{name}: columns {missing} are not in the data dictionary (study/analysis/tablespec.py)")
 
 
 def write_readme(path: Path, written: list[str]) -> None:
@@ -39,7 +41,8 @@ def write_readme(path: Path, written: list[str]) -> None:
         "",
     ]
     for name in written:
-        desc, cols = FILES[name]
+        desc, cols = OUTPUT_TABLES[name.removesuffix(".csv")]
         lines += [f"## `{name}`", "", desc, ""]
-        lines.append(md_table(["column", "unit", "meaning"], [[f"`{c}`", u, m] for c, (u, m) in cols.items()]))
+        rows = pd.DataFrame([{"column": c, "unit": u, "meaning": m} for c, (u, m) in cols.items()])
+        lines.append(views.table(rows, "data_dictionary"))
     path.write_text("\n".join(lines))

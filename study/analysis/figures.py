@@ -14,7 +14,10 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Iterator, Mapping, Sequence
+import textwrap
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import matplotlib
@@ -23,6 +26,13 @@ import matplotlib.ticker
 import numpy as np
 import pandas as pd
 from rliable import plot_utils
+
+from study import design as design_mod
+from study.analysis.analyze import SMOOTH, Results
+from study.analysis.implementation import IMPLEMENTATION_BASELINES, IMPLEMENTATION_VARIANT
+from study.analysis.oscillation import DROP
+from study.analysis.stats import THRESHOLD
+from study.analysis.tables import StageData, StudyData
 
 WIDTH = 10.0
 """Figure width in inches: the PNGs are rendered at page width of a code host (1500 px at 150 dpi)."""
@@ -114,6 +124,126 @@ def _band(lo: np.ndarray, hi: np.ndarray, point: np.ndarray) -> np.ndarray:
     return np.stack([np.where(np.isfinite(lo), lo, point), np.where(np.isfinite(hi), hi, point)])
 
 
+# -- the figure registry ----------------------------------------------------------------------------------
+@dataclass
+class FigureInput:
+    """What a report figure is built from: the results of :func:`study.analysis.analyze.analyze`, the study's
+    data and the stage outputs, with the colours and markers of the variants (the design's order)."""
+
+    res: Results
+    data: StudyData
+    stage: StageData
+
+    @cached_property
+    def colors(self) -> dict[str, str]:
+        return variant_colors(list(self.data.design.variants))
+
+    @cached_property
+    def markers(self) -> dict[str, str]:
+        return variant_markers(list(self.data.design.variants))
+
+    @cached_property
+    def learn(self) -> list[str]:
+        """The variants that learn (:func:`learners`)."""
+        return learners(self.res)
+
+
+Builder = Callable[[FigureInput], Iterator[tuple[str, plt.Figure]]]
+"""A figure's builder: yields ``(file name without extension, figure)`` for each file it draws (none, one, or
+one per variant)."""
+
+
+@dataclass(frozen=True)
+class Figure:
+    """A registered report figure: its name and its builder."""
+
+    name: str
+    build: Builder
+    needs_results: bool = True
+    """Drawn only when some variant has runs."""
+
+
+FIGURES: dict[str, Figure] = {}
+"""Every report figure, in the order they are drawn (registration order: :func:`register`)."""
+
+
+def register(name: str, needs_results: bool = True) -> Callable[[Builder], Builder]:
+    """Register the decorated builder as the report figure ``name`` (a second figure of that name is an error)."""
+
+    def add(build: Builder) -> Builder:
+        if name in FIGURES:
+            raise ValueError(f"a figure named {name!r} is registered twice (study/analysis/figures.py)")
+        FIGURES[name] = Figure(name, build, needs_results)
+        return build
+
+    return add
+
+
+def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) -> list[Path]:
+    """Every registered figure (PNG + PDF) under ``figdir``; returns the PNG paths in drawing order."""
+    given = FigureInput(res, data, stage)
+    out: list[Path] = []
+    with style():
+        for f in FIGURES.values():
+            if f.needs_results and not res.variants:
+                continue
+            for name, fig in f.build(given):
+                out.append(save(fig, figdir, name))
+    return out
+
+
+def learners(res: Results) -> list[str]:
+    """The variants whose IQM success reaches 0.5 in the second half of training (the others never learn)."""
+    c = res.tables["curves"]
+    half = c["episode"] >= c["episode"].max() / 2 if len(c) else []
+    out = [v for v in res.variants if len(c) and (c.loc[half & (c["variant"] == v), "iqm"] >= 0.5).any()]
+    return out or list(res.variants)
+
+
+def event_variants(res: Results) -> list[str]:
+    """The variants with at least one drop in the common window (they get an event-aligned figure)."""
+    ea = res.tables["event_aligned"]
+    return [v for v in res.variants if (ea.loc[ea["variant"] == v, "n_drop"] > 0).any()]
+
+
+def comparison_label(r: pd.Series) -> str:
+    return f"{r['hypothesis']}: {r['variant']} - {r['baseline']}"
+
+
+@register("reachability", needs_results=False)
+def build_reachability(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    if len(f.stage.reach_goals):
+        yield "reachability", fig_reachability(f.stage.reach_goals)
+
+
+@register("rollouts", needs_results=False)
+def build_rollouts(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    if f.stage.stills:
+        rows = [
+            (f"{v}\nseed {r['seed']}\nsuccess {r['success_rate']:.2f}", *f.stage.stills[v])
+            for _, r in f.res.tables["rollouts"].iterrows()
+            if (v := r["variant"]) in f.stage.stills
+        ]
+        yield "rollouts", fig_rollouts(rows)
+
+
+@register("summary")
+def build_summary(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    fp = f.res.tables["final_performance"]
+    yield (
+        "summary",
+        fig_summary(
+            fp[fp["metric"] == "last5"],
+            f.res.tables["oscillation_aggregate"],
+            f.res.variants,
+            f.colors,
+            f.markers,
+            THRESHOLD,
+            f.res.window,
+        ),
+    )
+
+
 # -- success curves ---------------------------------------------------------------------------------------
 def fig_curve_panels(
     curve_df: pd.DataFrame,
@@ -165,6 +295,79 @@ def fig_curve_panels(
         ha="left",
     )
     return fig
+
+
+def curve_panels(
+    comparisons: Sequence[design_mod.Comparison], variants: Sequence[str], learners: Sequence[str]
+) -> list[tuple[str, list[str]]]:
+    """The panels of the curves figure: ``(title, variants)``, core first in each, the others in the design's order.
+
+    One panel per question of the comparisons (the factor a hypothesis names: every variant and baseline of its
+    comparisons), one for the other implementation when it has runs, and one for the variants in no comparison; a
+    panel whose variants all appear in another panel joins it (its title too). Only ``learners`` are drawn."""
+    groups: dict[str, tuple[list[str], set[str]]] = {}
+    for c in comparisons:
+        titles, members = groups.setdefault(c.question, ([], set()))
+        if c.hypothesis not in titles:
+            titles.append(c.hypothesis)
+        members.update(c.variants)
+    if IMPLEMENTATION_VARIANT in variants:
+        impl_members = {IMPLEMENTATION_VARIANT, *IMPLEMENTATION_BASELINES} & set(variants)
+        groups["implementation"] = (["another implementation"], impl_members)
+    named = set().union(*(m for _, m in groups.values())) if groups else set()
+    others = {v for v in variants if v not in named and v != design_mod.BASE_VARIANT}
+    if others:
+        groups["other variants"] = (["not in a comparison"], others)
+    merged = [(list([q]), list(h), set(m)) for q, (h, m) in groups.items()]
+    while True:
+        pair = next(
+            (
+                (i, j)
+                for i, a in enumerate(merged)
+                for j, b in enumerate(merged)
+                if i != j and a[2] <= b[2] and (a[2] < b[2] or i > j)
+            ),
+            None,
+        )
+        if pair is None:
+            break
+        i, j = pair  # panel i joins panel j, at the earlier place of the two
+        (qa, ha, _), (qb, hb, mb) = merged[i], merged[j]
+        first, second = ((qa, ha), (qb, hb)) if i < j else ((qb, hb), (qa, ha))
+        joined = (first[0] + second[0], first[1] + [h for h in second[1] if h not in first[1]], mb)
+        merged[min(i, j)] = joined
+        del merged[max(i, j)]
+    panels = []
+    for qs, hyps, members in merged:
+        shown = [v for v in variants if v in (members | {design_mod.BASE_VARIANT}) and v in learners]
+        if not [x for x in shown if x != design_mod.BASE_VARIANT]:
+            continue
+        shown.sort(key=lambda v: v != design_mod.BASE_VARIANT)
+        hyp = ", ".join(h for h in hyps if h.startswith("H"))
+        words = ", ".join(q for q in qs if q not in ("implementation", "other variants"))
+        title = f"{hyp}: {words}" if hyp and words else words or hyps[0]
+        panels.append((textwrap.fill(title, 40), shown))
+    return panels
+
+
+def _window_low(curves: pd.DataFrame, learn: list[str], window: tuple[int, int]) -> float:
+    """The lower end of the curves figure's y axis: a little below the lowest IQM of the variants that learn over
+    the common window, so that their oscillation there fills the panels (a multiple of 0.05, at most 0.8)."""
+    d = curves[curves["variant"].isin(learn) & (curves["episode"] >= window[0]) & (curves["episode"] <= window[1])]
+    low = float(np.nanmin(d["iqm"])) if len(d) else 0.0
+    return min(0.8, max(0.0, math.floor((low - 0.05) * 20) / 20))
+
+
+@register("curves")
+def build_curves(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    c, v, learn = f.res.tables["curves"], f.res.variants, f.learn
+    panels = curve_panels(f.data.design.comparisons, v, learn)
+    yield (
+        "curves",
+        fig_curve_panels(
+            c, panels, THRESHOLD, f.res.window, _window_low(c, learn, f.res.window), [x for x in v if x not in learn]
+        ),
+    )
 
 
 PANEL_BASE_COLOR = "#222222"
@@ -259,7 +462,7 @@ def fig_final(
 ) -> plt.Figure:
     """IQM, mean, median and optimality gap of final success, zoomed to where the variants differ (``xlims``
     per aggregate); ``left_out`` names the variants off that scale."""
-    fig, axes = plt.subplots(1, 4, figsize=(WIDTH, 0.42 * len(variants) + 1.7), sharey=True)
+    fig, axes = plt.subplots(1, len(FINAL_NAMES), figsize=(WIDTH, 0.42 * len(variants) + 1.7), sharey=True)
     for ax, (agg, title) in zip(axes, FINAL_NAMES.items(), strict=True):
         final_ax(ax, final_df, agg, variants, colors, markers)
         ax.set_title(title)
@@ -271,6 +474,20 @@ def fig_final(
     fig.supxlabel("Success rate (optimality gap: 1 - mean of min(score, 1))", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+@register("final_performance")
+def build_final(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    fp, v = f.res.tables["final_performance"], f.res.variants
+    shown = [x for x in v if x in f.learn]
+    xlims = {}
+    for agg in FINAL_NAMES:
+        d = fp[(fp["metric"] == "last5") & (fp["aggregate"] == agg) & fp["variant"].isin(shown)]
+        lo = float(np.nanmin(d[["ci_low", "value"]].to_numpy(float)))
+        hi = float(np.nanmax(d[["ci_high", "value"]].to_numpy(float)))
+        pad = max(0.01, 0.08 * (hi - lo))
+        xlims[agg] = (lo - pad, hi + pad)
+    yield "final_performance", fig_final(fp, shown, [x for x in v if x not in shown], f.colors, f.markers, xlims)
 
 
 def fig_profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Mapping, zoom_from: float) -> plt.Figure:
@@ -306,6 +523,15 @@ def fig_profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Map
     return fig
 
 
+@register("performance_profiles")
+def build_profiles(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    res = f.res
+    taus = np.asarray(res.tables["performance_profiles"]["tau"].unique())
+    drops = [float(taus[np.argmax(res.profiles[x] < 1)]) for x in f.learn if (res.profiles[x] < 1).any()]
+    zoom_from = max(0.0, math.floor((min(drops, default=0.0) - 0.05) * 20) / 20)
+    yield "performance_profiles", fig_profiles(res.profiles, res.profile_cis, taus, f.colors, zoom_from)
+
+
 def improvement_ax(ax, poi: pd.DataFrame, colors: Mapping):
     """Probability of improvement of each variant over the baseline with 95% intervals."""
     labels = [f"{v} > {b}" for v, b in zip(poi["variant"], poi["baseline"], strict=True)]
@@ -330,6 +556,13 @@ def fig_improvement(poi: pd.DataFrame, colors: Mapping) -> plt.Figure:
     improvement_ax(ax, poi, colors)
     ax.set_title("Probability of improvement over core (final success, mean of the last five evaluations)")
     return fig
+
+
+@register("probability_of_improvement")
+def build_improvement(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    poi = f.res.tables["probability_of_improvement"]
+    if len(poi):
+        yield "probability_of_improvement", fig_improvement(poi, f.colors)
 
 
 # -- oscillation ------------------------------------------------------------------------------------------
@@ -399,6 +632,12 @@ def fig_oscillation(
     return fig
 
 
+@register("oscillation")
+def build_oscillation(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    agg = f.res.tables["oscillation_aggregate"]
+    yield "oscillation", fig_oscillation(agg, f.res.variants, f.colors, f.markers, f.res.window)
+
+
 def noise_floor_ax(ax, points: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping, floor: float):
     """Observed SD of success over the window against the binomial SD, one point per run, log-log with equal
     aspect; runs with no variation at all sit on the axes' floor ``floor``."""
@@ -444,6 +683,15 @@ def fig_noise_floor(points: pd.DataFrame, variants: Sequence[str], colors: Mappi
     return fig
 
 
+@register("noise_floor")
+def build_noise_floor(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    pts = f.res.figure_data["noise_points"]
+    positive = pts[["observed_sd", "noise_sd"]].to_numpy(float)
+    positive = positive[positive > 0]
+    floor = float(10 ** math.floor(math.log10(positive.min()))) if len(positive) else 0.001
+    yield "noise_floor", fig_noise_floor(pts, f.res.variants, f.colors, f.markers, floor)
+
+
 def fresh_goals_ax(ax, gaps: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping):
     """Fixed-goal minus fresh-goal success of every final actor against its fresh-goal success, with the band
     +- 1.96 binomial SE of a 100-goal success rate."""
@@ -469,6 +717,13 @@ def fig_fresh_goals(gaps: pd.DataFrame, variants: Sequence[str], colors: Mapping
     ax.legend(frameon=False, fontsize=8.5, ncol=2, loc="lower left")
     ax.set_title("The fixed test goals as a sample of the goal distribution: final actors on fresh goals")
     return fig
+
+
+@register("fresh_goals")
+def build_fresh_goals(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    gaps = f.res.tables["fresh_goals"]
+    if len(gaps):
+        yield "fresh_goals", fig_fresh_goals(gaps, f.res.variants, f.colors, f.markers)
 
 
 # -- per-seed curves ---------------------------------------------------------------------------------------
@@ -583,6 +838,50 @@ def fig_seeds(
     return fig
 
 
+def _window_titles(o: pd.DataFrame, variant: str, threshold: float) -> tuple[dict[int, str], dict[int, float]]:
+    """Per seed of one variant: the panel title (the window's dispersion test) and, where the whole window lies
+    at or above 0.75, the lower end of the zoomed inset."""
+    titles, zooms = {}, {}
+    w = o[(o["variant"] == variant) & (o["segment"] == "window")]
+    for _, r in w.iterrows():
+        s = int(r["seed"])
+        if not math.isfinite(r["p_value"]):
+            reached = r["converged_at"]
+            titles[s] = f"seed {s}: " + (
+                f"never reached {threshold:g}"
+                if not math.isfinite(reached)
+                else f"first >= {threshold:g} at {reached:.0f}"
+            )
+            continue
+        p = "p < 0.001" if r["p_value"] < 0.001 else f"p = {r['p_value']:.3f}"
+        titles[s] = f"seed {s}: {p}" + (" *" if r["flagged"] else "") + f", min {r['min']:.2f}"
+        if r["min"] >= 0.75:
+            zooms[s] = max(0.0, math.floor((r["min"] - 0.02) * 50) / 50)
+    return titles, zooms
+
+
+@register("seeds")
+def build_seeds(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    """One figure per variant: ``seeds_<variant>``."""
+    o, ev = f.res.tables["oscillation_per_run"], f.res.tables["evaluations"]
+    for variant in f.res.variants:
+        titles, zooms = _window_titles(o, variant, THRESHOLD)
+        yield (
+            f"seeds_{variant}",
+            fig_seeds(
+                ev[ev["variant"] == variant],
+                o[(o["variant"] == variant) & (o["segment"] == "window")],
+                titles,
+                zooms,
+                variant,
+                f.colors[variant],
+                f.res.window,
+                THRESHOLD,
+                DROP,
+            ),
+        )
+
+
 # -- comparisons ------------------------------------------------------------------------------------------
 PREDICTION_TEXT = {"higher": "predicted > 0", "lower": "predicted < 0", "two-sided": "predicted != 0"}
 
@@ -625,6 +924,14 @@ def fig_comparisons(rows: pd.DataFrame, labels: Sequence[str], metric_label: str
     fig.tight_layout(rect=(0, 0, 0.93, 1))
     fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3, frameon=False)
     return fig
+
+
+@register("hypotheses")
+def build_hypotheses(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    comp = f.res.tables["comparisons"]
+    prim = comp[comp["primary"] & (comp["status"] == "tested")]
+    labels = [f"{comparison_label(r)}\n({r['question']})" for _, r in prim.iterrows()]
+    yield "hypotheses", fig_comparisons(prim, labels, "short-term risk over the common window")
 
 
 def dose_ax(ax, per: pd.DataFrame, agg: pd.DataFrame, x: str, color: str, xlabel: str, ylabel: str):
@@ -671,6 +978,21 @@ def fig_dose_response(per: pd.DataFrame, agg: pd.DataFrame, dose_label: str, met
     fig.suptitle("Dose-response: per-seed points, mean over seeds with 95% CI")
     fig.tight_layout()
     return fig
+
+
+@register("dose_response")
+def build_dose_response(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    """One figure per declared dose-response whose doses all have runs: ``dose_response_<hypothesis>``."""
+    per, agg = f.res.tables["dose_response"], f.res.tables["dose_response_aggregate"]
+    for h, g in agg.groupby("hypothesis", sort=False):
+        if (g["n_runs"] == 0).any():
+            continue
+        yield (
+            f"dose_response_{h}",
+            fig_dose_response(
+                per[per["hypothesis"] == h], g, g["dose_label"].iloc[0], "short-term risk, common window"
+            ),
+        )
 
 
 # -- event-aligned diagnostics ------------------------------------------------------------------------------
@@ -730,6 +1052,25 @@ def fig_events(curves: pd.DataFrame, variant: str, interval: int, n_drop: int, n
     return fig
 
 
+@register("events")
+def build_events(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    """One figure per variant with a drop in the common window: ``events_<variant>``."""
+    curves, ea = f.res.figure_data["event_curves"], f.res.tables["event_aligned"]
+    for variant in event_variants(f.res):
+        e = ea[ea["variant"] == variant]
+        yield (
+            f"events_{variant}",
+            fig_events(
+                curves[curves["variant"] == variant],
+                variant,
+                f.res.interval,
+                int(e["n_drop"].max()),
+                int(e["n_no_drop"].max()),
+                int(e["n_runs"].max()),
+            ),
+        )
+
+
 # -- training diagnostics -----------------------------------------------------------------------------------
 TRAIN_PANELS = {
     "alpha": ("Temperature alpha (log scale)", "log"),
@@ -772,6 +1113,11 @@ def fig_training(series: pd.DataFrame, variants: Sequence[str], colors: Mapping,
         fontsize=10.5,
     )
     return fig
+
+
+@register("training")
+def build_training(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    yield "training", fig_training(f.res.figure_data["training"], f.res.variants, f.colors, SMOOTH)
 
 
 # -- summary figure ---------------------------------------------------------------------------------------

@@ -12,9 +12,7 @@ from __future__ import annotations
 import math
 import re
 import shutil
-import textwrap
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,9 +25,8 @@ from study import design as design_mod
 from study.analysis import appendix as ap
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import datadict, figures, tablespec
+from study.analysis import datadict, figures, tablespec, views
 from study.analysis import findings as fi
-from study.analysis import implementation as impl
 from study.analysis import inference as inf
 from study.analysis import oscillation as osc
 from study.analysis import sections as sec
@@ -48,8 +45,6 @@ from study.analysis.tables import StageData, StudyData, load_stage_outputs, load
 from study.design import Design
 
 TEMPLATES = Path(__file__).with_name("templates")
-CSV_ORDER = tuple(tablespec.OUTPUT_TABLES)
-"""The CSVs of ``report/data/``, in the order of the output-table registry (:mod:`study.analysis.tablespec`)."""
 
 
 @dataclass
@@ -69,6 +64,7 @@ def environment() -> jinja2.Environment:
         keep_trailing_newline=True,
         autoescape=False,
     )
+    env.filters["table"] = views.table
     env.globals.update(figure=figure, fmt=fmt, pct=pct, listing=listing, number_word=number_word)
     return env
 
@@ -86,6 +82,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "design": design,
         "data": data,
         "res": res,
+        "t": t,
         "reps": f"{reps:,}",
         "n_used": len(data.runs),
         "n_all": len(design.runs()),
@@ -123,7 +120,6 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         return ctx | {
             "setup": ap.setup_context(data),
             "provenance": ap.provenance_context(design, data, res, reps),
-            "claims": ap.claims_table(res),
             "claim_lists": sec.claim_lists(t["claims"]),
             "rollouts": None,
             "reach": None,
@@ -137,16 +133,12 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "final_table": sec.final_table(res, "last5"),
         "last_table": sec.final_table(res, "last"),
         "efficiency_table": sec.efficiency_table(res),
-        "improvement_table": sec.improvement_table(res) if len(t["probability_of_improvement"]) else "",
         "few_runs": sec.few_runs_text(data, res),
         "oscillation_table": sec.oscillation_table(res),
         "screen_table": sec.screen_table(res),
         "fresh": sec.fresh_context(res),
-        "dispersion_table": sec.dispersion_table(res),
-        "across_table": sec.across_table(res),
         "comparisons_table": sec.comparisons_table(res),
         "hypothesis_sentences": sec.hypothesis_sentences(res),
-        "manipulation_table": sec.manipulation_table(res),
         "robustness_table": sec.robustness_table(res),
         "factorials": sec.factorial_context(res),
         "doses": sec.dose_context(res),
@@ -155,9 +147,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "entropy_sentence": sec.entropy_sentence(res),
         "impl": sec.implementation_context(res),
         **sec.statistics_context(res, design),
-        "claims": ap.claims_table(res),
         "setup": ap.setup_context(data),
-        "per_run": ap.per_run_tables(res),
         "whole_table": ap.whole_curve_table(res),
         "rollouts": ap.rollouts_context(res),
         "has_strip": bool(stage.stills),
@@ -220,244 +210,6 @@ def table_of_contents(text: str) -> str:
 
 
 # -- figures and files -------------------------------------------------------------------------------------
-def _window_titles(o: pd.DataFrame, variant: str, threshold: float) -> tuple[dict[int, str], dict[int, float]]:
-    """Per seed of one variant: the panel title (the window's dispersion test) and, where the whole window lies
-    at or above 0.75, the lower end of the zoomed inset."""
-    titles, zooms = {}, {}
-    w = o[(o["variant"] == variant) & (o["segment"] == "window")]
-    for _, r in w.iterrows():
-        s = int(r["seed"])
-        if not math.isfinite(r["p_value"]):
-            reached = r["converged_at"]
-            titles[s] = f"seed {s}: " + (
-                f"never reached {threshold:g}"
-                if not math.isfinite(reached)
-                else f"first >= {threshold:g} at {reached:.0f}"
-            )
-            continue
-        p = "p < 0.001" if r["p_value"] < 0.001 else f"p = {r['p_value']:.3f}"
-        titles[s] = f"seed {s}: {p}" + (" *" if r["flagged"] else "") + f", min {r['min']:.2f}"
-        if r["min"] >= 0.75:
-            zooms[s] = max(0.0, math.floor((r["min"] - 0.02) * 50) / 50)
-    return titles, zooms
-
-
-def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) -> list[Path]:
-    """Every figure of the report (PNG + PDF); returns the PNG paths."""
-    t, fd = res.tables, res.figure_data
-    order = list(data.design.variants)
-    colors, markers = figures.variant_colors(order), figures.variant_markers(order)
-    out: list[Path] = []
-    with figures.style():
-        if len(stage.reach_goals):
-            out.append(figures.save(figures.fig_reachability(stage.reach_goals), figdir, "reachability"))
-        if stage.stills:
-            rows = [
-                (f"{v}\nseed {r['seed']}\nsuccess {r['success_rate']:.2f}", *stage.stills[v])
-                for _, r in t["rollouts"].iterrows()
-                if (v := r["variant"]) in stage.stills
-            ]
-            out.append(figures.save(figures.fig_rollouts(rows), figdir, "rollouts"))
-        v = res.variants
-        if not v:
-            return out
-        learn = sec.learners(res)
-        c = t["curves"]
-        out.append(
-            figures.save(
-                figures.fig_summary(
-                    t["final_performance"][t["final_performance"]["metric"] == "last5"],
-                    t["oscillation_aggregate"],
-                    v,
-                    colors,
-                    markers,
-                    THRESHOLD,
-                    res.window,
-                ),
-                figdir,
-                "summary",
-            )
-        )
-        panels = curve_panels(data.design.comparisons, v, learn)
-        out.append(
-            figures.save(
-                figures.fig_curve_panels(
-                    c,
-                    panels,
-                    THRESHOLD,
-                    res.window,
-                    _window_low(c, learn, res.window),
-                    [x for x in v if x not in learn],
-                ),
-                figdir,
-                "curves",
-            )
-        )
-        fp = t["final_performance"]
-        shown = [x for x in v if x in learn]
-        xlims = {}
-        for agg in figures.FINAL_NAMES:
-            d = fp[(fp["metric"] == "last5") & (fp["aggregate"] == agg) & fp["variant"].isin(shown)]
-            lo = float(np.nanmin(d[["ci_low", "value"]].to_numpy(float)))
-            hi = float(np.nanmax(d[["ci_high", "value"]].to_numpy(float)))
-            pad = max(0.01, 0.08 * (hi - lo))
-            xlims[agg] = (lo - pad, hi + pad)
-        out.append(
-            figures.save(
-                figures.fig_final(fp, shown, [x for x in v if x not in shown], colors, markers, xlims),
-                figdir,
-                "final_performance",
-            )
-        )
-        taus = np.asarray(t["performance_profiles"]["tau"].unique())
-        drops = [float(taus[np.argmax(res.profiles[x] < 1)]) for x in learn if (res.profiles[x] < 1).any()]
-        zoom_from = max(0.0, math.floor((min(drops, default=0.0) - 0.05) * 20) / 20)
-        out.append(
-            figures.save(
-                figures.fig_profiles(res.profiles, res.profile_cis, taus, colors, zoom_from),
-                figdir,
-                "performance_profiles",
-            )
-        )
-        if len(t["probability_of_improvement"]):
-            out.append(
-                figures.save(
-                    figures.fig_improvement(t["probability_of_improvement"], colors),
-                    figdir,
-                    "probability_of_improvement",
-                )
-            )
-        out.append(
-            figures.save(
-                figures.fig_oscillation(t["oscillation_aggregate"], v, colors, markers, res.window),
-                figdir,
-                "oscillation",
-            )
-        )
-        pts = fd["noise_points"]
-        positive = pts[["observed_sd", "noise_sd"]].to_numpy(float)
-        positive = positive[positive > 0]
-        floor = float(10 ** math.floor(math.log10(positive.min()))) if len(positive) else 0.001
-        out.append(figures.save(figures.fig_noise_floor(pts, v, colors, markers, floor), figdir, "noise_floor"))
-        if len(t["fresh_goals"]):
-            out.append(
-                figures.save(figures.fig_fresh_goals(t["fresh_goals"], v, colors, markers), figdir, "fresh_goals")
-            )
-        o = t["oscillation_per_run"]
-        ev = t["evaluations"]
-        for variant in v:
-            titles, zooms = _window_titles(o, variant, THRESHOLD)
-            fig = figures.fig_seeds(
-                ev[ev["variant"] == variant],
-                o[(o["variant"] == variant) & (o["segment"] == "window")],
-                titles,
-                zooms,
-                variant,
-                colors[variant],
-                res.window,
-                THRESHOLD,
-                osc.DROP,
-            )
-            out.append(figures.save(fig, figdir, f"seeds_{variant}"))
-        comp = t["comparisons"]
-        prim = comp[comp["primary"] & (comp["status"] == "tested")]
-        labels = [f"{sec.comparison_label(r)}\n({r['question']})" for _, r in prim.iterrows()]
-        out.append(
-            figures.save(
-                figures.fig_comparisons(prim, labels, "short-term risk over the common window"), figdir, "hypotheses"
-            )
-        )
-        per, agg = t["dose_response"], t["dose_response_aggregate"]
-        for h, g in agg.groupby("hypothesis", sort=False):
-            if (g["n_runs"] == 0).any():
-                continue
-            out.append(
-                figures.save(
-                    figures.fig_dose_response(
-                        per[per["hypothesis"] == h], g, g["dose_label"].iloc[0], "short-term risk, common window"
-                    ),
-                    figdir,
-                    f"dose_response_{h}",
-                )
-            )
-        curves_ev = fd["event_curves"]
-        ea = t["event_aligned"]
-        for variant in sec.event_variants(res):
-            e = ea[ea["variant"] == variant]
-            fig = figures.fig_events(
-                curves_ev[curves_ev["variant"] == variant],
-                variant,
-                res.interval,
-                int(e["n_drop"].max()),
-                int(e["n_no_drop"].max()),
-                int(e["n_runs"].max()),
-            )
-            out.append(figures.save(fig, figdir, f"events_{variant}"))
-        out.append(figures.save(figures.fig_training(fd["training"], v, colors, SMOOTH), figdir, "training"))
-    return out
-
-
-def curve_panels(
-    comparisons: Sequence[design_mod.Comparison], variants: Sequence[str], learners: Sequence[str]
-) -> list[tuple[str, list[str]]]:
-    """The panels of the curves figure: ``(title, variants)``, core first in each, the others in the design's order.
-
-    One panel per question of the comparisons (the factor a hypothesis names: every variant and baseline of its
-    comparisons), one for the other implementation when it has runs, and one for the variants in no comparison; a
-    panel whose variants all appear in another panel joins it (its title too). Only ``learners`` are drawn."""
-    groups: dict[str, tuple[list[str], set[str]]] = {}
-    for c in comparisons:
-        titles, members = groups.setdefault(c.question, ([], set()))
-        if c.hypothesis not in titles:
-            titles.append(c.hypothesis)
-        members.update(c.variants)
-    if impl.IMPLEMENTATION_VARIANT in variants:
-        impl_members = {impl.IMPLEMENTATION_VARIANT, *impl.IMPLEMENTATION_BASELINES} & set(variants)
-        groups["implementation"] = (["another implementation"], impl_members)
-    named = set().union(*(m for _, m in groups.values())) if groups else set()
-    others = {v for v in variants if v not in named and v != design_mod.BASE_VARIANT}
-    if others:
-        groups["other variants"] = (["not in a comparison"], others)
-    merged = [(list([q]), list(h), set(m)) for q, (h, m) in groups.items()]
-    while True:
-        pair = next(
-            (
-                (i, j)
-                for i, a in enumerate(merged)
-                for j, b in enumerate(merged)
-                if i != j and a[2] <= b[2] and (a[2] < b[2] or i > j)
-            ),
-            None,
-        )
-        if pair is None:
-            break
-        i, j = pair  # panel i joins panel j, at the earlier place of the two
-        (qa, ha, _), (qb, hb, mb) = merged[i], merged[j]
-        first, second = ((qa, ha), (qb, hb)) if i < j else ((qb, hb), (qa, ha))
-        joined = (first[0] + second[0], first[1] + [h for h in second[1] if h not in first[1]], mb)
-        merged[min(i, j)] = joined
-        del merged[max(i, j)]
-    panels = []
-    for qs, hyps, members in merged:
-        shown = [v for v in variants if v in (members | {design_mod.BASE_VARIANT}) and v in learners]
-        if not [x for x in shown if x != design_mod.BASE_VARIANT]:
-            continue
-        shown.sort(key=lambda v: v != design_mod.BASE_VARIANT)
-        hyp = ", ".join(h for h in hyps if h.startswith("H"))
-        words = ", ".join(q for q in qs if q not in ("implementation", "other variants"))
-        title = f"{hyp}: {words}" if hyp and words else words or hyps[0]
-        panels.append((textwrap.fill(title, 40), shown))
-    return panels
-
-
-def _window_low(curves: pd.DataFrame, learn: list[str], window: tuple[int, int]) -> float:
-    """The lower end of the curves figure's y axis: a little below the lowest IQM of the variants that learn over
-    the common window, so that their oscillation there fills the panels (a multiple of 0.05, at most 0.8)."""
-    d = curves[curves["variant"].isin(learn) & (curves["episode"] >= window[0]) & (curves["episode"] <= window[1])]
-    low = float(np.nanmin(d["iqm"])) if len(d) else 0.0
-    return min(0.8, max(0.0, math.floor((low - 0.05) * 20) / 20))
-
-
 def copy_rollouts(stage: StageData, figdir: Path) -> None:
     """The rollout GIFs of the stage, next to the report's figures."""
     for _, r in stage.rollouts.iterrows():
@@ -474,17 +226,6 @@ def csv_text(df: pd.DataFrame) -> str:
     return df.to_csv(index=False, float_format=CSV_FLOAT_FORMAT, lineterminator="\n")
 
 
-def missing_runs_table(data: StudyData) -> pd.DataFrame:
-    """The runs of the design that are not in the report (missing or rejected), and why."""
-    return pd.DataFrame(
-        [
-            {"variant": p.variant, "seed": p.seed, "status": p.status, "reasons": "; ".join(p.reasons)}
-            for p in data.problems
-        ],
-        columns=["variant", "seed", "status", "reasons"],
-    )
-
-
 def write_csvs(res: Results, data: StudyData, datadir: Path) -> list[str]:
     """Every table to ``datadir/<name>.csv`` (documented columns only); returns the file names."""
     datadir.mkdir(parents=True, exist_ok=True)
@@ -492,10 +233,10 @@ def write_csvs(res: Results, data: StudyData, datadir: Path) -> list[str]:
         old.unlink()
     tables = dict(res.tables)
     tables["runs"] = data.runs
-    tables["missing_runs"] = missing_runs_table(data)
+    tables["missing_runs"] = ap.missing_runs_table(data)
     tablespec.check_registered(list(tables))
     written = []
-    for name in CSV_ORDER:
+    for name in tablespec.OUTPUT_TABLES:  # the registry's order
         if name not in tables:
             continue
         fname = f"{name}.csv"
@@ -523,7 +264,7 @@ def write_report(design: Design, allow_partial: bool = False, reps: int | None =
     if figdir.exists():
         for old in [*figdir.glob("*.png"), *figdir.glob("*.pdf"), *figdir.glob("*.gif")]:
             old.unlink()
-    make_figures(res, data, stage, figdir)
+    figures.make_figures(res, data, stage, figdir)
     copy_rollouts(stage, figdir)
     write_csvs(res, data, out / "data")
     report = out / "REPORT.md"
@@ -531,9 +272,23 @@ def write_report(design: Design, allow_partial: bool = False, reps: int | None =
     text = render(design, data, stage, res, reps)
     tmp.write_text(text)
     tmp.replace(report)
-    if out.resolve() == (design_mod.REPO_ROOT / "report").resolve():  # the real study: its front page too
-        refresh_headline(design_mod.REPO_ROOT / "README.md", text)
     return report
+
+
+def publishes_readme(design: Design) -> bool:
+    """Whether ``design``'s report is the repository's own (``report/``), whose summary and findings the
+    README repeats."""
+    return design.report_dir.resolve() == (design_mod.REPO_ROOT / "report").resolve()
+
+
+def publish_readme(design: Design, readme: Path | None = None) -> bool:
+    """The one step that writes the README: its headline table and findings regions from ``design``'s
+    REPORT.md (:func:`refresh_headline`). :func:`render_notebook` calls it after building the repository's own
+    report; :func:`write_report` writes only under the report folder. Returns whether the README changed."""
+    report = design.report_dir / "REPORT.md"
+    if not report.exists():
+        raise FileNotFoundError(f"{report} does not exist: build the report first (python -m study report)")
+    return refresh_headline(readme or design_mod.REPO_ROOT / "README.md", report.read_text())
 
 
 HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
@@ -634,7 +389,8 @@ def write_html(notebook: Path, html: Path, title: str | None = None) -> Path:
 
 def render_notebook(design: Design, allow_partial: bool = False, reps: int | None = None) -> tuple[Path, Path]:
     """Execute ``notebooks/report.py`` for ``design`` (which writes the report) to ``<report_dir>/report.ipynb``,
-    then write ``<report_dir>/REPORT.html`` with the code hidden.
+    then write ``<report_dir>/REPORT.html`` with the code hidden, and, for the repository's own report, the
+    README's summary and findings (:func:`publish_readme`).
 
     Checks the runs first, so that a missing run stops here with the list (unless ``allow_partial``).
     """
@@ -650,4 +406,7 @@ def render_notebook(design: Design, allow_partial: bool = False, reps: int | Non
         "reps": reps,
     }
     execute_notebook("report", out, params)
-    return out, write_html(out, design.report_dir / "REPORT.html")
+    html = write_html(out, design.report_dir / "REPORT.html")
+    if publishes_readme(design):
+        publish_readme(design)
+    return out, html

@@ -15,25 +15,21 @@ import pandas as pd
 from study import design as design_mod
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import figures
+from study.analysis import figures, views
 from study.analysis import inference as inf
 from study.analysis.analyze import Results
+from study.analysis.implementation import DIFFERENCES_DOC, known_differences
 from study.analysis.markdown import ci, fmt, listing, md_table, number_word, pct, pvalue, signed, signed_ci
 from study.analysis.stats import THRESHOLD
 from study.analysis.tables import StudyData
+from study.analysis.views import SEGMENT_LABELS
 from study.design import BASE_VARIANT
 
-IMPLEMENTATIONS_DOC = design_mod.REPO_ROOT / "docs" / "implementations.md"
 METRIC_LABELS = {
     "short_term_risk": "short-term risk",
     "drop_rate": "drop rate",
     "long_term_risk": "long-term risk",
     "std": "standard deviation",
-}
-SEGMENT_LABELS = {
-    "window": "common window",
-    "window_all": "common window, every run",
-    "post": "from the first >= 0.9",
 }
 
 
@@ -64,14 +60,6 @@ def ett_text(e: pd.Series | None) -> str:
         return "not reached"
     text = ci(e["value"], e["ci_low"], e["ci_high"], 0)
     return text if int(e["n_reached"]) == int(e["n_runs"]) else f">= {text}"
-
-
-def learners(res: Results) -> list[str]:
-    """The variants whose IQM success reaches 0.5 in the second half of training (the others never learn)."""
-    c = res.tables["curves"]
-    half = c["episode"] >= c["episode"].max() / 2 if len(c) else []
-    out = [v for v in res.variants if len(c) and (c.loc[half & (c["variant"] == v), "iqm"] >= 0.5).any()]
-    return out or list(res.variants)
 
 
 # -- the summary --------------------------------------------------------------------------------------------
@@ -311,17 +299,6 @@ def efficiency_table(res: Results) -> str:
     )
 
 
-def improvement_table(res: Results) -> str:
-    poi = res.tables["probability_of_improvement"]
-    return md_table(
-        ["variant", "P(variant > core) [95% CI]", "runs"],
-        [
-            [r["variant"], ci(r["probability"], r["ci_low"], r["ci_high"]), f"{r['n_runs']} vs {r['n_runs_baseline']}"]
-            for _, r in poi.iterrows()
-        ],
-    )
-
-
 def few_runs_text(data: StudyData, res: Results) -> str:
     n = len(data.design.seeds)
     have = max((len(data.seeds(v)) for v in res.variants), default=0)
@@ -428,91 +405,11 @@ def screen_table(res: Results) -> str:
     )
 
 
-def dispersion_table(res: Results) -> str:
-    o = res.tables["oscillation_per_run"]
-    w = o[o["segment"] == "window"]
-    rows = []
-    for _, r in w.iterrows():
-        if not math.isfinite(r["p_value"]):
-            why = (
-                "never reached 0.9"
-                if not math.isfinite(r["converged_at"])
-                else f"reached 0.9 at {r['converged_at']:.0f}"
-            )
-            rows.append([r["variant"], str(r["seed"]), why] + ["n/a"] * 6)
-            continue
-        rows.append(
-            [
-                r["variant"],
-                str(r["seed"]),
-                f"{r['converged_at']:.0f}",
-                f"{r['mean']:.3f}",
-                f"{r['min']:.2f} - {r['max']:.2f}",
-                f"{r['drop_rate']:.2f}",
-                f"{100 * r['excess_sd']:.1f}",
-                pvalue(r["p_value"]),
-                "**yes**" if r["flagged"] else ("no (small)" if r["significant"] else "no"),
-            ]
-        )
-    return md_table(
-        [
-            "variant",
-            "seed",
-            "first >= 0.9 at episode",
-            "window mean",
-            "range",
-            "drops per interval",
-            "excess SD (points)",
-            "p (constant success)",
-            "beyond noise",
-        ],
-        rows,
-    )
-
-
 def fresh_context(res: Results) -> dict[str, Any] | None:
     gaps, summ = res.tables["fresh_goals"], res.tables["fresh_goals_summary"]
     if gaps.empty:
         return None
     allr = one_row(summ, variant="all")
-    per_variant = md_table(
-        [
-            "variant",
-            "runs",
-            "mean gap (fixed - fresh)",
-            "RMS gap",
-            "RMS binomial SE of the fixed goals",
-            "largest gap",
-            "runs beyond (p < 0.05)",
-        ],
-        [
-            [
-                r["variant"],
-                str(r["n_runs"]),
-                signed(r["mean_gap"], 3),
-                fmt(r["rms_gap"], 3),
-                fmt(r["rms_binomial_se"], 3),
-                fmt(r["max_abs_gap"], 3),
-                str(r["n_beyond"]),
-            ]
-            for _, r in summ.iterrows()
-        ],
-    )
-    per_run = md_table(
-        ["variant", "seed", "fixed goals", "fresh goals", "gap", "binomial SE", "p"],
-        [
-            [
-                r["variant"],
-                str(r["seed"]),
-                f"{r['fixed_success_rate']:.2f} of {r['fixed_episodes']}",
-                f"{r['fresh_success_rate']:.3f} of {r['fresh_episodes']}",
-                signed(r["gap"], 3),
-                fmt(r["binomial_se"], 3),
-                pvalue(r["p_value"]),
-            ]
-            for _, r in gaps.iterrows()
-        ],
-    )
     n_fixed = int(gaps["fixed_episodes"].iloc[0])
     n_fresh = int(gaps["fresh_episodes"].max())
     agg = res.tables["oscillation_aggregate"]
@@ -527,24 +424,10 @@ def fresh_context(res: Results) -> dict[str, Any] | None:
         "n_beyond": int(allr["n_beyond"]),
         "expected_beyond": f"{inf.ALPHA * int(allr['n_runs']):.1f}",
         "core_sd": f"{100 * core_sd['value']:.0f} points" if core_sd is not None else "n/a",
-        "per_variant": per_variant,
-        "per_run": per_run,
     }
 
 
-def across_table(res: Results) -> str:
-    ar = res.tables["across_runs"]
-    return md_table(
-        ["variant", "final measure", "IQR across runs", "CVaR (worst runs)", "runs"],
-        [[r["variant"], r["measure"], fmt(r["iqr"]), fmt(r["cvar_low"]), str(r["n_runs"])] for _, r in ar.iterrows()],
-    )
-
-
 # -- hypotheses ---------------------------------------------------------------------------------------------
-def comparison_label(r: pd.Series) -> str:
-    return f"{r['hypothesis']}: {r['variant']} - {r['baseline']}"
-
-
 def comparisons_table(res: Results) -> str:
     c = res.tables["comparisons"]
     prim = c[c["primary"]]
@@ -650,41 +533,6 @@ def robustness_table(res: Results) -> str:
                 )
             rows.append(row)
     return md_table(["H", "comparison", "segment", *[METRIC_LABELS[m] for m in cmp.METRICS]], rows)
-
-
-def manipulation_table(res: Results) -> str:
-    m = res.tables["manipulation_checks"]
-    if m.empty:
-        return ""
-    return md_table(
-        [
-            "H",
-            "comparison",
-            "diagnostic",
-            "must",
-            "variant",
-            "baseline",
-            "baseline's per-seed range",
-            "tolerance",
-            "difference [95% CI]",
-            "passes",
-        ],
-        [
-            [
-                r["hypothesis"],
-                f"`{r['variant']}` vs `{r['baseline']}`",
-                cmp.DIAGNOSTIC_NAMES.get(r["diagnostic"], r["diagnostic"]),
-                "move" if r["role"] == "moved" else "stay",
-                f"{r['variant_mean']:.4g}",
-                f"{r['baseline_mean']:.4g}",
-                f"{r['baseline_min']:.4g} to {r['baseline_max']:.4g}",
-                f"{r['tolerance']:g}" if r["role"] == "held" and math.isfinite(r["tolerance"]) else "-",
-                signed_ci(r["difference"], r["ci_low"], r["ci_high"], 4),
-                ("yes" if r["passes"] else "**no**") + (" (weak check)" if r["note"] else ""),
-            ]
-            for _, r in m.iterrows()
-        ],
-    )
 
 
 def weak_checks(res: Results) -> list[str]:
@@ -818,27 +666,8 @@ def margin_context(res: Results) -> dict[str, Any] | None:
         ],
         rows,
     )
-    corr_table = md_table(
-        ["scope", "risk over", "n", "Spearman rho", "p", "method"],
-        [
-            [
-                r["scope"],
-                SEGMENT_LABELS.get(r["risk"], r["risk"]),
-                str(int(r["n"])),
-                fmt(r["rho"], 2),
-                pvalue(r["p_value"]),
-                r["method"],
-            ]
-            for _, r in corr.iterrows()
-        ],
-    )
-    traj = md_table(
-        ["evaluation relative to the drop", "drops", "mean final distance (cm)", "mean success"],
-        [
-            [f"{int(r['lag']):+d}", str(int(r["n_drops"])), fmt(r["mean_distance_cm"], 2), pct(r["mean_success_rate"])]
-            for _, r in drops.iterrows()
-        ],
-    )
+    corr_table = views.table(corr, "margin_correlations")
+    traj = views.table(drops, "margin_drops")
     ref = float(drops["reference_distance_cm"].iloc[0]) if len(drops) else math.nan
     at0 = one_row(drops, lag=0)
     pick = {(r["scope"], r["risk"]): r for _, r in corr.iterrows()}
@@ -901,19 +730,7 @@ def dose_context(res: Results) -> list[dict[str, str]]:
     out = []
     for h, g in agg.groupby("hypothesis", sort=False):
         missing = g.loc[g["n_runs"] == 0, "variant"].tolist()
-        table = md_table(
-            ["variant", g["dose_label"].iloc[0], "mean sampled age (episodes)", "short-term risk [95% CI]", "runs"],
-            [
-                [
-                    r["variant"],
-                    f"{r['dose']:g}",
-                    fmt(r["sample_age_mean"], 1),
-                    ci(r["value"], r["ci_low"], r["ci_high"], 3),
-                    str(r["n_runs"]),
-                ]
-                for _, r in g.iterrows()
-            ],
-        )
+        table = views.table(g, "dose_response_aggregate", dose_label=g["dose_label"].iloc[0])
         out.append(
             {
                 "hypothesis": h,
@@ -926,38 +743,12 @@ def dose_context(res: Results) -> list[dict[str, str]]:
     return out
 
 
-def event_variants(res: Results) -> list[str]:
-    """The variants with at least one drop in the common window (they get an event-aligned figure)."""
-    ea = res.tables["event_aligned"]
-    return [v for v in res.variants if (ea.loc[ea["variant"] == v, "n_drop"] > 0).any()]
-
-
 def events_context(res: Results) -> dict[str, Any]:
     ea = res.tables["event_aligned"]
-    rows = [
-        [
-            r["variant"],
-            r["diagnostic"],
-            f"{r['n_drop']} / {r['n_no_drop']} ({r['n_runs']} runs)",
-            fmt(r["drop_value"], 4),
-            fmt(r["no_drop_value"], 4),
-            signed_ci(r["difference_z"], r["ci_low"], r["ci_high"], 2),
-        ]
-        for _, r in ea.iterrows()
-        if r["n_drop"] > 0
-    ]
-    with_events = event_variants(res)
+    with_events = figures.event_variants(res)
     none = [v for v in dict.fromkeys(ea["variant"]) if v not in with_events]
-    header = [
-        "variant",
-        "diagnostic",
-        "events: drop / no drop",
-        "mean before drops",
-        "mean otherwise",
-        "difference in z [95% CI, runs resampled]",
-    ]
     return {
-        "table": md_table(header, rows) if rows else "",
+        "table": views.table(ea, "event_aligned") if (ea["n_drop"] > 0).any() else "",
         "no_drops": listing([f"`{v}`" for v in none]),
         "figures": with_events,
     }
@@ -968,33 +759,10 @@ def implementation_context(res: Results) -> dict[str, str] | None:
     t = res.tables.get("implementations")
     if t is None or t.empty:
         return None
-    table = md_table(
-        ["comparison", "metric", "sb3_core", "ours", "difference [95% CI]", "p (two-sided)", "runs"],
-        [
-            [
-                f"`{r['variant']}` vs `{r['baseline']}`",
-                r["metric"],
-                fmt(r["variant_mean"], 3),
-                fmt(r["baseline_mean"], 3),
-                signed_ci(r["difference"], r["ci_low"], r["ci_high"]),
-                pvalue(r["p_two_sided"]),
-                f"{r['n_runs']} vs {r['n_runs_baseline']}",
-            ]
-            for _, r in t.iterrows()
-        ],
-    )
-    doc = ""
-    if IMPLEMENTATIONS_DOC.exists():
-        from study.analysis.markdown import parse_tables
-
-        text = IMPLEMENTATIONS_DOC.read_text()
-        tables = parse_tables(text)
-        if tables:
-            _, header, rows = tables[0]
-            doc = md_table(
-                header, [r + [""] * (len(header) - len(r)) if len(r) < len(header) else r[: len(header)] for r in rows]
-            )
-    return {"table": table, "differences": doc, "doc": design_mod.rel_path(IMPLEMENTATIONS_DOC)}
+    table = views.table(t, "implementations")
+    diffs = known_differences()
+    doc = views.render(diffs, [views.Col(h, h) for h in diffs.columns]) if len(diffs.columns) else ""
+    return {"table": table, "differences": doc, "doc": design_mod.rel_path(DIFFERENCES_DOC)}
 
 
 # -- the rules of the statistics -------------------------------------------------------------------------
