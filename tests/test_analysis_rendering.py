@@ -123,8 +123,10 @@ def test_claim_lists_name_every_claim_once(built):
     _, _, _, res = built
     c = res.tables["claims"]
     lists = sec.claim_lists(c)
-    listed = [x for v in lists.values() if v != "none" for x in v.split(", ")]
-    assert sorted(listed) == sorted(str(x) for x in c["claim"])
+    assert set(c["verdict"]) <= set(lists)  # no claim is left out of the summary's lists
+    for verdict, listed in lists.items():
+        mine = [str(x) for x in c.loc[c["verdict"] == verdict, "claim"]]
+        assert listed == (", ".join(mine) or "none")
 
 
 def test_the_appendix_names_the_missing_run_and_every_run(built):
@@ -236,7 +238,7 @@ def test_every_figure_the_template_names_has_a_builder():
     """A figure the template shows under a fixed name is drawn by a registered builder of that name (the
     per-variant ones, ``seeds_<v>``, ``events_<v>``, ``dose_response_<h>``, by the builder of the prefix)."""
     text = (rp.TEMPLATES / "report.md.j2").read_text()
-    fixed = set(re.findall(r'figure\("([a-z_]+)"', text))
+    fixed = set(re.findall(r'figure\("([a-z_]+)",', text))
     prefixed = {p.rstrip("_") for p in re.findall(r'figure\("([a-z_]+_)" ~', text)}
     assert fixed and prefixed
     assert fixed | prefixed <= set(figures.FIGURES)
