@@ -54,6 +54,7 @@ TIERS: dict[str, str] = {
     # whole runs, notebooks, subprocesses, executors and the committed study
     "test_analysis_report": PIPELINE,
     "test_analysis_figures_render": PIPELINE,
+    "test_analysis_rendering": PIPELINE,
     "test_bad_input": PIPELINE,
     "test_bench": PIPELINE,
     "test_committed": PIPELINE,

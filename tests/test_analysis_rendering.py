@@ -141,19 +141,22 @@ def test_the_appendix_names_the_missing_run_and_every_run(built):
     assert [r[0] for r in variants] == [f"`{v}`" for v in d.variants]
 
 
-def test_the_compute_sentence_states_the_compute_table(built):
+def test_the_compute_paragraph_states_the_compute_table(built):
     _, _, _, res = built
     q = dict(zip(res.tables["compute"]["quantity"], res.tables["compute"]["value"], strict=True))
-    text = ap.compute_text(res)
-    assert text.startswith(f"{q['runs_finished']} finished runs took")
-    assert f"a `final_k1` run took {float(q['core_s_final_k1']) / 60:.1f} min" in text
+    c = ap.compute_context(res)
+    assert c["runs"] == q["runs_finished"] and c["wall_h"] == f"{float(q['run_wall_s_sum']) / 3600:.1f}"
+    pair = {(p["ours"], p["other"]): p for p in c["pairs"]}[("final_k1", "sb3_core")]
+    assert pair["ours_min"] == f"{float(q['core_s_final_k1']) / 60:.1f}"
+    assert ("core", "sb3_core") not in {(p["ours"], p["other"]) for p in c["pairs"]}
+    assert ap.compute_context(dataclasses.replace(res, tables={})) is None
 
 
 def test_analyze_computes_the_statistics_the_report_shows(built):
     d, data, _, res = built
     cov = an.bootstrap_coverage(len(d.seeds), np.random.default_rng(an.REPORT_SEED + 1))
     assert res.bootstrap_coverage == cov and 0.5 < cov < 0.95  # three runs: the bootstrap is optimistic
-    assert f"covered the true mean {pct(cov)} of the time" in sec.few_runs_text(data, res)
+    assert sec.few_runs_context(data, res)["coverage"] == pct(cov)
     t = res.tables["implementations"]
     assert list(t.columns) == list(tablespec.columns("implementations"))
     assert set(t["baseline"]) == {"final_k1", "core"} and len(t) == 2 * len(impl.METRICS)

@@ -150,7 +150,7 @@ def provenance_context(design: Design, data: StudyData, res: Results, reps: int)
     )
     table = views.table(runs, "runs") if len(runs) else ""
     missing = views.table(missing_runs_table(data), "missing_runs") if data.problems else ""
-    return {"lines": lines, "table": table, "missing": missing, "compute": compute_text(res)}
+    return {"lines": lines, "table": table, "missing": missing, "compute": compute_context(res)}
 
 
 def missing_runs_table(data: StudyData) -> pd.DataFrame:
@@ -185,47 +185,51 @@ def identity_line(runs: pd.DataFrame) -> str:
     )
 
 
-def compute_text(res: Results) -> str:
+def compute_context(res: Results) -> dict[str, Any] | None:
+    """The numbers of the compute paragraph, formatted, from the compute table (None without it): the runs'
+    wall time, the floor (None without a floor measurement), the implementation pairs and the logged
+    invocations (None without a study log)."""
     c = res.tables.get("compute")
     if c is None or not len(c):
-        return ""
+        return None
     q = dict(zip(c["quantity"], c["value"], strict=True))
-    text = (
-        f"{q['runs_finished']} finished runs took {float(q['run_wall_s_sum']) / 3600:.1f} h of wall time in all "
-        f"(each run, or each group of runs trained together, on one core, a grouped run counting its share; "
-        f"the longest {float(q['run_wall_s_max']) / 60:.0f} min)."
-    )
+    floor = None
     if "floor_run_s" in q:
-        text += (
-            f" The floor of one run, its {float(q['floor_env_step_s']) * 1e3:.3f} ms physics step times its "
-            f"environment steps plus its {float(q['floor_update_s']) * 1e3:.3f} ms of update matmuls times its "
-            f"updates, is {float(q['floor_run_s']) / 60:.1f} min; the runs took "
-            f"{float(q.get('run_time_vs_floor', float('nan'))):.2f}x their floor. The whole design's floor on this "
-            f"machine is {float(q['study_floor_s']) / 3600:.2f} h (floors measured on: {q['floor_machine']})."
-        )
-    else:
-        text += " No floor measurement (`results/bench_floor.json`): run `.venv/bin/python bench/bench.py --floor`."
+        floor = {
+            "env_ms": f"{float(q['floor_env_step_s']) * 1e3:.3f}",
+            "update_ms": f"{float(q['floor_update_s']) * 1e3:.3f}",
+            "run_min": f"{float(q['floor_run_s']) / 60:.1f}",
+            "vs_floor": f"{float(q.get('run_time_vs_floor', float('nan'))):.2f}",
+            "study_h": f"{float(q['study_floor_s']) / 3600:.2f}",
+            "machine": q["floor_machine"],
+        }
     pairs = [k.removeprefix("core_s_").split("_vs_") for k in q if k.startswith("core_s_") and "_vs_" in k]
-    for ours, other in pairs:
-        text += (
-            f" The same protocol in two implementations: a `{ours}` run took {float(q[f'core_s_{ours}']) / 60:.1f} min "
-            f"of one core (its share of its group), a `{other}` run {float(q[f'core_s_{other}']) / 60:.1f} min: "
-            f"{float(q[f'core_s_{ours}_vs_{other}']):.2f}x."
-        )
+    invocations = None
     if "invocations" in q:
-        text += (
-            f" `make study` ran {q['invocations']} time(s) with {q['invocations_jobs']} job(s), "
-            f"{float(q['invocations_wall_s']) / 3600:.2f} h of wall time in all, and finished "
-            f"{q['invocations_runs_trained']} runs"
-            + (
-                f": {float(q['invocations_vs_floor']):.2f}x the floor of those runs, a lower bound (a stopped "
-                "invocation logs its time up to its last finished run, so its work on runs it left at a "
-                "checkpoint is missing here; the runs' own wall times above count it)."
-                if "invocations_vs_floor" in q
-                else "."
-            )
-        )
-    return text
+        invocations = {
+            "n": q["invocations"],
+            "jobs": q["invocations_jobs"],
+            "wall_h": f"{float(q['invocations_wall_s']) / 3600:.2f}",
+            "runs": q["invocations_runs_trained"],
+            "vs_floor": f"{float(q['invocations_vs_floor']):.2f}" if "invocations_vs_floor" in q else "",
+        }
+    return {
+        "runs": q["runs_finished"],
+        "wall_h": f"{float(q['run_wall_s_sum']) / 3600:.1f}",
+        "longest_min": f"{float(q['run_wall_s_max']) / 60:.0f}",
+        "floor": floor,
+        "pairs": [
+            {
+                "ours": ours,
+                "other": other,
+                "ours_min": f"{float(q[f'core_s_{ours}']) / 60:.1f}",
+                "other_min": f"{float(q[f'core_s_{other}']) / 60:.1f}",
+                "ratio": f"{float(q[f'core_s_{ours}_vs_{other}']):.2f}",
+            }
+            for ours, other in pairs
+        ],
+        "invocations": invocations,
+    }
 
 
 def partial_banner(data: StudyData) -> str:

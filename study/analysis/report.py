@@ -133,7 +133,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "final_table": sec.final_table(res, "last5"),
         "last_table": sec.final_table(res, "last"),
         "efficiency_table": sec.efficiency_table(res),
-        "few_runs": sec.few_runs_text(data, res),
+        "few": sec.few_runs_context(data, res),
         "oscillation_table": sec.oscillation_table(res),
         "screen_table": sec.screen_table(res),
         "fresh": sec.fresh_context(res),

@@ -299,31 +299,25 @@ def efficiency_table(res: Results) -> str:
     )
 
 
-def few_runs_text(data: StudyData, res: Results) -> str:
+def few_runs_context(data: StudyData, res: Results) -> dict[str, Any]:
+    """The numbers of 'How few runs': the design's seeds, what the IQM drops, the smallest p-values of exact
+    permutation tests at these run counts, and the bootstrap's simulated coverage (from ``analyze``)."""
     n = len(data.design.seeds)
-    have = max((len(data.seeds(v)) for v in res.variants), default=0)
-    word = number_word(n)
     cut = int(0.25 * n)
-    text = (
-        f"The design has {word} seeds per variant"
-        + (f" ({have} present so far)" if have < n else "")
-        + f". The IQM of {n} runs drops the {cut} lowest and {cut} highest and averages the middle {n - 2 * cut}. "
-        f"A run-level event with probability 10% (a seed that fails, say) is absent from all {n} seeds with "
-        f"probability {pct(0.9**n)}, so 'no seed failed' says little about how often seeds fail. An exact "
-        f"permutation test of {n} against {n} runs has {inf.n_splits(n, n)} splits: its smallest one-sided p-value "
-        f"is 1/{inf.n_splits(n, n)} = {pvalue(inf.smallest_p(n, n, 'greater'))} and its smallest two-sided one (by "
-        f"|difference|, where a split and its mirror tie) {pvalue(inf.smallest_p(n, n, 'two-sided'))}; 2 against "
-        f"{n} runs has {inf.n_splits(2, n)} splits and cannot go below {pvalue(inf.smallest_p(2, n, 'two-sided'))}."
-    )
-    if n >= 2:
-        cov = res.bootstrap_coverage
-        text += (
-            f" The percentile bootstrap is optimistic with so few runs: in a simulation with {n} normal runs (code: "
-            f"`bootstrap_coverage`), its nominal 95% interval for the mean covered the true mean {pct(cov)} of the "
-            "time. This is why every verdict rests on the permutation test and states its minimum detectable "
-            "effect, and the bootstrap intervals are shown as descriptions of the spread."
-        )
-    return text
+    return {
+        "n": n,
+        "word": number_word(n),
+        "have": max((len(data.seeds(v)) for v in res.variants), default=0),
+        "cut": cut,
+        "middle": n - 2 * cut,
+        "absent": pct(0.9**n),
+        "splits": inf.n_splits(n, n),
+        "p_one": pvalue(inf.smallest_p(n, n, "greater")),
+        "p_two": pvalue(inf.smallest_p(n, n, "two-sided")),
+        "splits_2": inf.n_splits(2, n),
+        "p_two_2": pvalue(inf.smallest_p(2, n, "two-sided")),
+        "coverage": pct(res.bootstrap_coverage) if n >= 2 else "",
+    }
 
 
 # -- oscillations -------------------------------------------------------------------------------------------
