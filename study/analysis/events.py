@@ -18,6 +18,7 @@ from study import schema
 from study.analysis import inference as inf
 from study.analysis.oscillation import DROP, segments
 from study.analysis.stats import THRESHOLD, RandomState, sub_state
+from study.analysis.tablespec import columns
 
 EVENT_COLUMNS = schema.TRAIN.role("event")
 """The event-aligned diagnostics: the ``event`` role of :mod:`study.schema` (read there at each call)."""
@@ -81,21 +82,7 @@ def event_windows(
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame(columns=list(WINDOW_COLUMNS))
 
 
-EFFECT_COLUMNS = (
-    "variant",
-    "diagnostic",
-    "n_runs",
-    "n_drop",
-    "n_no_drop",
-    "drop_value",
-    "no_drop_value",
-    "drop_z",
-    "no_drop_z",
-    "difference_z",
-    "ci_low",
-    "ci_high",
-    "defined",
-)
+EFFECT_COLUMNS = columns("event_aligned")
 
 
 def event_effects(windows: pd.DataFrame, interval: int, reps: int, random_state: RandomState) -> pd.DataFrame:

@@ -15,28 +15,21 @@ import pandas as pd
 from study import design as design_mod
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import figures
+from study.analysis import figures, views
 from study.analysis import inference as inf
-from study.analysis.analyze import REPORT_SEED, Results, bootstrap_coverage
+from study.analysis.analyze import Results
+from study.analysis.implementation import DIFFERENCES_DOC, known_differences
 from study.analysis.markdown import ci, fmt, listing, md_table, number_word, pct, pvalue, signed, signed_ci
-from study.analysis.stats import THRESHOLD, table_seed
+from study.analysis.stats import THRESHOLD
 from study.analysis.tables import StudyData
+from study.analysis.views import SEGMENT_LABELS
 from study.design import BASE_VARIANT
 
-IMPLEMENTATION_VARIANT = "sb3_core"
-"""The variant trained by another implementation; the report's section on it appears only when it has runs."""
-IMPLEMENTATION_BASELINES = ("final_k1", BASE_VARIANT)
-IMPLEMENTATIONS_DOC = design_mod.REPO_ROOT / "docs" / "implementations.md"
 METRIC_LABELS = {
     "short_term_risk": "short-term risk",
     "drop_rate": "drop rate",
     "long_term_risk": "long-term risk",
     "std": "standard deviation",
-}
-SEGMENT_LABELS = {
-    "window": "common window",
-    "window_all": "common window, every run",
-    "post": "from the first >= 0.9",
 }
 
 
@@ -67,14 +60,6 @@ def ett_text(e: pd.Series | None) -> str:
         return "not reached"
     text = ci(e["value"], e["ci_low"], e["ci_high"], 0)
     return text if int(e["n_reached"]) == int(e["n_runs"]) else f">= {text}"
-
-
-def learners(res: Results) -> list[str]:
-    """The variants whose IQM success reaches 0.5 in the second half of training (the others never learn)."""
-    c = res.tables["curves"]
-    half = c["episode"] >= c["episode"].max() / 2 if len(c) else []
-    out = [v for v in res.variants if len(c) and (c.loc[half & (c["variant"] == v), "iqm"] >= 0.5).any()]
-    return out or list(res.variants)
 
 
 # -- the summary --------------------------------------------------------------------------------------------
@@ -314,42 +299,25 @@ def efficiency_table(res: Results) -> str:
     )
 
 
-def improvement_table(res: Results) -> str:
-    poi = res.tables["probability_of_improvement"]
-    return md_table(
-        ["variant", "P(variant > core) [95% CI]", "runs"],
-        [
-            [r["variant"], ci(r["probability"], r["ci_low"], r["ci_high"]), f"{r['n_runs']} vs {r['n_runs_baseline']}"]
-            for _, r in poi.iterrows()
-        ],
-    )
-
-
-def few_runs_text(data: StudyData, res: Results) -> str:
+def few_runs_context(data: StudyData, res: Results) -> dict[str, Any]:
+    """The numbers of 'How few runs': the design's seeds, what the IQM drops, the smallest p-values of exact
+    permutation tests at these run counts, and the bootstrap's simulated coverage (from ``analyze``)."""
     n = len(data.design.seeds)
-    have = max((len(data.seeds(v)) for v in res.variants), default=0)
-    word = number_word(n)
     cut = int(0.25 * n)
-    text = (
-        f"The design has {word} seeds per variant"
-        + (f" ({have} present so far)" if have < n else "")
-        + f". The IQM of {n} runs drops the {cut} lowest and {cut} highest and averages the middle {n - 2 * cut}. "
-        f"A run-level event with probability 10% (a seed that fails, say) is absent from all {n} seeds with "
-        f"probability {pct(0.9**n)}, so 'no seed failed' says little about how often seeds fail. An exact "
-        f"permutation test of {n} against {n} runs has {inf.n_splits(n, n)} splits: its smallest one-sided p-value "
-        f"is 1/{inf.n_splits(n, n)} = {pvalue(inf.smallest_p(n, n, 'greater'))} and its smallest two-sided one (by "
-        f"|difference|, where a split and its mirror tie) {pvalue(inf.smallest_p(n, n, 'two-sided'))}; 2 against "
-        f"{n} runs has {inf.n_splits(2, n)} splits and cannot go below {pvalue(inf.smallest_p(2, n, 'two-sided'))}."
-    )
-    if n >= 2:
-        cov = bootstrap_coverage(n, np.random.default_rng(REPORT_SEED + 1))
-        text += (
-            f" The percentile bootstrap is optimistic with so few runs: in a simulation with {n} normal runs (code: "
-            f"`bootstrap_coverage`), its nominal 95% interval for the mean covered the true mean {pct(cov)} of the "
-            "time. This is why every verdict rests on the permutation test and states its minimum detectable "
-            "effect, and the bootstrap intervals are shown as descriptions of the spread."
-        )
-    return text
+    return {
+        "n": n,
+        "word": number_word(n),
+        "have": max((len(data.seeds(v)) for v in res.variants), default=0),
+        "cut": cut,
+        "middle": n - 2 * cut,
+        "absent": pct(0.9**n),
+        "splits": inf.n_splits(n, n),
+        "p_one": pvalue(inf.smallest_p(n, n, "greater")),
+        "p_two": pvalue(inf.smallest_p(n, n, "two-sided")),
+        "splits_2": inf.n_splits(2, n),
+        "p_two_2": pvalue(inf.smallest_p(2, n, "two-sided")),
+        "coverage": pct(res.bootstrap_coverage) if n >= 2 else "",
+    }
 
 
 # -- oscillations -------------------------------------------------------------------------------------------
@@ -431,91 +399,11 @@ def screen_table(res: Results) -> str:
     )
 
 
-def dispersion_table(res: Results) -> str:
-    o = res.tables["oscillation_per_run"]
-    w = o[o["segment"] == "window"]
-    rows = []
-    for _, r in w.iterrows():
-        if not math.isfinite(r["p_value"]):
-            why = (
-                "never reached 0.9"
-                if not math.isfinite(r["converged_at"])
-                else f"reached 0.9 at {r['converged_at']:.0f}"
-            )
-            rows.append([r["variant"], str(r["seed"]), why] + ["n/a"] * 6)
-            continue
-        rows.append(
-            [
-                r["variant"],
-                str(r["seed"]),
-                f"{r['converged_at']:.0f}",
-                f"{r['mean']:.3f}",
-                f"{r['min']:.2f} - {r['max']:.2f}",
-                f"{r['drop_rate']:.2f}",
-                f"{100 * r['excess_sd']:.1f}",
-                pvalue(r["p_value"]),
-                "**yes**" if r["flagged"] else ("no (small)" if r["significant"] else "no"),
-            ]
-        )
-    return md_table(
-        [
-            "variant",
-            "seed",
-            "first >= 0.9 at episode",
-            "window mean",
-            "range",
-            "drops per interval",
-            "excess SD (points)",
-            "p (constant success)",
-            "beyond noise",
-        ],
-        rows,
-    )
-
-
 def fresh_context(res: Results) -> dict[str, Any] | None:
     gaps, summ = res.tables["fresh_goals"], res.tables["fresh_goals_summary"]
     if gaps.empty:
         return None
     allr = one_row(summ, variant="all")
-    per_variant = md_table(
-        [
-            "variant",
-            "runs",
-            "mean gap (fixed - fresh)",
-            "RMS gap",
-            "RMS binomial SE of the fixed goals",
-            "largest gap",
-            "runs beyond (p < 0.05)",
-        ],
-        [
-            [
-                r["variant"],
-                str(r["n_runs"]),
-                signed(r["mean_gap"], 3),
-                fmt(r["rms_gap"], 3),
-                fmt(r["rms_binomial_se"], 3),
-                fmt(r["max_abs_gap"], 3),
-                str(r["n_beyond"]),
-            ]
-            for _, r in summ.iterrows()
-        ],
-    )
-    per_run = md_table(
-        ["variant", "seed", "fixed goals", "fresh goals", "gap", "binomial SE", "p"],
-        [
-            [
-                r["variant"],
-                str(r["seed"]),
-                f"{r['fixed_success_rate']:.2f} of {r['fixed_episodes']}",
-                f"{r['fresh_success_rate']:.3f} of {r['fresh_episodes']}",
-                signed(r["gap"], 3),
-                fmt(r["binomial_se"], 3),
-                pvalue(r["p_value"]),
-            ]
-            for _, r in gaps.iterrows()
-        ],
-    )
     n_fixed = int(gaps["fixed_episodes"].iloc[0])
     n_fresh = int(gaps["fresh_episodes"].max())
     agg = res.tables["oscillation_aggregate"]
@@ -530,24 +418,10 @@ def fresh_context(res: Results) -> dict[str, Any] | None:
         "n_beyond": int(allr["n_beyond"]),
         "expected_beyond": f"{inf.ALPHA * int(allr['n_runs']):.1f}",
         "core_sd": f"{100 * core_sd['value']:.0f} points" if core_sd is not None else "n/a",
-        "per_variant": per_variant,
-        "per_run": per_run,
     }
 
 
-def across_table(res: Results) -> str:
-    ar = res.tables["across_runs"]
-    return md_table(
-        ["variant", "final measure", "IQR across runs", "CVaR (worst runs)", "runs"],
-        [[r["variant"], r["measure"], fmt(r["iqr"]), fmt(r["cvar_low"]), str(r["n_runs"])] for _, r in ar.iterrows()],
-    )
-
-
 # -- hypotheses ---------------------------------------------------------------------------------------------
-def comparison_label(r: pd.Series) -> str:
-    return f"{r['hypothesis']}: {r['variant']} - {r['baseline']}"
-
-
 def comparisons_table(res: Results) -> str:
     c = res.tables["comparisons"]
     prim = c[c["primary"]]
@@ -653,41 +527,6 @@ def robustness_table(res: Results) -> str:
                 )
             rows.append(row)
     return md_table(["H", "comparison", "segment", *[METRIC_LABELS[m] for m in cmp.METRICS]], rows)
-
-
-def manipulation_table(res: Results) -> str:
-    m = res.tables["manipulation_checks"]
-    if m.empty:
-        return ""
-    return md_table(
-        [
-            "H",
-            "comparison",
-            "diagnostic",
-            "must",
-            "variant",
-            "baseline",
-            "baseline's per-seed range",
-            "tolerance",
-            "difference [95% CI]",
-            "passes",
-        ],
-        [
-            [
-                r["hypothesis"],
-                f"`{r['variant']}` vs `{r['baseline']}`",
-                cmp.DIAGNOSTIC_NAMES.get(r["diagnostic"], r["diagnostic"]),
-                "move" if r["role"] == "moved" else "stay",
-                f"{r['variant_mean']:.4g}",
-                f"{r['baseline_mean']:.4g}",
-                f"{r['baseline_min']:.4g} to {r['baseline_max']:.4g}",
-                f"{r['tolerance']:g}" if r["role"] == "held" and math.isfinite(r["tolerance"]) else "-",
-                signed_ci(r["difference"], r["ci_low"], r["ci_high"], 4),
-                ("yes" if r["passes"] else "**no**") + (" (weak check)" if r["note"] else ""),
-            ]
-            for _, r in m.iterrows()
-        ],
-    )
 
 
 def weak_checks(res: Results) -> list[str]:
@@ -821,27 +660,8 @@ def margin_context(res: Results) -> dict[str, Any] | None:
         ],
         rows,
     )
-    corr_table = md_table(
-        ["scope", "risk over", "n", "Spearman rho", "p", "method"],
-        [
-            [
-                r["scope"],
-                SEGMENT_LABELS.get(r["risk"], r["risk"]),
-                str(int(r["n"])),
-                fmt(r["rho"], 2),
-                pvalue(r["p_value"]),
-                r["method"],
-            ]
-            for _, r in corr.iterrows()
-        ],
-    )
-    traj = md_table(
-        ["evaluation relative to the drop", "drops", "mean final distance (cm)", "mean success"],
-        [
-            [f"{int(r['lag']):+d}", str(int(r["n_drops"])), fmt(r["mean_distance_cm"], 2), pct(r["mean_success_rate"])]
-            for _, r in drops.iterrows()
-        ],
-    )
+    corr_table = views.table(corr, "margin_correlations")
+    traj = views.table(drops, "margin_drops")
     ref = float(drops["reference_distance_cm"].iloc[0]) if len(drops) else math.nan
     at0 = one_row(drops, lag=0)
     pick = {(r["scope"], r["risk"]): r for _, r in corr.iterrows()}
@@ -904,19 +724,7 @@ def dose_context(res: Results) -> list[dict[str, str]]:
     out = []
     for h, g in agg.groupby("hypothesis", sort=False):
         missing = g.loc[g["n_runs"] == 0, "variant"].tolist()
-        table = md_table(
-            ["variant", g["dose_label"].iloc[0], "mean sampled age (episodes)", "short-term risk [95% CI]", "runs"],
-            [
-                [
-                    r["variant"],
-                    f"{r['dose']:g}",
-                    fmt(r["sample_age_mean"], 1),
-                    ci(r["value"], r["ci_low"], r["ci_high"], 3),
-                    str(r["n_runs"]),
-                ]
-                for _, r in g.iterrows()
-            ],
-        )
+        table = views.table(g, "dose_response_aggregate", dose_label=g["dose_label"].iloc[0])
         out.append(
             {
                 "hypothesis": h,
@@ -929,126 +737,26 @@ def dose_context(res: Results) -> list[dict[str, str]]:
     return out
 
 
-def event_variants(res: Results) -> list[str]:
-    """The variants with at least one drop in the common window (they get an event-aligned figure)."""
-    ea = res.tables["event_aligned"]
-    return [v for v in res.variants if (ea.loc[ea["variant"] == v, "n_drop"] > 0).any()]
-
-
 def events_context(res: Results) -> dict[str, Any]:
     ea = res.tables["event_aligned"]
-    rows = [
-        [
-            r["variant"],
-            r["diagnostic"],
-            f"{r['n_drop']} / {r['n_no_drop']} ({r['n_runs']} runs)",
-            fmt(r["drop_value"], 4),
-            fmt(r["no_drop_value"], 4),
-            signed_ci(r["difference_z"], r["ci_low"], r["ci_high"], 2),
-        ]
-        for _, r in ea.iterrows()
-        if r["n_drop"] > 0
-    ]
-    with_events = event_variants(res)
+    with_events = figures.event_variants(res)
     none = [v for v in dict.fromkeys(ea["variant"]) if v not in with_events]
-    header = [
-        "variant",
-        "diagnostic",
-        "events: drop / no drop",
-        "mean before drops",
-        "mean otherwise",
-        "difference in z [95% CI, runs resampled]",
-    ]
     return {
-        "table": md_table(header, rows) if rows else "",
+        "table": views.table(ea, "event_aligned") if (ea["n_drop"] > 0).any() else "",
         "no_drops": listing([f"`{v}`" for v in none]),
         "figures": with_events,
     }
 
 
 # -- another implementation ------------------------------------------------------------------------------
-def implementation_table(res: Results, data: StudyData) -> pd.DataFrame:
-    """``sb3_core`` against each of :data:`IMPLEMENTATION_BASELINES` present: final success, episodes to 0.9 and
-    short-term risk over the window, with two-sided exact permutation tests."""
-    cols = [
-        "variant",
-        "baseline",
-        "metric",
-        "variant_mean",
-        "baseline_mean",
-        "difference",
-        "ci_low",
-        "ci_high",
-        "p_two_sided",
-        "n_runs",
-        "n_runs_baseline",
-    ]
-    if IMPLEMENTATION_VARIANT not in res.variants:
-        return pd.DataFrame(columns=cols)
-    pr, o = res.tables["per_run"], res.tables["oscillation_per_run"]
-    w = o[o["segment"] == "window"]
-    rng = table_seed(REPORT_SEED, "implementations")
-    rows = []
-    for b in IMPLEMENTATION_BASELINES:
-        if b not in res.variants:
-            continue
-        for metric, table, col in (
-            ("final success (last five)", pr, "final_last5"),
-            (f"episodes to {THRESHOLD:g}", pr, "episodes_to_threshold"),
-            ("short-term risk, common window", w, "short_term_risk"),
-        ):
-            x = table.loc[table["variant"] == IMPLEMENTATION_VARIANT, col].to_numpy(float)
-            y = table.loc[table["variant"] == b, col].to_numpy(float)
-            t = inf.compare(x, y, "two-sided", res.reps, rng.child(b, metric))
-            rows.append(
-                {
-                    "variant": IMPLEMENTATION_VARIANT,
-                    "baseline": b,
-                    "metric": metric,
-                    "variant_mean": t.variant_mean,
-                    "baseline_mean": t.baseline_mean,
-                    "difference": t.difference,
-                    "ci_low": t.ci_low,
-                    "ci_high": t.ci_high,
-                    "p_two_sided": t.p_two_sided,
-                    "n_runs": t.n,
-                    "n_runs_baseline": t.m,
-                }
-            )
-    return pd.DataFrame(rows, columns=cols)
-
-
 def implementation_context(res: Results) -> dict[str, str] | None:
     t = res.tables.get("implementations")
     if t is None or t.empty:
         return None
-    table = md_table(
-        ["comparison", "metric", "sb3_core", "ours", "difference [95% CI]", "p (two-sided)", "runs"],
-        [
-            [
-                f"`{r['variant']}` vs `{r['baseline']}`",
-                r["metric"],
-                fmt(r["variant_mean"], 3),
-                fmt(r["baseline_mean"], 3),
-                signed_ci(r["difference"], r["ci_low"], r["ci_high"]),
-                pvalue(r["p_two_sided"]),
-                f"{r['n_runs']} vs {r['n_runs_baseline']}",
-            ]
-            for _, r in t.iterrows()
-        ],
-    )
-    doc = ""
-    if IMPLEMENTATIONS_DOC.exists():
-        from study.analysis.markdown import parse_tables
-
-        text = IMPLEMENTATIONS_DOC.read_text()
-        tables = parse_tables(text)
-        if tables:
-            _, header, rows = tables[0]
-            doc = md_table(
-                header, [r + [""] * (len(header) - len(r)) if len(r) < len(header) else r[: len(header)] for r in rows]
-            )
-    return {"table": table, "differences": doc, "doc": design_mod.rel_path(IMPLEMENTATIONS_DOC)}
+    table = views.table(t, "implementations")
+    diffs = known_differences()
+    doc = views.render(diffs, [views.Col(h, h) for h in diffs.columns]) if len(diffs.columns) else ""
+    return {"table": table, "differences": doc, "doc": design_mod.rel_path(DIFFERENCES_DOC)}
 
 
 # -- the rules of the statistics -------------------------------------------------------------------------
