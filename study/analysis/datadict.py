@@ -20,9 +20,10 @@ FILES = {f"{name}.csv": entry for name, entry in OUTPUT_TABLES.items()}
 
 
 def file_columns(table: str) -> dict[str, tuple[str, str]]:
-    """The documented columns of output table ``table``: its registry entry, with the run-file columns of
+    """The documented columns of output table ``table`` (its name, or its CSV's): its registry entry, with the run-file columns of
     :data:`~study.analysis.tablespec.FROM_RUN_FILES` as the schema registers them now (a column registered later
     is documented too)."""
+    table = table.removesuffix(".csv")
     cols = OUTPUT_TABLES[table][1]
     if table not in FROM_RUN_FILES:
         return cols
