@@ -161,7 +161,7 @@ def test_checkpoint_round_trip_continues_identically(variant):
     for _ in range(3):
         b.step_episode()
     assert a.evals_bytes() == b.evals_bytes() and a.train_bytes() == b.train_bytes()
-    assert a.eval_goals_bytes() == b.eval_goals_bytes() and len(a.eval_goal_rows) == 4 * 3  # 4 evaluations, 3 goals
+    assert a.eval_goals_bytes() == b.eval_goals_bytes() and len(a.eval_goal_rows) == 3 * 3  # 3 evaluations, 3 goals
 
 
 def test_trimmed_buffer_checkpoint_is_small():
@@ -207,7 +207,7 @@ def test_a_checkpoint_without_the_instruments_rows_is_ignored(tmp_path, capsys, 
     cfg, out = tiny(), tmp_path / "run"
     with monkeypatch.context() as m:
         m.setattr(checkpoint, "remove", lambda path: None)
-        train_run(cfg, out, progress=False, instruments=not older)
+        train_run(cfg, out, progress=False, instruments=older)  # off: the other setting
     path = checkpoint.path_for(out)
     if older:  # as code before the instruments wrote it: no rows, no setting
         state = checkpoint.read(path)
