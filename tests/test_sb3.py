@@ -246,8 +246,8 @@ def test_play_reproduces_the_last_evaluation_exactly(tiny_runs):
     res = play(folder)
     assert res.success_rate == last["success_rate"]
     text = f"{float(res.final_distances.mean()):.9g}"
-    header, *_, row = (folder / "evals.csv").read_text().splitlines()
-    assert text == row.split(",")[header.split(",").index("mean_final_distance")]
+    lines = (folder / "evals.csv").read_text().splitlines()
+    assert text == lines[-1].split(",")[lines[0].split(",").index("mean_final_distance")]
 
 
 def test_the_shipped_actor_is_sb3s_actor_bit_for_bit():
