@@ -50,6 +50,11 @@ package versions (paths relative to the repository root; a folder means its ``*.
 
 BASE_VARIANT = "core"
 PREDICTIONS = ("higher", "lower", "two-sided")
+ACCOUNTS = ("margin", "coverage", "objective")
+"""The accounts of the oscillation's mechanism a comparison can state predictions for (``accounts``)."""
+ACCOUNT_PREDICTIONS = ("higher", "lower", "same", "follows margin")
+"""An account's prediction for a variant's short-term risk against its baseline's: a direction, no change, or
+'follows margin' (no direction of its own: the risk tracks the measured final-distance margin)."""
 
 
 class DesignError(ValueError):
@@ -85,6 +90,17 @@ class Comparison:
     """Other factors the comparison moves ('' for a one-factor comparison)."""
     family: str = ""
     """The family of tests it is corrected with ('' : its hypothesis)."""
+    accounts: tuple[tuple[str, str], ...] = ()
+    """(account, prediction) pairs: what each account of the oscillation's mechanism predicts for the variant's
+    short-term risk against the baseline's (:data:`ACCOUNT_PREDICTIONS`); empty when none is declared."""
+    planned: bool = False
+    """An arm of a later study: its variant files may not exist yet, and it joins a report only when both of its
+    variants are in the design."""
+
+    @property
+    def predictions(self) -> dict[str, str]:
+        """:attr:`accounts` as a mapping."""
+        return dict(self.accounts)
 
     @property
     def variants(self) -> tuple[str, str]:
@@ -187,6 +203,12 @@ class Design:
         return tuple(c for c in self.declared_comparisons if set(c.variants) <= set(self.variants))
 
     @property
+    def reported_comparisons(self) -> tuple[Comparison, ...]:
+        """The declared comparisons the design's report shows: all but the planned ones (``Comparison.planned``)
+        whose variants are not both in the design."""
+        return tuple(c for c in self.declared_comparisons if not c.planned or set(c.variants) <= set(self.variants))
+
+    @property
     def dose_responses(self) -> tuple[DoseResponse, ...]:
         return tuple(d for d in self.declared_dose_responses if set(d.variants) <= set(self.variants))
 
@@ -276,6 +298,8 @@ COMPARISON_KEYS = {
     "held",
     "also_moves",
     "family",
+    "accounts",
+    "planned",
 }
 
 
@@ -315,13 +339,33 @@ def read_rules(raw: dict[str, Any], path: Path, text: str) -> Rules:
     )
 
 
+def read_accounts(table: Any, where: str) -> tuple[tuple[str, str], ...]:
+    """A comparison's ``accounts`` table (account -> prediction), validated: known accounts (:data:`ACCOUNTS`) and
+    predictions (:data:`ACCOUNT_PREDICTIONS`), in the order of :data:`ACCOUNTS`."""
+    if not isinstance(table, dict):
+        raise DesignError(
+            f'{where}: \'accounts\' must be a table such as {{ coverage = "lower", objective = "same" }}, got {table!r}'
+        )
+    for name, pred in table.items():
+        if name not in ACCOUNTS:
+            raise DesignError(
+                f"{where}: unknown account {name!r}{did_you_mean(name, ACCOUNTS)} in 'accounts'; use {list(ACCOUNTS)}"
+            )
+        if pred not in ACCOUNT_PREDICTIONS:
+            raise DesignError(
+                f"{where}: the {name} account's prediction must be one of {list(ACCOUNT_PREDICTIONS)}, got {pred!r}"
+            )
+    return tuple((a, str(table[a])) for a in ACCOUNTS if a in table)
+
+
 def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResponse, ...], tuple[Factorial, ...]]:
     """The comparisons, dose-responses and factorials of a comparisons file, validated (its ``[rules]``:
     :func:`read_rules`).
 
     Refused (:class:`DesignError`, naming the file and line): unknown keys, a prediction other than
-    :data:`PREDICTIONS`, a variant with no file in ``ablations/``, a comparison of a variant with itself, and a
-    (variant, baseline) pair declared twice.
+    :data:`PREDICTIONS`, a variant with no file in ``ablations/`` (unless the entry is ``planned``: an arm of a
+    later study whose file may not exist yet), a comparison of a variant with itself, a (variant, baseline) pair
+    declared twice, and an ``accounts`` table with an unknown account or prediction (:func:`read_accounts`).
     """
     raw, text = _read_toml(path)
     unknown = set(raw) - {"comparison", "dose_response", "factorial", "rules"}
@@ -334,7 +378,9 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
     known = set(available_variants())
     headers = [i for i, line in enumerate(text.splitlines(), 1) if line.strip() == "[[comparison]]"]
 
-    def check_variant(name: Any, where: str, line: int) -> str:
+    def check_variant(name: Any, where: str, line: int, planned: bool = False) -> str:
+        if planned and isinstance(name, str) and name.isidentifier():
+            return name
         if not isinstance(name, str) or name not in known:
             raise DesignError(
                 f"{where} (line {_line_of(text, str(name), line)}): variant {name!r}"
@@ -353,8 +399,11 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
             raise DesignError(
                 f"{where}: unknown key {sorted(extra)[0]!r}; allowed: {', '.join(sorted(COMPARISON_KEYS))}"
             )
-        variant = check_variant(_need(entry, "variant", str, where), where, line)
-        baseline = check_variant(_need(entry, "baseline", str, where), where, line)
+        planned = entry.get("planned", False)
+        if not isinstance(planned, bool):
+            raise DesignError(f"{where}: 'planned' must be true or false, got {planned!r}")
+        variant = check_variant(_need(entry, "variant", str, where), where, line, planned)
+        baseline = check_variant(_need(entry, "baseline", str, where), where, line, planned)
         if variant == baseline:
             raise DesignError(f"{where}: compares {variant!r} with itself; name another baseline")
         if (variant, baseline) in seen:
@@ -366,6 +415,7 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
         predicted = _need(entry, "predicted", str, where)
         if predicted not in PREDICTIONS:
             raise DesignError(f"{where}: 'predicted' must be one of {list(PREDICTIONS)}, got {predicted!r}")
+        accounts = read_accounts(entry.get("accounts", {}), where)
         comparisons.append(
             Comparison(
                 hypothesis=_need(entry, "hypothesis", str, where),
@@ -378,6 +428,8 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
                 held=tuple(entry.get("held", ())),
                 also_moves=str(entry.get("also_moves", "")),
                 family=str(entry.get("family", "")),
+                accounts=accounts,
+                planned=planned,
             )
         )
     doses: list[DoseResponse] = []

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -18,6 +20,9 @@ import pandas as pd
 from study import design as design_mod
 from study.config import TRAINING_CODE_VERSION, load_config
 from study.design import Comparison, Design
+
+if TYPE_CHECKING:
+    from study.analysis.tables import StudyData
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, csv_bytes, package_versions
 
 VARIANT_FILES = {
@@ -34,6 +39,15 @@ OVERRIDES = {
     "updates_per_episode": 5,
 }
 SEEDS = (3, 10, 42)
+INSTRUMENT_TRAIN_COLUMNS = (
+    "behaviour_entropy",
+    "action_std",
+    "behaviour_std_scale",
+    "original_reward0_frac",
+    "boundary_frac",
+    "goal_energy_distance",
+)
+"""The instrument columns of train.csv (the agreed names), appended after the existing ones."""
 
 
 def write_ablations(folder: Path) -> Path:
@@ -109,6 +123,78 @@ def curve(n_evals: int, n: int, rng: np.random.Generator, plateau: float = 0.93,
     return rng.binomial(n, p) / n
 
 
+MECHANISM_VARIANT_FILES = {
+    "wide_collect": 'description = "synthetic stand-in: core\'s update, another behaviour"\nbatch_size = 65\n',
+    "fixed_alpha_narrow": 'description = "synthetic stand-in: alpha at 0.2"\nlearn_alpha = false\nbatch_size = 65\n',
+    "fixed_alpha_low": 'description = "synthetic: alpha fixed at 0.01"\nlearn_alpha = false\nalpha_init = 0.01\n',
+    "fixed_alpha_003": 'description = "synthetic: alpha fixed at 0.03"\nlearn_alpha = false\nalpha_init = 0.03\n',
+    "target_entropy_m2": 'description = "synthetic: target entropy -2"\ntarget_entropy = -2.0\n',
+    "buffer_5k": 'description = "synthetic: 5,000 entries"\nbuffer_size = 5_000\n',
+}
+"""Stand-ins of the mechanism arms in the config keys of this code (opt-in: :func:`write_mechanism_ablations`);
+the collection arms differ from their baselines by an unused key so that their config hashes differ."""
+
+
+def write_mechanism_ablations(folder: Path) -> Path:
+    """:func:`write_ablations` and the stand-ins of :data:`MECHANISM_VARIANT_FILES`."""
+    write_ablations(folder)
+    for name, text in MECHANISM_VARIANT_FILES.items():
+        (folder / f"{name}.toml").write_text(text)
+    return folder
+
+
+@dataclass(frozen=True)
+class Instruments:
+    """Opt-in instruments of a synthetic run: the instrument columns of train.csv and evals.csv and the per-goal
+    file ``eval_goals.csv``, the evals.csv success rate and mean final distance then derived from the per-goal
+    distances (so that they agree as in a real run).
+
+    Per-goal final distances at an evaluation with ``k`` of ``n`` goals succeeding: ``drop_kind='shift'``, goal i
+    (of a fixed random order) at ``c + spread_cm * i / n`` with ``c`` such that exactly ``k`` lie below 5 cm (the
+    whole distribution moves at a drop); ``'few'``, every goal at ``park_cm + spread_cm * u_i`` except the
+    ``n - k`` goals nearest the goal-space corner ``region`` (test-goal offsets, m), which sit at ``far_cm`` (a
+    few goals in one region fail). Both get a jitter of ``jitter_cm``; the minimum distance is ``min_factor`` x
+    the final one."""
+
+    drop_kind: str = "shift"
+    park_cm: float = 2.0
+    spread_cm: float = 2.5
+    far_cm: float = 12.0
+    region: tuple[float, float, float] = (0.15, 0.15, 0.15)
+    jitter_cm: float = 0.02
+    min_factor: float = 0.8
+    behaviour_entropy: float = -1.0
+    boundary_frac: float = 0.1
+    initial_q: float = -10.0
+
+
+def goal_distances(inst: Instruments, success: np.ndarray, seed: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``(E, n)`` per-goal final distances (m) of the evaluations of a success curve ``(E,)`` (see
+    :class:`Instruments`); exactly ``round(success * n)`` goals below 5 cm at each evaluation."""
+    from study.analysis.mechanism import goal_offsets
+
+    order = rng.permutation(n)  # goal order[i] has rank i
+    rank = np.empty(n, int)
+    rank[order] = np.arange(n)
+    near = np.argsort(np.linalg.norm(goal_offsets(seed, n) - np.asarray(inst.region), axis=1))
+    out = np.empty((len(success), n))
+    for e, s in enumerate(success):
+        k = int(round(float(s) * n))
+        if inst.drop_kind == "shift":
+            c = 5.0 - inst.spread_cm * (k - 0.5) / n
+            d = c + inst.spread_cm * rank / n
+        elif inst.drop_kind == "few":
+            d = inst.park_cm + inst.spread_cm * rank / n
+            d[near[: n - k]] = inst.far_cm
+        else:
+            raise ValueError(f"drop_kind must be 'shift' or 'few', got {inst.drop_kind!r}")
+        d = d + inst.jitter_cm * rng.uniform(-1, 1, n)
+        d[d >= 5.0] = np.maximum(d[d >= 5.0], 5.0 + 1e-3)  # the jitter moves no goal across the threshold
+        d[d < 5.0] = np.minimum(d[d < 5.0], 5.0 - 1e-3)
+        out[e] = np.maximum(d, 0.01) / 100
+    return out
+
+
 def write_run(
     design: Design,
     variant: str,
@@ -116,8 +202,10 @@ def write_run(
     success: np.ndarray | None = None,
     complete: bool = True,
     identity: str = "5e7e7e7e7e7e7e7e",
+    instruments: Instruments | None = None,
 ) -> Path:
-    """Write one run folder of ``design`` (success curve given or synthetic)."""
+    """Write one run folder of ``design`` (success curve given or synthetic); with ``instruments``, the
+    instrumented files too (:class:`Instruments`)."""
     cfg = load_config(variant, seed, design_overrides=design.overrides)
     rng = np.random.default_rng(seed * 7919 + len(variant))
     folder = RunFolder(design.run_dir(variant, seed))
@@ -137,6 +225,24 @@ def write_run(
         }
         for e, s in zip(eps, x, strict=True)
     ]
+    eval_columns, train_columns = EVAL_COLUMNS, TRAIN_COLUMNS
+    if instruments is not None:
+        dist = goal_distances(instruments, x, seed, cfg.eval_episodes, np.random.default_rng(seed * 31 + len(variant)))
+        for row, d in zip(evals, dist, strict=True):
+            row["success_rate"] = float((d < 0.05).mean())
+            row["mean_final_distance"] = float(d.mean())
+            row["initial_q"] = instruments.initial_q
+        eval_columns = (*EVAL_COLUMNS, "initial_q")
+        train_columns = (*TRAIN_COLUMNS, *INSTRUMENT_TRAIN_COLUMNS)
+        goals = pd.DataFrame(
+            {
+                "episode": np.repeat(eps, cfg.eval_episodes),
+                "goal": np.tile(np.arange(cfg.eval_episodes), len(eps)),
+                "final_distance": dist.reshape(-1),
+                "min_distance": instruments.min_factor * dist.reshape(-1),
+            }
+        )
+        goals.to_csv(folder.path / "eval_goals.csv", index=False)
     rows = []
     age = 5 if cfg.buffer_size > 10_000 else 1  # a larger buffer samples older entries (the H1 manipulation)
     for ep in range(1, cfg.episodes + 1):
@@ -165,8 +271,17 @@ def write_run(
                 "per_beta": np.nan,
             }
         )
-    (folder.evals_csv).write_bytes(csv_bytes(evals, EVAL_COLUMNS))
-    (folder.train_csv).write_bytes(csv_bytes(rows, TRAIN_COLUMNS))
+        if instruments is not None:
+            rows[-1] |= {
+                "behaviour_entropy": instruments.behaviour_entropy + 0.05 * rng.standard_normal(),
+                "action_std": 0.3,
+                "behaviour_std_scale": 1.0,
+                "original_reward0_frac": 0.9,
+                "boundary_frac": instruments.boundary_frac,
+                "goal_energy_distance": 0.02,
+            }
+    (folder.evals_csv).write_bytes(csv_bytes(evals, eval_columns))
+    (folder.train_csv).write_bytes(csv_bytes(rows, train_columns))
     meta = {
         "variant": variant,
         "seed": seed,
@@ -193,6 +308,33 @@ def write_study(design: Design, skip: tuple[tuple[str, int], ...] = ()) -> None:
     for v, s in design.runs():
         if (v, s) not in skip:
             write_run(design, v, s)
+
+
+def read_study(design: Design) -> StudyData:
+    """Every run folder of ``design`` as :class:`study.analysis.tables.StudyData`, read as written (no validation:
+    instrumented runs carry columns that this code version's validation does not know)."""
+    from study.analysis.tables import StudyData, _run_row
+
+    evals, train, runs = [], [], []
+    for v, s in design.runs():
+        folder = RunFolder(design.run_dir(v, s))
+        if not folder.run_json.exists():
+            continue
+        meta = json.loads(folder.run_json.read_text())
+        e = pd.read_csv(folder.evals_csv)[list(EVAL_COLUMNS)]
+        e.insert(0, "seed", s)
+        e.insert(0, "variant", v)
+        e["eval_episodes"] = int(meta["config"]["eval_episodes"])
+        t = pd.read_csv(folder.train_csv)[list(TRAIN_COLUMNS)]
+        t.insert(0, "seed", s)
+        t.insert(0, "variant", v)
+        evals.append(e)
+        train.append(t)
+        runs.append(_run_row(v, s, meta))
+    assert runs, f"no run folder under {design.runs_dir}"
+    return StudyData(
+        design, pd.concat(evals, ignore_index=True), pd.concat(train, ignore_index=True), pd.DataFrame(runs)
+    )
 
 
 def read_csv(path: Path) -> pd.DataFrame:

@@ -233,7 +233,7 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
 
     late = cmp.late_means(data.train, LATE_COLUMNS)
     t["late_diagnostics"] = late
-    declared = list(design.declared_comparisons)
+    declared = list(design.reported_comparisons)
     rules = design.rules
     t["manipulation_checks"] = cmp.manipulation_checks(
         late, declared, reps, seed("manipulation_checks"), rules.held_tolerance

@@ -1,0 +1,940 @@
+"""How a converged policy falls: the tables that separate the margin, coverage and objective accounts of the
+oscillation, computed from the run folders only.
+
+Three accounts fit the oscillation of a converged policy. *Margin*: the policy parks the gripper a little inside
+the 5 cm success threshold and ordinary training wobble pushes many goals across it. *Coverage*: the replay of a
+near-deterministic recent policy is narrow, so failures and boundary states leave the data. *Objective*: a high
+temperature changes the objective itself and smooths the critic whatever the data. The tables:
+
+- :func:`accounts_2x2`: the collection x objective 2x2 (:data:`COLLECTION_OBJECTIVE`: core, wide_collect,
+  fixed_alpha_narrow, fixed_alpha) on the primary metric, its main effects and interaction, and per account the
+  predictions declared in the comparisons file (``accounts`` of each arm's comparison) beside the observed
+  contrasts, with a verdict by :data:`ACCOUNT_RULE`;
+- :func:`dose_tables`: the short-term risk against each arm family's own factor (:data:`DOSE_FAMILIES`: the fixed
+  temperature, the target entropy, the history held in episodes), the dose read from each run's config;
+- :func:`threshold_tables`: from the per-goal file (:data:`EVAL_GOALS_FILE`), success and short-term risk at
+  every threshold of :data:`THRESHOLDS_CM` and "success at any step", on the runs converged at the protocol's 5 cm;
+- :func:`drop_anatomy`: at every drop of the common window (:data:`study.analysis.oscillation.DROP`), the share of
+  goals that change success, the shift of the median per-goal distance, the classification by
+  :data:`DROP_RULE`, and where the lost goals lie (:func:`goal_offsets`: the test goals' positions, derived from
+  the run seed as the evaluation derives them);
+- :func:`predictor_tables`: which late diagnostic (:data:`PREDICTORS`) predicts the short-term risk across runs,
+  Spearman over the variants' medians and within variants (the risks permuted among the runs of each variant).
+
+Every analysis skips a run that lacks a column or file it needs; :func:`skipped_table` names them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from study.analysis import inference as inf
+from study.analysis import margin as mg
+from study.analysis import oscillation as osc
+from study.analysis.stats import RandomState, as_generator, interval_estimates, sub_state
+
+# -- the instruments ------------------------------------------------------------------------------------------
+TRAIN_INSTRUMENTS = (
+    "behaviour_entropy",
+    "action_std",
+    "behaviour_std_scale",
+    "original_reward0_frac",
+    "boundary_frac",
+    "goal_energy_distance",
+)
+"""train.csv columns logged by the instrumented runs (training-code version 3 on); older runs lack them."""
+EVAL_INSTRUMENTS = ("initial_q",)
+"""evals.csv columns of the instrumented runs."""
+EVAL_GOALS_FILE = "eval_goals.csv"
+"""The per-run file of per-goal outcomes: one row per (evaluation, test goal)."""
+GOAL_COLUMNS = ("episode", "goal", "final_distance", "min_distance")
+SUCCESS_M = 0.05
+"""The env's success threshold (``distance_threshold``), in m."""
+THRESHOLDS_CM = (2.5, 3.0, 4.0, 5.0, 6.0, 7.0, 10.0)
+"""Success thresholds of the threshold table: success = final distance < threshold."""
+ANY_STEP = "any step"
+"""The criterion 'success at any step': the episode's minimum distance < the 5 cm threshold."""
+FINAL = "final step"
+TARGET_RANGE_M = 0.15
+"""FetchReach samples a goal uniformly in a cube of +-0.15 m around the gripper's initial position."""
+TEST_SEED_TAG = 0xE7A1
+"""The evaluation derives its test episodes' reset seeds from the run seed and this tag (``study.envs``)."""
+DEFAULT_TARGET_ENTROPY = -4.0
+"""The automatic temperature's target entropy when the config leaves it unset: minus the action dimension."""
+LEVEL = 0.05
+
+
+# -- the collection x objective 2x2 ------------------------------------------------------------------------------
+COLLECTION_OBJECTIVE: dict[tuple[str, str], str] = {
+    ("narrow (core's entropy)", "learned (core's)"): "core",
+    ("narrow (core's entropy)", "fixed 0.2"): "fixed_alpha_narrow",
+    ("wide (fixed_alpha's entropy)", "learned (core's)"): "wide_collect",
+    ("wide (fixed_alpha's entropy)", "fixed 0.2"): "fixed_alpha",
+}
+"""(collection, objective) -> variant. Collection: the behaviour's entropy schedule; objective: the temperature
+of the update. Factor A is the collection (its second level, wide, minus its first), factor B the objective."""
+ARM_CONTRASTS = (("wide_collect", "core"), ("fixed_alpha_narrow", "fixed_alpha"))
+"""The two collection arms against their baselines: each moves the collection only."""
+ACCOUNTS = ("margin", "coverage", "objective")
+ACCOUNT_DIRECTIONS = ("higher", "lower", "same", "follows margin")
+"""What an account may predict for an arm's short-term risk against its baseline's: a direction, no change, or
+'follows margin' (no direction of its own: the risk tracks the measured margin, judged by the predictors)."""
+ACCOUNT_RULE = (
+    "each arm contrast an account predicts a direction or no change for is classified. A predicted direction "
+    "*agrees* when the one-sided exact permutation test in that direction gives p < 0.05 after Holm's correction "
+    "over the account's contrasts and the 95% bootstrap interval of the difference excludes 0 on that side; it "
+    "is *against* when the interval excludes 0 on the other side, or when the contrast is equivalent to no change "
+    "(the TOST within the design's margin of the short-term risk, p < 0.05 after Holm). A predicted no change "
+    "agrees when the contrast is equivalent to no change (TOST, p < 0.05 after Holm) and is against when the "
+    "two-sided test gives p < 0.05 after Holm and the interval excludes 0. An account is *contradicted* when "
+    "any contrast is against it, *supported* when every contrast agrees, and *not separated* otherwise "
+    "(the runs cannot tell). 'follows margin' predictions are judged by the predictor table, not here"
+)
+SUPPORTED, CONTRADICTED, NOT_SEPARATED, NOT_JUDGED = "supported", "contradicted", "not separated", "not judged here"
+WAITING = "waiting for runs"
+
+# -- the dose-responses -------------------------------------------------------------------------------------------
+DOSE_FAMILIES: dict[str, tuple[str, ...]] = {
+    "fixed temperature alpha": (
+        "fixed_alpha_low",
+        "fixed_alpha_003",
+        "fixed_alpha_006",
+        "fixed_alpha_01",
+        "fixed_alpha",
+    ),
+    "target entropy (nats)": ("core", "target_entropy_m2", "target_entropy_0", "auto_alpha_high"),
+    "history held (episodes)": ("buffer_5k", "buffer_20k", "core", "large_buffer"),
+}
+"""Each family's variants; the dose of a run is read from its config (:func:`dose_of`)."""
+DOSE_LATE = {
+    "fixed temperature alpha": "alpha",
+    "target entropy (nats)": "entropy",
+    "history held (episodes)": "sample_age_mean",
+}
+"""The late train.csv diagnostic shown beside each family's dose (what the dose did)."""
+
+# -- the drop anatomy -------------------------------------------------------------------------------------------
+SHIFT_RATIO = 0.5
+"""A drop is a *shift* when the goals that stay successful move outward at least half as far as the goals it loses
+(the median rise of their final distances)."""
+NEAR_FACTOR = 1.5
+"""A lost goal is a *near miss* when its final distance at the drop is below 1.5 x the threshold (7.5 cm)."""
+DROP_RULE = (
+    f"a drop (success at least {100 * osc.DROP:.0f} points below the previous evaluation, both in a converged run's "
+    "common window) is a *shift* when the goals that succeed at both evaluations move outward with the lost ones: "
+    f"the median rise of their final distances is at least {SHIFT_RATIO:g} x the median rise of the lost goals' (the "
+    "whole distribution moves and the goals nearest the threshold cross it: the margin account); it is *few goals* "
+    "otherwise (the bulk stays where it was and the drop is carried by the goals that fail: the coverage account). "
+    "A scale-free rule: a tight distribution that parks near the threshold needs only a small shift to lose many goals"
+)
+SHIFT, FEW = "shift", "few goals"
+
+# -- the predictors ---------------------------------------------------------------------------------------------
+MARGIN_PREDICTOR = "final-distance margin"
+PREDICTORS: dict[str, str] = {
+    "late policy entropy": "entropy",
+    "behaviour entropy": "behaviour_entropy",
+    "boundary-data share": "boundary_frac",
+    "sampled age": "sample_age_mean",
+    MARGIN_PREDICTOR: "mean_final_distance",
+}
+"""Predictor -> the column it is computed from: the late mean (last 100 training episodes) of a train.csv column,
+or for the margin 5 cm minus the mean final distance (cm) at the run's converged evaluations (success >= 0.99)."""
+LATE_EPISODES = 100
+PERMUTATIONS = mg.PERMUTATIONS
+
+
+# -- reading the run folders ------------------------------------------------------------------------------------
+@dataclass
+class Instruments:
+    """What the run folders of the usable runs hold beyond the tidy tables.
+
+    ``train``: variant, seed, episode and every column of :data:`TRAIN_INSTRUMENTS` the run logs; ``goals``:
+    variant, seed and :data:`GOAL_COLUMNS`; ``configs``: (variant, seed) -> the run's config (run.json);
+    ``missing``: (variant, seed) -> the instruments (columns or files) the run lacks."""
+
+    train: pd.DataFrame
+    goals: pd.DataFrame
+    configs: dict[tuple[str, int], dict[str, Any]] = field(default_factory=dict)
+    missing: dict[tuple[str, int], set[str]] = field(default_factory=dict)
+
+    def has(self, variant: str, seed: int, name: str) -> bool:
+        return name not in self.missing.get((variant, int(seed)), set())
+
+
+def read_instruments(run_dirs: Mapping[tuple[str, int], Path]) -> Instruments:
+    """The instruments of the runs ``(variant, seed) -> folder``: train.csv's instrument columns, the per-goal
+    file (its columns checked: a file without them counts as missing) and run.json's config."""
+    trains, goals, configs, missing = [], [], {}, {}
+    for (variant, seed), folder in run_dirs.items():
+        key = (variant, int(seed))
+        lacks: set[str] = set()
+        folder = Path(folder)
+        try:
+            configs[key] = json.loads((folder / "run.json").read_text()).get("config", {})
+        except (OSError, ValueError):
+            configs[key] = {}
+        try:
+            header = pd.read_csv(folder / "train.csv", nrows=0).columns
+        except (OSError, ValueError):
+            header = pd.Index([])
+        have = [c for c in TRAIN_INSTRUMENTS if c in header]
+        lacks |= set(TRAIN_INSTRUMENTS) - set(have)
+        if have:
+            t = pd.read_csv(folder / "train.csv", usecols=["episode", *have])
+            trains.append(t.assign(variant=variant, seed=int(seed)))
+        path = folder / EVAL_GOALS_FILE
+        g = None
+        if path.exists():
+            try:
+                g = pd.read_csv(path)
+            except (OSError, ValueError):
+                g = None
+        if g is None or not set(GOAL_COLUMNS) <= set(g.columns) or g.empty:
+            lacks.add(EVAL_GOALS_FILE)
+        else:
+            goals.append(g[list(GOAL_COLUMNS)].assign(variant=variant, seed=int(seed)))
+        missing[key] = lacks
+    train_cols = ["variant", "seed", "episode", *TRAIN_INSTRUMENTS]
+    train = pd.concat(trains, ignore_index=True) if trains else pd.DataFrame(columns=train_cols)
+    train = train.reindex(columns=train_cols)
+    goal_cols = ["variant", "seed", *GOAL_COLUMNS]
+    gl = pd.concat(goals, ignore_index=True)[goal_cols] if goals else pd.DataFrame(columns=goal_cols)
+    return Instruments(train, gl, configs, missing)
+
+
+# -- shared pieces ------------------------------------------------------------------------------------------------
+def _window_values(osc_per_run: pd.DataFrame, variant: str, metric: str = "short_term_risk") -> np.ndarray:
+    d = osc_per_run[(osc_per_run["variant"] == variant) & (osc_per_run["segment"] == osc.PRIMARY_SEGMENT)]
+    return d[metric].to_numpy(float)
+
+
+def converged_runs(osc_per_run: pd.DataFrame) -> set[tuple[str, int]]:
+    """The runs converged at the protocol's threshold by the common window's start (they have a primary-segment
+    short-term risk)."""
+    w = osc_per_run[(osc_per_run["segment"] == osc.PRIMARY_SEGMENT) & (osc_per_run["n_points"] > 0)]
+    return {(str(v), int(s)) for v, s in w[["variant", "seed"]].itertuples(index=False)}
+
+
+def late_means(train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPISODES) -> pd.DataFrame:
+    """Per run, the mean of each of ``columns`` over its last ``last`` training episodes (NaN where absent)."""
+    rows = []
+    for (variant, seed), g in train.groupby(["variant", "seed"], sort=False):
+        tail = g[g["episode"] > g["episode"].max() - last]
+        row: dict[str, Any] = {"variant": variant, "seed": int(seed)}
+        for c in columns:
+            row[c] = float(pd.to_numeric(tail[c], errors="coerce").mean()) if c in tail else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows, columns=["variant", "seed", *columns])
+
+
+def holm(p: Sequence[float]) -> np.ndarray:
+    """Holm-adjusted p-values ``(k,)`` (NaN stays NaN and takes no place in the family)."""
+    p = np.asarray(p, float)
+    out = np.full(len(p), np.nan)
+    ok = np.isfinite(p)
+    if ok.any():
+        fo = inf.judge_family(p[ok], np.zeros(int(ok.sum())), "holm", LEVEL)
+        out[ok] = fo.adjusted
+    return out
+
+
+# -- the 2x2 ------------------------------------------------------------------------------------------------------
+EFFECT_COLUMNS = ("effect", "label", "value", "ci_low", "ci_high", "p_value", "cells", "status")
+ACCOUNT_COLUMNS = (
+    "account",
+    "contrast",
+    "variant",
+    "baseline",
+    "predicted",
+    "n_runs",
+    "n_runs_baseline",
+    "difference",
+    "ci_low",
+    "ci_high",
+    "p_deciding",
+    "p_holm",
+    "p_against",
+    "p_against_holm",
+    "outcome",
+    "verdict",
+)
+
+
+def stratified_permutation_p(
+    strata: Sequence[tuple[np.ndarray, np.ndarray]], alternative: str, random_state: RandomState = 0
+) -> float:
+    """Permutation p-value of the mean over strata of ``mean(x) - mean(y)``, the labels permuted inside each
+    stratum only (a main effect of a 2x2 with the other factor held): exact over every combination of splits when
+    there are at most :data:`study.analysis.inference.EXACT_LIMIT`, else 100,000 random ones.
+
+    ``strata``: pairs ``(x (n,), y (m,))``; ``alternative``: 'greater', 'less' or 'two-sided' (by the absolute
+    statistic). NaN when a stratum has a side with fewer than two runs."""
+    parts = []
+    for x, y in strata:
+        x, y = inf._finite(x), inf._finite(y)
+        if min(len(x), len(y)) < 2:
+            return math.nan
+        parts.append((x, y))
+    total = math.prod(inf.n_splits(len(x), len(y)) for x, y in parts)
+    obs = float(np.mean([x.mean() - y.mean() for x, y in parts]))
+    if total <= inf.EXACT_LIMIT:
+        dists = []
+        for x, y in parts:
+            pool, n = np.concatenate([x, y]), len(x)
+            idx = np.array(list(itertools.combinations(range(len(pool)), n)))
+            mask = np.zeros((len(idx), len(pool)), bool)
+            mask[np.arange(len(idx))[:, None], idx] = True
+            s = pool.sum()
+            sx = (mask * pool).sum(axis=1)
+            dists.append(sx / n - (s - sx) / len(y))
+        null = dists[0]
+        for d in dists[1:]:
+            null = (null[:, None] + d[None, :]).reshape(-1)
+        null = null / len(dists)
+    else:
+        rng = as_generator(random_state)
+        null = np.zeros(100_000)
+        for x, y in parts:
+            pool, n = np.concatenate([x, y]), len(x)
+            perm = rng.permuted(np.tile(pool, (len(null), 1)), axis=1)
+            null += perm[:, :n].mean(axis=1) - perm[:, n:].mean(axis=1)
+        null = null / len(parts)
+    eps = 1e-12
+    if alternative == "two-sided":
+        return float(np.mean(np.abs(null) >= abs(obs) - eps))
+    if alternative == "greater":
+        return float(np.mean(null >= obs - eps))
+    return float(np.mean(null <= obs + eps))
+
+
+def effects_2x2(
+    osc_per_run: pd.DataFrame,
+    reps: int,
+    random_state: RandomState,
+    cells: Mapping[tuple[str, str], str] = COLLECTION_OBJECTIVE,
+    metric: str = "short_term_risk",
+) -> pd.DataFrame:
+    """The main effects of the 2x2 ``cells`` and their interaction on ``metric`` (primary segment), with 95%
+    intervals (the stratified bootstrap of :func:`study.analysis.inference.factorial_effects`) and for the main
+    effects the two-sided exact permutation test inside each level of the other factor
+    (:func:`stratified_permutation_p`). Columns :data:`EFFECT_COLUMNS`; ``status`` names the cells without runs."""
+    levels_a = list(dict.fromkeys(a for a, _ in cells))
+    levels_b = list(dict.fromkeys(b for _, b in cells))
+    vals = {
+        (i + 1, j + 1): _window_values(osc_per_run, cells[(a, b)], metric)
+        for i, a in enumerate(levels_a)
+        for j, b in enumerate(levels_b)
+    }
+    finite = {k: v[np.isfinite(v)] for k, v in vals.items()}
+    names = " | ".join(
+        f"{a}, {b}: {cells[(a, b)]} ({len(finite[(i + 1, j + 1)])} runs)"
+        for i, a in enumerate(levels_a)
+        for j, b in enumerate(levels_b)
+    )
+    empty = [
+        cells[(a, b)] for i, a in enumerate(levels_a) for j, b in enumerate(levels_b) if len(finite[(i + 1, j + 1)]) < 2
+    ]
+    status = f"{WAITING}: {', '.join(empty)}" if empty else "tested"
+    point, ci = inf.factorial_effects(finite, reps, sub_state(random_state, "effects"))
+    p_a = stratified_permutation_p(
+        [(finite[(2, 1)], finite[(1, 1)]), (finite[(2, 2)], finite[(1, 2)])], "two-sided", sub_state(random_state, "a")
+    )
+    p_b = stratified_permutation_p(
+        [(finite[(1, 2)], finite[(1, 1)]), (finite[(2, 2)], finite[(2, 1)])], "two-sided", sub_state(random_state, "b")
+    )
+    labels = (
+        f"collection: {levels_a[1]} - {levels_a[0]}",
+        f"objective: {levels_b[1]} - {levels_b[0]}",
+        "interaction: change of the collection effect from the learned to the fixed objective",
+    )
+    rows = []
+    for k, (eff, label, p) in enumerate(
+        zip(("collection", "objective", "interaction"), labels, (p_a, p_b, math.nan), strict=True)
+    ):
+        rows.append(
+            {
+                "effect": eff,
+                "label": label,
+                "value": float(point[k]),
+                "ci_low": float(ci[0, k]),
+                "ci_high": float(ci[1, k]),
+                "p_value": p,
+                "cells": names,
+                "status": status,
+            }
+        )
+    return pd.DataFrame(rows, columns=list(EFFECT_COLUMNS))
+
+
+def declared_predictions(comparisons: Sequence[Any]) -> dict[tuple[str, str], dict[str, str]]:
+    """(variant, baseline) -> {account: predicted direction} of every comparison that declares ``accounts``."""
+    out = {}
+    for c in comparisons:
+        acc = dict(getattr(c, "accounts", ()) or ())
+        if acc:
+            out[(c.variant, c.baseline)] = acc
+    return out
+
+
+def _outcome(t: inf.ComparisonTest, predicted: str) -> tuple[float, float]:
+    """(p of the test that makes the contrast agree, p of the test that makes it against) before correction."""
+    if predicted == "same":
+        return t.p_equivalence, t.p_two_sided
+    return t.p_predicted, t.p_equivalence
+
+
+def accounts_2x2(
+    osc_per_run: pd.DataFrame,
+    predictions: Mapping[tuple[str, str], Mapping[str, str]],
+    reps: int,
+    random_state: RandomState,
+    margin: float,
+    contrasts: Sequence[tuple[str, str]] = ARM_CONTRASTS,
+) -> pd.DataFrame:
+    """Per account and arm contrast (variant minus baseline, short-term risk over the common window): the declared
+    prediction, the observed difference with its interval and tests, the contrast's outcome and the account's
+    verdict by :data:`ACCOUNT_RULE`. ``predictions``: :func:`declared_predictions`. Columns
+    :data:`ACCOUNT_COLUMNS`; a contrast without runs on both sides gives the verdict :data:`WAITING`."""
+    tests = {}
+    for v, b in contrasts:
+        x, y = _window_values(osc_per_run, v), _window_values(osc_per_run, b)
+        tests[(v, b)] = (x, y)
+    rows = []
+    for account in ACCOUNTS:
+        acc_rows = []
+        for v, b in contrasts:
+            pred = dict(predictions.get((v, b), {})).get(account, "")
+            x, y = tests[(v, b)]
+            direction = pred if pred in ("higher", "lower") else "two-sided"
+            t = inf.compare(x, y, direction, reps, sub_state(random_state, account, v, b), margin)
+            p_agree, p_against = _outcome(t, pred) if pred in ("higher", "lower", "same") else (math.nan, math.nan)
+            acc_rows.append(
+                {
+                    "account": account,
+                    "contrast": f"{v} - {b}",
+                    "variant": v,
+                    "baseline": b,
+                    "predicted": pred or "not declared",
+                    "n_runs": t.n,
+                    "n_runs_baseline": t.m,
+                    "difference": t.difference,
+                    "ci_low": t.ci_low,
+                    "ci_high": t.ci_high,
+                    "p_deciding": p_agree,
+                    "p_against": p_against,
+                    "_t": t,
+                }
+            )
+        judged = [r for r in acc_rows if r["predicted"] in ("higher", "lower", "same")]
+        for r, pa, pg in zip(
+            judged,
+            holm([r["p_deciding"] for r in judged]),
+            holm([r["p_against"] for r in judged]),
+            strict=True,
+        ):
+            r["p_holm"], r["p_against_holm"] = pa, pg
+        outcomes = []
+        for r in acc_rows:
+            t = r.pop("_t")
+            r.setdefault("p_holm", math.nan)
+            r.setdefault("p_against_holm", math.nan)
+            pred = r["predicted"]
+            if pred not in ("higher", "lower", "same"):
+                r["outcome"] = NOT_JUDGED
+                continue
+            if min(t.n, t.m) < 2:
+                r["outcome"] = WAITING
+            else:
+                lo, hi = t.ci_low, t.ci_high
+                below, above = hi < 0, lo > 0
+                if pred == "same":
+                    agree = r["p_holm"] < LEVEL
+                    against = r["p_against_holm"] < LEVEL and (below or above)
+                else:
+                    on_side, other = (below, above) if pred == "lower" else (above, below)
+                    agree = r["p_holm"] < LEVEL and on_side
+                    against = other or r["p_against_holm"] < LEVEL
+                r["outcome"] = "against" if against else ("agrees" if agree else "unclear")
+            outcomes.append(r["outcome"])
+        if not outcomes:
+            verdict = NOT_JUDGED
+        elif "against" in outcomes:
+            verdict = CONTRADICTED
+        elif WAITING in outcomes:
+            verdict = WAITING
+        elif all(o == "agrees" for o in outcomes):
+            verdict = SUPPORTED
+        else:
+            verdict = NOT_SEPARATED
+        for r in acc_rows:
+            r["verdict"] = verdict
+        rows += acc_rows
+    return pd.DataFrame(rows, columns=list(ACCOUNT_COLUMNS))
+
+
+# -- the dose-responses -------------------------------------------------------------------------------------------
+DOSE_COLUMNS = ("family", "variant", "dose", "late_diagnostic", "late_value", "value", "ci_low", "ci_high", "n_runs")
+
+
+def dose_of(family: str, cfg: Mapping[str, Any]) -> float:
+    """A run's dose in ``family``'s own unit, from its config: the fixed temperature (``alpha_init`` with
+    ``learn_alpha`` false), the target entropy (unset: :data:`DEFAULT_TARGET_ENTROPY`) with a learned temperature,
+    or the episodes of history the buffer holds (capacity / entries per episode, at most the run's episodes;
+    'final' relabeling with stored copies puts two entries per collected step). NaN when the config does not fit."""
+    if family.startswith("fixed temperature"):
+        return float(cfg["alpha_init"]) if cfg.get("learn_alpha") is False and "alpha_init" in cfg else math.nan
+    if family.startswith("target entropy"):
+        if cfg.get("learn_alpha") is not True:
+            return math.nan
+        te = cfg.get("target_entropy")
+        return DEFAULT_TARGET_ENTROPY if te is None else float(te)
+    if family.startswith("history"):
+        try:
+            per_step = 2 if cfg.get("her") == "final" and not cfg.get("her_sampling", False) else 1
+            held = float(cfg["buffer_size"]) / (float(cfg["max_episode_steps"]) * per_step)
+            return min(held, float(cfg["episodes"]))
+        except (KeyError, TypeError, ValueError):
+            return math.nan
+    raise ValueError(f"unknown dose family {family!r}; use one of {sorted(DOSE_FAMILIES)}")
+
+
+def dose_tables(
+    osc_per_run: pd.DataFrame,
+    late: pd.DataFrame,
+    configs: Mapping[tuple[str, int], Mapping[str, Any]],
+    reps: int,
+    random_state: RandomState,
+    families: Mapping[str, Sequence[str]] = DOSE_FAMILIES,
+) -> pd.DataFrame:
+    """Per family and variant with runs: its dose (the median over its runs' configs), the late mean of the
+    family's diagnostic (:data:`DOSE_LATE`), and the mean short-term risk over the common window with its 95%
+    interval (rliable). Columns :data:`DOSE_COLUMNS`; variants without runs are left out."""
+    rows = []
+    w = osc_per_run[osc_per_run["segment"] == osc.PRIMARY_SEGMENT]
+    for fam, variants in families.items():
+        diag = DOSE_LATE.get(fam, "")
+        for v in variants:
+            seeds = [s for (vv, s) in configs if vv == v]
+            if not seeds:
+                continue
+            doses = [dose_of(fam, configs[(v, s)]) for s in seeds]
+            vals = w.loc[w["variant"] == v, "short_term_risk"].to_numpy(float)
+            finite = vals[np.isfinite(vals)]
+            lo = hi = math.nan
+            if len(finite) >= 2:
+                _, ci = interval_estimates(
+                    {"m": finite[:, None]}, lambda a: a.mean(0), reps, sub_state(random_state, fam, v)
+                )
+                lo, hi = float(ci["m"][0][0]), float(ci["m"][1][0])
+            lv = late.loc[late["variant"] == v, diag].to_numpy(float) if diag in late else np.array([])
+            rows.append(
+                {
+                    "family": fam,
+                    "variant": v,
+                    "dose": float(np.nanmedian(doses)) if np.isfinite(doses).any() else math.nan,
+                    "late_diagnostic": diag,
+                    "late_value": float(np.nanmean(lv)) if np.isfinite(lv).any() else math.nan,
+                    "value": float(finite.mean()) if len(finite) else math.nan,
+                    "ci_low": lo,
+                    "ci_high": hi,
+                    "n_runs": len(finite),
+                }
+            )
+    return pd.DataFrame(rows, columns=list(DOSE_COLUMNS))
+
+
+# -- thresholds ---------------------------------------------------------------------------------------------------
+THRESHOLD_RUN_COLUMNS = ("variant", "seed", "criterion", "threshold_cm", "mean_success", "short_term_risk", "drop_rate")
+THRESHOLD_COLUMNS = (
+    "variant",
+    "criterion",
+    "threshold_cm",
+    "mean_success",
+    "short_term_risk",
+    "ci_low",
+    "ci_high",
+    "drop_rate",
+    "n_runs",
+)
+
+
+def success_curves(goals: pd.DataFrame, thresholds_cm: Sequence[float] = THRESHOLDS_CM) -> pd.DataFrame:
+    """Per run and evaluation, the share of test goals that succeed at each threshold (final distance below it)
+    and at any step (minimum distance below 5 cm). Columns variant, seed, episode, then one per criterion: the
+    threshold in cm as text ('2.5', ...) and :data:`ANY_STEP`."""
+    g = goals.copy()
+    for t in thresholds_cm:
+        g[f"{t:g}"] = (g["final_distance"] < t / 100).astype(float)
+    g[ANY_STEP] = (g["min_distance"] < SUCCESS_M).astype(float)
+    cols = [f"{t:g}" for t in thresholds_cm] + [ANY_STEP]
+    return g.groupby(["variant", "seed", "episode"], sort=False)[cols].mean().reset_index()
+
+
+def threshold_tables(
+    goals: pd.DataFrame,
+    converged: set[tuple[str, int]],
+    window: tuple[int, int],
+    variants: Sequence[str],
+    reps: int,
+    random_state: RandomState,
+    thresholds_cm: Sequence[float] = THRESHOLDS_CM,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The oscillation at every threshold, on the ``converged`` runs (converged at the protocol's 5 cm by the
+    window's start): per run and criterion over the evaluations of the common ``window``, the mean success, the
+    short-term risk and the drop rate of the success curve at that criterion; per variant, their means with the
+    risk's 95% interval (rliable, one bootstrap per variant over every criterion).
+
+    Returns (per run: :data:`THRESHOLD_RUN_COLUMNS`, per variant: :data:`THRESHOLD_COLUMNS`)."""
+    per: list[dict[str, Any]] = []
+    if len(goals):
+        curves = success_curves(goals, thresholds_cm)
+        crit = [(FINAL, float(t), f"{t:g}") for t in thresholds_cm] + [(ANY_STEP, SUCCESS_M * 100, ANY_STEP)]
+        for (v, s), c in curves.groupby(["variant", "seed"], sort=False):
+            if (v, int(s)) not in converged:
+                continue
+            c = c.sort_values("episode")
+            c = c[osc.in_window(c["episode"].to_numpy(), window)]
+            for name, thr, col in crit:
+                x = c[col].to_numpy(float)
+                per.append(
+                    {
+                        "variant": v,
+                        "seed": int(s),
+                        "criterion": name,
+                        "threshold_cm": thr,
+                        "mean_success": float(x.mean()) if len(x) else math.nan,
+                        "short_term_risk": osc.short_term_risk(x),
+                        "drop_rate": osc.drop_rate(x),
+                    }
+                )
+    per_df = pd.DataFrame(per, columns=list(THRESHOLD_RUN_COLUMNS))
+    agg = []
+    for v in variants:
+        d = per_df[per_df["variant"] == v]
+        if d.empty:
+            continue
+        keys = list(dict.fromkeys(zip(d["criterion"], d["threshold_cm"], strict=True)))
+        wide = d.pivot_table(index="seed", columns=["criterion", "threshold_cm"], values="short_term_risk", sort=False)
+        wide = wide[keys].dropna()
+        lo = hi = np.full(len(keys), np.nan)
+        if len(wide) >= 2:
+            _, ci = interval_estimates(
+                {"r": wide.to_numpy(float)}, lambda a: a.mean(0), reps, sub_state(random_state, v)
+            )
+            lo, hi = ci["r"][0], ci["r"][1]
+        for k, (name, thr) in enumerate(keys):
+            e = d[(d["criterion"] == name) & (d["threshold_cm"] == thr)]
+            r = e["short_term_risk"].to_numpy(float)
+            agg.append(
+                {
+                    "variant": v,
+                    "criterion": name,
+                    "threshold_cm": thr,
+                    "mean_success": float(e["mean_success"].mean()),
+                    "short_term_risk": float(np.nanmean(r)) if np.isfinite(r).any() else math.nan,
+                    "ci_low": float(lo[k]),
+                    "ci_high": float(hi[k]),
+                    "drop_rate": float(e["drop_rate"].mean()),
+                    "n_runs": int(np.isfinite(r).sum()),
+                }
+            )
+    return per_df, pd.DataFrame(agg, columns=list(THRESHOLD_COLUMNS))
+
+
+# -- drop anatomy -------------------------------------------------------------------------------------------------
+def test_seeds(run_seed: int, n: int) -> list[int]:
+    """The reset seeds of a run's ``n`` fixed test episodes: the rule of ``study.envs.test_seeds`` (the analysis
+    reads files only and does not import the environment)."""
+    return [int(s) for s in np.random.SeedSequence([run_seed, TEST_SEED_TAG]).generate_state(n)]
+
+
+def goal_offsets(run_seed: int, n: int) -> np.ndarray:
+    """``(n, 3)`` positions (m) of a run's test goals relative to the gripper's initial position: FetchReach's
+    reset draws the goal's offset uniformly in +-:data:`TARGET_RANGE_M` from a generator seeded with the reset
+    seed (gymnasium's ``np_random``: PCG64 over ``SeedSequence(seed)``), before any other draw."""
+    out = np.empty((n, 3))
+    for i, s in enumerate(test_seeds(run_seed, n)):
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(s)))
+        out[i] = rng.uniform(-TARGET_RANGE_M, TARGET_RANGE_M, size=3)
+    return out
+
+
+DROP_COLUMNS = (
+    "variant",
+    "seed",
+    "episode",
+    "success_before",
+    "success_at",
+    "n_goals",
+    "frac_changed",
+    "frac_lost",
+    "frac_gained",
+    "median_before_cm",
+    "median_at_cm",
+    "median_shift_cm",
+    "kept_rise_cm",
+    "lost_rise_cm",
+    "shift_ratio",
+    "lost_near_frac",
+    "lost_spread_ratio",
+    "kind",
+)
+GOAL_FAILURE_COLUMNS = ("variant", "seed", "goal", "x_cm", "y_cm", "z_cm", "n_drops", "n_lost", "median_distance_cm")
+
+
+def _mean_pairwise(p: np.ndarray) -> float:
+    if len(p) < 2:
+        return math.nan
+    d = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(-1))
+    return float(d[np.triu_indices(len(p), 1)].mean())
+
+
+def drop_anatomy(
+    goals: pd.DataFrame, converged: set[tuple[str, int]], window: tuple[int, int]
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Every drop of a converged run's common window, from the per-goal file: between the previous evaluation and
+    the drop, the share of goals that change success (lost and gained), the median per-goal final distance before
+    and at the drop and its shift, the median rise of the kept goals' and of the lost goals' distances and their
+    ratio, the share of lost goals that are near misses (below :data:`NEAR_FACTOR` x 5 cm),
+    the lost goals' spread (mean pairwise distance of their positions over that of all test goals: about 1 when
+    the failures are spread like the goals, small when they lie in one region) and the kind by :data:`DROP_RULE`.
+
+    Per goal of every converged run with drops: its position (:func:`goal_offsets`, cm), at how many of the
+    run's drops it was lost, and its median final distance over the window. Returns (drops:
+    :data:`DROP_COLUMNS`, goals: :data:`GOAL_FAILURE_COLUMNS`)."""
+    drops, per_goal = [], []
+    for (v, s), g in goals.groupby(["variant", "seed"], sort=False):
+        if (v, int(s)) not in converged:
+            continue
+        wide = g.pivot_table(index="goal", columns="episode", values="final_distance").sort_index(axis=1)
+        eps = wide.columns.to_numpy()
+        succ = (wide < SUCCESS_M).mean(axis=0).to_numpy(float)
+        pos = goal_offsets(int(s), len(wide)) * 100
+        all_spread = _mean_pairwise(pos)
+        n_lost = np.zeros(len(wide), int)
+        n_drops = 0
+        for t in osc.drop_indices(succ):
+            if not (window[0] <= eps[t] <= window[1] and window[0] <= eps[t - 1]):
+                continue
+            before, at = wide.iloc[:, t - 1].to_numpy(float), wide.iloc[:, t].to_numpy(float)
+            ok0, ok1 = before < SUCCESS_M, at < SUCCESS_M
+            lost, gained = ok0 & ~ok1, ~ok0 & ok1
+            n_lost += lost
+            n_drops += 1
+            shift = 100 * (np.median(at) - np.median(before))
+            kept = ok0 & ok1
+            kept_rise = float(100 * np.median(at[kept] - before[kept])) if kept.any() else math.nan
+            lost_rise = float(100 * np.median(at[lost] - before[lost])) if lost.any() else math.nan
+            ratio = kept_rise / lost_rise if lost.any() and kept.any() and lost_rise > 0 else math.nan
+            kind = SHIFT if (not kept.any()) or (math.isfinite(ratio) and ratio >= SHIFT_RATIO - 1e-9) else FEW
+            drops.append(
+                {
+                    "variant": v,
+                    "seed": int(s),
+                    "episode": int(eps[t]),
+                    "success_before": float(ok0.mean()),
+                    "success_at": float(ok1.mean()),
+                    "n_goals": len(at),
+                    "frac_changed": float((ok0 != ok1).mean()),
+                    "frac_lost": float(lost.mean()),
+                    "frac_gained": float(gained.mean()),
+                    "median_before_cm": float(100 * np.median(before)),
+                    "median_at_cm": float(100 * np.median(at)),
+                    "median_shift_cm": float(shift),
+                    "kept_rise_cm": kept_rise,
+                    "lost_rise_cm": lost_rise,
+                    "shift_ratio": ratio,
+                    "lost_near_frac": float((at[lost] < NEAR_FACTOR * SUCCESS_M).mean()) if lost.any() else math.nan,
+                    "lost_spread_ratio": _mean_pairwise(pos[lost]) / all_spread if lost.sum() >= 2 else math.nan,
+                    "kind": kind,
+                }
+            )
+        if not n_drops:
+            continue
+        in_win = osc.in_window(eps, window)
+        med = 100 * np.median(wide.to_numpy(float)[:, in_win], axis=1)
+        for i, goal in enumerate(wide.index):
+            per_goal.append(
+                {
+                    "variant": v,
+                    "seed": int(s),
+                    "goal": int(goal),
+                    "x_cm": float(pos[i, 0]),
+                    "y_cm": float(pos[i, 1]),
+                    "z_cm": float(pos[i, 2]),
+                    "n_drops": n_drops,
+                    "n_lost": int(n_lost[i]),
+                    "median_distance_cm": float(med[i]),
+                }
+            )
+    return pd.DataFrame(drops, columns=list(DROP_COLUMNS)), pd.DataFrame(per_goal, columns=list(GOAL_FAILURE_COLUMNS))
+
+
+# -- predictors ---------------------------------------------------------------------------------------------------
+PREDICTOR_RUN_COLUMNS = ("variant", "seed", "short_term_risk", *PREDICTORS)
+PREDICTOR_COLUMNS = ("predictor", "column", "scope", "n", "rho", "p_value", "p_holm", "n_runs", "n_runs_skipped")
+
+
+def predictor_runs(
+    evaluations: pd.DataFrame, osc_per_run: pd.DataFrame, late: pd.DataFrame, converged_success: float = 0.99
+) -> pd.DataFrame:
+    """Per run: its short-term risk over the common window and every predictor of :data:`PREDICTORS` (NaN where
+    the run lacks the column). The margin is 5 cm minus the mean over the run's converged evaluations (success >=
+    ``converged_success``) of evals.csv's ``mean_final_distance``, in cm. Columns :data:`PREDICTOR_RUN_COLUMNS`."""
+    risk = osc_per_run[osc_per_run["segment"] == osc.PRIMARY_SEGMENT].set_index(["variant", "seed"])["short_term_risk"]
+    late_i = late.set_index(["variant", "seed"]) if len(late) else late
+    rows = []
+    for (v, s), g in evaluations.groupby(["variant", "seed"], sort=False):
+        key = (v, int(s))
+        conv = g[g["success_rate"] >= converged_success - 1e-9]
+        d = pd.to_numeric(conv["mean_final_distance"], errors="coerce").to_numpy(float)
+        d = d[np.isfinite(d)]
+        row: dict[str, Any] = {"variant": v, "seed": int(s), "short_term_risk": float(risk.get(key, math.nan))}
+        for name, col in PREDICTORS.items():
+            if name == MARGIN_PREDICTOR:
+                row[name] = 100 * SUCCESS_M - 100 * float(d.mean()) if len(d) else math.nan
+            elif len(late) and col in late_i.columns and key in late_i.index:
+                row[name] = float(late_i.at[key, col])
+            else:
+                row[name] = math.nan
+        rows.append(row)
+    return pd.DataFrame(rows, columns=list(PREDICTOR_RUN_COLUMNS))
+
+
+def predictor_tables(runs: pd.DataFrame, random_state: RandomState) -> pd.DataFrame:
+    """Spearman correlation of each predictor with the short-term risk over the runs that have both: over the
+    variants' medians (permutation p over the variants) and within variants (the risks permuted among the runs of
+    each variant only: :func:`study.analysis.margin.within_variant_test`); Holm over the predictors of a scope.
+    ``n``: variants, or variants that count within. Columns :data:`PREDICTOR_COLUMNS`."""
+    rows = []
+    for name, col in PREDICTORS.items():
+        ok = np.isfinite(runs[name].to_numpy(float)) & np.isfinite(runs["short_term_risk"].to_numpy(float))
+        d = runs[ok]
+        skipped = int((~np.isfinite(runs[name].to_numpy(float))).sum())
+        med = d.groupby("variant", sort=False)[[name, "short_term_risk"]].median()
+        x, y = med[name].to_numpy(float), med["short_term_risk"].to_numpy(float)
+        rho = mg._spearman(x, y)
+        p = mg._spearman_test(x, y, sub_state(random_state, name, "medians")) if math.isfinite(rho) else math.nan
+        base = {"predictor": name, "column": col, "n_runs": len(d), "n_runs_skipped": skipped}
+        rows.append(base | {"scope": "variant medians", "n": len(med), "rho": rho, "p_value": p})
+        wr, wp, k = mg.within_variant_test(
+            d[name].to_numpy(float),
+            d["short_term_risk"].to_numpy(float),
+            d["variant"].to_numpy(),
+            sub_state(random_state, name, "within"),
+        )
+        rows.append(base | {"scope": "within variants", "n": k, "rho": wr, "p_value": wp})
+    out = pd.DataFrame(rows)
+    out["p_holm"] = np.nan
+    for _, g in out.groupby("scope", sort=False):
+        out.loc[g.index, "p_holm"] = holm(g["p_value"].to_numpy(float))
+    return out[list(PREDICTOR_COLUMNS)]
+
+
+# -- skipped runs -------------------------------------------------------------------------------------------------
+ANALYSIS_NEEDS: dict[str, tuple[str, ...]] = {
+    "thresholds": (EVAL_GOALS_FILE,),
+    "drop anatomy": (EVAL_GOALS_FILE,),
+    "predictor: behaviour entropy": ("behaviour_entropy",),
+    "predictor: boundary-data share": ("boundary_frac",),
+}
+"""What each analysis needs beyond the v2 run files (the others need only evals.csv and train.csv)."""
+SKIPPED_COLUMNS = ("analysis", "needs", "variant", "n_skipped", "seeds_skipped", "n_used")
+
+
+def skipped_table(inst: Instruments, variants: Sequence[str]) -> pd.DataFrame:
+    """Per analysis of :data:`ANALYSIS_NEEDS` and variant with usable runs: how many runs it skips for lacking a
+    column or file it needs (and their seeds) and how many it uses. Only rows that skip a run. Columns
+    :data:`SKIPPED_COLUMNS`."""
+    rows = []
+    for analysis, needs in ANALYSIS_NEEDS.items():
+        for v in variants:
+            seeds = sorted(s for (vv, s) in inst.missing if vv == v)
+            lacking = [s for s in seeds if any(not inst.has(v, s, n) for n in needs)]
+            if lacking:
+                rows.append(
+                    {
+                        "analysis": analysis,
+                        "needs": ", ".join(needs),
+                        "variant": v,
+                        "n_skipped": len(lacking),
+                        "seeds_skipped": " ".join(map(str, lacking)),
+                        "n_used": len(seeds) - len(lacking),
+                    }
+                )
+    return pd.DataFrame(rows, columns=list(SKIPPED_COLUMNS))
+
+
+# -- everything ---------------------------------------------------------------------------------------------------
+TABLES = (
+    "mechanism_effects",
+    "mechanism_accounts",
+    "mechanism_doses",
+    "mechanism_thresholds",
+    "mechanism_threshold_runs",
+    "mechanism_drops",
+    "mechanism_goal_failures",
+    "mechanism_predictors",
+    "mechanism_predictor_runs",
+    "mechanism_skipped",
+)
+"""The tables :func:`tables` returns (each written to ``report/data/<name>.csv``)."""
+
+
+def tables(
+    data: Any,
+    evaluations: pd.DataFrame,
+    osc_per_run: pd.DataFrame,
+    reps: int,
+    seed: Any,
+    margin: float,
+    instruments: Instruments | None = None,
+) -> dict[str, pd.DataFrame]:
+    """Every table of :data:`TABLES` for the usable runs of ``data`` (a :class:`study.analysis.tables.StudyData`),
+    from the report's evaluations and per-run oscillation tables. ``seed(name)`` gives each table's random state
+    (``analyze``'s :func:`study.analysis.stats.table_seed`); ``margin``: the equivalence margin of the short-term
+    risk. The instruments are read from the run folders unless given."""
+    design = data.design
+    keys = [(str(v), int(s)) for v, s in data.runs[["variant", "seed"]].itertuples(index=False)]
+    inst = instruments or read_instruments({k: design.run_dir(*k) for k in keys})
+    window = tuple(int(e) for e in design.window)
+    conv = converged_runs(osc_per_run)
+    train = data.train
+    new = [c for c in TRAIN_INSTRUMENTS if c not in train.columns]
+    if new and len(inst.train):
+        train = train.merge(
+            inst.train[["variant", "seed", "episode", *new]], on=["variant", "seed", "episode"], how="left"
+        )
+    cols = sorted({c for c in (*PREDICTORS.values(), *DOSE_LATE.values()) if c in train.columns})
+    late = late_means(train, cols)
+    out = {
+        "mechanism_effects": effects_2x2(osc_per_run, reps, seed("mechanism_effects")),
+        "mechanism_accounts": accounts_2x2(
+            osc_per_run,
+            declared_predictions(design.declared_comparisons),
+            reps,
+            seed("mechanism_accounts"),
+            margin,
+        ),
+        "mechanism_doses": dose_tables(osc_per_run, late, inst.configs, reps, seed("mechanism_doses")),
+    }
+    goals = inst.goals[[k in conv for k in zip(inst.goals["variant"], inst.goals["seed"], strict=True)]]
+    out["mechanism_threshold_runs"], out["mechanism_thresholds"] = threshold_tables(
+        goals, conv, window, list(data.variants), reps, seed("mechanism_thresholds")
+    )
+    out["mechanism_drops"], out["mechanism_goal_failures"] = drop_anatomy(goals, conv, window)
+    pr = predictor_runs(evaluations, osc_per_run, late)
+    out["mechanism_predictor_runs"] = pr
+    out["mechanism_predictors"] = predictor_tables(pr, seed("mechanism_predictors"))
+    out["mechanism_skipped"] = skipped_table(inst, list(data.variants))
+    return {k: out[k] for k in TABLES}
