@@ -15,7 +15,7 @@ import pandas as pd
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import events as ev_mod
-from study.analysis import margin, noise
+from study.analysis import margin, mechanism, noise
 from study.analysis import oscillation as osc
 from study.analysis import reachability as reach
 from study.analysis import stats as st
@@ -252,6 +252,7 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     t["margin_account"] = margin.final_distance_table(t["evaluations"], o)
     t["margin_correlations"] = margin.correlations(t["margin_account"], seed("margin_correlations"))
     t["margin_drops"] = margin.drop_trajectory(t["evaluations"], BASE_VARIANT)
+    t.update(mechanism.tables(data, t["evaluations"], o, reps, seed, res.margin))
 
     windows = ev_mod.event_windows(data.evals, data.train, window)
     t["event_aligned"] = ev_mod.event_effects(windows, res.interval, reps, seed("event_aligned"))

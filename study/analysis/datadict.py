@@ -577,6 +577,194 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
 }
 
 
+_RISK = ("fraction", "short-term risk (CVaR of the worst 20% of drops) over the common window")
+FILES.update(
+    {
+        "mechanism_effects.csv": (
+            "The collection x objective 2x2 (core, wide_collect, fixed_alpha_narrow, fixed_alpha) on the short-term "
+            "risk over the common window: the two main effects and their interaction.",
+            {
+                "effect": ("-", "`collection`, `objective` or `interaction`"),
+                "label": ("-", "the effect in words (second level minus first)"),
+                "value": (
+                    "fraction",
+                    "the effect: a difference of cell means (interaction: a difference of differences)",
+                ),
+                "ci_low": ("fraction", "95% percentile bootstrap interval, the runs of each cell resampled (rliable)"),
+                "ci_high": ("fraction", "upper end of that interval"),
+                "p_value": (
+                    "probability",
+                    "two-sided exact permutation test of a main effect, labels permuted inside each level of the "
+                    "other factor; empty for the interaction",
+                ),
+                "cells": ("-", "levels, variant and runs with a value of every cell"),
+                "status": ("-", "`tested`, or the cells waiting for runs (fewer than two with a value)"),
+            },
+        ),
+        "mechanism_accounts.csv": (
+            "Each account's declared prediction (designs/comparisons.toml, `accounts`) for the collection arms "
+            "against their baselines, the observed contrast and the account's verdict (rule in the report).",
+            {
+                "account": ("-", "`margin`, `coverage` or `objective`"),
+                "contrast": ("-", "variant - baseline"),
+                "variant": _V,
+                "baseline": _V,
+                "predicted": ("-", "`higher`, `lower`, `same`, `follows margin` or `not declared`"),
+                "n_runs": ("runs", "runs of the variant with a short-term risk"),
+                "n_runs_baseline": ("runs", "runs of the baseline with one"),
+                "difference": ("fraction", "mean short-term risk of the variant minus the baseline's"),
+                "ci_low": ("fraction", "95% percentile bootstrap interval of the difference, lower end"),
+                "ci_high": ("fraction", "upper end of that interval"),
+                "p_deciding": (
+                    "probability",
+                    "the test that makes the contrast agree: one-sided exact permutation in the predicted direction, "
+                    "or the TOST of equivalence for `same`",
+                ),
+                "p_holm": ("probability", "p_deciding, Holm-corrected over the account's contrasts"),
+                "p_against": (
+                    "probability",
+                    "the test that makes it against: the TOST of equivalence for a direction, the two-sided "
+                    "permutation test for `same`",
+                ),
+                "p_against_holm": ("probability", "p_against, Holm-corrected over the account's contrasts"),
+                "outcome": ("-", "`agrees`, `against`, `unclear`, `waiting for runs` or `not judged here`"),
+                "verdict": ("-", "the account's: `supported`, `contradicted`, `not separated`, `waiting for runs`"),
+            },
+        ),
+        "mechanism_doses.csv": (
+            "The short-term risk against each dose family's own factor (fixed alpha, target entropy, history in "
+            "episodes), the dose read from the runs' configs.",
+            {
+                "family": ("-", "the factor and its unit"),
+                "variant": _V,
+                "dose": (
+                    "as the factor",
+                    "median over the variant's runs of the dose in its config (history: buffer entries / entries per "
+                    "episode, two per step with stored 'final' copies, at most the run's episodes)",
+                ),
+                "late_diagnostic": ("-", "the train.csv diagnostic shown beside the dose"),
+                "late_value": ("as the diagnostic", "its mean over the last 100 episodes, mean over runs"),
+                "value": _RISK,
+                "ci_low": _CI_LO,
+                "ci_high": _CI_HI,
+                "n_runs": _N,
+            },
+        ),
+        "mechanism_thresholds.csv": (
+            "The oscillation at every success threshold, from eval_goals.csv, on the runs converged at 5 cm by the "
+            "window's start: means over runs per variant.",
+            {
+                "variant": _V,
+                "criterion": ("-", "`final step` (final distance < threshold) or `any step` (minimum distance < 5 cm)"),
+                "threshold_cm": ("cm", "the threshold"),
+                "mean_success": ("fraction", "success at that criterion over the window's evaluations, mean over runs"),
+                "short_term_risk": _RISK,
+                "ci_low": _CI_LO,
+                "ci_high": _CI_HI,
+                "drop_rate": ("per evaluation", "falls of >= 10 points per evaluation interval, mean over runs"),
+                "n_runs": _N,
+            },
+        ),
+        "mechanism_threshold_runs.csv": (
+            "Per run of mechanism_thresholds.csv: its success curve's summaries at every criterion.",
+            {
+                "variant": _V,
+                "seed": _S,
+                "criterion": ("-", "`final step` or `any step`"),
+                "threshold_cm": ("cm", "the threshold"),
+                "mean_success": ("fraction", "mean success over the window's evaluations"),
+                "short_term_risk": _RISK,
+                "drop_rate": ("per evaluation", "falls of >= 10 points per evaluation interval"),
+            },
+        ),
+        "mechanism_drops.csv": (
+            "Every drop of a converged run's common window, dissected goal by goal (eval_goals.csv): against the "
+            "previous evaluation.",
+            {
+                "variant": _V,
+                "seed": _S,
+                "episode": ("episodes", "the evaluation that dropped"),
+                "success_before": ("fraction", "success at the previous evaluation"),
+                "success_at": ("fraction", "success at the drop"),
+                "n_goals": ("goals", "test goals"),
+                "frac_changed": ("fraction", "goals whose success differs between the two evaluations"),
+                "frac_lost": ("fraction", "goals that succeeded before and fail at the drop"),
+                "frac_gained": ("fraction", "goals that failed before and succeed at the drop"),
+                "median_before_cm": ("cm", "median per-goal final distance before"),
+                "median_at_cm": ("cm", "median per-goal final distance at the drop"),
+                "median_shift_cm": ("cm", "median_at_cm - median_before_cm"),
+                "kept_rise_cm": ("cm", "median rise of the final distance of the goals that succeed at both"),
+                "lost_rise_cm": ("cm", "median rise of the final distance of the lost goals"),
+                "shift_ratio": ("-", "kept_rise_cm / lost_rise_cm"),
+                "lost_near_frac": ("fraction", "lost goals whose final distance at the drop is below 7.5 cm"),
+                "lost_spread_ratio": (
+                    "-",
+                    "mean pairwise distance of the lost goals' positions over that of all test goals (1: spread like "
+                    "the goals; small: one region); empty with fewer than two lost goals",
+                ),
+                "kind": ("-", "`shift` (shift_ratio >= 0.5, or no goal kept) or `few goals`"),
+            },
+        ),
+        "mechanism_goal_failures.csv": (
+            "Per test goal of every converged run with a drop: its position and how often drops lost it.",
+            {
+                "variant": _V,
+                "seed": _S,
+                "goal": ("-", "test episode index (eval_goals.csv `goal`)"),
+                "x_cm": ("cm", "goal position relative to the gripper's initial position, x (from the reset seed)"),
+                "y_cm": ("cm", "the same, y"),
+                "z_cm": ("cm", "the same, z"),
+                "n_drops": ("drops", "drops of the run's common window"),
+                "n_lost": ("drops", "drops at which this goal was lost"),
+                "median_distance_cm": ("cm", "median final distance over the window's evaluations"),
+            },
+        ),
+        "mechanism_predictors.csv": (
+            "Spearman correlation of each late diagnostic with the short-term risk across runs.",
+            {
+                "predictor": ("-", "the predictor"),
+                "column": ("-", "the run-file column it is computed from"),
+                "scope": ("-", "`variant medians` or `within variants`"),
+                "n": ("variants", "variants in the correlation (within: variants with >= 3 runs that count)"),
+                "rho": ("-", "Spearman correlation (within variants: mean of the per-variant correlations)"),
+                "p_value": ("probability", "two-sided permutation p-value (within variants: permuted inside each)"),
+                "p_holm": ("probability", "p_value, Holm-corrected over the predictors of the scope"),
+                "n_runs": ("runs", "runs with the predictor and a short-term risk"),
+                "n_runs_skipped": ("runs", "runs without a value of the predictor (column absent or not computable)"),
+            },
+        ),
+        "mechanism_predictor_runs.csv": (
+            "Per run: its short-term risk and every predictor of mechanism_predictors.csv.",
+            {
+                "variant": _V,
+                "seed": _S,
+                "short_term_risk": _RISK,
+                "late policy entropy": ("nats", "train.csv `entropy`, mean over the last 100 episodes"),
+                "behaviour entropy": ("nats", "train.csv `behaviour_entropy`, mean over the last 100 episodes"),
+                "boundary-data share": ("fraction", "train.csv `boundary_frac`, mean over the last 100 episodes"),
+                "sampled age": ("episodes", "train.csv `sample_age_mean`, mean over the last 100 episodes"),
+                "final-distance margin": (
+                    "cm",
+                    "5 cm minus the mean of evals.csv `mean_final_distance` over the run's evaluations with success "
+                    ">= 0.99",
+                ),
+            },
+        ),
+        "mechanism_skipped.csv": (
+            "The runs each mechanism analysis skips for lacking a column or file it needs.",
+            {
+                "analysis": ("-", "the analysis"),
+                "needs": ("-", "the column or file it needs"),
+                "variant": _V,
+                "n_skipped": ("runs", "runs of the variant without it"),
+                "seeds_skipped": ("-", "their seeds"),
+                "n_used": ("runs", "runs of the variant with it"),
+            },
+        ),
+    }
+)
+
+
 def check_documented(name: str, df: pd.DataFrame) -> None:
     """Raise if ``name`` or one of its columns is not in the dictionary."""
     if name not in FILES:

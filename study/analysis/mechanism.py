@@ -938,3 +938,167 @@ def tables(
     out["mechanism_predictors"] = predictor_tables(pr, seed("mechanism_predictors"))
     out["mechanism_skipped"] = skipped_table(inst, list(data.variants))
     return {k: out[k] for k in TABLES}
+
+
+# -- the report section -------------------------------------------------------------------------------------------
+def _ci(value: float, lo: float, hi: float, digits: int = 3) -> str:
+    from study.analysis.markdown import fmt
+
+    if not math.isfinite(value):
+        return "n/a"
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return fmt(value, digits)
+    return f"{fmt(value, digits)} [{fmt(lo, digits)}, {fmt(hi, digits)}]"
+
+
+def _waiting(variants: Sequence[str], present: set[str]) -> list[str]:
+    return [f"`{v}`" for v in variants if v not in present]
+
+
+def report_context(tables: Mapping[str, pd.DataFrame], variants: Sequence[str], figures: set[str]) -> dict[str, Any]:
+    """What the report's mechanism section shows: its tables as Markdown (None where nothing is computable yet),
+    the variants each part waits for, the rules, and the figures drawn (``figures``: their names)."""
+    from study.analysis.markdown import fmt, listing, md_table, pvalue
+
+    present = set(variants)
+    eff, acc = tables["mechanism_effects"], tables["mechanism_accounts"]
+    cells = list(COLLECTION_OBJECTIVE.values())
+    tested = bool(len(eff)) and (eff["status"] == "tested").all()
+    effects = (
+        md_table(
+            ["effect", "value [95% CI]", "p (exact permutation, two-sided)"],
+            [[r["label"], _ci(r["value"], r["ci_low"], r["ci_high"]), pvalue(r["p_value"])] for _, r in eff.iterrows()],
+        )
+        if tested
+        else None
+    )
+    accounts = md_table(
+        ["account", "contrast", "predicted", "difference [95% CI]", "outcome", "verdict"],
+        [
+            [
+                r["account"],
+                r["contrast"],
+                r["predicted"],
+                _ci(r["difference"], r["ci_low"], r["ci_high"]),
+                r["outcome"],
+                f"**{r['verdict']}**",
+            ]
+            for _, r in acc.iterrows()
+        ],
+    )
+    doses = tables["mechanism_doses"]
+    dose_rows = [
+        [
+            r["family"],
+            f"`{r['variant']}`",
+            fmt(r["dose"], 3),
+            f"{r['late_diagnostic']} {fmt(r['late_value'], 3)}",
+            _ci(r["value"], r["ci_low"], r["ci_high"]),
+            str(int(r["n_runs"])),
+        ]
+        for _, r in doses.iterrows()
+    ]
+    dose_waiting = [
+        f"{fam}: {listing(w)}" for fam, vs in DOSE_FAMILIES.items() if (w := _waiting(vs, set(doses["variant"])))
+    ]
+    thr = tables["mechanism_thresholds"]
+    thr_table = None
+    if len(thr):
+        keys = list(dict.fromkeys(zip(thr["criterion"], thr["threshold_cm"], strict=True)))
+        header = ["variant", "runs"] + [f"{t:g} cm" if c == FINAL else f"{c} ({t:g} cm)" for c, t in keys]
+        rows = []
+        for v in variants:
+            d = thr[thr["variant"] == v]
+            if d.empty:
+                continue
+            vals = {(c, t): r for c, t, r in zip(d["criterion"], d["threshold_cm"], d["short_term_risk"], strict=True)}
+            rows.append([f"`{v}`", str(int(d["n_runs"].max()))] + [fmt(vals.get(k, math.nan), 3) for k in keys])
+        thr_table = md_table(header, rows)
+    drops = tables["mechanism_drops"]
+    drop_table = None
+    if len(drops):
+        rows = []
+        for v in variants:
+            d = drops[drops["variant"] == v]
+            if d.empty:
+                continue
+            rows.append(
+                [
+                    f"`{v}`",
+                    str(len(d)),
+                    str(int((d["kind"] == SHIFT).sum())),
+                    str(int((d["kind"] == FEW).sum())),
+                    fmt(float(d["frac_changed"].median()), 2),
+                    fmt(float(d["median_shift_cm"].median()), 2),
+                    fmt(float(d["shift_ratio"].median()), 2),
+                    fmt(float(d["lost_near_frac"].median()), 2),
+                    fmt(float(d["lost_spread_ratio"].median()), 2),
+                ]
+            )
+        drop_table = md_table(
+            [
+                "variant",
+                "drops",
+                SHIFT,
+                FEW,
+                "goals changing success (median share)",
+                "median distance shift (cm)",
+                "kept / lost rise (median)",
+                "lost goals that are near misses",
+                "lost goals' spread / all goals'",
+            ],
+            rows,
+        )
+    pred = tables["mechanism_predictors"]
+    pred_table = md_table(
+        ["predictor", "computed from", "scope", "n", "Spearman rho", "p", "p (Holm)", "runs without a value"],
+        [
+            [
+                r["predictor"],
+                f"`{r['column']}`",
+                r["scope"],
+                str(int(r["n"])),
+                fmt(r["rho"], 2),
+                pvalue(r["p_value"]),
+                pvalue(r["p_holm"]),
+                str(int(r["n_runs_skipped"])),
+            ]
+            for _, r in pred.iterrows()
+        ],
+    )
+    sk = tables["mechanism_skipped"]
+    skipped = None
+    if len(sk):
+        rows = []
+        for (analysis, needs), g in sk.groupby(["analysis", "needs"], sort=False):
+            used = int(g["n_used"].sum())
+            rows.append(
+                [
+                    analysis,
+                    f"`{needs}`",
+                    f"{int(g['n_skipped'].sum())} of {int(g['n_skipped'].sum()) + used}",
+                    listing([f"`{v}`" for v in g["variant"]]),
+                ]
+            )
+        skipped = md_table(["analysis", "needs", "runs skipped", "variants"], rows)
+    return {
+        "cells": listing([f"`{v}`" for v in cells]),
+        "waiting_2x2": listing(_waiting(cells, present)),
+        "effects": effects,
+        "accounts": accounts,
+        "account_rule": ACCOUNT_RULE,
+        "doses": md_table(
+            ["factor", "variant", "dose", "late diagnostic", "short-term risk [95% CI]", "runs"], dose_rows
+        )
+        if dose_rows
+        else None,
+        "dose_waiting": dose_waiting,
+        "thresholds": thr_table,
+        "thresholds_cm": listing([f"{t:g}" for t in THRESHOLDS_CM]),
+        "drops": drop_table,
+        "drop_rule": DROP_RULE,
+        "predictors": pred_table,
+        "skipped": skipped,
+        "goals_file": EVAL_GOALS_FILE,
+        "figures": figures,
+    }

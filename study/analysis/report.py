@@ -30,6 +30,8 @@ from study.analysis import comparisons as cmp
 from study.analysis import compute, datadict, figures
 from study.analysis import findings as fi
 from study.analysis import inference as inf
+from study.analysis import mechanism as mech
+from study.analysis import mechanism_figures as mech_fig
 from study.analysis import oscillation as osc
 from study.analysis import sections as sec
 from study.analysis.analyze import SMOOTH, Results, analyze
@@ -65,6 +67,7 @@ CSV_ORDER = (
     "margin_account",
     "margin_correlations",
     "margin_drops",
+    *mech.TABLES,
     "dose_response",
     "dose_response_aggregate",
     "late_diagnostics",
@@ -194,6 +197,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "reach": ap.reachability_context(res, stage),
         "provenance": ap.provenance_context(design, data, res, reps),
         "has_fresh_stage": not t["fresh_goals"].empty,
+        "mechanism": mech.report_context(t, data.variants, mech_fig.figure_names(t)),
     }
     return ctx
 
@@ -410,6 +414,7 @@ def make_figures(res: Results, data: StudyData, stage: StageData, figdir: Path) 
                     f"dose_response_{h}",
                 )
             )
+        out += mech_fig.make_figures(t, v, colors, figdir, design_mod.BASE_VARIANT)
         curves_ev = fd["event_curves"]
         ea = t["event_aligned"]
         for variant in sec.event_variants(res):
