@@ -623,8 +623,9 @@ FILES.update(
                 "p_holm": ("probability", "p_deciding, Holm-corrected over the account's contrasts"),
                 "p_against": (
                     "probability",
-                    "the test that makes it against: the TOST of equivalence for a direction, the two-sided "
-                    "permutation test for `same`",
+                    "the test that makes it against: for a direction, the two-sided permutation test when the "
+                    "difference lies on the other side of 0, else the TOST of equivalence; for `same`, the two-sided "
+                    "permutation test",
                 ),
                 "p_against_holm": ("probability", "p_against, Holm-corrected over the account's contrasts"),
                 "outcome": ("-", "`agrees`, `against`, `unclear`, `waiting for runs` or `not judged here`"),

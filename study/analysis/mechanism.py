@@ -92,8 +92,9 @@ ACCOUNT_RULE = (
     "each arm contrast an account predicts a direction or no change for is classified. A predicted direction "
     "*agrees* when the one-sided exact permutation test in that direction gives p < 0.05 after Holm's correction "
     "over the account's contrasts and the 95% bootstrap interval of the difference excludes 0 on that side; it "
-    "is *against* when the interval excludes 0 on the other side, or when the contrast is equivalent to no change "
-    "(the TOST within the design's margin of the short-term risk, p < 0.05 after Holm). A predicted no change "
+    "is *against* when the two-sided permutation test gives p < 0.05 after Holm with the interval on the other "
+    "side of 0, or when the contrast is equivalent to no change (the TOST within the design's margin of the "
+    "short-term risk, p < 0.05 after Holm). A predicted no change "
     "agrees when the contrast is equivalent to no change (TOST, p < 0.05 after Holm) and is against when the "
     "two-sided test gives p < 0.05 after Holm and the interval excludes 0. An account is *contradicted* when "
     "any contrast is against it, *supported* when every contrast agrees, and *not separated* otherwise "
@@ -387,10 +388,13 @@ def declared_predictions(comparisons: Sequence[Any]) -> dict[tuple[str, str], di
 
 
 def _outcome(t: inf.ComparisonTest, predicted: str) -> tuple[float, float]:
-    """(p of the test that makes the contrast agree, p of the test that makes it against) before correction."""
+    """(p of the test that makes the contrast agree, p of the test that makes it against) before correction: for
+    a direction, the one-sided test in it, and the two-sided test when the difference lies on the other side of 0
+    or else the TOST of no change; for 'same', the TOST and the two-sided test."""
     if predicted == "same":
         return t.p_equivalence, t.p_two_sided
-    return t.p_predicted, t.p_equivalence
+    wrong_side = t.difference > 0 if predicted == "lower" else t.difference < 0
+    return t.p_predicted, t.p_two_sided if wrong_side else t.p_equivalence
 
 
 def accounts_2x2(
@@ -463,7 +467,8 @@ def accounts_2x2(
                 else:
                     on_side, other = (below, above) if pred == "lower" else (above, below)
                     agree = r["p_holm"] < LEVEL and on_side
-                    against = other or r["p_against_holm"] < LEVEL
+                    wrong_side = t.difference > 0 if pred == "lower" else t.difference < 0
+                    against = r["p_against_holm"] < LEVEL and (other if wrong_side else True)
                 r["outcome"] = "against" if against else ("agrees" if agree else "unclear")
             outcomes.append(r["outcome"])
         if not outcomes:
@@ -928,7 +933,8 @@ def tables(
         ),
         "mechanism_doses": dose_tables(osc_per_run, late, inst.configs, reps, seed("mechanism_doses")),
     }
-    goals = inst.goals[[k in conv for k in zip(inst.goals["variant"], inst.goals["seed"], strict=True)]]
+    keep = np.array([k in conv for k in zip(inst.goals["variant"], inst.goals["seed"], strict=True)], bool)
+    goals = inst.goals[keep]
     out["mechanism_threshold_runs"], out["mechanism_thresholds"] = threshold_tables(
         goals, conv, window, list(data.variants), reps, seed("mechanism_thresholds")
     )
