@@ -166,6 +166,9 @@ class Instruments:
     behaviour_entropy: float = -1.0
     boundary_frac: float = 0.1
     initial_q: float = -10.0
+    columns: bool = True
+    """Write the instrument columns of train.csv and evals.csv; False: only ``eval_goals.csv`` (evals.csv then has
+    this code version's columns, so that its validation accepts the run)."""
 
 
 def goal_distances(inst: Instruments, success: np.ndarray, seed: int, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -232,8 +235,9 @@ def write_run(
             row["success_rate"] = float((d < 0.05).mean())
             row["mean_final_distance"] = float(d.mean())
             row["initial_q"] = instruments.initial_q
-        eval_columns = (*EVAL_COLUMNS, "initial_q")
-        train_columns = (*TRAIN_COLUMNS, *INSTRUMENT_TRAIN_COLUMNS)
+        if instruments.columns:
+            eval_columns = (*EVAL_COLUMNS, "initial_q")
+            train_columns = (*TRAIN_COLUMNS, *INSTRUMENT_TRAIN_COLUMNS)
         goals = pd.DataFrame(
             {
                 "episode": np.repeat(eps, cfg.eval_episodes),
@@ -271,7 +275,7 @@ def write_run(
                 "per_beta": np.nan,
             }
         )
-        if instruments is not None:
+        if instruments is not None and instruments.columns:
             rows[-1] |= {
                 "behaviour_entropy": instruments.behaviour_entropy + 0.05 * rng.standard_normal(),
                 "action_std": 0.3,

@@ -18,8 +18,6 @@ from study.analysis import stats as st
 from study.analysis.analyze import evaluations_table
 from study.config import load_config
 
-SEEDS5 = (1, 2, 3, 4, 5)
-
 
 def seed(name: str) -> st.TableSeed:
     return st.table_seed(7, name)
@@ -330,3 +328,28 @@ def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):
     path.write_text(text.replace("planned = true", "planned = false", 1))
     with pytest.raises(design_mod.DesignError, match="'wide_collect' has no file"):
         design_mod.read_design(designs / "full.toml")
+
+
+def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monkeypatch):
+    from study.analysis.report import write_report
+
+    monkeypatch.setattr(design_mod, "ABLATIONS_DIR", sy.write_mechanism_ablations(tmp_path / "ablations"))
+    d = sy.synthetic_design(tmp_path, variants=("core", "large_buffer", "fixed_alpha"), seeds=(3, 10, 42))
+    for v, s in d.runs():
+        inst = None if v == "large_buffer" else sy.Instruments(drop_kind="few", columns=False)
+        sy.write_run(d, v, s, success=converged_curve(21, (15,)) if v == "core" else None, instruments=inst)
+    report = write_report(d, reps=50)
+    text = report.read_text()
+    section = text.split("## The mechanism: margin, coverage or objective")[1].split("\n## ")[0]
+    waiting = section.split("Waiting for the runs of ")[1].split(":")[0]
+    assert "`wide_collect`" in waiting and "`fixed_alpha_narrow`" in waiting and "`core`" not in waiting
+    assert "| `core` | 3 |" in section  # the threshold table
+    assert "figures/mechanism_goal_map.png" in section and "figures/mechanism_thresholds.png" in section
+    for name in ("mechanism_goal_map", "mechanism_thresholds", "mechanism_predictors"):
+        assert (report.parent / "figures" / f"{name}.png").exists()
+    skipped = section.split("**Runs skipped**")[1]
+    assert "`behaviour_entropy`" in skipped and "`large_buffer`" in skipped and "`eval_goals.csv`" in skipped
+    drops = pd.read_csv(report.parent / "data" / "mechanism_drops.csv")
+    assert len(drops) == 3 and (drops["kind"] == mech.FEW).all() and (drops["variant"] == "core").all()
+    readme = (report.parent / "data" / "README.md").read_text()
+    assert all(f"`{name}.csv`" in readme for name in mech.TABLES)

@@ -80,6 +80,7 @@ def test_sections_in_order_summary_first_and_an_appendix(study):
         "## Results",
         "## Oscillations",
         "## Hypotheses",
+        "## The mechanism: margin, coverage or objective",
         "## The paper's claims",
         "## Appendix",
     ]
