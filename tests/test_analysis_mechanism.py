@@ -350,6 +350,7 @@ def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monk
     skipped = section.split("**Runs skipped**")[1]
     assert "`behaviour_entropy`" in skipped and "`large_buffer`" in skipped and "`eval_goals.csv`" in skipped
     drops = pd.read_csv(report.parent / "data" / "mechanism_drops.csv")
-    assert len(drops) == 3 and (drops["kind"] == mech.FEW).all() and (drops["variant"] == "core").all()
+    core = drops[drops["variant"] == "core"]
+    assert len(core) == 3 and set(core["episode"]) == {75} and (drops["kind"] == mech.FEW).all()
     readme = (report.parent / "data" / "README.md").read_text()
     assert all(f"`{name}.csv`" in readme for name in mech.TABLES)

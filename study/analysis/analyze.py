@@ -35,8 +35,10 @@ LATE_COLUMNS = (
     "relabeled_frac",
     "relabel_goal_dist",
     "relabeled_reward0_frac",
+    *mechanism.LATE_INSTRUMENTS,
 )
-"""The train.csv diagnostics averaged over the last episodes of every run (manipulation checks, late levels)."""
+"""The train.csv diagnostics averaged over the last episodes of every run (manipulation checks, late levels); the
+instrument columns only where some run logs them."""
 TRAIN_PANELS = ("alpha", "entropy", "critic_loss", "actor_loss", "mean_q", "sample_age_mean")
 SMOOTH = 10
 """Rolling mean (episodes) of the training-diagnostics figure."""

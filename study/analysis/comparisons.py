@@ -69,6 +69,11 @@ DIAGNOSTIC_NAMES = {
     "relabel_goal_dist": "relabeled-goal distance to the original goal (m)",
     "relabeled_reward0_frac": "relabeled samples with reward 0",
     "buffer_fill": "buffer fill (entries)",
+    "behaviour_entropy": "behaviour entropy (nats)",
+    "action_std": "std of the collected position actions",
+    "original_reward0_frac": "original-goal samples with reward 0",
+    "boundary_frac": "sampled rows 3-7 cm from their goal",
+    "goal_energy_distance": "energy distance of relabeled goals to the env's (m)",
 }
 
 
@@ -80,8 +85,9 @@ def _hypotheses(c: Any) -> str:
 def late_means(train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPISODES) -> pd.DataFrame:
     """Per run, the mean of each of ``columns`` over its last ``last`` training episodes.
 
-    Columns: variant, seed, then ``columns`` (NaN where a run never logs the diagnostic)."""
-    cols = [c for c in columns if c in train.columns]
+    Columns: variant, seed, then those of ``columns`` that some run logs (NaN where a run never logs the
+    diagnostic; a column with no value in any run is left out)."""
+    cols = [c for c in columns if c in train.columns and pd.to_numeric(train[c], errors="coerce").notna().any()]
     rows = []
     for (variant, seed), g in train.groupby(["variant", "seed"], sort=False):
         tail = g[g["episode"] > g["episode"].max() - last]

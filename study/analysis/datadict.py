@@ -393,6 +393,21 @@ FILES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "relabeled_frac": ("fraction", "share of sampled transitions that carry a relabeled goal"),
             "relabel_goal_dist": ("m", "mean distance between the relabeled goal and the episode's original goal"),
             "relabeled_reward0_frac": ("fraction", "share of relabeled samples with reward 0 (success)"),
+            "behaviour_entropy": ("nats", "the behaviour's entropy during collection (instrumented runs only)"),
+            "action_std": ("action units", "std of the collected position actions (instrumented runs only)"),
+            "original_reward0_frac": (
+                "fraction",
+                "share of reward-0 rows among the sampled original-goal rows (instrumented runs only)",
+            ),
+            "boundary_frac": (
+                "fraction",
+                "share of sampled rows whose achieved goal is 3-7 cm from the desired goal (instrumented runs only)",
+            ),
+            "goal_energy_distance": (
+                "m",
+                "energy distance between the batch's relabeled goals and the env's goal distribution (instrumented "
+                "runs only)",
+            ),
         },
     ),
     "event_aligned.csv": (
@@ -632,6 +647,11 @@ FILES.update(
                 "verdict": ("-", "the account's: `supported`, `contradicted`, `not separated`, `waiting for runs`"),
             },
         ),
+        "mechanism_arms.csv": (
+            "As mechanism_accounts.csv, over every arm that declares account predictions (designs/comparisons.toml); "
+            "the verdict of an account is over all of its arms' contrasts.",
+            {},
+        ),
         "mechanism_doses.csv": (
             "The short-term risk against each dose family's own factor (fixed alpha, target entropy, history in "
             "episodes), the dose read from the runs' configs.",
@@ -764,6 +784,9 @@ FILES.update(
         ),
     }
 )
+
+
+FILES["mechanism_arms.csv"][1].update(FILES["mechanism_accounts.csv"][1])
 
 
 def check_documented(name: str, df: pd.DataFrame) -> None:

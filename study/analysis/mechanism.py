@@ -52,6 +52,8 @@ TRAIN_INSTRUMENTS = (
     "goal_energy_distance",
 )
 """train.csv columns logged by the instrumented runs (training-code version 3 on); older runs lack them."""
+LATE_INSTRUMENTS = ("behaviour_entropy", "action_std", "original_reward0_frac", "boundary_frac", "goal_energy_distance")
+"""The instrument columns the late diagnostics and the manipulation checks average (where some run logs them)."""
 EVAL_INSTRUMENTS = ("initial_q",)
 """evals.csv columns of the instrumented runs."""
 EVAL_GOALS_FILE = "eval_goals.csv"
@@ -884,6 +886,7 @@ def skipped_table(inst: Instruments, variants: Sequence[str]) -> pd.DataFrame:
 TABLES = (
     "mechanism_effects",
     "mechanism_accounts",
+    "mechanism_arms",
     "mechanism_doses",
     "mechanism_thresholds",
     "mechanism_threshold_runs",
@@ -930,6 +933,14 @@ def tables(
             reps,
             seed("mechanism_accounts"),
             margin,
+        ),
+        "mechanism_arms": accounts_2x2(
+            osc_per_run,
+            declared_predictions(design.declared_comparisons),
+            reps,
+            seed("mechanism_arms"),
+            margin,
+            [(c.variant, c.baseline) for c in design.declared_comparisons if c.accounts],
         ),
         "mechanism_doses": dose_tables(osc_per_run, late, inst.configs, reps, seed("mechanism_doses")),
     }
@@ -992,6 +1003,22 @@ def report_context(tables: Mapping[str, pd.DataFrame], variants: Sequence[str], 
             for _, r in acc.iterrows()
         ],
     )
+    arms = tables["mechanism_arms"]
+    arm_rows = []
+    for (v, b), g in arms.groupby(["variant", "baseline"], sort=False):
+        first = g.iloc[0]
+        by = {r["account"]: r for _, r in g.iterrows()}
+        arm_rows.append(
+            [f"`{v}` - `{b}`", f"{int(first['n_runs'])} / {int(first['n_runs_baseline'])}"]
+            + [_ci(first["difference"], first["ci_low"], first["ci_high"])]
+            + [
+                f"{by[a]['predicted']} ({by[a]['outcome']})"
+                if a in by and by[a]["predicted"] != "not declared"
+                else "-"
+                for a in ACCOUNTS
+            ]
+        )
+    arm_verdicts = {a: str(g["verdict"].iloc[0]) for a, g in arms.groupby("account", sort=False)}
     doses = tables["mechanism_doses"]
     dose_rows = [
         [
@@ -1093,6 +1120,8 @@ def report_context(tables: Mapping[str, pd.DataFrame], variants: Sequence[str], 
         "effects": effects,
         "accounts": accounts,
         "account_rule": ACCOUNT_RULE,
+        "arms": md_table(["arm - baseline", "runs", "difference [95% CI]", *ACCOUNTS], arm_rows) if arm_rows else None,
+        "arm_verdicts": listing([f"{a} **{arm_verdicts[a]}**" for a in ACCOUNTS if a in arm_verdicts]),
         "doses": md_table(
             ["factor", "variant", "dose", "late diagnostic", "short-term risk [95% CI]", "runs"], dose_rows
         )
