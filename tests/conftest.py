@@ -53,6 +53,7 @@ TIERS: dict[str, str] = {
     "test_schedule": PIPELINE,
     # whole runs, notebooks, subprocesses, executors and the committed study
     "test_analysis_report": PIPELINE,
+    "test_analysis_mechanism": PIPELINE,
     "test_analysis_figures_render": PIPELINE,
     "test_bad_input": PIPELINE,
     "test_bench": PIPELINE,

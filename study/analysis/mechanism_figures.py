@@ -42,7 +42,7 @@ def fig_predictors(runs: pd.DataFrame, names: Sequence[str], colors: Mapping[str
                 (g[name].median(), g["short_term_risk"].median()),
                 textcoords="offset points",
                 xytext=(4, 4),
-                fontsize=7,
+                fontsize=8.5,
             )
         ax.set_xlabel(name)
         ax.set_ylabel(RISK_LABEL if ax in axes[:, 0] else "")
@@ -63,7 +63,7 @@ def fig_doses(doses: pd.DataFrame, families: Sequence[str]) -> plt.Figure:
         hi = np.where(np.isfinite(d["ci_high"]), d["ci_high"], y)
         ax.errorbar(x, y, yerr=np.abs(np.stack([y - lo, hi - y])), fmt="o-", color=figures.PALETTE[k], capsize=4)
         for _, r in d.iterrows():
-            ax.annotate(r["variant"], (r["dose"], r["value"]), textcoords="offset points", xytext=(4, 4), fontsize=7)
+            ax.annotate(r["variant"], (r["dose"], r["value"]), textcoords="offset points", xytext=(4, 4), fontsize=8.5)
         if fam.startswith("fixed temperature") or fam.startswith("history"):
             ax.set_xscale("log")
             figures.log_ticks(ax.xaxis, x)
@@ -88,7 +88,7 @@ def fig_thresholds(thr: pd.DataFrame, variants: Sequence[str], colors: Mapping[s
     ax.axvline(mech.SUCCESS_M * 100, color="0.6", ls=":", lw=1)
     ax.set_xlabel("success threshold on the final distance (cm); open: success at any step (5 cm)")
     ax.set_ylabel(RISK_LABEL)
-    ax.legend(fontsize=8, frameon=False)
+    ax.legend(fontsize=9, frameon=False, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     return fig
 
