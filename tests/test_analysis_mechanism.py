@@ -152,6 +152,7 @@ def test_a_2x2_with_the_coverage_account_built_in_supports_coverage_and_contradi
     verdict = acc.groupby("account")["verdict"].first()
     assert verdict["coverage"] == mech.SUPPORTED and verdict["objective"] == mech.CONTRADICTED
     assert verdict["margin"] == mech.NOT_JUDGED
+    assert (acc.groupby("contrast")[["difference", "ci_low", "ci_high"]].nunique() == 1).all().all()  # one test each
     eff = mech.effects_2x2(o, 500, seed("eff")).set_index("effect")
     m = {v: o[o["variant"] == v]["short_term_risk"].mean() for v in set(o["variant"])}
     assert eff.at["collection", "value"] == pytest.approx(

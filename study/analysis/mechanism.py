@@ -30,7 +30,7 @@ import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -411,18 +411,21 @@ def accounts_2x2(
     prediction, the observed difference with its interval and tests, the contrast's outcome and the account's
     verdict by :data:`ACCOUNT_RULE`. ``predictions``: :func:`declared_predictions`. Columns
     :data:`ACCOUNT_COLUMNS`; a contrast without runs on both sides gives the verdict :data:`WAITING`."""
-    tests = {}
+    tests, values = {}, {}
     for v, b in contrasts:
         x, y = _window_values(osc_per_run, v), _window_values(osc_per_run, b)
-        tests[(v, b)] = (x, y)
+        values[(v, b)] = (x, y)
+        tests[(v, b)] = inf.compare(x, y, "two-sided", reps, sub_state(random_state, v, b), margin)
     rows = []
     for account in ACCOUNTS:
         acc_rows = []
         for v, b in contrasts:
             pred = dict(predictions.get((v, b), {})).get(account, "")
-            x, y = tests[(v, b)]
-            direction = pred if pred in ("higher", "lower") else "two-sided"
-            t = inf.compare(x, y, direction, reps, sub_state(random_state, account, v, b), margin)
+            t = tests[(v, b)]
+            if pred in ("higher", "lower"):  # the one-sided test in the predicted direction
+                x, y = values[(v, b)]
+                alt = "less" if pred == "lower" else "greater"
+                t = replace(t, predicted=pred, p_predicted=inf.permutation_p(x, y, alt, sub_state(random_state, v, b)))
             p_agree, p_against = _outcome(t, pred) if pred in ("higher", "lower", "same") else (math.nan, math.nan)
             acc_rows.append(
                 {
