@@ -290,6 +290,7 @@ def test_a_study_without_any_instrument_still_gives_every_table(tmp_path, monkey
     assert set(t["mechanism_skipped"]["variant"]) == {"core", "large_buffer"}
     ctx = mech.report_context(t, data.variants, mech_fig.figure_names(t))
     assert ctx["thresholds"] is None and ctx["drops"] is None and ctx["predictors"]
+    assert ctx["skipped"].count("every variant") == len(mech.ANALYSIS_NEEDS)
 
 
 def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):

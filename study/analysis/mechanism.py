@@ -1113,7 +1113,9 @@ def report_context(tables: Mapping[str, pd.DataFrame], variants: Sequence[str], 
                     analysis,
                     f"`{needs}`",
                     f"{int(g['n_skipped'].sum())} of {int(g['n_skipped'].sum()) + used}",
-                    listing([f"`{v}`" for v in g["variant"]]),
+                    "every variant"
+                    if set(g["variant"]) >= present and not used
+                    else listing([f"`{v}`" for v in g["variant"]]),
                 ]
             )
         skipped = md_table(["analysis", "needs", "runs skipped", "variants"], rows)
