@@ -86,8 +86,12 @@ def late_means(train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPI
     """Per run, the mean of each of ``columns`` over its last ``last`` training episodes.
 
     Columns: variant, seed, then those of ``columns`` that some run logs (NaN where a run never logs the
-    diagnostic; a column with no value in any run is left out)."""
-    cols = [c for c in columns if c in train.columns and pd.to_numeric(train[c], errors="coerce").notna().any()]
+    diagnostic; a column with no value in any of the runs is left out)."""
+    cols = [
+        c
+        for c in columns
+        if c in train.columns and (train.empty or pd.to_numeric(train[c], errors="coerce").notna().any())
+    ]
     rows = []
     for (variant, seed), g in train.groupby(["variant", "seed"], sort=False):
         tail = g[g["episode"] > g["episode"].max() - last]
