@@ -356,3 +356,27 @@ def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monk
     assert len(core) == 3 and set(core["episode"]) == {75} and (drops["kind"] == mech.FEW).all()
     readme = (report.parent / "data" / "README.md").read_text()
     assert all(f"`{name}.csv`" in readme for name in mech.TABLES)
+
+
+def test_late_diagnostics_keep_an_instrument_column_only_where_some_run_logs_it():
+    from study.analysis import comparisons as cmp
+    from study.analysis.analyze import LATE_COLUMNS
+
+    ep = np.arange(1, 201)
+    train = pd.DataFrame(
+        {
+            "variant": np.repeat(["core", "wide_collect"], 200),
+            "seed": 3,
+            "episode": np.tile(ep, 2),
+            "entropy": 1.0,
+            "behaviour_entropy": np.r_[np.full(200, np.nan), np.where(ep > 100, 2.0, 0.0)],
+            "boundary_frac": np.nan,
+        }
+    )
+    late = cmp.late_means(train, LATE_COLUMNS).set_index("variant")
+    assert "boundary_frac" not in late and {"entropy", "behaviour_entropy"} <= set(late.columns)
+    assert late.at["wide_collect", "behaviour_entropy"] == 2.0 and np.isnan(late.at["core", "behaviour_entropy"])
+    assert list(cmp.late_means(train.iloc[:0], ("entropy", "boundary_frac")).columns)[2:] == [
+        "entropy",
+        "boundary_frac",
+    ]
