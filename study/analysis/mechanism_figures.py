@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -25,31 +26,46 @@ from study.analysis import mechanism as mech
 RISK_LABEL = "short-term risk, common window"
 
 
+PREDICTOR_UNITS = {
+    "late policy entropy": "nats",
+    "behaviour entropy": "nats",
+    "boundary-data share": "fraction",
+    "sampled age": "episodes",
+    mech.MARGIN_PREDICTOR: "cm",
+}
+
+
 def fig_predictors(runs: pd.DataFrame, names: Sequence[str], colors: Mapping[str, str]) -> plt.Figure:
-    """One panel per predictor of ``names`` (columns of ``runs``, :data:`mechanism.PREDICTOR_RUN_COLUMNS`)."""
+    """One panel per predictor of ``names`` (columns of ``runs``, :data:`mechanism.PREDICTOR_RUN_COLUMNS`): runs as
+    light points, each variant's median as a marker; the variants in one legend below the panels."""
     n = len(names)
     ncols = min(3, n)
     nrows = math.ceil(n / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(figures.WIDTH, 3.1 * nrows), squeeze=False)
-    for ax, name in zip(axes.flat, names, strict=False):
+    handles: dict[str, Any] = {}
+    for k, (ax, name) in enumerate(zip(axes.flat, names, strict=False)):
         d = runs[np.isfinite(runs[name].to_numpy(float)) & np.isfinite(runs["short_term_risk"].to_numpy(float))]
         for v, g in d.groupby("variant", sort=False):
             c = colors.get(v, "0.4")
             ax.scatter(g[name], g["short_term_risk"], color=c, alpha=0.35, s=16, lw=0)
-            ax.scatter(g[name].median(), g["short_term_risk"].median(), color=c, s=46, edgecolor="k", zorder=3)
-            ax.annotate(
-                v,
-                (g[name].median(), g["short_term_risk"].median()),
-                textcoords="offset points",
-                xytext=(4, 4),
-                fontsize=8.5,
+            handles[v] = ax.scatter(
+                g[name].median(), g["short_term_risk"].median(), color=c, s=46, edgecolor="k", zorder=3
             )
-        ax.set_xlabel(name)
-        ax.set_ylabel(RISK_LABEL if ax in axes[:, 0] else "")
+        ax.set_xlabel(f"{name} ({PREDICTOR_UNITS.get(name, '-')})")
+        ax.set_ylabel(RISK_LABEL if k % ncols == 0 else "")
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     fig.suptitle("Predictors of the short-term risk: runs (light) and the variants' medians")
     fig.tight_layout()
+    fig.legend(
+        list(handles.values()),
+        list(handles),
+        loc="upper center",
+        bbox_to_anchor=(0.5, 0.0),
+        ncol=5,
+        frameon=False,
+        fontsize=9.5,
+    )
     return fig
 
 
