@@ -322,6 +322,7 @@ TRAIN = RunFile(
             "-mean over the episode's collected steps of log pi_behaviour(a_t | s_t), for the distribution "
             "actually sampled (empty when a step's action was random)",
             since=3,
+            late=8,
             title="Behaviour entropy",
             phrase="behaviour entropy (nats)",
         ),
@@ -330,6 +331,7 @@ TRAIN = RunFile(
             "action units",
             "std over the episode's steps of the collected actions per position dimension, averaged over the three",
             since=3,
+            late=9,
             title="Action std",
             phrase="std of the collected actions",
         ),
@@ -346,6 +348,7 @@ TRAIN = RunFile(
             "fraction",
             "in the episode's last batch, the share of reward-0 rows among the rows that keep their original goal",
             since=3,
+            late=10,
             title="Original-goal reward-0 share",
             phrase="original-goal samples with reward 0",
         ),
@@ -356,6 +359,7 @@ TRAIN = RunFile(
             "computed from) lies 3-7 cm (both ends included) from the goal the row is trained on (original or "
             "relabeled)",
             since=3,
+            late=11,
             title="Boundary share",
             phrase="share of sampled rows 3-7 cm from their goal",
         ),
@@ -366,6 +370,7 @@ TRAIN = RunFile(
             "1,000 goals of the env's own goal distribution drawn once per run (study/instruments.py); empty when "
             "no row is relabeled",
             since=3,
+            late=12,
             title="Goal energy distance",
             phrase="energy distance of the relabeled goals to the env's goals (m)",
         ),

@@ -31,7 +31,7 @@ NEW = schema.Column(
     since=TRAINING_CODE_VERSION + 1,
     title="Batch reward",
     phrase="mean reward of the sampled batch",
-    late=8,
+    late=13,
     event=7,
     train_panel=7,
     notebook_panel=7,
@@ -90,7 +90,8 @@ def test_the_roles_are_the_lists_the_report_was_built_with():
     assert schema.evals().required(2) == ("episode", "env_steps", "success_rate", "mean_final_distance")
     assert t.role("late") == (
         "alpha", "entropy", "sample_age_mean", "sample_age_p90", "relabeled_frac", "relabel_goal_dist",
-        "relabeled_reward0_frac",
+        "relabeled_reward0_frac",  # the version-2 runs' late diagnostics, then the instruments'
+        "behaviour_entropy", "action_std", "original_reward0_frac", "boundary_frac", "goal_energy_distance",
     )  # fmt: skip
     assert t.role("event") == ("alpha", "entropy", "critic_loss", "mean_q", "sample_age_mean", "relabel_goal_dist")
     assert figures.train_panels() == {

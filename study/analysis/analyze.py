@@ -15,7 +15,7 @@ import pandas as pd
 from study import schema
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import compute, margin, noise
+from study.analysis import compute, margin, mechanism, noise
 from study.analysis import events as ev_mod
 from study.analysis import implementation as impl
 from study.analysis import oscillation as osc
@@ -232,7 +232,7 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
 
     late = cmp.late_means(data.train, schema.train().role("late"))
     t["late_diagnostics"] = late
-    declared = list(design.declared_comparisons)
+    declared = list(design.reported_comparisons)
     rules = design.rules
     t["manipulation_checks"] = cmp.manipulation_checks(
         late, declared, reps, seed("manipulation_checks"), rules.held_tolerance
@@ -251,6 +251,7 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     t["margin_account"] = margin.final_distance_table(t["evaluations"], o)
     t["margin_correlations"] = margin.correlations(t["margin_account"], seed("margin_correlations"))
     t["margin_drops"] = margin.drop_trajectory(t["evaluations"], BASE_VARIANT)
+    t.update(mechanism.tables(data, t["evaluations"], o, reps, seed, res.margin))
 
     windows = ev_mod.event_windows(data.evals, data.train, window)
     t["event_aligned"] = ev_mod.event_effects(windows, res.interval, reps, seed("event_aligned"))

@@ -1319,3 +1319,7 @@ def plot_final_comparison(points: dict, intervals: dict, ax=None):
     ax.set(xlabel="final success rate (95% CI)", xlim=(-0.03, 1.03))
     ax.legend(loc="lower left", fontsize="small")
     return ax
+
+
+# the figures registered by their own modules (imported last: they draw with the helpers above)
+from study.analysis import mechanism_figures  # noqa: E402, F401

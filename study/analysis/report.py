@@ -28,6 +28,8 @@ from study.analysis import comparisons as cmp
 from study.analysis import datadict, figures, tablespec, views
 from study.analysis import findings as fi
 from study.analysis import inference as inf
+from study.analysis import mechanism as mech
+from study.analysis import mechanism_figures as mech_fig
 from study.analysis import oscillation as osc
 from study.analysis import sections as sec
 from study.analysis.analyze import SMOOTH, Results, analyze
@@ -154,6 +156,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "reach": ap.reachability_context(res, stage),
         "provenance": ap.provenance_context(design, data, res, reps),
         "has_fresh_stage": not t["fresh_goals"].empty,
+        "mechanism": mech.report_context(t, data.variants, mech_fig.figure_names(t)),
     }
     return ctx
 
