@@ -182,3 +182,12 @@ def test_findings_read_the_common_window_only_when_the_screen_has_a_sensitivity_
     both = fi.findings(tables(screen=pd.concat([sc, other], ignore_index=True)), n_seeds=5)
     assert both == fi.findings(tables(screen=sc), n_seeds=5)
     assert both[0].count("`fixed_alpha`") == 1
+
+
+def test_the_design_margin_decides_what_removes_the_oscillation():
+    """A lower variant "removes" the oscillation below the design's margin, else it "lowers" it."""
+    t = tables(screen=screen({"fixed_alpha": (cmp.LOWER, 0.0), "reservoir": (cmp.LOWER, 0.07)}))
+    default = fi.findings(t, n_seeds=5)[0]
+    wider = fi.findings(t, n_seeds=5, margin=0.10)[0]
+    assert "under 5 points" in default and "under 10 points" in wider
+    assert default != wider  # reservoir (0.07) lowers it under a 5-point margin and removes it under 10

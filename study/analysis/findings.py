@@ -153,13 +153,16 @@ def _plural(n: int, one: str, many: str) -> str:
     return one if n == 1 else many
 
 
-def oscillation_findings(screen: pd.DataFrame, core_risk: float, n_seeds: int) -> list[str]:
+def oscillation_findings(
+    screen: pd.DataFrame, core_risk: float, n_seeds: int, margin: float = cmp.EQUIVALENCE_MARGIN
+) -> list[str]:
     """Two findings from the screen against core (variant, variant_mean, p_two_sided, effect): what lowers the
-    oscillation, and what does not. ``core_risk``: core's short-term risk over the common window."""
+    oscillation, and what does not. ``core_risk``: core's short-term risk over the common window; ``margin``: the
+    design's equivalence margin of the short-term risk (a variant below it "removes" the oscillation)."""
     sc = screen[screen["variant"] != IMPLEMENTATION_VARIANT]
     lower = sc[sc["effect"] == cmp.LOWER]
-    removes = lower.loc[lower["variant_mean"] < cmp.EQUIVALENCE_MARGIN, "variant"].tolist()
-    reduces = lower.loc[lower["variant_mean"] >= cmp.EQUIVALENCE_MARGIN, "variant"].tolist()
+    removes = lower.loc[lower["variant_mean"] < margin, "variant"].tolist()
+    reduces = lower.loc[lower["variant_mean"] >= margin, "variant"].tolist()
     worsens = sc.loc[sc["effect"] == cmp.HIGHER, "variant"].tolist()
     same = sc.loc[sc["effect"] == cmp.NO_DIFFERENCE, "variant"].tolist()
     unmeasured = sc.loc[sc["effect"] == cmp.NOT_MEASURED, "variant"].tolist()
@@ -171,7 +174,7 @@ def oscillation_findings(screen: pd.DataFrame, core_risk: float, n_seeds: int) -
         remove_verb=_plural(len(removes), "brings", "bring"),
         n_changes=len(sc),
         core_pts=_points(core_risk),
-        margin_pts=f"{100 * cmp.EQUIVALENCE_MARGIN:.0f}",
+        margin_pts=f"{100 * margin:.0f}",
         removes=_names(removes),
         reduces=_names(reduces),
     )
@@ -303,17 +306,18 @@ def claims_finding(claims: pd.DataFrame) -> list[str]:
     ]
 
 
-def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int) -> list[str]:
+def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int, margin: float = cmp.EQUIVALENCE_MARGIN) -> list[str]:
     """The findings, in order: what lowers the oscillation, what does not, the other implementation, the paper's
     hypotheses, the paper's other claims. ``tables``: the result tables (screen, oscillation_aggregate,
-    comparisons, claims) of :func:`study.analysis.analyze.analyze`."""
+    comparisons, claims) of :func:`study.analysis.analyze.analyze`; ``margin``: the design's equivalence margin of
+    the short-term risk (``Results.margin``)."""
     agg = tables["oscillation_aggregate"]
     base = agg[(agg["variant"] == BASE_VARIANT) & (agg["segment"] == "window") & (agg["metric"] == "short_term_risk")]
     core_risk = float(base["value"].iloc[0]) if len(base) else float("nan")
     screen = tables["screen"]
     if "segment" in screen:  # the primary window only: the every-run sensitivity rows are the report's, not these
         screen = screen[screen["segment"] == "window"]
-    out = oscillation_findings(screen, core_risk, n_seeds) if len(screen) else []
+    out = oscillation_findings(screen, core_risk, n_seeds, margin) if len(screen) else []
     out += implementation_finding(screen, core_risk) if len(screen) else []
     out += hypotheses_finding(tables["comparisons"]) if len(tables["comparisons"]) else []
     out += claims_finding(tables["claims"])

@@ -130,7 +130,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
     ctx |= {
         "headline": md_table(sec.HEADLINE_HEADER, sec.headline_rows(res)),
         "summary": sec.summary_lines(res),
-        "findings": fi.findings(t, len(design.seeds)),
+        "findings": fi.findings(t, len(design.seeds), res.margin),
         "claim_lists": sec.claim_lists(t["claims"]),
         "final_table": sec.final_table(res, "last5"),
         "last_table": sec.final_table(res, "last"),
