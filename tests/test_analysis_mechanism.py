@@ -326,9 +326,12 @@ def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):
         path.write_text(edited)
         with pytest.raises(design_mod.DesignError, match=msg):
             design_mod.read_design(designs / "full.toml")
-    # an unplanned comparison of a variant without a file is still refused
-    path.write_text(text.replace("planned = true", "planned = false", 1))
-    with pytest.raises(design_mod.DesignError, match="'wide_collect' has no file"):
+    # an unplanned comparison of a variant without a file is still refused (a planned one is accepted)
+    renamed = text.replace('variant = "wide_collect"', 'variant = "wide_collect_v4"', 1)
+    path.write_text(renamed)
+    design_mod.read_design(designs / "full.toml")
+    path.write_text(renamed.replace("planned = true", "planned = false", 1))
+    with pytest.raises(design_mod.DesignError, match="variant 'wide_collect_v4' .*has no file"):
         design_mod.read_design(designs / "full.toml")
 
 

@@ -192,11 +192,13 @@ def read_instruments(run_dirs: Mapping[tuple[str, int], Path]) -> Instruments:
             header = pd.read_csv(folder / "train.csv", nrows=0).columns
         except (OSError, ValueError):
             header = pd.Index([])
-        have = [c for c in TRAIN_INSTRUMENTS if c in header]
+        present = [c for c in TRAIN_INSTRUMENTS if c in header]
+        t = pd.read_csv(folder / "train.csv", usecols=["episode", *present]) if present else None
+        # a column written empty in every row (code that does not compute it) counts as lacking
+        have = [c for c in present if t is not None and pd.to_numeric(t[c], errors="coerce").notna().any()]
         lacks |= set(TRAIN_INSTRUMENTS) - set(have)
         if have:
-            t = pd.read_csv(folder / "train.csv", usecols=["episode", *have])
-            trains.append(t.assign(variant=variant, seed=int(seed)))
+            trains.append(t[["episode", *have]].assign(variant=variant, seed=int(seed)))
         path = folder / EVAL_GOALS_FILE
         g = None
         if path.exists():
