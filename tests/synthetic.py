@@ -23,6 +23,7 @@ from study.design import Comparison, Design
 
 if TYPE_CHECKING:
     from study.analysis.tables import StudyData
+from study import schema
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, csv_bytes, package_versions
 
 VARIANT_FILES = {
@@ -39,15 +40,8 @@ OVERRIDES = {
     "updates_per_episode": 5,
 }
 SEEDS = (3, 10, 42)
-INSTRUMENT_TRAIN_COLUMNS = (
-    "behaviour_entropy",
-    "action_std",
-    "behaviour_std_scale",
-    "original_reward0_frac",
-    "boundary_frac",
-    "goal_energy_distance",
-)
-"""The instrument columns of train.csv (the agreed names), appended after the existing ones."""
+INSTRUMENT_TRAIN_COLUMNS = schema.TRAIN.since(2)
+"""The instrument columns of train.csv (registered from training-code version 3 on)."""
 
 
 def write_ablations(folder: Path) -> Path:
@@ -235,9 +229,8 @@ def write_run(
             row["success_rate"] = float((d < 0.05).mean())
             row["mean_final_distance"] = float(d.mean())
             row["initial_q"] = instruments.initial_q
-        if instruments.columns:
-            eval_columns = (*EVAL_COLUMNS, "initial_q")
-            train_columns = (*TRAIN_COLUMNS, *INSTRUMENT_TRAIN_COLUMNS)
+        if not instruments.columns:  # a file without the instrument columns (a version-2 run's header)
+            eval_columns, train_columns = schema.EVALS.required(2), schema.TRAIN.required(2)
         goals = pd.DataFrame(
             {
                 "episode": np.repeat(eps, cfg.eval_episodes),

@@ -44,19 +44,12 @@ from study.analysis import oscillation as osc
 from study.analysis.stats import RandomState, as_generator, interval_estimates, sub_state
 
 # -- the instruments ------------------------------------------------------------------------------------------
-TRAIN_INSTRUMENTS = (
-    "behaviour_entropy",
-    "action_std",
-    "behaviour_std_scale",
-    "original_reward0_frac",
-    "boundary_frac",
-    "goal_energy_distance",
-)
+TRAIN_INSTRUMENTS = schema.TRAIN.since(2)
 """train.csv columns logged by the instrumented runs (training-code version 3 on); older runs lack them."""
 LATE_INSTRUMENTS = tuple(c for c in schema.TRAIN.role("late") if schema.TRAIN.column(c).since > 2)
 """The instrument columns the late diagnostics and the manipulation checks average (where some run logs them):
 the late-mean columns of :mod:`study.schema` that the version-2 runs do not have."""
-EVAL_INSTRUMENTS = ("initial_q",)
+EVAL_INSTRUMENTS = schema.EVALS.since(2)
 """evals.csv columns of the instrumented runs."""
 EVAL_GOALS_FILE = "eval_goals.csv"
 """The per-run file of per-goal outcomes: one row per (evaluation, test goal)."""
