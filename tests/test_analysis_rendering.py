@@ -1,6 +1,6 @@
 """The report's rendering on a synthetic study: every view renders the rows of its result table, the sections'
 and the appendix's tables and sentences agree with the result tables, the statistics the report shows come from
-``analyze``, a new output table and a new figure each take one registration (docs/extending-report.md), and the
+``analyze``, a new output table and a new figure each take one registration (docs/extending.md), and the
 README is written by its own step only."""
 
 import dataclasses
@@ -176,7 +176,7 @@ def test_a_table_that_is_computed_but_not_registered_stops_the_build(built, tmp_
 
 
 def test_a_new_table_is_one_registry_entry_one_view_and_one_template_line(built, tmp_path, monkeypatch):
-    """What docs/extending-report.md says to do for a new table, done in a temporary copy of the template."""
+    """What docs/extending.md says to do for a new table, done in a temporary copy of the template."""
     d, _, _, _ = built
     d2 = dataclasses.replace(d, report_dir=tmp_path / "report")
     original = rp.analyze
@@ -217,7 +217,7 @@ def test_a_new_table_is_one_registry_entry_one_view_and_one_template_line(built,
 
 
 def test_a_new_figure_is_one_registered_function(built, tmp_path, monkeypatch):
-    """What docs/extending-report.md says to do for a new figure, on the synthetic study's results."""
+    """What docs/extending.md says to do for a new figure, on the synthetic study's results."""
     d, data, stage, res = built
     monkeypatch.setattr(figures, "FIGURES", {})
 
