@@ -17,6 +17,7 @@ import pytest  # noqa: E402
 import synthetic as sy  # noqa: E402
 
 from study import design as design_mod  # noqa: E402
+from study import schema
 from study.analysis import analyze as an  # noqa: E402
 from study.analysis import appendix as ap  # noqa: E402
 from study.analysis import figures, tablespec, views  # noqa: E402
@@ -210,7 +211,8 @@ def test_a_new_table_is_one_registry_entry_one_view_and_one_template_line(built,
     monkeypatch.setattr(rp, "TEMPLATES", templates)
     report = rp.write_report(d2, allow_partial=True, reps=20).read_text()
     csv = pd.read_csv(d2.report_dir / "data" / "late_summary.csv")
-    assert set(csv["variant"]) == set(VARIANTS) and set(an.LATE_COLUMNS) <= set(csv.columns)
+    logged = {c for c in an.LATE_COLUMNS if c in schema.TRAIN.required(2)}  # the synthetic runs log no instrument
+    assert set(csv["variant"]) == set(VARIANTS) and logged <= set(csv.columns)
     assert "## `late_summary.csv`" in (d2.report_dir / "data" / "README.md").read_text()
     _, rows = parse_tables(report[report.index("### Late summary") :])[0][1:]
     assert rows == [[v, str(n)] for v, n in zip(csv["variant"], csv["n_runs"], strict=True)]
