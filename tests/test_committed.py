@@ -19,8 +19,9 @@ from study.analysis import comparisons as cmp
 from study.analysis import compute, noise
 from study.analysis import reachability as reach
 from study.analysis import stats as st
+from study.analysis.appendix import missing_runs_table
 from study.analysis.markdown import parse_tables
-from study.analysis.report import csv_text, missing_runs_table
+from study.analysis.report import csv_text
 from study.analysis.tables import curve_array, load_stage_outputs, load_study
 from study.config import TRAINING_CODE_VERSION
 from study.runs import validate_run
@@ -101,7 +102,7 @@ def test_core_final_performance_rebuilds_identically_with_the_report_random_stat
 def test_every_verdict_of_the_report_is_a_comparison_of_the_design(data):
     comp = pd.read_csv(DATA / "comparisons.csv")
     prim = comp[comp["primary"]]
-    declared = {(c.hypothesis, c.variant, c.baseline) for c in D.declared_comparisons}
+    declared = {(c.hypothesis, c.variant, c.baseline) for c in D.reported_comparisons}
     assert set(zip(prim["hypothesis"], prim["variant"], prim["baseline"], strict=True)) == declared
     report = (D.report_dir / "REPORT.md").read_text()
     for _, r in prim.iterrows():
