@@ -246,7 +246,8 @@ def test_every_figure_the_template_names_has_a_builder():
     fixed = set(re.findall(r'figure\("([a-z_]+)",', text))
     prefixed = {p.rstrip("_") for p in re.findall(r'figure\("([a-z_]+_)" ~', text)}
     assert fixed and prefixed
-    assert fixed | prefixed <= set(figures.FIGURES)
+    assert prefixed <= set(figures.FIGURES)
+    assert fixed <= {n for f in figures.FIGURES.values() for n in f.files}
 
 
 def test_the_readme_is_written_by_its_own_step_only(built, tmp_path, monkeypatch):

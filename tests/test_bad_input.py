@@ -123,7 +123,10 @@ BAD_INPUTS = [
         "misspelled variant of an ablation",
         ["ablation", "pre", "--design", "smoke"],
         2,
-        ["error: unknown variant 'pre' (did you mean 'per'?); the variants of the smoke design: auto_alpha_high"],
+        [
+            "error: unknown variant 'pre' (did you mean 'per'?); the variants of the smoke design: "
+            "alpha_switch, auto_alpha_high"
+        ],
     ),
     (
         "ablation without a variant",

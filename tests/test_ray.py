@@ -33,7 +33,7 @@ from study.ray_executor import (
 )
 from study.schedule import make_executor
 
-RUN_FILES = ("actor.safetensors", "evals.csv", "run.json", "train.csv", "train.ipynb")
+RUN_FILES = ("actor.safetensors", "eval_goals.csv", "evals.csv", "run.json", "train.csv", "train.ipynb")
 
 
 @pytest.fixture(scope="module")

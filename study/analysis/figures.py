@@ -162,19 +162,27 @@ class Figure:
     build: Builder
     needs_results: bool = True
     """Drawn only when some variant has runs."""
+    draws: tuple[str, ...] = ()
+    """The file names the builder may draw under fixed names, when they are not just ``name``."""
+
+    @property
+    def files(self) -> tuple[str, ...]:
+        """The fixed file names of this figure (the template may link them)."""
+        return self.draws or (self.name,)
 
 
 FIGURES: dict[str, Figure] = {}
 """Every report figure, in the order they are drawn (registration order: :func:`register`)."""
 
 
-def register(name: str, needs_results: bool = True) -> Callable[[Builder], Builder]:
-    """Register the decorated builder as the report figure ``name`` (a second figure of that name is an error)."""
+def register(name: str, needs_results: bool = True, draws: tuple[str, ...] = ()) -> Callable[[Builder], Builder]:
+    """Register the decorated builder as the report figure ``name`` (a second figure of that name is an error);
+    ``draws``: the fixed file names it may draw, when they are not ``name`` alone."""
 
     def add(build: Builder) -> Builder:
         if name in FIGURES:
             raise ValueError(f"a figure named {name!r} is registered twice (study/analysis/figures.py)")
-        FIGURES[name] = Figure(name, build, needs_results)
+        FIGURES[name] = Figure(name, build, needs_results, draws)
         return build
 
     return add

@@ -161,7 +161,11 @@ def build(
         yield "mechanism_goal_map", fig_goal_map(gf, v)
 
 
-@figures.register("mechanism")
+FIGURE_FILES = ("mechanism_predictors", "mechanism_doses", "mechanism_thresholds", "mechanism_goal_map")
+"""The files :func:`build` may draw."""
+
+
+@figures.register("mechanism", draws=FIGURE_FILES)
 def build_mechanism(f: figures.FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     """The mechanism section's figures of the report (:func:`build`)."""
     yield from build(f.res.tables, f.res.variants, f.colors, BASE_VARIANT)
