@@ -23,7 +23,7 @@ from agents.hyperparams import HYPERPARAMS, SACHyperparams
 from study import design
 from study.errors import ConfigError
 
-TRAINING_CODE_VERSION = 2
+TRAINING_CODE_VERSION = 3
 """Bump when a change alters what training computes: finished runs with another version become stale."""
 
 HER_MODES = ("none", "final", "future")
@@ -158,6 +158,9 @@ class RunConfig(SACHyperparams):
         for key, default in HASHED_UNLESS_DEFAULT.items():
             if d[key] == default:
                 del d[key]
+        if self.behaviour_entropy_schedule:  # the schedule's contents, so that editing the file retrains its runs
+            path = design.REPO_ROOT / self.behaviour_entropy_schedule
+            d["behaviour_entropy_schedule_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else ""
         blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

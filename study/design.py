@@ -164,6 +164,32 @@ class Rules:
     """A held diagnostic also passes when the difference of late means is within this, in its own unit."""
 
 
+@dataclass(frozen=True)
+class Primary:
+    """The design's primary contrasts (its ``[primary]`` table), fixed before its runs were trained: one family of
+    tests corrected together, each also tested for equivalence to no change within ``margin``."""
+
+    family: str
+    """The family's name (the report's label; no other family's verdicts change with it)."""
+    factorial: str
+    """The declared 2x2 ``[[factorial]]`` the contrasts are cells of."""
+    contrasts: tuple[tuple[str, str], ...]
+    """(variant, baseline) pairs, each a declared comparison."""
+    interaction: bool
+    """Whether the factorial's interaction (the difference of the two contrasts) is a test of the family."""
+    metric: str
+    """The oscillation metric the family is tested on (on the primary segment)."""
+    margin: float
+    """The equivalence margin of every test of the family, in the metric's unit."""
+    correction: str
+    """statsmodels method of the family's correction."""
+    fixed_from_version: int
+    """The training-code version before whose first run the contrasts were written down."""
+
+
+PRIMARY_KEYS = {"family", "factorial", "contrasts", "interaction", "metric", "margin", "correction", "fixed_from_version"}
+
+
 RULE_KEYS = {"screen_correction", "hypothesis_correction", "level", "margins", "margins_from_version", "held_tolerance"}
 CORRECTION_METHODS = ("holm", "fdr_bh")
 
@@ -199,6 +225,8 @@ class Design:
     """Every comparison of the design's comparisons file, whether or not its variants are in the design."""
     declared_dose_responses: tuple[DoseResponse, ...] = ()
     declared_factorials: tuple[Factorial, ...] = ()
+    primary: Primary | None = None
+    """The primary contrasts (the design file's ``[primary]``), or None when the design names none."""
     rules: Rules = field(default_factory=Rules)
     """How the comparisons are judged (from the comparisons file)."""
     source: Path | None = None
@@ -519,6 +547,7 @@ DESIGN_KEYS = {
     "overrides",
     "rollouts",
     "extra_seeds",
+    "primary",
 }
 ROLLOUT_KEYS = {"seed", "episodes", "stride", "size"}
 EXTRA_SEED_KEYS = {"seeds", "variants"}
@@ -645,7 +674,80 @@ def read_design(path: Path) -> Design:
         declared_dose_responses=comparisons[1],
         declared_factorials=comparisons[2],
         rules=rules,
+        primary=read_primary(raw, path, text, tuple(variants), comparisons[0], comparisons[2], rules)
+        if "primary" in raw
+        else None,
         source=path,
+    )
+
+
+def read_primary(
+    raw: dict[str, Any],
+    path: Path,
+    text: str,
+    variants: tuple[str, ...],
+    comparisons: tuple[Comparison, ...],
+    factorials: tuple[Factorial, ...],
+    rules: Rules,
+) -> Primary:
+    """The ``[primary]`` table of a design file, validated (:class:`DesignError` naming the file, the line and the
+    fix): known keys, a declared factorial whose four variants are in the design, contrasts that are declared
+    comparisons between two cells of it, a known metric with a positive margin, a known correction."""
+    p = raw["primary"]
+    line = _line_of(text, "[primary]")
+    where = f"{path}:{line}: [primary]"
+    if not isinstance(p, dict):
+        raise DesignError(f"{where} must be a table")
+    extra = set(p) - PRIMARY_KEYS
+    if extra:
+        raise DesignError(f"{where}: unknown key {sorted(extra)[0]!r}; allowed: {sorted(PRIMARY_KEYS)}")
+    name = _need(p, "factorial", str, where)
+    fac = next((f for f in factorials if f.name == name), None)
+    if fac is None:
+        raise DesignError(
+            f"{where}: factorial {name!r} is not declared in the comparisons file; declared: "
+            f"{[f.name for f in factorials]}. Add its [[factorial]] or fix the name"
+        )
+    missing = [v for v in fac.variants if v not in variants]
+    if missing:
+        raise DesignError(f"{where}: the factorial's variants {missing} are not in the design's variants; add them")
+    declared = {(c.variant, c.baseline) for c in comparisons}
+    contrasts = []
+    for pair in _need(p, "contrasts", list, where):
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(v, str) for v in pair)):
+            raise DesignError(f"{where}: each contrast must be [variant, baseline], got {pair!r}")
+        v, b = pair
+        if (v, b) not in declared:
+            raise DesignError(
+                f"{where}: contrast {v} - {b} is not a declared [[comparison]]; declare it in the comparisons file"
+            )
+        if not {v, b} <= set(fac.variants):
+            raise DesignError(f"{where}: contrast {v} - {b} is not between two cells of factorial {name!r}")
+        contrasts.append((v, b))
+    if not contrasts:
+        raise DesignError(f"{where}: 'contrasts' must name at least one [variant, baseline]")
+    metric = _need(p, "metric", str, where)
+    if metric not in rules.margins:
+        raise DesignError(f"{where}: metric {metric!r} has no margin in [rules.margins]; use one of {sorted(rules.margins)}")
+    margin = p.get("margin", rules.margins[metric])
+    if not isinstance(margin, int | float) or isinstance(margin, bool) or margin <= 0:
+        raise DesignError(f"{where}: 'margin' must be a positive number, got {margin!r}")
+    correction = p.get("correction", rules.hypothesis_correction)
+    if correction not in CORRECTION_METHODS:
+        raise DesignError(f"{where}: 'correction' must be one of {list(CORRECTION_METHODS)}, got {correction!r}")
+    interaction = p.get("interaction", False)
+    version = p.get("fixed_from_version", 0)
+    if not isinstance(interaction, bool) or not isinstance(version, int) or isinstance(version, bool):
+        raise DesignError(f"{where}: 'interaction' must be true or false and 'fixed_from_version' an integer")
+    return Primary(
+        family=_need(p, "family", str, where),
+        factorial=name,
+        contrasts=tuple(contrasts),
+        interaction=interaction,
+        metric=metric,
+        margin=float(margin),
+        correction=correction,
+        fixed_from_version=version,
     )
 
 
