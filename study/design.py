@@ -187,7 +187,16 @@ class Primary:
     """The training-code version before whose first run the contrasts were written down."""
 
 
-PRIMARY_KEYS = {"family", "factorial", "contrasts", "interaction", "metric", "margin", "correction", "fixed_from_version"}
+PRIMARY_KEYS = {
+    "family",
+    "factorial",
+    "contrasts",
+    "interaction",
+    "metric",
+    "margin",
+    "correction",
+    "fixed_from_version",
+}
 
 
 RULE_KEYS = {"screen_correction", "hypothesis_correction", "level", "margins", "margins_from_version", "held_tolerance"}
@@ -728,7 +737,9 @@ def read_primary(
         raise DesignError(f"{where}: 'contrasts' must name at least one [variant, baseline]")
     metric = _need(p, "metric", str, where)
     if metric not in rules.margins:
-        raise DesignError(f"{where}: metric {metric!r} has no margin in [rules.margins]; use one of {sorted(rules.margins)}")
+        raise DesignError(
+            f"{where}: metric {metric!r} has no margin in [rules.margins]; use one of {sorted(rules.margins)}"
+        )
     margin = p.get("margin", rules.margins[metric])
     if not isinstance(margin, int | float) or isinstance(margin, bool) or margin <= 0:
         raise DesignError(f"{where}: 'margin' must be a positive number, got {margin!r}")

@@ -107,3 +107,16 @@ def test_training_identity_follows_the_training_code_and_nothing_else(tmp_path, 
     assert second != first
     (tmp_path / "requirements.lock").write_text((tmp_path / "requirements.lock").read_text() + "\n")
     assert training_identity() not in (first, second)
+
+
+def test_the_hash_covers_the_contents_of_the_behaviour_entropy_schedule(tmp_path, monkeypatch):
+    """Editing a schedule file makes its runs stale: the hash holds the file's sha256, not only its path."""
+    from study import design
+
+    (tmp_path / "s.csv").write_text("episode_fraction,entropy\n0,1.0\n1,2.0\n")
+    monkeypatch.setattr(design, "REPO_ROOT", tmp_path)
+    cfg = dataclasses.replace(load_config("core"), behaviour_entropy_schedule="s.csv")
+    before = cfg.config_hash()
+    (tmp_path / "s.csv").write_text("episode_fraction,entropy\n0,1.0\n1,2.5\n")
+    assert cfg.config_hash() != before
+    assert load_config("core").config_hash() == dataclasses.replace(cfg, behaviour_entropy_schedule="").config_hash()

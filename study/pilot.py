@@ -1,0 +1,153 @@
+"""The pilot of the mechanism arms: does each manipulation move what it says it moves?
+
+``python -m study.pilot`` trains the pilot design (``designs/pilot.toml``: every mechanism arm and its baselines,
+one seed, 300 episodes) where its runs are missing, and writes, for every declared comparison that judges the
+mechanism's accounts (those with ``accounts`` in ``designs/comparisons.toml``), each of its ``moved`` and ``held``
+train.csv diagnostics: the late mean (last 100 episodes) of the arm and of its baseline and the check by
+:data:`RULE`, and each run's success at its last evaluation. One seed cannot give an interval: the pilot shows
+that a manipulation is in force and of the intended size, not what it does to the oscillation.
+"""
+
+from __future__ import annotations
+
+from study import numerics
+
+numerics.pin()
+
+import argparse  # noqa: E402
+import io  # noqa: E402
+import math  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import pandas as pd  # noqa: E402
+
+from study import design, runs  # noqa: E402
+from study.analysis.comparisons import late_means  # noqa: E402
+
+RULE = (
+    "a moved diagnostic passes when the arm's late mean differs from its baseline's by more than the diagnostic's "
+    "held tolerance ([rules.held_tolerance] of the comparisons file; the behaviour's entropy takes the policy "
+    "entropy's, a reward-0 share the relabeled share's); a held diagnostic passes when it differs by at most that "
+    "tolerance"
+)
+TOLERANCE_OF = {
+    "behaviour_entropy": "entropy",
+    "relabeled_reward0_frac": "relabeled_frac",
+    "sample_age_p90": "sample_age_p90",
+}
+"""A diagnostic without a tolerance of its own takes the tolerance of this one (same unit)."""
+COLUMNS = (
+    "variant",
+    "baseline",
+    "question",
+    "diagnostic",
+    "role",
+    "variant_mean",
+    "baseline_mean",
+    "difference",
+    "tolerance",
+    "passes",
+)
+
+
+def checks(d: design.Design, late: pd.DataFrame) -> pd.DataFrame:
+    """One row per comparison of ``d`` with ``accounts`` and per moved or held diagnostic (:data:`COLUMNS`), by
+    :data:`RULE`. ``late``: :func:`study.analysis.comparisons.late_means` of the design's runs (one per variant)."""
+    tol = d.rules.held_tolerance
+    rows = []
+    for c in d.comparisons:
+        if not getattr(c, "accounts", None):
+            continue
+        for role, diags in (("moved", c.moved), ("held", c.held)):
+            for diag in diags:
+                x = late.loc[late["variant"] == c.variant, diag].mean() if diag in late else math.nan
+                y = late.loc[late["variant"] == c.baseline, diag].mean() if diag in late else math.nan
+                t = tol.get(diag, tol.get(TOLERANCE_OF.get(diag, ""), math.nan))
+                diff = x - y
+                if not (math.isfinite(diff) and math.isfinite(t)):
+                    ok = False
+                else:
+                    ok = abs(diff) > t if role == "moved" else abs(diff) <= t
+                rows.append(
+                    {
+                        "variant": c.variant,
+                        "baseline": c.baseline,
+                        "question": c.question,
+                        "diagnostic": diag,
+                        "role": role,
+                        "variant_mean": x,
+                        "baseline_mean": y,
+                        "difference": diff,
+                        "tolerance": t,
+                        "passes": ok,
+                    }
+                )
+    return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def read_runs(d: design.Design) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(train.csv rows, the last evaluation) of every complete run of ``d``, with ``variant`` and ``seed``."""
+    trains, finals = [], []
+    for v, s in d.runs():
+        folder = design.run_dir(d.results_root, v, s)
+        if not (folder / "run.json").is_file() or not runs.RunFolder(folder).read_meta().get("complete"):
+            continue
+        t = pd.read_csv(folder / "train.csv").assign(variant=v, seed=s)
+        e = pd.read_csv(folder / "evals.csv")
+        trains.append(t)
+        finals.append(
+            {"variant": v, "seed": s, "episode": int(e["episode"].iloc[-1]), "success": e["success_rate"].iloc[-1]}
+        )
+    return (pd.concat(trains, ignore_index=True) if trains else pd.DataFrame()), pd.DataFrame(finals)
+
+
+def markdown(table: pd.DataFrame, finals: pd.DataFrame, d: design.Design) -> str:
+    """The pilot's page: the rule, the checks and the runs' last successes."""
+
+    def num(x: Any) -> str:
+        return "" if not isinstance(x, float) or not math.isfinite(x) else f"{x:.4g}"
+
+    out = io.StringIO()
+    out.write(f"Design `{d.name}`: {d.description}. Rule: {RULE}.\n\n")
+    out.write("| arm | baseline | diagnostic | role | arm | baseline | difference | tolerance | passes |\n")
+    out.write("|---|---|---|---|---|---|---|---|---|\n")
+    for r in table.itertuples():
+        out.write(
+            f"| `{r.variant}` | `{r.baseline}` | {r.diagnostic} | {r.role} | {num(r.variant_mean)} | "
+            f"{num(r.baseline_mean)} | {num(r.difference)} | {num(r.tolerance)} | {'yes' if r.passes else '**no**'} |\n"
+        )
+    out.write(f"\n{int(table['passes'].sum())} of {len(table)} checks pass.\n\n")
+    out.write("| run | last evaluation | success |\n|---|---|---|\n")
+    for r in finals.itertuples():
+        out.write(f"| `{r.variant}` seed {r.seed} | {r.episode} | {r.success:.2f} |\n")
+    return out.getvalue()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m study.pilot", description=__doc__.split("\n\n")[0])
+    p.add_argument("--design", default="pilot", help="the pilot design (default: pilot)")
+    p.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
+    p.add_argument("--jobs", type=int, default=2, help="training jobs (default: 2)")
+    p.add_argument("--no-train", action="store_true", help="only report the runs already there")
+    args = p.parse_args(argv)
+    from study import schedule
+
+    d = schedule.resolve_design(args.design, args.results)
+    if not args.no_train:
+        states = schedule.plan(d)
+        size = max(1, math.ceil(sum(s.todo for s in states) / args.jobs))
+        schedule.train_missing(d, states, schedule.make_executor("local", args.jobs), group_size=size)
+    train, finals = read_runs(d)
+    table = checks(d, late_means(train, sorted({x for c in d.comparisons for x in (*c.moved, *c.held)})))
+    out = d.results_root / "pilot.csv"
+    runs.atomic_write_bytes(out, table.to_csv(index=False, lineterminator="\n").encode())
+    text = markdown(table, finals, d)
+    runs.atomic_write_bytes(d.results_root / "pilot.md", text.encode())
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

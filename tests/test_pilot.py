@@ -1,0 +1,45 @@
+"""The pilot's manipulation checks: a moved diagnostic must move by more than its tolerance, a held one stay
+within it."""
+
+import pandas as pd
+
+from study import design
+from study.pilot import checks
+
+
+def test_a_moved_diagnostic_passes_beyond_its_tolerance_and_a_held_one_within_it():
+    d = design.read_design(design.DESIGNS_DIR / "pilot.toml")
+    c = next(c for c in d.comparisons if c.variant == "reward_25mm")
+    assert tuple(c.moved) == ("relabeled_reward0_frac",)
+    tol = d.rules.held_tolerance["relabeled_frac"]
+    late = pd.DataFrame(
+        [
+            {
+                "variant": "core",
+                "seed": 42,
+                "relabeled_reward0_frac": 0.05,
+                "relabeled_frac": 0.5,
+                "sample_age_mean": 5,
+            },
+            {
+                "variant": "reward_25mm",
+                "seed": 42,
+                "relabeled_reward0_frac": 0.05 - 2 * tol,
+                "relabeled_frac": 0.5 + 2 * tol,
+                "sample_age_mean": 5.5,
+            },
+        ]
+    )
+    rows = checks(d, late)
+    got = rows[rows["variant"] == "reward_25mm"].set_index("diagnostic")["passes"].to_dict()
+    assert got == {"relabeled_reward0_frac": True, "relabeled_frac": False, "sample_age_mean": True}
+    late.loc[1, "relabeled_reward0_frac"] = 0.05 - tol / 2  # moved by less than the tolerance: not in force
+    rows = checks(d, late)
+    assert not rows[(rows["variant"] == "reward_25mm") & (rows["role"] == "moved")]["passes"].any()
+
+
+def test_the_pilot_design_holds_every_arm_with_accounts_and_its_baseline():
+    d = design.read_design(design.DESIGNS_DIR / "pilot.toml")
+    judged = [c for c in d.declared_comparisons if getattr(c, "accounts", None)]
+    assert judged and all({c.variant, c.baseline} <= set(d.variants) for c in judged)
+    assert d.seeds == (42,) and d.overrides["episodes"] == 300
