@@ -187,7 +187,16 @@ class Primary:
     """The training-code version before whose first run the contrasts were written down."""
 
 
-PRIMARY_KEYS = {"family", "factorial", "contrasts", "interaction", "metric", "margin", "correction", "fixed_from_version"}
+PRIMARY_KEYS = {
+    "family",
+    "factorial",
+    "contrasts",
+    "interaction",
+    "metric",
+    "margin",
+    "correction",
+    "fixed_from_version",
+}
 
 
 RULE_KEYS = {"screen_correction", "hypothesis_correction", "level", "margins", "margins_from_version", "held_tolerance"}
@@ -690,57 +699,97 @@ def read_primary(
     factorials: tuple[Factorial, ...],
     rules: Rules,
 ) -> Primary:
-    """The ``[primary]`` table of a design file, validated (:class:`DesignError` naming the file, the line and the
-    fix): known keys, a declared factorial whose four variants are in the design, contrasts that are declared
-    comparisons between two cells of it, a known metric with a positive margin, a known correction."""
+    """The ``[primary]`` table of a design file, validated (:class:`DesignError` naming the file, the line of the
+    offending key and the fix): known keys, a declared factorial whose four variants are in the design, contrasts
+    that are declared comparisons between two cells of it (the first moving one factor when the interaction is
+    tested: it orients the difference of differences), a metric with a margin in ``[rules.margins]``, a positive
+    margin, a known correction."""
     p = raw["primary"]
     line = _line_of(text, "[primary]")
+
+    def at(key: str) -> str:
+        return f"{path}:{_line_of(text, key, line)}: [primary]"
+
     where = f"{path}:{line}: [primary]"
     if not isinstance(p, dict):
-        raise DesignError(f"{where} must be a table")
+        raise DesignError(f"{where} must be a table: write it as [primary] with the keys {sorted(PRIMARY_KEYS)}")
     extra = set(p) - PRIMARY_KEYS
     if extra:
-        raise DesignError(f"{where}: unknown key {sorted(extra)[0]!r}; allowed: {sorted(PRIMARY_KEYS)}")
-    name = _need(p, "factorial", str, where)
+        key = sorted(extra)[0]
+        raise DesignError(
+            f"{at(key)}: unknown key {key!r}{did_you_mean(key, sorted(PRIMARY_KEYS))}; allowed: "
+            f"{sorted(PRIMARY_KEYS)}. Rename or remove it"
+        )
+    for key, kind in (("family", str), ("factorial", str), ("contrasts", list), ("metric", str)):
+        if key not in p:
+            raise DesignError(f"{where}: missing key {key!r}; add {key} = ... to [primary]")
+        _need(p, key, kind, at(key))
+    name = p["factorial"]
     fac = next((f for f in factorials if f.name == name), None)
     if fac is None:
         raise DesignError(
-            f"{where}: factorial {name!r} is not declared in the comparisons file; declared: "
-            f"{[f.name for f in factorials]}. Add its [[factorial]] or fix the name"
+            f"{at('factorial')}: factorial {name!r}{did_you_mean(name, [f.name for f in factorials])} is not declared "
+            f"in the comparisons file; declared: {[f.name for f in factorials]}. Add its [[factorial]] or fix the name"
         )
     missing = [v for v in fac.variants if v not in variants]
     if missing:
-        raise DesignError(f"{where}: the factorial's variants {missing} are not in the design's variants; add them")
+        raise DesignError(
+            f"{at('factorial')}: the variants {missing} of factorial {name!r} are not in the design's variants; "
+            "add them to 'variants'"
+        )
     declared = {(c.variant, c.baseline) for c in comparisons}
     contrasts = []
-    for pair in _need(p, "contrasts", list, where):
+    for pair in p["contrasts"]:
         if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(v, str) for v in pair)):
-            raise DesignError(f"{where}: each contrast must be [variant, baseline], got {pair!r}")
+            raise DesignError(f"{at('contrasts')}: each contrast must be [variant, baseline], got {pair!r}")
         v, b = pair
         if (v, b) not in declared:
             raise DesignError(
-                f"{where}: contrast {v} - {b} is not a declared [[comparison]]; declare it in the comparisons file"
+                f"{at('contrasts')}: contrast {v} - {b} is not a declared [[comparison]]; declare it in the "
+                "comparisons file (variant and baseline in this order) or fix the names"
             )
         if not {v, b} <= set(fac.variants):
-            raise DesignError(f"{where}: contrast {v} - {b} is not between two cells of factorial {name!r}")
+            raise DesignError(
+                f"{at('contrasts')}: contrast {v} - {b} is not between two cells of factorial {name!r}; use two of "
+                f"its cells {list(fac.variants)}"
+            )
         contrasts.append((v, b))
     if not contrasts:
-        raise DesignError(f"{where}: 'contrasts' must name at least one [variant, baseline]")
-    metric = _need(p, "metric", str, where)
+        raise DesignError(f"{at('contrasts')}: 'contrasts' must name at least one [variant, baseline]")
+    metric = p["metric"]
     if metric not in rules.margins:
-        raise DesignError(f"{where}: metric {metric!r} has no margin in [rules.margins]; use one of {sorted(rules.margins)}")
+        raise DesignError(
+            f"{at('metric')}: metric {metric!r} has no margin in the comparisons file's [rules.margins]; use one of "
+            f"{sorted(rules.margins)} or add its margin there"
+        )
     margin = p.get("margin", rules.margins[metric])
     if not isinstance(margin, int | float) or isinstance(margin, bool) or margin <= 0:
-        raise DesignError(f"{where}: 'margin' must be a positive number, got {margin!r}")
+        raise DesignError(f"{at('margin')}: 'margin' must be a positive number in the metric's unit, got {margin!r}")
     correction = p.get("correction", rules.hypothesis_correction)
     if correction not in CORRECTION_METHODS:
-        raise DesignError(f"{where}: 'correction' must be one of {list(CORRECTION_METHODS)}, got {correction!r}")
+        raise DesignError(
+            f"{at('correction')}: 'correction' must be one of {list(CORRECTION_METHODS)}, got {correction!r}"
+        )
     interaction = p.get("interaction", False)
+    if not isinstance(interaction, bool):
+        raise DesignError(f"{at('interaction')}: 'interaction' must be true or false, got {interaction!r}")
     version = p.get("fixed_from_version", 0)
-    if not isinstance(interaction, bool) or not isinstance(version, int) or isinstance(version, bool):
-        raise DesignError(f"{where}: 'interaction' must be true or false and 'fixed_from_version' an integer")
+    if not isinstance(version, int) or isinstance(version, bool) or version < 0:
+        raise DesignError(
+            f"{at('fixed_from_version')}: 'fixed_from_version' must be a training-code version (an integer), "
+            f"got {version!r}"
+        )
+    if interaction:
+        cell = {v: k for k, v in fac.cells.items()}
+        (a1, b1), (a2, b2) = cell[contrasts[0][0]], cell[contrasts[0][1]]
+        if (a1 == a2) == (b1 == b2):
+            raise DesignError(
+                f"{at('contrasts')}: with interaction = true the first contrast orients the interaction and must "
+                f"move one factor of {name!r} (two cells at the same level of the other); "
+                f"{contrasts[0][0]} - {contrasts[0][1]} moves both. Put a one-factor contrast first"
+            )
     return Primary(
-        family=_need(p, "family", str, where),
+        family=p["family"],
         factorial=name,
         contrasts=tuple(contrasts),
         interaction=interaction,

@@ -14,6 +14,7 @@ from study import design as design_mod
 from study.analysis import mechanism as mech
 from study.analysis import mechanism_figures as mech_fig
 from study.analysis import oscillation as osc
+from study.analysis import primary as prim
 from study.analysis import stats as st
 from study.analysis.analyze import evaluations_table
 from study.config import load_config
@@ -21,6 +22,13 @@ from study.config import load_config
 
 def seed(name: str) -> st.TableSeed:
     return st.table_seed(7, name)
+
+
+FULL = design_mod.get_design("full")
+"""The committed full design: its [primary] family and the declared collection x objective factorial."""
+TWO_BY_TWO = mech.mechanism_design(FULL, 0.05)
+CELLS = TWO_BY_TWO.factorial
+ARMS = TWO_BY_TWO.contrasts
 
 
 def converged_curve(n_evals: int, drop_at: tuple[int, ...] = (), drop: float = 0.2) -> np.ndarray:
@@ -148,12 +156,12 @@ def test_a_2x2_with_the_coverage_account_built_in_supports_coverage_and_contradi
             "fixed_alpha": 0.04 + jitter,
         }
     )
-    acc = mech.accounts_2x2(o, PREDICTIONS, 500, seed("acc"), 0.05)
+    acc = mech.accounts_2x2(o, PREDICTIONS, 500, seed("acc"), 0.05, ARMS)
     verdict = acc.groupby("account")["verdict"].first()
     assert verdict["coverage"] == mech.SUPPORTED and verdict["objective"] == mech.CONTRADICTED
     assert verdict["margin"] == mech.NOT_JUDGED
     assert (acc.groupby("contrast")[["difference", "ci_low", "ci_high"]].nunique() == 1).all().all()  # one test each
-    eff = mech.effects_2x2(o, 500, seed("eff")).set_index("effect")
+    eff = mech.effects_2x2(o, 500, seed("eff"), CELLS).set_index("effect")
     m = {v: o[o["variant"] == v]["short_term_risk"].mean() for v in set(o["variant"])}
     assert eff.at["collection", "value"] == pytest.approx(
         ((m["wide_collect"] - m["core"]) + (m["fixed_alpha"] - m["fixed_alpha_narrow"])) / 2
@@ -174,13 +182,13 @@ def test_a_2x2_with_the_objective_account_built_in_and_one_that_cannot_tell():
             "fixed_alpha": 0.04 + jitter,
         }
     )
-    v = mech.accounts_2x2(objective, PREDICTIONS, 500, seed("acc"), 0.05).groupby("account")["verdict"].first()
+    v = mech.accounts_2x2(objective, PREDICTIONS, 500, seed("acc"), 0.05, ARMS).groupby("account")["verdict"].first()
     assert v["objective"] == mech.SUPPORTED and v["coverage"] == mech.CONTRADICTED
     rng = np.random.default_rng(0)
-    noisy = cells_table({k: 0.2 + 0.15 * rng.standard_normal(2) for k in mech.COLLECTION_OBJECTIVE.values()})
-    v = mech.accounts_2x2(noisy, PREDICTIONS, 500, seed("acc"), 0.05).groupby("account")["verdict"].first()
+    noisy = cells_table({k: 0.2 + 0.15 * rng.standard_normal(2) for k in CELLS.variants})
+    v = mech.accounts_2x2(noisy, PREDICTIONS, 500, seed("acc"), 0.05, ARMS).groupby("account")["verdict"].first()
     assert v["objective"] == v["coverage"] == mech.NOT_SEPARATED
-    waiting = mech.accounts_2x2(noisy[noisy["variant"] != "wide_collect"], PREDICTIONS, 200, seed("acc"), 0.05)
+    waiting = mech.accounts_2x2(noisy[noisy["variant"] != "wide_collect"], PREDICTIONS, 200, seed("acc"), 0.05, ARMS)
     assert (waiting.loc[waiting["account"] == "coverage", "verdict"] == mech.WAITING).all()
 
 
@@ -288,7 +296,10 @@ def test_a_study_without_any_instrument_still_gives_every_table(tmp_path, monkey
     assert list(t) == list(mech.TABLES)
     assert t["mechanism_thresholds"].empty and t["mechanism_drops"].empty
     assert set(t["mechanism_skipped"]["variant"]) == {"core", "large_buffer"}
-    ctx = mech.report_context(t, data.variants, mech_fig.figure_names(t))
+    # a design with neither [primary] nor the collection x objective factorial: no family, no 2x2, and says so
+    assert t["primary"].empty and t["mechanism_effects"].empty and t["mechanism_accounts"].empty
+    ctx = mech.report_context(t, data.variants, mech_fig.figure_names(t), d)
+    assert ctx["primary"] is None and not ctx["has_2x2"] and ctx["accounts"] is None
     assert ctx["thresholds"] is None and ctx["drops"] is None and ctx["predictors"]
     assert ctx["skipped"].count("every variant") == len(mech.ANALYSIS_NEEDS)
 
@@ -339,13 +350,31 @@ def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monk
     from study.analysis.report import write_report
 
     monkeypatch.setattr(design_mod, "ABLATIONS_DIR", sy.write_mechanism_ablations(tmp_path / "ablations"))
-    d = sy.synthetic_design(tmp_path, variants=("core", "large_buffer", "fixed_alpha"), seeds=(3, 10, 42))
+    d = sy.synthetic_design(
+        tmp_path,
+        variants=("core", "large_buffer", "fixed_alpha"),
+        seeds=(3, 10, 42),
+        declared_factorials=FULL.declared_factorials,
+        primary=FULL.primary,
+    )
     for v, s in d.runs():
         inst = None if v == "large_buffer" else sy.Instruments(drop_kind="few", columns=False)
         sy.write_run(d, v, s, success=converged_curve(21, (15,)) if v == "core" else None, instruments=inst)
     report = write_report(d, reps=50)
     text = report.read_text()
     section = text.split("## The mechanism: margin, coverage or objective")[1].split("\n## ")[0]
+    # the section opens with the primary family: every test waits for the collection arms' runs
+    primary = section.split("### The primary family: collection x objective (primary)")[1].split("\n### ")[0]
+    assert "before any run of training-code version 3" in primary and "±0.05" in primary
+    assert prim.primary_rule("holm", 0.05) in primary and prim.SMALL_EFFECTS in primary
+    assert "3 vs 3 runs; the smallest exact\ntwo-sided p-value they allow is 0.1" in primary  # 2 / C(6, 3)
+    rows = [r for r in primary.splitlines() if r.startswith("| ")][1:]
+    assert len(rows) == 3 and all(f"**{prim.WAITING}**" in r for r in rows)
+    assert rows[0].startswith("| `wide_collect` - `core` | 0 vs 3 |") and rows[2].startswith("| interaction:")
+    assert section.index("### The primary family") < section.index("### The collection x objective 2x2")
+    table = pd.read_csv(report.parent / "data" / "primary.csv")
+    assert list(table["test"]) == ["contrast", "contrast", "interaction"]
+    assert list(table["verdict"]) == [prim.WAITING] * 3 and table["p_adjusted"].isna().all()
     waiting = section.split("Waiting for the runs of ")[1].split(":")[0]
     assert "`wide_collect`" in waiting and "`fixed_alpha_narrow`" in waiting and "`core`" not in waiting
     assert "| `core` | 3 |" in section  # the threshold table

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -377,6 +378,48 @@ def _levels(cells: dict) -> tuple[list, list]:
     return a, b
 
 
+@dataclass(frozen=True)
+class FactorialCells:
+    """The per-run values of the four cells of a 2x2 factorial on one metric and segment.
+
+    ``values[(i, j)]``: the finite ``(runs,)`` values of the cell at level ``i`` of factor A and ``j`` of factor B
+    (1 = the first level in the order of ``Factorial.cells``); ``variants[(i, j)]``: its variant."""
+
+    levels_a: list[str]
+    levels_b: list[str]
+    values: dict[tuple[int, int], np.ndarray]
+    variants: dict[tuple[int, int], str]
+
+    def names(self) -> str:
+        """Every cell's levels, variant and runs with a value, in words (``a, b: variant (n runs) | ...``)."""
+        return " | ".join(
+            f"{a}, {b}: {self.variants[(i + 1, j + 1)]} ({len(self.values[(i + 1, j + 1)])} runs)"
+            for i, a in enumerate(self.levels_a)
+            for j, b in enumerate(self.levels_b)
+        )
+
+    def short(self, runs: int) -> list[str]:
+        """The variants of the cells with fewer than ``runs`` runs with a value, in cell order."""
+        return [self.variants[k] for k in sorted(self.values) if len(self.values[k]) < runs]
+
+    def cell_of(self, variant: str) -> tuple[int, int]:
+        """The (i, j) of ``variant``'s cell (a :class:`KeyError` when it is no cell of the factorial)."""
+        for k, v in self.variants.items():
+            if v == variant:
+                return k
+        raise KeyError(f"{variant!r} is no cell of the factorial: {sorted(self.variants.values())}")
+
+
+def factorial_cells(osc: pd.DataFrame, factorial: Any, segment: str, metric: str) -> FactorialCells:
+    """The cells of ``factorial`` (a :class:`study.design.Factorial`) on ``metric`` of the per-run oscillation
+    table ``osc`` at ``segment``: each cell's finite per-run values, the levels in declared order."""
+    levels_a, levels_b = _levels(dict(factorial.cells))
+    keys = {(i + 1, j + 1): (a, b) for i, a in enumerate(levels_a) for j, b in enumerate(levels_b)}
+    variants = {k: factorial.cells[ab] for k, ab in keys.items()}
+    values = {k: inf._finite(_osc_values(osc, v, segment, metric)) for k, v in variants.items()}
+    return FactorialCells(levels_a, levels_b, values, variants)
+
+
 def _at_floor(cells: dict[tuple[int, int], np.ndarray], *keys: tuple[int, int]) -> bool:
     return all(len(cells[k]) and bool(np.all(cells[k] <= inf.FLOOR + 1e-12)) for k in keys)
 
@@ -400,25 +443,11 @@ def factorial_table(
     """
     rows = []
     for f in factorials:
-        levels_a, levels_b = _levels(dict(f.cells))
         for segment in FACTORIAL_SEGMENTS:
-            cells = {
-                (i + 1, j + 1): _osc_values(osc, f.cells[(a, b)], segment, metric)
-                for i, a in enumerate(levels_a)
-                for j, b in enumerate(levels_b)
-            }
-            finite = {k: v[np.isfinite(v)] for k, v in cells.items()}
-            names = " | ".join(
-                f"{a}, {b}: {f.cells[(a, b)]} ({len(finite[(i + 1, j + 1)])} runs)"
-                for i, a in enumerate(levels_a)
-                for j, b in enumerate(levels_b)
-            )
-            empty = [
-                f.cells[(a, b)]
-                for i, a in enumerate(levels_a)
-                for j, b in enumerate(levels_b)
-                if not len(finite[(i + 1, j + 1)])
-            ]
+            fc = factorial_cells(osc, f, segment, metric)
+            levels_a, levels_b, finite = fc.levels_a, fc.levels_b, fc.values
+            names = fc.names()
+            empty = fc.short(1)
             absent = [v for v in f.cells.values() if v not in design_variants]
             if absent:
                 status = f"{NOT_IN_STUDY}: {', '.join(absent)}"
@@ -427,7 +456,7 @@ def factorial_table(
             else:
                 status = "tested"
 
-            point, ci = inf.factorial_effects(cells, reps, sub_state(random_state, f.name, segment))
+            point, ci = inf.factorial_effects(finite, reps, sub_state(random_state, f.name, segment))
             labels = (
                 f"{f.factor_a}: {levels_a[1]} - {levels_a[0]}",
                 f"{f.factor_b}: {levels_b[1]} - {levels_b[0]}",

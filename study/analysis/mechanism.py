@@ -6,10 +6,13 @@ the 5 cm success threshold and ordinary training wobble pushes many goals across
 near-deterministic recent policy is narrow, so failures and boundary states leave the data. *Objective*: a high
 temperature changes the objective itself and smooths the critic whatever the data. The tables:
 
-- :func:`accounts_2x2`: the collection x objective 2x2 (:data:`COLLECTION_OBJECTIVE`: core, wide_collect,
-  fixed_alpha_narrow, fixed_alpha) on the primary metric, its main effects and interaction, and per account the
-  predictions declared in the comparisons file (``accounts`` of each arm's comparison) beside the observed
-  contrasts, with a verdict by :data:`ACCOUNT_RULE`;
+- the primary family (:mod:`study.analysis.primary`): the contrasts the design's ``[primary]`` table names and the
+  interaction of their factorial, corrected together, each with a verdict;
+- :func:`effects_2x2` and :func:`accounts_2x2`: the collection x objective 2x2 (core, wide_collect,
+  fixed_alpha_narrow, fixed_alpha: the design's ``[primary]`` factorial, or else its declared factorial
+  :data:`FACTORIAL_NAME`; :func:`mechanism_design`) on the primary metric, its main effects and interaction, and
+  per account the predictions declared in the comparisons file (``accounts`` of each arm's comparison) beside the
+  observed contrasts, with a verdict by :data:`ACCOUNT_RULE`;
 - :func:`dose_tables`: the short-term risk against each arm family's own factor (:data:`DOSE_FAMILIES`: the fixed
   temperature, the target entropy, the history held in episodes), the dose read from each run's config;
 - :func:`threshold_tables`: from the per-goal file (:data:`EVAL_GOALS_FILE`), success and short-term risk at
@@ -38,10 +41,13 @@ import numpy as np
 import pandas as pd
 
 from study import schema
+from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
 from study.analysis import margin as mg
 from study.analysis import oscillation as osc
+from study.analysis import primary as prim
 from study.analysis.stats import RandomState, as_generator, interval_estimates, sub_state
+from study.design import Factorial, Primary
 
 # -- the instruments ------------------------------------------------------------------------------------------
 TRAIN_INSTRUMENTS = schema.TRAIN.since(2)
@@ -71,16 +77,60 @@ LEVEL = 0.05
 
 
 # -- the collection x objective 2x2 ------------------------------------------------------------------------------
-COLLECTION_OBJECTIVE: dict[tuple[str, str], str] = {
-    ("narrow (core's entropy)", "learned (core's)"): "core",
-    ("narrow (core's entropy)", "fixed 0.2"): "fixed_alpha_narrow",
-    ("wide (fixed_alpha's entropy)", "learned (core's)"): "wide_collect",
-    ("wide (fixed_alpha's entropy)", "fixed 0.2"): "fixed_alpha",
-}
-"""(collection, objective) -> variant. Collection: the behaviour's entropy schedule; objective: the temperature
-of the update. Factor A is the collection (its second level, wide, minus its first), factor B the objective."""
-ARM_CONTRASTS = (("wide_collect", "core"), ("fixed_alpha_narrow", "fixed_alpha"))
-"""The two collection arms against their baselines: each moves the collection only."""
+FACTORIAL_NAME = "collection x objective"
+"""The declared ``[[factorial]]`` the mechanism tables fall back to when the design names no ``[primary]``."""
+DEFAULT_METRIC = "short_term_risk"
+"""The metric of the mechanism tables when the design names no ``[primary]``."""
+
+
+@dataclass(frozen=True)
+class MechanismDesign:
+    """Which 2x2 and which arm contrasts the mechanism tables use (:func:`mechanism_design`)."""
+
+    factorial: Factorial | None
+    """The 2x2 (None: the design declares none, and the 2x2 tables are empty)."""
+    contrasts: tuple[tuple[str, str], ...]
+    """The arm contrasts (variant, baseline) the accounts are judged on."""
+    metric: str
+    margin: float
+    primary: Primary | None
+    """The design's primary family, or None."""
+    source: str
+    """Where the 2x2 comes from, in words (the report says it)."""
+
+    @property
+    def cells(self) -> tuple[str, ...]:
+        return self.factorial.variants if self.factorial is not None else ()
+
+
+def mechanism_design(design: Any, margin: float) -> MechanismDesign:
+    """The 2x2 of the mechanism tables from ``design`` (a :class:`study.design.Design`): its ``[primary]`` table's
+    factorial, contrasts, metric and margin when it has one; else its declared factorial named
+    :data:`FACTORIAL_NAME` (whether or not its variants are in the design, so that the report names the cells it
+    waits for), the contrasts being the declared comparisons between two of its cells at the same level of its
+    second factor (each moves the first factor only: the collection arms), on :data:`DEFAULT_METRIC` with
+    ``margin``; else no 2x2. A design without ``[primary]`` has no primary family whatever it declares."""
+    p = getattr(design, "primary", None)
+    declared = tuple(getattr(design, "declared_factorials", ()))
+    if p is not None:
+        fac = next(f for f in declared if f.name == p.factorial)
+        src = f"the design's [primary] family {p.family!r} (factorial {fac.name!r})"
+        return MechanismDesign(fac, tuple(p.contrasts), p.metric, float(p.margin), p, src)
+    fac = next((f for f in declared if f.name == FACTORIAL_NAME), None)
+    if fac is None:
+        src = f"none: the design names no [primary] family and declares no factorial {FACTORIAL_NAME!r}"
+        return MechanismDesign(None, (), DEFAULT_METRIC, float(margin), None, src)
+    level_b = {v: b for (_, b), v in fac.cells.items()}
+    pairs = [
+        (c.variant, c.baseline)
+        for c in getattr(design, "declared_comparisons", ())
+        if c.variant in level_b and c.baseline in level_b
+        if c.variant != c.baseline and level_b[c.variant] == level_b[c.baseline]
+    ]
+    src = f"the declared factorial {fac.name!r} (the design names no [primary] family)"
+    return MechanismDesign(fac, tuple(dict.fromkeys(pairs)), DEFAULT_METRIC, float(margin), None, src)
+
+
 ACCOUNTS = ("margin", "coverage", "objective")
 ACCOUNT_DIRECTIONS = ("higher", "lower", "same", "follows margin")
 """What an account may predict for an arm's short-term risk against its baseline's: a direction, no change, or
@@ -321,29 +371,20 @@ def effects_2x2(
     osc_per_run: pd.DataFrame,
     reps: int,
     random_state: RandomState,
-    cells: Mapping[tuple[str, str], str] = COLLECTION_OBJECTIVE,
-    metric: str = "short_term_risk",
+    factorial: Factorial | None,
+    metric: str = DEFAULT_METRIC,
 ) -> pd.DataFrame:
-    """The main effects of the 2x2 ``cells`` and their interaction on ``metric`` (primary segment), with 95%
-    intervals (the stratified bootstrap of :func:`study.analysis.inference.factorial_effects`) and for the main
-    effects the two-sided exact permutation test inside each level of the other factor
-    (:func:`stratified_permutation_p`). Columns :data:`EFFECT_COLUMNS`; ``status`` names the cells without runs."""
-    levels_a = list(dict.fromkeys(a for a, _ in cells))
-    levels_b = list(dict.fromkeys(b for _, b in cells))
-    vals = {
-        (i + 1, j + 1): _window_values(osc_per_run, cells[(a, b)], metric)
-        for i, a in enumerate(levels_a)
-        for j, b in enumerate(levels_b)
-    }
-    finite = {k: v[np.isfinite(v)] for k, v in vals.items()}
-    names = " | ".join(
-        f"{a}, {b}: {cells[(a, b)]} ({len(finite[(i + 1, j + 1)])} runs)"
-        for i, a in enumerate(levels_a)
-        for j, b in enumerate(levels_b)
-    )
-    empty = [
-        cells[(a, b)] for i, a in enumerate(levels_a) for j, b in enumerate(levels_b) if len(finite[(i + 1, j + 1)]) < 2
-    ]
+    """The main effects of the 2x2 ``factorial`` and their interaction on ``metric`` (primary segment), with 95%
+    intervals (the stratified bootstrap of :func:`study.analysis.inference.factorial_effects`), the two-sided
+    exact permutation test of each main effect inside each level of the other factor
+    (:func:`stratified_permutation_p`) and the Freedman-Lane test of the interaction
+    (:func:`study.analysis.primary.interaction_p`). Columns :data:`EFFECT_COLUMNS`; ``status`` names the cells
+    without two runs; no rows without a factorial."""
+    if factorial is None:
+        return pd.DataFrame(columns=list(EFFECT_COLUMNS))
+    fc = cmp.factorial_cells(osc_per_run, factorial, osc.PRIMARY_SEGMENT, metric)
+    levels_a, levels_b, finite = fc.levels_a, fc.levels_b, fc.values
+    empty = fc.short(2)
     status = f"{WAITING}: {', '.join(empty)}" if empty else "tested"
     point, ci = inf.factorial_effects(finite, reps, sub_state(random_state, "effects"))
     p_a = stratified_permutation_p(
@@ -352,15 +393,16 @@ def effects_2x2(
     p_b = stratified_permutation_p(
         [(finite[(1, 2)], finite[(1, 1)]), (finite[(2, 2)], finite[(2, 1)])], "two-sided", sub_state(random_state, "b")
     )
+    weights = {(2, 2): 1, (1, 2): -1, (2, 1): -1, (1, 1): 1}  # the factorial's own interaction
+    p_ab = prim.interaction_p(finite, weights, "two-sided", 0.0, sub_state(random_state, "interaction"))
+    fa, fb = factorial.factor_a, factorial.factor_b
     labels = (
-        f"collection: {levels_a[1]} - {levels_a[0]}",
-        f"objective: {levels_b[1]} - {levels_b[0]}",
-        "interaction: change of the collection effect from the learned to the fixed objective",
+        f"{fa}: {levels_a[1]} - {levels_a[0]}",
+        f"{fb}: {levels_b[1]} - {levels_b[0]}",
+        f"interaction: change of the {fa} effect from {fb} {levels_b[0]} to {levels_b[1]}",
     )
     rows = []
-    for k, (eff, label, p) in enumerate(
-        zip(("collection", "objective", "interaction"), labels, (p_a, p_b, math.nan), strict=True)
-    ):
+    for k, (eff, label, p) in enumerate(zip((fa, fb, "interaction"), labels, (p_a, p_b, p_ab), strict=True)):
         rows.append(
             {
                 "effect": eff,
@@ -369,7 +411,7 @@ def effects_2x2(
                 "ci_low": float(ci[0, k]),
                 "ci_high": float(ci[1, k]),
                 "p_value": p,
-                "cells": names,
+                "cells": fc.names(),
                 "status": status,
             }
         )
@@ -402,15 +444,16 @@ def accounts_2x2(
     reps: int,
     random_state: RandomState,
     margin: float,
-    contrasts: Sequence[tuple[str, str]] = ARM_CONTRASTS,
+    contrasts: Sequence[tuple[str, str]],
+    metric: str = DEFAULT_METRIC,
 ) -> pd.DataFrame:
-    """Per account and arm contrast (variant minus baseline, short-term risk over the common window): the declared
+    """Per account and arm contrast (variant minus baseline, ``metric`` over the common window): the declared
     prediction, the observed difference with its interval and tests, the contrast's outcome and the account's
     verdict by :data:`ACCOUNT_RULE`. ``predictions``: :func:`declared_predictions`. Columns
     :data:`ACCOUNT_COLUMNS`; a contrast without runs on both sides gives the verdict :data:`WAITING`."""
     tests, values = {}, {}
     for v, b in contrasts:
-        x, y = _window_values(osc_per_run, v), _window_values(osc_per_run, b)
+        x, y = _window_values(osc_per_run, v, metric), _window_values(osc_per_run, b, metric)
         values[(v, b)] = (x, y)
         tests[(v, b)] = inf.compare(x, y, "two-sided", reps, sub_state(random_state, v, b), margin)
     rows = []
@@ -884,6 +927,7 @@ def skipped_table(inst: Instruments, variants: Sequence[str]) -> pd.DataFrame:
 
 # -- everything ---------------------------------------------------------------------------------------------------
 TABLES = (
+    "primary",
     "mechanism_effects",
     "mechanism_accounts",
     "mechanism_arms",
@@ -911,8 +955,11 @@ def tables(
     """Every table of :data:`TABLES` for the usable runs of ``data`` (a :class:`study.analysis.tables.StudyData`),
     from the report's evaluations and per-run oscillation tables. ``seed(name)`` gives each table's random state
     (``analyze``'s :func:`study.analysis.stats.table_seed`); ``margin``: the equivalence margin of the short-term
-    risk. The instruments are read from the run folders unless given."""
+    risk (the 2x2's when the design names no ``[primary]``; :func:`mechanism_design`). The primary family's table
+    (:func:`study.analysis.primary.primary_table`) draws from ``seed("primary")``. The instruments are read from the
+    run folders unless given."""
     design = data.design
+    md = mechanism_design(design, margin)
     keys = [(str(v), int(s)) for v, s in data.runs[["variant", "seed"]].itertuples(index=False)]
     inst = instruments or read_instruments({k: design.run_dir(*k) for k in keys})
     window = tuple(int(e) for e in design.window)
@@ -925,14 +972,18 @@ def tables(
         )
     cols = sorted({c for c in (*PREDICTORS.values(), *DOSE_LATE.values()) if c in train.columns})
     late = late_means(train, cols)
+    level = float(getattr(getattr(design, "rules", None), "level", LEVEL))
     out = {
-        "mechanism_effects": effects_2x2(osc_per_run, reps, seed("mechanism_effects")),
+        "primary": prim.primary_table(osc_per_run, md.primary, md.factorial, reps, seed("primary"), level, data.runs),
+        "mechanism_effects": effects_2x2(osc_per_run, reps, seed("mechanism_effects"), md.factorial, md.metric),
         "mechanism_accounts": accounts_2x2(
             osc_per_run,
             declared_predictions(design.declared_comparisons),
             reps,
             seed("mechanism_accounts"),
-            margin,
+            md.margin,
+            md.contrasts,
+            md.metric,
         ),
         "mechanism_arms": accounts_2x2(
             osc_per_run,
@@ -972,36 +1023,76 @@ def _waiting(variants: Sequence[str], present: set[str]) -> list[str]:
     return [f"`{v}`" for v in variants if v not in present]
 
 
-def report_context(tables: Mapping[str, pd.DataFrame], variants: Sequence[str], figures: set[str]) -> dict[str, Any]:
+def primary_context(table: pd.DataFrame, design: Any = None) -> dict[str, Any] | None:
+    """The words around the primary family's table (``table``: :func:`study.analysis.primary.primary_table`):
+    its name, metric, margin, correction and rule, the version before which it was fixed, the tests waiting for
+    runs, the planned runs per side of its first contrast and the smallest exact two-sided p-value they allow
+    (from ``design``'s seeds, when given). None when the design names no primary family (an empty table)."""
+    from study.analysis.markdown import listing, pvalue
+
+    if table is None or table.empty:
+        return None
+    first = table.iloc[0]
+    planned = None
+    if design is not None and getattr(design, "seeds", None):
+        n, m = len(design.seeds_of(first["variant"])), len(design.seeds_of(first["baseline"]))
+        planned = {"n": n, "m": m, "p_min": pvalue(inf.smallest_p(n, m, "two-sided"))}
+    waiting = table[table["verdict"] == prim.WAITING]
+    return {
+        "family": first["family"],
+        "metric": first["metric"],
+        "margin": f"{float(first['margin']):g}",
+        "correction": inf.CORRECTIONS.get(first["correction"], first["correction"]),
+        "level": f"{float(first['level']):g}",
+        "rule": prim.primary_rule(first["correction"], float(first["level"])),
+        "version": int(first["fixed_from_version"]),
+        "post_hoc": bool(table["post_hoc"].astype(bool).any()),
+        "n_tests": len(table),
+        "waiting": listing([f"{r['label']}" for _, r in waiting.iterrows()]),
+        "planned": planned,
+        "small_effects": prim.SMALL_EFFECTS,
+    }
+
+
+def report_context(
+    tables: Mapping[str, pd.DataFrame], variants: Sequence[str], figures: set[str], design: Any = None
+) -> dict[str, Any]:
     """What the report's mechanism section shows: its tables as Markdown (None where nothing is computable yet),
-    the variants each part waits for, the rules, and the figures drawn (``figures``: their names)."""
+    the variants each part waits for, the rules, and the figures drawn (``figures``: their names). ``design``
+    gives the 2x2's cells (:func:`mechanism_design`; without it, or without a 2x2, the 2x2 parts are None) and the
+    primary family's planned runs."""
     from study.analysis.markdown import fmt, listing, md_table, pvalue
 
     present = set(variants)
     eff, acc = tables["mechanism_effects"], tables["mechanism_accounts"]
-    cells = list(COLLECTION_OBJECTIVE.values())
+    md = mechanism_design(design, math.nan) if design is not None else None
+    cells = list(md.cells) if md is not None else []
     tested = bool(len(eff)) and (eff["status"] == "tested").all()
     effects = (
         md_table(
-            ["effect", "value [95% CI]", "p (exact permutation, two-sided)"],
+            ["effect", "value [95% CI]", "p (two-sided permutation; interaction: Freedman-Lane)"],
             [[r["label"], _ci(r["value"], r["ci_low"], r["ci_high"]), pvalue(r["p_value"])] for _, r in eff.iterrows()],
         )
         if tested
         else None
     )
-    accounts = md_table(
-        ["account", "contrast", "predicted", "difference [95% CI]", "outcome", "verdict"],
-        [
+    accounts = (
+        None
+        if acc.empty
+        else md_table(
+            ["account", "contrast", "predicted", "difference [95% CI]", "outcome", "verdict"],
             [
-                r["account"],
-                r["contrast"],
-                r["predicted"],
-                _ci(r["difference"], r["ci_low"], r["ci_high"]),
-                r["outcome"],
-                f"**{r['verdict']}**",
-            ]
-            for _, r in acc.iterrows()
-        ],
+                [
+                    r["account"],
+                    r["contrast"],
+                    r["predicted"],
+                    _ci(r["difference"], r["ci_low"], r["ci_high"]),
+                    r["outcome"],
+                    f"**{r['verdict']}**",
+                ]
+                for _, r in acc.iterrows()
+            ],
+        )
     )
     arms = tables["mechanism_arms"]
     arm_rows = []
@@ -1117,6 +1208,9 @@ def report_context(tables: Mapping[str, pd.DataFrame], variants: Sequence[str], 
             )
         skipped = md_table(["analysis", "needs", "runs skipped", "variants"], rows)
     return {
+        "primary": primary_context(tables.get("primary", pd.DataFrame()), design),
+        "has_2x2": bool(cells),
+        "source_2x2": md.source if md is not None else "",
         "cells": listing([f"`{v}`" for v in cells]),
         "waiting_2x2": listing(_waiting(cells, present)),
         "effects": effects,

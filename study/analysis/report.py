@@ -156,7 +156,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "reach": ap.reachability_context(res, stage),
         "provenance": ap.provenance_context(design, data, res, reps),
         "has_fresh_stage": not t["fresh_goals"].empty,
-        "mechanism": mech.report_context(t, data.variants, mech_fig.figure_names(t)),
+        "mechanism": mech.report_context(t, data.variants, mech_fig.figure_names(t), design),
     }
     return ctx
 

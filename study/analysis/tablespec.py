@@ -363,11 +363,69 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "reference_distance_cm": ("cm", "mean over the window's evaluations that are not drops"),
         },
     ),
-    "mechanism_effects": (
-        "The collection x objective 2x2 (core, wide_collect, fixed_alpha_narrow, fixed_alpha) on the short-term "
-        "risk over the common window: the two main effects and their interaction.",
+    "primary": (
+        "The design's primary family (its `[primary]` table, written down before any run of the version that "
+        "tests it): one row per test in the family's order, each contrast (variant minus baseline) and then the "
+        "interaction of its 2x2 factorial, on the family's metric over the common window, corrected together "
+        "(rule in the report). Empty when the design names no primary family.",
         {
-            "effect": ("-", "`collection`, `objective` or `interaction`"),
+            "family": ("-", "the family's name (the design file's `[primary] family`)"),
+            "test": ("-", "`contrast` or `interaction`"),
+            "label": (
+                "-",
+                "the test: `variant - baseline`, or for the interaction `(a - b) - (variant - baseline)`: the first "
+                "contrast's move at the other level of the other factor minus the first contrast",
+            ),
+            "variant": ("-", "the contrast's variant; for the interaction the cells of weight +1, joined by ' + '"),
+            "baseline": ("-", "the contrast's baseline; for the interaction the cells of weight -1"),
+            "metric": ("-", "the oscillation metric tested (a column of oscillation_per_run.csv)"),
+            "n_runs": ("runs", "runs of the variant with a value; for the interaction the fewest of a cell"),
+            "n_runs_baseline": ("runs", "runs of the baseline with a value; for the interaction the most of a cell"),
+            "runs": ("-", "`n vs m`, or for the interaction the runs of the four cells in cell order"),
+            "difference": (
+                "same as metric",
+                "mean(variant) - mean(baseline); for the interaction the difference of differences of cell means",
+            ),
+            "ci_low": (
+                "same as metric",
+                "95% percentile bootstrap interval, the runs of each cell resampled independently; empty with a "
+                "cell of fewer than two runs",
+            ),
+            "ci_high": ("same as metric", "upper end of that interval"),
+            "p_two_sided": (
+                "probability",
+                "two-sided p-value: the exact permutation test by |difference| (contrast), the Freedman-Lane "
+                "residual permutation test (interaction, approximate); empty with a cell of fewer than two runs",
+            ),
+            "p_min": ("probability", "the smallest two-sided p-value the test can give with these runs"),
+            "p_tost": ("probability", "p-value of equivalence within +-margin: the larger of two one-sided tests"),
+            "margin": ("same as metric", "the family's equivalence margin (`[primary] margin`)"),
+            "correction": ("-", "the family's correction, a statsmodels method (`holm`: Holm; `[primary] correction`)"),
+            "level": ("probability", "the family's level (the comparisons file's `[rules] level`)"),
+            "p_adjusted": (
+                "probability",
+                "the two-sided p-value corrected over the family (a test waiting for runs counts as p = 1 and is "
+                "left empty)",
+            ),
+            "p_tost_adjusted": ("probability", "the TOST p-value corrected over the family's TOST p-values"),
+            "verdict": (
+                "-",
+                "`differs`, `equivalent within ±<margin>`, `not separated` or `waiting for runs` (rule in the report)",
+            ),
+            "fixed_from_version": (
+                "-",
+                "the training-code version before whose first run the family was written down (`[primary]`)",
+            ),
+            "post_hoc": ("bool", "some run of the test's cells was trained by an older code version"),
+            "cells": ("-", "levels, variant and runs with a value of every cell of the factorial"),
+        },
+    ),
+    "mechanism_effects": (
+        "The collection x objective 2x2 (the design's `[primary]` factorial, or else its declared factorial "
+        "`collection x objective`) on the primary metric over the common window: the two main effects and their "
+        "interaction.",
+        {
+            "effect": ("-", "the factorial's first factor (`collection`), its second (`objective`) or `interaction`"),
             "label": ("-", "the effect in words (second level minus first)"),
             "value": (
                 "fraction",
@@ -378,7 +436,7 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "p_value": (
                 "probability",
                 "two-sided exact permutation test of a main effect, labels permuted inside each level of the "
-                "other factor; empty for the interaction",
+                "other factor; for the interaction the Freedman-Lane residual permutation test (approximate)",
             ),
             "cells": ("-", "levels, variant and runs with a value of every cell"),
             "status": ("-", "`tested`, or the cells waiting for runs (fewer than two with a value)"),

@@ -96,7 +96,26 @@ SEGMENT_LABELS = {
     "post": "from the first >= 0.9",
 }
 
+def _primary_test(r: pd.Series) -> str:
+    if r["test"] == "interaction":
+        return f"interaction: {r['label']}"
+    return f"`{r['variant']}` - `{r['baseline']}`"
+
+
 VIEWS: dict[str, View] = {
+    "primary": View(
+        (
+            Col("test", _primary_test),
+            Col("runs", "runs"),
+            Col("difference [95% CI]", lambda r: signed_ci(r["difference"], r["ci_low"], r["ci_high"])),
+            Col("p (two-sided)", lambda r: pvalue(r["p_two_sided"])),
+            Col("smallest p possible", lambda r: pvalue(r["p_min"])),
+            Col("p (corrected)", lambda r: pvalue(r["p_adjusted"])),
+            Col("p (TOST, ±margin)", lambda r: pvalue(r["p_tost"])),
+            Col("p (TOST, corrected)", lambda r: pvalue(r["p_tost_adjusted"])),
+            Col("verdict", lambda r: f"**{r['verdict']}**" + (" (post hoc)" if r["post_hoc"] else "")),
+        )
+    ),
     "claims": View(
         (
             Col("claim", "claim"),
