@@ -285,3 +285,85 @@ def test_a_single_extra_seeds_table_and_the_committed_designs():
     }
     for d in design.designs().values():  # the committed designs give no variant extra seeds (yet)
         assert d.extra_seeds == {} and d.runs() == [(v, s) for v in d.variants for s in d.seeds]
+
+
+@pytest.mark.parametrize(
+    "old, new, key, fragments",
+    [
+        (
+            "fixed_from_version = 3",
+            "fixed_from_version = 3\nmargn = 0.05",
+            "margn",
+            ["unknown key 'margn'", "(did you mean 'margin'?)", "Rename or remove it"],
+        ),
+        (
+            'factorial = "collection x objective"',
+            'factorial = "collection x objectiv"',
+            "factorial",
+            [
+                "factorial 'collection x objectiv'",
+                "is not declared in the comparisons file",
+                "Add its [[factorial]] or fix the name",
+            ],
+        ),
+        (
+            '["wide_collect", "core"]',
+            '["core", "wide_collect"]',
+            "contrasts",
+            ["contrast core - wide_collect is not a declared [[comparison]]", "declare it in the comparisons file"],
+        ),
+        (
+            'metric = "short_term_risk"',
+            'metric = "iqm"',
+            "metric",
+            [
+                "metric 'iqm' has no margin",
+                "use one of ['drop_rate', 'long_term_risk', 'short_term_risk', 'std'] or add its margin there",
+            ],
+        ),
+        ("margin = 0.05 ", "margin = -0.05 ", "margin", ["'margin' must be a positive number"]),
+        (
+            'correction = "holm"',
+            'correction = "bonferroni"',
+            "correction",
+            ["'correction' must be one of ['holm', 'fdr_bh']"],
+        ),
+        (
+            'family = "collection x objective (primary)"\n',
+            "",
+            None,
+            ["missing key 'family'", "add family = ... to [primary]"],
+        ),
+    ],
+)
+def test_a_bad_primary_table_is_refused_with_its_line_and_the_fix(folders, old, new, key, fragments):
+    _, designs = folders
+    path = designs / "full.toml"
+    text = path.read_text()
+    assert old in text
+    edited = text.replace(old, new, 1)
+    path.write_text(edited)
+    lines = edited.splitlines()
+    start = lines.index("[primary]") + 1
+    line = start if key is None else next(i + 1 for i, s in enumerate(lines) if i + 1 >= start and key in s)
+    refused(path, f"full.toml:{line}: [primary]", *fragments)
+
+
+def test_a_primary_factorial_outside_the_design_and_a_diagonal_first_contrast_are_refused(folders):
+    _, designs = folders
+    path = designs / "full.toml"
+    text = path.read_text()
+    dropped = text.replace('    "wide_collect",\n', "", 1).replace('"core", "wide_collect", ', '"core", ', 1)
+    path.write_text(dropped)
+    refused(path, "full.toml:", "the variants ['wide_collect'] of factorial 'collection x objective'", "add them to")
+    # fixed_alpha - core is a declared comparison (H3) across the 2x2's diagonal: it cannot orient the interaction
+    path.write_text(text.replace('[["wide_collect", "core"], ', '[["fixed_alpha", "core"], ', 1))
+    refused(path, "full.toml:", "must move one factor of 'collection x objective'", "Put a one-factor contrast first")
+    path.write_text(
+        text.replace("interaction = true", "interaction = false", 1).replace(
+            '[["wide_collect", "core"], ', '[["fixed_alpha", "core"], ', 1
+        )
+    )
+    assert design.read_design(path).primary.contrasts[0] == ("fixed_alpha", "core")
+    path.write_text(text.replace('[["wide_collect", "core"], ', '[["future_k4", "core"], ', 1))
+    refused(path, "full.toml:", "contrast future_k4 - core is not between two cells", "use two of its cells")
