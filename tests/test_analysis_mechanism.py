@@ -40,10 +40,11 @@ def converged_curve(n_evals: int, drop_at: tuple[int, ...] = (), drop: float = 0
     return x
 
 
-def study(tmp_path, monkeypatch, variants, instruments, seeds=sy.SEEDS, success=None):
-    """A synthetic study of ``variants``; ``instruments``: variant -> sy.Instruments or None (v2-like run)."""
+def study(tmp_path, monkeypatch, variants, instruments, seeds=sy.SEEDS, success=None, **design):
+    """A synthetic study of ``variants``; ``instruments``: variant -> sy.Instruments or None (v2-like run);
+    ``design``: more fields of the synthetic design."""
     monkeypatch.setattr(design_mod, "ABLATIONS_DIR", sy.write_mechanism_ablations(tmp_path / "ablations"))
-    d = sy.synthetic_design(tmp_path, variants=variants, seeds=seeds)
+    d = sy.synthetic_design(tmp_path, variants=variants, seeds=seeds, **design)
     for v, s in d.runs():
         sy.write_run(d, v, s, success=None if success is None else success(v, s), instruments=instruments.get(v))
     data = sy.read_study(d)
@@ -269,7 +270,11 @@ def test_doses_come_from_the_config_in_the_factors_unit(variant, family, want):
 
 def test_runs_without_the_instruments_are_skipped_and_named(tmp_path, monkeypatch):
     inst = {"core": sy.Instruments(), "large_buffer": None, "fixed_alpha": sy.Instruments()}
-    d, data, ev, o = study(tmp_path, monkeypatch, ("core", "large_buffer", "fixed_alpha"), inst)
+    # no [primary]: the declared collection x objective factorial is the 2x2, and there is no primary family
+    factorials = FULL.declared_factorials
+    d, data, ev, o = study(
+        tmp_path, monkeypatch, ("core", "large_buffer", "fixed_alpha"), inst, declared_factorials=factorials
+    )
     t = mech.tables(data, ev, o, 100, seed, 0.05)
     sk = t["mechanism_skipped"]
     assert set(sk["variant"]) == {"large_buffer"}
@@ -281,10 +286,13 @@ def test_runs_without_the_instruments_are_skipped_and_named(tmp_path, monkeypatc
     assert runs.loc["core", "behaviour entropy"].notna().all()
     assert runs.loc["large_buffer", "late policy entropy"].notna().all()  # a v2 column: computed for every run
     # the 2x2 waits for its arms; the accounts table still shows the declared predictions
-    assert t["mechanism_effects"]["status"].str.startswith(mech.WAITING).all()
-    ctx = mech.report_context(t, data.variants, mech_fig.figure_names(t))
+    eff = t["mechanism_effects"]
+    assert list(eff["effect"]) == ["collection", "objective", "interaction"]
+    assert eff["status"].str.startswith(mech.WAITING).all() and t["primary"].empty
+    ctx = mech.report_context(t, data.variants, mech_fig.figure_names(t), d)
     assert "`large_buffer`" in ctx["skipped"] and "eval_goals.csv" in ctx["skipped"]
     assert ctx["effects"] is None and "`wide_collect`" in ctx["waiting_2x2"]
+    assert ctx["primary"] is None and ctx["has_2x2"] and "no [primary]" in ctx["source_2x2"]
     assert ctx["thresholds"] is not None
     out = mech_fig.make_figures(t, data.variants, {}, tmp_path / "figures", "core")
     assert {p.stem for p in out} == mech_fig.figure_names(t)
@@ -350,31 +358,13 @@ def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monk
     from study.analysis.report import write_report
 
     monkeypatch.setattr(design_mod, "ABLATIONS_DIR", sy.write_mechanism_ablations(tmp_path / "ablations"))
-    d = sy.synthetic_design(
-        tmp_path,
-        variants=("core", "large_buffer", "fixed_alpha"),
-        seeds=(3, 10, 42),
-        declared_factorials=FULL.declared_factorials,
-        primary=FULL.primary,
-    )
+    d = sy.synthetic_design(tmp_path, variants=("core", "large_buffer", "fixed_alpha"), seeds=(3, 10, 42))
     for v, s in d.runs():
         inst = None if v == "large_buffer" else sy.Instruments(drop_kind="few", columns=False)
         sy.write_run(d, v, s, success=converged_curve(21, (15,)) if v == "core" else None, instruments=inst)
     report = write_report(d, reps=50)
     text = report.read_text()
     section = text.split("## The mechanism: margin, coverage or objective")[1].split("\n## ")[0]
-    # the section opens with the primary family: every test waits for the collection arms' runs
-    primary = section.split("### The primary family: collection x objective (primary)")[1].split("\n### ")[0]
-    assert "before any run of training-code version 3" in primary and "±0.05" in primary
-    assert prim.primary_rule("holm", 0.05) in primary and prim.SMALL_EFFECTS in primary
-    assert "3 vs 3 runs; the smallest exact\ntwo-sided p-value they allow is 0.1" in primary  # 2 / C(6, 3)
-    rows = [r for r in primary.splitlines() if r.startswith("| ")][1:]
-    assert len(rows) == 3 and all(f"**{prim.WAITING}**" in r for r in rows)
-    assert rows[0].startswith("| `wide_collect` - `core` | 0 vs 3 |") and rows[2].startswith("| interaction:")
-    assert section.index("### The primary family") < section.index("### The collection x objective 2x2")
-    table = pd.read_csv(report.parent / "data" / "primary.csv")
-    assert list(table["test"]) == ["contrast", "contrast", "interaction"]
-    assert list(table["verdict"]) == [prim.WAITING] * 3 and table["p_adjusted"].isna().all()
     waiting = section.split("Waiting for the runs of ")[1].split(":")[0]
     assert "`wide_collect`" in waiting and "`fixed_alpha_narrow`" in waiting and "`core`" not in waiting
     assert "| `core` | 3 |" in section  # the threshold table
@@ -388,6 +378,39 @@ def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monk
     assert len(core) == 3 and set(core["episode"]) == {75} and (drops["kind"] == mech.FEW).all()
     readme = (report.parent / "data" / "README.md").read_text()
     assert all(f"`{name}.csv`" in readme for name in mech.TABLES)
+
+
+def test_the_mechanism_section_opens_with_the_primary_family(tmp_path, monkeypatch):
+    from study.analysis.report import write_report
+
+    monkeypatch.setattr(design_mod, "ABLATIONS_DIR", sy.write_mechanism_ablations(tmp_path / "ablations"))
+    d = sy.synthetic_design(
+        tmp_path,
+        variants=("core", "wide_collect", "fixed_alpha"),
+        seeds=(3, 10, 42),
+        declared_factorials=FULL.declared_factorials,
+        primary=FULL.primary,
+    )
+    for v, s in d.runs():
+        sy.write_run(d, v, s, success=converged_curve(21, (15,)) if v == "core" else None, instruments=sy.Instruments())
+    report = write_report(d, reps=50)
+    section = report.read_text().split("## The mechanism: margin, coverage or objective")[1].split("\n## ")[0]
+    primary = section.split("### The primary family: collection x objective (primary)")[1].split("\n### ")[0]
+    assert section.index("### The primary family") < section.index("### The collection x objective 2x2")
+    assert "before any run of training-code version 3" in primary and "±0.05" in primary
+    assert prim.primary_rule("holm", 0.05) in primary and prim.SMALL_EFFECTS in primary
+    assert "3 vs 3 runs; the smallest exact\ntwo-sided p-value they allow is 0.1" in primary  # 2 / C(6, 3)
+    rows = [r for r in primary.splitlines() if r.startswith("| ")][1:]
+    assert len(rows) == 3 and rows[0].startswith("| `wide_collect` - `core` | 3 vs 3 |")
+    assert f"**{prim.NOT_SEPARATED}**" in rows[0]  # 3 vs 3: the smallest p, 0.1, cannot pass
+    assert f"**{prim.WAITING}**" in rows[1] and rows[2].startswith("| interaction:") and prim.WAITING in rows[2]
+    assert "Waiting for runs: fixed_alpha_narrow - fixed_alpha and (fixed_alpha - fixed_alpha_narrow)" in primary
+    table = pd.read_csv(report.parent / "data" / "primary.csv")
+    assert list(table["test"]) == ["contrast", "contrast", "interaction"]
+    assert list(table["verdict"]) == [prim.NOT_SEPARATED, prim.WAITING, prim.WAITING]
+    assert table["p_adjusted"].isna().tolist() == [False, True, True]
+    readme = (report.parent / "data" / "README.md").read_text()
+    assert "`primary.csv`" in readme
 
 
 def test_late_diagnostics_keep_an_instrument_column_only_where_some_run_logs_it():
