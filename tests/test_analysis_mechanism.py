@@ -399,7 +399,7 @@ def test_the_mechanism_section_opens_with_the_primary_family(tmp_path, monkeypat
     assert section.index("### The primary family") < section.index("### The collection x objective 2x2")
     assert "before any run of training-code version 3" in primary and "±0.05" in primary
     assert prim.primary_rule("holm", 0.05) in primary and prim.SMALL_EFFECTS in primary
-    assert "3 vs 3 runs; the smallest exact\ntwo-sided p-value they allow is 0.1" in primary  # 2 / C(6, 3)
+    assert "3 vs 3 runs; the smallest exact\ntwo-sided p-value they allow is 0.1." in primary  # 2 / C(6, 3)
     rows = [r for r in primary.splitlines() if r.startswith("| ")][1:]
     assert len(rows) == 3 and rows[0].startswith("| `wide_collect` - `core` | 3 vs 3 |")
     assert f"**{prim.NOT_SEPARATED}**" in rows[0]  # 3 vs 3: the smallest p, 0.1, cannot pass
