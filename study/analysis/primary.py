@@ -10,8 +10,8 @@ a verdict by :data:`PRIMARY_RULE` (:func:`primary_verdict`).
 
 The contrasts' tests are the exact permutation tests of :mod:`study.analysis.inference` (every split of the runs:
 10 vs 10 has C(20, 10) = 184,756 splits, the smallest two-sided p-value 2 / C(20, 10), about 1.08e-5). The
-interaction's test is the Freedman-Lane residual permutation test (:func:`interaction_p`): approximate, since the
-additive fit whose residuals it permutes is estimated.
+interaction's test is the Freedman-Lane residual permutation test (Freedman and Lane 1983; :func:`interaction_p`):
+approximate, since the additive fit whose residuals it permutes is estimated.
 
 A design without ``[primary]`` has no primary family: the table is empty, and the report says that every comparison
 is secondary (a family is never chosen after the runs).
@@ -138,8 +138,8 @@ def interaction_p(
     ``D = null``.
 
     ``values[(i, j)]``: a cell's ``(runs,)`` values; ``weights``: :func:`interaction_weights`. ``null`` is taken
-    out of the data first (``null`` subtracted from the runs of the cell with weight +1 at the other level, which
-    moves D by ``-null``), then the additive model (intercept, factor A, factor B: ordinary least squares) is fitted
+    out of the data first (subtracted from the runs of the first cell of weight +1, which moves D by ``-null``),
+    then the additive model (intercept, factor A, factor B: ordinary least squares) is fitted
     and its residuals are permuted over all runs of the four cells; D of the fitted values is 0 whatever the fit,
     so each permutation's D is the D of the permuted residuals. ``alternative``: 'greater' (D above ``null``),
     'less' or 'two-sided' (by ``|D - null|``). Exact (the share of every distinct assignment of the residuals to
