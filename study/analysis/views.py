@@ -96,6 +96,7 @@ SEGMENT_LABELS = {
     "post": "from the first >= 0.9",
 }
 
+
 def _primary_test(r: pd.Series) -> str:
     if r["test"] == "interaction":
         return f"interaction: {r['label']}"
