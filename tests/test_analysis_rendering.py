@@ -31,6 +31,7 @@ VARIANTS = ("core", "final_k1", "sb3_core", "large_buffer")
 SEEDS = (3, 10, 42)
 MISSING = ("large_buffer", 42)
 VIEW_SOURCES = {
+    "primary": "primary",
     "claims": "claims",
     "probability_of_improvement": "probability_of_improvement",
     "dispersion": "oscillation_per_run",
