@@ -113,7 +113,12 @@ def mechanism_design(design: Any, margin: float) -> MechanismDesign:
     p = getattr(design, "primary", None)
     declared = tuple(getattr(design, "declared_factorials", ()))
     if p is not None:
-        fac = next(f for f in declared if f.name == p.factorial)
+        fac = next((f for f in declared if f.name == p.factorial), None)
+        if fac is None:
+            raise ValueError(
+                f"the [primary] family names factorial {p.factorial!r}, which the design does not declare "
+                f"({[f.name for f in declared]}); declare it in the comparisons file"
+            )
         src = f"the design's [primary] family {p.family!r} (factorial {fac.name!r})"
         return MechanismDesign(fac, tuple(p.contrasts), p.metric, float(p.margin), p, src)
     fac = next((f for f in declared if f.name == FACTORIAL_NAME), None)
