@@ -177,7 +177,7 @@ def test_the_interaction_test_holds_its_level_under_large_main_effects_and_finds
     null = [prim.interaction_p(draw(0.0), w, "two-sided", 0.0, i, permutations=2000) for i in range(300)]
     assert 0.02 < np.mean(np.array(null) < 0.05) < 0.10  # about the nominal 5%: 300 draws, binomial sd 1.3 points
     planted = [prim.interaction_p(draw(3.0), w, "two-sided", 0.0, i, permutations=2000) for i in range(50)]
-    assert np.mean(np.array(planted) < 0.05) > 0.8
+    assert np.mean(np.array(planted) < 0.05) > 0.6  # 4 runs a cell, an interaction of 3 sd: power about 0.8
 
 
 def test_each_verdict_branch_on_planted_runs():
