@@ -117,7 +117,7 @@ BAD_INPUTS = [
         "misspelled study design",
         ["study", "--design", "ful"],
         2,
-        ["error: argument --design: unknown study design 'ful' (did you mean 'full'?); choose one of full, smoke"],
+        ["error: argument --design: unknown study design 'ful' (did you mean 'full'?); choose one of full, pilot, smoke"],
     ),
     (
         "misspelled variant of an ablation",
@@ -192,7 +192,7 @@ def test_bad_input_message_and_exit_code(case, tmp_path):
             "full.toml",
             '"no_her",',
             '"no_hre",',
-            "full.toml:11: unknown variant 'no_hre' (did you mean 'no_her'?): no file ablations/no_hre.toml",
+            "full.toml:25: unknown variant 'no_hre' (did you mean 'no_her'?): no file ablations/no_hre.toml",
         ),
         (
             "comparisons.toml",
