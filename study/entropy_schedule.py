@@ -1,10 +1,12 @@
-"""Behaviour entropy schedules: the median per-episode policy entropy of a variant's committed runs, as a CSV.
+"""Behaviour entropy schedules: the median per-episode behaviour entropy of a variant's committed runs, as a CSV.
 
 A collection arm (config key ``behaviour_entropy_schedule``) scales its behaviour so that the behaviour's entropy
-follows such a schedule. The schedule is a CSV with the columns ``episode,entropy``: one row per training episode
-``1..E``, ``entropy`` the median over the variant's run folders of train.csv's ``entropy`` at that episode (nats;
-seeds whose value is missing at an episode are left out of its median). A run of another length reads it by the
-fraction of the run (:func:`agents.behaviour.schedule_value`).
+(train.csv's ``behaviour_entropy``: the log-density of the episode's own draws) follows such a schedule. The
+schedule is a CSV with the columns ``episode,entropy``: one row per training episode ``1..E``, ``entropy`` the
+median over the variant's run folders of train.csv's ``behaviour_entropy`` at that episode (nats; seeds whose value
+is missing at an episode are left out of its median). The schedule is in the unit the arm is scaled by: the policy
+entropy on replay batches (train.csv's ``entropy``) is another quantity, of other states and goals. A run of
+another length reads it by the fraction of the run (:func:`agents.behaviour.schedule_value`).
 
 Write one from the committed runs with::
 
@@ -26,12 +28,14 @@ from study.errors import ConfigError
 from study.runs import atomic_write_bytes, csv_bytes
 
 COLUMNS = ("episode", "entropy")
+SOURCE_COLUMN = "behaviour_entropy"
+"""The train.csv column a schedule is the median of."""
 
 
-def median_entropy(run_dirs: list[Path]) -> pd.DataFrame:
+def median_entropy(run_dirs: list[Path], column: str = SOURCE_COLUMN) -> pd.DataFrame:
     """The ``episode,entropy`` schedule of the run folders ``run_dirs``: per episode the median of train.csv's
-    ``entropy`` over the runs (``(E, 2)``, E the longest run's episodes). Raises :class:`ConfigError` when a
-    folder has no train.csv or an episode has no value in any run."""
+    ``column`` over the runs (``(E, 2)``, E the longest run's episodes). Raises :class:`ConfigError` when a
+    folder has no train.csv or lacks the column, or an episode has no value in any run."""
     if not run_dirs:
         raise ConfigError("no run folders to take the entropy schedule from")
     series = {}
@@ -39,8 +43,13 @@ def median_entropy(run_dirs: list[Path]) -> pd.DataFrame:
         f = Path(d) / "train.csv"
         if not f.is_file():
             raise ConfigError(f"{design.rel_path(f)} is missing: train that run first or leave its folder out")
-        df = pd.read_csv(f, usecols=["episode", "entropy"])
-        series[str(d)] = df.set_index("episode")["entropy"]
+        df = pd.read_csv(f)
+        if column not in df.columns:
+            raise ConfigError(
+                f"{design.rel_path(f)} has no column {column!r} (a run of an earlier training-code version?): "
+                "take the schedule from runs that log it"
+            )
+        series[str(d)] = df.set_index("episode")[column]
     wide = pd.DataFrame(series).sort_index()
     med = wide.median(axis=1, skipna=True)
     if med.isna().any():
@@ -76,22 +85,23 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m study.entropy_schedule",
         description="Write a behaviour entropy schedule (columns episode,entropy): per training episode, the median "
-        "of train.csv's policy entropy over a variant's run folders (results/runs/<variant>/seed-*). A collection "
+        "of train.csv's behaviour entropy over a variant's run folders (results/runs/<variant>/seed-*). A collection "
         "arm names the file in its variant TOML (behaviour_entropy_schedule) and follows it by the fraction of "
         "its run.",
     )
     p.add_argument("--variant", required=True, help="the variant whose runs give the schedule (e.g. fixed_alpha)")
     p.add_argument("--results", type=Path, default=design.REPO_ROOT / "results", help="results root (default: results)")
+    p.add_argument("--column", default=SOURCE_COLUMN, help=f"the train.csv column (default: {SOURCE_COLUMN})")
     p.add_argument("--out", type=Path, required=True, help="the CSV to write (e.g. ablations/schedules/X.csv)")
     args = p.parse_args(argv)
     runs = sorted((args.results / "runs" / args.variant).glob("seed-*"))
     try:
-        df = median_entropy(runs)
+        df = median_entropy(runs, args.column)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     atomic_write_bytes(args.out, csv_bytes(df.to_dict("records"), COLUMNS))
-    print(f"wrote {args.out}: {len(df)} episodes, the median over {len(runs)} runs of {args.variant}")
+    print(f"wrote {args.out}: {len(df)} episodes, the median {args.column} over {len(runs)} runs of {args.variant}")
     return 0
 
 

@@ -30,7 +30,9 @@ RULE = (
     "a moved diagnostic passes when the arm's late mean differs from its baseline's by more than the diagnostic's "
     "held tolerance ([rules.held_tolerance] of the comparisons file; the behaviour's entropy takes the policy "
     "entropy's, a reward-0 share the relabeled share's); a held diagnostic passes when it differs by at most that "
-    "tolerance"
+    "tolerance. A collection arm's behaviour entropy is also matched against the behaviour entropy of the variant "
+    "its schedule is taken from (the schedule file entropy_<variant>.csv): it passes within the policy entropy's "
+    "tolerance, the level of the collection factor the arm is meant to share with that variant"
 )
 TOLERANCE_OF = {
     "behaviour_entropy": "entropy",
@@ -53,8 +55,9 @@ COLUMNS = (
 
 
 def checks(d: design.Design, late: pd.DataFrame) -> pd.DataFrame:
-    """One row per comparison of ``d`` with ``accounts`` and per moved or held diagnostic (:data:`COLUMNS`), by
-    :data:`RULE`. ``late``: :func:`study.analysis.comparisons.late_means` of the design's runs (one per variant)."""
+    """One row per comparison of ``d`` with ``accounts`` and per moved or held diagnostic, then one per collection
+    arm matched against its schedule's source (:data:`COLUMNS`), by :data:`RULE`. ``late``:
+    :func:`study.analysis.comparisons.late_means` of the design's runs (one per variant)."""
     tol = d.rules.held_tolerance
     rows = []
     for c in d.comparisons:
@@ -84,7 +87,36 @@ def checks(d: design.Design, late: pd.DataFrame) -> pd.DataFrame:
                         "passes": ok,
                     }
                 )
+    for v in d.variants:  # each collection arm against the variant whose schedule it collects on
+        cfg = schedule_config(d, v)
+        stem = Path(cfg.behaviour_entropy_schedule).stem if cfg.behaviour_entropy_schedule else ""
+        source = stem.removeprefix("entropy_")
+        if not stem.startswith("entropy_") or source not in d.variants or "behaviour_entropy" not in late:
+            continue
+        x, y = (late.loc[late["variant"] == name, "behaviour_entropy"].mean() for name in (v, source))
+        t = tol.get("entropy", math.nan)
+        rows.append(
+            {
+                "variant": v,
+                "baseline": source,
+                "question": "the collection level: the schedule's source",
+                "diagnostic": "behaviour_entropy",
+                "role": "matched",
+                "variant_mean": x,
+                "baseline_mean": y,
+                "difference": x - y,
+                "tolerance": t,
+                "passes": bool(math.isfinite(x - y) and abs(x - y) <= t),
+            }
+        )
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def schedule_config(d: design.Design, variant: str) -> Any:
+    """The run config of ``variant`` in ``d`` (seed 42): where its behaviour entropy schedule is named."""
+    from study.config import load_config
+
+    return load_config(variant, 42, d.overrides)
 
 
 def read_runs(d: design.Design) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -140,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         size = max(1, math.ceil(sum(s.todo for s in states) / args.jobs))
         schedule.train_missing(d, states, schedule.make_executor("local", args.jobs), group_size=size)
     train, finals = read_runs(d)
-    table = checks(d, late_means(train, sorted({x for c in d.comparisons for x in (*c.moved, *c.held)})))
+    wanted = {x for c in d.comparisons for x in (*c.moved, *c.held)} | {"behaviour_entropy"}
+    table = checks(d, late_means(train, sorted(wanted)))
     out = d.results_root / "pilot.csv"
     runs.atomic_write_bytes(out, table.to_csv(index=False, lineterminator="\n").encode())
     text = markdown(table, finals, d)

@@ -43,3 +43,20 @@ def test_the_pilot_design_holds_every_arm_with_accounts_and_its_baseline():
     judged = [c for c in d.declared_comparisons if getattr(c, "accounts", None)]
     assert judged and all({c.variant, c.baseline} <= set(d.variants) for c in judged)
     assert d.seeds == (42,) and d.overrides["episodes"] == 300
+
+
+def test_a_collection_arm_is_matched_against_the_behaviour_of_its_schedules_source():
+    d = design.read_design(design.DESIGNS_DIR / "pilot.toml")
+    tol = d.rules.held_tolerance["entropy"]
+    late = pd.DataFrame(
+        [
+            {"variant": "core", "seed": 42, "behaviour_entropy": -2.0},
+            {"variant": "fixed_alpha", "seed": 42, "behaviour_entropy": 2.0},
+            {"variant": "wide_collect", "seed": 42, "behaviour_entropy": 2.0 - tol / 2},  # at fixed_alpha's level
+            {"variant": "fixed_alpha_narrow", "seed": 42, "behaviour_entropy": -2.0 - 2 * tol},  # below core's
+        ]
+    )
+    rows = checks(d, late)
+    matched = rows[rows["role"] == "matched"].set_index("variant")
+    assert matched.loc["wide_collect", "baseline"] == "fixed_alpha" and matched.loc["wide_collect", "passes"]
+    assert matched.loc["fixed_alpha_narrow", "baseline"] == "core" and not matched.loc["fixed_alpha_narrow", "passes"]
