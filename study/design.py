@@ -11,6 +11,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -187,7 +188,16 @@ class Primary:
     """The training-code version before whose first run the contrasts were written down."""
 
 
-PRIMARY_KEYS = {"family", "factorial", "contrasts", "interaction", "metric", "margin", "correction", "fixed_from_version"}
+PRIMARY_KEYS = {
+    "family",
+    "factorial",
+    "contrasts",
+    "interaction",
+    "metric",
+    "margin",
+    "correction",
+    "fixed_from_version",
+}
 
 
 RULE_KEYS = {"screen_correction", "hypothesis_correction", "level", "margins", "margins_from_version", "held_tolerance"}
@@ -231,6 +241,9 @@ class Design:
     """How the comparisons are judged (from the comparisons file)."""
     source: Path | None = None
     """The design file this design was read from."""
+    previous_report: str = ""
+    """The commit of the previous study's report (the design file's ``previous_report``; its runs were trained by
+    an older training-code version and are not in this design's results): a PARTIAL report points to it."""
 
     @property
     def comparisons(self) -> tuple[Comparison, ...]:
@@ -548,6 +561,7 @@ DESIGN_KEYS = {
     "rollouts",
     "extra_seeds",
     "primary",
+    "previous_report",
 }
 ROLLOUT_KEYS = {"seed", "episodes", "stride", "size"}
 EXTRA_SEED_KEYS = {"seeds", "variants"}
@@ -678,7 +692,19 @@ def read_design(path: Path) -> Design:
         if "primary" in raw
         else None,
         source=path,
+        previous_report=read_previous_report(raw, path, text),
     )
+
+
+def read_previous_report(raw: dict[str, Any], path: Path, text: str) -> str:
+    """The design file's ``previous_report``: a git commit (7 to 40 hex digits), '' when absent."""
+    value = raw.get("previous_report", "")
+    if not isinstance(value, str) or (value and not re.fullmatch(r"[0-9a-f]{7,40}", value)):
+        raise DesignError(
+            f"{path}:{_line_of(text, 'previous_report')}: 'previous_report' must be a git commit (7 to 40 lower-case "
+            f"hex digits), got {value!r}"
+        )
+    return value
 
 
 def read_primary(
@@ -728,7 +754,9 @@ def read_primary(
         raise DesignError(f"{where}: 'contrasts' must name at least one [variant, baseline]")
     metric = _need(p, "metric", str, where)
     if metric not in rules.margins:
-        raise DesignError(f"{where}: metric {metric!r} has no margin in [rules.margins]; use one of {sorted(rules.margins)}")
+        raise DesignError(
+            f"{where}: metric {metric!r} has no margin in [rules.margins]; use one of {sorted(rules.margins)}"
+        )
     margin = p.get("margin", rules.margins[metric])
     if not isinstance(margin, int | float) or isinstance(margin, bool) or margin <= 0:
         raise DesignError(f"{where}: 'margin' must be a positive number, got {margin!r}")

@@ -192,6 +192,20 @@ def goal_distances(inst: Instruments, success: np.ndarray, seed: int, n: int, rn
     return out
 
 
+def write_eval_goals(folder: Path, episodes: np.ndarray, dist: np.ndarray, min_factor: float) -> None:
+    """``eval_goals.csv`` of a run folder from the ``(E, n)`` per-goal final distances (m) at ``episodes (E,)``."""
+    n = dist.shape[1]
+    goals = pd.DataFrame(
+        {
+            "episode": np.repeat(episodes, n),
+            "goal": np.tile(np.arange(n), len(episodes)),
+            "final_distance": dist.reshape(-1),
+            "min_distance": min_factor * dist.reshape(-1),
+        }
+    )
+    goals.to_csv(folder / "eval_goals.csv", index=False)
+
+
 def write_run(
     design: Design,
     variant: str,
@@ -223,6 +237,13 @@ def write_run(
         for e, s in zip(eps, x, strict=True)
     ]
     eval_columns, train_columns = EVAL_COLUMNS, TRAIN_COLUMNS
+    if instruments is None and schema.eval_goals().required(TRAINING_CODE_VERSION):
+        # the per-goal file this code version requires, its goals consistent with the success curve (exactly
+        # round(success * n) goals below 5 cm at each evaluation); evals.csv keeps the curve's own numbers
+        dist = goal_distances(
+            Instruments(), x, seed, cfg.eval_episodes, np.random.default_rng(seed * 31 + len(variant))
+        )
+        write_eval_goals(folder.path, eps, dist, Instruments().min_factor)
     if instruments is not None:
         dist = goal_distances(instruments, x, seed, cfg.eval_episodes, np.random.default_rng(seed * 31 + len(variant)))
         for row, d in zip(evals, dist, strict=True):
@@ -231,15 +252,7 @@ def write_run(
             row["initial_q"] = instruments.initial_q
         if not instruments.columns:  # a file without the instrument columns (a version-2 run's header)
             eval_columns, train_columns = schema.EVALS.required(2), schema.TRAIN.required(2)
-        goals = pd.DataFrame(
-            {
-                "episode": np.repeat(eps, cfg.eval_episodes),
-                "goal": np.tile(np.arange(cfg.eval_episodes), len(eps)),
-                "final_distance": dist.reshape(-1),
-                "min_distance": instruments.min_factor * dist.reshape(-1),
-            }
-        )
-        goals.to_csv(folder.path / "eval_goals.csv", index=False)
+        write_eval_goals(folder.path, eps, dist, instruments.min_factor)
     rows = []
     age = 5 if cfg.buffer_size > 10_000 else 1  # a larger buffer samples older entries (the H1 manipulation)
     for ep in range(1, cfg.episodes + 1):

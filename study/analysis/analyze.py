@@ -22,6 +22,7 @@ from study.analysis import oscillation as osc
 from study.analysis import reachability as reach
 from study.analysis import stats as st
 from study.analysis.tables import StageData, StudyData, curve_array
+from study.analysis.tablespec import columns
 from study.design import BASE_VARIANT
 
 REPORT_SEED = 20200607
@@ -193,7 +194,11 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
         episodes[v], curves[v] = curve_array(data.evals, v)
     intervals = [int(np.median(np.diff(e))) for e in episodes.values() if len(e) > 1]
     res.interval = intervals[0] if intervals else 20
-    t["final_performance"] = st.final_performance(curves, reps, seed("final_performance")) if curves else pd.DataFrame()
+    t["final_performance"] = (
+        st.final_performance(curves, reps, seed("final_performance"))
+        if curves
+        else pd.DataFrame(columns=list(columns("final_performance")))
+    )
     t["evaluations"] = evaluations_table(data, window)
     per_run = per_run_table(data)
     t["per_run"] = per_run

@@ -15,9 +15,10 @@ import pandas as pd
 from study import design as design_mod
 from study.analysis import views
 from study.analysis.analyze import REPORT_SEED, Results
-from study.analysis.markdown import md_table
+from study.analysis.markdown import listing, md_table
 from study.analysis.sections import agg_ci
 from study.analysis.tables import StageData, StudyData
+from study.analysis.mechanism import WAITING
 from study.design import BASE_VARIANT, Design
 from study.runs import code_commit, package_versions
 
@@ -193,6 +194,8 @@ def compute_context(res: Results) -> dict[str, Any] | None:
     if c is None or not len(c):
         return None
     q = dict(zip(c["quantity"], c["value"], strict=True))
+    if int(q.get("runs_finished", 0)) == 0:
+        return None
     floor = None
     if "floor_run_s" in q:
         floor = {
@@ -232,17 +235,121 @@ def compute_context(res: Results) -> dict[str, Any] | None:
     }
 
 
-def partial_banner(data: StudyData) -> str:
+def missing_groups(data: StudyData) -> list[str]:
+    """The runs of the design that are not in the report, grouped by variant and status, in design order: first
+    ``every seed of core, per (2 variants, missing)`` for the variants with no run folder at all, then
+    ``fixed_alpha seeds 10, 42 (missing)`` or ``per seed 3 (rejected)`` for the others."""
+    groups: dict[tuple[str, str], list[int]] = {}
+    for p in data.problems:
+        groups.setdefault((p.variant, p.status), []).append(p.seed)
+    whole, out = [], []
+    for (v, status), seeds in groups.items():
+        if status == "missing" and len(seeds) > 1 and sorted(seeds) == sorted(data.design.seeds_of(v)):
+            whole.append(v)
+        else:
+            out.append(f"{v} seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))} ({status})")
+    if whole:
+        out.insert(
+            0, f"every seed of {', '.join(whole)} ({len(whole)} variant{'s' if len(whole) > 1 else ''}, missing)"
+        )
+    return out
+
+
+def waiting_verdicts(data: StudyData, tables: dict[str, pd.DataFrame]) -> list[str]:
+    """What the report cannot decide yet because runs of the design are missing: the primary contrasts, each
+    hypothesis's comparisons (untested, or tested on fewer runs than the design has), the mechanism accounts, the
+    factorials and the claims on core's runs. One phrase per group; empty when no run is missing."""
+    short = {p.variant for p in data.problems}
+    if not short:
+        return []
+    out = []
+    d = data.design
+    if d.primary is not None:
+        pairs = [f"`{v}` vs `{b}`" for v, b in d.primary.contrasts if {v, b} & short]
+        if pairs or (d.primary.interaction and any(v in short for c in d.primary.contrasts for v in c)):
+            names = [f"`{v}` vs `{b}`" for v, b in d.primary.contrasts]
+            extra = " and their interaction" if d.primary.interaction else ""
+            out.append(f"the primary contrasts ({', '.join(names)}{extra})")
+    comp = tables.get("comparisons")
+    if comp is not None and len(comp):
+        prim = comp[comp["primary"].astype(bool)]
+        by: dict[str, list[str]] = {}
+        for _, r in prim.iterrows():
+            if {r["variant"], r["baseline"]} & short:
+                state = "untested" if r["status"] != "tested" else "provisional"
+                by.setdefault(str(r["hypothesis"]), []).append(state)
+        for h, states in by.items():
+            n_untested = states.count("untested")
+            what = []
+            if n_untested:
+                what.append(f"{n_untested} untested")
+            if len(states) - n_untested:
+                what.append(f"{len(states) - n_untested} on part of their runs")
+            out.append(f"{h} ({len(states)} comparison{'s' if len(states) > 1 else ''}: {', '.join(what)})")
+    acc = tables.get("mechanism_accounts")
+    if acc is not None and len(acc):
+        waiting = [
+            a for a in dict.fromkeys(acc["account"]) if (acc.loc[acc["account"] == a, "verdict"] == WAITING).any()
+        ]
+        if waiting:
+            out.append(f"the mechanism accounts {', '.join(waiting)}")
+    fac = tables.get("factorial")
+    if fac is not None and len(fac):
+        names = [
+            f for f in dict.fromkeys(fac["factorial"]) if (fac.loc[fac["factorial"] == f, "status"] != "tested").any()
+        ]
+        if names:
+            out.append(f"the factorials {', '.join(names)}")
+    if BASE_VARIANT in short:
+        out.append(f"the paper's claims measured on `{BASE_VARIANT}`'s runs")
+    return out
+
+
+def partial_banner(data: StudyData, tables: dict[str, pd.DataFrame] | None = None) -> str:
+    """The PARTIAL notice at the top of the report ('' when every run of the design is in it): its first line
+    says how many of the design's runs are in the report and lists the others by variant; then where the previous
+    study's report is (the design's ``previous_report``) and which verdicts wait for runs (:func:`waiting_verdicts`)."""
     if not data.partial:
         return ""
-    groups: dict[tuple[str, str], list[str]] = {}
-    for p in data.problems:
-        groups.setdefault((p.variant, p.status), []).append(str(p.seed))
-    listed = "; ".join(
-        f"{v} seed{'s' if len(ss) > 1 else ''} {', '.join(ss)} ({status})" for (v, status), ss in groups.items()
-    )
-    return (
-        f"**PARTIAL REPORT: {len(data.problems)} of {len(data.design.runs())} runs are missing or rejected: "
-        f"{listed}.** "
+    d = data.design
+    n_all = len(d.runs())
+    lines = [
+        f"**PARTIAL REPORT: {n_all - len(data.problems)} of the {n_all} runs of the design are in it; "
+        f"missing or rejected: {'; '.join(missing_groups(data))}.** "
         "Reasons are in the appendix (Provenance) and `data/missing_runs.csv`."
-    )
+    ]
+    if d.previous_report:
+        lines.append(
+            f"- The previous study's report, built from the runs of an older training-code version, is at commit "
+            f"`{d.previous_report}`: `git show {d.previous_report}:report/REPORT.md`."
+        )
+    waiting = waiting_verdicts(data, tables or {})
+    if waiting:
+        lines.append(f"- Waiting for runs: {'; '.join(waiting)}.")
+    return lines[0] + ("\n\n" + "\n".join(lines[1:]) if len(lines) > 1 else "")
+
+
+def seeds_text(design: Design) -> str:
+    """The design's seeds, and the extra seeds of the variants that have them: ``3, 10; also 11, 23 for `core`
+    and `wide_collect```."""
+    groups: dict[tuple[int, ...], list[str]] = {}
+    for v, more in design.extra_seeds.items():
+        groups.setdefault(tuple(more), []).append(f"`{v}`")
+    text = ", ".join(map(str, design.seeds))
+    for more, vs in groups.items():
+        text += f"; also {', '.join(map(str, more))} for {listing(vs)}"
+    return text
+
+
+def progress_table(data: StudyData) -> str:
+    """Per variant of the design: its runs in the report, the design's runs of it and the seeds not in the report
+    (the summary's table while no variant has a usable run)."""
+    missing: dict[str, list[int]] = {}
+    for p in data.problems:
+        missing.setdefault(p.variant, []).append(p.seed)
+    rows = []
+    for v in data.design.variants:
+        n = len(data.design.seeds_of(v))
+        gone = missing.get(v, [])
+        rows.append([f"`{v}`", str(n - len(gone)), str(n), ", ".join(map(str, gone)) or "none"])
+    return md_table(["variant", "runs in the report", "runs of the design", "seeds missing or rejected"], rows)

@@ -129,7 +129,9 @@ def correlations(table: pd.DataFrame, random_state: RandomState) -> pd.DataFrame
     risk over every run's window. Columns :data:`CORRELATION_COLUMNS` (``n``: variants or runs)."""
     rows = []
     for risk_col, label in (("short_term_risk", PRIMARY_SEGMENT), ("short_term_risk_all_runs", SENSITIVITY_SEGMENT)):
-        d = table[np.isfinite(table["median_final_distance_cm"]) & np.isfinite(table[risk_col])]
+        dist = pd.to_numeric(table["median_final_distance_cm"], errors="coerce")  # an empty frame: object columns
+        risk = pd.to_numeric(table[risk_col], errors="coerce")
+        d = table[np.isfinite(dist) & np.isfinite(risk)].astype({"median_final_distance_cm": float, risk_col: float})
         med = d.groupby("variant", sort=False)[["median_final_distance_cm", risk_col]].median()
         x, y = med["median_final_distance_cm"].to_numpy(float), med[risk_col].to_numpy(float)
         rows.append(

@@ -79,7 +79,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
     n_test = int(ev["eval_episodes"].iloc[0]) if len(ev) else 0
     n_window = int((np.arange(0, w1 + 1, res.interval) >= w0).sum()) if res.interval else 0
     ctx: dict[str, Any] = {
-        "partial": ap.partial_banner(data),
+        "partial": ap.partial_banner(data, t),
         "identities": ap.identity_line(data.runs) if len(ap.identity_counts(data.runs)) > 1 else "",
         "design": design,
         "data": data,
@@ -89,7 +89,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "n_used": len(data.runs),
         "n_all": len(design.runs()),
         "variants": listing([f"`{v}`" for v in data.variants]) or "none",
-        "seeds": ", ".join(map(str, design.seeds)),
+        "seeds": ap.seeds_text(design),
         "n_seeds": len(design.seeds),
         "w0": w0,
         "w1": w1,
@@ -121,6 +121,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
     if not res.variants:
         return ctx | {
             "setup": ap.setup_context(data),
+            "progress_table": ap.progress_table(data),
             "provenance": ap.provenance_context(design, data, res, reps),
             "claim_lists": sec.claim_lists(t["claims"]),
             "rollouts": None,
@@ -291,11 +292,44 @@ def publish_readme(design: Design, readme: Path | None = None) -> bool:
     report = design.report_dir / "REPORT.md"
     if not report.exists():
         raise FileNotFoundError(f"{report} does not exist: build the report first (python -m study report)")
-    return refresh_headline(readme or design_mod.REPO_ROOT / "README.md", report.read_text())
+    return refresh_headline(readme or design_mod.REPO_ROOT / "README.md", report.read_text(), readme_figure(design))
 
 
 HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
 FINDINGS_START, FINDINGS_END = "<!-- findings:start -->", "<!-- findings:end -->"
+FIGURE_START, FIGURE_END = "<!-- figure:start -->", "<!-- figure:end -->"
+README_FIGURE = "curves"
+"""The report figure the README shows (``report/figures/curves.png``), once the report has drawn it."""
+README_FIGURE_ALT = (
+    "Small multiples of the success rate over training, one panel per factor the study varies: core in black in "
+    "every panel, the variants of that factor in colour, IQM over the seeds with shaded 95% intervals, zoomed to "
+    "where the curves oscillate"
+)
+PARTIAL_MARK = "**PARTIAL REPORT: "
+
+
+def partial_note(report_text: str, report_link: str = "report/REPORT.md") -> list[str]:
+    """The README's bullet for a PARTIAL report (none for a whole one): how many of the design's runs it has, from
+    its first line, and the bullets of its notice (the previous study's report, the verdicts waiting for runs)."""
+    if not report_text.startswith(PARTIAL_MARK):
+        return []
+    first, rest = (report_text.split("\n# ", 1)[0].split("\n", 1) + [""])[:2]
+    m = re.match(r"\*\*PARTIAL REPORT: (\d+) of the (\d+) runs", first)
+    count = f"{m.group(1)} of the {m.group(2)} runs of the design are in it" if m else "some runs are missing"
+    note = f"- **The report is PARTIAL**: {count}; the others are listed at the top of [{report_link}]({report_link})."
+    return [note] + [
+        "  " + line.replace("](#", f"]({report_link}#") for line in rest.splitlines() if line.startswith("- ")
+    ]
+
+
+def readme_figure(design: Design) -> list[str]:
+    """The README's figure line: the report's :data:`README_FIGURE` where it exists, else a sentence saying it
+    comes with the first runs."""
+    png = design.report_dir / "figures" / f"{README_FIGURE}.png"
+    rel = design_mod.rel_path(png)
+    if png.exists():
+        return [f"![{README_FIGURE_ALT}]({rel})"]
+    return [f"The success curves (`{rel}`) are drawn once the report has runs to draw them from."]
 
 
 def report_findings(report_text: str, report_link: str = "report/REPORT.md") -> list[str]:
@@ -316,9 +350,10 @@ def _region(text: str, start: str, end: str, lines: list[str]) -> str:
     return head + start + "\n" + "\n".join(lines) + "\n" + end + tail
 
 
-def refresh_headline(readme: Path, report_text: str) -> bool:
-    """Replace the table between README's headline markers with the report summary's table, and the bullets
-    between its findings markers with the report's findings (atomically).
+def refresh_headline(readme: Path, report_text: str, figure_lines: list[str] | None = None) -> bool:
+    """Replace the table between README's headline markers with the report summary's first table, the bullets
+    between its findings markers with the report's findings (after the PARTIAL note of :func:`partial_note`, when
+    the report is partial) and, given ``figure_lines``, the lines between its figure markers (atomically).
 
     Returns whether the README changed; a region without its markers is left alone.
     """
@@ -333,7 +368,9 @@ def refresh_headline(readme: Path, report_text: str) -> bool:
         elif table:
             break
     new = _region(old, HEADLINE_START, HEADLINE_END, table)
-    new = _region(new, FINDINGS_START, FINDINGS_END, report_findings(report_text))
+    new = _region(new, FINDINGS_START, FINDINGS_END, partial_note(report_text) + report_findings(report_text))
+    if figure_lines is not None:
+        new = _region(new, FIGURE_START, FIGURE_END, figure_lines)
     if new == old:
         return False
     tmp = readme.with_name(f".{readme.name}.tmp")
