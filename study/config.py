@@ -160,9 +160,7 @@ class RunConfig(SACHyperparams):
                 del d[key]
         if self.behaviour_entropy_schedule:  # the schedule's contents, so that editing the file retrains its runs
             path = design.REPO_ROOT / self.behaviour_entropy_schedule
-            d["behaviour_entropy_schedule_sha256"] = (
-                hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else ""
-            )
+            d["behaviour_entropy_schedule_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else ""
         blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

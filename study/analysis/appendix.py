@@ -16,9 +16,9 @@ from study import design as design_mod
 from study.analysis import views
 from study.analysis.analyze import REPORT_SEED, Results
 from study.analysis.markdown import listing, md_table
+from study.analysis.mechanism import WAITING
 from study.analysis.sections import agg_ci
 from study.analysis.tables import StageData, StudyData
-from study.analysis.mechanism import WAITING
 from study.design import BASE_VARIANT, Design
 from study.runs import code_commit, package_versions
 
