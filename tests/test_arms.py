@@ -8,6 +8,7 @@ import io
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -18,7 +19,7 @@ from agents.behaviour import (
     schedule_value,
     tanh_gaussian_entropy,
 )
-from study import checkpoint, design, envs
+from study import checkpoint, design, entropy_schedule, envs
 from study.config import ConfigError, load_config, schedule_path
 from study.entropy_schedule import median_entropy, read_schedule
 from study.group import check_groupable, train_group
@@ -84,12 +85,49 @@ def test_a_schedule_is_read_by_the_fraction_of_the_run():
     assert schedule_value(values, 3, 1000) == 1.5 and schedule_value(values, 1, 1000) == 1.0  # held at the start
 
 
-def test_the_committed_schedules_are_the_median_entropy_of_the_committed_runs():
-    for variant, name in (("fixed_alpha", "entropy_fixed_alpha.csv"), ("core", "entropy_core.csv")):
-        runs = sorted((design.REPO_ROOT / "results" / "runs" / variant).glob("seed-*"))
-        assert len(runs) == 5
-        written = read_schedule(design.ABLATIONS_DIR / "schedules" / name)
-        np.testing.assert_allclose(written, median_entropy(runs)["entropy"].to_numpy(), rtol=1e-8)
+def test_a_schedule_is_the_median_entropy_of_the_run_folders_it_is_written_from(tmp_path):
+    """``python -m study.entropy_schedule`` on three freshly trained tiny runs: per episode the median of their
+    train.csv entropies, readable as a schedule."""
+    seeds = (1, 2, 3)
+    for seed in seeds:
+        train_run(tiny("core", seed), tmp_path / "results" / "runs" / "core" / f"seed-{seed}", progress=False)
+    out = tmp_path / "entropy_core.csv"
+    assert entropy_schedule.main(["--variant", "core", "--results", str(tmp_path / "results"), "--out", str(out)]) == 0
+    runs = [pd.read_csv(tmp_path / "results" / "runs" / "core" / f"seed-{s}" / "train.csv") for s in seeds]
+    expected = np.median(np.stack([r["entropy"].to_numpy(float) for r in runs]), axis=0)
+    assert len(expected) == TINY["episodes"] and np.ptp(expected) > 0
+    np.testing.assert_allclose(read_schedule(out), expected, rtol=1e-8)
+    np.testing.assert_allclose(
+        median_entropy([tmp_path / "results" / "runs" / "core" / "seed-1"])["entropy"], runs[0]["entropy"]
+    )
+
+
+SCHEDULES = {"wide_collect": "fixed_alpha", "fixed_alpha_narrow": "core"}
+"""Each collection arm and the variant whose median policy entropy it collects at."""
+SCHEDULE_COMMIT = "5cf36af"
+"""The commit whose run folders (training-code version 2) the committed schedules were computed from."""
+
+
+@pytest.mark.parametrize(("arm", "source"), SCHEDULES.items())
+def test_a_committed_schedule_is_one_value_per_episode_of_its_source_and_names_its_runs(arm, source):
+    """The committed schedules are whole (one finite entropy per episode of the source variant's protocol) and
+    their arm's variant file says which runs they were computed from (those runs are no longer in results/)."""
+    cfg = load_config(arm)
+    assert cfg.behaviour_entropy_schedule == f"ablations/schedules/entropy_{source}.csv"
+    values = read_schedule(schedule_path(cfg))
+    assert len(values) == load_config(source).episodes and np.isfinite(values).all()
+    text = design.variant_file(arm).read_text()
+    assert f"commit {SCHEDULE_COMMIT}" in text and "training-code version 2" in text and f"--variant {source}" in text
+
+
+def test_the_committed_schedules_are_core_and_fixed_alpha_entropies():
+    """Both start at the untrained policy's entropy (the same initial actor); core's settles at its temperature's
+    target, -4 nats (|A| = 4), while fixed_alpha's (alpha held at 0.2) stays far above it."""
+    core = read_schedule(design.ABLATIONS_DIR / "schedules" / "entropy_core.csv")
+    fixed = read_schedule(design.ABLATIONS_DIR / "schedules" / "entropy_fixed_alpha.csv")
+    assert abs(core[0] - fixed[0]) < 0.05 and 2.0 < core[0] < 4 * math.log(2.0)  # below the uniform box's entropy
+    assert abs(core[-100:].mean() - -4.0) < 0.5
+    assert (fixed[250:] > core[250:] + 3.0).all()
 
 
 @pytest.mark.parametrize(("variant", "schedule"), [("wide_collect", "fixed_alpha"), ("fixed_alpha_narrow", "core")])
@@ -269,9 +307,9 @@ def test_arm_options_out_of_place_are_refused_with_the_fix():
             load_config(variant, 3, overrides)
 
 
-def test_the_arms_keep_every_committed_variants_hash_and_stay_out_of_the_full_design():
-    assert load_config("core").config_hash() == "5433674dfa8ccdc2"  # the committed core runs' hash
-    assert not set(ARMS) & set(design.FULL.variants)
+def test_the_arms_keep_cores_hash_and_are_in_the_full_design():
+    assert load_config("core").config_hash() == "5433674dfa8ccdc2"  # core's hash of version 2, unchanged
+    assert set(ARMS) <= set(design.FULL.variants)
     assert set(ARMS) <= set(design.available_variants())
     for arm in ARMS:
         cfg = load_config(arm)

@@ -1,9 +1,11 @@
 """The committed study: its run folders are complete and current, and ``report/`` is what the builder makes.
 
-Nothing here trains. The deterministic tables are recomputed from the committed runs and stage outputs and compared
-as text with the committed CSVs; of the bootstrap tables, core's final-performance rows are recomputed with the
-table's own random state (seeded by the report's root seed and the table's name), a one-variant check of the chain.
-Every Markdown table of the report and of the README renders (each row has its header's number of cells).
+Nothing here trains, and everything here holds in every state of a retrain: no committed run, some variants, all of
+them (the report is PARTIAL until the last run is in, and its notice lists exactly the runs that are not). The
+deterministic tables are recomputed from the committed runs and stage outputs and compared as text with the
+committed CSVs; of the bootstrap tables, core's final-performance rows are recomputed with the table's own random
+state (seeded by the report's root seed and the table's name), a one-variant check of the chain. Every Markdown
+table of the report and of the README renders (each row has its header's number of cells).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from study.analysis import comparisons as cmp
 from study.analysis import compute, noise
 from study.analysis import reachability as reach
 from study.analysis import stats as st
-from study.analysis.appendix import missing_runs_table
+from study.analysis.appendix import missing_groups, missing_runs_table, waiting_verdicts
 from study.analysis.markdown import parse_tables
 from study.analysis.report import csv_text
 from study.analysis.tables import curve_array, load_stage_outputs, load_study
@@ -39,10 +41,15 @@ def committed(name: str) -> str:
     return (DATA / name).read_text()
 
 
+def committed_folders() -> list:
+    """Every run folder under the committed results (``runs/<variant>/seed-<seed>``), with or without run.json."""
+    return sorted(p for p in D.runs_dir.glob("*/seed-*") if p.is_dir())
+
+
 def test_every_committed_run_is_complete_current_and_valid():
-    folders = sorted(p.parent for p in D.runs_dir.glob("*/seed-*/run.json"))
-    assert folders, "no committed runs"
-    for folder in folders:
+    """Each committed run folder, however many there are while the study is retrained, is a run of the design,
+    complete, at the current training-code version with the design's config hash, and validates."""
+    for folder in committed_folders():
         variant, seed = folder.parent.name, int(folder.name.removeprefix("seed-"))
         assert (variant, seed) in D.runs(), f"{folder} is not a run of the design"
         cfg = schedule.run_config(D, variant, seed)
@@ -52,13 +59,16 @@ def test_every_committed_run_is_complete_current_and_valid():
         assert meta["config_hash"] == cfg.config_hash() and meta["code_version"] == TRAINING_CODE_VERSION
         assert meta["subnormals_flushed"] is True
         assert validate_run(folder, cfg.config_hash(), cfg.n_evaluations) == []
-        assert (folder / "actor.safetensors").stat().st_size < 1_000_000  # 30 shipped policies stay small
+        assert (folder / "actor.safetensors").stat().st_size < 1_000_000  # shipped policies stay small
 
 
 def test_every_committed_run_carries_one_training_identity(data):
     """The study's runs were trained by one state of the training code and locked packages, whatever the commits."""
-    ids = set(data.runs["training_identity"])
-    assert len(ids) == 1 and None not in ids, f"the committed runs carry {len(ids)} training identities: {ids}"
+    assert len(data.runs) == len(committed_folders())
+    ids = set(data.runs["training_identity"]) if len(data.runs) else set()
+    assert None not in ids and len(ids) == (1 if len(data.runs) else 0), (
+        f"the committed runs carry {len(ids)} training identities: {ids}"
+    )
 
 
 def test_the_report_lists_exactly_the_runs_that_are_not_committed(data):
@@ -67,6 +77,18 @@ def test_the_report_lists_exactly_the_runs_that_are_not_committed(data):
     assert set(zip(missing["variant"], missing["seed"], strict=True)) == set(D.runs()) - committed_runs
     report = (D.report_dir / "REPORT.md").read_text()
     assert report.startswith("**PARTIAL REPORT") == bool(len(missing))
+    if len(missing):  # the notice: how many runs are in, the others by variant, where the previous report is
+        first = report.splitlines()[0]
+        assert first.startswith(f"**PARTIAL REPORT: {len(committed_runs)} of the {len(D.runs())} runs of the design")
+        assert f"missing or rejected: {'; '.join(missing_groups(data))}.**" in first
+        notice = report.split("\n# ", 1)[0]
+        assert f"`git show {D.previous_report}:report/REPORT.md`" in notice
+        assert f"- Waiting for runs: {'; '.join(waiting_verdicts(data, load_tables()))}." in notice
+
+
+def load_tables() -> dict[str, pd.DataFrame]:
+    """The committed tables the PARTIAL notice reads (comparisons, mechanism accounts, factorials)."""
+    return {n: pd.read_csv(DATA / f"{n}.csv") for n in ("comparisons", "mechanism_accounts", "factorial")}
 
 
 def test_deterministic_tables_rebuild_identically(data):
@@ -90,12 +112,14 @@ def test_deterministic_tables_rebuild_identically(data):
 
 
 def test_core_final_performance_rebuilds_identically_with_the_report_random_state(data):
-    assert len(data.seeds(design.BASE_VARIANT)) >= 2, "core needs two committed runs for its bootstrap"
+    lines = committed("final_performance.csv").splitlines()
+    header, rows = lines[0], [ln for ln in lines[1:] if ln.startswith(f"{design.BASE_VARIANT},")]
+    if not data.seeds(design.BASE_VARIANT):  # no core run committed yet: no core rows
+        assert rows == []
+        return
     _, curves = curve_array(data.evals, design.BASE_VARIANT)
     rng = st.table_seed(an.REPORT_SEED, "final_performance")  # core's rows depend on no other variant
     ours = st.final_performance({design.BASE_VARIANT: curves}, D.bootstrap_reps, rng)
-    lines = committed("final_performance.csv").splitlines()
-    header, rows = lines[0], [ln for ln in lines[1:] if ln.startswith(f"{design.BASE_VARIANT},")]
     assert csv_text(ours).splitlines() == [header, *rows]
 
 
@@ -105,17 +129,25 @@ def test_every_verdict_of_the_report_is_a_comparison_of_the_design(data):
     declared = {(c.hypothesis, c.variant, c.baseline) for c in D.reported_comparisons}
     assert set(zip(prim["hypothesis"], prim["variant"], prim["baseline"], strict=True)) == declared
     report = (D.report_dir / "REPORT.md").read_text()
-    for _, r in prim.iterrows():
-        assert f"`{r['variant']}` vs `{r['baseline']}`" in report and f"**{r['verdict']}**" in report
     tested = prim[prim["status"] == "tested"]
+    for _, r in tested.iterrows():
+        assert f"`{r['variant']}` vs `{r['baseline']}`" in report and f"**{r['verdict']}**" in report
     assert (tested[tested["also_moves"].notna()]["verdict"] == "untested").all()
+    waiting = prim[prim["status"] != "tested"]  # no run of one of its variants yet: untested, and the notice says so
+    assert (waiting["verdict"] == "untested").all()
+    notice = report.split("\n# ", 1)[0]
+    for h in set(waiting["hypothesis"]):
+        assert f"; {h} (" in notice or f": {h} (" in notice, f"{h} waits for runs but the PARTIAL notice omits it"
 
 
-def test_rollouts_table_matches_playing_the_shipped_policies():
+def test_rollouts_table_matches_playing_the_shipped_policies(data):
+    """The report's rollouts are the committed runs of core and no_her at the rollout seed, each played again."""
     from study.play import play
 
-    ro = pd.read_csv(stages.rollouts_dir(D) / "rollouts.csv")
-    assert set(ro["variant"]) == {"core", "no_her"}
+    ro = pd.read_csv(DATA / "rollouts.csv")
+    seed = stages.rollout_seed(D)
+    shipped = {(v, seed) for v in stages.ROLLOUT_VARIANTS if seed in data.seeds(v)}
+    assert set(zip(ro["variant"], ro["seed"], strict=True)) == shipped
     for _, r in ro.iterrows():
         res = play(D.run_dir(r["variant"], int(r["seed"])))
         assert res.success_rate == r["success_rate"] == r["last_eval_success_rate"] and r["reproduced"]
@@ -148,12 +180,14 @@ def test_the_committed_html_works_offline_is_titled_and_describes_every_image():
     soup = BeautifulSoup(html, "html.parser")
     title = next(line for line in (D.report_dir / "REPORT.md").read_text().splitlines() if line.startswith("# "))
     assert soup.title.string == title[2:]
+    md = (D.report_dir / "REPORT.md").read_text()
     images = soup.find_all("img")
-    assert len(images) >= 30 and all(len(img.get("alt", "")) > 20 for img in images)
+    assert len(images) == md.count("](figures/") and all(len(img.get("alt", "")) > 20 for img in images)
     assert "No description has been provided" not in html and "The study's report" not in html
     ids = {tag["id"] for tag in soup.find_all(id=True)}
     toc = [a["href"][1:] for a in soup.find_all("a", href=True) if a["href"].startswith("#")]
-    assert len(toc) >= 20 and set(toc) <= ids, sorted(set(toc) - ids)
+    sections = [line for line in md.splitlines() if line.startswith(("## ", "### "))]
+    assert len(set(toc)) >= len(sections) and set(toc) <= ids, sorted(set(toc) - ids)
 
 
 def test_the_report_names_no_absolute_path_of_the_machine_that_built_it():
