@@ -15,7 +15,7 @@ from study import design as design_mod
 from study import stages
 from study.analysis import datadict
 from study.analysis.markdown import parse_tables
-from study.analysis.report import heading_slug, write_report
+from study.analysis.report import heading_slug, publish_readme, write_report
 from study.analysis.tables import StudyIncomplete, check_run, expected_run, load_study
 
 VARIANTS = ("core", "large_buffer", "fixed_alpha")
@@ -316,10 +316,9 @@ def test_analysis_modules_import_no_torch_simulator_or_agents():
 
 def test_the_committed_report_builds_from_files_only(tmp_path):
     """The full design's report, built in a process where importing torch, the simulator or the agents raises:
-    its inputs are the committed run folders and stage outputs (linked into a scratch results root, whose manifest
-    is written here, where the config may import them)."""
+    its inputs are the committed run folders (none, some or all of the design's) and stage outputs (linked into a
+    scratch results root, whose manifest is written here, where the config may import them)."""
     full = design_mod.FULL
-    assert any(full.runs_dir.glob("*/seed-*/run.json")), "no committed runs"
     root = tmp_path / "results"
     root.mkdir()
     for name in (
@@ -343,6 +342,9 @@ def test_the_committed_report_builds_from_files_only(tmp_path):
         "write_report(d, allow_partial=True, reps=50)\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=design_mod.REPO_ROOT, timeout=600)
+    # whatever is committed so far (no run at all, some variants, every run): the same runs, listed the same way
+    for name in ("runs.csv", "missing_runs.csv"):
+        assert (tmp_path / "report" / "data" / name).read_text() == (full.report_dir / "data" / name).read_text()
     text = (tmp_path / "report" / "REPORT.md").read_text()
     assert text.startswith("# ") or text.startswith("**PARTIAL")
     assert "## Hypotheses" in text
@@ -383,3 +385,79 @@ def test_the_built_from_commit_is_the_last_commit_that_changed_the_inputs(tmp_pa
     (tmp_path / "results/runs/core/seed-10").mkdir()
     (tmp_path / "results/runs/core/seed-10/evals.csv").write_text("new run\n")
     assert code_commit(paths) == inputs + "-dirty"
+
+
+# -- a retrain in progress: no run yet, then only the 2x2's variants ------------------------------------------
+RETRAIN_VARIANTS = ("core", "wide_collect", "fixed_alpha_narrow", "fixed_alpha", "large_buffer", "no_her")
+CELLS = ("core", "wide_collect", "fixed_alpha_narrow", "fixed_alpha")
+README_TEXT = (
+    "# a README\n\n<!-- findings:start -->\n- old finding\n<!-- findings:end -->\n\n<!-- figure:start -->\n"
+    "old figure\n<!-- figure:end -->\n\n<!-- headline:start -->\n| old |\n|---|\n<!-- headline:end -->\n"
+)
+
+
+def retrain_design(tmp_path, monkeypatch, trained: tuple[str, ...]):
+    """The synthetic study of :data:`RETRAIN_VARIANTS` (the 2x2's cells with one extra seed) where only the variants
+    ``trained`` have their run folders, its report built partial, and a README with the three regions published."""
+    monkeypatch.setattr(design_mod, "ABLATIONS_DIR", sy.write_mechanism_ablations(tmp_path / "ablations"))
+    d = sy.synthetic_design(
+        tmp_path,
+        variants=RETRAIN_VARIANTS,
+        seeds=SEEDS,
+        extra_seeds={v: (42,) for v in CELLS},
+        previous_report="abc1234",
+    )
+    for v, s in d.runs():
+        if v in trained:
+            sy.write_run(d, v, s)
+    text = write_report(d, allow_partial=True, reps=50).read_text()
+    readme = tmp_path / "README.md"
+    readme.write_text(README_TEXT)
+    publish_readme(d, readme)
+    return d, text, readme.read_text()
+
+
+def test_a_report_without_any_run_says_what_is_missing_and_where_the_previous_report_is(tmp_path, monkeypatch):
+    d, text, readme = retrain_design(tmp_path, monkeypatch, trained=())
+    lines = text.splitlines()
+    assert lines[0].startswith(f"**PARTIAL REPORT: 0 of the {len(d.runs())} runs of the design are in it; ")
+    assert f"every seed of {', '.join(RETRAIN_VARIANTS)} ({len(RETRAIN_VARIANTS)} variants, missing).**" in lines[0]
+    notice = text.split("\n# ", 1)[0]
+    assert "`git show abc1234:report/REPORT.md`" in notice
+    assert "- Waiting for runs: " in notice and "H1 (1 comparison: 1 untested)" in notice
+    assert (
+        "H3 (1 comparison: 1 untested)" in notice
+        and f"the paper's claims measured on `{design_mod.BASE_VARIANT}`" in notice
+    )
+    summary = text[text.index("## Summary") : text.index("## The paper's claims")]
+    assert "| `wide_collect` | 0 | 3 | 3, 10, 42 |" in summary and "| `no_her` | 0 | 2 | 3, 10 |" in summary
+    assert "### The variants" in summary and "| `large_buffer` | synthetic: large buffer |" in summary
+    assert not re.search(r"\bnan\b", text, re.IGNORECASE), "a number of no run is printed as nan"
+    assert "No run of the design has finished yet" in text
+    # the README: the PARTIAL note, no old finding, the progress table, a sentence instead of a missing figure
+    findings = readme.split("<!-- findings:start -->\n", 1)[1].split("<!-- findings:end -->", 1)[0]
+    assert findings.startswith(f"- **The report is PARTIAL**: 0 of the {len(d.runs())} runs") and "old" not in findings
+    assert "  - The previous study's report" in findings
+    figure = readme.split("<!-- figure:start -->\n", 1)[1].split("<!-- figure:end -->", 1)[0]
+    assert "figures/curves.png" in figure and "![" not in figure
+    assert "| `core` | 0 | 3 | 3, 10, 42 |" in readme.split("<!-- headline:start -->", 1)[1]
+
+
+def test_a_report_of_the_2x2_alone_tests_it_and_names_what_waits(tmp_path, monkeypatch):
+    d, text, readme = retrain_design(tmp_path, monkeypatch, trained=CELLS)
+    n_in = sum(len(d.seeds_of(v)) for v in CELLS)
+    first = text.splitlines()[0]
+    assert first.startswith(f"**PARTIAL REPORT: {n_in} of the {len(d.runs())} runs of the design are in it; ")
+    assert "every seed of large_buffer, no_her (2 variants, missing).**" in first
+    notice = text.split("\n# ", 1)[0]
+    assert "H1 (1 comparison: 1 untested)" in notice and "H3 (" not in notice  # fixed_alpha vs core is tested
+    assert "the paper's claims measured" not in notice  # core's runs are all in
+    assert "## Results" in text and "## Hypotheses" in text
+    assert not re.search(r"\bnan\b", text, re.IGNORECASE), "a number of no run is printed as nan"
+    per_run = pd.read_csv(d.report_dir / "data" / "per_run.csv")
+    assert set(per_run["variant"]) == set(CELLS) and len(per_run) == n_in
+    assert (d.report_dir / "figures" / "curves.png").exists()
+    figure = readme.split("<!-- figure:start -->\n", 1)[1].split("<!-- figure:end -->", 1)[0]
+    assert figure.startswith("![") and figure.rstrip().endswith("figures/curves.png)")
+    headline = [ln for ln in readme.split("<!-- headline:start -->", 1)[1].splitlines() if ln.startswith("| ")]
+    assert [ln.split(" | ")[0].removeprefix("| ") for ln in headline[1:]] == list(CELLS)

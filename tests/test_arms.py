@@ -90,7 +90,8 @@ def test_a_schedule_is_the_median_entropy_of_the_run_folders_it_is_written_from(
     train.csv entropies, readable as a schedule."""
     seeds = (1, 2, 3)
     for seed in seeds:
-        train_run(tiny("core", seed), tmp_path / "results" / "runs" / "core" / f"seed-{seed}", progress=False)
+        cfg = tiny("core", seed, batch_size=16)  # a batch from the first episode on: an entropy at every episode
+        train_run(cfg, tmp_path / "results" / "runs" / "core" / f"seed-{seed}", progress=False)
     out = tmp_path / "entropy_core.csv"
     assert entropy_schedule.main(["--variant", "core", "--results", str(tmp_path / "results"), "--out", str(out)]) == 0
     runs = [pd.read_csv(tmp_path / "results" / "runs" / "core" / f"seed-{s}" / "train.csv") for s in seeds]

@@ -145,12 +145,15 @@ def test_reachability_on_a_few_goals_and_its_reuse(study, monkeypatch):
     assert (stages.run_reachability(study, n_goals=4, steps=50, log=lambda m: None)["goal_x"] == -1.0).all()
 
 
-def test_a_shipped_policy_on_fresh_goals():
-    """A committed actor played on ten fresh goals (the stage plays 1,000 per run)."""
+def test_a_shipped_policy_on_fresh_goals(tmp_path):
+    """A freshly trained tiny core run's shipped actor played on ten fresh goals (the stage plays 1,000 per run)."""
+    from study.config import load_config
     from study.play import play
+    from study.train import train_run
 
-    d = design_mod.FULL
-    folder = d.run_dir("core", 42)
+    folder = tmp_path / "core" / "seed-42"
+    cfg = load_config("core", 42, {"episodes": 4, "eval_interval": 2, "eval_episodes": 3, "updates_per_episode": 2})
+    train_run(cfg, folder, progress=False)
     assert (folder / "actor.safetensors").exists(), f"{folder} has no shipped policy"
     res = play(folder, seeds=stages.fresh_seeds(42, 10))
     assert len(res.seeds) == 10 and 0 <= res.success_rate <= 1
