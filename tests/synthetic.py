@@ -214,9 +214,11 @@ def write_run(
     complete: bool = True,
     identity: str = "5e7e7e7e7e7e7e7e",
     instruments: Instruments | None = None,
+    eval_goals: bool = True,
 ) -> Path:
     """Write one run folder of ``design`` (success curve given or synthetic); with ``instruments``, the
-    instrumented files too (:class:`Instruments`)."""
+    instrumented files too (:class:`Instruments`). Without them, ``eval_goals``: write the per-goal file this code
+    version requires (consistent with the success curve); False: none, like a run of version 2."""
     cfg = load_config(variant, seed, design_overrides=design.overrides)
     rng = np.random.default_rng(seed * 7919 + len(variant))
     folder = RunFolder(design.run_dir(variant, seed))
@@ -237,7 +239,7 @@ def write_run(
         for e, s in zip(eps, x, strict=True)
     ]
     eval_columns, train_columns = EVAL_COLUMNS, TRAIN_COLUMNS
-    if instruments is None and schema.eval_goals().required(TRAINING_CODE_VERSION):
+    if instruments is None and eval_goals and schema.eval_goals().required(TRAINING_CODE_VERSION):
         # the per-goal file this code version requires, its goals consistent with the success curve (exactly
         # round(success * n) goals below 5 cm at each evaluation); evals.csv keeps the curve's own numbers
         dist = goal_distances(

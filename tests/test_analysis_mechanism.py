@@ -37,7 +37,10 @@ def study(tmp_path, monkeypatch, variants, instruments, seeds=sy.SEEDS, success=
     monkeypatch.setattr(design_mod, "ABLATIONS_DIR", sy.write_mechanism_ablations(tmp_path / "ablations"))
     d = sy.synthetic_design(tmp_path, variants=variants, seeds=seeds)
     for v, s in d.runs():
-        sy.write_run(d, v, s, success=None if success is None else success(v, s), instruments=instruments.get(v))
+        inst = instruments.get(v)
+        sy.write_run(
+            d, v, s, success=None if success is None else success(v, s), instruments=inst, eval_goals=inst is not None
+        )
     data = sy.read_study(d)
     ev = evaluations_table(data, d.window)
     o = osc.per_run(data.evals, d.window, seed("oscillation_per_run"))
@@ -342,7 +345,14 @@ def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monk
     d = sy.synthetic_design(tmp_path, variants=("core", "large_buffer", "fixed_alpha"), seeds=(3, 10, 42))
     for v, s in d.runs():
         inst = None if v == "large_buffer" else sy.Instruments(drop_kind="few", columns=False)
-        sy.write_run(d, v, s, success=converged_curve(21, (15,)) if v == "core" else None, instruments=inst)
+        sy.write_run(
+            d,
+            v,
+            s,
+            success=converged_curve(21, (15,)) if v == "core" else None,
+            instruments=inst,
+            eval_goals=inst is not None,
+        )
     report = write_report(d, reps=50)
     text = report.read_text()
     section = text.split("## The mechanism: margin, coverage or objective")[1].split("\n## ")[0]

@@ -41,6 +41,10 @@ SEED_SENTENCE = (
 )
 
 
+NO_CORE_RUNS = "no core runs"
+"""What a claim on core's runs measured while core has none."""
+
+
 def _pct(x: float) -> str:
     return "n/a" if not math.isfinite(x) else f"{100 * x:.0f}%"
 
@@ -295,6 +299,8 @@ def claim_dynamics(trends: pd.DataFrame, reps: int, random_state: RandomState) -
         f"(95% CI x{f(lo):.2g} to x{f(hi):.2g})"
         if math.isfinite(lo)
         else f"alpha ratio last/first tenth x{f(v):.2g} ({n_runs} seeds, no interval)"
+        if n_runs
+        else NO_CORE_RUNS
     )
     rows.append(_row("4 (alpha)", "Alpha decreases over training.", m, v, lo, hi, verdict, rule))
     v, lo, hi = agg["critic_log_ratio"]
@@ -314,6 +320,8 @@ def claim_dynamics(trends: pd.DataFrame, reps: int, random_state: RandomState) -
         f"(95% CI x{f(lo):.2f} to x{f(hi):.2f})"
         if math.isfinite(lo)
         else f"critic loss ratio x{f(v):.2f} ({n_runs} seeds, no interval)"
+        if n_runs
+        else NO_CORE_RUNS
     )
     rows.append(_row("4 (Q loss)", "The Q loss stabilizes.", m, v, lo, hi, verdict, rule))
     v, lo, hi = agg["actor_success_spearman"]
@@ -325,6 +333,8 @@ def claim_dynamics(trends: pd.DataFrame, reps: int, random_state: RandomState) -
     m = (
         f"Spearman correlation of actor loss with success across evaluations: {v:.2f} on average, "
         f"{_ci(lo, hi, pct=False)}"
+        if n_runs
+        else NO_CORE_RUNS
     )
     rows.append(_row("4 (policy loss)", "The policy loss decreases as success rises.", m, v, lo, hi, verdict, rule))
     return rows
