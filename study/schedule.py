@@ -191,9 +191,19 @@ def describe_dry_run(
     if todo:
         n_jobs = len(training_jobs(d, [s for s in todo if s.key not in blocked], group_size or GROUP_SIZE))
         lines.append(f"would train {len(todo) - len(blocked)} runs in {n_jobs} jobs:")
+        by_variant: dict[str, list[RunState]] = {}
         for s in todo:
-            extra = " [skipped: needs the bench extra]" if s.key in blocked else ""
-            lines.append(f"  {s.key}: {s.status}" + (f" ({s.reason})" if s.reason else "") + extra)
+            by_variant.setdefault(s.variant, []).append(s)
+        for v, group in by_variant.items():
+            extras = {" [skipped: needs the bench extra]" if s.key in blocked else "" for s in group}
+            if len(group) > 1 and len(group) == len(d.seeds_of(v)) and {s.status for s in group} == {"missing"}:
+                # a variant with no run yet: one line, its seeds
+                seeds = ", ".join(str(s.seed) for s in group)
+                lines.append(f"  {v}: every seed ({seeds}): missing{''.join(sorted(extras))}")
+                continue
+            for s in group:
+                extra = " [skipped: needs the bench extra]" if s.key in blocked else ""
+                lines.append(f"  {s.key}: {s.status}" + (f" ({s.reason})" if s.reason else "") + extra)
     else:
         lines.append("would train nothing")
     done: dict[str, list[int]] = {}

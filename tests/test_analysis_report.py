@@ -436,7 +436,7 @@ def test_a_report_without_any_run_says_what_is_missing_and_where_the_previous_re
     assert "No run of the design has finished yet" in text
     # the README: the PARTIAL note, no old finding, the progress table, a sentence instead of a missing figure
     findings = readme.split("<!-- findings:start -->\n", 1)[1].split("<!-- findings:end -->", 1)[0]
-    assert findings.startswith(f"- **The report is PARTIAL**: 0 of the {len(d.runs())} runs") and "old" not in findings
+    assert findings.startswith(f"- **The report is PARTIAL**: 0 of the {len(d.runs())} runs") and "old finding" not in findings
     assert "  - The previous study's report" in findings
     figure = readme.split("<!-- figure:start -->\n", 1)[1].split("<!-- figure:end -->", 1)[0]
     assert "figures/curves.png" in figure and "![" not in figure

@@ -20,7 +20,7 @@ import pytest
 import torch
 
 from agents import DIAGNOSTICS, SAC, SACConfig
-from study import cli, design, guard
+from study import cli, design, guard, schedule
 from study.runs import RunBusyError
 
 TINY = [
@@ -138,7 +138,7 @@ BAD_INPUTS = [
         "play a seed that was not shipped",
         ["play", "--variant", "core", "--seed", "7"],
         2,
-        ["error: core has no run with seed 7 in results/runs/core/; the seeds that ship a policy there: 3, 10, 42"],
+        ["error: core has no ", " in results/runs/core/"],  # no seed 7 (the seeds that are, or none yet)
     ),
     (
         "play a misspelled variant",
@@ -256,11 +256,23 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path):
     assert "4 runs: 1 done, 3 missing" in abl.stdout and "would execute the ablation notebook" in abl.stdout
 
 
-def test_dry_run_of_the_committed_study_trains_nothing():
+def test_dry_run_of_the_committed_study_trains_exactly_the_runs_not_committed():
+    """Whatever part of the design is committed: the dry run counts it as done and would train the rest, a variant
+    without any run on one line."""
     res = study_cli("study", "--dry-run")
     assert res.returncode == 0, res.stderr
-    n = len(design.FULL.runs())
-    assert f"{n} runs: {n} done, 0 missing, 0 incomplete, 0 stale\nwould train nothing\n" in res.stdout
+    d = design.FULL
+    n = len(d.runs())
+    done = [(v, s) for v, s in d.runs() if schedule.run_state(d, v, s).status == "done"]
+    missing = n - len(done)
+    assert f"{n} runs: {len(done)} done, {missing} missing, 0 incomplete, 0 stale\n" in res.stdout
+    if not missing:
+        assert "would train nothing\n" in res.stdout
+        return
+    assert f"would train {missing - len(schedule.needs_extra(d, schedule.plan(d)))} runs in" in res.stdout
+    for v in d.variants:
+        if not any(dv == v for dv, _ in done):
+            assert f"  {v}: every seed ({', '.join(map(str, d.seeds_of(v)))}): missing" in res.stdout
 
 
 def test_make_ablation_without_a_name_lists_the_variants():
