@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from study import design, schedule
-from study.config import TRAINING_CODE_VERSION
+from study.config import TRAINING_CODE_VERSION, load_config
 from study.runs import RunExistsError, RunFolder, check_target
 
 README_TRAIN = ".venv/bin/python -m study train "
@@ -69,8 +69,9 @@ def readme_train_examples() -> list[list[str]]:
 
 
 def test_the_readme_train_examples_leave_the_committed_results_alone(tmp_path):
-    """The full-protocol example says "up to date" (its committed run is complete) and trains nothing; the short
-    one trains, exactly as written, into the git-ignored scratch root; written to results/ on purpose it is
+    """The full-protocol example says "up to date" when its run is committed (complete) and trains nothing; while it
+    is not (a retrain in progress) its target is that run's folder of the design (no scratch). The short one trains,
+    exactly as written, into the git-ignored scratch root; written to results/ on purpose over a committed run it is
     refused. ``git status`` shows no change under results/ afterwards."""
     examples = readme_train_examples()
     full = [e for e in examples if "--episodes" not in e and "--set" not in e]
@@ -92,11 +93,17 @@ def test_the_readme_train_examples_leave_the_committed_results_alone(tmp_path):
 
     variant, seed = full[0][full[0].index("--variant") + 1], full[0][full[0].index("--seed") + 1]
     committed = repo / "results" / "runs" / variant / f"seed-{seed}"
-    before = files(committed)
-    res = run(full[0], timeout=120)  # the protocol's 500 episodes would take minutes: it must not train
-    assert res.returncode == 0, res.stderr
-    assert res.stdout.startswith(f"{variant} seed {seed}: up to date in results/runs/{variant}/seed-{seed}"), res.stdout
-    assert "Traceback" not in res.stderr and files(committed) == before
+    if schedule.run_state(design.FULL, variant, int(seed)).status == "done":
+        before = files(committed)
+        res = run(full[0], timeout=120)  # the protocol's 500 episodes would take minutes: it must not train
+        assert res.returncode == 0, res.stderr
+        assert res.stdout.startswith(f"{variant} seed {seed}: up to date in results/runs/{variant}/seed-{seed}"), (
+            res.stdout
+        )
+        assert "Traceback" not in res.stderr and files(committed) == before
+    else:  # not committed yet (a retrain in progress): it is the design's own run, trained in place as make study would
+        target, scratch = schedule.train_target(load_config(variant, int(seed)))
+        assert (target, scratch) == (design.FULL.run_dir(variant, int(seed)), "")
 
     res = run(short[0], timeout=900)
     assert res.returncode == 0, res.stderr
@@ -112,13 +119,14 @@ def test_the_readme_train_examples_leave_the_committed_results_alone(tmp_path):
     assert again.returncode == 0 and again.stdout.startswith(f"{variant} seed {seed}: up to date in {scratch}")
 
     committed = repo / "results" / "runs" / variant / f"seed-{seed}"
-    before = files(committed)
-    refused = run([*short[0], "--results", "results"], timeout=120)
-    assert refused.returncode == 2, refused.stderr
-    first = refused.stderr.splitlines()[0]
-    assert first.startswith(f"error: results/runs/{variant}/seed-{seed} holds a complete run of another config")
-    assert "--out DIR" in first and "--force" in first and "Traceback" not in refused.stderr
-    assert files(committed) == before
+    if (committed / "run.json").exists():  # a committed run of the design: written to results/ on purpose, refused
+        before = files(committed)
+        refused = run([*short[0], "--results", "results"], timeout=120)
+        assert refused.returncode == 2, refused.stderr
+        first = refused.stderr.splitlines()[0]
+        assert first.startswith(f"error: results/runs/{variant}/seed-{seed} holds a complete run of another config")
+        assert "--out DIR" in first and "--force" in first and "Traceback" not in refused.stderr
+        assert files(committed) == before
     assert git(repo, "status", "--porcelain", "--", "results/") == ""
 
 
