@@ -88,20 +88,22 @@ def last_json(proc: subprocess.CompletedProcess):
 IN_FORCE = "import json, numpy, torch\nprint(json.dumps(numerics.in_force()))"
 
 
-def test_at_the_current_version_the_pin_leaves_the_environment_and_a_runs_bytes_as_they_were(tmp_path):
-    assert TRAINING_CODE_VERSION < numerics.PINNED_FROM_VERSION  # the version-2 study trains unpinned
+@pin_domain
+def test_at_the_current_version_the_pin_sets_the_environment_and_the_cli_trains_as_a_pinned_process(tmp_path):
+    assert TRAINING_CODE_VERSION >= numerics.PINNED_FROM_VERSION  # the version-3 study trains pinned
     code = (
-        "import json, os\nbefore = dict(os.environ)\nfrom study import numerics\npinned = numerics.pin()\n"
-        "print(json.dumps([pinned, dict(os.environ) == before]))"
+        "import json, os\nfrom study import numerics\npinned = numerics.pin()\n"
+        "print(json.dumps([pinned, all(os.environ.get(k) == v for k, v in numerics.SETTINGS.items())]))"
     )
-    assert last_json(python(code, clean_env())) == [False, True]
+    assert last_json(python(code, clean_env())) == [True, True]
 
-    # `python -m study train` (the pin at its entry) against the same run in a process that never pins
+    # `python -m study train` (the pin at its entry) against the same run in a process that pins before importing
     cli = tmp_path / "cli"
     cmd = [sys.executable, "-m", "study", "train", "--seed", "7", "--episodes", "4", *TINY_SET, "--no-progress"]
     subprocess.run([*cmd, "--out", str(cli)], cwd=ROOT, env=clean_env(), check=True, capture_output=True)
     bare = tmp_path / "bare"
     code = (
+        "from study import numerics\nassert numerics.pin()\n"
         "from study.config import load_config\nfrom study.train import train_run\n"
         f"train_run(load_config('core', 7, {TINY!r}), {str(bare)!r}, progress=False)"
     )
@@ -109,8 +111,8 @@ def test_at_the_current_version_the_pin_leaves_the_environment_and_a_runs_bytes_
     for name in RUN_FILES:
         assert (cli / name).read_bytes() == (bare / name).read_bytes(), name
     meta = json.loads((cli / "run.json").read_text())
-    assert meta["numerics"]["pinned"] is False
-    assert set(meta["numerics"]["settings"].values()) == {None}
+    assert meta["numerics"]["pinned"] is True
+    assert meta["numerics"]["settings"] == numerics.SETTINGS
     assert meta["machine"]["cpu_model"] == numerics.cpu_model()
 
 

@@ -188,34 +188,48 @@ def test_ablation_of_core_is_refused(tiny):
         schedule.run_ablation(tiny, "core", progress=False)
 
 
+def greedy_groups(runs: list[list[str]], size: int) -> list[list[str]]:
+    """The packing :func:`study.schedule.plan_groups` states, written out: each variant's runs (a list, none longer
+    than ``size``) join the open group while they fit, else open the next one."""
+    groups: list[list[str]] = [[]]
+    for unit in runs:
+        assert len(unit) <= size
+        if len(groups[-1]) + len(unit) > size:
+            groups.append([])
+        groups[-1] += unit
+    return [g for g in groups if g]
+
+
 def test_the_full_design_trains_whole_variants_per_group_and_sb3_runs_alone(tmp_path):
-    """Our agent's variants share one group key: groups of GROUP_SIZE runs, each variant's five seeds in one;
-    Stable-Baselines3 runs alone."""
+    """Our agent's variants share one group key: groups of at most GROUP_SIZE runs, each variant's seeds (its
+    extra seeds too) in one; Stable-Baselines3 runs alone."""
     d = schedule.resolve_design("full", tmp_path / "results")  # an empty root: every run is missing
     groups = schedule.plan_groups(d, schedule.plan(d))
     keys = [[s.key for s in g] for g in groups]
     sb3 = [v for v in d.variants if schedule.run_config(d, v, d.seeds[0]).implementation == "sb3"]
     ours = [v for v in d.variants if v not in sb3]
-    assert sb3 and len(ours) >= 6
-    per_group = schedule.GROUP_SIZE // len(d.seeds)
-    assert schedule.GROUP_SIZE % len(d.seeds) == 0 and per_group > 1
-    whole = [ours[k : k + per_group] for k in range(0, len(ours), per_group)]
-    assert keys[: len(whole)] == [[f"{v}/seed-{s}" for v in vs for s in d.seeds] for vs in whole]
-    assert keys[len(whole) :] == [[f"{v}/seed-{s}"] for v in sb3 for s in d.seeds]
+    assert sb3 and len(ours) >= 6 and any(len(d.seeds_of(v)) > len(d.seeds) for v in ours)
+    whole = greedy_groups([[f"{v}/seed-{s}" for s in d.seeds_of(v)] for v in ours], schedule.GROUP_SIZE)
+    assert all(len(g) > len(d.seeds) for g in whole[:-1])  # more than one variant per group
+    assert keys[: len(whole)] == whole
+    assert keys[len(whole) :] == [[f"{v}/seed-{s}"] for v in sb3 for s in d.seeds_of(v)]
     assert sorted(k for g in keys for k in g) == sorted(f"{v}/seed-{s}" for v, s in d.runs())
     jobs = schedule.training_jobs(d, schedule.plan(d))
-    assert [j.notebook for j in jobs] == ["train_group"] * len(whole) + ["train"] * len(sb3) * len(d.seeds)
+    n_sb3 = sum(len(d.seeds_of(v)) for v in sb3)
+    assert [j.notebook for j in jobs] == ["train_group"] * len(whole) + ["train"] * n_sb3
     assert jobs[1].parameters["runs"] == keys[1] and jobs[1].output.parent == d.logs_dir
     # a group's log names each variant once, then its seeds: far below the 255 bytes of a file name
-    seeds = "-".join(map(str, d.seeds))
-    assert jobs[0].output.name == "group-" + "-".join(f"{v}-{seeds}" for v in whole[0]) + ".ipynb"
+    first = list(dict.fromkeys(k.split("/")[0] for k in whole[0]))
+    assert (
+        jobs[0].output.name == "group-" + "-".join(f"{v}-{'-'.join(map(str, d.seeds_of(v)))}" for v in first) + ".ipynb"
+    )
     assert all(len(j.output.name) < 128 for j in jobs)
     # one run per job when asked, and finished runs never join a group
     assert [j.key for j in schedule.training_jobs(d, schedule.plan(d), 1)][:2] == ["core/seed-3", "core/seed-10"]
 
 
 def test_a_variant_is_never_split_between_groups_it_fits_in(tmp_path):
-    """With core's first two seeds done, no_her's five seeds still go into one group, whole."""
+    """With core's first two seeds done, the next variants still go into groups whole."""
     import dataclasses
 
     d = schedule.resolve_design("full", tmp_path / "results")
@@ -223,13 +237,20 @@ def test_a_variant_is_never_split_between_groups_it_fits_in(tmp_path):
         dataclasses.replace(s, status="done") if s.variant == "core" and s.seed in d.seeds[:2] else s
         for s in schedule.plan(d)
     ]
-    groups = [[(s.variant, s.seed) for s in g] for g in schedule.plan_groups(d, states, 10)]
-    assert groups[0] == [("core", s) for s in d.seeds[2:]] + [("no_her", s) for s in d.seeds]
-    assert groups[1] == [("future_k4", s) for s in d.seeds] + [("per", s) for s in d.seeds]
+    size = 10
+    groups = [[(s.variant, s.seed) for s in g] for g in schedule.plan_groups(d, states, size)]
+    ours = [v for v in d.variants if schedule.run_config(d, v, d.seeds[0]).implementation != "sb3"]
+    units = [[(v, s) for s in d.seeds_of(v) if not (v == "core" and s in d.seeds[:2])] for v in ours]
+    expected = [
+        g for u in units for g in ([u] if len(u) <= size else [u[k : k + size] for k in range(0, len(u), size)])
+    ]
+    packed = greedy_groups([[f"{v}/{s}" for v, s in u] for u in expected], size)
+    assert [[f"{v}/{s}" for v, s in g] for g in groups[: len(packed)]] == packed
+    assert groups[0][: len(units[0])] == units[0]  # core's eight remaining runs, whole, first
     for v in {v for g in groups for v, _ in g} - {"sb3_core"}:  # each of our variants is whole in one group
         assert sum(1 for g in groups if any(x == v for x, _ in g)) == 1, v
     # a variant with more runs than a group holds is split in groups of that size
-    assert [len(g) for g in schedule.plan_groups(d, states, 2)][:3] == [2, 1, 2]
+    assert [len(g) for g in schedule.plan_groups(d, states, 2)][:3] == [2, 2, 2]
 
 
 def test_group_size_follows_the_executor():
