@@ -1,6 +1,7 @@
-"""Shipped policies: ``play`` reproduces a committed run's last evaluation exactly, and renders rollouts.
+"""Shipped policies: ``play`` reproduces a run's last evaluation exactly, and renders rollouts.
 
-These tests read the committed full-study run folders (results/runs/), fail when one is missing, and never train.
+The runs played here are trained for the test, a few episodes each, into a scratch results root: the committed
+runs are played by the rollouts stage (tests/test_committed.py checks that table against playing them again).
 """
 
 from __future__ import annotations
@@ -14,33 +15,41 @@ import pytest
 from PIL import Image
 
 from study import cli, design
-from study.config import ConfigError
+from study.config import ConfigError, load_config
 from study.play import FAILURE_RGB, SUCCESS_RGB, play, write_gif
 from study.runs import EVAL_COLUMNS, csv_bytes
+from study.train import train_run
 
-# A run whose last evaluation is strictly between 0 and 1 tells apart "reproduced" from "also perfect".
-COMMITTED = [("future_k4", 42), ("no_her", 42)]
+SHORT = {"episodes": 4, "eval_interval": 2, "eval_episodes": 10, "updates_per_episode": 5, "batch_size": 16}
+"""A few episodes of the protocol's 100 steps each: enough for a shipped actor and a last evaluation."""
+SHIPPED = [("core", 42), ("no_her", 42)]
 
 
-def committed_run(variant: str, seed: int):
-    """The committed run folder of ``variant`` and ``seed``; a test that needs one fails when it is not there."""
-    folder = design.run_dir(design.FULL.results_root, variant, seed)
-    if not (folder / "actor.safetensors").exists():
-        pytest.fail(f"{variant} seed {seed} has no shipped policy: {folder / 'actor.safetensors'} is missing")
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """A results root holding the runs of :data:`SHIPPED`, trained here."""
+    root = tmp_path_factory.mktemp("shipped") / "results"
+    for variant, seed in SHIPPED:
+        train_run(load_config(variant, seed, SHORT), design.run_dir(root, variant, seed), progress=False)
+    return root
+
+
+def shipped_run(results, variant: str, seed: int):
+    folder = design.run_dir(results, variant, seed)
+    assert (folder / "actor.safetensors").exists(), f"{variant} seed {seed}: no shipped policy at {folder}"
     return folder
 
 
-@pytest.mark.parametrize(("variant", "seed"), COMMITTED)
-def test_play_reproduces_the_last_evaluation_exactly(variant, seed):
-    folder = committed_run(variant, seed)
+@pytest.mark.parametrize(("variant", "seed"), SHIPPED)
+def test_play_reproduces_the_last_evaluation_exactly(results, variant, seed):
+    folder = shipped_run(results, variant, seed)
     lines = (folder / "evals.csv").read_text().splitlines()
     last = pd.read_csv(folder / "evals.csv").iloc[-1]
     res = play(folder)
-    assert len(res.seeds) == res.cfg.eval_episodes == 100
+    assert len(res.seeds) == res.cfg.eval_episodes == SHORT["eval_episodes"]
     assert res.success_rate == last["success_rate"]  # exactly: the same goals, weights and forward pass
-    # On the machine that trained the run the whole evals.csv line comes back as the same text. Another CPU may
-    # round the float32 matmuls differently in the last digits, so here the distance is checked to 1e-6 m:
-    # any other goal or weight moves it by millimetres or more.
+    # On the machine that trained the run the whole evals.csv line comes back as the same text; the distance is
+    # checked to 1e-6 m, as for a run trained on another CPU: any other goal or weight moves it by millimetres.
     row = {
         "episode": int(last["episode"]),
         "env_steps": int(last["env_steps"]),
@@ -53,8 +62,8 @@ def test_play_reproduces_the_last_evaluation_exactly(variant, seed):
     assert res.frames is None
 
 
-def test_play_renders_the_first_episodes_and_writes_a_gif(tmp_path):
-    folder = committed_run("core", 42)
+def test_play_renders_the_first_episodes_and_writes_a_gif(results, tmp_path):
+    folder = shipped_run(results, "core", 42)
     res = play(folder, episodes=2, render_episodes=2, stride=25, size=48)
     # after the reset, then after steps 25, 50, 75 and 100 (stride 25; the final step is always included)
     assert res.frames.shape == (2, 5, 48, 48, 3) and res.frames.dtype == np.uint8
@@ -91,13 +100,17 @@ def test_play_cli_bad_input(argv, message, tmp_path, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_play_cli_prints_the_success_rate_and_the_comparison():
-    committed_run("no_her", 42)
+def test_play_cli_prints_the_success_rate_and_the_comparison(results):
+    last = pd.read_csv(shipped_run(results, "no_her", 42) / "evals.csv").iloc[-1]
     out = subprocess.run(
-        [sys.executable, "-m", "study", "play", "--variant", "no_her", "--seed", "42"],
+        [sys.executable, "-m", "study", "play", "--results", str(results), "--variant", "no_her", "--seed", "42"],
         capture_output=True,
         text=True,
         check=True,
     ).stdout
-    assert "no_her seed 42: success 0.00 on 100 test episodes" in out
-    assert "the run's last evaluation (episode 500): 0.00 (reproduced exactly)" in out
+    n = SHORT["eval_episodes"]
+    assert f"no_her seed 42: success {last['success_rate']:.2f} on {n} test episodes" in out
+    assert (
+        f"the run's last evaluation (episode {SHORT['episodes']}): {last['success_rate']:.2f} (reproduced exactly)"
+        in out
+    )

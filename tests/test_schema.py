@@ -36,7 +36,7 @@ NEW = schema.Column(
     train_panel=7,
     notebook_panel=7,
 )
-"""A diagnostic the committed runs do not have, required from the next training-code version on."""
+"""A diagnostic the runs of this code do not have, required from the next training-code version on."""
 
 
 RUN_JSON_KEYS = (
@@ -46,15 +46,25 @@ RUN_JSON_KEYS = (
 """The keys of a run.json of our trainer (:func:`study.runs.run_meta`; an sb3 run adds its own two)."""
 
 
-def committed_folder() -> Path:
-    folder = design.run_dir(design.FULL.results_root, *COMMITTED)
-    if not (folder / "run.json").exists():
-        pytest.fail(f"the committed run {folder} is missing")
-    return folder
+@pytest.fixture(scope="module")
+def current(tmp_path_factory) -> tuple[Path, tables.ExpectedRun]:
+    """A short core run of :data:`COMMITTED`'s seed trained by this code (before any test extends the schema), and
+    what its validation expects."""
+    cfg = load_config(*COMMITTED, TINY)
+    folder = tmp_path_factory.mktemp("current") / "run"
+    train_run(cfg, folder, progress=False)
+    return folder, tables.ExpectedRun(*COMMITTED, cfg.config_hash(), cfg.n_evaluations)
 
 
-def expected(variant: str, seed: int) -> tables.ExpectedRun:
-    return tables.expected_run(design.FULL, variant, seed)
+def as_version_2(src: Path, dest: Path) -> Path:
+    """A copy of the run folder ``src`` in version 2's files: only the columns version 2 requires, no per-goal
+    file; run.json still says the current version."""
+    shutil.copytree(src, dest)
+    for registry in (schema.evals(), schema.train()):
+        path = dest / registry.name
+        pd.read_csv(path)[list(registry.required(2))].to_csv(path, index=False)
+    (dest / "eval_goals.csv").unlink()
+    return dest
 
 
 def tidy(folder: Path, variant: str, seed: int, registry: schema.RunFile) -> pd.DataFrame:
@@ -168,23 +178,21 @@ def test_a_registry_refuses_a_column_twice_and_an_unknown_role():
 
 
 # -- a committed run stays valid and up to date when the vocabulary grows -----------------------------------------
-def test_a_committed_run_lacking_a_newer_column_stays_valid_and_up_to_date(extended):
-    folder = committed_folder()
+def test_a_run_lacking_a_newer_column_stays_valid_and_up_to_date(current, extended):
+    folder, exp = current
     assert extended.name not in pd.read_csv(folder / "train.csv", nrows=0).columns
-    exp = expected(*COMMITTED)
     assert validate_run(folder, exp.config_hash, exp.n_evaluations) == []
     meta = RunFolder(folder).read_meta()
     assert RunFolder(folder).is_up_to_date(meta["config_hash"], TRAINING_CODE_VERSION)
     assert check_target(folder, meta["config_hash"], TRAINING_CODE_VERSION) is False  # nothing to train
 
 
-def test_a_column_required_by_the_runs_version_must_be_there(monkeypatch, tmp_path):
-    """The same committed run, had it been recorded as version 3, lacks what version 3 requires."""
-    folder = tmp_path / "run"
-    shutil.copytree(committed_folder(), folder)
+def test_a_column_required_by_the_runs_version_must_be_there(current, tmp_path):
+    """The run in version 2's files, recorded as version 3, lacks what version 3 requires."""
+    assert TRAINING_CODE_VERSION >= 3
+    folder = as_version_2(current[0], tmp_path / "run")
     meta = json.loads((folder / "run.json").read_text())
     (folder / "run.json").write_text(json.dumps(meta | {"code_version": 3}))
-    monkeypatch.setattr(config, "TRAINING_CODE_VERSION", 3)
     problems = validate_run(folder, meta["config_hash"], None)
     assert any(p.startswith("evals.csv lacks columns ['initial_q']") for p in problems), problems
     assert any("train.csv lacks columns ['behaviour_entropy', 'action_std'" in p for p in problems), problems
@@ -197,16 +205,20 @@ def edit_header(folder: Path, fn) -> None:
     (folder / "train.csv").write_text("".join(",".join(r) + "\n" for r in rows))
 
 
-def test_an_unregistered_or_misplaced_column_is_refused(tmp_path):
-    folder = tmp_path / "run"
-    shutil.copytree(committed_folder(), folder)
-    exp = expected(*COMMITTED)
+def test_an_unregistered_or_misplaced_column_is_refused(current, monkeypatch, tmp_path):
+    """On a run of version 2 (validated as version 2): an unknown column is refused; a column registered from a
+    later version is accepted at its place and refused elsewhere."""
+    folder, exp = as_version_2(current[0], tmp_path / "run"), current[1]
+    meta = json.loads((folder / "run.json").read_text())
+    (folder / "run.json").write_text(json.dumps(meta | {"code_version": 2}))
+    monkeypatch.setattr(config, "TRAINING_CODE_VERSION", 2)
+    assert validate_run(folder, exp.config_hash, exp.n_evaluations) == []
+    kept = (folder / "train.csv").read_text()
     edit_header(folder, lambda cells, i: [*cells, "surprise" if i == 0 else "1"])
     (problem,) = validate_run(folder, exp.config_hash, exp.n_evaluations)
     assert "train.csv has unexpected columns ['surprise']" in problem and "study/schema.py" in problem
     # a registered optional column is accepted at its place, refused elsewhere
-    shutil.rmtree(folder)
-    shutil.copytree(committed_folder(), folder)
+    (folder / "train.csv").write_text(kept)
     edit_header(folder, lambda cells, i: [*cells, "boundary_frac" if i == 0 else ""])
     assert validate_run(folder, exp.config_hash, exp.n_evaluations) == []
     edit_header(folder, lambda cells, i: [cells[-1], *cells[:-1]])
@@ -215,7 +227,7 @@ def test_an_unregistered_or_misplaced_column_is_refused(tmp_path):
 
 
 # -- an analysis that needs the newer column skips, and names, the runs without it ---------------------------------
-def test_a_new_diagnostic_is_written_validated_skipped_where_missing_and_drawn(extended, tmp_path):
+def test_a_new_diagnostic_is_written_validated_skipped_where_missing_and_drawn(current, extended, tmp_path):
     cfg = load_config("core", 3, TINY)
     out = tmp_path / "new"
     train_run(cfg, out, progress=False)
@@ -228,7 +240,7 @@ def test_a_new_diagnostic_is_written_validated_skipped_where_missing_and_drawn(e
     assert validate_run(out, cfg.config_hash(), cfg.n_evaluations) == []
     assert list(json.loads((out / "run.json").read_text())) == sorted(RUN_JSON_KEYS)  # written with sorted keys
 
-    folder = committed_folder()
+    folder = current[0]  # trained before the schema grew: it lacks the new column
     frames = [tidy(folder, *COMMITTED, schema.train()), tidy(out, "core", 3, schema.train())]
     train = tables.stack_runs(frames, schema.train())
     assert list(train.columns) == ["variant", "seed", *schema.train().names]
