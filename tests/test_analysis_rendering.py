@@ -267,7 +267,8 @@ def test_the_readme_is_written_by_its_own_step_only(built, tmp_path, monkeypatch
     start = next(i for i, line in enumerate(summary) if line.startswith("|"))
     assert region == summary[start : start + len(region)] and len(region) == 2 + len(VARIANTS)
     findings = readme.read_text().split(rp.FINDINGS_START)[1].split(rp.FINDINGS_END)[0].strip().splitlines()
-    assert findings == rp.report_findings(report) and "- old" not in findings
+    assert findings[0].startswith("- **The report is PARTIAL**: ") == report.startswith(rp.PARTIAL_MARK)
+    assert findings == rp.partial_note(report) + rp.report_findings(report) and "- old" not in findings
     assert not rp.publish_readme(own)  # unchanged the second time
 
 

@@ -343,8 +343,12 @@ def test_the_committed_report_builds_from_files_only(tmp_path):
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=design_mod.REPO_ROOT, timeout=600)
     # whatever is committed so far (no run at all, some variants, every run): the same runs, listed the same way
-    for name in ("runs.csv", "missing_runs.csv"):
-        assert (tmp_path / "report" / "data" / name).read_text() == (full.report_dir / "data" / name).read_text()
+    assert (tmp_path / "report" / "data" / "runs.csv").read_text() == (
+        full.report_dir / "data" / "runs.csv"
+    ).read_text()
+    ours, committed = (pd.read_csv(p / "data" / "missing_runs.csv") for p in (tmp_path / "report", full.report_dir))
+    keys = ["variant", "seed", "status"]  # the reasons name the scratch root here
+    assert ours[keys].equals(committed[keys])
     text = (tmp_path / "report" / "REPORT.md").read_text()
     assert text.startswith("# ") or text.startswith("**PARTIAL")
     assert "## Hypotheses" in text
@@ -436,7 +440,10 @@ def test_a_report_without_any_run_says_what_is_missing_and_where_the_previous_re
     assert "No run of the design has finished yet" in text
     # the README: the PARTIAL note, no old finding, the progress table, a sentence instead of a missing figure
     findings = readme.split("<!-- findings:start -->\n", 1)[1].split("<!-- findings:end -->", 1)[0]
-    assert findings.startswith(f"- **The report is PARTIAL**: 0 of the {len(d.runs())} runs") and "old finding" not in findings
+    assert (
+        findings.startswith(f"- **The report is PARTIAL**: 0 of the {len(d.runs())} runs")
+        and "old finding" not in findings
+    )
     assert "  - The previous study's report" in findings
     figure = readme.split("<!-- figure:start -->\n", 1)[1].split("<!-- figure:end -->", 1)[0]
     assert "figures/curves.png" in figure and "![" not in figure
