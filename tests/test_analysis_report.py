@@ -351,7 +351,8 @@ def test_the_committed_report_builds_from_files_only(tmp_path):
     assert ours[keys].equals(committed[keys])
     text = (tmp_path / "report" / "REPORT.md").read_text()
     assert text.startswith("# ") or text.startswith("**PARTIAL")
-    assert "## Hypotheses" in text
+    has_runs = len(pd.read_csv(full.report_dir / "data" / "runs.csv")) > 0
+    assert ("## Hypotheses" in text) == has_runs  # the analysis sections come with the first usable run
 
 
 def test_citation_file_names_the_csvs():
