@@ -117,7 +117,10 @@ BAD_INPUTS = [
         "misspelled study design",
         ["study", "--design", "ful"],
         2,
-        ["error: argument --design: unknown study design 'ful' (did you mean 'full'?); choose one of full, pilot, smoke"],
+        [
+            "error: argument --design: unknown study design 'ful' (did you mean 'full'?); "
+            "choose one of full, pilot, smoke"
+        ],
     ),
     (
         "misspelled variant of an ablation",
