@@ -195,7 +195,7 @@ def test_bad_input_message_and_exit_code(case, tmp_path):
             "full.toml",
             '"no_her",',
             '"no_hre",',
-            "full.toml:11: unknown variant 'no_hre' (did you mean 'no_her'?): no file ablations/no_hre.toml",
+            "full.toml:25: unknown variant 'no_hre' (did you mean 'no_her'?): no file ablations/no_hre.toml",
         ),
         (
             "comparisons.toml",
