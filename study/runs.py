@@ -405,7 +405,7 @@ def _csv_structure(path: Path, registry: schema.RunFile, version: int) -> str | 
 
 
 def _numeric(df: pd.DataFrame, name: str, problems: list[str]) -> bool:
-    bad = [c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c])]
+    bad = [c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c])] if len(df) else []  # a header alone
     if bad:
         problems.append(f"{name} has non-numeric values in columns {bad}")
     return not bad

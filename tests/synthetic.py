@@ -214,11 +214,12 @@ def write_run(
     complete: bool = True,
     identity: str = "5e7e7e7e7e7e7e7e",
     instruments: Instruments | None = None,
-    eval_goals: bool = True,
+    eval_goals: bool | str = True,
 ) -> Path:
     """Write one run folder of ``design`` (success curve given or synthetic); with ``instruments``, the
     instrumented files too (:class:`Instruments`). Without them, ``eval_goals``: write the per-goal file this code
-    version requires (consistent with the success curve); False: none, like a run of version 2."""
+    version requires (consistent with the success curve); "empty": the file without rows (a run trained with the
+    instruments off); False: none, like a run of version 2."""
     cfg = load_config(variant, seed, design_overrides=design.overrides)
     rng = np.random.default_rng(seed * 7919 + len(variant))
     folder = RunFolder(design.run_dir(variant, seed))
@@ -239,7 +240,9 @@ def write_run(
         for e, s in zip(eps, x, strict=True)
     ]
     eval_columns, train_columns = EVAL_COLUMNS, TRAIN_COLUMNS
-    if instruments is None and eval_goals and schema.eval_goals().required(TRAINING_CODE_VERSION):
+    if instruments is None and eval_goals == "empty":  # the per-goal file without rows (instruments off)
+        write_eval_goals(folder.path, eps[:0], np.zeros((0, cfg.eval_episodes)), Instruments().min_factor)
+    elif instruments is None and eval_goals and schema.eval_goals().required(TRAINING_CODE_VERSION):
         # the per-goal file this code version requires, its goals consistent with the success curve (exactly
         # round(success * n) goals below 5 cm at each evaluation); evals.csv keeps the curve's own numbers
         dist = goal_distances(
@@ -252,8 +255,9 @@ def write_run(
             row["success_rate"] = float((d < 0.05).mean())
             row["mean_final_distance"] = float(d.mean())
             row["initial_q"] = instruments.initial_q
-        if not instruments.columns:  # a file without the instrument columns (a version-2 run's header)
-            eval_columns, train_columns = schema.EVALS.required(2), schema.TRAIN.required(2)
+        if not instruments.columns:  # the instrument columns left empty (code that does not compute them)
+            for row in evals:
+                row["initial_q"] = np.nan
         write_eval_goals(folder.path, eps, dist, instruments.min_factor)
     rows = []
     age = 5 if cfg.buffer_size > 10_000 else 1  # a larger buffer samples older entries (the H1 manipulation)

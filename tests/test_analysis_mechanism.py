@@ -315,6 +315,21 @@ def test_a_study_without_any_instrument_still_gives_every_table(tmp_path, monkey
     assert ctx["skipped"].count("every variant") == len(mech.ANALYSIS_NEEDS)
 
 
+PLANNED = """
+[[comparison]]
+hypothesis = "mechanism"
+question = "a later arm"
+variant = "wide_collect_v4"
+baseline = "core"
+factor = "an arm of a later study, its variant file not written yet"
+predicted = "two-sided"
+moved = ["behaviour_entropy"]
+held = ["entropy"]
+accounts = { margin = "follows margin", coverage = "lower", objective = "same" }
+planned = true
+"""
+
+
 def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):
     import shutil
 
@@ -322,18 +337,19 @@ def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):
     shutil.copytree(design_mod.REPO_ROOT / "ablations", ablations)
     shutil.copytree(design_mod.REPO_ROOT / "designs", designs)
     monkeypatch.setattr(design_mod, "ABLATIONS_DIR", ablations)
+    path = designs / "comparisons.toml"
+    text = path.read_text() + PLANNED
+    path.write_text(text)
     full = design_mod.read_design(designs / "full.toml")
     planned = [c for c in full.declared_comparisons if c.planned]
-    assert {c.variant for c in planned} >= {"wide_collect", "fixed_alpha_narrow", "alpha_switch", "her_dynamic"}
-    assert all(c not in full.reported_comparisons for c in planned if c.variant not in full.variants)
+    assert [c.variant for c in planned] == ["wide_collect_v4"]
+    assert all(c not in full.reported_comparisons for c in planned)  # its variant is not in the design
     assert [c for c in full.reported_comparisons if not c.planned] == [
         c for c in full.declared_comparisons if not c.planned
     ]
-    wide = next(c for c in planned if c.variant == "wide_collect")
+    wide = next(c for c in full.declared_comparisons if c.variant == "wide_collect")
     assert wide.predictions == {"margin": "follows margin", "coverage": "lower", "objective": "same"}
     assert mech.declared_predictions(full.declared_comparisons)[("wide_collect", "core")] == wide.predictions
-    path = designs / "comparisons.toml"
-    text = path.read_text()
     for bad, msg in (
         ('coverage = "lower", objective = "same" }', "unknown account 'coverag'"),
         ('coverage = "lower", objective = "same" }', "prediction must be one of"),
@@ -348,11 +364,8 @@ def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):
         path.write_text(edited)
         with pytest.raises(design_mod.DesignError, match=msg):
             design_mod.read_design(designs / "full.toml")
-    # an unplanned comparison of a variant without a file is still refused (a planned one is accepted)
-    renamed = text.replace('variant = "wide_collect"', 'variant = "wide_collect_v4"', 1)
-    path.write_text(renamed)
-    design_mod.read_design(designs / "full.toml")
-    path.write_text(renamed.replace("planned = true", "planned = false", 1))
+    # an unplanned comparison of a variant without a file is refused (the planned one above is accepted)
+    path.write_text(text.replace("planned = true", "planned = false", 1))
     with pytest.raises(design_mod.DesignError, match="variant 'wide_collect_v4' .*has no file"):
         design_mod.read_design(designs / "full.toml")
 
@@ -370,13 +383,14 @@ def test_the_report_shows_what_is_computable_and_names_what_waits(tmp_path, monk
             s,
             success=converged_curve(21, (15,)) if v == "core" else None,
             instruments=inst,
-            eval_goals=inst is not None,
+            eval_goals=True if inst is not None else "empty",
         )
     report = write_report(d, reps=50)
     text = report.read_text()
     section = text.split("## The mechanism: margin, coverage or objective")[1].split("\n## ")[0]
-    waiting = section.split("Waiting for the runs of ")[1].split(":")[0]
-    assert "`wide_collect`" in waiting and "`fixed_alpha_narrow`" in waiting and "`core`" not in waiting
+    assert "This design declares no collection x objective 2x2" in section  # its comparisons file has none
+    waiting = section.split("Waiting for runs: ")[1].split("\n")[0]  # the dose-responses' missing variants
+    assert "`fixed_alpha_low`" in waiting and "`buffer_5k`" in waiting and "`core`" not in waiting
     assert "| `core` | 3 |" in section  # the threshold table
     assert "figures/mechanism_goal_map.png" in section and "figures/mechanism_thresholds.png" in section
     for name in ("mechanism_goal_map", "mechanism_thresholds", "mechanism_predictors"):

@@ -87,7 +87,8 @@ def test_a_schedule_is_read_by_the_fraction_of_the_run():
 
 def test_a_schedule_is_the_median_entropy_of_the_run_folders_it_is_written_from(tmp_path):
     """``python -m study.entropy_schedule`` on three freshly trained tiny runs: per episode the median of their
-    train.csv entropies, readable as a schedule."""
+    train.csv behaviour entropies (the unit the arms are scaled by), readable as a schedule; another column on
+    request, and a run that lacks the column is refused."""
     seeds = (1, 2, 3)
     for seed in seeds:
         cfg = tiny("core", seed, batch_size=16)  # a batch from the first episode on: an entropy at every episode
@@ -95,12 +96,16 @@ def test_a_schedule_is_the_median_entropy_of_the_run_folders_it_is_written_from(
     out = tmp_path / "entropy_core.csv"
     assert entropy_schedule.main(["--variant", "core", "--results", str(tmp_path / "results"), "--out", str(out)]) == 0
     runs = [pd.read_csv(tmp_path / "results" / "runs" / "core" / f"seed-{s}" / "train.csv") for s in seeds]
-    expected = np.median(np.stack([r["entropy"].to_numpy(float) for r in runs]), axis=0)
+    expected = np.median(np.stack([r["behaviour_entropy"].to_numpy(float) for r in runs]), axis=0)
     assert len(expected) == TINY["episodes"] and np.ptp(expected) > 0
     np.testing.assert_allclose(read_schedule(out), expected, rtol=1e-8)
     np.testing.assert_allclose(
-        median_entropy([tmp_path / "results" / "runs" / "core" / "seed-1"])["entropy"], runs[0]["entropy"]
+        median_entropy([tmp_path / "results" / "runs" / "core" / "seed-1"])["entropy"], runs[0]["behaviour_entropy"]
     )
+    policy = median_entropy([tmp_path / "results" / "runs" / "core" / "seed-1"], column="entropy")["entropy"]
+    np.testing.assert_allclose(policy, runs[0]["entropy"])
+    with pytest.raises(ConfigError, match="no column 'nope'"):
+        median_entropy([tmp_path / "results" / "runs" / "core" / "seed-1"], column="nope")
 
 
 SCHEDULES = {"wide_collect": "fixed_alpha", "fixed_alpha_narrow": "core"}
