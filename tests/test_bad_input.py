@@ -188,6 +188,14 @@ def test_bad_input_message_and_exit_code(case, tmp_path):
     assert not (tmp_path / "run").exists(), "nothing is written for a rejected config"
 
 
+FULL_NO_HER_LINE = next(
+    i
+    for i, line in enumerate((design.REPO_ROOT / "designs" / "full.toml").read_text().splitlines(), 1)
+    if '"no_her",' in line
+)
+"""The line of the full design file that lists no_her (the error names it)."""
+
+
 @pytest.mark.parametrize(
     ("where", "old", "new", "message"),
     [
@@ -195,7 +203,8 @@ def test_bad_input_message_and_exit_code(case, tmp_path):
             "full.toml",
             '"no_her",',
             '"no_hre",',
-            "full.toml:25: unknown variant 'no_hre' (did you mean 'no_her'?): no file ablations/no_hre.toml",
+            f"full.toml:{FULL_NO_HER_LINE}: unknown variant 'no_hre' (did you mean 'no_her'?): no file "
+            "ablations/no_hre.toml",
         ),
         (
             "comparisons.toml",

@@ -48,7 +48,11 @@ def test_the_committed_designs_read_and_their_comparisons_fit():
     # every hypothesis of the paper has a one-factor comparison declared
     one_factor = {c.hypothesis for c in full.declared_comparisons if c.one_factor}
     assert {"H1", "H2", "H3", "H4"} <= one_factor
-    temp, her = smoke.factorials  # in the order of designs/comparisons.toml
+    by_name = {f.name: f for f in smoke.factorials}
+    temp, her = by_name["temperature level x adaptation"], by_name["HER goal source x relabeled share"]
+    cells = by_name["collection x objective"].cells  # the 2x2 of the primary contrasts
+    assert set(cells.values()) == {"core", "wide_collect", "fixed_alpha_narrow", "fixed_alpha"}
+    assert full.primary is not None and full.primary.factorial == "collection x objective"
     assert sorted(her.cells) == [("final", "0.5"), ("final", "0.8"), ("future", "0.5"), ("future", "0.8")]
     assert temp.cells[("low", "learned")] == "core" and temp.cells[("high", "fixed")] == "fixed_alpha"
     h3 = {(c.variant, c.baseline) for c in full.declared_comparisons if c.hypothesis == "H3" and c.one_factor}
@@ -109,7 +113,7 @@ def test_bad_prediction_and_unknown_keys_are_refused(folders):
     path = designs / "comparisons.toml"
     path.write_text(path.read_text().replace('predicted = "lower"', 'predicted = "less"', 1))
     refused(designs / "full.toml", "'predicted' must be one of ['higher', 'lower', 'two-sided']")
-    (designs / "full.toml").write_text((designs / "full.toml").read_text() + "\nsedes = [1]\n")
+    (designs / "full.toml").write_text("sedes = [1]\n" + (designs / "full.toml").read_text())
     refused(designs / "full.toml", "unknown key 'sedes'")
 
 
@@ -220,8 +224,8 @@ def test_extra_seeds_join_the_run_list_the_plan_the_dry_run_and_the_missing_runs
     states = schedule.plan(d)
     assert [(s.variant, s.seed) for s in states] == want and {s.status for s in states} == {"missing"}
     dry = schedule.describe_dry_run(d, states)
-    assert "11 runs: 0 done, 11 missing" in dry and "fixed_alpha/seed-2: missing" in dry and "core/seed-7" in dry
-    assert "per/seed-1:" not in dry and "per/seed-7" not in dry
+    assert "11 runs: 0 done, 11 missing" in dry and "fixed_alpha: every seed (3, 10, 1, 2): missing" in dry
+    assert "core: every seed (3, 10, 1, 2, 7): missing" in dry and "per: every seed (3, 10): missing" in dry
     partial = load_study(d, allow_partial=True)
     assert sorted((p.variant, p.seed) for p in partial.problems) == sorted(want)
     # `python -m study train` writes an extra seed's run into the design's results, another seed to scratch
@@ -283,8 +287,13 @@ def test_a_single_extra_seeds_table_and_the_committed_designs():
     assert design.read_extra_seeds({"seeds": [5], "variants": ["per"]}, ["core", "per"], [3], Path("x"), text) == {
         "per": (5,)
     }
-    for d in design.designs().values():  # the committed designs give no variant extra seeds (yet)
-        assert d.extra_seeds == {} and d.runs() == [(v, s) for v in d.variants for s in d.seeds]
+    for name, d in design.designs().items():  # only the full design gives extra seeds: to the cells of its 2x2
+        if name == "full":
+            cells = {"core", "wide_collect", "fixed_alpha_narrow", "fixed_alpha"}
+            assert set(d.extra_seeds) == cells and len({d.extra_seeds[v] for v in cells}) == 1
+            assert len(d.runs()) == len(d.variants) * len(d.seeds) + sum(len(x) for x in d.extra_seeds.values())
+        else:
+            assert d.extra_seeds == {} and d.runs() == [(v, s) for v in d.variants for s in d.seeds]
 
 
 @pytest.mark.parametrize(

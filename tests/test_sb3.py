@@ -199,6 +199,7 @@ def test_the_run_folder_has_the_schema_of_every_run_and_validates(tiny_runs):
     assert train["buffer_fill"].tolist() == [20, 40, 60, 80]  # one entry per transition
     assert (train["relabeled_frac"] == 0.5).all()  # SB3 relabels exactly half of each batch
     empty = ["sample_age_mean", "sample_age_p90", "relabel_goal_dist", "per_weight_mean", "per_weight_max", "per_beta"]
+    empty += ["behaviour_entropy", "action_std", "behaviour_std_scale"]  # SB3 collects without our behaviour's probe
     assert train[empty].isna().all().all()
     filled = [c for c in schema.train().required(TRAINING_CODE_VERSION) if c not in empty]
     assert train[filled].notna().all().all()
