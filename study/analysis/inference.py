@@ -7,6 +7,7 @@ the baseline (NaN entries are dropped). Every random draw takes an explicit ``nu
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -69,7 +70,20 @@ def permutation_p(x: np.ndarray, y: np.ndarray, alternative: str, random_state: 
     x, y = _finite(x), _finite(y)
     if min(len(x), len(y)) < 2:
         return math.nan
-    exact = n_splits(len(x), len(y)) <= EXACT_LIMIT
+    if n_splits(len(x), len(y)) <= EXACT_LIMIT:
+        return _exact_p(tuple(x.tolist()), tuple(y.tolist()), alternative)
+    return _scipy_p(x, y, alternative, _rng(random_state))
+
+
+@functools.lru_cache(maxsize=1024)
+def _exact_p(x: tuple[float, ...], y: tuple[float, ...], alternative: str) -> float:
+    """The exact test of :func:`permutation_p`, remembered by its data: it draws nothing, and the report asks
+    for the same contrast from several tables (an exact 10 vs 10 test enumerates 184,756 splits)."""
+    return _scipy_p(np.asarray(x), np.asarray(y), alternative, None)
+
+
+def _scipy_p(x: np.ndarray, y: np.ndarray, alternative: str, rng: np.random.Generator | None) -> float:
+    """scipy's permutation test: every split when ``rng`` is None, else 100,000 random splits drawn by it."""
     two = alternative == "two-sided"
     res = sps.permutation_test(
         (x, y),
@@ -77,8 +91,8 @@ def permutation_p(x: np.ndarray, y: np.ndarray, alternative: str, random_state: 
         permutation_type="independent",
         alternative="greater" if two else alternative,
         vectorized=True,
-        n_resamples=np.inf if exact else 100_000,
-        rng=None if exact else _rng(random_state),
+        n_resamples=np.inf if rng is None else 100_000,
+        rng=rng,
     )
     return float(res.pvalue)
 
@@ -311,6 +325,7 @@ def compare(
     lo, hi = bootstrap_difference(x, y, reps, random_state)
     sd = pooled_sd(x, y)
     floor = bool(n and m and np.all(x <= FLOOR + 1e-12) and np.all(y <= FLOOR + 1e-12))
+    p_two = permutation_p(x, y, "two-sided", random_state)
     return ComparisonTest(
         predicted=predicted,
         n=n,
@@ -320,8 +335,8 @@ def compare(
         difference=vm - bm,
         ci_low=lo,
         ci_high=hi,
-        p_predicted=permutation_p(x, y, alt, random_state),
-        p_two_sided=permutation_p(x, y, "two-sided", random_state),
+        p_predicted=p_two if alt == "two-sided" else permutation_p(x, y, alt, random_state),
+        p_two_sided=p_two,
         p_min=smallest_p(n, m, "two-sided"),
         sd=sd,
         mde=minimum_detectable_effect(sd, n, m, "two-sided"),
