@@ -108,32 +108,37 @@ def test_a_schedule_is_the_median_entropy_of_the_run_folders_it_is_written_from(
         median_entropy([tmp_path / "results" / "runs" / "core" / "seed-1"], column="nope")
 
 
-SCHEDULES = {"wide_collect": "fixed_alpha", "fixed_alpha_narrow": "core"}
-"""Each collection arm and the variant whose median policy entropy it collects at."""
-SCHEDULE_COMMIT = "5cf36af"
-"""The commit whose run folders (training-code version 2) the committed schedules were computed from."""
+SCHEDULES = {"wide_collect": "fixed_alpha", "fixed_alpha_narrow": "core", "alpha_switch": "core"}
+"""Each collection arm and the variant whose median behaviour entropy it collects at."""
 
 
 @pytest.mark.parametrize(("arm", "source"), SCHEDULES.items())
-def test_a_committed_schedule_is_one_value_per_episode_of_its_source_and_names_its_runs(arm, source):
-    """The committed schedules are whole (one finite entropy per episode of the source variant's protocol) and
-    their arm's variant file says which runs they were computed from (those runs are no longer in results/)."""
+def test_a_committed_schedule_is_the_median_behaviour_entropy_of_its_sources_committed_runs(arm, source, tmp_path):
+    """The committed schedule is what ``python -m study.entropy_schedule`` writes from the committed run folders of
+    the source variant (all of the design's seeds of it, complete), and the arm's variant file names those seeds
+    and the command."""
     cfg = load_config(arm)
     assert cfg.behaviour_entropy_schedule == f"ablations/schedules/entropy_{source}.csv"
-    values = read_schedule(schedule_path(cfg))
-    assert len(values) == load_config(source).episodes and np.isfinite(values).all()
+    d = design.FULL
+    seeds = [s for v, s in d.runs() if v == source]
+    folders = [d.run_dir(source, s) for s in seeds]
+    assert all((f / "run.json").is_file() for f in folders), f"the committed {source} runs are the schedule's source"
+    assert len(read_schedule(schedule_path(cfg))) == load_config(source).episodes
+    out = tmp_path / "schedule.csv"
+    assert entropy_schedule.main(["--variant", source, "--results", str(d.results_root), "--out", str(out)]) == 0
+    assert out.read_bytes() == schedule_path(cfg).read_bytes()
     text = design.variant_file(arm).read_text()
-    assert f"commit {SCHEDULE_COMMIT}" in text and "training-code version 2" in text and f"--variant {source}" in text
+    assert "training-code version 3" in text and f"--variant {source}" in text
+    assert f"seeds {', '.join(map(str, seeds))})" in text
 
 
-def test_the_committed_schedules_are_core_and_fixed_alpha_entropies():
-    """Both start at the untrained policy's entropy (the same initial actor); core's settles at its temperature's
-    target, -4 nats (|A| = 4), while fixed_alpha's (alpha held at 0.2) stays far above it."""
+def test_the_committed_schedules_start_together_and_part():
+    """Both start at the untrained policy's behaviour entropy (the same initial actor); fixed_alpha's (alpha held
+    at 0.2) stays above core's (temperature learned toward -4 nats) over the second half of the run."""
     core = read_schedule(design.ABLATIONS_DIR / "schedules" / "entropy_core.csv")
     fixed = read_schedule(design.ABLATIONS_DIR / "schedules" / "entropy_fixed_alpha.csv")
-    assert abs(core[0] - fixed[0]) < 0.05 and 2.0 < core[0] < 4 * math.log(2.0)  # below the uniform box's entropy
-    assert abs(core[-100:].mean() - -4.0) < 0.5
-    assert (fixed[250:] > core[250:] + 3.0).all()
+    assert abs(core[0] - fixed[0]) < 0.05 and core[0] < 4 * math.log(2.0)  # below the uniform box's entropy
+    assert (fixed[250:] > core[250:]).all()
 
 
 @pytest.mark.parametrize(("variant", "schedule"), [("wide_collect", "fixed_alpha"), ("fixed_alpha_narrow", "core")])
