@@ -787,16 +787,24 @@ def run_ablation(
     progress: bool = True,
     group: int | None = None,
 ) -> StudyResult:
-    """Train the missing runs of ``variant`` and the base variant, then execute the variant's notebook."""
+    """Train the missing runs of ``variant`` and the base variant, then execute the variant's notebook. An
+    invocation that trains gets its row in the study log, as :func:`run_study`'s do."""
     start = time.perf_counter()
     if variant == design_mod.BASE_VARIANT:
         raise ConfigError(f"{variant!r} is the base variant every ablation is compared with; name another one")
+    n_jobs = jobs or default_jobs()
     group_size = resolve_group_size(executor, group)
-    ex = make_executor(executor, jobs or default_jobs()) if isinstance(executor, str) else executor
+    ex = make_executor(executor, n_jobs) if isinstance(executor, str) else executor
     variants = [design_mod.BASE_VARIANT, variant]
     states = plan(d, variants)
     print(f"ablation {variant!r} ({d.name}) -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
-    result = StudyResult(states, trained=train_missing(d, states, ex, progress, group_size=group_size))
+    log = InvocationLog(d, executor, n_jobs, [s for s in states if s.todo])
+    try:
+        result = StudyResult(states, trained=train_missing(d, states, ex, progress, log, group_size))
+        log.close("finished")
+    except BaseException:
+        log.close("interrupted")
+        raise
     if all(r.ok for r in result.trained):
         result.notebooks = run_jobs(missing_notebooks(d, variants), ex, f"{d.name}: notebooks", progress)
         result.notebooks.append(run_job(ablation_job(d, variant)))

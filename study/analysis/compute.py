@@ -6,7 +6,7 @@ substeps) plus its gradient updates times the update's matmul floor, both measur
 ``bench/bench.py --floor`` into ``<results>/bench_floor.json``. The study floor divides the design's total by
 the cores. Measured: every finished run's core time (run.json ``wall_s``, one run per core; a run trained in a
 group of ``n`` runs sharing one core counts ``wall_s / n``) and every study invocation of
-``<results>/study_log.csv`` (written by :func:`study.schedule.run_study`).
+``<results>/study_log.csv`` (written by :func:`study.schedule.run_study` and :func:`study.schedule.run_ablation`).
 """
 
 from __future__ import annotations
