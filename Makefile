@@ -9,6 +9,8 @@ STAMP := $(VENV)/.installed-stamp
 KERNEL := sac-her
 STUDY ?= full
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+# pytest-xdist workers of `make test` (each test module runs whole on one worker: tests/conftest.py)
+TEST_WORKERS ?= 2
 # the variant of `make ablation` (no default: without it the command lists the variants)
 NAME ?=
 # DRY=1: `make study` / `make ablation` print what they would train and what is up to date, and stop
@@ -49,8 +51,14 @@ bench: $(BENCH_STAMP) ## the performance table, kept in bench/output/ (tens of m
 profile: $(STAMP) ## where the time goes: the lockstep update's operators, evaluation and env step (a minute)
 	$(PY) bench/profiles.py
 
-test: $(BENCH_STAMP) ## run the test suite except the slow test (the command CI runs; with the bench extra)
-	$(PY) -m pytest -q
+# The test extra (pytest-xdist, pinned in requirements-test.lock): `make test` runs the suite on TEST_WORKERS processes.
+TEST_STAMP := $(VENV)/.test-stamp
+$(TEST_STAMP): $(BENCH_STAMP) requirements-test.lock
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-test.lock
+	@touch $@
+
+test: $(TEST_STAMP) ## run the test suite except the slow test on TEST_WORKERS processes (what CI runs; with the bench extra)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 test-fast: $(STAMP) ## run the unit tier alone (under a minute; tiers: tests/conftest.py)
 	$(PY) -m pytest -q -m unit

@@ -84,12 +84,36 @@ def tier_of(module: str) -> str:
     return TIERS.get(module, PIPELINE)
 
 
+LONGEST_FIRST = (
+    "test_pipeline",
+    "test_ray",
+    "test_ray_local_address",
+    "test_resume",
+    "test_overwrite",
+    "test_bench",
+    "test_designs",
+    "test_analysis_report",
+    "test_analysis_mechanism",
+    "test_numerics",
+    "test_group",
+)
+"""The modules that take longest, run first (the others keep their order): with ``pytest -n 2`` (``make test``)
+the two workers then finish close together instead of one waiting on a long module started last."""
+SHARED_GROUP = {"test_ray_local_address": "test_ray"}
+"""Modules that run on one worker with another: both start a local Ray instance on this machine."""
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark every collected test with its module's tier, unless the test is marked ``slow`` already."""
+    """Mark every collected test with its module's tier (unless it is marked ``slow`` already) and with its
+    module as its ``xdist_group``, so that ``--dist loadgroup`` keeps a module on one worker (its module-scoped
+    fixtures run once); order the modules :data:`LONGEST_FIRST`."""
     for item in items:
-        if item.get_closest_marker(SLOW) is not None:
-            continue
-        item.add_marker(getattr(pytest.mark, tier_of(item.path.stem)))
+        module = item.path.stem
+        if item.get_closest_marker(SLOW) is None:
+            item.add_marker(getattr(pytest.mark, tier_of(module)))
+        item.add_marker(pytest.mark.xdist_group(SHARED_GROUP.get(module, module)))
+    rank = {m: i for i, m in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
 """The pipeline end to end: the smoke study through the real notebooks, incrementality, failures, papermill.
 
-One smoke study (every variant, two seeds, a few episodes) runs once per session under a temporary results
-root; tests that change things work on a copy of it, so the order of the tests does not matter.
+One smoke study (the smoke design on a few variants that take every path of the pipeline, two seeds, a few
+episodes) runs once per module under a temporary results root; tests that change things work on a copy of it,
+so the order of the tests does not matter.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import nbformat
@@ -50,15 +52,44 @@ def run_json_bytes(d: design.Design) -> dict[str, bytes]:
     return {f"{v}/seed-{s}": (d.run_dir(v, s) / "run.json").read_bytes() for v, s in d.runs()}
 
 
-@pytest.fixture(scope="session")
-def smoke(tmp_path_factory) -> tuple[design.Design, schedule.StudyResult]:
-    """The smoke design, run once from an empty results root with two jobs (checkpoints kept in tmp too)."""
+PIPELINE_VARIANTS = (
+    "core",
+    "fixed_alpha",
+    "wide_collect",
+    "fixed_alpha_narrow",
+    "no_her",
+    "per",
+    "future_k4",
+    "sb3_core",
+)
+"""The smoke design's variants this module's study trains: each path of the pipeline (lockstep groups of our agent's
+variants, a schedule-following arm, the 2x2 the report builds its primary family from, a Stable-Baselines3 run
+trained alone by its notebook). The notebooks take no variant-specific path; every variant file is smoke-trained by
+test_variants and trained in one lockstep group by test_group."""
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory) -> Iterator[tuple[design.Design, schedule.StudyResult]]:
+    """The smoke design on :data:`PIPELINE_VARIANTS`, run once from an empty results root with two jobs
+    (checkpoints kept in tmp too). Its design file is a private copy of designs/ that this process and its
+    workers and kernels read (``STUDY_DESIGNS``) while the module's tests run."""
     root = tmp_path_factory.mktemp("smoke")
+    designs = root / "designs"
+    shutil.copytree(design.DESIGNS_DIR, designs)
+    text = (designs / "smoke.toml").read_text()
+    line = 'variants = "all"  # every file in ablations/'
+    assert line in text
+    (designs / "smoke.toml").write_text(text.replace(line, f"variants = {json.dumps(list(PIPELINE_VARIANTS))}"))
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("STUDY_CACHE", str(root / "cache"))
+        mp.setenv("STUDY_DESIGNS", str(designs))
+        mp.setattr(design, "DESIGNS_DIR", designs)
+        mp.setattr(design, "_DESIGNS", None)
         d = schedule.resolve_design("smoke", root / "results")
-        result = schedule.run_study(d, jobs=JOBS, progress=False)
-    return d, result
+        assert d.variants == PIPELINE_VARIANTS
+        with pytest.MonkeyPatch.context() as cache:
+            cache.setenv("STUDY_CACHE", str(root / "cache"))
+            result = schedule.run_study(d, jobs=JOBS, progress=False)
+        yield d, result
 
 
 @pytest.fixture
@@ -180,6 +211,24 @@ def test_changes_rerun_exactly_what_changed(smoke, smoke_copy, tmp_path, monkeyp
     assert {k: (smoke_copy.run_dir(*k) / "run.json").read_bytes() for k in others} == others
     last = pd.read_csv(smoke_copy.study_log).iloc[-1]
     assert set(last["trained"].split()) == expected and last["runs_trained"] == len(expected)
+
+
+def test_an_ablation_that_trains_is_in_the_study_log(smoke_copy):
+    """``python -m study ablation`` logs its invocation as a study does: what it trained, its jobs, its outcome."""
+    (smoke_copy.run_dir("no_her", 3) / "run.json").unlink()
+    result = schedule.run_ablation(smoke_copy, "no_her", jobs=JOBS, progress=False)
+    assert job_runs(result.trained) == ["no_her/seed-3"] and all(r.ok for r in result.notebooks)
+    log = pd.read_csv(smoke_copy.study_log)
+    assert len(log) == 2
+    row = log.iloc[-1]
+    assert (row["runs_todo"], row["runs_trained"], row["trained"], row["jobs"], row["outcome"]) == (
+        1,
+        1,
+        "no_her/seed-3",
+        JOBS,
+        "finished",
+    )
+    assert 0 < row["wall_s"] <= result.wall_s
 
 
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path, monkeypatch, capsys):
