@@ -24,7 +24,7 @@ from typing import Any  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from study import design, runs  # noqa: E402
-from study.analysis.comparisons import late_means  # noqa: E402
+from study.analysis.comparisons import LATE_EPISODES, late_means  # noqa: E402
 
 RULE = (
     "a moved diagnostic passes when the arm's late mean differs from its baseline's by more than the diagnostic's "
@@ -32,7 +32,10 @@ RULE = (
     "entropy's, a reward-0 share the relabeled share's); a held diagnostic passes when it differs by at most that "
     "tolerance. A collection arm's behaviour entropy is also matched against the behaviour entropy of the variant "
     "its schedule is taken from (the schedule file entropy_<variant>.csv): it passes within the policy entropy's "
-    "tolerance, the level of the collection factor the arm is meant to share with that variant"
+    "tolerance, the level of the collection factor the arm is meant to share with that variant; and against the "
+    "schedule itself, read at the same episodes of the run by the fraction of the run (whether the scaled behaviour "
+    "meets its target; a pilot shorter than the schedule's runs reads the schedule's later episodes), within the "
+    "same tolerance"
 )
 TOLERANCE_OF = {
     "behaviour_entropy": "entropy",
@@ -109,7 +112,34 @@ def checks(d: design.Design, late: pd.DataFrame) -> pd.DataFrame:
                 "passes": bool(math.isfinite(x - y) and abs(x - y) <= t),
             }
         )
+        target = scheduled_mean(cfg)
+        rows.append(
+            {
+                "variant": v,
+                "baseline": stem,
+                "question": "the collection level: the schedule at the same fractions of the run",
+                "diagnostic": "behaviour_entropy",
+                "role": "scheduled",
+                "variant_mean": x,
+                "baseline_mean": target,
+                "difference": x - target,
+                "tolerance": t,
+                "passes": bool(math.isfinite(x - target) and abs(x - target) <= t),
+            }
+        )
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def scheduled_mean(cfg: Any, last: int = LATE_EPISODES) -> float:
+    """The mean of the run config ``cfg``'s behaviour entropy schedule over the run's last ``last`` episodes,
+    read by the fraction of the run as the arm reads it (:func:`agents.behaviour.schedule_value`)."""
+    from agents.behaviour import schedule_value
+    from study.config import schedule_path
+    from study.entropy_schedule import read_schedule
+
+    values = read_schedule(schedule_path(cfg))
+    n = cfg.episodes
+    return float(sum(schedule_value(values, e, n) for e in range(max(1, n - last + 1), n + 1)) / min(last, n))
 
 
 def schedule_config(d: design.Design, variant: str) -> Any:

@@ -2,6 +2,7 @@
 within it."""
 
 import pandas as pd
+import pytest
 
 from study import design
 from study.pilot import checks
@@ -60,3 +61,34 @@ def test_a_collection_arm_is_matched_against_the_behaviour_of_its_schedules_sour
     matched = rows[rows["role"] == "matched"].set_index("variant")
     assert matched.loc["wide_collect", "baseline"] == "fixed_alpha" and matched.loc["wide_collect", "passes"]
     assert matched.loc["fixed_alpha_narrow", "baseline"] == "core" and not matched.loc["fixed_alpha_narrow", "passes"]
+
+
+def test_a_collection_arm_is_checked_against_its_schedule_at_the_same_fractions_of_the_run():
+    """The ``scheduled`` row: the arm's late behaviour entropy against its schedule read by the fraction of the
+    pilot's run over the same last 100 episodes (a 300-episode pilot reads a 500-point schedule's later part)."""
+    import numpy as np
+
+    from agents.behaviour import schedule_value
+    from study.config import load_config, schedule_path
+    from study.entropy_schedule import read_schedule
+
+    d = design.read_design(design.DESIGNS_DIR / "pilot.toml")
+    tol = d.rules.held_tolerance["entropy"]
+    n = d.overrides["episodes"]
+    target = {}
+    for arm in ("wide_collect", "fixed_alpha_narrow"):
+        values = read_schedule(schedule_path(load_config(arm, 42, d.overrides)))
+        assert len(values) != n  # read by fraction, not by episode
+        target[arm] = np.mean([schedule_value(values, e, n) for e in range(n - 99, n + 1)])
+    late = pd.DataFrame(
+        [
+            {"variant": "wide_collect", "seed": 42, "behaviour_entropy": target["wide_collect"] + tol / 2},
+            {"variant": "fixed_alpha_narrow", "seed": 42, "behaviour_entropy": target["fixed_alpha_narrow"] - 2 * tol},
+        ]
+    )
+    rows = checks(d, late)
+    got = rows[rows["role"] == "scheduled"].set_index("variant")
+    assert got.loc["wide_collect", "baseline"] == "entropy_fixed_alpha" and got.loc["wide_collect", "passes"]
+    assert got.loc["fixed_alpha_narrow", "baseline"] == "entropy_core" and not got.loc["fixed_alpha_narrow", "passes"]
+    for arm in target:
+        assert got.loc[arm, "baseline_mean"] == pytest.approx(target[arm], rel=1e-12)
