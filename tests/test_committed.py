@@ -11,6 +11,7 @@ table of the report and of the README renders (each row has its header's number 
 from __future__ import annotations
 
 import io
+import re
 
 import pandas as pd
 import pytest
@@ -182,7 +183,8 @@ def test_the_committed_html_works_offline_is_titled_and_describes_every_image():
     assert soup.title.string == title[2:]
     md = (D.report_dir / "REPORT.md").read_text()
     images = soup.find_all("img")
-    assert len(images) == md.count("](figures/") and all(len(img.get("alt", "")) > 20 for img in images)
+    figures = re.findall(r"!\[[^\]]*\]\(figures/", md)  # each figure's image (its PDF link is no image)
+    assert len(images) == len(figures) and all(len(img.get("alt", "")) > 20 for img in images)
     assert "No description has been provided" not in html and "The study's report" not in html
     ids = {tag["id"] for tag in soup.find_all(id=True)}
     toc = [a["href"][1:] for a in soup.find_all("a", href=True) if a["href"].startswith("#")]
@@ -191,7 +193,6 @@ def test_the_committed_html_works_offline_is_titled_and_describes_every_image():
 
 
 def test_the_report_names_no_absolute_path_of_the_machine_that_built_it():
-    import re
 
     for path in [D.report_dir / "REPORT.md", *sorted(DATA.glob("*.csv"))]:
         hits = re.findall(r"/\S*results/runs\S*", path.read_text())
