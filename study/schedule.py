@@ -715,6 +715,27 @@ def resolve_group_size(executor: str | Executor, group: int | None) -> int:
     return group
 
 
+def train_logged(
+    d: Design,
+    states: Sequence[RunState],
+    ex: Executor,
+    executor: str | Executor,
+    n_jobs: int,
+    progress: bool,
+    group_size: int,
+) -> list[JobResult]:
+    """:func:`train_missing` of ``states`` with this invocation's row of the study log (:class:`InvocationLog`):
+    ``finished``, or ``interrupted`` when anything stops it."""
+    log = InvocationLog(d, executor, n_jobs, [s for s in states if s.todo])
+    try:
+        trained = train_missing(d, states, ex, progress, log, group_size)
+    except BaseException:
+        log.close("interrupted")
+        raise
+    log.close("finished")
+    return trained
+
+
 def run_study(
     d: Design,
     jobs: int | None = None,
@@ -742,13 +763,7 @@ def run_study(
     for s in blocked:
         print(f"  {s.key}: needs the bench extra: {INSTALL}", file=sys.stderr)
     trainable = [s for s in states if s not in blocked]
-    log = InvocationLog(d, executor, n_jobs, [s for s in trainable if s.todo])
-    try:
-        result = StudyResult(states, trained=train_missing(d, trainable, ex, progress, log, group_size))
-        log.close("finished")
-    except BaseException:
-        log.close("interrupted")
-        raise
+    result = StudyResult(states, trained=train_logged(d, trainable, ex, executor, n_jobs, progress, group_size))
     failed_keys = {s.key for s in plan(d) if s.todo} if any(not r.ok for r in result.trained) else set()
     failed_keys |= {s.key for s in blocked}
     nb_jobs = missing_notebooks(d)
@@ -798,13 +813,7 @@ def run_ablation(
     variants = [design_mod.BASE_VARIANT, variant]
     states = plan(d, variants)
     print(f"ablation {variant!r} ({d.name}) -> {d.results_root}\n{describe_plan(states)}", file=sys.stderr)
-    log = InvocationLog(d, executor, n_jobs, [s for s in states if s.todo])
-    try:
-        result = StudyResult(states, trained=train_missing(d, states, ex, progress, log, group_size))
-        log.close("finished")
-    except BaseException:
-        log.close("interrupted")
-        raise
+    result = StudyResult(states, trained=train_logged(d, states, ex, executor, n_jobs, progress, group_size))
     if all(r.ok for r in result.trained):
         result.notebooks = run_jobs(missing_notebooks(d, variants), ex, f"{d.name}: notebooks", progress)
         result.notebooks.append(run_job(ablation_job(d, variant)))
