@@ -98,35 +98,29 @@ def checks(d: design.Design, late: pd.DataFrame) -> pd.DataFrame:
             continue
         x, y = (late.loc[late["variant"] == name, "behaviour_entropy"].mean() for name in (v, source))
         t = tol.get("entropy", math.nan)
-        rows.append(
-            {
-                "variant": v,
-                "baseline": source,
-                "question": "the collection level: the schedule's source",
-                "diagnostic": "behaviour_entropy",
-                "role": "matched",
-                "variant_mean": x,
-                "baseline_mean": y,
-                "difference": x - y,
-                "tolerance": t,
-                "passes": bool(math.isfinite(x - y) and abs(x - y) <= t),
-            }
-        )
-        target = scheduled_mean(cfg)
-        rows.append(
-            {
-                "variant": v,
-                "baseline": stem,
-                "question": "the collection level: the schedule at the same fractions of the run",
-                "diagnostic": "behaviour_entropy",
-                "role": "scheduled",
-                "variant_mean": x,
-                "baseline_mean": target,
-                "difference": x - target,
-                "tolerance": t,
-                "passes": bool(math.isfinite(x - target) and abs(x - target) <= t),
-            }
-        )
+        for baseline, question, role, ref in (
+            (source, "the collection level: the schedule's source", "matched", y),
+            (
+                stem,
+                "the collection level: the schedule at the same fractions of the run",
+                "scheduled",
+                scheduled_mean(cfg),
+            ),
+        ):
+            rows.append(
+                {
+                    "variant": v,
+                    "baseline": baseline,
+                    "question": question,
+                    "diagnostic": "behaviour_entropy",
+                    "role": role,
+                    "variant_mean": x,
+                    "baseline_mean": ref,
+                    "difference": x - ref,
+                    "tolerance": t,
+                    "passes": bool(math.isfinite(x - ref) and abs(x - ref) <= t),
+                }
+            )
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
