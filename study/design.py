@@ -287,6 +287,12 @@ class Design:
         return self.results_root / "bench_floor.json"
 
     @property
+    def version_dir(self) -> Path:
+        """What the training-code version changes, one CSV per check written by ``python -m study.prefix``
+        (:data:`study.analysis.version.CHECKS`)."""
+        return self.results_root / "version"
+
+    @property
     def checkpoints_dir(self) -> Path:
         return CACHE_ROOT / "checkpoints" / self.name
 

@@ -459,3 +459,26 @@ def test_late_diagnostics_keep_an_instrument_column_only_where_some_run_logs_it(
         "entropy",
         "boundary_frac",
     ]
+
+
+def test_the_collection_each_2x2_cell_reached_is_stated_per_level_with_the_gap():
+    from study.design import Factorial
+
+    f = Factorial(
+        "collection x objective",
+        "collection",
+        "objective",
+        {("narrow", "learned"): "a", ("narrow", "fixed"): "b", ("wide", "learned"): "c", ("wide", "fixed"): "d"},
+    )
+    runs = pd.DataFrame(
+        {
+            "variant": ["a", "a", "a", "b", "c", "c", "d"],
+            mech.COLLECTION_PREDICTOR: [-4.0, -3.0, -3.5, -3.25, 0.5, np.nan, 2.0],
+        }
+    )
+    text = mech.collection_levels(runs, f)
+    assert "narrow: `a` -3.50 and `b` -3.25 nats (0.25 apart)" in text
+    assert "wide: `c` 0.50 and `d` 2.00 nats (1.50 apart)" in text  # a run without the value does not count
+    half = mech.collection_levels(runs[runs["variant"] != "d"], f)
+    assert "wide: `c` 0.50 nats." in half and "apart" not in half.split("wide:")[1]
+    assert mech.collection_levels(runs.iloc[:0], f) is None

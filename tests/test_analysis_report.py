@@ -329,6 +329,7 @@ def test_the_committed_report_builds_from_files_only(tmp_path):
         "reachability.json",
         "bench_floor.json",
         "study_log.csv",
+        "version",
     ):
         if (full.results_root / name).exists():
             (root / name).symlink_to(full.results_root / name)

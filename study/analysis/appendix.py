@@ -13,7 +13,7 @@ from typing import Any
 import pandas as pd
 
 from study import design as design_mod
-from study.analysis import views
+from study.analysis import version, views
 from study.analysis.analyze import REPORT_SEED, Results
 from study.analysis.markdown import listing, md_table
 from study.analysis.mechanism import WAITING
@@ -140,7 +140,7 @@ def provenance_context(design: Design, data: StudyData, res: Results, reps: int)
             + ": "
             + ", ".join(f"{k} {v}" for k, v in pkg.items())
             + ".",
-            f"Machines: {', '.join(sorted(set(runs['platform'].astype(str))))}; devices: "
+            f"Machines: {', '.join(sorted(set(runs['platform'].astype(str))))}; CPUs: {cpu_models(runs)}; devices: "
             f"{', '.join(sorted(set(runs['device'].astype(str))))}.",
         ]
     here = package_versions()
@@ -151,7 +151,42 @@ def provenance_context(design: Design, data: StudyData, res: Results, reps: int)
     )
     table = views.table(runs, "runs") if len(runs) else ""
     missing = views.table(missing_runs_table(data), "missing_runs") if data.problems else ""
-    return {"lines": lines, "table": table, "missing": missing, "compute": compute_context(res)}
+    return {
+        "lines": lines,
+        "table": table,
+        "missing": missing,
+        "compute": compute_context(res),
+        "version": version_context(design, res),
+    }
+
+
+def version_context(design: Design, res: Results) -> dict[str, Any] | None:
+    """The paragraph and per-variant table of what the training-code version changes (None when no check of
+    :data:`study.analysis.version.CHECKS` was measured)."""
+    t = res.tables.get("version_check")
+    if t is None or t.empty:
+        return None
+    lines = []
+    for check, c in version.counts(t).items():
+        what = version.CHECKS[check][0]
+        lines.append(
+            f"`{check}`, {what}: {c['equal']} of {c['variants']} variants equal in every compared value "
+            f"(retrained by code version {', '.join(c['versions'])} on {', '.join(c['cpus'])}, "
+            f"numerics pinned: {', '.join(c['pinned'])})."
+        )
+    cols = [views.Col("variant", lambda r: f"`{r['variant']}`")]
+    cols += [views.Col(f"`{k}`: {what}", k) for k, (what, _) in version.CHECKS.items()]
+    table = views.render(version.summary(t), cols)
+    return {"lines": lines, "table": table, "previous": design.previous_report}
+
+
+def cpu_models(runs: pd.DataFrame) -> str:
+    """The CPU models the runs were trained on, each with its run count (``not recorded`` for runs without one)."""
+    models = runs["cpu_model"].fillna("").astype(str).replace("", "not recorded") if "cpu_model" in runs else None
+    if models is None or models.empty:
+        return "not recorded"
+    counts = models.value_counts()
+    return ", ".join(f"{m} ({n} run{'s' if n != 1 else ''})" for m, n in sorted(counts.items()))
 
 
 def missing_runs_table(data: StudyData) -> pd.DataFrame:

@@ -1024,6 +1024,38 @@ def _ci(value: float, lo: float, hi: float, digits: int = 3) -> str:
     return f"{fmt(value, digits)} [{fmt(lo, digits)}, {fmt(hi, digits)}]"
 
 
+COLLECTION_PREDICTOR = "behaviour entropy"
+"""The predictor that measures the collection a run reached (:data:`PREDICTORS`)."""
+
+
+def collection_levels(predictor_runs: pd.DataFrame, factorial: Any) -> str | None:
+    """The collection each cell of ``factorial`` (a :class:`study.design.Factorial`) reached, in words: per level
+    of its first factor, each cell's median over its runs of the late behaviour entropy (``predictor_runs``:
+    the ``mechanism_predictor_runs`` table) and how far apart the cells of that level are. None when no cell has a
+    run with the value."""
+    from study.analysis.markdown import fmt, listing
+
+    col = COLLECTION_PREDICTOR
+    have = predictor_runs if col in predictor_runs else pd.DataFrame(columns=["variant", col])
+    parts = []
+    for level in dict.fromkeys(a for a, _ in factorial.cells):
+        cells = [v for (a, _), v in factorial.cells.items() if a == level]
+        med = {v: float(have.loc[have["variant"] == v, col].dropna().median()) for v in cells}
+        shown = [f"`{v}` {fmt(m, 2)}" for v, m in med.items() if math.isfinite(m)]
+        if not shown:
+            continue
+        done = [m for m in med.values() if math.isfinite(m)]
+        apart = f" ({fmt(max(done) - min(done), 2)} apart)" if len(done) == len(cells) and len(done) > 1 else ""
+        parts.append(f"{level}: {listing(shown)} nats{apart}")
+    if not parts:
+        return None
+    return (
+        "The collection each cell reached (train.csv's `behaviour_entropy`, mean over the last "
+        f"{LATE_EPISODES} training episodes, median over the cell's runs): " + "; ".join(parts) + ". A "
+        f"{factorial.factor_a} effect is an effect of the levels as reached, not as named."
+    )
+
+
 def _waiting(variants: Sequence[str], present: set[str]) -> list[str]:
     return [f"`{v}`" for v in variants if v not in present]
 
@@ -1218,6 +1250,7 @@ def report_context(
         "source_2x2": md.source if md is not None else "",
         "cells": listing([f"`{v}`" for v in cells]),
         "waiting_2x2": listing(_waiting(cells, present)),
+        "collection_2x2": collection_levels(tables["mechanism_predictor_runs"], md.factorial) if cells else None,
         "effects": effects,
         "accounts": accounts,
         "account_rule": ACCOUNT_RULE,

@@ -162,6 +162,7 @@ def _run_row(variant: str, seed: int, meta: dict[str, Any]) -> dict[str, Any]:
     mach = meta.get("machine", {})
     row["platform"] = mach.get("platform")
     row["cpus"] = mach.get("cpus")
+    row["cpu_model"] = mach.get("cpu_model") or ""  # recorded from training-code version 3 on
     pk = meta.get("packages", {})
     row["packages"] = json.dumps(pk, sort_keys=True)
     return row

@@ -786,6 +786,27 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "how": ("-", "how the value is computed, and from what"),
         },
     ),
+    "version_check": (
+        "What the training-code version changes (study.analysis.version): seed-42 runs of the previous version "
+        "retrained over their first episodes by `python -m study.prefix` and compared value by value with a "
+        "reference (results/version/<check>.csv, stacked).",
+        {
+            "check": ("-", "`previous_code`, `pin_off` or `pin_on` (what is compared with what: the report's table)"),
+            "variant": _V,
+            "seed": _S,
+            "file": ("-", "the run file compared: `evals.csv` or `train.csv`"),
+            "episodes": ("episodes", "training episodes retrained (fewer with --first: it stops at a difference)"),
+            "rows_compared": ("rows", "rows of the file compared, up to that episode"),
+            "equal": ("bool", "every compared value has the reference's text, on the reference's columns"),
+            "first_episode": ("episode", "the first differing row's episode (empty: equal)"),
+            "first_column": ("-", "the first differing column, in the reference's column order (empty: equal)"),
+            "committed": ("as the column", "the reference's value there, as its text"),
+            "retrained": ("as the column", "the retrained value there, as its text"),
+            "pinned": ("bool", "the numerics pin was in force in the retraining process (study.numerics)"),
+            "code_version": ("-", "training-code version of the code that retrained"),
+            "cpu": ("-", "CPU model of the machine that retrained"),
+        },
+    ),
     "runs": (
         "Provenance of every usable run, from its run.json.",
         {
@@ -809,6 +830,7 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "max_episode_steps": ("steps", "steps per episode"),
             "platform": ("-", "OS platform string"),
             "cpus": ("cores", "CPU count of the machine"),
+            "cpu_model": ("-", "CPU model of the machine (/proc/cpuinfo `model name`; empty: not recorded)"),
             "packages": ("-", "JSON of package versions"),
         },
     ),

@@ -1,0 +1,113 @@
+"""What the training-code version changes: the previous version's runs retrained over their first episodes and
+compared value by value, as ``python -m study.prefix`` measures it (one CSV per check under
+``<results>/version/``, :attr:`study.design.Design.version_dir`).
+
+The checks (:data:`CHECKS`, each file named after its key), all on seed 42 of every variant of the previous
+version:
+
+- ``previous_code``: the previous version's own code (a worktree at the design's ``previous_report`` commit, with
+  this ``study/prefix.py`` copied in) retraining the committed runs' first episodes on this machine. A difference
+  here is the CPU's, not the code's: the committed runs were trained on another machine.
+- ``pin_off``: this code with the numerics pin off (``STUDY_PIN_NUMERICS=0``) against the previous code's prefix
+  of ``previous_code``, retrained on the same machine and kept with ``--keep`` (``--results`` names it). Equal
+  means the new instruments and arms change nothing the previous version computed.
+- ``pin_on``: this code as the study trains it (pin on) against the committed runs, stopped at the first
+  difference (``--first``): the first row and column the pinned numerics change.
+
+Reads files only; a check whose file is missing is reported as not measured.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from study.analysis.tablespec import columns
+from study.design import Design
+
+COLUMNS = columns("version_check")
+CHECKS: dict[str, tuple[str, str]] = {
+    "previous_code": (
+        "the previous version's code, retrained here, against its committed runs",
+        "python -m study.prefix --episodes 100 --keep <kept> --out <this file>   # in a worktree at previous_report",
+    ),
+    "pin_off": (
+        "this code, pin off, against the previous code's prefix retrained here",
+        "STUDY_PIN_NUMERICS=0 python -m study.prefix --results <kept> --variants ... --episodes 100 --out <this file>",
+    ),
+    "pin_on": (
+        "this code, pin on, against the committed runs, to the first difference",
+        "python -m study.prefix --first --results <previous results> --variants ... --out <this file>",
+    ),
+}
+"""check -> (what it compares, the command that writes its file)."""
+
+
+def check_file(d: Design, check: str) -> Path:
+    """``<results>/version/<check>.csv``."""
+    return d.version_dir / f"{check}.csv"
+
+
+def version_table(d: Design) -> pd.DataFrame:
+    """Every row of the checks' files (:data:`COLUMNS`: ``check`` first, then ``python -m study.prefix``'s
+    columns), in :data:`CHECKS` order; empty when none was measured. A file without those columns is an error
+    that names it and the command that rewrites it."""
+    frames = []
+    for check, (_, command) in CHECKS.items():
+        path = check_file(d, check)
+        if not path.is_file():
+            continue
+        df = pd.read_csv(path, dtype=str, keep_default_na=False)
+        missing = [c for c in COLUMNS[1:] if c not in df.columns]
+        if missing:
+            raise ValueError(f"{path} lacks the columns {missing} of python -m study.prefix: rewrite it with {command}")
+        frames.append(df[list(COLUMNS[1:])].assign(check=check)[list(COLUMNS)])
+    if not frames:
+        return pd.DataFrame(columns=list(COLUMNS))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _cell(rows: pd.DataFrame) -> str:
+    """One check of one variant in words: equal over the rows compared, or the first difference."""
+    if rows.empty:
+        return "not measured"
+    parts = []
+    for _, r in rows.iterrows():
+        name = r["file"].removesuffix(".csv")
+        if str(r["equal"]) == "True":
+            parts.append(f"{name}: equal ({r['rows_compared']} rows)")
+        else:
+            where = f"episode {r['first_episode']} `{r['first_column']}`"
+            parts.append(f"{name}: {where} ({r['committed']} vs {r['retrained']})")
+    return "; ".join(parts)
+
+
+def summary(table: pd.DataFrame) -> pd.DataFrame:
+    """One row per variant: ``variant`` and one text cell per check of :data:`CHECKS` (its files' outcomes)."""
+    out = []
+    for v in sorted(set(table["variant"])):
+        row = {"variant": v}
+        for check in CHECKS:
+            row[check] = _cell(table[(table["variant"] == v) & (table["check"] == check)])
+        out.append(row)
+    return pd.DataFrame(out, columns=["variant", *CHECKS])
+
+
+def counts(table: pd.DataFrame) -> dict[str, dict[str, object]]:
+    """Per check present: ``variants`` (how many), ``equal`` (how many have every file equal), ``cpus`` and
+    ``pinned`` (the distinct values of those columns, sorted)."""
+    out: dict[str, dict[str, object]] = {}
+    for check in CHECKS:
+        g = table[table["check"] == check]
+        if g.empty:
+            continue
+        eq = g.groupby("variant")["equal"].agg(lambda s: bool((s.astype(str) == "True").all()))
+        out[check] = {
+            "variants": int(len(eq)),
+            "equal": int(eq.sum()),
+            "cpus": sorted(set(g["cpu"].astype(str))),
+            "pinned": sorted(set(g["pinned"].astype(str))),
+            "versions": sorted(set(g["code_version"].astype(str))),
+        }
+    return out
