@@ -791,7 +791,7 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
         "retrained over their first episodes by `python -m study.prefix` and compared value by value with a "
         "reference (results/version/<check>.csv, stacked).",
         {
-            "check": ("-", "`previous_code`, `pin_off` or `pin_on` (what is compared with what: the report's table)"),
+            "check": ("-", "`previous_code`, `pin_off`, `pin_on_here` or `pin_on` (what each compares: the report)"),
             "variant": _V,
             "seed": _S,
             "file": ("-", "the run file compared: `evals.csv` or `train.csv`"),

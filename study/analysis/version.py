@@ -11,8 +11,10 @@ version:
 - ``pin_off``: this code with the numerics pin off (``STUDY_PIN_NUMERICS=0``) against the previous code's prefix
   of ``previous_code``, retrained on the same machine and kept with ``--keep`` (``--results`` names it). Equal
   means the new instruments and arms change nothing the previous version computed.
-- ``pin_on``: this code as the study trains it (pin on) against the committed runs, stopped at the first
-  difference (``--first``): the first row and column the pinned numerics change.
+- ``pin_on_here``: this code as the study trains it (pin on) against that same kept prefix, stopped at the first
+  difference (``--first``): the first row and column the pinned numerics themselves change, the CPU held fixed.
+- ``pin_on``: this code, pin on, against the committed runs, to the first difference: where a committed run of
+  the previous version and a run of this one first part (the pin's change and the CPU's together).
 
 Reads files only; a check whose file is missing is reported as not measured.
 """
@@ -35,6 +37,10 @@ CHECKS: dict[str, tuple[str, str]] = {
     "pin_off": (
         "this code, pin off, against the previous code's prefix retrained here",
         "STUDY_PIN_NUMERICS=0 python -m study.prefix --results <kept> --variants ... --episodes 100 --out <this file>",
+    ),
+    "pin_on_here": (
+        "this code, pin on, against the previous code's prefix retrained here, to the first difference",
+        "python -m study.prefix --first --results <kept> --variants ... --out <this file>",
     ),
     "pin_on": (
         "this code, pin on, against the committed runs, to the first difference",
