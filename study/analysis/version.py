@@ -82,7 +82,8 @@ def _cell(rows: pd.DataFrame) -> str:
     for _, r in rows.iterrows():
         name = r["file"].removesuffix(".csv")
         if str(r["equal"]) == "True":
-            parts.append(f"{name}: equal ({r['rows_compared']} rows)")
+            n = int(r["rows_compared"])
+            parts.append(f"{name}: equal ({n} row{'s' if n != 1 else ''})")
         else:
             where = f"episode {r['first_episode']} `{r['first_column']}`"
             parts.append(f"{name}: {where} ({r['committed']} vs {r['retrained']})")
