@@ -172,7 +172,7 @@ def version_context(design: Design, res: Results) -> dict[str, Any] | None:
         lines.append(
             f"`{check}`, {what}: {c['equal']} of {c['variants']} variants equal in every compared value "
             f"(retrained by code version {', '.join(c['versions'])} on {', '.join(c['cpus'])}, "
-            f"numerics pinned: {', '.join(c['pinned'])})."
+            f"{' and '.join('pin on' if p == 'True' else 'pin off' for p in c['pinned'])})."
         )
     cols = [views.Col("variant", lambda r: f"`{r['variant']}`")]
     cols += [views.Col(f"`{k}`: {what}", k) for k, (what, _) in version.CHECKS.items()]
