@@ -191,3 +191,10 @@ def test_the_design_margin_decides_what_removes_the_oscillation():
     wider = fi.findings(t, n_seeds=5, margin=0.10)[0]
     assert "under 5 points" in default and "under 10 points" in wider
     assert default != wider  # reservoir (0.07) lowers it under a 5-point margin and removes it under 10
+
+
+def test_the_no_difference_finding_counts_the_runs_the_screen_compared():
+    sc = screen({"a": (cmp.NO_DIFFERENCE, 0.3), "b": (cmp.LOWER, 0.0)})
+    assert "at most five runs each" in fi.oscillation_findings(sc, 0.3, 5)[1]  # without run counts: the seeds
+    sc["n_runs"], sc["n_runs_baseline"] = 10, 9
+    assert "at most ten runs each" in fi.oscillation_findings(sc, 0.3, 5)[1]

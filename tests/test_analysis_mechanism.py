@@ -219,6 +219,14 @@ def test_stratified_permutation_is_exact_against_brute_force():
         assert mech.stratified_permutation_p(strata, alt) == pytest.approx(want)
 
 
+def test_a_random_stratified_permutation_p_counts_the_observed_split_and_is_never_zero():
+    # two strata of 10 vs 10 fully separated: C(20, 10)^2 splits is past the exact limit, so 100,000 random ones
+    strata = [(np.arange(10.0) + 100, np.arange(10.0)), (np.arange(10.0) + 50, np.arange(10.0))]
+    p = mech.stratified_permutation_p(strata, "two-sided", 0)
+    assert p == pytest.approx(1 / 100_001)
+    assert mech.stratified_permutation_p(strata, "less", 0) == pytest.approx(1.0)
+
+
 def test_a_monotone_predictor_gets_rho_one_and_an_unrelated_one_does_not():
     rng = np.random.default_rng(5)
     rows = []

@@ -195,9 +195,17 @@ def oscillation_findings(
             if not_after
             else ""
         ),
-        n_seeds=number_word(n_seeds),
+        n_seeds=number_word(_most_runs(sc[sc["effect"] == cmp.NO_DIFFERENCE], n_seeds)),
     )
     return [stops, rest]
+
+
+def _most_runs(rows: pd.DataFrame, n_seeds: int) -> int:
+    """The most runs any of ``rows`` (screen rows) has, its variant's or core's (``n_seeds`` without the counts)."""
+    cols = [c for c in ("n_runs", "n_runs_baseline") if c in rows]
+    if rows.empty or not cols:
+        return n_seeds
+    return int(rows[cols].max().max())
 
 
 def implementation_finding(screen: pd.DataFrame, core_risk: float) -> list[str]:

@@ -330,7 +330,8 @@ def stratified_permutation_p(
 ) -> float:
     """Permutation p-value of the mean over strata of ``mean(x) - mean(y)``, the labels permuted inside each
     stratum only (a main effect of a 2x2 with the other factor held): exact over every combination of splits when
-    there are at most :data:`study.analysis.inference.EXACT_LIMIT`, else 100,000 random ones.
+    there are at most :data:`study.analysis.inference.EXACT_LIMIT`, else 100,000 random ones, counted with the
+    observed split as ``(1 + hits) / (1 + 100,000)`` (never 0).
 
     ``strata``: pairs ``(x (n,), y (m,))``; ``alternative``: 'greater', 'less' or 'two-sided' (by the absolute
     statistic). NaN when a stratum has a side with fewer than two runs."""
@@ -342,6 +343,7 @@ def stratified_permutation_p(
         parts.append((x, y))
     total = math.prod(inf.n_splits(len(x), len(y)) for x, y in parts)
     obs = float(np.mean([x.mean() - y.mean() for x, y in parts]))
+    extra = 0  # the exact null holds the observed split; a random one counts it once more: (1 + hits) / (1 + n)
     if total <= inf.EXACT_LIMIT:
         dists = []
         for x, y in parts:
@@ -364,12 +366,15 @@ def stratified_permutation_p(
             perm = rng.permuted(np.tile(pool, (len(null), 1)), axis=1)
             null += perm[:, :n].mean(axis=1) - perm[:, n:].mean(axis=1)
         null = null / len(parts)
+        extra = 1
     eps = 1e-12
     if alternative == "two-sided":
-        return float(np.mean(np.abs(null) >= abs(obs) - eps))
-    if alternative == "greater":
-        return float(np.mean(null >= obs - eps))
-    return float(np.mean(null <= obs + eps))
+        hits = np.sum(np.abs(null) >= abs(obs) - eps)
+    elif alternative == "greater":
+        hits = np.sum(null >= obs - eps)
+    else:
+        hits = np.sum(null <= obs + eps)
+    return float((hits + extra) / (len(null) + extra))
 
 
 def effects_2x2(
