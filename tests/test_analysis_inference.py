@@ -55,6 +55,43 @@ def test_two_sided_p_counts_splits_by_absolute_difference_not_by_doubling():
     assert inf.permutation_p(x, y, "two-sided") == pytest.approx(np.mean(np.array(stats_) >= observed - 1e-12))
 
 
+def _samples(rng: np.random.Generator, n: int, m: int, kind: int) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous values, values on a coarse grid (many ties), or two groups of one identical value."""
+    if kind == 0:
+        return rng.normal(size=n), rng.normal(size=m)
+    if kind == 1:
+        return rng.integers(0, 4, n) / 10, rng.integers(0, 4, m) / 10
+    return np.full(n, 0.3), np.full(m, 0.3)
+
+
+def test_the_exact_test_gives_scipys_p_value_bit_for_bit_ties_included():
+    """The enumerated splits reproduce scipy.stats.permutation_test (every split), ties at a zero difference
+    included, where the order of a split's runs decides whether scipy counts it."""
+    rng = np.random.default_rng(11)
+    cases = [(int(rng.integers(2, 8)), int(rng.integers(2, 8)), kind) for kind in range(3) for _ in range(40)]
+    cases += [(10, 10, 1)]  # the 2x2's size: 184,756 splits, scipy's walk takes seconds
+    for n, m, kind in cases:
+        x, y = _samples(rng, n, m, kind)
+        for alternative in ("greater", "less", "two-sided") if n + m < 20 else ("less",):
+            ours = inf.permutation_p(x, y, alternative)
+            theirs = sps.permutation_test(
+                (x, y),
+                inf._abs_mean_difference if alternative == "two-sided" else inf._mean_difference,
+                permutation_type="independent",
+                alternative="greater" if alternative == "two-sided" else alternative,
+                vectorized=True,
+                n_resamples=np.inf,
+            ).pvalue
+            assert ours == theirs, (x, y, alternative)
+
+
+def test_every_split_is_enumerated_once():
+    splits = inf._split_indices(4, 3)
+    assert splits.shape == (math.comb(7, 4), 7)
+    assert (np.sort(splits, axis=1) == np.arange(7)).all()  # each row a permutation of the runs
+    assert len({frozenset(row[:4]) for row in splits.tolist()}) == math.comb(7, 4)
+
+
 @pytest.mark.parametrize(
     ("n", "m", "two_sided"),
     [(5, 5, 2 / 252), (2, 5, 1 / 21), (2, 4, 1 / 15), (4, 5, 1 / 126), (3, 3, 2 / 20)],

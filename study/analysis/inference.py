@@ -8,6 +8,7 @@ the baseline (NaN entries are dropped). Every random draw takes an explicit ``nu
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import warnings
 from collections.abc import Mapping, Sequence
@@ -78,8 +79,49 @@ def permutation_p(x: np.ndarray, y: np.ndarray, alternative: str, random_state: 
 @functools.lru_cache(maxsize=1024)
 def _exact_p(x: tuple[float, ...], y: tuple[float, ...], alternative: str) -> float:
     """The exact test of :func:`permutation_p`, remembered by its data: it draws nothing, and the report asks
-    for the same contrast from several tables (an exact 10 vs 10 test enumerates 184,756 splits)."""
-    return _scipy_p(np.asarray(x), np.asarray(y), alternative, None)
+    for the same contrast from several tables.
+
+    It computes what ``scipy.stats.permutation_test`` computes with ``n_resamples=np.inf`` (the same splits in
+    the same order, the same statistic on the same arrays, the same relative tolerance of 100 machine epsilons
+    for ties), with the splits enumerated once per ``(n, m)`` as index arrays instead of one Python object per
+    split: an exact 10 vs 10 test has 184,756 splits, which scipy's generator takes seconds to walk.
+    """
+    xs, ys = np.asarray(x, float), np.asarray(y, float)
+    two = alternative == "two-sided"
+    statistic = _abs_mean_difference if two else _mean_difference
+    pooled = np.concatenate([xs, ys])
+    batch = pooled[_split_indices(len(xs), len(ys))]  # (C(n + m, n), n + m): x's runs first, then y's
+    null = statistic(batch[:, : len(xs)], batch[:, len(xs) :], axis=-1)
+    observed = statistic(xs, ys)
+    gamma = abs(np.finfo(float).eps * 100 * observed)
+    if alternative == "less":
+        count = np.count_nonzero(null <= observed + gamma)
+    elif alternative in ("greater", "two-sided"):
+        count = np.count_nonzero(null >= observed - gamma)
+    else:
+        raise ValueError(f"alternative must be one of 'greater', 'less', 'two-sided', not {alternative!r}")
+    return float(count / len(null))
+
+
+@functools.lru_cache(maxsize=8)
+def _split_indices(n: int, m: int) -> np.ndarray:
+    """Every split of ``n + m`` pooled runs into groups of ``n`` and ``m``, each row ordered as scipy's exact
+    permutation test orders it: an int array ``(C(n + m, n), n + m)``, the first group's indices then the
+    second's.
+
+    The rows come in ``itertools.combinations`` order; within a row, each group's indices are in the iteration
+    order of the Python set scipy builds for it (the second group's is not always ascending). The order decides
+    the floating-point rounding of each split's mean, and with it ties such as two groups of identical values,
+    whose difference scipy sees as exactly 0 only in some orders: built the same way, every split's statistic
+    has scipy's bits.
+    """
+    pooled = set(range(n + m))
+    rows = []
+    for first in itertools.combinations(pooled, n):
+        chosen = set(first)
+        (second,) = itertools.combinations(pooled - chosen, m)
+        rows.append([*chosen, *set(second)])
+    return np.asarray(rows, dtype=np.intp).reshape(-1, n + m)
 
 
 def _scipy_p(x: np.ndarray, y: np.ndarray, alternative: str, rng: np.random.Generator | None) -> float:
