@@ -198,3 +198,63 @@ def test_the_no_difference_finding_counts_the_runs_the_screen_compared():
     assert "at most five runs each" in fi.oscillation_findings(sc, 0.3, 5)[1]  # without run counts: the seeds
     sc["n_runs"], sc["n_runs_baseline"] = 10, 9
     assert "at most ten runs each" in fi.oscillation_findings(sc, 0.3, 5)[1]
+
+
+def arms(outcomes: dict[tuple[str, str], tuple[str, int]]) -> pd.DataFrame:
+    """``mechanism_arms`` rows from ``(account, variant) -> (outcome, n_runs)``, each account's verdict by the
+    rule: contradicted if a contrast is against, waiting if one has no runs, supported if all agree."""
+    rows = []
+    for account in ("margin", "coverage", "objective"):
+        mine = {v: o for (a, v), o in outcomes.items() if a == account}
+        seen = {o for o, _ in mine.values()} - {"not judged here"}
+        verdict = (
+            "contradicted"
+            if "against" in seen
+            else "waiting for runs"
+            if "waiting for runs" in seen
+            else "supported"
+            if seen == {"agrees"}
+            else "not judged here"
+            if not seen
+            else "not separated"
+        )
+        rows += [
+            {"account": account, "variant": v, "outcome": o, "n_runs": n, "verdict": verdict}
+            for v, (o, n) in mine.items()
+        ]
+    return pd.DataFrame(rows)
+
+
+def test_the_mechanism_finding_names_each_account_and_what_would_decide_the_open_ones():
+    outcomes = {
+        ("margin", "wide_collect"): ("not judged here", 10),
+        ("margin", "reward_25mm"): ("waiting for runs", 0),
+        ("coverage", "wide_collect"): ("agrees", 10),
+        ("coverage", "alpha_switch"): ("waiting for runs", 0),
+        ("objective", "wide_collect"): ("against", 10),
+        ("objective", "alpha_switch"): ("waiting for runs", 0),
+    }
+    (text,) = fi.mechanism_finding({"mechanism_arms": arms(outcomes)})
+    assert (
+        text.startswith("**How the oscillation arises: ") and "](#the-mechanism-margin-coverage-or-objective)" in text
+    )
+    assert "the objective account (the entropy-softened objective) is contradicted" in text
+    assert "the coverage account (narrow replay data) is supported by the arms run so far" in text
+    open_part = text.split("Still open: ")[1].split(" ([the mechanism]")[0]
+    assert "margin account waits for `reward_25mm`" in open_part and "`alpha_switch`" in open_part
+    assert "objective" not in open_part  # a contradiction stands whatever the arms still to run show
+    (flipped,) = fi.mechanism_finding(
+        {"mechanism_arms": arms(outcomes | {("objective", "wide_collect"): ("agrees", 10)})}
+    )
+    assert "the objective account (the entropy-softened objective) is supported by the arms run so far" in flipped
+    assert "objective account waits for `alpha_switch`" in flipped
+
+
+def test_the_mechanism_finding_waits_for_the_first_arm_run():
+    none_run = arms({("coverage", "wide_collect"): ("waiting for runs", 0)})
+    assert fi.mechanism_finding({"mechanism_arms": none_run}) == []
+    assert fi.mechanism_finding({}) == []
+    every = arms({("coverage", "wide_collect"): ("agrees", 10), ("objective", "wide_collect"): ("against", 10)})
+    (text,) = fi.mechanism_finding({"mechanism_arms": every})
+    assert "coverage account (narrow replay data) is supported;" in text
+    assert text.split("Still open: ")[1].startswith("nothing")

@@ -17,8 +17,10 @@ import pandas as pd
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
+from study.analysis import mechanism as mech
+from study.analysis import primary as prim
 from study.analysis.implementation import IMPLEMENTATION_VARIANT
-from study.analysis.markdown import finite, fmt, listing, number_word, pvalue
+from study.analysis.markdown import finite, fmt, listing, number_word, pvalue, signed_ci
 from study.design import BASE_VARIANT
 
 UNDECIDED = "undecided"
@@ -111,6 +113,26 @@ TEMPLATES: dict[str, dict[str, str]] = {
         ),
         UNDECIDED: "{names} {stay} undecided (inconclusive, or the comparison did not move only its factor)",
         "other": "{names}: {verdict}",
+    },
+    "mechanism": {
+        "other": (
+            "**How the oscillation arises: {verdicts}.** {primary}{margin} {small} Still open: {open} "
+            "([the mechanism](#the-mechanism-margin-coverage-or-objective))"
+        ),
+    },
+    "account": {
+        mech.SUPPORTED: "the {account} account ({gloss}) is supported",
+        mech.CONTRADICTED: "the {account} account ({gloss}) is contradicted",
+        mech.NOT_SEPARATED: "the {account} account ({gloss}) is not separated",
+        mech.WAITING: "the {account} account ({gloss}) waits for runs",
+        mech.WAITING + "+" + mech.SUPPORTED: (
+            "the {account} account ({gloss}) is supported by the arms run so far and waits for the others"
+        ),
+        mech.WAITING + "+" + mech.NOT_SEPARATED: (
+            "the {account} account ({gloss}) is not separated by the arms run so far and waits for the others"
+        ),
+        mech.NOT_JUDGED: "the {account} account ({gloss}) is not judged by the arm contrasts",
+        "other": "the {account} account ({gloss}): {verdict}",
     },
     "claims": {
         "mixed": (
@@ -314,11 +336,106 @@ def claims_finding(claims: pd.DataFrame) -> list[str]:
     ]
 
 
+ACCOUNT_GLOSS = {
+    "margin": "a small distance margin under the 5 cm threshold",
+    "coverage": "narrow replay data",
+    "objective": "the entropy-softened objective",
+}
+"""Each mechanism account in a few plain words, for the finding."""
+
+
+def _account_verdicts(arms: pd.DataFrame) -> dict[str, tuple[str, list[str]]]:
+    """Per account of the arm contrasts (``mechanism_arms``): its verdict (the rule's own once every arm it
+    judges is in) and the arms of its judged contrasts that still have no runs. An account waiting for runs
+    gets ``waiting+<verdict of the arms in>`` when some are in: ``supported`` when all of those agree."""
+    out = {}
+    for account, g in arms.groupby("account", sort=False):
+        verdict = str(g["verdict"].iloc[0])
+        judged = g[g["outcome"] != mech.NOT_JUDGED]
+        waiting = judged.loc[judged["outcome"] == mech.WAITING, "variant"].astype(str).tolist()
+        done = judged[judged["outcome"] != mech.WAITING]
+        if verdict == mech.WAITING and len(done):
+            verdict += "+" + (mech.SUPPORTED if set(done["outcome"]) == {"agrees"} else mech.NOT_SEPARATED)
+        out[str(account)] = (verdict, waiting)
+    return out
+
+
+def _primary_clause(primary: pd.DataFrame) -> str:
+    """The primary family's tests in one sentence: each contrast's difference, interval and verdict."""
+    done = primary[primary["verdict"] != prim.WAITING]
+    if done.empty:
+        return ""
+    first = done.iloc[0]
+    parts = [
+        f"{'`' + r['variant'] + '` - `' + r['baseline'] + '`' if r['test'] == 'contrast' else 'their interaction'} "
+        f"{signed_ci(r['difference'], r['ci_low'], r['ci_high'], 2)} ({r['verdict']})"
+        for _, r in done.iterrows()
+    ]
+    correction = inf.CORRECTIONS.get(str(first["correction"]), str(first["correction"]))
+    family = str(first["family"]).removesuffix(" (primary)")
+    return (
+        f"In the primary family ({family}; short-term risk, {correction} over {len(primary)} tests, runs "
+        f"{listing([str(r) for r in done['runs']])}): {'; '.join(parts)}."
+    )
+
+
+def _margin_clause(predictors: pd.DataFrame) -> str:
+    """The margin predictor's within-variant rank correlation with the short-term risk, when computed."""
+    row = predictors[(predictors["predictor"] == mech.MARGIN_PREDICTOR) & (predictors["scope"] == "within variants")]
+    if row.empty or not finite(row["rho"].iloc[0]):
+        return ""
+    r = row.iloc[0]
+    return (
+        f" Within a variant, a run's mean final distance to the goal and its short-term risk have Spearman rho "
+        f"{fmt(r['rho'], 2)} (Holm p = {pvalue(r['p_holm'])} over the predictors, {int(r['n_runs'])} runs)."
+    )
+
+
+def _arms(variants: Sequence[str]) -> str:
+    """The arms an account waits for: named when few, counted when many."""
+    return _names(variants) if len(variants) <= 3 else f"{number_word(len(variants))} arms"
+
+
+def mechanism_finding(tables: Mapping[str, pd.DataFrame]) -> list[str]:
+    """One finding on how the oscillation arises: each account's verdict over the mechanism arms (margin,
+    coverage, objective), the primary family's tests, the margin predictor, what five or ten seeds cannot show,
+    and what is still open (the arms an account that is not contradicted waits for, or the accounts the runs do
+    not separate). Nothing when the design has no mechanism arms or none has runs."""
+    arms = tables.get("mechanism_arms", pd.DataFrame())
+    if arms.empty or not (arms["n_runs"] > 0).any():
+        return []
+    verdicts = _account_verdicts(arms)
+    words = [
+        select("account", v).format(account=a, gloss=ACCOUNT_GLOSS.get(a, a), verdict=v)
+        for a, (v, _) in verdicts.items()
+    ]
+    open_items = []
+    for a, (v, waiting) in verdicts.items():
+        if v == mech.CONTRADICTED:
+            continue  # a contradiction stands whatever the arms still to run show
+        if waiting:
+            open_items.append(f"the {a} account waits for {_arms(waiting)}")
+        elif v == mech.NOT_SEPARATED:
+            open_items.append(f"the {a} account needs more runs of the contrasts that left it unclear")
+        elif v == mech.NOT_JUDGED:
+            open_items.append(f"the {a} account is judged by the thresholds and predictors, not by an arm")
+    return [
+        select("mechanism", "other").format(
+            verdicts="; ".join(words),
+            primary=_primary_clause(tables.get("primary", pd.DataFrame(columns=["verdict"]))),
+            margin=_margin_clause(tables.get("mechanism_predictors", pd.DataFrame(columns=["predictor", "scope"]))),
+            small=prim.SMALL_EFFECTS,
+            open=listing(open_items) + "." if open_items else "nothing: every account has its verdict.",
+        )
+    ]
+
+
 def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int, margin: float = cmp.EQUIVALENCE_MARGIN) -> list[str]:
     """The findings, in order: what lowers the oscillation, what does not, the other implementation, the paper's
-    hypotheses, the paper's other claims. ``tables``: the result tables (screen, oscillation_aggregate,
-    comparisons, claims) of :func:`study.analysis.analyze.analyze`; ``margin``: the design's equivalence margin of
-    the short-term risk (``Results.margin``)."""
+    hypotheses, how the oscillation arises (the mechanism accounts), the paper's other claims. ``tables``: the
+    result tables (screen, oscillation_aggregate, comparisons, claims, and the mechanism's arms, primary and
+    predictors tables where the design has them) of :func:`study.analysis.analyze.analyze`; ``margin``: the
+    design's equivalence margin of the short-term risk (``Results.margin``)."""
     agg = tables["oscillation_aggregate"]
     base = agg[(agg["variant"] == BASE_VARIANT) & (agg["segment"] == "window") & (agg["metric"] == "short_term_risk")]
     core_risk = float(base["value"].iloc[0]) if len(base) else float("nan")
@@ -328,5 +445,6 @@ def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int, margin: float = c
     out = oscillation_findings(screen, core_risk, n_seeds, margin) if len(screen) else []
     out += implementation_finding(screen, core_risk) if len(screen) else []
     out += hypotheses_finding(tables["comparisons"]) if len(tables["comparisons"]) else []
+    out += mechanism_finding(tables)
     out += claims_finding(tables["claims"])
     return out
