@@ -14,8 +14,9 @@ import synthetic as sy
 from study import design as design_mod
 from study import stages
 from study.analysis import datadict
+from study.analysis import inference as inf
 from study.analysis.markdown import parse_tables
-from study.analysis.report import heading_slug, publish_readme, write_report
+from study.analysis.report import heading_slug, publish_readme, screen_smallest_p, write_report
 from study.analysis.tables import StudyIncomplete, check_run, expected_run, load_study
 
 VARIANTS = ("core", "large_buffer", "fixed_alpha")
@@ -470,3 +471,14 @@ def test_a_report_of_the_2x2_alone_tests_it_and_names_what_waits(tmp_path, monke
     assert figure.startswith("![") and figure.rstrip().endswith("figures/curves.png)")
     headline = [ln for ln in readme.split("<!-- headline:start -->", 1)[1].splitlines() if ln.startswith("| ")]
     assert [ln.split(" | ")[0].removeprefix("| ") for ln in headline[1:]] == list(CELLS)
+
+
+def test_the_screen_states_the_smallest_p_of_each_planned_run_count():
+    """Against core's ten runs, a five-seed arm and a ten-seed cell of the full design: two different floors."""
+    full = design_mod.FULL
+    core = len(full.seeds_of("core"))
+    sizes = {len(full.seeds_of(v)) for v in full.variants if v != "core"}
+    text = screen_smallest_p(full)
+    for n in sizes:
+        assert f"{inf.smallest_p(n, core, 'two-sided'):.3g} with {n} vs {core} runs" in text
+    assert len(sizes) == 2 and text.count(" vs ") == 2

@@ -44,7 +44,7 @@ from study.analysis.markdown import (
 )
 from study.analysis.stats import LAST_K, THRESHOLD
 from study.analysis.tables import StageData, StudyData, load_stage_outputs, load_study
-from study.design import Design
+from study.design import BASE_VARIANT, Design
 
 TEMPLATES = Path(__file__).with_name("templates")
 
@@ -69,6 +69,14 @@ def environment() -> jinja2.Environment:
     env.filters["table"] = views.table
     env.globals.update(figure=figure, fmt=fmt, pct=pct, listing=listing, number_word=number_word)
     return env
+
+
+def screen_smallest_p(design: Design) -> str:
+    """The smallest two-sided p-value the screen's exact tests can give, per planned run count of a variant and
+    of core ('0.000333 with 5 vs 10 runs and 1.08e-05 with 10 vs 10 runs')."""
+    core = len(design.seeds_of(BASE_VARIANT))
+    pairs = sorted({(len(design.seeds_of(v)), core) for v in design.variants if v != BASE_VARIANT}) or [(core, core)]
+    return listing([f"{pvalue(inf.smallest_p(n, m, 'two-sided'))} with {n} vs {m} runs" for n, m in pairs])
 
 
 def context(design: Design, data: StudyData, stage: StageData, res: Results, reps: int) -> dict[str, Any]:
@@ -108,7 +116,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "seed_sentence": cl.SEED_SENTENCE,
         "has_results": bool(res.variants),
         "smooth": SMOOTH,
-        "min_p_two": pvalue(inf.smallest_p(len(design.seeds), len(design.seeds), "two-sided")),
+        "min_p_screen": screen_smallest_p(design),
         "n_test": n_test,
         "se_09": f"{100 * math.sqrt(THRESHOLD * (1 - THRESHOLD) / n_test):.0f}" if n_test else "n/a",
         "post_range": _post_range(res),

@@ -788,6 +788,5 @@ def statistics_context(res: Results, design: design_mod.Design) -> dict[str, Any
         "margins_version": rules.margins_from_version,
         "weak_checks": weak_checks(res),
         "margin_account": margin_context(res),
-        "min_p_2v5": pvalue(inf.smallest_p(2, 5, "two-sided")),
         "h3_text": H3_TEXT,
     }
