@@ -102,8 +102,8 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def counts(table: pd.DataFrame) -> dict[str, dict[str, object]]:
-    """Per check present: ``variants`` (how many), ``equal`` (how many have every file equal), ``cpus`` and
-    ``pinned`` (the distinct values of those columns, sorted)."""
+    """Per check present: ``variants`` (how many), ``equal`` (how many have every file equal), ``cpus``,
+    ``pinned`` and ``versions`` (the distinct values of the columns cpu, pinned and code_version, sorted)."""
     out: dict[str, dict[str, object]] = {}
     for check in CHECKS:
         g = table[table["check"] == check]
