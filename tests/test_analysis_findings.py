@@ -258,3 +258,29 @@ def test_the_mechanism_finding_waits_for_the_first_arm_run():
     (text,) = fi.mechanism_finding({"mechanism_arms": every})
     assert "coverage account (narrow replay data) is supported;" in text
     assert text.split("Still open: ")[1].startswith("nothing")
+
+
+def test_an_account_whose_arms_did_not_converge_is_not_measured_and_says_what_would_decide_it():
+    t = {
+        "mechanism_arms": pd.DataFrame(
+            [
+                {
+                    "account": "margin",
+                    "variant": "reward_25mm",
+                    "outcome": "not measured",
+                    "n_runs": 0,
+                    "verdict": "not measured",
+                },
+                {
+                    "account": "coverage",
+                    "variant": "wide_collect",
+                    "outcome": "agrees",
+                    "n_runs": 10,
+                    "verdict": "supported",
+                },
+            ]
+        )
+    }
+    (text,) = fi.mechanism_finding(t)
+    assert "the margin account (a small distance margin under the 5 cm threshold) is not measured" in text
+    assert "margin account needs an arm that converges (`reward_25mm` did not)" in text.split("Still open: ")[1]

@@ -196,6 +196,27 @@ def test_a_2x2_with_the_objective_account_built_in_and_one_that_cannot_tell():
     assert (waiting.loc[waiting["account"] == "coverage", "verdict"] == mech.WAITING).all()
 
 
+def test_an_arm_whose_runs_are_in_but_did_not_converge_is_not_measured_rather_than_waiting():
+    """A contrast with every run in but fewer than two converged on a side judges nothing; an account with only
+    such contrasts is 'not measured', and one with others is judged on those."""
+    jitter = np.array([0.0, 0.002, -0.002, 0.001, -0.001])
+    o = cells_table({"core": 0.30 + jitter, "wide_collect": 0.05 + jitter, "reward_25mm": np.full(5, np.nan)})
+    o.loc[o["variant"] == "reward_25mm", "n_points"] = 0  # none reached the threshold by the window's start
+    predictions = {
+        ("wide_collect", "core"): {"margin": "follows margin", "coverage": "lower", "objective": "same"},
+        ("reward_25mm", "core"): {"margin": "lower", "coverage": "lower", "objective": "same"},
+    }
+    contrasts = [("wide_collect", "core"), ("reward_25mm", "core")]
+    acc = mech.accounts_2x2(o, predictions, 200, seed("acc"), 0.05, contrasts)
+    outcome = acc.set_index(["account", "variant"])["outcome"]
+    verdict = acc.groupby("account")["verdict"].first()
+    assert outcome["margin", "reward_25mm"] == outcome["coverage", "reward_25mm"] == mech.NOT_MEASURED
+    assert verdict["margin"] == mech.NOT_MEASURED
+    assert verdict["coverage"] == mech.SUPPORTED and verdict["objective"] == mech.CONTRADICTED
+    missing = mech.accounts_2x2(o[o["variant"] != "reward_25mm"], predictions, 200, seed("acc"), 0.05, contrasts)
+    assert (missing.loc[missing["account"] == "margin", "verdict"] == mech.WAITING).all()
+
+
 def test_stratified_permutation_is_exact_against_brute_force():
     rng = np.random.default_rng(3)
     strata = [(rng.normal(1, 1, 3), rng.normal(0, 1, 3)), (rng.normal(0.5, 1, 4), rng.normal(0, 1, 2))]

@@ -132,6 +132,9 @@ TEMPLATES: dict[str, dict[str, str]] = {
             "the {account} account ({gloss}) is not separated by the arms run so far and waits for the others"
         ),
         mech.NOT_JUDGED: "the {account} account ({gloss}) is not judged by the arm contrasts",
+        mech.NOT_MEASURED: (
+            "the {account} account ({gloss}) is not measured: too few runs of its arms converged to have an oscillation"
+        ),
         "other": "the {account} account ({gloss}): {verdict}",
     },
     "claims": {
@@ -344,19 +347,21 @@ ACCOUNT_GLOSS = {
 """Each mechanism account in a few plain words, for the finding."""
 
 
-def _account_verdicts(arms: pd.DataFrame) -> dict[str, tuple[str, list[str]]]:
+def _account_verdicts(arms: pd.DataFrame) -> dict[str, tuple[str, list[str], list[str]]]:
     """Per account of the arm contrasts (``mechanism_arms``): its verdict (the rule's own once every arm it
-    judges is in) and the arms of its judged contrasts that still have no runs. An account waiting for runs
-    gets ``waiting+<verdict of the arms in>`` when some are in: ``supported`` when all of those agree."""
+    judges is in), the arms of its judged contrasts that still have no runs, and those whose runs are in but too
+    few converged (not measured). An account waiting for runs gets ``waiting+<verdict of the arms in>`` when some
+    are measured: ``supported`` when all of those agree."""
     out = {}
     for account, g in arms.groupby("account", sort=False):
         verdict = str(g["verdict"].iloc[0])
         judged = g[g["outcome"] != mech.NOT_JUDGED]
         waiting = judged.loc[judged["outcome"] == mech.WAITING, "variant"].astype(str).tolist()
-        done = judged[judged["outcome"] != mech.WAITING]
+        unmeasured = judged.loc[judged["outcome"] == mech.NOT_MEASURED, "variant"].astype(str).tolist()
+        done = judged[~judged["outcome"].isin([mech.WAITING, mech.NOT_MEASURED])]
         if verdict == mech.WAITING and len(done):
             verdict += "+" + (mech.SUPPORTED if set(done["outcome"]) == {"agrees"} else mech.NOT_SEPARATED)
-        out[str(account)] = (verdict, waiting)
+        out[str(account)] = (verdict, waiting, unmeasured)
     return out
 
 
@@ -407,14 +412,19 @@ def mechanism_finding(tables: Mapping[str, pd.DataFrame]) -> list[str]:
     verdicts = _account_verdicts(arms)
     words = [
         select("account", v).format(account=a, gloss=ACCOUNT_GLOSS.get(a, a), verdict=v)
-        for a, (v, _) in verdicts.items()
+        for a, (v, _, _) in verdicts.items()
     ]
     open_items = []
-    for a, (v, waiting) in verdicts.items():
+    for a, (v, waiting, unmeasured) in verdicts.items():
         if v == mech.CONTRADICTED:
             continue  # a contradiction stands whatever the arms still to run show
         if waiting:
             open_items.append(f"the {a} account waits for {_arms(waiting)}")
+        elif v == mech.NOT_MEASURED:
+            open_items.append(
+                f"the {a} account needs an arm that converges ({_arms(unmeasured)} did not) or the thresholds and "
+                "predictors"
+            )
         elif v == mech.NOT_SEPARATED:
             open_items.append(f"the {a} account needs more runs of the contrasts that left it unclear")
         elif v == mech.NOT_JUDGED:

@@ -150,10 +150,14 @@ ACCOUNT_RULE = (
     "agrees when the contrast is equivalent to no change (TOST, p < 0.05 after Holm) and is against when the "
     "two-sided test gives p < 0.05 after Holm and the interval excludes 0. An account is *contradicted* when "
     "any contrast is against it, *supported* when every contrast agrees, and *not separated* otherwise "
-    "(the runs cannot tell). 'follows margin' predictions are judged by the predictor table, not here"
+    "(the runs cannot tell). A contrast whose runs are all in but with fewer than two converged runs on a side "
+    "has no short-term risk to compare: it is *not measured* and judges nothing, and an account with only such "
+    "contrasts is not measured. 'follows margin' predictions are judged by the predictor table, not here"
 )
 SUPPORTED, CONTRADICTED, NOT_SEPARATED, NOT_JUDGED = "supported", "contradicted", "not separated", "not judged here"
 WAITING = "waiting for runs"
+NOT_MEASURED = "not measured"
+"""A contrast whose runs are in but leave fewer than two converged runs on a side, and an account with only such."""
 
 # -- the dose-responses -------------------------------------------------------------------------------------------
 DOSE_FAMILIES: dict[str, tuple[str, ...]] = {
@@ -271,6 +275,11 @@ def read_instruments(run_dirs: Mapping[tuple[str, int], Path]) -> Instruments:
 def _window_values(osc_per_run: pd.DataFrame, variant: str, metric: str = "short_term_risk") -> np.ndarray:
     d = osc_per_run[(osc_per_run["variant"] == variant) & (osc_per_run["segment"] == osc.PRIMARY_SEGMENT)]
     return d[metric].to_numpy(float)
+
+
+def _runs_in(osc_per_run: pd.DataFrame, variant: str) -> int:
+    """How many runs of ``variant`` the oscillation table has, converged or not."""
+    return int(((osc_per_run["variant"] == variant) & (osc_per_run["segment"] == osc.PRIMARY_SEGMENT)).sum())
 
 
 def converged_runs(osc_per_run: pd.DataFrame) -> set[tuple[str, int]]:
@@ -460,7 +469,8 @@ def accounts_2x2(
     """Per account and arm contrast (variant minus baseline, ``metric`` over the common window): the declared
     prediction, the observed difference with its interval and tests, the contrast's outcome and the account's
     verdict by :data:`ACCOUNT_RULE`. ``predictions``: :func:`declared_predictions`. Columns
-    :data:`ACCOUNT_COLUMNS`; a contrast without runs on both sides gives the verdict :data:`WAITING`."""
+    :data:`ACCOUNT_COLUMNS`; a contrast without runs on both sides gives the outcome :data:`WAITING`, one whose
+    runs are in with fewer than two converged on a side :data:`NOT_MEASURED`."""
     tests, values = {}, {}
     for v, b in contrasts:
         x, y = _window_values(osc_per_run, v, metric), _window_values(osc_per_run, b, metric)
@@ -512,7 +522,8 @@ def accounts_2x2(
                 r["outcome"] = NOT_JUDGED
                 continue
             if min(t.n, t.m) < 2:
-                r["outcome"] = WAITING
+                present = min(_runs_in(osc_per_run, r["variant"]), _runs_in(osc_per_run, r["baseline"]))
+                r["outcome"] = NOT_MEASURED if present >= 2 else WAITING
             else:
                 lo, hi = t.ci_low, t.ci_high
                 below, above = hi < 0, lo > 0
@@ -526,13 +537,16 @@ def accounts_2x2(
                     against = r["p_against_holm"] < LEVEL and (other if wrong_side else True)
                 r["outcome"] = "against" if against else ("agrees" if agree else "unclear")
             outcomes.append(r["outcome"])
-        if not outcomes:
+        measured = [o for o in outcomes if o != NOT_MEASURED]
+        if outcomes and not measured:
+            verdict = NOT_MEASURED
+        elif not outcomes:
             verdict = NOT_JUDGED
-        elif "against" in outcomes:
+        elif "against" in measured:
             verdict = CONTRADICTED
-        elif WAITING in outcomes:
+        elif WAITING in measured:
             verdict = WAITING
-        elif all(o == "agrees" for o in outcomes):
+        elif all(o == "agrees" for o in measured):
             verdict = SUPPORTED
         else:
             verdict = NOT_SEPARATED
