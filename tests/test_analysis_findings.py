@@ -283,4 +283,7 @@ def test_an_account_whose_arms_did_not_converge_is_not_measured_and_says_what_wo
     }
     (text,) = fi.mechanism_finding(t)
     assert "the margin account (a small distance margin under the 5 cm threshold) is not measured" in text
-    assert "margin account needs an arm that converges (`reward_25mm` did not)" in text.split("Still open: ")[1]
+    assert (
+        "margin account is left to the thresholds and predictors, as its arm (`reward_25mm`) did not converge"
+        in (text.split("Still open: ")[1])
+    )

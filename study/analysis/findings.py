@@ -422,8 +422,8 @@ def mechanism_finding(tables: Mapping[str, pd.DataFrame]) -> list[str]:
             open_items.append(f"the {a} account waits for {_arms(waiting)}")
         elif v == mech.NOT_MEASURED:
             open_items.append(
-                f"the {a} account needs an arm that converges ({_arms(unmeasured)} did not) or the thresholds and "
-                "predictors"
+                f"the {a} account is left to the thresholds and predictors, as its "
+                f"{_plural(len(unmeasured), 'arm', 'arms')} ({_arms(unmeasured)}) did not converge"
             )
         elif v == mech.NOT_SEPARATED:
             open_items.append(f"the {a} account needs more runs of the contrasts that left it unclear")
