@@ -156,8 +156,9 @@ ACCOUNT_RULE = (
 )
 SUPPORTED, CONTRADICTED, NOT_SEPARATED, NOT_JUDGED = "supported", "contradicted", "not separated", "not judged here"
 WAITING = "waiting for runs"
-NOT_MEASURED = "not measured"
-"""A contrast whose runs are in but leave fewer than two converged runs on a side, and an account with only such."""
+NOT_MEASURED = cmp.NOT_MEASURED
+"""A contrast whose runs are in but leave fewer than two converged runs on a side, and an account with only such
+(the screen's label for a variant with too few converged runs)."""
 
 # -- the dose-responses -------------------------------------------------------------------------------------------
 DOSE_FAMILIES: dict[str, tuple[str, ...]] = {
@@ -275,11 +276,6 @@ def read_instruments(run_dirs: Mapping[tuple[str, int], Path]) -> Instruments:
 def _window_values(osc_per_run: pd.DataFrame, variant: str, metric: str = "short_term_risk") -> np.ndarray:
     d = osc_per_run[(osc_per_run["variant"] == variant) & (osc_per_run["segment"] == osc.PRIMARY_SEGMENT)]
     return d[metric].to_numpy(float)
-
-
-def _runs_in(osc_per_run: pd.DataFrame, variant: str) -> int:
-    """How many runs of ``variant`` the oscillation table has, converged or not."""
-    return int(((osc_per_run["variant"] == variant) & (osc_per_run["segment"] == osc.PRIMARY_SEGMENT)).sum())
 
 
 def converged_runs(osc_per_run: pd.DataFrame) -> set[tuple[str, int]]:
@@ -522,7 +518,7 @@ def accounts_2x2(
                 r["outcome"] = NOT_JUDGED
                 continue
             if min(t.n, t.m) < 2:
-                present = min(_runs_in(osc_per_run, r["variant"]), _runs_in(osc_per_run, r["baseline"]))
+                present = min(map(len, values[(r["variant"], r["baseline"])]))  # runs in, converged or not (NaN)
                 r["outcome"] = NOT_MEASURED if present >= 2 else WAITING
             else:
                 lo, hi = t.ci_low, t.ci_high
