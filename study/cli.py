@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import typing
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -252,6 +255,21 @@ INTERRUPTED = (
 )
 
 
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (``kill <pid>``) stops the block as Ctrl-C does: the running jobs end, finished runs are kept and the
+    study log's row says interrupted. Without it a SIGTERM ends this process alone and its jobs train on."""
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     from study import schedule
 
@@ -261,7 +279,8 @@ def cmd_study(args: argparse.Namespace) -> int:
         print(schedule.describe_dry_run(d, schedule.plan(d), group))
         return 0
     try:
-        result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress, group=args.group)
+        with sigterm_as_interrupt():
+            result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress, group=args.group)
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return 130
@@ -290,9 +309,10 @@ def cmd_ablation(args: argparse.Namespace) -> int:
         print(schedule.describe_dry_run(d, states, group, ablation=args.variant))
         return 0
     try:
-        result = schedule.run_ablation(
-            d, args.variant, args.jobs, args.executor, progress=not args.no_progress, group=args.group
-        )
+        with sigterm_as_interrupt():
+            result = schedule.run_ablation(
+                d, args.variant, args.jobs, args.executor, progress=not args.no_progress, group=args.group
+            )
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return 130

@@ -9,6 +9,7 @@ other jobs still run. A cluster executor (:mod:`study.ray_executor`) implements 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing
 import os
 import sys
@@ -20,6 +21,8 @@ from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Literal, Protocol
+
+import psutil
 
 
 @dataclass(frozen=True)
@@ -130,7 +133,9 @@ class LocalExecutor:
     """Jobs in parallel on this machine, at most ``workers`` at a time, each in its own process.
 
     A job is submitted only when a worker is free, so "started" means running, not queued. Each job's
-    notebook runs in its own kernel process; the pool's process only drives it.
+    notebook runs in its own kernel process; the pool's process only drives it. When :meth:`run` is
+    interrupted (Ctrl-C, or SIGTERM through the CLI), the running jobs are ended with their kernels
+    (:func:`_end_processes`) before the interrupt goes on: nothing keeps training behind a stopped study.
     """
 
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
@@ -169,11 +174,39 @@ class LocalExecutor:
                         result = JobResult(job, False, 0.0, f"{type(e).__name__}: {e}")
                     results[i] = result
                     emit(Event("finished", job, result))
+        except BaseException:  # Ctrl-C, SIGTERM: end the jobs now rather than wait for them to finish
+            _end_processes(_job_processes(pool))
+            raise
         finally:
             for fut in running:
                 fut.cancel()
             pool.shutdown(wait=True, cancel_futures=True)
         return [results[i] for i in range(len(jobs))]
+
+
+def _job_processes(pool: cf.ProcessPoolExecutor) -> list[psutil.Process]:
+    """The pool's worker processes and everything they started (papermill's kernels); not the pool's resource
+    tracker, which outlives the pool. The executor keeps its workers in ``_processes`` (pid -> process)."""
+    procs = []
+    for pid in list(pool._processes or {}):
+        with contextlib.suppress(psutil.NoSuchProcess):
+            worker = psutil.Process(pid)
+            procs += [worker, *worker.children(recursive=True)]
+    return procs
+
+
+def _end_processes(procs: Sequence[psutil.Process], grace_s: float = 10.0) -> None:
+    """SIGTERM to each of ``procs`` (pool workers and their notebooks' kernels), then SIGKILL to any still alive
+    after ``grace_s``. A kernel runs in a session of its own, so a terminal's Ctrl-C never reaches it; a run it
+    leaves part-way resumes from its last checkpoint (every write is atomic)."""
+    for p in procs:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.terminate()
+    _, alive = psutil.wait_procs(procs, timeout=grace_s)
+    for p in alive:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.kill()
+    psutil.wait_procs(alive, timeout=grace_s)
 
 
 EXECUTORS = ("local", "ray")

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
+import sys
 import time
 
+import psutil
 import pytest
 
 from study import design, schedule
@@ -155,6 +159,61 @@ def test_local_executor_survives_a_dead_worker(tmp_path):
     results = LocalExecutor(1, target=_target).run(_jobs(tmp_path, 3, die=True))
     assert [r.ok for r in results] == [True, False, True]
     assert "worker process died" in results[1].error
+
+
+_SLEEPER = """
+import os, subprocess, sys, time
+
+def target(job):
+    # a worker that starts a process in a session of its own, as papermill starts a notebook's kernel
+    kernel = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)"], start_new_session=True)
+    (job.log.parent / "kernel.pid").write_text(str(kernel.pid))
+    time.sleep(300)
+"""
+
+_STOPPED_STUDY = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from pathlib import Path
+import sleeper
+from study.cli import sigterm_as_interrupt
+from study.executors import Job, LocalExecutor
+
+tmp = Path(sys.argv[1])
+jobs = [Job("j", "train", {}, tmp / "j.ipynb", tmp / "j.log")]
+try:
+    with sigterm_as_interrupt():
+        LocalExecutor(1, target=sleeper.target).run(jobs)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stopped_executor_ends_its_jobs_and_their_kernels(tmp_path, sig):
+    """The signal reaches the study's process alone (``kill <pid>``, a job scheduler): it still returns within
+    seconds, not when the running job would have finished, and the job's kernel does not train on."""
+    (tmp_path / "sleeper.py").write_text(_SLEEPER)
+    study = psutil.Popen([sys.executable, "-c", _STOPPED_STUDY, str(tmp_path)])
+    pid_file = tmp_path / "kernel.pid"
+    try:
+        deadline = time.monotonic() + 120
+        while not pid_file.exists() and time.monotonic() < deadline and study.poll() is None:
+            time.sleep(0.2)
+        assert pid_file.exists(), "the job never started"
+        kernel = psutil.Process(int(pid_file.read_text()))
+        assert kernel.is_running()
+        study.send_signal(sig)
+        assert study.wait(timeout=60) == 130  # a job of 300 s: returning at all shows it was ended, not awaited
+        with contextlib.suppress(psutil.NoSuchProcess):  # gone, or a zombie waiting for init to reap it
+            assert kernel.status() == psutil.STATUS_ZOMBIE
+    finally:  # a failing check leaves nothing behind
+        with contextlib.suppress(psutil.NoSuchProcess):
+            for p in [*study.children(recursive=True), study]:
+                p.kill()
+        if pid_file.exists():
+            with contextlib.suppress(psutil.NoSuchProcess):
+                psutil.Process(int(pid_file.read_text())).kill()
 
 
 def test_make_executor():
