@@ -293,6 +293,12 @@ class Design:
         return self.results_root / "version"
 
     @property
+    def previous_dir(self) -> Path:
+        """The previous study's verdict tables, copied from its report's ``data/`` at ``previous_report``
+        (:data:`study.analysis.previous.FILES`)."""
+        return self.results_root / "previous"
+
+    @property
     def checkpoints_dir(self) -> Path:
         return CACHE_ROOT / "checkpoints" / self.name
 

@@ -46,6 +46,7 @@ TIERS: dict[str, str] = {
     "test_analysis_figures": UNIT,
     "test_analysis_findings": UNIT,
     "test_analysis_primary": UNIT,
+    "test_analysis_previous": UNIT,
     # the documentation's links and tables
     "test_docs": UNIT,
     # unit-level claims too costly for the fast tier: five lockstep agents checked update by update (tens of

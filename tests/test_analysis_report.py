@@ -41,8 +41,23 @@ def study(tmp_path_factory):
         mp.setattr(design_mod, "ABLATIONS_DIR", sy.write_ablations(tmp / "ablations"))
         d = sy.synthetic_design(tmp, variants=VARIANTS, seeds=SEEDS)
         sy.write_study(d, skip=(MISSING,))
+        write_previous(d)
         report = write_report(d, allow_partial=True, reps=50)
     yield d, report
+
+
+def write_previous(d: design_mod.Design) -> None:
+    """The previous study's tables: claim 3 (oscillation) with the opposite verdict, a screen row of a variant
+    with runs and one of a variant this study has none of yet."""
+    claims = {"claim": "3", "text": "Success oscillates late in training (core).", "value": 1.0, "ci_low": None}
+    screen = {"segment": "window", "baseline": "core", "n_runs": 5, "n_runs_baseline": 5, "difference": -0.1}
+    d.previous_dir.mkdir(parents=True)
+    pd.DataFrame([claims | {"ci_high": None, "verdict": "previous verdict"}]).to_csv(
+        d.previous_dir / "claims.csv", index=False
+    )
+    rows = [screen | {"variant": "large_buffer", "effect": "higher"}, screen | {"variant": "per", "effect": "lower"}]
+    cols = ["ci_low", "ci_high", "p_two_sided", "p_adjusted"]
+    pd.DataFrame(rows).assign(**dict.fromkeys(cols, 0.5)).to_csv(d.previous_dir / "screen.csv", index=False)
 
 
 @pytest.fixture
@@ -83,6 +98,7 @@ def test_sections_in_order_summary_first_and_an_appendix(study):
         "## Hypotheses",
         "## The mechanism: margin, coverage or objective",
         "## The paper's claims",
+        "## Against the previous study",
         "## Appendix",
     ]
     appendix = text[text.index("## Appendix") :]
@@ -120,6 +136,18 @@ def test_the_report_opens_with_its_contents_and_findings(study):
             assert heading_slug(line.lstrip("#").strip(), {}) in anchors, f"{line} is not in the contents"
     findings = top[top.index("## Findings") :]
     assert 3 <= findings.count("\n- ") <= 5
+
+
+def test_the_previous_study_section_names_each_changed_verdict(study):
+    d, _ = study
+    text = (d.report_dir / "REPORT.md").read_text()
+    section = text.split("## Against the previous study", 1)[1].split("\n## ", 1)[0]
+    assert "| claim 3 | previous verdict |" in section and "| `large_buffer` vs `core` | higher |" in section
+    assert "Waiting for runs: `per` vs `core`." in section
+    t = pd.read_csv(d.report_dir / "data" / "previous_verdicts.csv")
+    assert list(t["item"]) == ["`large_buffer` vs `core`", "`per` vs `core`", "claim 3"]
+    assert list(t["status"]) == ["compared", "waiting for runs", "compared"]
+    assert "**Against the previous study.** Of its 3 headline verdicts, two are compared here" in text
 
 
 def test_runs_without_a_shipped_policy_are_not_shown(study):
@@ -331,6 +359,7 @@ def test_the_committed_report_builds_from_files_only(tmp_path):
         "bench_floor.json",
         "study_log.csv",
         "version",
+        "previous",
     ):
         if (full.results_root / name).exists():
             (root / name).symlink_to(full.results_root / name)

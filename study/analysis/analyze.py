@@ -15,7 +15,7 @@ import pandas as pd
 from study import schema
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import compute, margin, mechanism, noise, version
+from study.analysis import compute, margin, mechanism, noise, previous, version
 from study.analysis import events as ev_mod
 from study.analysis import implementation as impl
 from study.analysis import oscillation as osc
@@ -285,6 +285,8 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     t["implementations"] = impl.implementation_table(per_run, o, data.variants, reps, seed("implementations"))
     t["compute"] = compute.compute_table(design, data.runs)
     t["version_check"] = version.version_table(design)
+    now = {name: t[name] for name in previous.FILES}
+    t["previous_verdicts"] = previous.verdict_changes(previous.previous_tables(design), now)
     n = len(design.seeds)
     if n >= 2:
         res.bootstrap_coverage = bootstrap_coverage(n, np.random.default_rng(random_state + 1))

@@ -58,6 +58,8 @@ MANIPULATION_RULE = (
     "*untested*."
 )
 NOT_IN_STUDY = "not in this study yet"
+NO_RUNS_YET = "no usable runs yet"
+"""The status of a comparison or factorial row whose variants are in the design but one has no usable run."""
 DIAGNOSTIC_NAMES = schema.diagnostic_names()
 """A train.csv diagnostic's name in the text: the ``phrase`` of its column in :mod:`study.schema`."""
 
@@ -219,7 +221,7 @@ def evaluate_comparisons(
         if c.also_moves:
             untested = f"also moves {c.also_moves}"
         elif empty:
-            untested = f"no usable runs yet: {', '.join(empty)}"
+            untested = f"{NO_RUNS_YET}: {', '.join(empty)}"
         elif failed:
             untested = f"manipulation check fails ({', '.join(failed)})"
         for segment in TESTED_SEGMENTS:
@@ -232,7 +234,7 @@ def evaluate_comparisons(
                 rows.append(
                     base
                     | {
-                        "status": "no usable runs yet" if empty else "tested",
+                        "status": NO_RUNS_YET if empty else "tested",
                         "segment": segment,
                         "metric": metric,
                         "primary": segment == PRIMARY_SEGMENT and metric == PRIMARY_METRIC,
@@ -452,7 +454,7 @@ def factorial_table(
             if absent:
                 status = f"{NOT_IN_STUDY}: {', '.join(absent)}"
             elif empty:
-                status = f"no usable runs yet: {', '.join(empty)}"
+                status = f"{NO_RUNS_YET}: {', '.join(empty)}"
             else:
                 status = "tested"
 

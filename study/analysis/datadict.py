@@ -53,8 +53,8 @@ def write_readme(path: Path, written: list[str]) -> None:
         "# Data dictionary",
         "",
         "Every file here is rebuilt from `results/` (the run folders `runs/**`, `study_log.csv`, `bench_floor.json`, "
-        "the version checks `version/*.csv` and the stages' `fresh_goals.csv`, `rollouts/`, `reachability.csv`) by "
-        "`python -m study report` (code: `study/analysis/`).",
+        "the version checks `version/*.csv`, the previous study's verdict tables `previous/*.csv` and the stages' "
+        "`fresh_goals.csv`, `rollouts/`, `reachability.csv`) by `python -m study report` (code: `study/analysis/`).",
         "Empty cells are missing values (not computable: e.g. an interval from fewer than two runs).",
         "Success rates are fractions in [0, 1]; 'points' in the text are percentage points.",
         "",

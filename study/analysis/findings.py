@@ -18,6 +18,7 @@ from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
 from study.analysis import mechanism as mech
+from study.analysis import previous as prev
 from study.analysis import primary as prim
 from study.analysis.implementation import IMPLEMENTATION_VARIANT
 from study.analysis.markdown import finite, fmt, listing, number_word, pvalue, signed_ci
@@ -339,6 +340,28 @@ def claims_finding(claims: pd.DataFrame) -> list[str]:
     ]
 
 
+def previous_finding(changes: pd.DataFrame) -> list[str]:
+    """One finding on the previous study's verdicts (``previous_verdicts``): how many of its headline verdicts
+    this study has compared, which changed (then -> now) and how many wait for runs; none without that table."""
+    if changes.empty:
+        return []
+    compared = changes[changes["status"] == prev.COMPARED]
+    changed = compared[compared["changed"].astype(bool)]
+    n_wait = len(changes) - len(compared)
+    what = (
+        "none of them changed"
+        if changed.empty
+        else f"{number_word(len(changed))} changed: "
+        + listing([f"{r.item} ({r.previous_verdict} -> {r.verdict})" for r in changed.itertuples()])
+    )
+    wait = f"; {number_word(n_wait)} {'waits' if n_wait == 1 else 'wait'} for runs" if n_wait else ""
+    are = "is" if len(compared) == 1 else "are"
+    return [
+        f"**Against the previous study.** Of its {len(changes)} headline verdicts, {number_word(len(compared))} "
+        f"{are} compared here and {what}{wait} (section 'Against the previous study')."
+    ]
+
+
 ACCOUNT_GLOSS = {
     "margin": "a small distance margin under the 5 cm threshold",
     "coverage": "narrow replay data",
@@ -442,10 +465,11 @@ def mechanism_finding(tables: Mapping[str, pd.DataFrame]) -> list[str]:
 
 def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int, margin: float = cmp.EQUIVALENCE_MARGIN) -> list[str]:
     """The findings, in order: what lowers the oscillation, what does not, the other implementation, the paper's
-    hypotheses, how the oscillation arises (the mechanism accounts), the paper's other claims. ``tables``: the
-    result tables (screen, oscillation_aggregate, comparisons, claims, and the mechanism's arms, primary and
-    predictors tables where the design has them) of :func:`study.analysis.analyze.analyze`; ``margin``: the
-    design's equivalence margin of the short-term risk (``Results.margin``)."""
+    hypotheses, how the oscillation arises (the mechanism accounts), the paper's other claims, the previous study's
+    verdicts. ``tables``: the result tables (screen, oscillation_aggregate, comparisons, claims, and the
+    mechanism's arms, primary and predictors tables and previous_verdicts where the design has them) of
+    :func:`study.analysis.analyze.analyze`; ``margin``: the design's equivalence margin of the short-term risk
+    (``Results.margin``)."""
     agg = tables["oscillation_aggregate"]
     base = agg[(agg["variant"] == BASE_VARIANT) & (agg["segment"] == "window") & (agg["metric"] == "short_term_risk")]
     core_risk = float(base["value"].iloc[0]) if len(base) else float("nan")
@@ -457,4 +481,5 @@ def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int, margin: float = c
     out += hypotheses_finding(tables["comparisons"]) if len(tables["comparisons"]) else []
     out += mechanism_finding(tables)
     out += claims_finding(tables["claims"])
+    out += previous_finding(tables.get("previous_verdicts", pd.DataFrame()))
     return out

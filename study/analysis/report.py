@@ -135,6 +135,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
             "rollouts": None,
             "reach": None,
             "impl": None,
+            "previous": None,
         }
     ctx |= {
         "headline": md_table(sec.HEADLINE_HEADER, sec.headline_rows(res)),
@@ -166,6 +167,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "provenance": ap.provenance_context(design, data, res, reps),
         "has_fresh_stage": not t["fresh_goals"].empty,
         "mechanism": mech.report_context(t, data.variants, mech_fig.figure_names(t), design),
+        "previous": sec.previous_context(res, design),
     }
     return ctx
 

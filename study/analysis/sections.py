@@ -1,7 +1,7 @@
 """The report's tables and generated sentences, section by section: Markdown strings and plain values built
 from the tables of :func:`study.analysis.analyze.analyze` (the template ``templates/report.md.j2`` holds the words
-around them): the summary, results, oscillations, hypotheses and the other implementation. The claims and the
-appendix are in :mod:`study.analysis.appendix`.
+around them): the summary, results, oscillations, hypotheses, the other implementation and the previous study's
+verdicts. The claims and the appendix are in :mod:`study.analysis.appendix`.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import figures, views
 from study.analysis import inference as inf
+from study.analysis import previous as prev
 from study.analysis.analyze import Results
 from study.analysis.implementation import DIFFERENCES_DOC, known_differences
 from study.analysis.markdown import ci, fmt, listing, md_table, number_word, pct, pvalue, signed, signed_ci
@@ -789,4 +790,36 @@ def statistics_context(res: Results, design: design_mod.Design) -> dict[str, Any
         "weak_checks": weak_checks(res),
         "margin_account": margin_context(res),
         "h3_text": H3_TEXT,
+    }
+
+
+def previous_context(res: Results, design: design_mod.Design) -> dict[str, Any] | None:
+    """The section on the previous study's verdicts (:mod:`study.analysis.previous`): a line per kind of item
+    (how many compared, changed, waiting), the table of the changed ones and the items waiting for runs; None
+    when ``results/previous/`` holds none of the previous report's tables."""
+    t = res.tables.get("previous_verdicts")
+    if t is None or t.empty:
+        return None
+    names = {"hypothesis": "hypothesis comparisons", "screen": "screen rows against core", "claim": "paper claims"}
+    lines = []
+    for kind, c in prev.counts(t).items():
+        line = f"{names[kind].capitalize()}: {c['items']} in the previous report; {c['compared']} compared here"
+        line += f", {c['changed']} of them with another verdict" if c["compared"] else ""
+        lines.append(line + (f"; {c['waiting']} waiting for runs." if c["waiting"] else "."))
+    changed = t[t["changed"]]
+    cols = [
+        views.Col("item", "item"),
+        views.Col("previous verdict", "previous_verdict"),
+        views.Col("verdict here", "verdict"),
+        views.Col("previous study", "previous_measured"),
+        views.Col("this study", "measured"),
+        views.Col("what moved", "moved"),
+    ]
+    waiting = t[t["status"] == prev.WAITING]
+    return {
+        "lines": lines,
+        "changed": views.render(changed, cols) if len(changed) else "",
+        "waiting": listing(list(waiting["item"])),
+        "commit": design.previous_report,
+        "dir": design_mod.rel_path(design.previous_dir),
     }

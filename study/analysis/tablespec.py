@@ -786,6 +786,25 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "how": ("-", "how the value is computed, and from what"),
         },
     ),
+    "previous_verdicts": (
+        "This study's verdicts against the previous study's (study.analysis.previous): each headline item of the "
+        "previous report (a hypothesis comparison on the primary metric and segment, a screen row of the primary "
+        "segment, a paper claim; its tables are in results/previous/), its verdict then and now and what moved.",
+        {
+            "kind": ("-", "`hypothesis`, `screen` or `claim`"),
+            "item": ("-", "the comparison (`H1: variant vs baseline`), screen row (`variant vs core`) or claim"),
+            "status": ("-", "`compared`, or `waiting for runs` while a run it rests on is not in this study yet"),
+            "previous_verdict": ("-", "the previous report's verdict (a screen row: its effect)"),
+            "verdict": ("-", "this report's verdict; empty while waiting for runs"),
+            "changed": ("bool", "compared, and the verdict differs from the previous one"),
+            "previous_measured": (
+                "-",
+                "what the previous study measured: difference [95% CI], p, runs; a claim's value",
+            ),
+            "measured": ("-", "the same, measured by this study; empty while waiting for runs"),
+            "moved": ("-", "what differs between the two: run counts, correction, difference, adjusted p, value"),
+        },
+    ),
     "version_check": (
         "What the training-code version changes (study.analysis.version): seed-42 runs of the previous version "
         "retrained over their first episodes by `python -m study.prefix` and compared value by value with a "
