@@ -39,7 +39,8 @@ install: $(STAMP) ## create .venv from requirements.lock (done by every target t
 
 # The benchmark's extra (Stable-Baselines3, pinned in requirements-bench.lock), installed with the main lock as
 # constraints so that torch and the rest stay at their locked versions. Also what the sb3_core variant trains
-# with (study/sb3.py): `make test` installs it so that the SB3 tests run (CI runs `make test`).
+# with (study/sb3.py): `make study` and `make ablation` install it so that the design trains whole, and
+# `make test` so that the SB3 tests run (CI runs `make test`).
 BENCH_STAMP := $(VENV)/.bench-stamp
 $(BENCH_STAMP): $(STAMP) requirements-bench.lock
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-bench.lock
@@ -66,10 +67,10 @@ test-fast: $(STAMP) ## run the unit tier alone (under a minute; tiers: tests/con
 test-slow: $(STAMP) ## run the slow "it learns" test (core seed 42 reaches 0.9 within 500 episodes)
 	$(PY) -m pytest -q -m slow
 
-study: $(STAMP) ## train every missing or stale run of the design (STUDY=full|smoke), then build the report (DRY=1: the plan only)
+study: $(BENCH_STAMP) ## train every missing or stale run of the design (STUDY=full|smoke), then build the report (DRY=1: the plan only)
 	$(PY) -m study study --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG) $(DRY_ARG)
 
-ablation: $(STAMP) ## run one ablation notebook: NAME=<variant> (required) across the design's seeds, next to core
+ablation: $(BENCH_STAMP) ## run one ablation notebook: NAME=<variant> (required) across the design's seeds, next to core
 	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG) $(DRY_ARG)
 
 report: $(STAMP) ## rebuild the report from the existing runs (no training; a stage runs only where its output is missing)
