@@ -289,7 +289,7 @@ def test_dry_run_of_the_committed_study_trains_exactly_the_runs_not_committed():
 
 def test_make_ablation_without_a_name_lists_the_variants():
     res = subprocess.run(
-        ["make", "-s", "ablation", "STUDY=smoke", f"PY={sys.executable}", "STAMP=", "JOBS=1"],
+        ["make", "-s", "ablation", "STUDY=smoke", f"PY={sys.executable}", "STAMP=", "BENCH_STAMP=", "JOBS=1"],
         cwd=design.REPO_ROOT,
         capture_output=True,
         text=True,
