@@ -79,22 +79,34 @@ def test_screen_rows_and_claims():
             screen[0] | {"segment": "window_all", "effect": "higher"},  # not the primary segment
         ],
     )
-    claim = {"claim": "2", "text": "t", "verdict": "supported", "value": 280.0}
-    before_claims = frame("claims", [claim, claim | {"claim": "4", "value": 0.108, "ci_low": 0.07, "ci_high": 0.14}])
-    now_claims = frame("claims", [claim | {"value": 400.0, "verdict": "not supported"}, claim | {"claim": "4"}])
+    claim = {"claim": "2", "text": "t", "verdict": "supported", "value": 280.0, "measured": "mean over 5 seeds first"}
+    oscillates = {"claim": "3", "value": 1.0, "measured": "5 of 5 runs oscillate beyond noise"}
+    before_claims = frame(
+        "claims", [claim, claim | oscillates, claim | {"claim": "4", "value": 0.108, "ci_low": 0.07, "ci_high": 0.14}]
+    )
+    now_claims = frame(
+        "claims",
+        [
+            claim | {"value": 400.0, "verdict": "not supported", "measured": "mean over 10 seeds first"},
+            claim | oscillates | {"measured": "8 of 9 runs oscillate beyond noise"},
+            claim | {"claim": "4", "measured": "Spearman correlation: 0.11 on average"},  # states no count
+        ],
+    )
     t = previous.verdict_changes(
         {"screen": before_screen, "claims": before_claims}, {"screen": now_screen, "claims": now_claims}
     )
-    assert list(t["kind"]) == ["screen"] * 3 + ["claim"] * 2
+    assert list(t["kind"]) == ["screen"] * 3 + ["claim"] * 3
     s = t.set_index("item")
     assert s.loc["`x` vs `core`", "moved"] == "nothing measured moved" and not s.loc["`x` vs `core`", "changed"]
     assert s.loc["`y` vs `core`", "status"] == previous.WAITING  # the screen lists only variants with runs
     assert (s.loc["`z` vs `core`", "status"], s.loc["`z` vs `core`", "verdict"]) == ("compared", "not measured")
-    assert s.loc["claim 2", "changed"] and s.loc["claim 2", "moved"] == "value 280 -> 400"
+    assert s.loc["claim 2", "changed"] and s.loc["claim 2", "moved"] == "5 seeds -> 10 seeds; value 280 -> 400"
+    assert s.loc["claim 3", "moved"] == "5 runs -> 9 runs; the same value"
     assert s.loc["claim 4", "previous_measured"] == "value 0.108 [0.07, 0.14]"
+    assert s.loc["claim 4", "moved"] == "value 0.108 -> 280"  # now's text states no count: none is compared
     assert previous.counts(t) == {
         "screen": {"items": 3, "compared": 2, "changed": 0, "waiting": 1},
-        "claim": {"items": 2, "compared": 2, "changed": 1, "waiting": 0},  # claim 4: its value moved, not its verdict
+        "claim": {"items": 3, "compared": 3, "changed": 1, "waiting": 0},  # claim 4: its value moved, not its verdict
     }
 
 

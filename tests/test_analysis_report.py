@@ -49,7 +49,8 @@ def study(tmp_path_factory):
 def write_previous(d: design_mod.Design) -> None:
     """The previous study's tables: claim 3 (oscillation) with the opposite verdict, a screen row of a variant
     with runs and one of a variant this study has none of yet."""
-    claims = {"claim": "3", "text": "Success oscillates late in training (core).", "value": 1.0, "ci_low": None}
+    claims = {"claim": "3", "text": "Success oscillates late in training (core).", "measured": "2 of 2 runs oscillate"}
+    claims |= {"value": 1.0, "ci_low": None}
     screen = {"segment": "window", "baseline": "core", "n_runs": 5, "n_runs_baseline": 5, "difference": -0.1}
     d.previous_dir.mkdir(parents=True)
     pd.DataFrame([claims | {"ci_high": None, "verdict": "previous verdict"}]).to_csv(

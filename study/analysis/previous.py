@@ -13,6 +13,7 @@ while a run it rests on is not in yet; an item this study adds is not listed (it
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -63,7 +64,7 @@ _READ = {
         "segment", "variant", "baseline", "n_runs", "n_runs_baseline", "difference", "ci_low", "ci_high",
         "p_two_sided", "p_adjusted", "effect",
     ),
-    "claims": ("claim", "text", "value", "ci_low", "ci_high", "verdict"),
+    "claims": ("claim", "text", "measured", "value", "ci_low", "ci_high", "verdict"),
 }  # fmt: skip
 """The columns read from each table (every one a column of this study's table of the same name)."""
 
@@ -85,6 +86,19 @@ def _headline(name: str, df: pd.DataFrame) -> pd.DataFrame:
 def _num(x: object) -> str:
     """A claim's value in three significant digits (an episode as a whole number), 'n/a' when absent."""
     return "n/a" if pd.isna(x) else f"{float(x):.3g}"
+
+
+_CLAIM_COUNT = re.compile(r"over (?P<seeds>\d+) seeds|\d+ of (?P<runs>\d+) runs")
+"""How a claim's ``measured`` text states the runs it rests on (:mod:`study.analysis.claims` writes "... over
+``n`` seeds ..." or "``k`` of ``n`` runs ...")."""
+
+
+def _claim_count(r: pd.Series) -> str | None:
+    """The runs a claim rests on as its measured text states them ('10 seeds', '9 runs'), None when it does not."""
+    m = _CLAIM_COUNT.search(str(r["measured"]))
+    if m is None:
+        return None
+    return f"{m['seeds']} seeds" if m["seeds"] else f"{m['runs']} runs"
 
 
 def _runs(r: pd.Series) -> str:
@@ -114,7 +128,9 @@ def _moved(name: str, before: pd.Series, now: pd.Series) -> str:
     """What differs between the two studies' inputs of an item: run counts, correction, estimate, p-values."""
     if name == "claims":
         a, b = _num(before["value"]), _num(now["value"])
-        return "the same value" if a == b else f"value {a} -> {b}"
+        n_a, n_b = _claim_count(before), _claim_count(now)
+        counted = [f"{n_a} -> {n_b}"] if n_a and n_b and n_a != n_b else []
+        return "; ".join(counted + ["the same value" if a == b else f"value {a} -> {b}"])
     parts = []
     if _runs(before) != _runs(now):
         parts.append(f"runs {_runs(before)} -> {_runs(now)}")

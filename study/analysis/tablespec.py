@@ -802,7 +802,11 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                 "what the previous study measured: difference [95% CI], p, runs; a claim's value",
             ),
             "measured": ("-", "the same, measured by this study; empty while waiting for runs"),
-            "moved": ("-", "what differs between the two: run counts, correction, difference, adjusted p, value"),
+            "moved": (
+                "-",
+                "what differs between the two: run counts (a claim's as its measured text states them), correction, "
+                "difference, adjusted p, value",
+            ),
         },
     ),
     "version_check": (
