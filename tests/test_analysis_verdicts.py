@@ -9,6 +9,7 @@ import pytest
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
+from study.analysis import previous
 from study.design import Comparison, DoseResponse, Factorial
 
 CORE = [0.20, 0.25, 0.22, 0.18, 0.24]
@@ -263,6 +264,9 @@ def _final(value=0.93):
 def test_claim_final_uses_the_fixed_goals_not_five_repeats():
     good = pd.DataFrame({"variant": "core", "seed": [3, 10, 42], "final_last5": [0.92, 0.95, 0.91]})
     assert cl.claim_final(good, _final(), (3, 10, 42), eval_episodes=100)[0]["verdict"] == cl.SUPPORTED
+    assert previous._claim_count(pd.Series(cl.claim_final(good, _final(), (3, 10, 42), eval_episodes=100)[0])) == (
+        "3 seeds"
+    )
     assert cl.claim_final(good, _final(), (3, 10, 42, 800), eval_episodes=100)[0]["verdict"] == cl.INCONCLUSIVE
     # Over 100 goals the Wilson interval of 0.85 reaches 0.9 (over 5 x 100 it would not): within what 100 goals explain.
     assert cl.claim_final(good.assign(final_last5=[0.92, 0.95, 0.85]), _final(), eval_episodes=100)[0]["verdict"] == (
@@ -300,6 +304,8 @@ def test_claim_speed_mean_is_judged_by_both_readings():
         rows["2 (mean, first crossing)"]["verdict"] == cl.SUPPORTED and rows["2 (mean, first crossing)"]["value"] == 260
     )
     assert rows["2 (seed 42)"]["verdict"] == rows["2 (seed 1000)"]["verdict"] == cl.DESCRIPTIVE
+    # the previous-study section reads the seeds a claim rests on from this text: a rewording must keep them readable
+    assert previous._claim_count(pd.Series(rows["2 (mean, first crossing)"])) == "2 seeds"
     # above 0.9 at 260, then below again at the end: first crossing in time, but it does not stay
     dips = _speed([0.8, 0.95, 0.85, 0.97, 0.85])
     assert dips["2 (mean, stays above)"]["verdict"] == cl.NOT_SUPPORTED
@@ -343,6 +349,7 @@ def test_claim_oscillation_counts_runs_beyond_noise_on_the_window():
     osc = pd.DataFrame(rows)
     got = {r["claim"]: r["verdict"] for r in cl.claim_oscillation(osc, (300, 500))}
     assert got == {"3": cl.SUPPORTED, "3 (seed 10)": cl.DESCRIPTIVE}
+    assert previous._claim_count(pd.Series(cl.claim_oscillation(osc, (300, 500))[0])) == "3 runs"
     none = cl.claim_oscillation(osc.assign(flagged=False), (300, 500))[0]
     assert none["verdict"] == cl.NOT_SUPPORTED
 
