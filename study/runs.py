@@ -136,6 +136,21 @@ def run_lock(folder: Path, lock_dir: Path) -> Iterator[None]:
         os.close(fd)  # closing the descriptor releases the lock
 
 
+@contextmanager
+def folder_lock(folder: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on the directory ``folder`` (waiting for it), for a read-modify-write of a file
+    in it that several processes update: two ablations, one per core, each rewriting its row of the study log.
+    The lock is on the directory, not the file, because an atomic write replaces the file."""
+    import fcntl
+
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
 def file_mode() -> int:
     """The mode a plain ``open(path, "w")`` gives a new file: 0o666 less the process's umask."""
     mask = os.umask(0o022)

@@ -28,7 +28,7 @@ from study import design as design_mod
 from study.config import TRAINING_CODE_VERSION, ConfigError, RunConfig, load_config
 from study.design import Design
 from study.executors import EXECUTORS, Event, Executor, Job, JobResult, LocalExecutor, run_job
-from study.runs import RunFolder, RunResult, atomic_write_bytes, csv_bytes, machine
+from study.runs import RunFolder, RunResult, atomic_write_bytes, csv_bytes, folder_lock, machine
 
 Status = Literal["done", "missing", "incomplete", "stale"]
 RUN_FILES = ("run.json", "evals.csv", "train.csv", "actor.safetensors", "train.ipynb")
@@ -605,14 +605,15 @@ class InvocationLog:
         import pandas as pd
 
         path = self.d.study_log
-        rows = pd.read_csv(path, keep_default_na=False).to_dict("records") if path.exists() else []
-        if self.index is None:
-            self.index = len(rows)
-            rows.append(self.row)
-        else:
-            rows[self.index] = self.row
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(path, csv_bytes(rows, STUDY_LOG_COLUMNS))
+        with folder_lock(path.parent):  # another invocation may rewrite its own row at the same moment
+            rows = pd.read_csv(path, keep_default_na=False).to_dict("records") if path.exists() else []
+            if self.index is None:
+                self.index = len(rows)
+                rows.append(self.row)
+            else:
+                rows[self.index] = self.row
+            atomic_write_bytes(path, csv_bytes(rows, STUDY_LOG_COLUMNS))
 
     def _update(self, outcome: str) -> None:
         trained = [s.key for s in self.todo if run_state(self.d, s.variant, s.seed).status == "done"]

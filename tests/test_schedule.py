@@ -325,3 +325,28 @@ def test_run_keys_parse_and_bad_ones_are_named():
     for bad in ("core", "core/seed-", "/seed-3", "core/seed-x"):
         with pytest.raises(ConfigError, match="is not of the form"):
             schedule.parse_run_key(bad)
+
+
+def test_two_invocations_keep_their_own_rows_of_the_study_log(tiny):
+    """Two ablations at once (one per core) each rewrite their row of one log: a write waits for the other's
+    read-modify-write, so neither row is lost or reverted."""
+    import threading
+
+    import pandas as pd
+
+    from study.runs import folder_lock
+
+    todo = [s for s in schedule.plan(tiny) if s.todo]
+    first = schedule.InvocationLog(tiny, "local", 1, todo[:1])
+    second = schedule.InvocationLog(tiny, "local", 1, todo[1:2])
+    with folder_lock(tiny.study_log.parent):  # a read-modify-write of another process in progress
+        closing = threading.Thread(target=first.close, args=("finished",))
+        closing.start()
+        closing.join(0.3)
+        assert closing.is_alive()  # it waits for the lock instead of writing over the other's row
+    closing.join(5)
+    assert not closing.is_alive()
+    second.close("interrupted")
+    log = pd.read_csv(tiny.study_log, keep_default_na=False)
+    assert list(log["outcome"]) == ["finished", "interrupted"]
+    assert list(log["runs_todo"]) == [1, 1]
