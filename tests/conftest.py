@@ -104,6 +104,14 @@ SHARED_GROUP = {"test_ray_local_address": "test_ray"}
 """Modules that run on one worker with another: both start a local Ray instance on this machine."""
 
 
+def pytest_report_header(config: pytest.Config) -> str:
+    """The CPU and the numerics in force, at the top of every run: the pinned checks' result (strict, or an expected
+    failure on a vendor not yet verified) is read against the machine that produced it."""
+    flags = ", ".join(k for k, v in numerics.cpu_flags().items() if v) or "none of avx2, avx512f, fma"
+    vendor = numerics.cpu_vendor() or "unknown vendor"
+    return f"cpu: {numerics.cpu_model() or 'unknown'} ({vendor}; {flags}); pinned: {numerics.pinned_before_load()}"
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark every collected test with its module's tier (unless it is marked ``slow`` already) and with its
     module as its ``xdist_group``, so that ``--dist loadgroup`` keeps a module on one worker (its module-scoped

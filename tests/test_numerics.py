@@ -46,14 +46,6 @@ pin_domain = pytest.mark.skipif(
 )
 
 
-def cpu_vendor() -> str:
-    """``vendor_id`` of /proc/cpuinfo (``GenuineIntel``, ``AuthenticAMD``), empty where there is none."""
-    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
-        if line.startswith("vendor_id"):
-            return line.split(":", 1)[1].strip()
-    return ""
-
-
 VERIFIED_VENDORS = ("AuthenticAMD",)
 """The CPU vendors on which the pinned checks below were seen to hold (the fixture's README has the machines). On
 another vendor a check that fails is reported as an expected failure that names what differs, so that every
@@ -122,7 +114,7 @@ def test_the_pinned_path_sets_every_setting_and_the_libraries_report_them_in_for
     assert pinned["pinned"] is True and pinned["settings"] == numerics.SETTINGS
     assert pinned["torch_cpu_capability"] == "AVX2"
     # MKL runs its reproducible AVX2 branch on an Intel CPU, its AUTO branch on any other (unpinned: OFF, below)
-    assert pinned["mkl_cnr"] in (("AVX2", "AUTO") if cpu_vendor() == "GenuineIntel" else ("AUTO",))
+    assert pinned["mkl_cnr"] in (("AVX2", "AUTO") if numerics.cpu_vendor() == "GenuineIntel" else ("AUTO",))
     assert pinned["openblas_core"] == "Haswell"
     assert pinned["numpy_dispatch"] and not {"X86_V4", "AVX512_ICL", "AVX512_SPR"} & set(pinned["numpy_dispatch"])
 
