@@ -172,7 +172,10 @@ def target(job):
 """
 
 _STOPPED_STUDY = """
-import sys
+import signal, sys
+# Ctrl-C as a study started from a terminal gets it: a shell starts a background job with SIGINT ignored, and a
+# suite started that way (nohup make test &) would otherwise test the shell instead of the executor
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, sys.argv[1])
 from pathlib import Path
 import sleeper
