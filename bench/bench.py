@@ -461,11 +461,23 @@ def run_sb3(episodes: int, seed: int, interval: int = 20) -> dict[str, float]:
     }
 
 
+def group_seeds(n_seeds: int) -> list[int]:
+    """``n_seeds`` distinct seeds for a benchmark group: the design's seeds, then its extra seeds, then the smallest
+    integers not among them (the design has fewer seeds than a group of the study's size)."""
+    seeds = list(dict.fromkeys([*design.FULL.seeds, *(s for ss in design.FULL.extra_seeds.values() for s in ss)]))
+    k = 0
+    while len(seeds) < n_seeds:
+        k += 1
+        if k not in seeds:
+            seeds.append(k)
+    return seeds[:n_seeds]
+
+
 def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, float]:
     """The same scaled protocol for ``n_seeds`` seeds of core trained as one group (:func:`study.group.train_group`)."""
     from study.group import train_group
 
-    seeds = design.FULL.seeds[:n_seeds]
+    seeds = group_seeds(n_seeds)
     cfgs = [load_config("core", s, {"episodes": episodes, "eval_interval": interval}) for s in seeds]
     t = time.perf_counter()
     results = train_group(cfgs, progress=False)
@@ -477,7 +489,7 @@ def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, floa
     )
     last = [r.evals[-1]["success_rate"] for r in results]
     return {
-        "n_seeds": n_seeds,
+        "n_seeds": len(results),
         "episodes": episodes,
         "wall_s": wall,
         "per_seed_s": wall / n_seeds,

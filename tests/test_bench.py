@@ -72,3 +72,10 @@ def test_group_size_rows_and_the_quick_mode(capsys):
     bench.main(["--only", "env", "--reps", "1"])  # one row measured, the others skipped
     out = capsys.readouterr().out
     assert "env step (FastFetch) vs mj_step x20" in out and "SAC update" not in out and "evaluation" not in out
+
+
+def test_a_benchmark_group_has_as_many_distinct_seeds_as_it_is_asked_for():
+    for n in (3, 5, 15, 25):
+        seeds = bench.group_seeds(n)
+        assert len(seeds) == len(set(seeds)) == n  # the design holds fewer seeds than the study's group size
+        assert seeds[: min(n, 5)] == list(bench.design.FULL.seeds[: min(n, 5)])
