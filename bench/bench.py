@@ -462,9 +462,9 @@ def run_sb3(episodes: int, seed: int, interval: int = 20) -> dict[str, float]:
 
 
 def group_seeds(n_seeds: int) -> list[int]:
-    """``n_seeds`` distinct seeds for a benchmark group: the design's seeds, then its extra seeds, then the smallest
-    integers not among them (the design has fewer seeds than a group of the study's size)."""
-    seeds = list(dict.fromkeys([*design.FULL.seeds, *(s for ss in design.FULL.extra_seeds.values() for s in ss)]))
+    """``n_seeds`` distinct seeds for a benchmark group of core: core's seeds in the design (its five, then its extra
+    seeds), then the smallest integers not among them (the design has fewer than a group of the study's size)."""
+    seeds = list(design.FULL.seeds_of("core"))
     k = 0
     while len(seeds) < n_seeds:
         k += 1
@@ -492,8 +492,8 @@ def run_group(episodes: int, n_seeds: int, interval: int = 20) -> dict[str, floa
         "n_seeds": len(results),
         "episodes": episodes,
         "wall_s": wall,
-        "per_seed_s": wall / n_seeds,
-        "extrapolated_per_seed_s": extrapolated / n_seeds,
+        "per_seed_s": wall / len(results),
+        "extrapolated_per_seed_s": extrapolated / len(results),
         "success_mean": float(np.mean(last)),
         "success": last,
         "update_s": sum(r.timings["update_s"] for r in results),
