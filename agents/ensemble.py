@@ -39,6 +39,7 @@ CPU only.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 
 import torch
@@ -56,6 +57,14 @@ from agents.sac import (
     polyak_update,
     soft_target,
     temperature_loss,
+)
+from agents.td3 import (
+    TD3,
+    GaussianBehaviour,
+    TD3Config,
+    exploration_entropy,
+    noisy_action,
+    smoothed_target_action,
 )
 
 _ALIGN = 64
@@ -201,6 +210,17 @@ class LockstepActor:
         else:
             action = torch.stack([squashed_action(mean[s], log_std[s], eps[s], scale, bias) for s in range(len(eps))])
         return Behaviour(action, mean, log_std, eps)
+
+
+def _twin_critics(ws: list[_Param], bs: list[_Param], x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """Q-values ``(S, 2, B)`` of inputs ``(S, B, in)`` and actions ``(S, B, A)``: the ``2S`` critic members
+    (``2s``, ``2s + 1`` seed ``s``'s twins), each layer one ``baddbmm`` as in :class:`agents.networks.TwinCritic`."""
+    S, B = x.shape[:2]
+    h = torch.cat([x, a], dim=-1)
+    h = h.unsqueeze(1).expand(S, 2, B, h.shape[-1]).reshape(2 * S, B, h.shape[-1])
+    for w, b in zip(ws[:-1], bs[:-1], strict=True):
+        h = F.relu(torch.baddbmm(b.value(), h, w.value()), inplace=True)  # baddbmm saves its inputs only
+    return torch.baddbmm(bs[-1].value(), h, ws[-1].value()).view(S, 2, B)
 
 
 def _shape(agent: SAC) -> tuple[int, int, int, tuple[int, ...]]:
@@ -371,13 +391,8 @@ class LockstepSAC:
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def _critic(self, ws: list[_Param], bs: list[_Param], x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """Q-values ``(S, 2, B)`` of inputs ``(S, B, in)`` and actions ``(S, B, A)``."""
-        S, B = x.shape[:2]
-        h = torch.cat([x, a], dim=-1)
-        h = h.unsqueeze(1).expand(S, 2, B, h.shape[-1]).reshape(2 * S, B, h.shape[-1])
-        for w, b in zip(ws[:-1], bs[:-1], strict=True):
-            h = F.relu(torch.baddbmm(b.value(), h, w.value()), inplace=True)  # baddbmm saves its inputs only
-        return torch.baddbmm(bs[-1].value(), h, ws[-1].value()).view(S, 2, B)
+        """Q-values ``(S, 2, B)`` of inputs ``(S, B, in)`` and actions ``(S, B, A)`` (:func:`_twin_critics`)."""
+        return _twin_critics(ws, bs, x, a)
 
     def _aligned(self, x: torch.Tensor) -> bool:
         return _aligned(x, self.cfg.act_dim)
@@ -469,3 +484,306 @@ class LockstepSAC:
             "mean_q": qf.detach().reshape(S, -1).mean(1),
         }
         return torch.stack([values[name] for name in DIAGNOSTICS], dim=1), td.detach()
+
+
+# -- TD3 ------------------------------------------------------------------------------------------------------------
+TD3_PER_MEMBER = ("exploration_std",)
+"""The TD3 settings that may differ between the members of one lockstep group: the exploration noise's (each
+member acts with its own std; the update never reads it except for the logged entropy)."""
+
+
+def td3_shared_config(cfg: TD3Config) -> TD3Config:
+    """``cfg`` with the :data:`TD3_PER_MEMBER` settings at their defaults: what TD3 members of a group must share."""
+    return dataclasses.replace(cfg, **{f.name: f.default for f in dataclasses.fields(cfg) if f.name in TD3_PER_MEMBER})
+
+
+def _tanh_bounds(h: torch.Tensor, scale: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """:class:`agents.td3.DeterministicActor`'s output ``tanh(h) * scale + bias`` of head outputs ``h (S, B, A)``,
+    on the whole stack when each seed's block is aligned (module docstring), seed by seed otherwise."""
+    if _aligned(h, h.shape[-1]):
+        return torch.tanh(h) * scale + bias
+    return torch.stack([torch.tanh(x) * scale + bias for x in h])
+
+
+def _same_bounds(agents: Sequence[TD3]) -> None:
+    first = agents[0].actor
+    for a in agents:
+        for name in ("action_low", "action_high"):
+            if not torch.equal(getattr(a.actor, name), getattr(first, name)):
+                raise ValueError("lockstep TD3 agents need one action space")
+
+
+class LockstepTD3Actor:
+    """The deterministic actors of ``S`` TD3 agents stacked for acting: one call per step serves every agent, each
+    seed's action bit for bit its agent's :meth:`agents.td3.TD3.act_behaviour` (its own exploration std, read from
+    the agent at each call, and its own noise stream).
+
+    A snapshot of the agents' actor weights when built (build it again after their weights change); the layers are
+    :func:`_seed_linear`, each seed's slice the GEMM of its ``nn.Linear``.
+    """
+
+    def __init__(self, agents: list[TD3], generators: list[torch.Generator]) -> None:
+        """Stack the actors of ``agents`` (one network shape and action space, CPU); seed ``s`` draws its noise from
+        ``generators[s]``."""
+        if not agents or len(generators) != len(agents):
+            raise ValueError("a lockstep actor needs at least one agent and one generator per agent")
+        if len({_shape(a) for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
+            raise ValueError("a lockstep actor needs agents of one network shape on the CPU")
+        _same_bounds(agents)
+        self.agents = list(agents)
+        self.generators = list(generators)
+        first = agents[0].actor
+        self.action_scale, self.action_bias = first.action_scale, first.action_bias
+        self.action_low, self.action_high = first.action_low, first.action_high
+        linears = [a.actor.linear_layers() for a in agents]
+        with torch.no_grad():
+            self.w = [torch.stack([ls[i].weight for ls in linears]) for i in range(len(linears[0]))]
+            self.b = [torch.stack([ls[i].bias for ls in linears]).unsqueeze(1) for i in range(len(linears[0]))]
+
+    def _mean(self, x: torch.Tensor) -> torch.Tensor:
+        """The deterministic actions mu ``(S, B, A)`` of inputs ``x (S, B, in)``."""
+        h = x
+        for w, b in zip(self.w[:-1], self.b[:-1], strict=True):
+            h = F.relu(_seed_linear(h, w, b), inplace=True)
+        return _tanh_bounds(_seed_linear(h, self.w[-1], self.b[-1]), self.action_scale, self.action_bias)
+
+    @torch.inference_mode()
+    def act(self, x: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """Actions ``(S, B, act_dim)`` for inputs ``(S, B, obs_dim + goal_dim)``: each seed's :meth:`TD3.act`."""
+        if deterministic:
+            return self._mean(x)
+        return self.act_behaviour(x, [0.0] * len(self.agents)).action
+
+    @torch.inference_mode()
+    def act_behaviour(self, x: torch.Tensor, log_scales: Sequence[float]) -> GaussianBehaviour:
+        """Each seed's :meth:`TD3.act_behaviour` with its own ``log_scales[s]``: fields ``(S, B, act_dim)``."""
+        mean = self._mean(x)
+        actions, log_stds, draws = [], [], []
+        for s, (agent, g, c) in enumerate(zip(self.agents, self.generators, log_scales, strict=True)):
+            std = agent.exploration_std * math.exp(c) if c != 0.0 else agent.exploration_std
+            eps = torch.randn(mean.shape[1:], generator=g)
+            actions.append(noisy_action(mean[s], eps, std, self.action_scale, self.action_low, self.action_high))
+            log_stds.append((self.action_scale * std).log().expand_as(mean[s]))
+            draws.append(eps)
+        return GaussianBehaviour(torch.stack(actions), mean, torch.stack(log_stds), torch.stack(draws))
+
+
+class LockstepTD3:
+    """``S`` seeds' TD3 agents as stacked tensors, each seed's update bit for bit its agent's :meth:`TD3.update`.
+
+    The same construction as :class:`LockstepSAC` (module docstring): the actor, the target actor and the critics
+    stacked along a seed axis (:class:`_Param`, :class:`_SeedLinear`, :func:`_twin_critics`), each seed's noise
+    drawn from its own generator with the draws the lone agent makes (the target smoothing noise ``randn`` of the
+    action's shape, once per update), the losses summed over seeds, one fused Adam step per stacked parameter and
+    one Polyak update of the target critics and the target actor. The members share their network shapes and TD3's
+    settings except the exploration std (:data:`TD3_PER_MEMBER`), and must be at the same update count, so that
+    every member steps its actor at the same updates (the ``policy_delay``-th).
+    """
+
+    def __init__(self, agents: list[TD3], generators: list[torch.Generator]) -> None:
+        """Stack ``agents`` (one :class:`TD3Config` but the exploration std, one action space, CPU, the same update
+        count); seed ``s`` draws its noise from ``generators[s]`` (the state torch's global generator would have
+        for the agent alone; the caller keeps it)."""
+        if not agents:
+            raise ValueError("a lockstep group needs at least one agent")
+        if len({td3_shared_config(a.cfg) for a in agents}) != 1 or any(a.device.type != "cpu" for a in agents):
+            raise ValueError(
+                "a lockstep group needs TD3 agents of one TD3Config on the CPU (they may differ only in "
+                + ", ".join(TD3_PER_MEMBER)
+                + ")"
+            )
+        if len({a.updates for a in agents}) != 1:
+            raise ValueError("lockstep TD3 agents must have taken the same number of updates")
+        if len(generators) != len(agents):
+            raise ValueError("one generator per agent")
+        _same_bounds(agents)
+        self.agents = agents
+        self.cfg = cfg = agents[0].cfg
+        self.n_seeds = len(agents)
+        self.updates = agents[0].updates
+        self.generators = list(generators)
+        first = agents[0].actor
+        self.action_scale, self.action_bias = first.action_scale, first.action_bias
+        self.action_low, self.action_high = first.action_low, first.action_high
+
+        def stacked(layers: list[list[torch.nn.Module]], grad: bool) -> tuple[list[_Param], list[_Param]]:
+            n = len(layers[0])
+            weights = [_Param([ls[i].weight for ls in layers], "stack", grad) for i in range(n)]
+            biases = [_Param([ls[i].bias for ls in layers], "bias", grad) for i in range(n)]
+            return weights, biases
+
+        self.actor_w, self.actor_b = stacked([a.actor.linear_layers() for a in agents], True)
+        self.actor_target_w, self.actor_target_b = stacked([a.actor_target.linear_layers() for a in agents], False)
+        n = len(agents[0].critic.linear_layers())
+        self.critic_w = [_Param([a.critic.linear_layers()[i].weight for a in agents], "members") for i in range(n)]
+        self.critic_b = [_Param([a.critic.linear_layers()[i].bias for a in agents], "members") for i in range(n)]
+        self.target_w = [
+            _Param([a.critic_target.linear_layers()[i].weight for a in agents], "members", False) for i in range(n)
+        ]
+        self.target_b = [
+            _Param([a.critic_target.linear_layers()[i].bias for a in agents], "members", False) for i in range(n)
+        ]
+
+        def interleave(ws: list[_Param], bs: list[_Param]) -> list[_Param]:  # the lone agent's parameter order
+            return [p for pair in zip(ws, bs, strict=True) for p in pair]
+
+        self.actor_groups = interleave(self.actor_w, self.actor_b)
+        self.critic_groups = interleave(self.critic_w, self.critic_b)
+        self.critic_target_groups = interleave(self.target_w, self.target_b)
+        self.actor_target_groups = interleave(self.actor_target_w, self.actor_target_b)
+        self.actor_params = [leaf for g in self.actor_groups for leaf in g.leaves]
+        self.critic_params = [leaf for g in self.critic_groups for leaf in g.leaves]
+        # the Polyak pairs as TD3 lists them: the target critics then the target actor
+        self.target_params = [leaf for g in self.critic_target_groups + self.actor_target_groups for leaf in g.leaves]
+        self.source_params = self.critic_params + self.actor_params
+        cpu = torch.device("cpu")
+        self.actor_optimizer = make_adam(self.actor_params, cfg.actor_lr, cpu)
+        self.critic_optimizer = make_adam(self.critic_params, cfg.critic_lr, cpu)
+        self._zeros = torch.zeros(self.n_seeds)
+        self._entropies: dict[tuple[float, ...], torch.Tensor] = {}
+        self._load_optimizer_states()
+
+    # -- the agents' state in and out -----------------------------------------------------------------------
+    def _pairs(self, agent: TD3) -> list[tuple[list[torch.Tensor], list[_Param], str]]:
+        """(agent's parameters, the matching groups, optimizer name) per optimizer, in parameter order."""
+        return [
+            (agent.actor_params, self.actor_groups, "actor_optimizer"),
+            (agent.critic_params, self.critic_groups, "critic_optimizer"),
+        ]
+
+    def _load_optimizer_states(self) -> None:
+        """Adam moments and step counts of the agents, stacked (every agent must be at the same step)."""
+        for k, (_, groups, name) in enumerate(self._pairs(self.agents[0])):
+            mine = getattr(self, name)
+            for j, group in enumerate(groups):
+                states = [getattr(a, name).state.get(self._pairs(a)[k][0][j]) for a in self.agents]
+                if all(not st for st in states):
+                    continue
+                if any(not st for st in states) or len({float(st["step"]) for st in states}) != 1:
+                    raise ValueError("lockstep agents must have taken the same number of optimizer steps")
+                moments = {key: group.join_states([st[key] for st in states]) for key in ("exp_avg", "exp_avg_sq")}
+                for i, leaf in enumerate(group.leaves):
+                    mine.state[leaf] = {"step": states[0]["step"].clone()} | {k2: v[i] for k2, v in moments.items()}
+
+    @torch.no_grad()
+    def write_back(self) -> None:
+        """Copy every seed's weights, targets, Adam state and update count into its own :class:`TD3`."""
+        for s, agent in enumerate(self.agents):
+            for params, groups, name in self._pairs(agent):
+                theirs, mine = getattr(agent, name), getattr(self, name)
+                for p, group in zip(params, groups, strict=True):
+                    leaf = group.leaf(s)
+                    p.copy_(group.take(leaf, s).reshape(p.shape))
+                    st = mine.state.get(leaf)
+                    if st:
+                        theirs.state[p] = {"step": st["step"].clone()} | {
+                            key: group.take(st[key], s).reshape(p.shape).clone() for key in ("exp_avg", "exp_avg_sq")
+                        }
+            targets = list(agent.critic_target.parameters()) + list(agent.actor_target.parameters())
+            for p, group in zip(targets, self.critic_target_groups + self.actor_target_groups, strict=True):
+                p.copy_(group.take(group.leaf(s), s).reshape(p.shape))
+            agent.updates = self.updates
+
+    # -- the networks ---------------------------------------------------------------------------------------
+    def _actor(self, ws: list[_Param], bs: list[_Param], x: torch.Tensor) -> torch.Tensor:
+        """The deterministic actions ``(S, B, A)`` of the actor (or the target actor) ``ws, bs`` at ``x (S, B, in)``."""
+        h = x
+        for w, b in zip(ws[:-1], bs[:-1], strict=True):
+            h = F.relu(_SeedLinear.apply(h, w.value(), b.value()), inplace=True)  # _SeedLinear saves its inputs only
+        head = _SeedLinear.apply(h, ws[-1].value(), bs[-1].value())
+        return _tanh_bounds(head, self.action_scale, self.action_bias)
+
+    def _q1_loss(self, x: torch.Tensor) -> torch.Tensor:
+        """Each seed's :func:`agents.td3.deterministic_actor_loss` ``-mean Q_1(s, mu(s))``: ``(S,)``."""
+        q = _twin_critics(self.critic_w, self.critic_b, x, self._actor(self.actor_w, self.actor_b, x))
+        return -q[:, 0].contiguous().mean(-1)  # each seed's contiguous row: the lone agent's 1-D mean
+
+    def _entropy(self) -> torch.Tensor:
+        """Each seed's exploration entropy at its current std ``(S,)`` (:func:`agents.td3.exploration_entropy`, as
+        the agent's setter computes it)."""
+        stds = tuple(a.exploration_std for a in self.agents)
+        if stds not in self._entropies:
+            scale = self.action_scale.cpu()
+            self._entropies[stds] = torch.stack(
+                [torch.tensor(exploration_entropy(std, self.cfg.act_dim, scale)) for std in stds]
+            )
+        return self._entropies[stds]
+
+    # -- the update -----------------------------------------------------------------------------------------
+    def update(
+        self,
+        x: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_x: torch.Tensor,
+        weights: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One :meth:`agents.td3.TD3.update` of every seed, each on its own batch.
+
+        Args: as :meth:`TD3.update` with a leading seed axis: ``x (S, B, in)``, ``action (S, B, A)``,
+        ``reward (S, B)``, ``next_x (S, B, in)``, ``weights (S, B)`` or None.
+
+        Returns:
+            ``diagnostics (S, len(DIAGNOSTICS))`` and ``td (S, 2, B)``, as the lone agents return them.
+        """
+        S, cfg = self.n_seeds, self.cfg
+        self.updates += 1
+        with torch.no_grad():
+            eps = torch.stack([torch.randn(action.shape[1:], generator=g) for g in self.generators])
+            mean_next = self._actor(self.actor_target_w, self.actor_target_b, next_x)
+            scale, low, high = self.action_scale, self.action_low, self.action_high
+            noise, clip = cfg.target_noise, cfg.target_noise_clip
+            next_action = smoothed_target_action(mean_next, eps, noise, clip, scale, low, high)
+            min_q_next = _twin_critics(self.target_w, self.target_b, next_x, next_action).min(1).values
+            y = reward + cfg.gamma * min_q_next
+
+        qf = _twin_critics(self.critic_w, self.critic_b, x, action)  # (S, 2, B)
+        qf_loss, td = critic_loss(qf, y, weights)  # (S,), (S, 2, B)
+        for p in self.critic_params:
+            p.grad = None
+        qf_loss.sum().backward()  # the seeds' losses share no parameter: each gets its own gradient
+        self.critic_optimizer.step()
+
+        if self.updates % cfg.policy_delay == 0:  # every member steps its actor here (one update count)
+            pi_loss = self._q1_loss(x)
+            grads = torch.autograd.grad(pi_loss.sum(), self.actor_params)
+            for p, g in zip(self.actor_params, grads, strict=True):
+                p.grad = g.contiguous()  # a no-op (see _SeedLinear), kept because fused Adam reads gradients flat
+            self.actor_optimizer.step()
+            polyak_update(self.target_params, self.source_params, cfg.tau)
+            pi_loss = pi_loss.detach()
+        else:
+            with torch.no_grad():
+                pi_loss = self._q1_loss(x)
+
+        values = {
+            "critic_loss": qf_loss.detach(),
+            "actor_loss": pi_loss,
+            "alpha": self._zeros,
+            "alpha_loss": self._zeros,
+            "entropy": self._entropy(),
+            "mean_q": qf.detach().reshape(S, -1).mean(1),
+        }
+        return torch.stack([values[name] for name in DIAGNOSTICS], dim=1), td.detach()
+
+
+def lockstep_update(agents: list[SAC] | list[TD3], generators: list[torch.Generator]) -> LockstepSAC | LockstepTD3:
+    """The lockstep update of ``agents`` (all SAC or all TD3): :class:`LockstepSAC` or :class:`LockstepTD3`."""
+    kinds = {type(a) for a in agents}
+    if kinds == {TD3}:
+        return LockstepTD3(agents, generators)  # type: ignore[arg-type]
+    if TD3 in kinds:
+        raise ValueError("a lockstep group cannot mix SAC and TD3 agents")
+    return LockstepSAC(agents, generators)  # type: ignore[arg-type]
+
+
+def lockstep_actor(
+    agents: list[SAC] | list[TD3], generators: list[torch.Generator]
+) -> LockstepActor | LockstepTD3Actor:
+    """The lockstep actor of ``agents`` (all SAC or all TD3): :class:`LockstepActor` or :class:`LockstepTD3Actor`."""
+    kinds = {type(a) for a in agents}
+    if kinds == {TD3}:
+        return LockstepTD3Actor(agents, generators)  # type: ignore[arg-type]
+    if TD3 in kinds:
+        raise ValueError("a lockstep actor cannot mix SAC and TD3 agents")
+    return LockstepActor(agents, generators)  # type: ignore[arg-type]

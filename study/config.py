@@ -29,7 +29,18 @@ TRAINING_CODE_VERSION = 3
 HER_MODES = ("none", "final", "future")
 BUFFER_POLICIES = ("fifo", "reservoir")
 IMPLEMENTATIONS = ("ours", "sb3")
+ALGORITHMS = ("sac", "td3")
 DEVICES = ("auto", "cpu", "cuda")
+
+
+def ramp(episode: int, first: int, last: int, start: float, end: float) -> float:
+    """A value held at ``start`` up to episode ``first``, linear in the episode to ``end`` at episode ``last``, then
+    held at ``end``: ``start + (end - start) * (episode - first) / (last - first)`` in between (float64)."""
+    if episode <= first:
+        return float(start)
+    if episode >= last:
+        return float(end)
+    return float(start + (end - start) * (episode - first) / (last - first))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,10 +124,68 @@ class RunConfig(SACHyperparams):
     """With relabeling at sampling time: each sampled row is relabeled with probability 0.8 - 0.6 x the mean
     train_success of the last (up to) 20 episodes, the current one included, fixed within an episode's updates
     (:func:`agents.behaviour.dynamic_relabel_probability`), instead of her_k/(her_k+1)."""
+    behaviour_schedule_every: int = 1
+    """With behaviour_entropy_schedule: the schedule applies to the episodes whose number is a multiple of this (1:
+    every episode; 2: episodes 2, 4, 6, ..., the others collected by the policy's own spread, unscaled)."""
+    alpha_schedule: str = ""
+    """A CSV (columns episode,alpha; a path relative to the repository root, written by ``python -m
+    study.entropy_schedule --column alpha``) that the temperature replays: with learn_alpha = false, each episode's
+    updates use the schedule's alpha at the same fraction of the run (:func:`agents.behaviour.schedule_value`).
+    Empty: alpha as learn_alpha and alpha_init say."""
+    train_reward_threshold_end: float | None = None
+    """A threshold curriculum: train_reward_threshold until the episode that ends train_reward_ramp_start of the
+    run, then linearly to this threshold (m) by the episode that ends train_reward_ramp_end, then held. Evaluation
+    keeps the protocol's 0.05. None: the threshold stays train_reward_threshold."""
+    train_reward_ramp_start: float | None = None
+    """The fraction of the run after which the curriculum's threshold starts to move. Only with
+    train_reward_threshold_end."""
+    train_reward_ramp_end: float | None = None
+    """The fraction of the run by which the curriculum's threshold reaches train_reward_threshold_end. Only with
+    train_reward_threshold_end."""
+    algorithm: str = "sac"
+    """Which agent of agents/ trains: 'sac' (:class:`agents.sac.SAC`) or 'td3' (:class:`agents.td3.TD3`, its
+    hyperparameters shared with SAC (hidden_sizes, gamma, tau, actor_lr, critic_lr) from this config, the
+    temperature's unused). Only with implementation = 'ours'."""
+    exploration_std: float = 0.1
+    """TD3: std of the Gaussian exploration noise in units of the action half-range (Fujimoto et al.'s 0.1), from
+    the first episode on. Only with algorithm = 'td3'."""
+    exploration_std_end: float | None = None
+    """TD3: the exploration std falls linearly from exploration_std (at episode 0) to this by the episode that
+    ends exploration_anneal_fraction of the run, then is held. None: exploration_std throughout."""
+    exploration_anneal_fraction: float | None = None
+    """TD3: the fraction of the run by which the exploration std reaches exploration_std_end (0.4: episode 200
+    of 500). Only with exploration_std_end."""
+    target_noise: float = 0.2
+    """TD3: std of the target policy smoothing noise (units of the half-range). Only with algorithm = 'td3'."""
+    target_noise_clip: float = 0.5
+    """TD3: the target smoothing noise is clipped to +-this. Only with algorithm = 'td3'."""
+    policy_delay: int = 2
+    """TD3: the actor and the targets are updated at every policy_delay-th critic update. Only with algorithm =
+    'td3'."""
 
     def episode_at(self, fraction: float) -> int:
         """The episode that ends ``fraction`` of the run (at least 1): 100 for 0.2 of 500, 1 for 0.2 of 4."""
         return max(1, math.floor(fraction * self.episodes + 0.5))
+
+    def exploration_std_at(self, episode: int) -> float:
+        """TD3's exploration std in training episode ``episode`` (1-based): exploration_std, or with
+        exploration_std_end the linear anneal (:func:`ramp`) from exploration_std at episode 0 to
+        exploration_std_end at :meth:`episode_at` (exploration_anneal_fraction), held after."""
+        if self.exploration_std_end is None or self.exploration_anneal_fraction is None:
+            return self.exploration_std
+        last = self.episode_at(self.exploration_anneal_fraction)
+        return ramp(episode, 0, last, self.exploration_std, self.exploration_std_end)
+
+    def train_reward_threshold_at(self, episode: int) -> float | None:
+        """The training env's success threshold (m) in training episode ``episode`` (1-based): None (the env's
+        0.05) or train_reward_threshold; with train_reward_threshold_end the curriculum (:func:`ramp`) from
+        train_reward_threshold until :meth:`episode_at` (train_reward_ramp_start) to train_reward_threshold_end at
+        :meth:`episode_at` (train_reward_ramp_end), held after."""
+        start, end = self.train_reward_threshold, self.train_reward_threshold_end
+        if start is None or end is None or self.train_reward_ramp_start is None or self.train_reward_ramp_end is None:
+            return start
+        first, last = self.episode_at(self.train_reward_ramp_start), self.episode_at(self.train_reward_ramp_end)
+        return ramp(episode, first, last, start, end)
 
     @property
     def samples_relabels(self) -> bool:
@@ -158,11 +227,10 @@ class RunConfig(SACHyperparams):
         for key, default in HASHED_UNLESS_DEFAULT.items():
             if d[key] == default:
                 del d[key]
-        if self.behaviour_entropy_schedule:  # the schedule's contents, so that editing the file retrains its runs
-            path = design.REPO_ROOT / self.behaviour_entropy_schedule
-            d["behaviour_entropy_schedule_sha256"] = (
-                hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else ""
-            )
+        for key in ("behaviour_entropy_schedule", "alpha_schedule"):  # a schedule's contents, so that editing
+            if getattr(self, key):  # the file retrains its runs
+                path = design.REPO_ROOT / getattr(self, key)
+                d[f"{key}_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else ""
         blob = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -179,6 +247,18 @@ HASHED_UNLESS_DEFAULT: dict[str, Any] = {
     "anchor_fraction": None,
     "anchor_rows": 13,
     "her_dynamic": False,
+    "behaviour_schedule_every": 1,
+    "alpha_schedule": "",
+    "train_reward_threshold_end": None,
+    "train_reward_ramp_start": None,
+    "train_reward_ramp_end": None,
+    "algorithm": "sac",
+    "exploration_std": 0.1,
+    "exploration_std_end": None,
+    "exploration_anneal_fraction": None,
+    "target_noise": 0.2,
+    "target_noise_clip": 0.5,
+    "policy_delay": 2,
 }
 """Options that enter the config hash only when set away from the default given here: a run that leaves them at
 their default hashes as a config without them, so a new option goes here and keeps every existing run current."""
@@ -218,7 +298,37 @@ _RANGES: dict[str, tuple[str, typing.Callable[[Any], bool]]] = {
     "train_reward_threshold": ("a number > 0 (metres)", lambda v: v > 0),
     "anchor_fraction": ("a number in (0, 1)", lambda v: 0 < v < 1),
     "anchor_rows": ("an integer >= 1", lambda v: v >= 1),
+    "behaviour_schedule_every": ("an integer >= 1", lambda v: v >= 1),
+    "train_reward_threshold_end": ("a number > 0 (metres)", lambda v: v > 0),
+    "train_reward_ramp_start": ("a number in [0, 1)", lambda v: 0 <= v < 1),
+    "train_reward_ramp_end": ("a number in (0, 1]", lambda v: 0 < v <= 1),
+    "algorithm": (f"one of {list(ALGORITHMS)}", lambda v: v in ALGORITHMS),
+    "exploration_std": ("a finite number >= 0", lambda v: 0 <= v < math.inf),
+    "exploration_std_end": ("a finite number >= 0", lambda v: 0 <= v < math.inf),
+    "exploration_anneal_fraction": ("a number in (0, 1]", lambda v: 0 < v <= 1),
+    "target_noise": ("a finite number >= 0", lambda v: 0 <= v < math.inf),
+    "target_noise_clip": ("a finite number >= 0", lambda v: 0 <= v < math.inf),
+    "policy_delay": ("an integer >= 1", lambda v: v >= 1),
 }
+TD3_KEYS = (
+    "exploration_std",
+    "exploration_std_end",
+    "exploration_anneal_fraction",
+    "target_noise",
+    "target_noise_clip",
+    "policy_delay",
+)
+"""TD3's own options (``algorithm = "td3"`` only)."""
+TEMPERATURE_KEYS = (
+    "learn_alpha",
+    "alpha_init",
+    "alpha_lr",
+    "target_entropy",
+    "alpha_switch_fraction",
+    "alpha_switch_value",
+    "alpha_schedule",
+)
+"""SAC's temperature options (TD3 has no temperature: ``algorithm = "sac"`` only)."""
 ARM_DEFAULTS = {
     k: HASHED_UNLESS_DEFAULT[k]
     for k in (
@@ -227,6 +337,10 @@ ARM_DEFAULTS = {
         "train_reward_threshold",
         "anchor_fraction",
         "her_dynamic",
+        "behaviour_schedule_every",
+        "alpha_schedule",
+        "train_reward_threshold_end",
+        "algorithm",
     )
 }
 """The collection, temperature, reward and replay arms' switches (each off at its default)."""
@@ -341,9 +455,10 @@ def check_sb3_config(cfg: RunConfig) -> None:
         )
 
 
-def schedule_path(cfg: RunConfig) -> Path:
-    """The behaviour entropy schedule's file (``behaviour_entropy_schedule`` under the repository root)."""
-    return design.REPO_ROOT / cfg.behaviour_entropy_schedule
+def schedule_path(cfg: RunConfig, key: str = "behaviour_entropy_schedule") -> Path:
+    """A schedule's file: ``behaviour_entropy_schedule`` (or another schedule key such as ``alpha_schedule``)
+    under the repository root."""
+    return design.REPO_ROOT / getattr(cfg, key)
 
 
 def _check_arms(cfg: RunConfig, explicit: dict[str, str]) -> None:
@@ -387,10 +502,97 @@ def _check_arms(cfg: RunConfig, explicit: dict[str, str]) -> None:
                 f"{src('anchor_rows', 'batch_size')}: key 'anchor_rows' ({cfg.anchor_rows}) must be below "
                 f"batch_size ({cfg.batch_size}). Lower anchor_rows"
             )
+    _check_schedules(cfg, explicit, src)
+    _check_algorithm(cfg, explicit, src)
     if cfg.her_dynamic and not cfg.samples_relabels:
         raise ConfigError(
             f"{src('her_dynamic')}: key 'her_dynamic' sets the relabel share at sampling time, but goals are not "
             'relabeled at sampling time. Set her = "future", or her = "final" with her_sampling = true'
+        )
+
+
+def _check_schedules(cfg: RunConfig, explicit: dict[str, str], src: typing.Callable[..., str]) -> None:
+    """Reject the side collection, the replayed temperature and the threshold curriculum where they cannot apply."""
+    if cfg.behaviour_schedule_every != 1 and not cfg.behaviour_entropy_schedule:
+        raise ConfigError(
+            f"{src('behaviour_schedule_every')}: key 'behaviour_schedule_every' picks the episodes that follow the "
+            "behaviour entropy schedule, but behaviour_entropy_schedule is empty. Remove it, or name a schedule"
+        )
+    if cfg.alpha_schedule:
+        where = src("alpha_schedule")
+        if not schedule_path(cfg, "alpha_schedule").is_file():
+            raise ConfigError(
+                f"{where}: key 'alpha_schedule' names {cfg.alpha_schedule!r}, which is not a file under the "
+                "repository root. Write it with `python -m study.entropy_schedule --variant <variant> --column alpha "
+                "--out <path>` or fix the path"
+            )
+        if cfg.learn_alpha:
+            raise ConfigError(
+                f"{where}: key 'alpha_schedule' replays the temperature, so it is not learned: set learn_alpha = false"
+            )
+        if cfg.alpha_switch_fraction is not None:
+            raise ConfigError(
+                f"{src('alpha_switch_fraction')}: keys 'alpha_switch_fraction' and 'alpha_schedule' both set the "
+                "temperature; keep one of them"
+            )
+        if "alpha_init" in explicit:
+            raise ConfigError(
+                f"{explicit['alpha_init']}: key 'alpha_init' has no effect with 'alpha_schedule' (the schedule gives "
+                "every episode's alpha). Remove 'alpha_init'"
+            )
+    ramp_keys = ("train_reward_threshold_end", "train_reward_ramp_start", "train_reward_ramp_end")
+    given = [k for k in ramp_keys if getattr(cfg, k) is not None]
+    if given and len(given) < len(ramp_keys):
+        missing = [k for k in ramp_keys if k not in given]
+        raise ConfigError(
+            f"{src(*given)}: a threshold curriculum needs all of {list(ramp_keys)}; {missing} not set. Set them, or "
+            f"remove {given}"
+        )
+    if given:
+        if cfg.train_reward_threshold is None:
+            raise ConfigError(
+                f"{src(*given)}: a threshold curriculum starts at train_reward_threshold, which is not set. Set "
+                "train_reward_threshold (e.g. 0.05, the env's own)"
+            )
+        if not cfg.train_reward_ramp_start < cfg.train_reward_ramp_end:  # type: ignore[operator]
+            raise ConfigError(
+                f"{src('train_reward_ramp_start', 'train_reward_ramp_end')}: key 'train_reward_ramp_start' "
+                f"({cfg.train_reward_ramp_start}) must be below 'train_reward_ramp_end' ({cfg.train_reward_ramp_end})"
+            )
+
+
+def _check_algorithm(cfg: RunConfig, explicit: dict[str, str], src: typing.Callable[..., str]) -> None:
+    """Reject TD3's options on SAC, SAC's temperature options on TD3, and a half-stated exploration anneal."""
+    if cfg.algorithm == "td3":
+        if cfg.implementation != "ours":
+            raise ConfigError(
+                f'{src("algorithm", "implementation")}: algorithm = "td3" is our agent (agents/td3.py); it is '
+                'not available with implementation = "sb3". Set implementation = "ours"'
+            )
+        sac_only = [k for k in TEMPERATURE_KEYS if k in explicit]
+        if cfg.alpha_schedule or cfg.alpha_switch_fraction is not None:
+            sac_only += [k for k in ("alpha_schedule", "alpha_switch_fraction") if k not in sac_only]
+        if sac_only:
+            raise ConfigError(
+                f"{src(*sac_only)}: keys {sac_only} set SAC's temperature, which TD3 does not have "
+                '(algorithm = "td3"). Remove them'
+            )
+    else:
+        td3_only = [k for k in TD3_KEYS if k in explicit]
+        if td3_only:
+            raise ConfigError(
+                f'{src(*td3_only)}: keys {td3_only} only apply with algorithm = "td3", but algorithm is '
+                f'{cfg.algorithm!r}. Remove them, or set algorithm = "td3"'
+            )
+    if (cfg.exploration_std_end is None) != (cfg.exploration_anneal_fraction is None):
+        raise ConfigError(
+            f"{src('exploration_std_end', 'exploration_anneal_fraction')}: an exploration anneal needs both "
+            "'exploration_std_end' and 'exploration_anneal_fraction'. Set the other one, or remove it"
+        )
+    if cfg.algorithm == "td3" and cfg.behaviour_entropy_schedule and cfg.exploration_std == 0.0:
+        raise ConfigError(
+            f"{src('exploration_std', 'behaviour_entropy_schedule')}: a behaviour entropy schedule scales TD3's "
+            "exploration noise, which exploration_std = 0 does not have. Set exploration_std > 0"
         )
 
 

@@ -38,6 +38,7 @@ TRAINING_SOURCES = (
     "agents",
     "study/config.py",
     "study/envs.py",
+    "study/seeding.py",
     "study/fastobs.py",
     "study/guard.py",
     "study/instruments.py",
@@ -48,11 +49,13 @@ TRAINING_SOURCES = (
     "study/entropy_schedule.py",
     "study/sb3.py",
     "study/numerics.py",
+    "study/runs.py",
     "requirements.lock",
     "requirements-bench.lock",
 )
 """What decides what a run computes, besides its config: the agent, the training modules and the locked
 package versions (paths relative to the repository root; a folder means its ``*.py`` files)."""
+TRAINING_IDENTITIES = REPO_ROOT / "results" / "training_identities.toml"  # proven equivalent: study.runs
 
 BASE_VARIANT = "core"
 PREDICTIONS = ("higher", "lower", "two-sided")
@@ -129,6 +132,54 @@ class DoseResponse:
     variants: tuple[str, ...]
     doses: tuple[float, ...]
     dose_label: str
+
+
+@dataclass(frozen=True)
+class DoseFamily:
+    """Variants that differ in one factor's level, shown as a dose curve of the short-term risk (descriptive: no
+    test). ``dose``: how a run's dose is read from its config (:data:`DOSE_KINDS`); ``late``: the train.csv
+    diagnostic shown beside the dose (what the dose did)."""
+
+    name: str
+    dose: str
+    variants: tuple[str, ...]
+    late: str
+
+
+DOSE_KINDS = ("fixed_alpha", "target_entropy", "history_episodes")
+"""How a dose family reads a run's dose: the fixed temperature, the learned temperature's target entropy, the
+episodes of history the buffer holds."""
+
+
+@dataclass(frozen=True)
+class Implementation:
+    """The same protocol trained by another implementation (``variant``), compared with this project's
+    ``baselines`` (descriptive)."""
+
+    variant: str
+    baselines: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class PassRule:
+    """A pilot's pass rule, stated in its design file before the pilot runs (the design's ``[[pass_rule]]``).
+
+    The pilot run of ``variant`` (the design's seed) passes when some evaluation at or before episode
+    ``by_episode`` has its evals.csv ``metric`` at or above ``at_least`` (it *reaches* that level by then).
+    ``fallback``: the variant piloted instead when this one fails (trained only then, under its own rule);
+    ``passed``, ``failed``: what each outcome decides, in words.
+    """
+
+    variant: str
+    metric: str
+    at_least: float
+    by_episode: int
+    fallback: str = ""
+    passed: str = ""
+    failed: str = ""
+
+
+PASS_RULE_KEYS = {"variant", "metric", "at_least", "by_episode", "fallback", "passed", "failed"}
 
 
 @dataclass(frozen=True)
@@ -235,12 +286,18 @@ class Design:
     """Every comparison of the design's comparisons file, whether or not its variants are in the design."""
     declared_dose_responses: tuple[DoseResponse, ...] = ()
     declared_factorials: tuple[Factorial, ...] = ()
+    dose_families: tuple[DoseFamily, ...] = ()
+    """The mechanism section's dose curves (the comparisons file's ``[[dose_family]]``)."""
+    implementation: Implementation | None = None
+    """The other implementation and its baselines (the comparisons file's ``[implementation]``), if any."""
     primary: Primary | None = None
     """The primary contrasts (the design file's ``[primary]``), or None when the design names none."""
     rules: Rules = field(default_factory=Rules)
     """How the comparisons are judged (from the comparisons file)."""
     source: Path | None = None
     """The design file this design was read from."""
+    pass_rules: tuple[PassRule, ...] = ()
+    """A pilot design's pass rules (its ``[[pass_rule]]``), judged by ``python -m study.pilot``."""
     previous_report: str = ""
     """The commit of the previous study's report (the design file's ``previous_report``; its runs were trained by
     an older training-code version and are not in this design's results): a PARTIAL report points to it."""
@@ -434,12 +491,12 @@ def read_comparisons(path: Path) -> tuple[tuple[Comparison, ...], tuple[DoseResp
     :mod:`study.schema` (a train.csv column with a late mean).
     """
     raw, text = _read_toml(path)
-    unknown = set(raw) - {"comparison", "dose_response", "factorial", "rules"}
+    unknown = set(raw) - {"comparison", "dose_response", "factorial", "rules", "dose_family", "implementation"}
     if unknown:
         key = sorted(unknown)[0]
         raise DesignError(
-            f"{path}:{_line_of(text, key)}: unknown section {key!r}; use [[comparison]], [[dose_response]] or "
-            "[[factorial]]"
+            f"{path}:{_line_of(text, key)}: unknown section {key!r}; use [[comparison]], [[dose_response]], "
+            "[[factorial]], [[dose_family]] or [implementation]"
         )
     known = set(available_variants())
     headers = [i for i, line in enumerate(text.splitlines(), 1) if line.strip() == "[[comparison]]"]
@@ -574,6 +631,7 @@ DESIGN_KEYS = {
     "extra_seeds",
     "primary",
     "previous_report",
+    "pass_rule",
 }
 ROLLOUT_KEYS = {"seed", "episodes", "stride", "size"}
 EXTRA_SEED_KEYS = {"seeds", "variants"}
@@ -677,10 +735,12 @@ def read_design(path: Path) -> Design:
         )
     comparisons: tuple = ((), (), ())
     rules = Rules()
+    descriptive: tuple[tuple[DoseFamily, ...], Implementation | None] = ((), None)
     if "comparisons" in raw:
         cpath = path.parent / _need(raw, "comparisons", str, where)
         comparisons = read_comparisons(cpath)
         rules = _rules_of(cpath)
+        descriptive = read_descriptive(cpath)
     return Design(
         name=path.stem,
         variants=tuple(variants),
@@ -699,13 +759,107 @@ def read_design(path: Path) -> Design:
         declared_comparisons=comparisons[0],
         declared_dose_responses=comparisons[1],
         declared_factorials=comparisons[2],
+        dose_families=descriptive[0],
+        implementation=descriptive[1],
         rules=rules,
         primary=read_primary(raw, path, text, tuple(variants), comparisons[0], comparisons[2], rules)
         if "primary" in raw
         else None,
         source=path,
+        pass_rules=read_pass_rules(raw, path, text, tuple(variants)),
         previous_report=read_previous_report(raw, path, text),
     )
+
+
+def read_descriptive(path: Path) -> tuple[tuple[DoseFamily, ...], Implementation | None]:
+    """The descriptive entries of a comparisons file: its ``[[dose_family]]`` curves and its ``[implementation]``.
+
+    Refused (:class:`DesignError`, naming the file and line): an unknown key, a dose kind other than
+    :data:`DOSE_KINDS`, a variant with no file in ``ablations/``, a ``late`` column that is not a train.csv
+    diagnostic with a late mean (:mod:`study.schema`)."""
+    raw, text = _read_toml(path)
+    known = set(available_variants())
+    late_columns = set(schema.TRAIN.role("late"))
+
+    def variants_of(entry: dict[str, Any], key: str, where: str) -> tuple[str, ...]:
+        names = _need(entry, key, list, where)
+        for v in names:
+            if v not in known:
+                raise DesignError(
+                    f"{where} (line {_line_of(text, str(v))}): variant {v!r}{did_you_mean(str(v), sorted(known))} "
+                    f"has no file in {ABLATIONS_DIR}"
+                )
+        return tuple(names)
+
+    families = []
+    for n, entry in enumerate(raw.get("dose_family", [])):
+        where = f"{path}:{_line_of(text, '[[dose_family]]')}: dose_family {n + 1}"
+        extra = set(entry) - {"name", "dose", "variants", "late"}
+        if extra:
+            raise DesignError(f"{where}: unknown key {sorted(extra)[0]!r}; allowed: dose, late, name, variants")
+        kind = _need(entry, "dose", str, where)
+        if kind not in DOSE_KINDS:
+            raise DesignError(f"{where}: 'dose' must be one of {list(DOSE_KINDS)}, got {kind!r}")
+        late = _need(entry, "late", str, where)
+        if late not in late_columns:
+            raise DesignError(f"{where}: 'late' {late!r} is not a train.csv diagnostic with a late mean")
+        families.append(DoseFamily(_need(entry, "name", str, where), kind, variants_of(entry, "variants", where), late))
+    impl = raw.get("implementation")
+    implementation = None
+    if impl is not None:
+        where = f"{path}:{_line_of(text, '[implementation]')}: implementation"
+        if not isinstance(impl, dict) or set(impl) - {"variant", "baselines"}:
+            raise DesignError(f"{where}: a table with 'variant' and 'baselines' only")
+        variant = _need(impl, "variant", str, where)
+        implementation = Implementation(
+            variants_of({"v": [variant]}, "v", where)[0], variants_of(impl, "baselines", where)
+        )
+    return tuple(families), implementation
+
+
+def read_pass_rules(raw: dict[str, Any], path: Path, text: str, variants: tuple[str, ...]) -> tuple[PassRule, ...]:
+    """A pilot design's ``[[pass_rule]]`` tables (:class:`PassRule`), validated: known keys, a variant of the
+    design (one rule each), an evals.csv column, a level and an episode, a fallback that is a variant of the design
+    with a rule of its own."""
+    entries = raw.get("pass_rule", [])
+    line = _line_of(text, "[[pass_rule]]")
+    if not isinstance(entries, list):
+        raise DesignError(f"{path}:{line}: 'pass_rule' must be an array of tables ([[pass_rule]])")
+    metrics = schema.evals().names
+    rules: list[PassRule] = []
+    for n, entry in enumerate(entries):
+        where = f"{path}:{line}: pass_rule {n + 1}"
+        extra = set(entry) - PASS_RULE_KEYS
+        if extra:
+            raise DesignError(
+                f"{where}: unknown key {sorted(extra)[0]!r}; allowed: {', '.join(sorted(PASS_RULE_KEYS))}"
+            )
+        variant = _need(entry, "variant", str, where)
+        if variant not in variants:
+            raise DesignError(f"{where}: variant {variant!r} is not in the design's variants; add it or fix the name")
+        metric = _need(entry, "metric", str, where)
+        if metric not in metrics:
+            raise DesignError(f"{where}: metric {metric!r}{did_you_mean(metric, metrics)} is not an evals.csv column")
+        at_least = entry.get("at_least")
+        if not isinstance(at_least, int | float) or isinstance(at_least, bool):
+            raise DesignError(f"{where}: 'at_least' must be a number, got {at_least!r}")
+        by_episode = _need(entry, "by_episode", int, where)
+        if by_episode < 0:
+            raise DesignError(f"{where}: 'by_episode' must be an episode >= 0, got {by_episode}")
+        texts = {k: entry.get(k, "") for k in ("fallback", "passed", "failed")}
+        for k, v in texts.items():
+            if not isinstance(v, str):
+                raise DesignError(f"{where}: {k!r} must be a string, got {v!r}")
+        if texts["fallback"] and texts["fallback"] not in variants:
+            raise DesignError(f"{where}: fallback {texts['fallback']!r} is not in the design's variants; add it")
+        rules.append(PassRule(variant, metric, float(at_least), by_episode, **texts))
+    named = [r.variant for r in rules]
+    if len(set(named)) != len(named):
+        raise DesignError(f"{path}:{line}: a variant has two pass rules ({named}); keep one each")
+    for r in rules:
+        if r.fallback and r.fallback not in named:
+            raise DesignError(f"{path}:{line}: fallback {r.fallback!r} of {r.variant!r} has no pass rule of its own")
+    return tuple(rules)
 
 
 def read_previous_report(raw: dict[str, Any], path: Path, text: str) -> str:

@@ -12,6 +12,17 @@ Write one from the committed runs with::
 
     python -m study.entropy_schedule --variant fixed_alpha --out ablations/schedules/entropy_fixed_alpha.csv
     python -m study.entropy_schedule --variant core --out ablations/schedules/entropy_core.csv
+
+A temperature schedule (config key ``alpha_schedule``: the temperature replayed, not learned) is the same median of
+train.csv's ``alpha`` column, written with the columns ``episode,alpha``::
+
+    python -m study.entropy_schedule --variant core --column alpha --out ablations/schedules/alpha_core.csv
+
+TD3's exploration noise is matched to a schedule's level by its pre-clip Gaussian entropy
+(:func:`agents.td3.exploration_entropy`, exact: ``4 * (0.5 * log(2 pi e) + log std)`` on FetchReach's 4-D
+``[-1, 1]`` actions) against the mean of the schedule over a window of episodes (:func:`exploration_std_for`)::
+
+    python -m study.entropy_schedule --exploration-std ablations/schedules/entropy_fixed_alpha.csv --window 300 500
 """
 
 from __future__ import annotations
@@ -30,6 +41,16 @@ from study.runs import atomic_write_bytes, csv_bytes
 COLUMNS = ("episode", "entropy")
 SOURCE_COLUMN = "behaviour_entropy"
 """The train.csv column a schedule is the median of."""
+VALUE_NAMES = {"alpha": "alpha"}
+"""A schedule of one of these train.csv columns names its value column so (``episode,alpha``); any other column's
+schedule is an entropy schedule (``episode,entropy``)."""
+ACT_DIM = 4
+"""FetchReach's action dimensions (dx, dy, dz, gripper), each in [-1, 1]: the half-range is 1."""
+
+
+def value_name(column: str) -> str:
+    """The value column of the schedule of train.csv's ``column``: ``alpha`` for the temperature, else ``entropy``."""
+    return VALUE_NAMES.get(column, "entropy")
 
 
 def median_entropy(run_dirs: list[Path], column: str = SOURCE_COLUMN) -> pd.DataFrame:
@@ -60,25 +81,50 @@ def median_entropy(run_dirs: list[Path], column: str = SOURCE_COLUMN) -> pd.Data
     return pd.DataFrame({"episode": med.index.astype(int), "entropy": med.to_numpy(float)})
 
 
-def read_schedule(path: Path) -> np.ndarray:
-    """The ``entropy`` column ``(E,)`` of a schedule CSV, checked: columns ``episode,entropy``, episodes 1..E,
-    finite entropies. Raises :class:`ConfigError` naming the file and the problem."""
+def read_schedule(path: Path, value: str = "entropy") -> np.ndarray:
+    """The ``value`` column ``(E,)`` of a schedule CSV (``entropy``, or ``alpha`` for a temperature schedule),
+    checked: columns ``episode,<value>``, episodes 1..E, finite values (and positive ones for ``alpha``). Raises
+    :class:`ConfigError` naming the file and the problem."""
     path = Path(path)
+    kind = "behaviour entropy schedule" if value == "entropy" else f"{value} schedule"
+    columns = ("episode", value)
     try:
         df = pd.read_csv(path)
     except (OSError, ValueError) as e:
-        raise ConfigError(f"behaviour entropy schedule {design.rel_path(path)} cannot be read ({e})") from None
-    if tuple(df.columns) != COLUMNS:
+        raise ConfigError(f"{kind} {design.rel_path(path)} cannot be read ({e})") from None
+    if tuple(df.columns) != columns:
         raise ConfigError(
-            f"behaviour entropy schedule {design.rel_path(path)} has columns {list(df.columns)}, expected "
-            f"{list(COLUMNS)}: write it with `python -m study.entropy_schedule`"
+            f"{kind} {design.rel_path(path)} has columns {list(df.columns)}, expected "
+            f"{list(columns)}: write it with `python -m study.entropy_schedule`"
         )
-    values = df["entropy"].to_numpy(float)
+    values = df[value].to_numpy(float)
     if len(df) == 0 or not np.array_equal(df["episode"].to_numpy(), np.arange(1, len(df) + 1)):
-        raise ConfigError(f"behaviour entropy schedule {design.rel_path(path)}: episodes must be 1, 2, ..., E")
+        raise ConfigError(f"{kind} {design.rel_path(path)}: episodes must be 1, 2, ..., E")
     if not np.isfinite(values).all():
-        raise ConfigError(f"behaviour entropy schedule {design.rel_path(path)} has non-finite entropies")
+        raise ConfigError(f"{kind} {design.rel_path(path)} has non-finite values")
+    if value == "alpha" and not (values > 0).all():
+        raise ConfigError(f"{kind} {design.rel_path(path)} has temperatures <= 0")
     return values
+
+
+def window_mean(path: Path, first: int, last: int) -> float:
+    """The mean of an entropy schedule's values over its episodes ``first..last`` (inclusive, its own episodes)."""
+    values = read_schedule(path)
+    if not 1 <= first <= last <= len(values):
+        raise ConfigError(f"window {first}-{last} is outside the schedule's episodes 1-{len(values)}")
+    return float(values[first - 1 : last].mean())
+
+
+def exploration_std_for(path: Path, first: int, last: int) -> tuple[float, float]:
+    """``(entropy, std)``: the mean of the entropy schedule ``path`` over episodes ``first..last``
+    (:func:`window_mean`, nats) and the TD3 exploration std whose pre-clip Gaussian has that entropy on
+    FetchReach's actions (:func:`agents.td3.exploration_std_from_entropy`, :data:`ACT_DIM` dimensions, half-range
+    1). The schedule's entropy is SAC's ``behaviour_entropy`` (the log-density of the squashed draws); the std's is
+    the pre-clip Gaussian's, exact (both nats of an action-space density over the four dimensions)."""
+    from agents.td3 import exploration_std_from_entropy
+
+    entropy = window_mean(path, first, last)
+    return entropy, exploration_std_from_entropy(entropy, ACT_DIM)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,18 +135,42 @@ def main(argv: list[str] | None = None) -> int:
         "arm names the file in its variant TOML (behaviour_entropy_schedule) and follows it by the fraction of "
         "its run.",
     )
-    p.add_argument("--variant", required=True, help="the variant whose runs give the schedule (e.g. fixed_alpha)")
+    p.add_argument("--variant", help="the variant whose runs give the schedule (e.g. fixed_alpha)")
     p.add_argument("--results", type=Path, default=design.REPO_ROOT / "results", help="results root (default: results)")
-    p.add_argument("--column", default=SOURCE_COLUMN, help=f"the train.csv column (default: {SOURCE_COLUMN})")
-    p.add_argument("--out", type=Path, required=True, help="the CSV to write (e.g. ablations/schedules/X.csv)")
+    p.add_argument(
+        "--column",
+        default=SOURCE_COLUMN,
+        help=f"the train.csv column (default: {SOURCE_COLUMN}; alpha writes a temperature schedule, episode,alpha)",
+    )
+    p.add_argument("--out", type=Path, help="the CSV to write (e.g. ablations/schedules/X.csv)")
+    p.add_argument(
+        "--exploration-std",
+        type=Path,
+        metavar="SCHEDULE",
+        help="instead of writing: print the TD3 exploration std whose pre-clip Gaussian entropy is SCHEDULE's mean "
+        "over --window",
+    )
+    p.add_argument("--window", type=int, nargs=2, default=(300, 500), metavar=("FIRST", "LAST"))
     args = p.parse_args(argv)
-    runs = sorted((args.results / "runs" / args.variant).glob("seed-*"))
     try:
+        if args.exploration_std is not None:
+            first, last = args.window
+            entropy, std = exploration_std_for(args.exploration_std, first, last)
+            print(
+                f"{design.rel_path(args.exploration_std)} episodes {first}-{last}: mean {entropy:.4f} nats -> "
+                f"exploration std {std:.4f} (pre-clip Gaussian, {ACT_DIM} dimensions, half-range 1)"
+            )
+            return 0
+        if not args.variant or args.out is None:
+            p.error("--variant and --out are required (or --exploration-std SCHEDULE)")
+        runs = sorted((args.results / "runs" / args.variant).glob("seed-*"))
         df = median_entropy(runs, args.column)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    atomic_write_bytes(args.out, csv_bytes(df.to_dict("records"), COLUMNS))
+    name = value_name(args.column)
+    records = df.rename(columns={"entropy": name}).to_dict("records")
+    atomic_write_bytes(args.out, csv_bytes(records, ("episode", name)))
     print(f"wrote {args.out}: {len(df)} episodes, the median {args.column} over {len(runs)} runs of {args.variant}")
     return 0
 

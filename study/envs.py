@@ -17,6 +17,7 @@ from gymnasium_robotics.envs.fetch import MujocoFetchEnv
 from gymnasium_robotics.envs.fetch.reach import MODEL_XML_PATH
 
 from study import fastobs
+from study.seeding import test_seeds  # noqa: F401  (re-exported: the evaluation's test goals)
 
 gym.register_envs(gymnasium_robotics)
 
@@ -80,11 +81,6 @@ def reward_fn(env: gym.Env) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         return compute_reward(achieved_goal, desired_goal, None)
 
     return f
-
-
-def test_seeds(run_seed: int, n: int) -> list[int]:
-    """The reset seeds of a run's ``n`` fixed test episodes, derived from the run seed (not the train env)."""
-    return [int(s) for s in np.random.SeedSequence([run_seed, 0xE7A1]).generate_state(n)]
 
 
 @dataclass(frozen=True)

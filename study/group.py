@@ -1,7 +1,8 @@
-"""Several runs trained in one process, their SAC updates in lockstep.
+"""Several runs trained in one process, their SAC (or TD3) updates in lockstep.
 
 At batch 64 a SAC update is bound by per-operator overhead, so ``S`` runs whose updates share every operator
-(:class:`agents.ensemble.LockstepSAC`) cost far less than ``S`` runs updating alone. Everything else stays the
+(:class:`agents.ensemble.LockstepSAC`, or :class:`agents.ensemble.LockstepTD3` for ``algorithm = "td3"``) cost far
+less than ``S`` runs updating alone. Everything else stays the
 run's own: each run keeps its :class:`study.train.RunSession` (trainer, train env, replay buffer, evaluation
 envs, logs, checkpoint, run folder) and evaluates with its own :class:`agents.sac.SAC`, with torch's global
 generator set to the run's own noise stream while it draws; the members collect together, acting in one call
@@ -29,9 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.ensemble import PER_MEMBER, LockstepActor, LockstepSAC
+from agents.ensemble import PER_MEMBER, lockstep_actor, lockstep_update
 from agents.hyperparams import HYPERPARAMS
-from agents.sac import Behaviour
 from study import design, guard
 from study.config import RunConfig
 from study.runs import RunResult, progress_bar, run_lock
@@ -47,10 +47,14 @@ SCHEDULE_FIELDS = (
     "implementation",
 )
 """The run config's fields that fix when updates happen and on what (besides the agent's hyperparameters)."""
-GROUP_FIELDS = (*(h for h in HYPERPARAMS if h not in PER_MEMBER), *SCHEDULE_FIELDS)
+ALGORITHM_FIELDS = ("algorithm", "target_noise", "target_noise_clip", "policy_delay")
+"""The run config's fields that fix which agent updates and, for TD3, its update (the exploration std is each
+member's own: :data:`agents.ensemble.TD3_PER_MEMBER`)."""
+GROUP_FIELDS = (*(h for h in HYPERPARAMS if h not in PER_MEMBER), *SCHEDULE_FIELDS, *ALGORITHM_FIELDS)
 """Config fields that must agree between the runs of one group: the agent's hyperparameters
 (:data:`agents.hyperparams.HYPERPARAMS`, so a new one joins the key by being declared) except the temperature's
-settings, which each member keeps (:data:`agents.ensemble.PER_MEMBER`), and the episode schedule."""
+settings, which each member keeps (:data:`agents.ensemble.PER_MEMBER`), the episode schedule and the algorithm
+with TD3's update settings."""
 
 
 class GroupError(RuntimeError):
@@ -101,7 +105,7 @@ class _Group:
         self.generators = generators  # member i's noise stream, whether it acts alone or in lockstep
         self.active = [i for i, s in enumerate(sessions) if not s.done]
         self.failed: dict[int, Exception] = {}
-        self.parts: list[tuple[list[int], LockstepSAC]] = []
+        self.parts: list[tuple[list[int], Any]] = []  # (members, their LockstepSAC or LockstepTD3)
 
     @contextlib.contextmanager
     def own_rng(self, i: int) -> Iterator[None]:
@@ -123,7 +127,7 @@ class _Group:
         for i in members:
             by_updates.setdefault(self.sessions[i].trainer.updates, []).append(i)
         self.parts = [
-            (ms, LockstepSAC([self.sessions[i].trainer.agent for i in ms], [self.generators[i] for i in ms]))
+            (ms, lockstep_update([self.sessions[i].trainer.agent for i in ms], [self.generators[i] for i in ms]))
             for ms in by_updates.values()
         ]
 
@@ -153,14 +157,14 @@ class _Group:
                     break
 
     def collect(self) -> dict[int, dict[str, Any]]:
-        """One episode of every active member, acting in one call per step (:class:`LockstepActor`).
+        """One episode of every active member, acting in one call per step (:func:`agents.ensemble.lockstep_actor`).
 
         Member ``i``'s actions are its agent's, drawn from its own stream ``generators[i]``; its env, episode
         and buffer are its own. Returns each member's collection row.
         """
         members = list(self.active)
         trainers = [self.sessions[i].trainer for i in members]
-        actor = LockstepActor([t.agent for t in trainers], [self.generators[i] for i in members])
+        actor = lockstep_actor([t.agent for t in trainers], [self.generators[i] for i in members])
         episodes = [t.start_episode() for t in trainers]
         log_scales = [e.log_scale for e in episodes]  # each member's behaviour std scale (0: its policy's own)
         for step in range(trainers[0].cfg.max_episode_steps):
@@ -168,7 +172,7 @@ class _Group:
             b = actor.act_behaviour(x[:, None], log_scales)  # fields (S, 1, act_dim)
             actions = b.action.numpy()
             for j, (t, e) in enumerate(zip(trainers, episodes, strict=True)):
-                t.record_behaviour(e, Behaviour(*(f[j] for f in b)))
+                t.record_behaviour(e, type(b)(*(f[j] for f in b)))  # SAC's Behaviour or TD3's GaussianBehaviour
                 t.env_step(e, step, actions[j, 0])
         return {i: t.end_collect(e) for i, t, e in zip(members, trainers, episodes, strict=True)}
 

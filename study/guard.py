@@ -1,9 +1,9 @@
 """Divergence guard: stop a run at the first episode whose losses or parameters are not finite.
 
 Checked once per episode, never per update: the episode's stacked ``(updates, len(DIAGNOSTICS))`` diagnostics
-are on the host anyway for the train.csv row, and every parameter tensor (actor, critics, target critics,
-``log_alpha``) is reduced to one flag with a single host sync. A NaN that appears in one update reaches every
-later loss, so the first non-finite row of the episode names the update where it started.
+are on the host anyway for the train.csv row, and every parameter tensor (actor, critics, target critics, SAC's
+``log_alpha`` or TD3's target actor) is reduced to one flag with a single host sync. A NaN that appears in one update
+reaches every later loss, so the first non-finite row of the episode names the update where it started.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import torch
 
-from agents import DIAGNOSTICS, SAC
+from agents import DIAGNOSTICS, SAC, TD3
 from study import schema
 
 
@@ -31,15 +31,21 @@ FIX = (
 )
 
 
-def _named_parameters(agent: SAC) -> list[tuple[str, torch.Tensor]]:
+def _named_parameters(agent: SAC | TD3) -> list[tuple[str, torch.Tensor]]:
+    """The agent's parameters by name: actor, critics and target critics, then SAC's ``log_alpha`` or TD3's target
+    actor."""
     out: list[tuple[str, torch.Tensor]] = []
-    for prefix, module in (("actor", agent.actor), ("critic", agent.critic), ("critic_target", agent.critic_target)):
+    modules = [("actor", agent.actor), ("critic", agent.critic), ("critic_target", agent.critic_target)]
+    if isinstance(agent, TD3):
+        modules.append(("actor_target", agent.actor_target))
+    for prefix, module in modules:
         out.extend((f"{prefix}.{n}", p) for n, p in module.named_parameters())
-    out.append(("log_alpha", agent.log_alpha))
+    if not isinstance(agent, TD3):
+        out.append(("log_alpha", agent.log_alpha))
     return out
 
 
-def check_episode(agent: SAC, values: np.ndarray, episode: int, updates_done: int) -> None:
+def check_episode(agent: SAC | TD3, values: np.ndarray, episode: int, updates_done: int) -> None:
     """Raise :class:`NonFiniteError` if the episode's diagnostics or the agent's parameters are not finite.
 
     Args:

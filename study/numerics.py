@@ -156,17 +156,61 @@ def require(version: int) -> None:
     )
 
 
-# -- what is in force, read back from the loaded libraries ----------------------------------------------------
+# -- the CPU, read from /proc/cpuinfo and sysfs ----------------------------------------------------------------
+CPUINFO = Path("/proc/cpuinfo")
+"""Where Linux describes the CPU: one block of ``key : value`` lines per logical CPU."""
+CPU_CACHE = Path("/sys/devices/system/cpu/cpu0/cache")
+"""The first CPU's caches: one ``index<N>/`` folder per cache, with its ``level``, ``type`` and ``size``."""
+PIN_FLAGS = ("avx2", "fma", "avx512f")
+"""The flags run.json's ``numerics.cpu_flags`` has recorded since training-code version 3 (:func:`in_force`)."""
+KERNEL_FLAGS = (
+    "avx2",
+    "fma",
+    "f16c",
+    "avx512f",
+    "avx512dq",
+    "avx512bw",
+    "avx512vl",
+    "avx512_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+    "amx_bf16",
+    "amx_int8",
+)
+"""The /proc/cpuinfo flags from which torch, MKL, oneDNN, OpenBLAS and numpy choose their kernels (AVX2, FMA, F16C,
+the AVX-512 subsets and AMX), under the names Linux gives them; run.json's ``machine.cpu_flags`` records them."""
+
+
+def read_cpuinfo() -> str:
+    """The text of :data:`CPUINFO`, empty where it cannot be read (not Linux)."""
+    try:
+        return CPUINFO.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def cpuinfo_fields(text: str | None = None) -> dict[str, str]:
+    """Each field of a /proc/cpuinfo ``text`` (default: this machine's) with its first value: the first CPU's."""
+    out: dict[str, str] = {}
+    for line in (read_cpuinfo() if text is None else text).splitlines():
+        key, sep, value = line.partition(":")
+        if sep:
+            out.setdefault(key.strip(), value.strip())
+    return out
+
+
 def _cpuinfo(field: str) -> str:
     """The first value of ``field`` in /proc/cpuinfo, empty where there is none."""
+    return cpuinfo_fields().get(field, "")
+
+
+def _number(value: str | None) -> int | None:
+    """A decimal /proc/cpuinfo value as an int (None where it is missing or not a number)."""
     try:
-        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == field:
-                return value.strip()
-    except OSError:
-        pass
-    return ""
+        return int(value) if value is not None else None
+    except ValueError:
+        return None
 
 
 def cpu_model() -> str:
@@ -179,20 +223,66 @@ def cpu_vendor() -> str:
     return _cpuinfo("vendor_id")
 
 
-def cpu_flags() -> dict[str, bool]:
-    """Whether the CPU reports AVX2, FMA and AVX-512F (the first ``flags`` line of /proc/cpuinfo)."""
-    flags: set[str] = set()
-    try:
-        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "flags":
-                flags = set(value.split())
-                break
-    except OSError:
-        pass
-    return {name: name in flags for name in ("avx2", "fma", "avx512f")}
+def cpu_identity(text: str | None = None) -> dict[str, Any]:
+    """The CPU's ``vendor`` (``vendor_id``), ``family`` (``cpu family``), ``model``, ``stepping`` (ints, None where
+    missing) and ``model_name`` (``model name``), from a /proc/cpuinfo ``text`` (default: this machine's).
+
+    Family, model and stepping name the microarchitecture where the model name does not (a virtual machine often
+    reports only ``AMD EPYC``): AMD family 25 is Zen 3/4, family 26 Zen 5; Intel family 6 with its model number.
+    """
+    f = cpuinfo_fields(text)
+    return {
+        "vendor": f.get("vendor_id", ""),
+        "family": _number(f.get("cpu family")),
+        "model": _number(f.get("model")),
+        "stepping": _number(f.get("stepping")),
+        "model_name": f.get("model name", ""),
+    }
 
 
+def cpu_caches(root: Path = CPU_CACHE) -> list[dict[str, Any]]:
+    """The first CPU's caches from sysfs ``root`` (``index<N>/level``, ``type``, ``size``), in index order: each
+    ``{"level": 1, "type": "Data", "size": "48K"}``; empty where sysfs has none."""
+    out = []
+    folders = [p for p in Path(root).glob("index*") if p.name[5:].isdigit()]
+    for folder in sorted(folders, key=lambda p: int(p.name[5:])):
+        try:
+            level, kind, size = ((folder / n).read_text().strip() for n in ("level", "type", "size"))
+        except OSError:
+            continue
+        out.append({"level": _number(level), "type": kind, "size": size})
+    return out
+
+
+def cpu_flags(names: tuple[str, ...] = PIN_FLAGS, text: str | None = None) -> dict[str, bool]:
+    """Whether the CPU reports each flag of ``names`` (default :data:`PIN_FLAGS`: AVX2, FMA and AVX-512F), from the
+    first ``flags`` line of a /proc/cpuinfo ``text`` (default: this machine's)."""
+    flags = set(cpuinfo_fields(text).get("flags", "").split())
+    return {name: name in flags for name in names}
+
+
+def _cache_name(cache: dict[str, Any]) -> str:
+    kind = {"Data": "d", "Instruction": "i"}.get(cache["type"], "")
+    return f"L{cache['level']}{kind} {cache['size']}"
+
+
+def cpu_description(text: str | None = None, cache_root: Path | None = None) -> str:
+    """One line that says which CPU this is, for a log: model name, vendor, family, model and stepping, the caches
+    and which of :data:`KERNEL_FLAGS` it has (and has not), from a /proc/cpuinfo ``text`` and sysfs ``cache_root``
+    (default: this machine's)."""
+    ident = cpu_identity(text)
+    name = ident["model_name"] or (cpu_model() if text is None else "") or "unknown CPU"
+    numbers = ", ".join(f"{k} {ident[k]}" for k in ("family", "model", "stepping") if ident[k] is not None)
+    caches = ", ".join(_cache_name(c) for c in cpu_caches(CPU_CACHE if cache_root is None else cache_root))
+    flags = cpu_flags(KERNEL_FLAGS, text)
+    has = " ".join(k for k, v in flags.items() if v) or "none"
+    lacks = " ".join(k for k, v in flags.items() if not v)
+    parts = [p for p in (ident["vendor"] or "unknown vendor", numbers) if p]
+    without = f"; not {lacks}" if lacks else ""
+    return f"{name} ({' '.join(parts)}; caches {caches or 'unknown'}; kernel flags {has}{without})"
+
+
+# -- what is in force, read back from the loaded libraries ----------------------------------------------------
 def _mkl_cnr() -> str | None:
     """MKL's conditional-numerical-reproducibility branch in force (``OFF``, ``AUTO``, ``COMPATIBLE`` ...), from
     the ``CNR:`` field MKL's verbose mode prints for one small sgemm (captured from file descriptor 1)."""
@@ -249,7 +339,8 @@ def in_force() -> dict[str, Any]:
 
     ``pinned`` (:func:`pinned_before_load`), ``settings`` (each of :data:`SETTINGS`' variables as this process's
     environment holds it, None when unset), ``torch_cpu_capability``, ``mkl_cnr`` (MKL's reproducibility branch,
-    ``OFF`` unpinned), ``openblas_core`` and ``numpy_dispatch`` (enabled SIMD targets), ``cpu_flags``.
+    ``OFF`` unpinned), ``openblas_core`` and ``numpy_dispatch`` (enabled SIMD targets), ``cpu_flags`` (of
+    :data:`PIN_FLAGS`; run.json's ``machine`` block has the others).
     Imports torch and numpy; read once per process (the libraries keep what they chose at load).
     """
     import torch

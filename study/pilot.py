@@ -6,6 +6,11 @@ mechanism's accounts (those with ``accounts`` in ``designs/comparisons.toml``), 
 train.csv diagnostics: the late mean (last 100 episodes) of the arm and of its baseline and the check by
 :data:`RULE`, and each run's success at its last evaluation. One seed cannot give an interval: the pilot shows
 that a manipulation is in force and of the intended size, not what it does to the oscillation.
+
+A pilot design may state pass rules (``[[pass_rule]]``, :class:`study.design.PassRule`), written before its runs:
+each names a variant, an evals.csv metric, a level and an episode by which the run must reach it, and optionally a
+fallback variant piloted instead when the rule fails. The fallbacks are trained only then (after the other runs);
+:func:`judge_pass_rules` judges every rule on the runs there are, written to ``pass_rules.csv`` and the page.
 """
 
 from __future__ import annotations
@@ -60,11 +65,15 @@ COLUMNS = (
 def checks(d: design.Design, late: pd.DataFrame) -> pd.DataFrame:
     """One row per comparison of ``d`` with ``accounts`` and per moved or held diagnostic, then one per collection
     arm matched against its schedule's source (:data:`COLUMNS`), by :data:`RULE`. ``late``:
-    :func:`study.analysis.comparisons.late_means` of the design's runs (one per variant)."""
+    :func:`study.analysis.comparisons.late_means` of the design's runs (one per variant). In a design with pass
+    rules, a comparison whose arm or baseline has no run (a fallback that was not piloted) has no rows."""
     tol = d.rules.held_tolerance
     rows = []
+    ran = set(late["variant"]) if "variant" in late else set()
     for c in d.comparisons:
         if not getattr(c, "accounts", None):
+            continue
+        if d.pass_rules and not {c.variant, c.baseline} <= ran:  # a fallback that was not piloted has no checks
             continue
         for role, diags in (("moved", c.moved), ("held", c.held)):
             for diag in diags:
@@ -122,6 +131,97 @@ def checks(d: design.Design, late: pd.DataFrame) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+PASS_COLUMNS = (
+    "variant",
+    "seed",
+    "metric",
+    "at_least",
+    "by_episode",
+    "best",
+    "first_reached",
+    "last_episode",
+    "outcome",
+    "decides",
+)
+"""The columns of ``pass_rules.csv``: one row per pass rule and seed (:func:`judge_pass_rules`)."""
+
+
+def judge(rule: design.PassRule, evals: pd.DataFrame | None) -> dict[str, Any]:
+    """One run's outcome under ``rule``: ``evals`` (its evals.csv, or None when the run is missing or incomplete).
+
+    ``best``: the largest ``metric`` at the evaluations at or before ``by_episode``; ``first_reached``: the first
+    such evaluation's episode with ``metric >= at_least`` (None if none); ``outcome``: 'passes' when there is one,
+    'fails' when there is none and the run was evaluated at ``by_episode`` (or later), 'not trained' without a
+    complete run (and 'incomplete' when its evaluations stop before ``by_episode``); ``decides``: the rule's
+    ``passed`` or ``failed`` text."""
+    out: dict[str, Any] = {"best": math.nan, "first_reached": None, "last_episode": None, "decides": ""}
+    if evals is None or evals.empty:
+        return out | {"outcome": "not trained"}
+    within = evals[evals["episode"] <= rule.by_episode]
+    values = within[rule.metric].astype(float)
+    reached = within.loc[values >= rule.at_least, "episode"]
+    out["best"] = float(values.max()) if len(values) else math.nan
+    out["last_episode"] = int(evals["episode"].max())
+    if len(reached):
+        return out | {"first_reached": int(reached.iloc[0]), "outcome": "passes", "decides": rule.passed}
+    if out["last_episode"] < rule.by_episode:
+        return out | {"outcome": "incomplete"}
+    return out | {"outcome": "fails", "decides": rule.failed}
+
+
+def complete_evals(d: design.Design, variant: str, seed: int) -> pd.DataFrame | None:
+    """The evals.csv of run (``variant``, ``seed``) of ``d`` when the run is complete, else None."""
+    folder = design.run_dir(d.results_root, variant, seed)
+    if not (folder / "run.json").is_file() or not runs.RunFolder(folder).read_meta().get("complete"):
+        return None
+    return pd.read_csv(folder / "evals.csv")
+
+
+def judge_pass_rules(d: design.Design) -> pd.DataFrame:
+    """Every pass rule of ``d`` on each of its variant's seeds (:data:`PASS_COLUMNS`, :func:`judge`). A fallback
+    that was not trained because the rule it stands in for passed says so in ``decides``."""
+    rows = []
+    stands_in = {r.fallback: r.variant for r in d.pass_rules if r.fallback}
+    for rule in d.pass_rules:
+        for seed in d.seeds_of(rule.variant):
+            row = {
+                "variant": rule.variant,
+                "seed": seed,
+                "metric": rule.metric,
+                "at_least": rule.at_least,
+                "by_episode": rule.by_episode,
+            } | judge(rule, complete_evals(d, rule.variant, seed))
+            if row["outcome"] == "not trained" and rule.variant in stands_in:
+                row["decides"] = f"piloted only if {stands_in[rule.variant]} fails its rule"
+            rows.append(row)
+    table = pd.DataFrame(rows, columns=list(PASS_COLUMNS))
+    return table.astype({"first_reached": "Int64", "last_episode": "Int64"})
+
+
+def fallbacks_due(d: design.Design, table: pd.DataFrame) -> list[str]:
+    """The fallback variants whose rule's variant failed (on some seed) in ``table`` (:func:`judge_pass_rules`)."""
+    failed = set(table.loc[table["outcome"] == "fails", "variant"]) if len(table) else set()
+    return [r.fallback for r in d.pass_rules if r.fallback and r.variant in failed]
+
+
+def pass_markdown(table: pd.DataFrame) -> str:
+    """The pass rules' section of the pilot's page: a row per rule and seed of ``table`` (:func:`judge_pass_rules`)."""
+    out = io.StringIO()
+    out.write("## Pass rules\n\nStated in the design file before the pilot ran; a rule passes when some evaluation at ")
+    out.write("or before its episode reaches its level.\n\n")
+    out.write("| run | rule | best by then | first reached | last evaluation | outcome | decides |\n")
+    out.write("|---|---|---|---|---|---|---|\n")
+    for r in table.itertuples():
+        best = "" if not math.isfinite(r.best) else f"{r.best:.2f}"
+        first = "" if pd.isna(r.first_reached) else f"episode {int(r.first_reached)}"
+        last = "" if pd.isna(r.last_episode) else str(int(r.last_episode))
+        out.write(
+            f"| `{r.variant}` seed {r.seed} | {r.metric} >= {r.at_least:g} by episode {r.by_episode} | {best} | "
+            f"{first} | {last} | **{r.outcome}** | {r.decides} |\n"
+        )
+    return out.getvalue()
 
 
 def scheduled_mean(cfg: Any, last: int = LATE_EPISODES) -> float:
@@ -191,16 +291,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     from study import schedule
 
     d = schedule.resolve_design(args.design, args.results)
-    if not args.no_train:
-        states = schedule.plan(d)
+
+    def train(variants: list[str]) -> None:
+        states = schedule.plan(d, variants)
         size = max(1, math.ceil(sum(s.todo for s in states) / args.jobs))
         schedule.train_missing(d, states, schedule.make_executor("local", args.jobs), group_size=size)
-    train, finals = read_runs(d)
+
+    fallbacks = {r.fallback for r in d.pass_rules if r.fallback}
+    if not args.no_train:
+        train([v for v in d.variants if v not in fallbacks])  # a fallback only once its rule's variant failed
+        due = fallbacks_due(d, judge_pass_rules(d))
+        if due:
+            train(due)
+    train_rows, finals = read_runs(d)
     wanted = {x for c in d.comparisons for x in (*c.moved, *c.held)} | {"behaviour_entropy"}
-    table = checks(d, late_means(train, sorted(wanted)))
+    table = checks(d, late_means(train_rows, sorted(wanted)))
     out = d.results_root / "pilot.csv"
     runs.atomic_write_bytes(out, table.to_csv(index=False, lineterminator="\n").encode())
     text = markdown(table, finals, d)
+    if d.pass_rules:
+        rules = judge_pass_rules(d)
+        runs.atomic_write_bytes(
+            d.results_root / "pass_rules.csv", rules.to_csv(index=False, lineterminator="\n").encode()
+        )
+        text += "\n" + pass_markdown(rules)
     runs.atomic_write_bytes(d.results_root / "pilot.md", text.encode())
     print(text)
     return 0

@@ -126,7 +126,8 @@ def _require_policy(folder: RunFolder) -> dict[str, Any]:
 
 
 def load_actor(folder: RunFolder | Path, device: str = "cpu"):
-    """The final actor of a finished run (an :class:`agents.networks.Actor` in eval mode) and its config.
+    """The final actor of a finished run (an :class:`agents.networks.Actor`, or for ``algorithm = "td3"`` an
+    :class:`agents.td3.DeterministicActor`, in eval mode) and its config.
 
     The weights are read with safetensors (tensors only, no code) into an actor built from the run's resolved
     config and the env's action bounds; missing or unexpected keys are an error.
@@ -135,6 +136,7 @@ def load_actor(folder: RunFolder | Path, device: str = "cpu"):
     from safetensors.torch import load_file
 
     from agents.networks import Actor
+    from agents.td3 import DeterministicActor
     from study import envs
 
     folder = folder if isinstance(folder, RunFolder) else RunFolder(Path(folder))
@@ -145,7 +147,8 @@ def load_actor(folder: RunFolder | Path, device: str = "cpu"):
     in_dim = spaces["observation"].shape[0] + spaces["desired_goal"].shape[0]
     if cfg.implementation == "sb3":  # SB3's actor also reads the achieved goal (study.sb3.sb3_inputs)
         in_dim += spaces["achieved_goal"].shape[0]
-    actor = Actor(in_dim, act.shape[0], tuple(cfg.hidden_sizes), act.low.tolist(), act.high.tolist())
+    kind = DeterministicActor if cfg.algorithm == "td3" else Actor
+    actor = kind(in_dim, act.shape[0], tuple(cfg.hidden_sizes), act.low.tolist(), act.high.tolist())
     env.close()
     try:
         actor.load_state_dict(load_file(folder.actor_file, device=device), strict=True)

@@ -11,7 +11,9 @@ Layout of ``results/runs/<variant>/seed-<seed>/``:
 - ``actor.safetensors`` the final actor weights (a shipped policy).
 
 Every file is written to a temporary name in the same folder, flushed, then renamed over the old one, so an
-interrupted run never leaves a half-written file and never looks finished.
+interrupted run never leaves a half-written file and never looks finished. Whichever trainer computes a run (this
+project's :class:`study.train.Trainer` or Stable-Baselines3's :class:`study.sb3.SB3Trainer`), it keeps its rows
+as a :class:`RunLog` and one :class:`RunWriter` writes its folder: run.json, the CSVs, the checkpoint, the actor.
 """
 
 from __future__ import annotations
@@ -23,12 +25,13 @@ import os
 import platform
 import subprocess
 import tempfile
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -36,6 +39,9 @@ from tqdm.auto import tqdm
 
 from study import design, schema
 from study.errors import ConfigError
+
+if TYPE_CHECKING:
+    from study.checkpoint import Resumed
 
 EVAL_COLUMNS = schema.EVALS.names
 """The evals.csv header the current code writes (:data:`study.schema.EVALS`, every registered column)."""
@@ -237,6 +243,64 @@ def training_identity() -> str:
     return h.hexdigest()[:16]
 
 
+IDENTITY_FIELDS = ("identity", "date", "cpu", "fixture", "prefix")
+"""What every entry of the list of proven training identities (:func:`proven_identities`) records: the identity,
+the date of its proof, the CPU it was proven on (:func:`study.numerics.cpu_description`), and the two retrains'
+results (``"same bytes"``, else where they first differ)."""
+SAME = "same bytes"
+"""The result of a retrain that gave the committed bytes."""
+
+
+def proven_identities(path: Path | None = None) -> list[dict[str, Any]]:
+    """The ``[[identity]]`` entries of the committed list of training identities proven to compute the committed
+    runs' bytes (:data:`study.design.TRAINING_IDENTITIES`, or ``path``); an empty list where the file is missing.
+
+    Each entry was appended by ``python tests/fixtures/prove_identity.py`` after the two retrains gave the
+    committed bytes: the cross-machine fixture (``tests/fixtures/pinned-core-seed42``) and the first 40 episodes
+    of the committed run of core seed 42 (:mod:`study.prefix`). A run whose identity is listed was computed by
+    code that computes the committed bytes, though the training sources' text differs.
+    """
+    import tomllib
+
+    path = design.TRAINING_IDENTITIES if path is None else Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return []
+    return list(tomllib.loads(text).get("identity", []))
+
+
+def _toml_value(value: Any) -> str:
+    """``value`` as a TOML value (a string, bool, int, float or date)."""
+    import datetime
+
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, datetime.date):
+        return value.isoformat()
+    if isinstance(value, str):
+        return json.dumps(value)  # JSON's escapes are TOML's basic-string escapes
+    raise TypeError(f"no TOML value for {value!r} ({type(value).__name__})")
+
+
+def record_identity(entry: dict[str, Any], path: Path | None = None) -> None:
+    """Append ``entry`` (:data:`IDENTITY_FIELDS` and any more plain values) to the list of proven training
+    identities as one ``[[identity]]`` table; the file's text so far is kept byte for byte."""
+    import tomllib
+
+    missing = [k for k in IDENTITY_FIELDS if k not in entry]
+    if missing:
+        raise ValueError(f"a proven identity records {list(IDENTITY_FIELDS)}; this entry lacks {missing}")
+    path = design.TRAINING_IDENTITIES if path is None else Path(path)
+    text = path.read_text() if path.exists() else ""
+    block = "".join(f"{k} = {_toml_value(v)}\n" for k, v in entry.items())
+    new = text + ("\n" if text and not text.endswith("\n\n") else "") + "[[identity]]\n" + block
+    tomllib.loads(new)  # never write a list that does not parse
+    atomic_write_text(path, new)
+
+
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for name in PACKAGES:
@@ -248,16 +312,26 @@ def package_versions() -> dict[str, str]:
 
 
 def machine() -> dict[str, Any]:
-    """The platform, architecture, CPU model and vendor (/proc/cpuinfo ``model name``, ``vendor_id``) and core
-    count of this machine."""
-    from study.numerics import cpu_model, cpu_vendor
+    """This machine for run.json: ``platform``, ``processor`` (the architecture), ``cpu_model`` and ``cpu_vendor``
+    (/proc/cpuinfo ``model name``, ``vendor_id``), ``cpus`` (the core count), and from runs trained after
+    training-code version 3's study: ``cpu_family``, ``cpu_model_number`` and ``cpu_stepping`` (which
+    microarchitecture it is, where the model name does not say), ``cpu_caches`` (the first CPU's caches, each with
+    its level, type and size) and ``cpu_flags`` (each of :data:`study.numerics.KERNEL_FLAGS`, the flags from which
+    the libraries choose their kernels). Runs committed before those keys existed are not rewritten."""
+    from study import numerics
 
+    ident = numerics.cpu_identity()
     return {
         "platform": platform.platform(),
         "processor": platform.machine(),
-        "cpu_model": cpu_model(),
-        "cpu_vendor": cpu_vendor(),
+        "cpu_model": numerics.cpu_model(),
+        "cpu_vendor": numerics.cpu_vendor(),
         "cpus": os.cpu_count(),
+        "cpu_family": ident["family"],
+        "cpu_model_number": ident["model"],
+        "cpu_stepping": ident["stepping"],
+        "cpu_caches": numerics.cpu_caches(),
+        "cpu_flags": numerics.cpu_flags(numerics.KERNEL_FLAGS),
     }
 
 
@@ -378,6 +452,185 @@ class RunFolder:
             and self.evals_csv.exists()
             and self.train_csv.exists()
         )
+
+
+class RunLog:
+    """What a trainer keeps for its run folder, whichever implementation computes the run: the rows of evals.csv,
+    train.csv and eval_goals.csv, the episode count, the seconds of each evaluation and the timings.
+
+    :class:`study.train.Trainer` and :class:`study.sb3.SB3Trainer` derive from it: each sets ``cfg`` (its
+    :class:`study.config.RunConfig`) and ``device``, appends the rows as it trains, and implements :meth:`evaluate`
+    and :meth:`actor_state`; :class:`RunWriter` writes the files from here. With ``instruments`` the trainer
+    records :mod:`study.instruments`' figures, and eval_goals.csv is written.
+    """
+
+    cfg: Any
+    device: Any
+
+    def __init__(self, instruments: bool) -> None:
+        self.instruments = instruments
+        self.episode = 0
+        self.evals: list[dict[str, Any]] = []
+        self.train_rows: list[dict[str, Any]] = []
+        self.eval_goal_rows: list[dict[str, Any]] = []
+        self.eval_wall_s: list[float] = []
+        self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
+
+    def evaluate(self) -> dict[str, Any]:
+        """Evaluate the policy on the run's test goals; append and return the evals.csv row."""
+        raise NotImplementedError
+
+    def actor_state(self) -> dict[str, Any]:
+        """The final actor's weights as an :class:`agents.networks.Actor` state dict (contiguous CPU tensors)."""
+        raise NotImplementedError
+
+    def run_json_keys(self) -> dict[str, Any]:
+        """Keys this trainer adds to (or replaces in) :func:`run_meta`'s run.json; none by default."""
+        return {}
+
+    def timed_evaluate(self) -> None:
+        """:meth:`evaluate`, its seconds added to ``timings["eval_s"]`` and appended to ``eval_wall_s``."""
+        t = time.perf_counter()
+        self.evaluate()
+        dt = time.perf_counter() - t
+        self.timings["eval_s"] += dt
+        self.eval_wall_s.append(round(dt, 3))
+
+    def evals_bytes(self) -> bytes:
+        return csv_bytes(self.evals, schema.evals().names)
+
+    def train_bytes(self) -> bytes:
+        return csv_bytes(self.train_rows, schema.train().names)
+
+    def eval_goals_bytes(self) -> bytes:
+        return csv_bytes(self.eval_goal_rows, schema.eval_goals().names)
+
+    def csv_files(self) -> dict[str, bytes]:
+        """The run folder's CSV files by name: evals.csv, train.csv and, with the instruments, eval_goals.csv."""
+        files = {"evals.csv": self.evals_bytes(), "train.csv": self.train_bytes()}
+        if self.instruments:
+            files["eval_goals.csv"] = self.eval_goals_bytes()
+        return files
+
+
+class RunWriter:
+    """The one writer of a run folder, whichever trainer computes the run (a :class:`RunLog`).
+
+    Each file is written atomically (:func:`atomic_write_bytes`): run.json with ``status: running`` at the start
+    (:meth:`running`); the CSVs at every evaluation after the first and, with ``checkpoints``, a checkpoint every
+    ``cfg.checkpoint_every`` episodes (:meth:`after_episode`); then either the CSVs and run.json with ``status:
+    failed`` and the reason (:meth:`failed`), or the CSVs, ``actor.safetensors`` and the complete run.json, after
+    which the checkpoint is removed (:meth:`complete`). Constructing it removes the temporary files a killed write
+    left in the run folder and its checkpoint folder. Without ``out_dir`` nothing is written and :meth:`complete`
+    still returns the run's result. ``extra`` goes into every run.json; run.json's ``wall_s`` counts from
+    ``start`` (a ``time.perf_counter()`` value; default: now), and from before an interruption on a resume.
+    """
+
+    def __init__(
+        self,
+        out_dir: Path | None,
+        log: RunLog,
+        *,
+        start: float | None = None,
+        checkpoints: bool = False,
+        extra: dict[str, Any] | None = None,
+    ) -> None:
+        from study import checkpoint
+
+        self.log = log
+        self.folder = RunFolder(Path(out_dir)) if out_dir is not None else None
+        self.checkpoint: Path | None = None
+        """The checkpoint file (None: the run writes none: no folder, ``checkpoint_every = 0`` or not resumable)."""
+        if self.folder is not None and checkpoints and log.cfg.checkpoint_every > 0:
+            self.checkpoint = checkpoint.path_for(self.folder.path)
+        self.start = time.perf_counter() if start is None else start
+        self.resumed_from: list[int] = []
+        self.extra: dict[str, Any] = dict(extra or {})
+        if self.folder is not None:  # a run killed during an atomic write leaves its temporary file behind
+            checkpoint.remove_partial_files(self.folder.path, *([self.checkpoint.parent] if self.checkpoint else []))
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+    def resume(self) -> Resumed | None:
+        """Restore the trainer from its checkpoint when it has a usable one (:func:`study.checkpoint.resume`);
+        the :class:`study.checkpoint.Resumed` or None. A resumed run's run.json records ``resumed_from``."""
+        from study import checkpoint
+
+        if self.checkpoint is None:
+            return None
+        resumed = checkpoint.resume(self.log, self.checkpoint)
+        if resumed is not None:
+            self.resumed_from = resumed.resumed_from
+            self.extra = {"resumed_from": self.resumed_from} | self.extra
+            self.start -= resumed.wall_s  # wall_s in run.json counts the time before the interruption too
+        return resumed
+
+    def meta(self, status: str, wall_s: float, **more: Any) -> dict[str, Any]:
+        """run.json now (:func:`run_meta`), with the trainer's own keys, ``extra`` and ``more``."""
+        log = self.log
+        return run_meta(
+            log.cfg,
+            status,
+            wall_s,
+            device=str(log.device),
+            timings=log.timings,
+            eval_wall_s=log.eval_wall_s,
+            episodes_done=log.episode,
+            **(log.run_json_keys() | self.extra | more),
+        )
+
+    def write_csvs(self) -> None:
+        """evals.csv, train.csv and (with the instruments) eval_goals.csv as the trainer holds them now."""
+        if self.folder is not None:
+            for name, data in self.log.csv_files().items():
+                atomic_write_bytes(self.folder.path / name, data)
+
+    def running(self) -> None:
+        """run.json with ``status: running`` (never complete)."""
+        if self.folder is not None:
+            self.folder.write_meta(self.meta("running", self.elapsed()))
+
+    def after_episode(self) -> None:
+        """The CSVs after an evaluation episode; a checkpoint every ``checkpoint_every`` episodes before the last
+        (it reads torch's generator: a group member's own stream must be in place)."""
+        from study import checkpoint
+
+        log, cfg = self.log, self.log.cfg
+        if self.folder is not None and log.episode % cfg.eval_interval == 0:
+            self.write_csvs()
+        if self.checkpoint is not None and log.episode % cfg.checkpoint_every == 0 and log.episode < cfg.episodes:
+            checkpoint.save(log, self.checkpoint, self.elapsed(), self.resumed_from)
+
+    def failed(self, error: Exception) -> None:
+        """The CSVs so far and run.json with ``status: failed`` and ``error`` as the reason; nothing after a
+        :class:`RunWriteError` (nothing more can be written), and a write that fails here leaves ``error`` the one
+        to report."""
+        if self.folder is None or isinstance(error, RunWriteError):
+            return
+        wall = self.elapsed()
+        try:
+            self.write_csvs()
+            self.folder.write_meta(self.meta("failed", wall, reason=str(error) or type(error).__name__))
+        except RunWriteError:
+            pass  # the original error is the one to report
+
+    def complete(self) -> RunResult:
+        """The final CSVs, ``actor.safetensors`` and the complete run.json, then the checkpoint's removal (only
+        once the complete run.json is on disk); the run's result."""
+        from study import checkpoint
+
+        log, wall = self.log, self.elapsed()
+        if self.folder is not None:
+            from safetensors.torch import save as safetensors_bytes
+
+            self.write_csvs()
+            atomic_write_bytes(self.folder.actor_file, safetensors_bytes(log.actor_state()))
+            self.folder.write_meta(self.meta("complete", wall))
+        if self.checkpoint is not None:
+            checkpoint.remove(self.checkpoint)
+        path = self.folder.path if self.folder is not None else None
+        return RunResult(log.evals, log.train_rows, wall, path, log.timings)
 
 
 # -- validation of a finished run folder (the report builder reads nothing that fails it) ----------------------

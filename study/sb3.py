@@ -39,18 +39,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from study import runs, schema
+from study import schema
 from study.config import TRAINING_CODE_VERSION, RunConfig, check_sb3_config
-from study.runs import (
-    RunFolder,
-    RunResult,
-    RunWriteError,
-    atomic_write_bytes,
-    csv_bytes,
-    package_versions,
-    progress_bar,
-    run_lock,
-)
+from study.runs import RunLog, RunResult, RunWriter, package_versions, progress_bar, run_lock
 
 if TYPE_CHECKING:
     import torch
@@ -256,8 +247,9 @@ class _Probe:
         return out
 
 
-class SB3Trainer:
-    """One sb3 run: SB3's SAC on the train env, the run's evaluation envs, and the logs the run folder gets."""
+class SB3Trainer(RunLog):
+    """One sb3 run: SB3's SAC on the train env, the run's evaluation envs, and the logs the run folder gets
+    (:class:`study.runs.RunLog`)."""
 
     def __init__(self, cfg: RunConfig, instruments: bool = True) -> None:
 
@@ -282,16 +274,8 @@ class SB3Trainer:
         self.model = SAC("MultiInputPolicy", env, replay_buffer_class=buffer_class, device=self.device, **self.settings)
         self.settings["replay_buffer_class"] = buffer_class.__name__
         self.target_entropy = float(self.model.target_entropy)
-        self.instruments = instruments
+        super().__init__(instruments)  # the logs: episode count, rows, timings
         self.probe = _Probe(self.model, GoalReference.for_run(cfg.seed, env=env) if instruments else None)
-        self.episode = 0
-        self.evals: list[dict[str, Any]] = []
-        self.train_rows: list[dict[str, Any]] = []
-        self.eval_goal_rows: list[dict[str, Any]] = []
-        self.eval_wall_s: list[float] = []
-        self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
-        self.on_evaluation: Callable[[], None] | None = None
-        """Called after every evaluation (the run folder's CSVs are rewritten there)."""
         self._return = 0.0
         self._finished: dict[str, float] | None = None
         self._updates = 0
@@ -383,15 +367,6 @@ class SB3Trainer:
         self.evals.append(row)
         return row
 
-    def timed_evaluate(self) -> None:
-        t = time.perf_counter()
-        self.evaluate()
-        dt = time.perf_counter() - t
-        self.timings["eval_s"] += dt
-        self.eval_wall_s.append(round(dt, 3))
-        if self.on_evaluation is not None:
-            self.on_evaluation()
-
     def learn(self, on_episode: Callable[[SB3Trainer], None] | None = None) -> None:
         """The episode-0 evaluation, SB3's ``learn`` for ``cfg.episodes`` episodes, then the last episode's row.
 
@@ -408,14 +383,17 @@ class SB3Trainer:
             if on_episode is not None:
                 on_episode(self)
 
-    def evals_bytes(self) -> bytes:
-        return csv_bytes(self.evals, schema.evals().names)
+    def actor_state(self) -> dict[str, torch.Tensor]:
+        """SB3's actor as ours (:func:`actor_weights`), for ``actor.safetensors``."""
+        return actor_weights(self.model)
 
-    def train_bytes(self) -> bytes:
-        return csv_bytes(self.train_rows, schema.train().names)
-
-    def eval_goals_bytes(self) -> bytes:
-        return csv_bytes(self.eval_goal_rows, schema.eval_goals().names)
+    def run_json_keys(self) -> dict[str, Any]:
+        """run.json of an sb3 run: the package versions with SB3's, ``implementation`` and SB3's settings."""
+        return {
+            "packages": package_versions() | {"stable-baselines3": self.sb3_version},
+            "implementation": self.cfg.implementation,
+            "sb3_settings": {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()},
+        }
 
 
 def _callback(trainer: SB3Trainer, on_episode: Callable[[SB3Trainer], None] | None) -> Any:
@@ -439,24 +417,6 @@ def _callback(trainer: SB3Trainer, on_episode: Callable[[SB3Trainer], None] | No
     return EpisodeEnds()
 
 
-def run_meta(trainer: SB3Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
-    """run.json of an sb3 run: the keys of :func:`study.runs.run_meta`, the SB3 version and its settings."""
-    cfg = trainer.cfg
-    return runs.run_meta(
-        cfg,
-        status,
-        wall_s,
-        device=str(trainer.device),
-        timings=trainer.timings,
-        eval_wall_s=trainer.eval_wall_s,
-        episodes_done=trainer.episode,
-        packages=package_versions() | {"stable-baselines3": trainer.sb3_version},
-        implementation=cfg.implementation,
-        sb3_settings={k: list(v) if isinstance(v, tuple) else v for k, v in trainer.settings.items()},
-        **extra,
-    )
-
-
 def train_run(
     cfg: RunConfig,
     out_dir: Path | None = None,
@@ -467,37 +427,27 @@ def train_run(
 ) -> RunResult:
     """Train the sb3 run ``cfg``; with ``out_dir``, write its run folder there (as :func:`study.train.train_run`).
 
-    The CSVs are rewritten at every evaluation and run.json says ``complete: false`` until the last write; the
-    final actor is written as :func:`actor_weights`. ``resume`` is accepted for the caller's signature, but an
+    The run folder is written by :class:`study.runs.RunWriter`, as every run's: the CSVs are rewritten at every
+    evaluation after the first and run.json says ``complete: false`` until the last write; the final actor is
+    written as :func:`actor_weights`. ``resume`` is accepted for the caller's signature, but an
     sb3 run has no checkpoint and always starts from episode 0. A run that raises is marked ``failed``.
     ``instruments`` as in :class:`SB3Trainer`.
     """
-    from study import checkpoint, design
+    from study import design
 
     if out_dir is not None and lock:
         with run_lock(Path(out_dir), design.lock_dir(Path(out_dir))):
             return train_run(cfg, out_dir, progress, resume, lock=False, instruments=instruments)
     check_sb3_config(cfg)
     start = time.perf_counter()
-    folder = RunFolder(Path(out_dir)) if out_dir is not None else None
-    if folder is not None:
-        checkpoint.remove_partial_files(folder.path)
     trainer = SB3Trainer(cfg, instruments)
-
-    def write_csvs() -> None:
-        if folder is not None:
-            atomic_write_bytes(folder.evals_csv, trainer.evals_bytes())
-            atomic_write_bytes(folder.train_csv, trainer.train_bytes())
-            if trainer.instruments:
-                atomic_write_bytes(folder.eval_goals_csv, trainer.eval_goals_bytes())
-
-    trainer.on_evaluation = write_csvs
-    if folder is not None:
-        folder.write_meta(run_meta(trainer, "running", time.perf_counter() - start))
+    writer = RunWriter(out_dir, trainer, start=start)
+    writer.running()
     try:
         with progress_bar(f"{cfg.variant} seed {cfg.seed}", 0, cfg.episodes, progress) as bar:
 
             def advance(t: SB3Trainer) -> None:
+                writer.after_episode()
                 bar.update(1)
                 last = t.train_rows[-1]
                 alpha = last.get("alpha", math.nan)
@@ -505,21 +455,9 @@ def train_run(
 
             trainer.learn(advance)
     except Exception as e:
-        if folder is not None and not isinstance(e, RunWriteError):
-            try:
-                write_csvs()
-                reason = str(e) or type(e).__name__
-                folder.write_meta(run_meta(trainer, "failed", time.perf_counter() - start, reason=reason))
-            except RunWriteError:
-                pass  # the original error is the one to report
+        writer.failed(e)  # nothing more can be written after a RunWriteError; earlier files stay as they were
         trainer.eval_envs.close()
         raise
-    wall = time.perf_counter() - start
-    if folder is not None:
-        from safetensors.torch import save as safetensors_bytes
-
-        write_csvs()
-        atomic_write_bytes(folder.actor_file, safetensors_bytes(actor_weights(trainer.model)))
-        folder.write_meta(run_meta(trainer, "complete", wall))
+    result = writer.complete()
     trainer.eval_envs.close()
-    return RunResult(trainer.evals, trainer.train_rows, wall, folder.path if folder else None, trainer.timings)
+    return result

@@ -1,9 +1,9 @@
 """The paper's Algorithm 1 for one (variant, seed) run, writing a run folder.
 
 Per episode: collect 100 steps with the stochastic policy, store the episode in the buffer (HER as the
-variant says), then ``updates_per_episode`` SAC updates once the buffer holds one batch. Evaluation at
-episode 0 and every ``eval_interval`` episodes: ``eval_episodes`` deterministic test episodes on the run's
-fixed test goals, stepped together with one batched policy call per step.
+variant says), then ``updates_per_episode`` updates of the agent (SAC, or TD3 with ``algorithm = "td3"``) once the
+buffer holds one batch. Evaluation at episode 0 and every ``eval_interval`` episodes: ``eval_episodes``
+deterministic test episodes on the run's fixed test goals, stepped together with one batched policy call per step.
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import save as safetensors_bytes
 
 from agents import (
     DIAGNOSTICS,
     SAC,
+    TD3,
     AnchoredReplayBuffer,
     Behaviour,
     FinalSampleReplayBuffer,
@@ -29,24 +29,19 @@ from agents import (
     ReplayBuffer,
     ReservoirReplayBuffer,
     SACConfig,
+    TD3Config,
     configure_cpu,
     dynamic_relabel_probability,
+    exploration_entropy,
+    exploration_std_from_entropy,
     matching_log_scale,
     pick_device,
     schedule_value,
     tanh_gaussian_entropy,
 )
-from study import checkpoint, design, envs, fastobs, guard, instruments, numerics, runs, schema
+from study import design, envs, fastobs, guard, instruments, numerics, schema
 from study.config import TRAINING_CODE_VERSION, RunConfig, schedule_path
-from study.runs import (
-    RunFolder,
-    RunResult,
-    RunWriteError,
-    atomic_write_bytes,
-    csv_bytes,
-    progress_bar,
-    run_lock,
-)
+from study.runs import RunLog, RunResult, RunWriter, progress_bar, run_lock
 
 
 def derive_seeds(seed: int) -> dict[str, int]:
@@ -86,6 +81,27 @@ def make_buffer(cfg: RunConfig, obs_dim: int, goal_dim: int, act_dim: int, rewar
         anchor = ReplayBuffer(*anchor_sizes, relabel=cfg.her, rng=np.random.default_rng(arm_seed(cfg.seed, ANCHOR)))
         return AnchoredReplayBuffer(ReplayBuffer(*sizes, relabel=cfg.her, rng=rng), anchor, n, cfg.anchor_rows)
     return ReplayBuffer(*sizes, relabel=cfg.her, rng=rng)
+
+
+def make_agent(
+    cfg: RunConfig, obs_dim: int, goal_dim: int, low: list[float], high: list[float], device: torch.device
+) -> SAC | TD3:
+    """The run's agent: :class:`agents.sac.SAC` with the config's hyperparameters, or with ``algorithm = "td3"``
+    :class:`agents.td3.TD3` with the hyperparameters it shares with SAC from the same config
+    (:meth:`agents.td3.TD3Config.from_hyperparams`) and its own options; ``low``, ``high``: the action bounds
+    ``(act_dim,)``."""
+    sizes = {"obs_dim": obs_dim, "goal_dim": goal_dim, "act_dim": len(low)}
+    if cfg.algorithm == "td3":
+        td3 = TD3Config.from_hyperparams(
+            cfg.agent_hyperparams(),
+            **sizes,
+            exploration_std=cfg.exploration_std_at(1),
+            target_noise=cfg.target_noise,
+            target_noise_clip=cfg.target_noise_clip,
+            policy_delay=cfg.policy_delay,
+        )
+        return TD3(td3, action_low=low, action_high=high, device=device)
+    return SAC(SACConfig(**sizes, **cfg.agent_hyperparams()), action_low=low, action_high=high, device=device)
 
 
 ANCHOR, BEHAVIOUR = 0xA4C0, 0xBE4A
@@ -142,8 +158,9 @@ class Episode:
     """The behaviour's draw at each step so far (mean, log-std and noise, each ``(1, act_dim)``)."""
 
 
-class Trainer:
-    """State and steps of one training run (env, eval envs, agent, buffer, logs, counters).
+class Trainer(RunLog):
+    """State and steps of one training run (env, eval envs, agent, buffer, counters; the logs of its run folder:
+    :class:`study.runs.RunLog`).
 
     With ``instruments`` (the default) the run also records the figures of :mod:`study.instruments` (their
     train.csv and evals.csv columns, eval_goals.csv); without, those columns stay empty and eval_goals.csv has
@@ -167,31 +184,25 @@ class Trainer:
         self.goal_dim = spaces["desired_goal"].shape[0]
         act = self.env.action_space
         self.act_dim = act.shape[0]
-        self.agent = SAC(
-            SACConfig(obs_dim=self.obs_dim, goal_dim=self.goal_dim, act_dim=self.act_dim, **cfg.agent_hyperparams()),
-            action_low=act.low.tolist(),
-            action_high=act.high.tolist(),
-            device=self.device,
-        )
+        self.agent = make_agent(cfg, self.obs_dim, self.goal_dim, act.low.tolist(), act.high.tolist(), self.device)
         rng = np.random.default_rng(self.seeds["buffer"])
         self.buffer = make_buffer(cfg, self.obs_dim, self.goal_dim, self.act_dim, self.reward, rng)
         self.eval_envs = envs.EvalEnvs(envs.test_seeds(cfg.seed, cfg.eval_episodes), cfg.max_episode_steps)
-        self.instruments = instruments
+        super().__init__(instruments)  # the logs: episode count, rows, timings
         self.goal_reference = _goal_reference(cfg.seed, self.env) if instruments else None
-        self.episode = 0
         self.updates = 0
         self.env_steps = 0
-        self.evals: list[dict[str, Any]] = []
-        self.train_rows: list[dict[str, Any]] = []
-        self.eval_goal_rows: list[dict[str, Any]] = []
-        self.eval_wall_s: list[float] = []
-        self.timings = {"collect_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
         self.env_seeded = False
         self.entropy_schedule = None
         if cfg.behaviour_entropy_schedule:
             from study.entropy_schedule import read_schedule
 
             self.entropy_schedule = read_schedule(schedule_path(cfg))
+        self.alpha_schedule = None
+        if cfg.alpha_schedule:
+            from study.entropy_schedule import read_schedule
+
+            self.alpha_schedule = read_schedule(schedule_path(cfg, "alpha_schedule"), "alpha")
         self.recent_inputs: np.ndarray | None = None
         """The policy inputs ``(T, obs_dim + goal_dim)`` of the last collected episode (checkpointed)."""
         self.last_success = 0.0
@@ -211,8 +222,20 @@ class Trainer:
 
     # -- collect_episode in steps, so that a group's members can act in one call per step ----------------
     def start_episode(self) -> Episode:
-        """Reset the train env (seeded at the first episode) and the arrays of the episode to collect."""
-        T = self.cfg.max_episode_steps
+        """Reset the train env (seeded at the first episode) and the arrays of the episode to collect.
+
+        Before the reset, what the arms set per episode: the curriculum's training threshold
+        (:meth:`study.config.RunConfig.train_reward_threshold_at`) and TD3's exploration std
+        (:meth:`study.config.RunConfig.exploration_std_at`); after it, the behaviour's std scale where the episode
+        follows the behaviour entropy schedule (every ``behaviour_schedule_every``-th episode).
+        """
+        cfg = self.cfg
+        T = cfg.max_episode_steps
+        coming = self.episode + 1
+        if cfg.train_reward_threshold_end is not None:
+            self.env.unwrapped.distance_threshold = cfg.train_reward_threshold_at(coming)
+        if isinstance(self.agent, TD3):
+            self.agent.exploration_std = cfg.exploration_std_at(coming)
         if self.env_seeded:
             o, _ = self.env.reset()
         else:
@@ -227,7 +250,7 @@ class Trainer:
         )
         ep.obs[0], ep.ag[0] = o["observation"], o["achieved_goal"]
         ep.draws = []
-        if self.entropy_schedule is not None:
+        if self.entropy_schedule is not None and coming % cfg.behaviour_schedule_every == 0:
             ep.log_scale = self.behaviour_log_scale(np.concatenate([ep.obs[0], ep.goal]))
         return ep
 
@@ -240,9 +263,17 @@ class Trainer:
         with :data:`MC_DRAWS` noise draws from the episode's own generator (:func:`arm_seed`: run seed, tag,
         episode): it draws nothing from a training stream, and its one state, the last episode's inputs, is in
         the checkpoint.
+
+        TD3's behaviour is the pre-clip Gaussian ``N(mu(s), (c * exploration_std * action_scale)^2)``, whose entropy
+        (:func:`agents.td3.exploration_entropy`) is exact and state-independent: ``log c`` is
+        ``log(exploration_std_from_entropy(target) / exploration_std)``, no estimate and no draws.
         """
         episode = self.episode + 1
         target = schedule_value(self.entropy_schedule, episode, self.cfg.episodes)
+        if isinstance(self.agent, TD3):
+            scale = self.agent.actor.action_scale.cpu()
+            std = exploration_std_from_entropy(target, self.act_dim, scale)
+            return math.log(std) - math.log(self.agent.exploration_std)
         ref = start_input[None]
         if self.recent_inputs is not None:
             ref = np.concatenate([ref, self.recent_inputs])
@@ -265,9 +296,17 @@ class Trainer:
         log-density at its own draws (:func:`agents.behaviour.tanh_gaussian_entropy`, float64);
         ``action_std``: the std (ddof 0) over the steps of each of the first three action dimensions, averaged;
         ``behaviour_std_scale``: ``exp(log_scale)``.
+
+        TD3's ``behaviour_entropy`` is the differential entropy of its pre-clip Gaussian exploration noise at the
+        episode's std (:func:`agents.td3.exploration_entropy` of ``exploration_std * exp(log_scale)``, exact and
+        state-independent; the clipped draws have no density at the bounds).
         """
         out = {"behaviour_entropy": math.nan}
-        if episode.draws:
+        if isinstance(self.agent, TD3):
+            std = self.agent.exploration_std
+            std = std * math.exp(episode.log_scale) if episode.log_scale != 0.0 else std
+            out["behaviour_entropy"] = exploration_entropy(std, self.act_dim, self.agent.actor.action_scale.cpu())
+        elif episode.draws:
             mean, log_std, eps = (
                 torch.cat([getattr(b, f) for b in episode.draws]).cpu().numpy() for f in ("mean", "log_std", "eps")
             )
@@ -311,7 +350,7 @@ class Trainer:
         return x, self._tensor(batch.action), self._tensor(batch.reward), nx, w
 
     def train_episode(self) -> dict[str, float]:
-        """``updates_per_episode`` SAC updates (none until the buffer holds one batch).
+        """``updates_per_episode`` agent updates (none until the buffer holds one batch).
 
         Diagnostics stay tensors during the loop and reach the host once: means over the episode's updates
         (alpha: its value after the last update); replay figures from the last batch.
@@ -332,14 +371,21 @@ class Trainer:
         """Set what the arms change before an episode's updates; True when the agent's temperature became fixed.
 
         The temperature switch (``alpha_switch_fraction``) fixes alpha from the first episode after that fraction
-        of the run; the dynamic HER share (``her_dynamic``) sets the buffer's relabel probability from the last
-        20 episodes' successes, this one's included.
+        of the run; a replayed temperature (``alpha_schedule``) fixes alpha at the schedule's value for this
+        episode (:func:`agents.behaviour.schedule_value`, True when it differs from the last one); the dynamic HER
+        share (``her_dynamic``) sets the buffer's relabel probability from the last 20 episodes' successes, this
+        one's included. A TD3 agent has no temperature (its config has neither switch).
         """
         cfg = self.cfg
         switched = False
         if cfg.alpha_switch_fraction is not None and self.agent.alpha_fixed_at is None:
             if self.episode > cfg.episode_at(cfg.alpha_switch_fraction):
                 self.agent.fix_alpha(cfg.alpha_switch_value)
+                switched = True
+        if self.alpha_schedule is not None:
+            value = schedule_value(self.alpha_schedule, self.episode, cfg.episodes)
+            if self.agent.alpha_fixed_at != value:
+                self.agent.fix_alpha(value)
                 switched = True
         if cfg.her_dynamic:
             successes = [r["train_success"] for r in self.train_rows] + [self.last_success]
@@ -426,21 +472,9 @@ class Trainer:
         if self.episode % self.cfg.eval_interval == 0:
             self.timed_evaluate()
 
-    def timed_evaluate(self) -> None:
-        t = time.perf_counter()
-        self.evaluate()
-        dt = time.perf_counter() - t
-        self.timings["eval_s"] += dt
-        self.eval_wall_s.append(round(dt, 3))
-
-    def evals_bytes(self) -> bytes:
-        return csv_bytes(self.evals, schema.evals().names)
-
-    def train_bytes(self) -> bytes:
-        return csv_bytes(self.train_rows, schema.train().names)
-
-    def eval_goals_bytes(self) -> bytes:
-        return csv_bytes(self.eval_goal_rows, schema.eval_goals().names)
+    def actor_state(self) -> dict[str, torch.Tensor]:
+        """The actor's weights for ``actor.safetensors`` (contiguous CPU tensors)."""
+        return {k: v.contiguous().cpu() for k, v in self.agent.actor.state_dict().items()}
 
 
 _GOAL_REFERENCES: dict[int, instruments.GoalReference] = {}
@@ -454,22 +488,9 @@ def _goal_reference(seed: int, env: Any) -> instruments.GoalReference:
     return _GOAL_REFERENCES[seed]
 
 
-def run_meta(cfg: RunConfig, trainer: Trainer, status: str, wall_s: float, **extra: Any) -> dict[str, Any]:
-    """The contents of run.json (:func:`study.runs.run_meta`). ``complete`` is true only for a finished run."""
-    return runs.run_meta(
-        cfg,
-        status,
-        wall_s,
-        device=str(trainer.device),
-        timings=trainer.timings,
-        eval_wall_s=trainer.eval_wall_s,
-        episodes_done=trainer.episode,
-        **extra,
-    )
-
-
 class RunSession:
-    """One run's trainer and files: resume, progress writes, checkpoints, then the complete or failed state.
+    """One run's trainer and its run folder's writer (:class:`study.runs.RunWriter`): resume, progress writes,
+    checkpoints, then the complete or failed state.
 
     Shared by :func:`train_run` (one run) and :func:`study.group.train_group` (several runs whose updates go
     in lockstep). Without ``out_dir`` nothing is written. ``extra`` goes into every run.json written.
@@ -484,25 +505,13 @@ class RunSession:
         instruments: bool = True,
     ) -> None:
         self.cfg = cfg
-        self.start = time.perf_counter()
+        start = time.perf_counter()
         self.trainer = trainer = Trainer(cfg, instruments=instruments)
-        self.folder = folder = RunFolder(Path(out_dir)) if out_dir is not None else None
-        self.ckpt = checkpoint.path_for(folder.path) if folder is not None and cfg.checkpoint_every > 0 else None
-        if folder is not None:  # a run killed during an atomic write leaves its temporary file behind
-            checkpoint.remove_partial_files(folder.path, *([self.ckpt.parent] if self.ckpt is not None else []))
-        resumed = checkpoint.resume(trainer, self.ckpt) if self.ckpt is not None and resume else None
-        self.resumed_from = resumed.resumed_from if resumed is not None else []
-        self.extra: dict[str, Any] = {"resumed_from": self.resumed_from} if self.resumed_from else {}
-        self.extra.update(extra or {})
-        if resumed is not None:
-            self.start -= resumed.wall_s  # wall_s in run.json counts the time before the interruption too
-        if folder is not None:
-            folder.write_meta(run_meta(cfg, trainer, "running", self.elapsed(), **self.extra))
+        self.writer = RunWriter(out_dir, trainer, start=start, checkpoints=True, extra=extra)
+        resumed = self.writer.resume() if resume else None
+        self.writer.running()
         if resumed is None:
             trainer.timed_evaluate()
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.start
 
     @property
     def done(self) -> bool:
@@ -510,30 +519,17 @@ class RunSession:
 
     def after_episode(self) -> None:
         """The CSVs at every evaluation, a checkpoint every ``checkpoint_every`` episodes (reads torch's RNG)."""
-        trainer, cfg = self.trainer, self.cfg
-        if self.folder is not None and trainer.episode % cfg.eval_interval == 0:
-            _write_csvs(self.folder, trainer)
-        if self.ckpt is not None and trainer.episode % cfg.checkpoint_every == 0 and not self.done:
-            checkpoint.save(trainer, self.ckpt, self.elapsed(), self.resumed_from)
+        self.writer.after_episode()
 
     def fail(self, error: Exception) -> None:
         """Mark the run failed with ``error`` as the reason (unless nothing can be written any more)."""
-        if self.folder is not None and not isinstance(error, RunWriteError):
-            _mark_failed(self.folder, self.cfg, self.trainer, error, self.elapsed(), self.extra)
+        self.writer.failed(error)
 
     def finish(self) -> RunResult:
         """Write the final CSVs, the actor and the complete run.json; remove the checkpoint."""
-        trainer, folder = self.trainer, self.folder
-        wall = self.elapsed()
-        if folder is not None:
-            _write_csvs(folder, trainer)
-            weights = {k: v.contiguous().cpu() for k, v in trainer.agent.actor.state_dict().items()}
-            atomic_write_bytes(folder.actor_file, safetensors_bytes(weights))
-            folder.write_meta(run_meta(self.cfg, trainer, "complete", wall, **self.extra))
-        if self.ckpt is not None:
-            checkpoint.remove(self.ckpt)  # only after the complete run.json is on disk
-        trainer.eval_envs.close()
-        return RunResult(trainer.evals, trainer.train_rows, wall, folder.path if folder else None, trainer.timings)
+        result = self.writer.complete()
+        self.trainer.eval_envs.close()
+        return result
 
 
 def train_run(
@@ -582,22 +578,3 @@ def train_run(
         session.fail(e)  # nothing more can be written after a RunWriteError; earlier files stay as they were
         raise
     return session.finish()
-
-
-def _write_csvs(folder: RunFolder, trainer: Trainer) -> None:
-    atomic_write_bytes(folder.evals_csv, trainer.evals_bytes())
-    atomic_write_bytes(folder.train_csv, trainer.train_bytes())
-    if trainer.instruments:
-        atomic_write_bytes(folder.eval_goals_csv, trainer.eval_goals_bytes())
-
-
-def _mark_failed(
-    folder: RunFolder, cfg: RunConfig, trainer: Trainer, error: Exception, wall_s: float, extra: dict[str, Any]
-) -> None:
-    """Write the logs so far and a run.json with ``status: failed`` and the reason (never complete)."""
-    reason = str(error) or type(error).__name__
-    try:
-        _write_csvs(folder, trainer)
-        folder.write_meta(run_meta(cfg, trainer, "failed", wall_s, reason=reason, **extra))
-    except RunWriteError:
-        pass  # the original error is the one to report

@@ -132,6 +132,43 @@ def test_a_committed_schedule_is_the_median_behaviour_entropy_of_its_sources_com
     assert f"seeds {', '.join(map(str, seeds))})" in text
 
 
+def test_the_committed_alpha_schedule_is_the_median_alpha_of_cores_committed_runs(tmp_path):
+    """wide_collect_core_alpha's temperature schedule (a new file; the entropy schedules are reused byte for byte) is
+    what ``python -m study.entropy_schedule --column alpha`` writes from the committed core runs (columns
+    episode,alpha), and the variant file names those seeds and the command."""
+    cfg = load_config("wide_collect_core_alpha")
+    assert cfg.alpha_schedule == "ablations/schedules/alpha_core.csv" and not cfg.learn_alpha
+    assert cfg.behaviour_entropy_schedule == load_config("wide_collect").behaviour_entropy_schedule
+    d = design.FULL
+    seeds = [s for v, s in d.runs() if v == "core"]
+    out = tmp_path / "alpha.csv"
+    argv = ["--variant", "core", "--column", "alpha", "--results", str(d.results_root), "--out", str(out)]
+    assert entropy_schedule.main(argv) == 0
+    assert out.read_bytes() == schedule_path(cfg, "alpha_schedule").read_bytes()
+    assert out.read_text().startswith("episode,alpha\n")
+    values = read_schedule(out, "alpha")
+    assert len(values) == 500 and values[0] > 0.15 and values[-1] < 0.02  # learned from 0.2 toward core's late level
+    text = design.variant_file("wide_collect_core_alpha").read_text()
+    assert "--variant core --column alpha" in text and f"seeds {', '.join(map(str, seeds))}," in text
+
+
+@pytest.mark.parametrize(("arm", "source", "std"), [("td3_wide", "fixed_alpha", 0.40), ("td3_narrow", "core", 0.10)])
+def test_td3s_noise_levels_are_the_stds_whose_pre_clip_entropy_meets_the_committed_schedules(arm, source, std):
+    """The std whose 4-D pre-clip Gaussian entropy equals the schedule's mean over episodes 300-500, to two decimals,
+    is the arm's level (td3_wide's constant, td3_narrow's held end); the variant file states the computation."""
+    from agents.td3 import exploration_entropy
+
+    path = design.ABLATIONS_DIR / "schedules" / f"entropy_{source}.csv"
+    entropy, matched = entropy_schedule.exploration_std_for(path, 300, 500)
+    assert exploration_entropy(matched, 4) == pytest.approx(entropy, abs=1e-12)
+    assert round(matched, 2) == std
+    cfg = load_config(arm)
+    assert cfg.algorithm == "td3" and cfg.exploration_std_at(cfg.episodes) == std
+    text = design.variant_file(arm).read_text()
+    assert f"--exploration-std ablations/schedules/entropy_{source}.csv --window 300 500" in text
+    assert f"{entropy:.4f}" in text and f"{matched:.4f}" in text
+
+
 def test_the_committed_schedules_start_together_and_part():
     """Both start at the untrained policy's behaviour entropy (the same initial actor); fixed_alpha's (alpha held
     at 0.2) stays above core's (temperature learned toward -4 nats) over the second half of the run."""

@@ -119,7 +119,7 @@ BAD_INPUTS = [
         2,
         [
             "error: argument --design: unknown study design 'ful' (did you mean 'full'?); choose one of full, pilot, "
-            "smoke"
+            "pilot_v4, smoke"
         ],
     ),
     (

@@ -23,11 +23,11 @@ from study.analysis import compute, noise
 from study.analysis import reachability as reach
 from study.analysis import stats as st
 from study.analysis.appendix import missing_groups, missing_runs_table, waiting_verdicts
+from study.analysis.load import curve_array, load_stage_outputs, load_study
 from study.analysis.markdown import parse_tables
 from study.analysis.report import csv_text
-from study.analysis.tables import curve_array, load_stage_outputs, load_study
 from study.config import TRAINING_CODE_VERSION
-from study.runs import validate_run
+from study.runs import IDENTITY_FIELDS, SAME, proven_identities, validate_run
 
 D = design.FULL
 DATA = D.report_dir / "data"
@@ -63,13 +63,32 @@ def test_every_committed_run_is_complete_current_and_valid():
         assert (folder / "actor.safetensors").stat().st_size < 1_000_000  # shipped policies stay small
 
 
-def test_every_committed_run_carries_one_training_identity(data):
-    """The study's runs were trained by one state of the training code and locked packages, whatever the commits."""
+def test_every_committed_run_carries_a_training_identity_proven_equivalent(data):
+    """The study's runs were trained by code proven to compute their bytes, whatever the commits: each run's
+    training identity is in the committed list of identities whose retrains gave the committed bytes (the pinned
+    fixture and the first 40 episodes of core seed 42: results/training_identities.toml,
+    :func:`study.runs.proven_identities`). A refactor of the training code changes the identity, not the bytes."""
     assert len(data.runs) == len(committed_folders())
     ids = set(data.runs["training_identity"]) if len(data.runs) else set()
-    assert None not in ids and len(ids) == (1 if len(data.runs) else 0), (
-        f"the committed runs carry {len(ids)} training identities: {ids}"
+    proven = proven_identities()
+    assert None not in ids and ids <= {e["identity"] for e in proven}, (
+        f"committed runs carry training identities {sorted(ids - {e['identity'] for e in proven})} that "
+        f"{design.rel_path(design.TRAINING_IDENTITIES)} does not list: prove them with "
+        "`python tests/fixtures/prove_identity.py`"
     )
+
+
+def test_every_listed_training_identity_was_proven_by_both_retrains():
+    """Each entry of the list records its identity, date and CPU, and that both retrains gave the committed bytes."""
+    import datetime
+
+    proven = proven_identities()
+    assert proven, f"{design.TRAINING_IDENTITIES} lists no identity"
+    for e in proven:
+        assert set(IDENTITY_FIELDS) <= set(e), f"{e.get('identity')}: lacks {set(IDENTITY_FIELDS) - set(e)}"
+        assert re.fullmatch(r"[0-9a-f]{16}", e["identity"]) and isinstance(e["date"], datetime.date)
+        assert e["fixture"] == SAME and e["prefix"] == SAME, f"{e['identity']} was not proven: {e}"
+        assert e["cpu"], f"{e['identity']}: no CPU recorded"
 
 
 def test_the_report_lists_exactly_the_runs_that_are_not_committed(data):
@@ -103,7 +122,7 @@ def test_deterministic_tables_rebuild_identically(data):
         "late_diagnostics.csv": late,
         "runs.csv": data.runs,
         "missing_runs.csv": missing_runs_table(data),
-        "compute.csv": compute.compute_table(D, data.runs),
+        "compute.csv": compute.compute_table(data),
         "reachability.csv": reach.summarize(stage.reach_goals),
         "fresh_goals.csv": noise.fresh_goal_gaps(stage.fresh, data.evals),
         "rollouts.csv": stage.rollouts,

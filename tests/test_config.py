@@ -120,3 +120,37 @@ def test_the_hash_covers_the_contents_of_the_behaviour_entropy_schedule(tmp_path
     (tmp_path / "s.csv").write_text("episode_fraction,entropy\n0,1.0\n1,2.5\n")
     assert cfg.config_hash() != before
     assert load_config("core").config_hash() == dataclasses.replace(cfg, behaviour_entropy_schedule="").config_hash()
+
+
+def test_the_hash_covers_the_contents_of_the_alpha_schedule(tmp_path, monkeypatch):
+    """A replayed temperature's file is hashed by its bytes, like the behaviour schedule; unset, it hashes as absent."""
+    from study import design
+
+    cfg = load_config("wide_collect_core_alpha")
+    before = cfg.config_hash()
+    for name in ("alpha_core.csv", "entropy_fixed_alpha.csv"):
+        (tmp_path / "ablations" / "schedules").mkdir(parents=True, exist_ok=True)
+        src = design.REPO_ROOT / "ablations" / "schedules" / name
+        (tmp_path / "ablations" / "schedules" / name).write_bytes(src.read_bytes())
+    monkeypatch.setattr(design, "REPO_ROOT", tmp_path)
+    assert cfg.config_hash() == before
+    path = tmp_path / cfg.alpha_schedule
+    path.write_text(path.read_text().replace("0.194170438", "0.2"))
+    assert cfg.config_hash() != before
+
+
+def test_the_td3_anneal_and_the_threshold_curriculum_follow_their_episodes():
+    """td3_narrow: 0.40 at episode 0, linear to 0.10 by episode 200 of 500, held; reward_curriculum: 5 cm until
+    episode 100, linear to 3 cm by 250, held; both by the fraction of a shorter run."""
+    narrow = load_config("td3_narrow")
+    assert [narrow.exploration_std_at(e) for e in (1, 100, 200, 201, 500)] == pytest.approx(
+        [0.3985, 0.25, 0.1, 0.1, 0.1], abs=1e-15
+    )
+    assert load_config("td3_wide").exploration_std_at(300) == 0.4
+    assert load_config("td3_narrow", overrides={"episodes": 300}).exploration_std_at(120) == pytest.approx(0.1)
+    cur = load_config("reward_curriculum")
+    assert [cur.train_reward_threshold_at(e) for e in (1, 100, 175, 250, 500)] == pytest.approx(
+        [0.05, 0.05, 0.04, 0.03, 0.03], abs=1e-15
+    )
+    assert load_config("reward_40mm").train_reward_threshold_at(7) == 0.04
+    assert load_config("core").train_reward_threshold_at(7) is None and load_config("core").exploration_std_at(1) == 0.1

@@ -195,3 +195,84 @@ def test_a_mixed_temperature_group_can_start_from_trained_agents():
     lock.write_back()
     for ((agent, _), _), twin in zip(pairs, twins, strict=True):
         assert _equal(agent.state_dict(), twin.state_dict())
+
+
+# -- TD3 ------------------------------------------------------------------------------------------------------------
+def _td3(seed: int, std: float = 0.1, **settings):
+    """A TD3 agent built as the Trainer builds it, and the global RNG state it then draws noise from."""
+    from agents.td3 import TD3, TD3Config
+
+    torch.manual_seed(seed)
+    agent = TD3(TD3Config(obs_dim=10, goal_dim=3, act_dim=4, exploration_std=std, **settings), LOW, HIGH)
+    return agent, torch.get_rng_state()
+
+
+@pytest.mark.parametrize(("batch", "weighted"), [(64, False), (64, True), (10, False)])
+def test_each_td3_seed_in_lockstep_equals_its_agent_alone(batch, weighted):
+    """Acting (batch 1, each member's own exploration std, one changed midway), 9 updates (the actor and the targets
+    move at every second one) at an aligned and an unaligned batch; then the agents' full state."""
+    from agents.ensemble import LockstepTD3, LockstepTD3Actor
+
+    stds = [0.4, 0.1, 0.25]
+    seeds = SEEDS[: len(stds)]
+    alone, states = map(list, zip(*(_td3(s, std) for s, std in zip(seeds, stds, strict=True)), strict=True))
+    twins, twin_states = zip(*(_td3(s, std) for s, std in zip(seeds, stds, strict=True)), strict=True)
+    gens = []
+    for st in twin_states:
+        g = torch.Generator()
+        g.set_state(st)
+        gens.append(g)
+    lock = LockstepTD3(list(twins), gens)
+    data = torch.Generator().manual_seed(0)
+    S = len(seeds)
+    for it in range(9):
+        if it == 4:  # an annealed std: each agent's, read at every call
+            for agent in (*alone, *twins):
+                agent.exploration_std = agent.exploration_std / 2
+        x = torch.randn(S, batch, 13, generator=data)
+        act = torch.rand(S, batch, 4, generator=data) * 2 - 1
+        rew = -(torch.rand(S, batch, generator=data) > 0.5).float()
+        nx = torch.randn(S, batch, 13, generator=data)
+        w = torch.rand(S, batch, generator=data) if weighted else None
+        x1 = torch.randn(S, 1, 13, generator=data)
+        expected = []
+        for i, agent in enumerate(alone):
+            torch.set_rng_state(states[i])
+            b1 = agent.act_behaviour(x1[i])
+            d, td = agent.update(x[i], act[i], rew[i], nx[i], None if w is None else w[i])
+            states[i] = torch.get_rng_state()
+            expected.append((b1, d, td))
+        b1 = LockstepTD3Actor(list(twins), gens).act_behaviour(x1, [0.0] * S)
+        d, td = lock.update(x, act, rew, nx, w)
+        lock.write_back()  # the actor acts on the agents' weights
+        for i, (eb, ed, etd) in enumerate(expected):
+            for field, mine, theirs in zip(eb._fields, (f[i] for f in b1), eb, strict=True):
+                assert torch.equal(mine, theirs), (it, i, field)
+            assert torch.equal(d[i], ed), (it, i, "diagnostics", d[i] - ed)
+            assert torch.equal(td[i], etd), (it, i, "td")
+    for i, (agent, twin) in enumerate(zip(alone, twins, strict=True)):
+        mine, theirs = agent.state_dict(), twin.state_dict()
+        for key in mine:
+            assert _equal(mine[key], theirs[key]), (i, key)
+        assert torch.equal(gens[i].get_state(), states[i]), (i, "noise stream")
+
+
+def test_td3_agents_of_other_settings_or_update_counts_are_refused_and_sac_and_td3_do_not_mix():
+    from agents.ensemble import LockstepTD3, lockstep_actor, lockstep_update
+
+    g = [torch.Generator(), torch.Generator()]
+    a, _ = _td3(1, 0.4)
+    LockstepTD3([a, _td3(2, 0.1)[0]], g)  # the exploration std is each member's own
+    with pytest.raises(ValueError, match="TD3Config"):
+        LockstepTD3([a, _td3(2, policy_delay=3)[0]], g)
+    c, _ = _td3(3)
+    x = torch.randn(64, 13)
+    c.update(x, torch.zeros(64, 4), torch.zeros(64), x)
+    with pytest.raises(ValueError, match="same number of updates"):
+        LockstepTD3([a, c], g)
+    sac, _ = _agent(4)
+    with pytest.raises(ValueError, match="mix SAC and TD3"):
+        lockstep_update([a, sac], g)
+    with pytest.raises(ValueError, match="mix SAC and TD3"):
+        lockstep_actor([a, sac], g)
+    assert isinstance(lockstep_update([sac], g[:1]), LockstepSAC)

@@ -1,4 +1,5 @@
-"""Runs trained in a group (lockstep updates) write the same files, byte for byte, as the runs trained alone."""
+"""Runs trained in a group (lockstep updates) write the same files, byte for byte, as the runs trained alone (SAC
+and TD3)."""
 
 from __future__ import annotations
 
@@ -77,6 +78,70 @@ def test_a_group_of_the_default_size_mixing_every_variant_writes_what_each_write
         _same_files(a, g)
 
 
+# the new SAC arms: a threshold and a threshold curriculum, half the episodes scaled, a replayed temperature
+V4_SAC = [("reward_40mm", 3), ("reward_curriculum", 3), ("side_collect", 3), ("wide_collect_core_alpha", 3)]
+
+
+def test_a_group_of_the_new_sac_arms_writes_what_each_writes_alone(tmp_path):
+    """With core: the replayed temperature changes every episode (its lockstep update is rebuilt each time)."""
+    cfgs = _cfgs([*V4_SAC, ("core", 3)])
+    alone = _alone(tmp_path, cfgs)
+    grouped = [tmp_path / "group" / c.variant / str(c.seed) for c in cfgs]
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+
+
+# TD3: the constant, annealed and reservoir arms, two seeds of one, and prioritized replay (weights in the update)
+TD3_RUNS = [("td3_wide", 3), ("td3_narrow", 3), ("td3_narrow_reservoir", 3), ("td3_wide", 10)]
+
+
+def test_a_td3_group_writes_what_each_run_writes_alone(tmp_path):
+    """5 updates an episode, so the actor steps (every second update) fall across episode boundaries; the annealed
+    std changes between episodes (4 episodes: 0.40 to 0.10 by episode 2); 100 entries: every buffer overwrites."""
+    cfgs = _cfgs(TD3_RUNS, updates_per_episode=5, buffer_size=100)
+    cfgs.append(load_config("td3_wide", 42, TINY | {"updates_per_episode": 5, "buffer_size": 100, "prioritized": True}))
+    alone = _alone(tmp_path, cfgs)
+    grouped = [tmp_path / "group" / c.variant / str(c.seed) for c in cfgs]
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+    train = (grouped[1] / "train.csv").read_text().splitlines()
+    assert len({row.split(",")[0] for row in train[1:]}) == 4  # the four episodes were trained
+
+
+def test_a_td3_run_resumed_from_its_checkpoint_writes_what_it_writes_uninterrupted(tmp_path):
+    """td3_narrow stopped after its checkpoint at episode 2 (an odd update count: the next actor step is in the
+    resumed part), then resumed alone and in a group with a fresh member."""
+    cfgs = _cfgs([("td3_narrow", 3), ("td3_wide", 10)], episodes=6, checkpoint_every=2, updates_per_episode=5)
+    alone = _alone(tmp_path, cfgs)
+
+    class Stop(Exception):
+        pass
+
+    real = checkpoint.save
+
+    def save_then_stop(trainer, path, wall_s, resumed_from=None):
+        real(trainer, path, wall_s, resumed_from)
+        if trainer.episode == 2:
+            raise Stop
+
+    for out in (tmp_path / "resumed", tmp_path / "group" / "td3_narrow"):
+        checkpoint.save = save_then_stop
+        try:
+            with pytest.raises(Stop):
+                train_run(cfgs[0], out, progress=False)
+        finally:
+            checkpoint.save = real
+    train_run(cfgs[0], tmp_path / "resumed", progress=False)
+    _same_files(alone[0], tmp_path / "resumed")
+    grouped = [tmp_path / "group" / "td3_narrow", tmp_path / "group" / "td3_wide"]
+    train_group(cfgs, grouped, progress=False)
+    for a, g in zip(alone, grouped, strict=True):
+        _same_files(a, g)
+    assert json.loads((grouped[0] / "run.json").read_text()).get("resumed_from") == [2]
+
+
 def test_runs_that_cannot_share_a_group_are_refused_with_the_reason():
     core = load_config("core", 3, TINY)
     with pytest.raises(GroupError, match="hidden_sizes"):
@@ -87,6 +152,11 @@ def test_runs_that_cannot_share_a_group_are_refused_with_the_reason():
         check_groupable(_cfgs([("core", 3), ("core", 3)]))
     with pytest.raises(GroupError, match="no lockstep update"):
         check_groupable(_cfgs([("core", 3), ("sb3_core", 3)]))
+    with pytest.raises(GroupError, match="algorithm"):  # SAC and TD3 never share an update
+        check_groupable(_cfgs([("core", 3), ("td3_wide", 3)]))
+    with pytest.raises(GroupError, match="policy_delay"):
+        check_groupable([load_config("td3_wide", 3, TINY), load_config("td3_wide", 10, TINY | {"policy_delay": 3})])
+    check_groupable(_cfgs([("td3_wide", 3), ("td3_narrow", 3), ("td3_narrow_reservoir", 3)]))  # the std is each's
     # the temperature is each member's own: every temperature variant joins core's group
     check_groupable(_cfgs([("core", 3), ("fixed_alpha", 3), ("fixed_alpha_low", 3), ("auto_alpha_high", 3)]))
 

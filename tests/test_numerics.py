@@ -29,6 +29,8 @@ sys.path.insert(0, str(ROOT / "tests" / "fixtures"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import pinned_run  # noqa: E402
+import prove_identity  # noqa: E402
+from prove_identity import on_columns  # noqa: E402
 
 TINY = {
     "episodes": 4,
@@ -47,7 +49,7 @@ pin_domain = pytest.mark.skipif(
 
 
 VERIFIED_VENDORS = ("AuthenticAMD",)
-"""The CPU vendors on which the pinned checks below were seen to hold (the fixture's README has the machines). On
+"""The CPU vendors on which the pinned checks below were seen to hold (docs/reproducibility.md has the machines). On
 another vendor a check that fails is reported as an expected failure that names what differs, so that every
 machine running the suite records the cross-vendor result; once a vendor is seen to hold, it joins this list and
 its checks are strict."""
@@ -57,7 +59,95 @@ def unverified_vendor(what: str) -> None:
     """Mark a pinned check that failed as an expected failure where this CPU's vendor is not yet verified."""
     vendor = numerics.cpu_vendor()
     if vendor not in VERIFIED_VENDORS:
-        pytest.xfail(f"not yet verified on {vendor or 'this CPU'} ({numerics.cpu_model()}): {what}")
+        pytest.xfail(f"not yet verified on {vendor or 'this CPU'} ({numerics.cpu_description()}): {what}")
+
+
+# -- the CPU as a reader needs it, from a constructed /proc/cpuinfo and sysfs -----------------------------------
+XEON = """processor\t: 0
+vendor_id\t: GenuineIntel
+cpu family\t: 6
+model\t\t: 143
+model name\t: Intel(R) Xeon(R) Platinum 8480+
+stepping\t: 8
+cache size\t: 107520 KB
+flags\t\t: sse2 f16c fma avx2 avx512f avx512dq avx512bw avx512vl avx512_vnni avx512_bf16 avx512_fp16 amx_tile amx_bf16
+
+processor\t: 1
+vendor_id\t: GenuineIntel
+cpu family\t: 6
+model\t\t: 143
+model name\t: a second CPU that is never read
+stepping\t: 8
+flags\t\t: fpu
+"""
+"""Two logical CPUs of an Intel Sapphire Rapids (AVX-512 with FP16, AMX without its int8 flag)."""
+ZEN3 = """processor\t: 0
+vendor_id\t: AuthenticAMD
+cpu family\t: 25
+model\t\t: 1
+model name\t: AMD EPYC 7B13
+stepping\t: 1
+flags\t\t: fpu sse2 avx f16c fma avx2
+"""
+
+
+def cache_tree(root: Path, caches: list[tuple[int, str, str]]) -> Path:
+    """A sysfs ``cache/`` folder with one ``index<N>/`` per (level, type, size)."""
+    for i, (level, kind, size) in enumerate(caches):
+        (root / f"index{i}").mkdir(parents=True)
+        for name, value in (("level", level), ("type", kind), ("size", size)):
+            (root / f"index{i}" / name).write_text(f"{value}\n")
+    return root
+
+
+def test_the_cpu_identity_flags_and_caches_are_read_from_cpuinfo_and_sysfs(tmp_path):
+    assert numerics.cpu_identity(XEON) == {
+        "vendor": "GenuineIntel",
+        "family": 6,
+        "model": 143,
+        "stepping": 8,
+        "model_name": "Intel(R) Xeon(R) Platinum 8480+",
+    }
+    assert numerics.cpu_identity(ZEN3)["family"] == 25 and numerics.cpu_identity(ZEN3)["model"] == 1
+    assert numerics.cpu_identity("") == {
+        "vendor": "",
+        "family": None,
+        "model": None,
+        "stepping": None,
+        "model_name": "",
+    }
+    flags = numerics.cpu_flags(numerics.KERNEL_FLAGS, XEON)
+    assert [k for k, v in flags.items() if not v] == ["amx_int8"]
+    assert numerics.cpu_flags(text=XEON) == {"avx2": True, "fma": True, "avx512f": True}  # run.json's numerics keys
+    assert numerics.cpu_flags(numerics.KERNEL_FLAGS, ZEN3) == {k: k in ("avx2", "fma", "f16c") for k in flags}
+    assert numerics.cpu_flags(text="") == dict.fromkeys(numerics.PIN_FLAGS, False)
+
+    caches = [(1, "Data", "48K"), (1, "Instruction", "32K"), (2, "Unified", "2048K"), (3, "Unified", "107520K")]
+    root = cache_tree(tmp_path / "cache", caches)
+    (root / "index10").mkdir()  # a cache without its files is left out, and indices sort as numbers
+    (root / "uevent").write_text("")
+    assert numerics.cpu_caches(root) == [{"level": lv, "type": t, "size": sz} for lv, t, sz in caches]
+    assert numerics.cpu_caches(tmp_path / "none") == []
+
+    assert numerics.cpu_description(XEON, root) == (
+        "Intel(R) Xeon(R) Platinum 8480+ (GenuineIntel family 6, model 143, stepping 8; caches L1d 48K, L1i 32K, "
+        "L2 2048K, L3 107520K; kernel flags avx2 fma f16c avx512f avx512dq avx512bw avx512vl avx512_vnni "
+        "avx512_bf16 avx512_fp16 amx_tile amx_bf16; not amx_int8)"
+    )
+    assert numerics.cpu_description("", tmp_path / "none") == (
+        "unknown CPU (unknown vendor; caches unknown; kernel flags none; not " + " ".join(numerics.KERNEL_FLAGS) + ")"
+    )
+
+
+def test_this_machine_is_described_as_cpuinfo_says():
+    """The functions on this machine's /proc/cpuinfo agree with the older readers run.json has always used."""
+    ident = numerics.cpu_identity()
+    assert ident["vendor"] == numerics.cpu_vendor()
+    assert not ident["model_name"] or ident["model_name"] == numerics.cpu_model()
+    assert numerics.cpu_flags() == {
+        k: v for k, v in numerics.cpu_flags(numerics.KERNEL_FLAGS).items() if k in numerics.PIN_FLAGS
+    }
+    assert numerics.cpu_description().startswith(numerics.cpu_model())
 
 
 def clean_env(**extra: str) -> dict[str, str]:
@@ -230,29 +320,6 @@ def test_the_report_builds_unchanged_under_the_pin(tmp_path):
     assert differ == []
 
 
-def first_difference(ours: bytes, theirs: bytes) -> str:
-    """Where two CSV files first differ: 'row R, column C (ours vs theirs)', or 'equal'."""
-    a, b = ours.decode().splitlines(), theirs.decode().splitlines()
-    header = a[0].split(",") if a else []
-    for i, (x, y) in enumerate(zip(a, b, strict=False)):
-        if x != y:
-            for j, (u, v) in enumerate(zip(x.split(","), y.split(","), strict=False)):
-                if u != v:
-                    col = header[j] if j < len(header) else str(j)
-                    return f"row {i}, column {col} ({u} here vs {v} in the fixture)"
-            return f"row {i}"
-    return "equal" if len(a) == len(b) else f"{len(a)} rows here vs {len(b)} in the fixture"
-
-
-def on_columns(data: bytes, header: list[str]) -> bytes:
-    """A CSV's bytes restricted to the columns ``header``, in that order (every one of them must be in it)."""
-    lines = data.decode().splitlines()
-    have = lines[0].split(",")
-    assert [c for c in have if c in header] == header, f"the file's columns {have} do not hold {header} in order"
-    idx = [have.index(c) for c in header]
-    return "".join(",".join(line.split(",")[i] for i in idx) + "\n" for line in lines).encode()
-
-
 def test_on_columns_keeps_the_named_columns_and_their_bytes():
     data = b"episode,a,new,b\n1,0.5,,2\n2,0.25,,3\n"
     assert on_columns(data, ["episode", "a", "b"]) == b"episode,a,b\n1,0.5,2\n2,0.25,3\n"
@@ -270,23 +337,17 @@ def test_the_pinned_fixture_retrains_byte_for_byte_on_this_machine(tmp_path):
     cross-vendor result without failing on half of them. The CSVs are compared on the fixture's columns: a column
     registered after the fixture was made (empty in a run of the fixture's version) is not part of it."""
     made = json.loads((pinned_run.FIXTURE / "made.json").read_text())
-    from study.runs import package_versions
-
-    here = package_versions()
-    assert {k: here.get(k) for k in made["packages"]} == made["packages"], (
+    assert not prove_identity.package_mismatch(), (
         "the installed packages are not the ones the fixture was made with (requirements.lock): install the lock, "
         "or, after a deliberate lock change, regenerate it with `python tests/fixtures/pinned_run.py`"
     )
     files = pinned_run.train(tmp_path / "run")
     meta = json.loads((tmp_path / "run" / "run.json").read_text())
     assert meta["numerics"]["pinned"] is True and meta["config_hash"] == made["config_hash"]
-    made_on, cpu = made["machine"]["cpu_model"], numerics.cpu_model()
+    made_on, cpu = made["machine"]["cpu_model"], numerics.cpu_description()
     actor = hashlib.sha256((tmp_path / "run" / "actor.safetensors").read_bytes()).hexdigest()
     assert files["actor.sha256"].decode().strip() == actor
-    fixture = {name: (pinned_run.FIXTURE / name).read_bytes() for name in pinned_run.COMPARED}
-    for name in ("train.csv", "evals.csv"):
-        files[name] = on_columns(files[name], fixture[name].decode().split("\n", 1)[0].split(","))
-    differ = {name: first_difference(files[name], fixture[name]) for name in fixture if files[name] != fixture[name]}
+    differ = prove_identity.fixture_differences(files)  # the comparison the identity's proof makes
     if differ and numerics.cpu_vendor() != made["machine"]["cpu_vendor"]:
         unverified_vendor(f"the fixture made on {made_on!r} ({made['machine']['cpu_vendor']}) differs here: {differ}")
     assert not differ, (

@@ -270,7 +270,7 @@ sys.exit(result.exit_code)
 def test_killed_smoke_study_resumes_to_the_same_results(tmp_path, cache_root):
     """The smoke study (core, both seeds, two jobs) is SIGKILLed as a process group (a power cut) once a run
     has checkpointed; restarted, it completes and its CSVs equal runs that were never interrupted."""
-    from study.analysis.tables import load_study
+    from study.analysis.load import load_study
 
     root = tmp_path / "results"
     d = design.SMOKE

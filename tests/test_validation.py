@@ -1,7 +1,7 @@
 """Aggregation refuses bad data: every corrupted-run case gives a message naming the run and the problem.
 
 One tiny complete run is trained once; each case copies it into a one-run design, damages one thing, and
-checks both :func:`study.runs.validate_run` and the report's loader (:func:`study.analysis.tables.load_study`).
+checks both :func:`study.runs.validate_run` and the report's loader (:func:`study.analysis.load.load_study`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from study import design
-from study.analysis.tables import StudyIncomplete, load_study
+from study.analysis.load import StudyIncomplete, load_study
 from study.config import load_config
 from study.runs import RunFolder, validate_run
 

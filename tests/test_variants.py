@@ -21,8 +21,11 @@ from agents import (
     ReservoirReplayBuffer,
     SACConfig,
 )
+from agents.behaviour import schedule_value
+from agents.td3 import exploration_entropy
 from study import design, envs
-from study.config import ConfigError, load_config
+from study.config import ConfigError, load_config, schedule_path
+from study.entropy_schedule import read_schedule
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS
 from study.train import Trainer, train_run
 
@@ -90,7 +93,17 @@ def test_variant_smoke_run(path, tmp_path):
         assert trained[["sample_age_mean", "relabel_goal_dist"]].isna().all().all()
     else:
         assert (trained["relabeled_frac"] > 0).all() and trained["relabel_goal_dist"].notna().all()
-    if not cfg.learn_alpha:
+    if cfg.algorithm == "td3":  # no temperature: alpha and its loss logged 0, entropy the exploration noise's
+        assert (trained["alpha"] == 0).all() and (trained["alpha_loss"] == 0).all()
+        stds = [cfg.exploration_std_at(e) for e in train["episode"]]
+        expected = [exploration_entropy(s, 4) for s in stds]
+        np.testing.assert_allclose(train["behaviour_entropy"], expected, rtol=1e-8)  # CSV: 9 digits
+        np.testing.assert_allclose(trained["entropy"], np.float32(expected)[train["updates"] > 0], rtol=1e-6)
+    elif cfg.alpha_schedule:  # replayed: each episode's alpha is the schedule's, fixed (no temperature loss)
+        values = read_schedule(schedule_path(cfg, "alpha_schedule"), "alpha")
+        replayed = [np.float32(schedule_value(values, e, cfg.episodes)) for e in trained["episode"]]
+        assert (trained["alpha"].astype(np.float32).to_numpy() == replayed).all() and (trained["alpha_loss"] == 0).all()
+    elif not cfg.learn_alpha:
         fixed = np.float32(cfg.alpha_init)
         assert (trained["alpha"].astype(np.float32) == fixed).all() and (trained["alpha_loss"] == 0).all()
     elif cfg.alpha_switch_fraction is not None:  # learned until the switch, then fixed
@@ -106,6 +119,10 @@ def test_variant_smoke_run(path, tmp_path):
     if cfg.implementation == "ours":  # every run of our agent logs its behaviour
         assert train[["behaviour_entropy", "action_std", "behaviour_std_scale"]].notna().all().all()
         assert (train["behaviour_std_scale"] == 1.0).all() == (not cfg.behaviour_entropy_schedule)
+        if cfg.behaviour_schedule_every > 1:  # only every behaviour_schedule_every-th episode is scaled
+            scaled = train["episode"] % cfg.behaviour_schedule_every == 0
+            assert (train.loc[~scaled, "behaviour_std_scale"] == 1.0).all()
+            assert (train.loc[scaled, "behaviour_std_scale"] != 1.0).all()
     if cfg.samples_relabels:  # relabeled at sampling time: about k/(k+1) of each batch of 8
         assert trained["relabeled_frac"].between(0, 1).all() and trained["relabeled_frac"].mean() > 0.2
 
@@ -218,6 +235,21 @@ def ablations(tmp_path, monkeypatch):
         ("batch_size = 20000", "'batch_size'", "lower batch_size or raise buffer_size"),
         ("her_kk = 4", "'her_kk'", "did you mean 'her_k'?"),
         ('her = "futur"', "'her'", "one of ['none', 'final', 'future']"),
+        ('algorithm = "tdd3"', "'algorithm'", "one of ['sac', 'td3']"),
+        ("exploration_std = 0.3", "'exploration_std'", 'set algorithm = "td3"'),
+        ('algorithm = "td3"\nlearn_alpha = false', "'learn_alpha'", "which TD3 does not have"),
+        ('algorithm = "td3"\nexploration_std_end = 0.1', "'exploration_anneal_fraction'", "Set the other one"),
+        ('algorithm = "td3"\nimplementation = "sb3"\nher_sampling = true\nher_k = 1', "'algorithm'", "ours"),
+        ("behaviour_schedule_every = 2", "'behaviour_schedule_every'", "name a schedule"),
+        ('alpha_schedule = "ablations/schedules/alpha_core.csv"', "'alpha_schedule'", "set learn_alpha = false"),
+        ('alpha_schedule = "nope.csv"\nlearn_alpha = false', "'alpha_schedule'", "--column alpha"),
+        ("train_reward_threshold_end = 0.03", "train_reward_ramp_start", "Set them"),
+        (
+            "train_reward_threshold = 0.05\ntrain_reward_threshold_end = 0.03\ntrain_reward_ramp_start = 0.5\n"
+            "train_reward_ramp_end = 0.2",
+            "'train_reward_ramp_start'",
+            "must be below",
+        ),
     ],
 )
 def test_nonsense_variant_files_are_rejected_with_file_key_and_fix(ablations, text, key, fix):
