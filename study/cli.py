@@ -79,7 +79,7 @@ examples:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m study", description=__doc__)
+    p = _Parser(prog="python -m study", description=__doc__.replace("``", ""))
     sub = p.add_subparsers(dest="command", required=True)
 
     t = _sub(sub, "train", "train one (variant, seed) run and write its run folder", TRAIN_EPILOG)
@@ -141,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--allow-partial", action="store_true", help="build a PARTIAL report when runs are missing")
     r.add_argument("--reps", type=_positive, default=None, help="bootstrap resamples (default: the design's)")
     r.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
+    r.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
     st = _sub(
         sub,
@@ -179,6 +180,9 @@ def _run_args(p: argparse.ArgumentParser, results_default: str | None = None) ->
 
 
 _DESIGN_HELP = "study design: a file name in designs/ (default: full)"
+_FORCE_HELP = (
+    "rebuild the ablation notebooks and the report even when their inputs match their locks (never retrains a run)"
+)
 
 
 def _pipeline_args(p: argparse.ArgumentParser) -> None:
@@ -200,6 +204,7 @@ def _pipeline_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--results", type=Path, default=None, help="another results root (default: the design's)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -276,11 +281,13 @@ def cmd_study(args: argparse.Namespace) -> int:
     d = schedule.resolve_design(args.design, args.results)
     if args.dry_run:
         group = schedule.resolve_group_size(args.executor, args.group)
-        print(schedule.describe_dry_run(d, schedule.plan(d), group))
+        print(schedule.describe_dry_run(d, schedule.plan(d), group, force=args.force))
         return 0
     try:
         with sigterm_as_interrupt():
-            result = schedule.run_study(d, args.jobs, args.executor, progress=not args.no_progress, group=args.group)
+            result = schedule.run_study(
+                d, args.jobs, args.executor, progress=not args.no_progress, group=args.group, force=args.force
+            )
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return 130
@@ -306,19 +313,25 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     if args.dry_run:
         group = schedule.resolve_group_size(args.executor, args.group)
         states = schedule.plan(d, [design.BASE_VARIANT, args.variant])
-        print(schedule.describe_dry_run(d, states, group, ablation=args.variant))
+        print(schedule.describe_dry_run(d, states, group, ablation=args.variant, force=args.force))
         return 0
     try:
         with sigterm_as_interrupt():
             result = schedule.run_ablation(
-                d, args.variant, args.jobs, args.executor, progress=not args.no_progress, group=args.group
+                d,
+                args.variant,
+                args.jobs,
+                args.executor,
+                progress=not args.no_progress,
+                group=args.group,
+                force=args.force,
             )
     except KeyboardInterrupt:
         print(INTERRUPTED, file=sys.stderr)
         return 130
     print(result.summary())
     if result.exit_code == 0:
-        print(f"ablation notebook: {result.notebooks[-1].job.output}")
+        print(f"ablation notebook: {schedule.ablation_job(d, args.variant).output}")
     return result.exit_code
 
 
@@ -334,12 +347,16 @@ def _existing_root(results: Path | None) -> Path | None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from study import schedule
-    from study.analysis.report import render_notebook
-    from study.analysis.tables import StudyIncomplete
+    from study.analysis.load import StudyIncomplete
 
     d = schedule.resolve_design(args.design, _existing_root(args.results))
+    why = "forced (--force)" if args.force else schedule.report_stale_reason(d, args.allow_partial, args.reps)
+    if not why:
+        print(f"report: {d.report_dir / 'REPORT.md'} is up to date (its inputs match its lock; --force rebuilds it)")
+        return 0
+    print(f"report: building {d.report_dir} ({why})", file=sys.stderr)
     try:
-        notebook, html = render_notebook(d, allow_partial=args.allow_partial, reps=args.reps)
+        notebook, html = schedule.render_report(d, allow_partial=args.allow_partial, reps=args.reps)
     except StudyIncomplete as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -38,7 +38,9 @@ def execute_notebook(name: str, output: Path, parameters: dict[str, Any], log_ou
 
     The executed notebook is first written to a temporary name and renamed when papermill succeeds, so a
     failed execution leaves the error notebook at ``<output>.failed.ipynb`` and never a misleading output.
-    Raises ``papermill.PapermillExecutionError`` when a cell fails.
+    An interrupted one (Ctrl-C, or a SIGTERM the CLI raises as one) leaves no temporary behind, and a temporary
+    that an earlier, killed execution left is removed first. Raises ``papermill.PapermillExecutionError`` when a
+    cell fails.
     """
     import jupytext
     import papermill
@@ -51,25 +53,28 @@ def execute_notebook(name: str, output: Path, parameters: dict[str, Any], log_ou
     src = output.with_name(f".{output.stem}.src.ipynb")
     tmp = output.with_name(f".{output.stem}.tmp.ipynb")
     failed = output.with_name(f"{output.stem}.failed.ipynb")
-    jupytext.write(nb, src, fmt="ipynb")
+    tmp.unlink(missing_ok=True)  # left by an execution killed before it could clean up
     try:
-        papermill.execute_notebook(
-            str(src),
-            str(tmp),
-            parameters=repo_relative(parameters),
-            kernel_name=kernel,
-            cwd=str(design.REPO_ROOT),
-            progress_bar=False,
-            log_output=log_output,
-        )
-    except Exception:
-        if tmp.exists():
-            tmp.replace(failed)
-        raise
-    finally:
+        jupytext.write(nb, src, fmt="ipynb")
+        try:
+            papermill.execute_notebook(
+                str(src),
+                str(tmp),
+                parameters=repo_relative(parameters),
+                kernel_name=kernel,
+                cwd=str(design.REPO_ROOT),
+                progress_bar=False,
+                log_output=log_output,
+            )
+        except Exception:
+            if tmp.exists():
+                tmp.replace(failed)
+            raise
+        drop_timings(tmp, name, output)
+        tmp.replace(output)
+    finally:  # however it ends (an interrupt is no Exception): no temporary is left next to the output
         src.unlink(missing_ok=True)
-    drop_timings(tmp, name, output)
-    tmp.replace(output)
+        tmp.unlink(missing_ok=True)
     failed.unlink(missing_ok=True)
     return output
 

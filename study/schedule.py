@@ -8,8 +8,10 @@ again (resuming from its checkpoint when an interrupted run left a usable one); 
 is never recomputed.
 
 Every training run is one execution of ``notebooks/train.py`` (its executed copy lands in the run folder, its
-log in ``<results>/logs/<variant>-seed-<seed>.log``). Derived notebooks (``notebooks/ablation.py`` per variant)
-and the report are rebuilt, make-style, when they are missing or older than a run they read or than their code.
+log in ``<results>/logs/<variant>-seed-<seed>.log``). Derived notebooks (``notebooks/ablation.py`` per variant),
+the report and the README's generated blocks are rebuilt when their inputs' contents differ from the ones their
+lock files record (:mod:`study.freshness`; never by file times, which git sets in checkout order), or on purpose
+with ``force``; a successful build writes its lock entry.
 """
 
 from __future__ import annotations
@@ -19,12 +21,14 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
 
 from study import design as design_mod
+from study import freshness
 from study.config import TRAINING_CODE_VERSION, ConfigError, RunConfig, load_config
 from study.design import Design
 from study.executors import EXECUTORS, Event, Executor, Job, JobResult, LocalExecutor, run_job
@@ -174,14 +178,19 @@ def describe_plan(states: Sequence[RunState]) -> str:
 
 
 def describe_dry_run(
-    d: Design, states: Sequence[RunState], group_size: int | None = None, ablation: str | None = None
+    d: Design,
+    states: Sequence[RunState],
+    group_size: int | None = None,
+    ablation: str | None = None,
+    force: bool = False,
 ) -> str:
     """What ``python -m study study`` (``ablation``: ``python -m study ablation <ablation>``) would do now, read
-    from the files alone: nothing is trained or built.
+    from the files alone: nothing is trained or built, nothing is written.
 
     The plan's counts, every run it would train (with why, and in how many jobs), the up-to-date runs by
     variant, the notebooks it would execute and whether the report would be rebuilt (after the stages, and
-    only if no run fails, which the plan cannot foresee).
+    only if no run fails, which the plan cannot foresee), each with why: a notebook or the report is rebuilt when
+    a run it shows will train, when its inputs differ from its lock's (:mod:`study.freshness`), or with ``force``.
     """
     todo = [s for s in states if s.todo]
     blocked = {s.key for s in needs_extra(d, todo)}
@@ -216,20 +225,38 @@ def describe_dry_run(
     plotted = [s.key for s in states if not s.todo and not s.folder.notebook.exists()]
     if plotted:
         lines.append(f"would execute the train notebook of {len(plotted)} finished runs: {', '.join(plotted)}")
+    trains = {s.variant for s in todo if s.key not in blocked}
+
+    def why_ablation(v: str) -> str:
+        if force:
+            return "forced (--force)"
+        if trains & {design_mod.BASE_VARIANT, v}:
+            return "runs it shows will train"
+        return ablation_stale_reason(d, v)
+
     if ablation:
-        lines.append(f"would execute the ablation notebook {design_mod.rel_path(ablation_job(d, ablation).output)}")
+        out = design_mod.rel_path(ablation_job(d, ablation).output)
+        why = why_ablation(ablation)
+        if why:
+            lines.append(f"would execute the ablation notebook {out} ({why})")
+        else:
+            lines.append(f"ablation notebook {out}: up to date (its inputs match its lock)")
         return "\n".join(lines)
-    stale = [v for v in ablation_variants(d) if ablation_is_stale(d, v)]
+    stale = {v: why for v in ablation_variants(d) if (why := why_ablation(v))}
     if stale:
-        lines.append(f"would execute the ablation notebooks of {', '.join(stale)} (missing or older than their runs)")
+        lines.append(f"would execute {len(stale)} ablation notebooks:")
+        lines += [f"  {v}: {why}" for v, why in stale.items()]
     else:
-        lines.append("ablation notebooks: up to date")
-    if todo or report_is_stale(d):
-        lines.append(f"would run the stages, then rebuild the report in {design_mod.rel_path(d.report_dir)}")
+        lines.append("ablation notebooks: up to date (their inputs match their lock)")
+    why = "forced (--force)" if force else "runs will train" if todo else report_stale_reason(d)
+    if why:
+        lines.append(f"would run the stages, then rebuild the report in {design_mod.rel_path(d.report_dir)}: {why}")
     else:
+        readme = readme_stale_reason(d)
         lines.append(
             f"would run the stages where an entry is missing or stale; report: "
-            f"{design_mod.rel_path(d.report_dir / 'REPORT.md')} is up to date"
+            f"{design_mod.rel_path(d.report_dir / 'REPORT.md')} is up to date (its inputs match its lock)"
+            + (f"; would write the README's generated blocks again ({readme})" if readme else "")
         )
     return "\n".join(lines)
 
@@ -440,19 +467,46 @@ def ablation_variants(d: Design) -> list[str]:
     return [v for v in d.variants if v != design_mod.BASE_VARIANT]
 
 
-def is_older(out: Path, inputs: Iterable[Path]) -> bool:
-    """Make's rule: ``out`` is missing or older than one of the ``inputs`` that exist."""
-    if not out.exists():
-        return True
-    mtime = out.stat().st_mtime
-    return any(p.exists() and p.stat().st_mtime > mtime for p in inputs)
+def ablation_target(d: Design, variant: str) -> freshness.Target:
+    """The ablation notebook of ``variant`` as :mod:`study.freshness` judges it (its lock entry, inputs, outputs)."""
+    return freshness.ablation_target(d, variant, ablation_job(d, variant))
+
+
+def ablation_stale_reason(d: Design, variant: str) -> str:
+    """Why the ablation notebook of ``variant`` must be rebuilt ('' when it is up to date): it is missing, has no
+    entry in ``<results>/ablations/ablations.lock.json``, or a file it reads differs from the one it was built from
+    (a run file of the variant or of the base variant, its code, the design or variant files, the package locks)."""
+    return freshness.stale_reason(ablation_target(d, variant))
 
 
 def ablation_is_stale(d: Design, variant: str) -> bool:
-    """Missing, or older than its source or than a run.json of the runs it shows (make-style)."""
-    inputs = [design_mod.NOTEBOOKS_DIR / "ablation.py", Path(__file__).parent / "analysis" / "figures.py"]
-    inputs += [d.run_dir(v, s) / "run.json" for v in (design_mod.BASE_VARIANT, variant) for s in d.seeds_of(v)]
-    return is_older(ablation_job(d, variant).output, inputs)
+    """Whether the ablation notebook of ``variant`` must be rebuilt (:func:`ablation_stale_reason`), by content."""
+    return bool(ablation_stale_reason(d, variant))
+
+
+def stale_ablations(d: Design, variants: Iterable[str] | None = None, force: bool = False) -> dict[str, str]:
+    """The ablation notebooks of ``variants`` (default: every one of ``d``) to rebuild, each with why."""
+    names = ablation_variants(d) if variants is None else list(variants)
+    reasons = {v: "forced (--force)" if force else ablation_stale_reason(d, v) for v in names}
+    return {v: why for v, why in reasons.items() if why}
+
+
+def run_ablation_notebooks(
+    d: Design, variants: Sequence[str], executor: Executor, progress: bool = True, extra: Sequence[Job] = ()
+) -> list[JobResult]:
+    """Execute the ablation notebooks of ``variants`` (after the jobs ``extra``) on ``executor``, each in a
+    :class:`study.freshness.Build`: a notebook's lock entry is written once it succeeded, and a stopped build
+    leaves no temporary notebook behind."""
+    jobs = {ablation_job(d, v).key: v for v in variants}
+    with ExitStack() as stack:
+        built = {key: stack.enter_context(freshness.Build(ablation_target(d, v))) for key, v in jobs.items()}
+        results = run_jobs(
+            [*extra, *(ablation_job(d, v) for v in variants)], executor, f"{d.name}: notebooks", progress
+        )
+        for r in results:
+            if r.job.key in built:
+                built[r.job.key].ok = r.ok
+    return results
 
 
 # -- running jobs with a progress view ---------------------------------------------------------------------
@@ -635,8 +689,9 @@ class InvocationLog:
 
 
 # -- the report --------------------------------------------------------------------------------------------
-def report_job(d: Design, allow_partial: bool = False) -> Job:
-    """Building the report of ``d``: ``notebooks/report.py``, executed into the report folder."""
+def report_job(d: Design, allow_partial: bool = False, reps: int | None = None) -> Job:
+    """Building the report of ``d``: ``notebooks/report.py``, executed into the report folder (its parameters are
+    the build's: :func:`study.analysis.report.render_notebook` passes the same ones)."""
     return Job(
         key="report",
         notebook="report",
@@ -645,32 +700,91 @@ def report_job(d: Design, allow_partial: bool = False) -> Job:
             "results_root": str(d.results_root),
             "report_dir": str(d.report_dir),
             "allow_partial": allow_partial,
+            "reps": reps,
         },
         output=d.report_dir / "report.ipynb",
         log=d.logs_dir / "report.log",
     )
 
 
-def report_is_stale(d: Design) -> bool:
-    """REPORT.md is missing, or older than a run.json, a stage output (:mod:`study.stages`), the report notebook
-    or the analysis code and its template (make-style)."""
-    from study.stages import stage_outputs
-
-    analysis = Path(__file__).with_name("analysis")
-    inputs = [design_mod.NOTEBOOKS_DIR / "report.py", *analysis.glob("*.py"), *analysis.glob("templates/*")]
-    inputs += [d.run_dir(v, s) / "run.json" for v, s in d.runs()] + stage_outputs(d)
-    return is_older(d.report_dir / "REPORT.md", inputs)
+def report_target(d: Design, allow_partial: bool = False, reps: int | None = None) -> freshness.Target:
+    """The report of ``d`` built with these parameters, as :mod:`study.freshness` judges it."""
+    return freshness.report_target(d, report_job(d, allow_partial, reps))
 
 
-def build_report(d: Design, allow_partial: bool = False) -> JobResult:
+def report_stale_reason(d: Design, allow_partial: bool = False, reps: int | None = None) -> str:
+    """Why the report must be rebuilt with these parameters ('' when it is up to date): a file of it is missing,
+    it has no entry in ``<report>/report.lock.json``, it was built with other parameters (``allow_partial``,
+    ``reps``), or a file it reads differs from the one it was built from (a run file, a stage output, its code or
+    templates, the design, comparisons or variant files, the package locks), or its files differ from the ones its
+    build wrote."""
+    return freshness.stale_reason(report_target(d, allow_partial, reps))
+
+
+def report_is_stale(d: Design, allow_partial: bool = False, reps: int | None = None) -> bool:
+    """Whether the report must be rebuilt (:func:`report_stale_reason`), by content."""
+    return bool(report_stale_reason(d, allow_partial, reps))
+
+
+def readme_stale_reason(d: Design) -> str:
+    """Why the README's generated blocks must be written again from REPORT.md ('' when they are up to date, and
+    for every report but the repository's own, which never writes the README)."""
+    target = freshness.readme_target(d)
+    return "" if target is None else freshness.stale_reason(target)
+
+
+def _report_builds(stack: ExitStack, d: Design, job: Job) -> list[freshness.Build]:
+    """Enter the builds of the report and, for the repository's own, of the README's blocks (which the report
+    build writes from the REPORT.md it wrote)."""
+    built = [stack.enter_context(freshness.Build(freshness.report_target(d, job)))]
+    readme = freshness.readme_target(d)
+    if readme is not None:
+        built.append(stack.enter_context(freshness.Build(readme, inputs_made_here=True)))
+    return built
+
+
+def build_report(d: Design, allow_partial: bool = False, reps: int | None = None) -> JobResult:
     """The study's last step, and the one place the pipeline builds the report.
 
     Calls :func:`study.analysis.report.render_notebook` (what ``python -m study report`` runs: it checks the
-    runs, executes ``notebooks/report.py`` and writes the HTML rendering), logging to ``<results>/logs/report.log``.
+    runs, executes ``notebooks/report.py`` and writes the HTML rendering), logging to ``<results>/logs/report.log``;
+    on success the report's lock (and the README's) records what it was built from (:mod:`study.freshness`).
     """
     from study.analysis.report import render_notebook
 
-    return run_job(report_job(d, allow_partial), lambda: render_notebook(d, allow_partial=allow_partial))
+    job = report_job(d, allow_partial, reps)
+    with ExitStack() as stack:
+        built = _report_builds(stack, d, job)
+        result = run_job(job, lambda: render_notebook(d, allow_partial=allow_partial, reps=reps))
+        for b in built:
+            b.ok = result.ok
+    return result
+
+
+def render_report(d: Design, allow_partial: bool = False, reps: int | None = None) -> tuple[Path, Path]:
+    """What ``python -m study report`` builds: :func:`study.analysis.report.render_notebook` (raising as it does),
+    recording the report's lock (and the README's) when it succeeds. Returns the notebook and the HTML."""
+    from study.analysis.report import render_notebook
+
+    with ExitStack() as stack:
+        built = _report_builds(stack, d, report_job(d, allow_partial, reps))
+        paths = render_notebook(d, allow_partial=allow_partial, reps=reps)
+        for b in built:
+            b.ok = True
+    return paths
+
+
+def republish_readme(d: Design) -> None:
+    """Write the README's generated blocks again from the report as it is (:func:`study.analysis.report.
+    publish_readme`; no rebuild), recording the README's lock."""
+    from study.analysis.report import publish_readme
+
+    target = freshness.readme_target(d)
+    if target is None:
+        return
+    with freshness.Build(target) as b:
+        publish_readme(d)
+        b.ok = True
 
 
 # -- whole commands ----------------------------------------------------------------------------------------
@@ -744,6 +858,7 @@ def run_study(
     progress: bool = True,
     report: bool = True,
     group: int | None = None,
+    force: bool = False,
 ) -> StudyResult:
     """Train every missing or stale run of ``d``, rebuild stale ablation notebooks, then build the report.
 
@@ -751,6 +866,10 @@ def run_study(
     trained alone). One failing job never stops the others. The report is skipped when a run failed (it
     would be partial). Runs with ``implementation = "sb3"`` are listed and skipped, not failed, while
     Stable-Baselines3 is not installed (:func:`needs_extra`); the report then waits for them too.
+
+    An ablation notebook and the report are rebuilt when the contents of their inputs differ from their locks'
+    (:func:`ablation_stale_reason`, :func:`report_stale_reason`; the README's blocks, when only they differ, are
+    written again from REPORT.md), or all of them with ``force``; ``force`` never retrains a run.
     """
     start = time.perf_counter()
     n_jobs = jobs or default_jobs()
@@ -767,14 +886,19 @@ def run_study(
     result = StudyResult(states, trained=train_logged(d, trainable, ex, executor, n_jobs, progress, group_size))
     failed_keys = {s.key for s in plan(d) if s.todo} if any(not r.ok for r in result.trained) else set()
     failed_keys |= {s.key for s in blocked}
-    nb_jobs = missing_notebooks(d)
-    nb_jobs += [
-        ablation_job(d, v)
+    shown = [
+        v
         for v in ablation_variants(d)
         if not any(f"{w}/seed-{s}" in failed_keys for w in (design_mod.BASE_VARIANT, v) for s in d.seeds_of(w))
-        and ablation_is_stale(d, v)
     ]
-    result.notebooks = run_jobs(nb_jobs, ex, f"{d.name}: notebooks", progress)
+    stale = stale_ablations(d, shown, force)
+    for v, why in stale.items():
+        print(
+            f"ablation notebook {design_mod.rel_path(ablation_job(d, v).output)}: rebuilding ({why})", file=sys.stderr
+        )
+    if shown and not stale:
+        print(f"ablation notebooks: {len(shown)} up to date (their inputs match their lock)", file=sys.stderr)
+    result.notebooks = run_ablation_notebooks(d, list(stale), ex, progress, extra=missing_notebooks(d))
     if report and not failed_keys:
         from study.stages import run_stages
 
@@ -783,12 +907,16 @@ def run_study(
         failed = any(not r.ok for r in result.trained)
         why = "runs failed" if failed else f"{len(blocked)} runs need the bench extra ({INSTALL})"
         print(f"report: skipped because {why} (fix them and rerun; finished runs are kept)", file=sys.stderr)
-    elif report and report_is_stale(d):
-        print(f"report: building {d.report_dir} (log: {report_job(d).log})", file=sys.stderr)
+    elif report and (why := "forced (--force)" if force else report_stale_reason(d)):
+        print(f"report: building {d.report_dir} ({why}; log: {report_job(d).log})", file=sys.stderr)
         result.report = build_report(d)
+    elif report and (why := readme_stale_reason(d)):
+        print(f"report: up to date; README's generated blocks: writing them again ({why})", file=sys.stderr)
+        republish_readme(d)
     elif report:
         print(
-            f"report: {d.report_dir / 'REPORT.md'} is up to date (`python -m study report` rebuilds it)",
+            f"report: {design_mod.rel_path(d.report_dir / 'REPORT.md')} is up to date (its inputs match its lock; "
+            "--force rebuilds it)",
             file=sys.stderr,
         )
     result.wall_s = time.perf_counter() - start
@@ -802,9 +930,11 @@ def run_ablation(
     executor: str | Executor = "local",
     progress: bool = True,
     group: int | None = None,
+    force: bool = False,
 ) -> StudyResult:
-    """Train the missing runs of ``variant`` and the base variant, then execute the variant's notebook. An
-    invocation that trains gets its row in the study log, as :func:`run_study`'s do."""
+    """Train the missing runs of ``variant`` and the base variant, then execute the variant's notebook when its
+    inputs differ from its lock's (:func:`ablation_stale_reason`) or with ``force``. An invocation that trains
+    gets its row in the study log, as :func:`run_study`'s do."""
     start = time.perf_counter()
     if variant == design_mod.BASE_VARIANT:
         raise ConfigError(f"{variant!r} is the base variant every ablation is compared with; name another one")
@@ -817,6 +947,17 @@ def run_ablation(
     result = StudyResult(states, trained=train_logged(d, states, ex, executor, n_jobs, progress, group_size))
     if all(r.ok for r in result.trained):
         result.notebooks = run_jobs(missing_notebooks(d, variants), ex, f"{d.name}: notebooks", progress)
-        result.notebooks.append(run_job(ablation_job(d, variant)))
+        out = design_mod.rel_path(ablation_job(d, variant).output)
+        why = "forced (--force)" if force else ablation_stale_reason(d, variant)
+        if why:
+            print(f"ablation notebook {out}: building ({why})", file=sys.stderr)
+            with freshness.Build(ablation_target(d, variant)) as b:  # in this process, as before
+                done = run_job(ablation_job(d, variant))
+                b.ok = done.ok
+            result.notebooks.append(done)
+        else:
+            print(
+                f"ablation notebook {out}: up to date (its inputs match its lock; --force rebuilds it)", file=sys.stderr
+            )
     result.wall_s = time.perf_counter() - start
     return result

@@ -218,7 +218,9 @@ def run_manifest(d: Design, log: Log = _stderr) -> pd.DataFrame:
     rows = [manifest_row(d, v, s) for v, s in d.runs()]
     path = manifest_path(d)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, csv_bytes(rows, MANIFEST_COLUMNS))
+    content = csv_bytes(rows, MANIFEST_COLUMNS)
+    if not path.exists() or path.read_bytes() != content:  # an up-to-date study writes nothing
+        atomic_write_bytes(path, content)
     usable = sum(r["status"] == "usable" for r in rows)
     log(f"manifest: {usable} of {len(rows)} runs usable")
     return pd.DataFrame(rows, columns=list(MANIFEST_COLUMNS))
@@ -273,7 +275,9 @@ def _write_rows(path: Path, rows: dict[tuple[str, int], dict[str, Any]], d: Desi
     """Write ``rows`` (keyed by (variant, seed)) in design order, other runs after them."""
     order = {k: i for i, k in enumerate(d.runs())}
     ordered = sorted(rows, key=lambda k: (order.get(k, len(order)), k))
-    atomic_write_bytes(path, csv_bytes([rows[k] for k in ordered], tuple(columns)))
+    content = csv_bytes([rows[k] for k in ordered], tuple(columns))
+    if not path.exists() or path.read_bytes() != content:  # an up-to-date stage writes nothing
+        atomic_write_bytes(path, content)
 
 
 def run_fresh_goals(d: Design, factor: int = FRESH_FACTOR, log: Log = _stderr, jobs: int = 1) -> pd.DataFrame:

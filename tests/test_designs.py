@@ -212,7 +212,7 @@ def extra_design(designs: Path, results: Path, last: str = "core", **replace: st
 
 def test_extra_seeds_join_the_run_list_the_plan_the_dry_run_and_the_missing_runs(tmp_path, folders):
     from study import schedule
-    from study.analysis.tables import load_study
+    from study.analysis.load import load_study
 
     results = tmp_path / "results"
     d = design.read_design(extra_design(folders[1], results))
@@ -236,23 +236,19 @@ def test_extra_seeds_join_the_run_list_the_plan_the_dry_run_and_the_missing_runs
 
 
 def test_an_extra_seeds_run_json_makes_the_ablation_notebook_stale(tmp_path, folders):
-    import os
-
-    from study import schedule
+    from study import freshness, schedule
 
     d = design.read_design(extra_design(folders[1], tmp_path / "results"))
     for v in ("per", "fixed_alpha"):
         notebook = schedule.ablation_job(d, v).output
         notebook.parent.mkdir(parents=True, exist_ok=True)
-        notebook.write_text("{}")
-    assert not any(schedule.ablation_is_stale(d, v) for v in ("per", "fixed_alpha"))  # no run.json is newer
-    later = notebook.stat().st_mtime + 10
+        freshness.build(schedule.ablation_target(d, v), lambda nb=notebook: nb.write_text("{}"))
+    assert not any(schedule.ablation_is_stale(d, v) for v in ("per", "fixed_alpha"))  # built from these inputs
 
-    def finish(variant, seed):
+    def finish(variant, seed):  # a run.json appears: an input of the notebooks that show that variant
         run_json = d.run_dir(variant, seed) / "run.json"
         run_json.parent.mkdir(parents=True)
         run_json.write_text("{}")
-        os.utime(run_json, (later, later))
 
     finish("fixed_alpha", 2)  # an extra seed of fixed_alpha: its notebook shows that run, per's does not
     assert schedule.ablation_is_stale(d, "fixed_alpha") and not schedule.ablation_is_stale(d, "per")

@@ -10,7 +10,7 @@ import synthetic as sy
 from study import design, schema
 from study.analysis import comparisons as cmp
 from study.analysis import oscillation as osc
-from study.analysis.tables import load_study
+from study.analysis.load import load_study
 
 ENTRY = """
 [[comparison]]

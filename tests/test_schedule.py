@@ -12,7 +12,7 @@ import time
 import psutil
 import pytest
 
-from study import design, schedule
+from study import design, freshness, schedule
 from study.cli import build_parser
 from study.config import TRAINING_CODE_VERSION, ConfigError
 from study.executors import Event, Job, JobResult, LocalExecutor
@@ -108,6 +108,8 @@ def test_prepare_rerun_removes_old_outputs_only(tiny):
 
 
 def test_ablation_notebook_is_rebuilt_when_a_run_changes(tiny):
+    """By content (study/freshness.py), never by file times: a notebook built from the runs as they are is up to
+    date whatever the times say (a clone's checkout order); a run whose content changes makes it stale."""
     for v in ("core", "no_her"):
         for s in tiny.seeds:
             fake_run(tiny, v, s)
@@ -115,13 +117,17 @@ def test_ablation_notebook_is_rebuilt_when_a_run_changes(tiny):
     assert schedule.ablation_variants(tiny) == ["no_her"]
     assert schedule.ablation_is_stale(tiny, "no_her")  # missing
     out.parent.mkdir(parents=True)
-    out.write_text("{}")
-    future = time.time() + 10
-    os.utime(out, (future, future))
+    assert schedule.ablation_is_stale(tiny, "no_her")  # still: no notebook, no lock entry
+    freshness.build(schedule.ablation_target(tiny, "no_her"), lambda: out.write_text("{}"))
     assert not schedule.ablation_is_stale(tiny, "no_her")
+    future = time.time() + 10
     run_json = tiny.run_dir("core", 10) / "run.json"
-    os.utime(run_json, (future + 10, future + 10))
+    os.utime(run_json, (future + 10, future + 10))  # newer than the notebook: a time alone changes nothing
+    os.utime(out, (future - 1e6, future - 1e6))
+    assert not schedule.ablation_is_stale(tiny, "no_her")
+    fake_run(tiny, "core", 10, wall_s=3.5)  # the run's content changes
     assert schedule.ablation_is_stale(tiny, "no_her")
+    assert "runs/core/seed-10/{run.json," in schedule.ablation_stale_reason(tiny, "no_her")
 
 
 # -- the local executor (picklable module-level targets) -------------------------------------------------
@@ -239,8 +245,11 @@ def test_cli_parses_study_and_ablation():
     p = build_parser()
     a = p.parse_args(["study", "--design", "smoke", "--jobs", "3", "--executor", "local"])
     assert (a.command, a.design, a.jobs, a.executor) == ("study", "smoke", 3, "local")
+    assert a.force is False
     a = p.parse_args(["ablation", "per", "--design", "smoke"])
-    assert (a.command, a.variant, a.jobs) == ("ablation", "per", None)
+    assert (a.command, a.variant, a.jobs, a.force) == ("ablation", "per", None, False)
+    assert p.parse_args(["study", "--force"]).force and p.parse_args(["ablation", "per", "--force"]).force
+    assert p.parse_args(["report", "--force"]).force and not p.parse_args(["report"]).force
     with pytest.raises(SystemExit):
         p.parse_args(["study", "--executor", "nope"])
 

@@ -11,7 +11,7 @@ import synthetic as sy
 
 from study import design as design_mod
 from study import envs, schedule, stages
-from study.analysis.tables import current_manifest, load_stage_outputs, load_study
+from study.analysis.load import current_manifest, load_stage_outputs, load_study
 from study.config import TRAINING_CODE_VERSION
 
 
