@@ -36,14 +36,14 @@ import matplotlib.pyplot as plt
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
 from study import schedule
-from study.analysis import figures, stats, tables
+from study.analysis import figures, load, stats
 from study.design import BASE_VARIANT
 
 study_design = schedule.resolve_design(design, results_root)
 variants = [BASE_VARIANT, variant]
 states = schedule.ensure_runs(study_design, variants, jobs)
 print(schedule.describe_plan(states))
-evals = tables.load_evals(study_design, variants)
+evals = load.load_evals(study_design, variants)
 
 # %% [markdown]
 # ## Success curves per seed

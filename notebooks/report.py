@@ -17,7 +17,8 @@
 # `study.analysis.report.write_report`, then shows what it wrote. Every number and verdict comes from package
 # code (`study/analysis/`); this notebook only calls and displays. No model is loaded and no simulator runs: the
 # report rebuilds from the runs' files and what the pipeline stages (`python -m study stages`) wrote next to them.
-# REPORT.html is this notebook with the code and the cells tagged `notebook-only` hidden.
+# REPORT.html is this notebook with the code and the cells tagged `notebook-only` hidden (and, when the report has
+# an appendix page, the cell tagged `appendix`, which is REPORT-appendix.html).
 
 # %% tags=["parameters"]
 design = "smoke"  # study design: "full" or "smoke"
@@ -40,7 +41,7 @@ import matplotlib
 warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto without ipywidgets
 
 matplotlib.use("Agg")  # the report's figures are files; none is shown inline
-from IPython.display import Markdown, display
+from IPython.display import display
 
 from study import design as design_mod
 from study.analysis.report import write_report
@@ -56,28 +57,17 @@ print(f"built {design_mod.rel_path(report)}")
 
 # %% [markdown] tags=["notebook-only"]
 # ## The report, with its figures
+#
+# REPORT.md, then (in the cell tagged `appendix`, which alone makes REPORT-appendix.html) REPORT-appendix.md when
+# the report has one; every figure and GIF is embedded (`study.analysis.report.page_outputs`).
 
 # %%
-import base64
-import html
-import re
+from study.analysis.report import APPENDIX_PAGE, page_outputs
 
-from IPython.display import HTML
+for output in page_outputs(report):
+    display(output, raw=True)
 
-
-def image(path: Path, alt: str) -> HTML:
-    """The PNG embedded in the page, with its alt text (the Markdown's image description)."""
-    data = base64.b64encode(path.read_bytes()).decode()
-    return HTML(f'<img src="data:image/png;base64,{data}" alt="{html.escape(alt)}" width="900">')
-
-
-chunk: list[str] = []
-for line in report.read_text().splitlines():
-    m = re.fullmatch(r"!\[(.*)\]\((figures/.+\.png)\)", line.strip())
-    if m:
-        display(Markdown("\n".join(chunk)))
-        chunk = []
-        display(image(report.parent / m.group(2), m.group(1)))
-    else:
-        chunk.append(line)
-display(Markdown("\n".join(chunk)))
+# %% tags=["appendix"]
+if (report.parent / APPENDIX_PAGE).exists():
+    for output in page_outputs(report.parent / APPENDIX_PAGE):
+        display(output, raw=True)

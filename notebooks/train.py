@@ -37,7 +37,7 @@ warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto wi
 
 from study import design as design_mod
 from study import schedule
-from study.analysis import figures, tables
+from study.analysis import figures, load
 
 study_design = schedule.resolve_design(design, results_root)
 cfg = schedule.run_config(study_design, variant, seed, episodes)
@@ -54,7 +54,7 @@ print(f"config hash {cfg.config_hash()}: {cfg.episodes} episodes of {cfg.max_epi
 # Deterministic policy on the run's fixed test goals: success at the final step, and the final distance.
 
 # %%
-evals = tables.read_evals(folder)
+evals = load.read_evals(folder)
 figures.plot_eval_curve(evals, title=f"{variant}, seed {seed}")
 plt.show()
 evals.tail()
@@ -64,7 +64,7 @@ evals.tail()
 # Means over each episode's gradient updates (alpha: its value after the episode's last update).
 
 # %%
-train = tables.read_train(folder)
+train = load.read_train(folder)
 figures.plot_diagnostics(train)
 plt.show()
 meta = folder.read_meta()

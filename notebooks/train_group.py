@@ -36,7 +36,7 @@ warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm.auto wi
 
 from study import design as design_mod
 from study import schedule
-from study.analysis import tables
+from study.analysis import load
 
 study_design = schedule.resolve_design(design, results_root)
 pairs = [schedule.parse_run_key(key) for key in runs]
@@ -51,7 +51,7 @@ for key, (folder, trained) in zip(runs, outcome, strict=True):
 # %%
 fig, ax = plt.subplots(figsize=(7, 4))
 for key, (folder, _) in zip(runs, outcome, strict=True):
-    evals = tables.read_evals(folder)
+    evals = load.read_evals(folder)
     ax.plot(evals["episode"], evals["success_rate"], label=key)
 ax.set(xlabel="training episode", ylabel="test success rate", ylim=(-0.02, 1.02))
 ax.legend(fontsize="small")

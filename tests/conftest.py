@@ -35,6 +35,7 @@ TIERS: dict[str, str] = {
     "test_mechanisms": UNIT,
     "test_fastpath": UNIT,
     "test_config": UNIT,
+    "test_run_writer": UNIT,
     # statistics on synthetic data
     "test_analysis_stats": UNIT,
     "test_analysis_oscillation": UNIT,
@@ -47,6 +48,9 @@ TIERS: dict[str, str] = {
     "test_analysis_findings": UNIT,
     "test_analysis_primary": UNIT,
     "test_analysis_previous": UNIT,
+    "test_analysis_seed_labels": UNIT,
+    "test_analysis_stages": UNIT,
+    "test_analysis_abstract": UNIT,
     # the documentation's links and tables
     "test_docs": UNIT,
     # unit-level claims too costly for the fast tier: five lockstep agents checked update by update (tens of
@@ -58,6 +62,7 @@ TIERS: dict[str, str] = {
     "test_analysis_mechanism": PIPELINE,
     "test_analysis_figures_render": PIPELINE,
     "test_analysis_rendering": PIPELINE,
+    "test_report_pages": PIPELINE,
     "test_bad_input": PIPELINE,
     "test_bench": PIPELINE,
     "test_committed": PIPELINE,
@@ -102,25 +107,47 @@ LONGEST_FIRST = (
 the two workers then finish close together instead of one waiting on a long module started last."""
 SHARED_GROUP = {"test_ray_local_address": "test_ray"}
 """Modules that run on one worker with another: both start a local Ray instance on this machine."""
+SPREAD = (
+    "test_numerics",
+    "test_resume",
+    "test_analysis_verdicts",
+    "test_analysis_mechanism",
+    "test_designs",
+    "test_group",
+    "test_overwrite",
+    "test_extending",
+    "test_freshness",
+    "test_bench",
+    "test_arms",
+    "test_stages",
+)
+"""Long modules without a module-scoped fixture: their tests are spread over the workers one by one (each its own
+``xdist_group``) instead of the whole module running on one worker, so that no worker waits on one long module."""
 
 
 def pytest_report_header(config: pytest.Config) -> str:
     """The CPU and the numerics in force, at the top of every run: the pinned checks' result (strict, or an expected
     failure on a vendor not yet verified) is read against the machine that produced it."""
-    flags = ", ".join(k for k, v in numerics.cpu_flags().items() if v) or "none of avx2, avx512f, fma"
-    vendor = numerics.cpu_vendor() or "unknown vendor"
-    return f"cpu: {numerics.cpu_model() or 'unknown'} ({vendor}; {flags}); pinned: {numerics.pinned_before_load()}"
+    return f"cpu: {numerics.cpu_description()}; pinned: {numerics.pinned_before_load()}"
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    """The CPU again at the end of every run: ``make test`` runs pytest with ``-q``, which drops the header, and a
+    log must say on which machine its pinned checks held or were expected failures."""
+    terminalreporter.write_line(f"cpu: {numerics.cpu_description()}; pinned: {numerics.pinned_before_load()}")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark every collected test with its module's tier (unless it is marked ``slow`` already) and with its
     module as its ``xdist_group``, so that ``--dist loadgroup`` keeps a module on one worker (its module-scoped
-    fixtures run once); order the modules :data:`LONGEST_FIRST`."""
+    fixtures run once), except the modules of :data:`SPREAD`, whose tests are groups of their own; order the
+    modules :data:`LONGEST_FIRST`."""
     for item in items:
         module = item.path.stem
         if item.get_closest_marker(SLOW) is None:
             item.add_marker(getattr(pytest.mark, tier_of(module)))
-        item.add_marker(pytest.mark.xdist_group(SHARED_GROUP.get(module, module)))
+        group = f"{module}::{item.name}" if module in SPREAD else SHARED_GROUP.get(module, module)
+        item.add_marker(pytest.mark.xdist_group(group))
     rank = {m: i for i, m in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -22,7 +23,7 @@ from study.config import TRAINING_CODE_VERSION, load_config
 from study.design import Comparison, Design
 
 if TYPE_CHECKING:
-    from study.analysis.tables import StudyData
+    from study.analysis.load import StudyData
 from study import schema
 from study.runs import EVAL_COLUMNS, TRAIN_COLUMNS, RunFolder, csv_bytes, package_versions
 
@@ -88,10 +89,24 @@ RULES = design_mod.Rules(
 """The real design's rules in small: Holm per family, BH over the screen, the held tolerances of two diagnostics."""
 
 
+def repo_descriptive() -> tuple[tuple[design_mod.DoseFamily, ...], design_mod.Implementation | None]:
+    """The dose families and the implementation of the repository's comparisons file, read as written (the
+    synthetic designs' variant files are not the repository's, so the design reader's checks do not apply)."""
+    raw = tomllib.loads((design_mod.REPO_ROOT / "designs" / "comparisons.toml").read_text())
+    families = tuple(
+        design_mod.DoseFamily(e["name"], e["dose"], tuple(e["variants"]), e["late"]) for e in raw["dose_family"]
+    )
+    impl = raw.get("implementation")
+    return families, design_mod.Implementation(impl["variant"], tuple(impl["baselines"])) if impl else None
+
+
 def synthetic_design(
     tmp: Path, variants=("core", "large_buffer", "future_k4", "fixed_alpha"), seeds=SEEDS, **kwargs
 ) -> Design:
+    families, implementation = repo_descriptive()
     fields = {
+        "dose_families": families,
+        "implementation": implementation,
         "name": "synthetic",
         "variants": tuple(variants),
         "seeds": tuple(seeds),
@@ -327,11 +342,11 @@ def write_study(design: Design, skip: tuple[tuple[str, int], ...] = ()) -> None:
 
 
 def read_study(design: Design) -> StudyData:
-    """Every run folder of ``design`` as :class:`study.analysis.tables.StudyData`, read as written (no validation:
+    """Every run folder of ``design`` as :class:`study.analysis.load.StudyData`, read as written (no validation:
     instrumented runs carry columns that this code version's validation does not know)."""
-    from study.analysis.tables import StudyData, _run_row
+    from study.analysis.load import StudyData, _run_row, read_instruments
 
-    evals, train, runs = [], [], []
+    evals, train, runs, configs = [], [], [], {}
     for v, s in design.runs():
         folder = RunFolder(design.run_dir(v, s))
         if not folder.run_json.exists():
@@ -347,9 +362,15 @@ def read_study(design: Design) -> StudyData:
         evals.append(e)
         train.append(t)
         runs.append(_run_row(v, s, meta))
+        configs[(v, s)] = meta["config"]
     assert runs, f"no run folder under {design.runs_dir}"
     return StudyData(
-        design, pd.concat(evals, ignore_index=True), pd.concat(train, ignore_index=True), pd.DataFrame(runs)
+        design,
+        pd.concat(evals, ignore_index=True),
+        pd.concat(train, ignore_index=True),
+        pd.DataFrame(runs),
+        configs=configs,
+        instruments=read_instruments({k: design.run_dir(*k) for k in configs}),
     )
 
 

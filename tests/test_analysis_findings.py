@@ -7,6 +7,7 @@ import pytest
 from study.analysis import comparisons as cmp
 from study.analysis import findings as fi
 from study.analysis import inference as inf
+from study.analysis import judge
 from study.analysis.report import (
     FINDINGS_END,
     FINDINGS_START,
@@ -17,14 +18,25 @@ from study.analysis.report import (
     table_of_contents,
 )
 
+IMPL = "sb3_core"
+"""The variant the findings treat as another implementation (the full design's)."""
 
-def screen(effects: dict[str, tuple[str, float]]) -> pd.DataFrame:
-    return pd.DataFrame(
+
+def screen(effects: dict[str, tuple[str, float]], margin: float = cmp.EQUIVALENCE_MARGIN) -> pd.DataFrame:
+    """Screen rows from ``variant -> (effect, variant_mean)``, with the verdicts the judge gives them at ``margin``."""
+    rows = pd.DataFrame(
         [
-            {"variant": v, "variant_mean": m, "p_two_sided": 0.01 if e in (cmp.LOWER, cmp.HIGHER) else 0.5, "effect": e}
+            {
+                "variant": v,
+                "variant_mean": m,
+                "p_two_sided": 0.01 if e in (cmp.LOWER, cmp.HIGHER) else 0.5,
+                "effect": e,
+                "correction": "Benjamini-Hochberg over 5 tests at 0.05",
+            }
             for v, (e, m) in effects.items()
         ]
     )
+    return judge.screen_verdicts(rows, margin)
 
 
 def comparisons(verdicts: list[tuple[str, str, str, str]]) -> pd.DataFrame:
@@ -80,7 +92,7 @@ def tables(**kw) -> dict[str, pd.DataFrame]:
 
 
 def test_findings_read_as_plain_sentences_backed_by_a_section():
-    out = fi.findings(tables(), n_seeds=5)
+    out = fi.findings(tables(), n_seeds=5, implementation=IMPL)
     assert 3 <= len(out) <= 5
     assert all(f.startswith("**") and "](#" in f for f in out)
     stops, rest, impl, hyp, claims = out
@@ -97,7 +109,7 @@ def test_findings_read_as_plain_sentences_backed_by_a_section():
 
 
 def test_a_flipped_verdict_changes_its_finding():
-    before = fi.findings(tables(), n_seeds=5)
+    before = fi.findings(tables(), n_seeds=5, implementation=IMPL)
     flipped = tables(
         screen=screen(
             {
@@ -108,7 +120,7 @@ def test_a_flipped_verdict_changes_its_finding():
         ),
         comparisons=comparisons([("H1", "old transitions", inf.SUPPORTED, ""), ("H3", "entropy", inf.REVERSED, "")]),
     )
-    after = fi.findings(flipped, n_seeds=5)
+    after = fi.findings(flipped, n_seeds=5, implementation=IMPL)
     assert after[0].startswith("**None of the 2 changes to the agent reduces the oscillation.**")
     assert after[1].startswith("**`reservoir` make it worse**")
     assert after[2].startswith("**Stable-Baselines3 oscillates less.**")
@@ -120,14 +132,14 @@ def test_a_flipped_verdict_changes_its_finding():
 
 def test_a_difference_that_does_not_survive_the_correction_is_named_as_such():
     t = tables(screen=screen({"fixed_alpha": (cmp.LOWER, 0.0), "reservoir": (cmp.NOT_AFTER_CORRECTION, 0.07)}))
-    stops, rest = fi.findings(t, n_seeds=5)[:2]
+    stops, rest = fi.findings(t, n_seeds=5, implementation=IMPL)[:2]
     assert "`reservoir`" not in stops and "surviving the correction over the screen" in stops
     assert "`reservoir` differs from core at p < 0.05 but not after the correction" in rest
 
 
 def test_a_verdict_without_its_own_template_falls_back_and_a_topic_without_one_says_so():
     assert fi.select("implementation", "a new label") == fi.TEMPLATES["implementation"]["other"]
-    out = fi.implementation_finding(screen({"sb3_core": ("a new label", 0.2)}), 0.2)
+    out = fi.implementation_finding(screen({"sb3_core": ("a new label", 0.2)}), 0.2, IMPL)
     assert "a new label" in out[0]
     with pytest.raises(KeyError, match="no finding template for 'a new label' in 'stops'"):
         fi.select("stops", "a new label")
@@ -178,26 +190,31 @@ def test_the_readme_gets_the_report_findings_with_links_into_the_report(tmp_path
 def test_findings_read_the_common_window_only_when_the_screen_has_a_sensitivity_segment():
     base = tables()
     sc = base["screen"].assign(segment="window")
-    other = sc.assign(segment="window_all", effect=cmp.HIGHER)
-    both = fi.findings(tables(screen=pd.concat([sc, other], ignore_index=True)), n_seeds=5)
-    assert both == fi.findings(tables(screen=sc), n_seeds=5)
+    other = sc.assign(segment="window_all", effect=cmp.HIGHER, verdict=judge.WORSENS)
+    both = fi.findings(tables(screen=pd.concat([sc, other], ignore_index=True)), n_seeds=5, implementation=IMPL)
+    assert both == fi.findings(tables(screen=sc), n_seeds=5, implementation=IMPL)
     assert both[0].count("`fixed_alpha`") == 1
 
 
 def test_the_design_margin_decides_what_removes_the_oscillation():
-    """A lower variant "removes" the oscillation below the design's margin, else it "lowers" it."""
-    t = tables(screen=screen({"fixed_alpha": (cmp.LOWER, 0.0), "reservoir": (cmp.LOWER, 0.07)}))
-    default = fi.findings(t, n_seeds=5)[0]
-    wider = fi.findings(t, n_seeds=5, margin=0.10)[0]
+    """A lower variant "removes" the oscillation below the design's margin, else it "lowers" it: the screen's
+    verdict column, given by the judge at the design's margin, decides it."""
+    effects = {"fixed_alpha": (cmp.LOWER, 0.0), "reservoir": (cmp.LOWER, 0.07)}
+    default = fi.findings(tables(screen=screen(effects)), n_seeds=5, implementation=IMPL)[0]
+    wider = fi.findings(tables(screen=screen(effects, margin=0.10)), n_seeds=5, implementation=IMPL, margin=0.10)[0]
+    assert screen(effects, margin=0.10)["verdict"].tolist() == [judge.REMOVES, judge.REMOVES]
+    assert screen(effects)["verdict"].tolist() == [judge.REMOVES, judge.REDUCES]
     assert "under 5 points" in default and "under 10 points" in wider
     assert default != wider  # reservoir (0.07) lowers it under a 5-point margin and removes it under 10
 
 
 def test_the_no_difference_finding_counts_the_runs_the_screen_compared():
     sc = screen({"a": (cmp.NO_DIFFERENCE, 0.3), "b": (cmp.LOWER, 0.0)})
-    assert "at most five runs each" in fi.oscillation_findings(sc, 0.3, 5)[1]  # without run counts: the seeds
+    assert (
+        "at most five runs each" in fi.oscillation_findings(sc, 0.3, 5, implementation=IMPL)[1]
+    )  # without run counts: the seeds
     sc["n_runs"], sc["n_runs_baseline"] = 10, 9
-    assert "at most ten runs each" in fi.oscillation_findings(sc, 0.3, 5)[1]
+    assert "at most ten runs each" in fi.oscillation_findings(sc, 0.3, 5, implementation=IMPL)[1]
 
 
 def arms(outcomes: dict[tuple[str, str], tuple[str, int]]) -> pd.DataFrame:

@@ -64,25 +64,75 @@ def _samples(rng: np.random.Generator, n: int, m: int, kind: int) -> tuple[np.nd
     return np.full(n, 0.3), np.full(m, 0.3)
 
 
+def _rational_p(x: np.ndarray, y: np.ndarray, alternative: str) -> float:
+    """The exact permutation p-value in rational arithmetic (each value read as the decimal it prints as): every
+    split, ties counted exactly."""
+    from fractions import Fraction
+
+    xs, ys = [Fraction(repr(float(v))) for v in x], [Fraction(repr(float(v))) for v in y]
+    pooled, n = xs + ys, len(xs)
+
+    def stat(first: tuple[int, ...]) -> Fraction:
+        a = [pooled[i] for i in first]
+        b = [pooled[i] for i in range(len(pooled)) if i not in first]
+        d = sum(a) / len(a) - sum(b) / len(b)
+        return abs(d) if alternative == "two-sided" else d
+
+    observed = stat(tuple(range(n)))
+    null = [stat(c) for c in itertools.combinations(range(len(pooled)), n)]
+    hits = [s <= observed for s in null] if alternative == "less" else [s >= observed for s in null]
+    return sum(hits) / len(null)
+
+
 def test_the_exact_test_gives_scipys_p_value_bit_for_bit_ties_included():
-    """The enumerated splits reproduce scipy.stats.permutation_test (every split), ties at a zero difference
-    included, where the order of a split's runs decides whether scipy counts it."""
+    """The enumerated splits count ties exactly: on data on a decimal grid (many ties, and two groups of one
+    identical value) the p-value equals the rational-arithmetic count, which scipy.stats.permutation_test's
+    floating-point sums can miss (they differ by about 1e-16 between splits); on continuous data, where no two
+    splits tie, it equals scipy's bit for bit."""
     rng = np.random.default_rng(11)
     cases = [(int(rng.integers(2, 8)), int(rng.integers(2, 8)), kind) for kind in range(3) for _ in range(40)]
-    cases += [(10, 10, 1)]  # the 2x2's size: 184,756 splits, scipy's walk takes seconds
+    cases += [(10, 10, 1)]  # the 2x2's size: 184,756 splits
+    differs_from_scipy = 0
     for n, m, kind in cases:
         x, y = _samples(rng, n, m, kind)
         for alternative in ("greater", "less", "two-sided") if n + m < 20 else ("less",):
             ours = inf.permutation_p(x, y, alternative)
-            theirs = sps.permutation_test(
-                (x, y),
-                inf._abs_mean_difference if alternative == "two-sided" else inf._mean_difference,
-                permutation_type="independent",
-                alternative="greater" if alternative == "two-sided" else alternative,
-                vectorized=True,
-                n_resamples=np.inf,
-            ).pvalue
+            if kind > 0:
+                if n + m < 20:
+                    assert ours == pytest.approx(_rational_p(x, y, alternative), abs=1e-15), (x, y, alternative)
+                if kind == 2:
+                    assert ours == 1.0  # identical groups: every split ties with the observed one
+                differs_from_scipy += ours != _scipy_exact(x, y, alternative)
+                continue
+            theirs = _scipy_exact(x, y, alternative)
             assert ours == theirs, (x, y, alternative)
+    assert differs_from_scipy > 0  # the cases include ties that scipy's floating-point sums drop
+
+
+def test_a_tie_in_exact_arithmetic_is_a_tie():
+    """per vs core in the v3 screen: 1,995 of the 2,002 splits of 5 vs 9 short-term risks (multiples of 0.005)
+    tie or exceed the observed |difference| in exact arithmetic; floating-point sums of the same risks drop some of
+    the ties."""
+    per = np.array([0.445, 0.21, 0.195, 0.545, 0.2])
+    core = np.array([0.42, 0.135, 0.56, 0.085, 0.195, 0.615, 0.185, 0.615, 0.075])
+    assert inf.permutation_p(per, core, "two-sided") == _rational_p(per, core, "two-sided") == 1995 / 2002
+    assert _scipy_exact(per, core, "two-sided") < 1995 / 2002  # floating-point sums miss ties
+    assert inf.on_grid(np.array([0.005, 0.1, 0.3])).tolist() == [5, 100, 300]
+    assert inf.on_grid(np.array([0.5, 1 / 3])) is None
+
+
+def _scipy_exact(x: np.ndarray, y: np.ndarray, alternative: str) -> float:
+    """scipy.stats.permutation_test over every split, by the statistic the study's test uses."""
+    return float(
+        sps.permutation_test(
+            (x, y),
+            inf._abs_mean_difference if alternative == "two-sided" else inf._mean_difference,
+            permutation_type="independent",
+            alternative="greater" if alternative == "two-sided" else alternative,
+            vectorized=True,
+            n_resamples=np.inf,
+        ).pvalue
+    )
 
 
 def test_every_split_is_enumerated_once():

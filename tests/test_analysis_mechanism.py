@@ -11,8 +11,10 @@ import pytest
 import synthetic as sy
 
 from study import design as design_mod
+from study.analysis import load
 from study.analysis import mechanism as mech
 from study.analysis import mechanism_figures as mech_fig
+from study.analysis import mechanism_section as mech_sec
 from study.analysis import oscillation as osc
 from study.analysis import primary as prim
 from study.analysis import stats as st
@@ -103,7 +105,7 @@ def test_a_shift_and_a_few_goals_drop_are_classified(tmp_path, monkeypatch):
         tmp_path, monkeypatch, ("core", "fixed_alpha"), inst, success=lambda v, s: converged_curve(n_evals, (15,))
     )
     drops, goals = mech.drop_anatomy(
-        mech.read_instruments({k: d.run_dir(*k) for k in d.runs()}).goals, mech.converged_runs(o), d.window
+        load.read_instruments({k: d.run_dir(*k) for k in d.runs()}).goals, mech.converged_runs(o), d.window
     )
     assert len(drops) == len(d.runs()) and set(drops["episode"]) == {75}
     for _, r in drops.iterrows():
@@ -294,7 +296,8 @@ def test_a_monotone_predictor_gets_rho_one_and_an_unrelated_one_does_not():
 )
 def test_doses_come_from_the_config_in_the_factors_unit(variant, family, want):
     cfg = load_config(variant, 42)
-    got = mech.dose_of(family, cfg.to_dict())
+    kind = {f.name: f.dose for f in design_mod.get_design("full").dose_families}[family]
+    got = mech.dose_of(kind, cfg.to_dict())
     assert (math.isnan(got) and math.isnan(want)) or got == pytest.approx(want)
     if family.startswith("history"):
         assert got == min(cfg.episodes, cfg.buffer_size / (cfg.max_episode_steps * cfg.entries_per_transition))
@@ -321,7 +324,7 @@ def test_runs_without_the_instruments_are_skipped_and_named(tmp_path, monkeypatc
     eff = t["mechanism_effects"]
     assert list(eff["effect"]) == ["collection", "objective", "interaction"]
     assert eff["status"].str.startswith(mech.WAITING).all() and t["primary"].empty
-    ctx = mech.report_context(t, data.variants, mech_fig.figure_names(t), d)
+    ctx = mech_sec.report_context(t, data.variants, mech_fig.figure_names(t), d)
     assert "`large_buffer`" in ctx["skipped"] and "eval_goals.csv" in ctx["skipped"]
     assert ctx["effects"] is None and "`wide_collect`" in ctx["waiting_2x2"]
     assert ctx["primary"] is None and ctx["has_2x2"] and "no [primary]" in ctx["source_2x2"]
@@ -338,7 +341,7 @@ def test_a_study_without_any_instrument_still_gives_every_table(tmp_path, monkey
     assert set(t["mechanism_skipped"]["variant"]) == {"core", "large_buffer"}
     # a design with neither [primary] nor the collection x objective factorial: no family, no 2x2, and says so
     assert t["primary"].empty and t["mechanism_effects"].empty and t["mechanism_accounts"].empty
-    ctx = mech.report_context(t, data.variants, mech_fig.figure_names(t), d)
+    ctx = mech_sec.report_context(t, data.variants, mech_fig.figure_names(t), d)
     assert ctx["primary"] is None and not ctx["has_2x2"] and ctx["accounts"] is None
     assert ctx["thresholds"] is None and ctx["drops"] is None and ctx["predictors"]
     assert ctx["skipped"].count("every variant") == len(mech.ANALYSIS_NEEDS)
@@ -502,12 +505,12 @@ def test_the_collection_each_2x2_cell_reached_is_stated_per_level_with_the_gap()
     runs = pd.DataFrame(
         {
             "variant": ["a", "a", "a", "b", "c", "c", "d"],
-            mech.COLLECTION_PREDICTOR: [-4.0, -3.0, -3.5, -3.25, 0.5, np.nan, 2.0],
+            mech_sec.COLLECTION_PREDICTOR: [-4.0, -3.0, -3.5, -3.25, 0.5, np.nan, 2.0],
         }
     )
-    text = mech.collection_levels(runs, f)
+    text = mech_sec.collection_levels(runs, f)
     assert "narrow: `a` -3.50 and `b` -3.25 nats (0.25 apart)" in text
     assert "wide: `c` 0.50 and `d` 2.00 nats (1.50 apart)" in text  # a run without the value does not count
-    half = mech.collection_levels(runs[runs["variant"] != "d"], f)
+    half = mech_sec.collection_levels(runs[runs["variant"] != "d"], f)
     assert "wide: `c` 0.50 nats." in half and "apart" not in half.split("wide:")[1]
-    assert mech.collection_levels(runs.iloc[:0], f) is None
+    assert mech_sec.collection_levels(runs.iloc[:0], f) is None

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 import synthetic as sy
 
-from study.analysis import findings, previous, sections
+from study.analysis import findings, load, previous, sections
 from study.analysis.analyze import Results
 from study.analysis.tablespec import columns
 
@@ -112,14 +112,14 @@ def test_screen_rows_and_claims():
 
 def test_the_committed_tables_are_read_and_a_bad_one_is_named(tmp_path):
     d = sy.synthetic_design(tmp_path)
-    assert previous.previous_tables(d) == {}
-    path = previous.previous_file(d, "claims")
+    assert load.previous_tables(d) == {}
+    path = load.previous_file(d, "claims")
     path.parent.mkdir(parents=True)
     frame("claims", [{"claim": "1", "verdict": "supported"}]).to_csv(path, index=False)
-    assert list(previous.previous_tables(d)) == ["claims"]
-    frame("screen", [{"variant": "x"}]).drop(columns=["effect"]).to_csv(previous.previous_file(d, "screen"))
+    assert list(load.previous_tables(d)) == ["claims"]
+    frame("screen", [{"variant": "x"}]).drop(columns=["effect"]).to_csv(load.previous_file(d, "screen"))
     with pytest.raises(ValueError, match=r"screen\.csv lacks the columns \['effect'\].*git show .*report/data/screen"):
-        previous.previous_tables(d)
+        load.previous_tables(d)
 
 
 def test_the_report_section_counts_and_tables_the_changed_items(tmp_path):
@@ -143,7 +143,8 @@ def test_the_finding_names_each_changed_verdict_and_counts_the_waiting():
     now = frame("comparisons", [comparison("a", "supported"), comparison("b", "inconclusive")])
     [text] = findings.previous_finding(previous.verdict_changes({"comparisons": before}, {"comparisons": now}))
     assert text == (
-        "**Against the previous study.** Of its 3 headline verdicts, two are compared here and one changed: "
-        "H1: `a` vs `core` (inconclusive -> supported); one waits for runs (section 'Against the previous study')."
+        "**Against the previous study.** Of its 3 headline verdicts, two are compared here and one changed "
+        "(hypotheses: H1: `a` vs `core` (inconclusive -> supported)); one waits for runs (section 'Against the "
+        "previous study')."
     )
     assert findings.previous_finding(pd.DataFrame()) == []

@@ -14,6 +14,7 @@ import pytest
 from study import design as design_mod
 from study.analysis import comparisons as cmp
 from study.analysis import mechanism as mech
+from study.analysis import mechanism_section as mech_sec
 from study.analysis import primary as prim
 from study.analysis import stats as st
 
@@ -228,7 +229,7 @@ def test_a_design_without_primary_has_an_empty_family():
     o = osc_table({v: np.full(3, 0.2) for v in FACTORIAL.variants})
     empty = prim.primary_table(o, None, FACTORIAL, 100, seed("primary"), 0.05)
     assert empty.empty and list(empty.columns) == list(prim.PRIMARY_COLUMNS)
-    assert mech.primary_context(empty) is None
+    assert mech_sec.primary_context(empty) is None
 
 
 def test_the_post_hoc_flag_follows_the_runs_code_versions():

@@ -18,20 +18,21 @@ import synthetic as sy  # noqa: E402
 
 from study import design as design_mod  # noqa: E402
 from study import schema
+from study.analysis import abstract, figures, load, tablespec, views  # noqa: E402
 from study.analysis import analyze as an  # noqa: E402
 from study.analysis import appendix as ap  # noqa: E402
-from study.analysis import figures, tablespec, views  # noqa: E402
 from study.analysis import implementation as impl  # noqa: E402
 from study.analysis import report as rp  # noqa: E402
 from study.analysis import sections as sec  # noqa: E402
+from study.analysis.load import load_stage_outputs, load_study  # noqa: E402
 from study.analysis.markdown import parse_tables, pct  # noqa: E402
-from study.analysis.tables import load_stage_outputs, load_study  # noqa: E402
 
 VARIANTS = ("core", "final_k1", "sb3_core", "large_buffer")
 SEEDS = (3, 10, 42)
 MISSING = ("large_buffer", 42)
 VIEW_SOURCES = {
     "primary": "primary",
+    "primary_short": "primary",
     "claims": "claims",
     "probability_of_improvement": "probability_of_improvement",
     "dispersion": "oscillation_per_run",
@@ -76,7 +77,9 @@ def _only_table(md: str) -> tuple[list[str], list[list[str]]]:
 
 def test_every_view_renders_the_rows_it_keeps(built):
     _, _, _, res = built
-    assert set(VIEW_SOURCES) | {"runs", "missing_runs", "variants", "data_dictionary"} == set(views.VIEWS)
+    assert set(VIEW_SOURCES) | {"runs", "missing_runs", "variants", "data_dictionary", "screen_short"} == set(
+        views.VIEWS
+    )
     for name, source in VIEW_SOURCES.items():
         df, view = res.tables[source], views.VIEWS[name]
         header, rows = _only_table(views.table(df, name, dose_label="dose"))
@@ -84,6 +87,9 @@ def test_every_view_renders_the_rows_it_keeps(built):
         kept = view.rows(df) if view.rows is not None else df
         assert len(rows) == len(kept), name
         assert all(len(r) == len(header) for r in rows), name
+    short = abstract.screen_rows(res.tables)  # the screen's verdicts beside the aggregate's risks: core first
+    header, rows = _only_table(views.table(short, "screen_short"))
+    assert len(rows) == len(short) and rows[0][0] == "`core`" and rows[0][-1] == "(baseline)"
 
 
 def test_views_format_their_cells_from_the_row(built):
@@ -264,22 +270,28 @@ def test_the_readme_is_written_by_its_own_step_only(built, tmp_path, monkeypatch
     assert readme.read_text() == before  # building the report leaves the README alone
     assert rp.publish_readme(own)
     region = readme.read_text().split(rp.HEADLINE_START)[1].split(rp.HEADLINE_END)[0].strip().splitlines()
-    summary = report.split("## Summary", 1)[1].splitlines()
-    start = next(i for i, line in enumerate(summary) if line.startswith("|"))
-    assert region == summary[start : start + len(region)] and len(region) == 2 + len(VARIANTS)
+    # the abstract's table of every change against core, else the summary's first table
+    source = report.split("## Abstract", 1)[1] if "## Abstract" in report else report.split("## Summary", 1)[1]
+    lines = source.split("\n## ", 1)[0].splitlines()
+    starts = [
+        i for i, line in enumerate(lines) if line.startswith("|") and (i == 0 or not lines[i - 1].startswith("|"))
+    ]
+    start = starts[-1] if "## Abstract" in report else starts[0]
+    assert region == lines[start : start + len(region)] and len(region) == 2 + len(VARIANTS)
     findings = readme.read_text().split(rp.FINDINGS_START)[1].split(rp.FINDINGS_END)[0].strip().splitlines()
     assert findings[0].startswith("- **The report is PARTIAL**: ") == report.startswith(rp.PARTIAL_MARK)
-    assert findings == rp.partial_note(report) + rp.report_findings(report) and "- old" not in findings
+    bullets = rp.report_abstract(report) or rp.report_findings(report)
+    assert findings == rp.partial_note(report) + bullets and "- old" not in findings
     assert not rp.publish_readme(own)  # unchanged the second time
 
 
 def test_the_known_differences_are_the_docs_table(tmp_path):
-    diffs = impl.known_differences()
-    doc = impl.DIFFERENCES_DOC.read_text()
-    section = doc.split(impl.DIFFERENCES_HEADING, 1)[1]
+    diffs = load.known_differences()
+    doc = load.DIFFERENCES_DOC.read_text()
+    section = doc.split(load.DIFFERENCES_HEADING, 1)[1]
     assert list(diffs.columns) == parse_tables(section)[0][1] and len(diffs) == len(parse_tables(section)[0][2])
     bad = tmp_path / "implementations.md"
-    bad.write_text(f"# t\n\n{impl.DIFFERENCES_HEADING}\n\n| a | b |\n|---|---|\n| 1 | 2 |\n| 1 | 2 | 3 |\n")
+    bad.write_text(f"# t\n\n{load.DIFFERENCES_HEADING}\n\n| a | b |\n|---|---|\n| 1 | 2 |\n| 1 | 2 | 3 |\n")
     with pytest.raises(ValueError, match="implementations.md line 8: 3 cells"):
-        impl.known_differences(bad)
-    assert impl.known_differences(tmp_path / "absent.md").empty
+        load.known_differences(bad)
+    assert load.known_differences(tmp_path / "absent.md").empty

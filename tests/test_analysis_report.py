@@ -15,9 +15,9 @@ from study import design as design_mod
 from study import stages
 from study.analysis import datadict
 from study.analysis import inference as inf
+from study.analysis.load import StudyIncomplete, check_run, expected_run, load_study
 from study.analysis.markdown import parse_tables
 from study.analysis.report import heading_slug, publish_readme, screen_smallest_p, write_report
-from study.analysis.tables import StudyIncomplete, check_run, expected_run, load_study
 
 VARIANTS = ("core", "large_buffer", "fixed_alpha")
 SEEDS = (3, 10)
@@ -173,8 +173,7 @@ def test_the_study_floor_counts_every_run_of_the_design_also_in_a_partial_study(
         sy.write_run(d, "core", seed)  # no_her not trained yet
     floor = {"env_step_floor_s": 1e-3, "update_floor_s": 2e-3, "cores": 2, "machine": "test"}
     d.bench_floor.write_text(json.dumps(floor))
-    runs = load_study(d, allow_partial=True).runs
-    q = compute.compute_table(d, runs).set_index("quantity")["value"]
+    q = compute.compute_table(load_study(d, allow_partial=True)).set_index("quantity")["value"]
     assert float(q["study_floor_s"]) == pytest.approx(len(d.runs()) * float(q["floor_run_s"]) / 2, rel=1e-5)
     assert int(q["runs_finished"]) == 2
 
@@ -340,7 +339,7 @@ def test_check_run_reasons(ablations):
 
 
 def test_analysis_modules_import_no_torch_simulator_or_agents():
-    code = NO_IMPORT + "import study.analysis.report, study.analysis.tables, study.analysis.figures, study.stages\n"
+    code = NO_IMPORT + "import study.analysis.report, study.analysis.load, study.analysis.figures, study.stages\n"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=design_mod.REPO_ROOT)
 
 
@@ -479,7 +478,7 @@ def test_a_report_without_any_run_says_what_is_missing_and_where_the_previous_re
     )
     assert "  - The previous study's report" in findings
     figure = readme.split("<!-- figure:start -->\n", 1)[1].split("<!-- figure:end -->", 1)[0]
-    assert "figures/curves.png" in figure and "![" not in figure
+    assert "figures/answer.png" in figure and "![" not in figure
     assert "| `core` | 0 | 3 | 3, 10, 42 |" in readme.split("<!-- headline:start -->", 1)[1]
 
 
@@ -496,11 +495,11 @@ def test_a_report_of_the_2x2_alone_tests_it_and_names_what_waits(tmp_path, monke
     assert not re.search(r"\bnan\b", text, re.IGNORECASE), "a number of no run is printed as nan"
     per_run = pd.read_csv(d.report_dir / "data" / "per_run.csv")
     assert set(per_run["variant"]) == set(CELLS) and len(per_run) == n_in
-    assert (d.report_dir / "figures" / "curves.png").exists()
+    assert (d.report_dir / "figures" / "curves.png").exists() and (d.report_dir / "figures" / "answer.png").exists()
     figure = readme.split("<!-- figure:start -->\n", 1)[1].split("<!-- figure:end -->", 1)[0]
-    assert figure.startswith("![") and figure.rstrip().endswith("figures/curves.png)")
+    assert figure.startswith("![") and figure.rstrip().endswith("figures/answer.png)")
     headline = [ln for ln in readme.split("<!-- headline:start -->", 1)[1].splitlines() if ln.startswith("| ")]
-    assert [ln.split(" | ")[0].removeprefix("| ") for ln in headline[1:]] == list(CELLS)
+    assert [ln.split(" | ")[0].removeprefix("| ").strip("`") for ln in headline[1:]] == list(CELLS)
 
 
 def test_the_screen_states_the_smallest_p_of_each_planned_run_count():

@@ -140,10 +140,13 @@ def headline(text: str, start: str, end: str | None) -> list[str]:
 
 
 def test_readme_headline_table_is_the_report_summary_table():
-    """The README shows the report's headline table as it is; refresh it when the report changes."""
+    """The README shows the report's headline table as it is (the abstract's table of every change against core);
+    refresh it when the report changes."""
+    from study.analysis.report import headline_table
+
     ours = headline(README.read_text(), "<!-- headline:start -->", "<!-- headline:end -->")
-    report = headline((ROOT / "report" / "REPORT.md").read_text(), "## Summary", None)
-    assert ours and ours == report, "copy report/REPORT.md's summary table into README.md's headline region"
+    report = headline_table((ROOT / "report" / "REPORT.md").read_text())
+    assert ours and ours == report, "rebuild the report: README.md's headline region is the report's headline table"
 
 
 def test_readme_test_commands_exist_in_the_makefile():

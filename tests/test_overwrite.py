@@ -60,9 +60,11 @@ def clone_with_changes(dest: Path) -> Path:
 
 
 def readme_train_examples() -> list[list[str]]:
-    """The ``train`` commands of README.md's code blocks, as argument lists after ``python -m study``."""
+    """The ``train`` commands of the README's and docs/usage.md's code blocks (the README's examples moved there),
+    as argument lists after ``python -m study``."""
     out = []
-    for line in (design.REPO_ROOT / "README.md").read_text().splitlines():
+    pages = (design.REPO_ROOT / "README.md", design.REPO_ROOT / "docs" / "usage.md")
+    for line in "\n".join(p.read_text() for p in pages).splitlines():
         if line.startswith(README_TRAIN):
             out.append(shlex.split(line.removeprefix(".venv/bin/python -m study "), comments=True))
     return out

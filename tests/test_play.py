@@ -114,3 +114,24 @@ def test_play_cli_prints_the_success_rate_and_the_comparison(results):
         f"the run's last evaluation (episode {SHORT['episodes']}): {last['success_rate']:.2f} (reproduced exactly)"
         in out
     )
+
+
+def test_the_documented_play_example_prints_what_the_docs_show():
+    """docs/usage.md's ``play`` example, run on the committed policy: its printed lines are the ones the page shows
+    under it (``#   ...``)."""
+    from study import design
+
+    lines = (design.REPO_ROOT / "docs" / "usage.md").read_text().splitlines()
+    start = next(
+        i
+        for i, line in enumerate(lines)
+        if line.startswith(".venv/bin/python -m study play ") and "--render" not in line
+    )
+    shown = []
+    for line in lines[start + 1 :]:
+        if not line.startswith("#   "):
+            break
+        shown.append(line.removeprefix("#   "))
+    args = lines[start].removeprefix(".venv/bin/python -m study ").split()
+    out = subprocess.run([sys.executable, "-m", "study", *args], capture_output=True, text=True, check=True).stdout
+    assert shown and out.strip().splitlines()[-len(shown) :] == shown

@@ -15,7 +15,7 @@ import pytest
 from agents import DIAGNOSTICS
 from study import config, design, schema
 from study.analysis import comparisons as cmp
-from study.analysis import datadict, figures, tables
+from study.analysis import datadict, figures, load
 from study.analysis import events as ev
 from study.analysis import stats as st
 from study.config import TRAINING_CODE_VERSION, load_config
@@ -47,13 +47,13 @@ RUN_JSON_KEYS = (
 
 
 @pytest.fixture(scope="module")
-def current(tmp_path_factory) -> tuple[Path, tables.ExpectedRun]:
+def current(tmp_path_factory) -> tuple[Path, load.ExpectedRun]:
     """A short core run of :data:`COMMITTED`'s seed trained by this code (before any test extends the schema), and
     what its validation expects."""
     cfg = load_config(*COMMITTED, TINY)
     folder = tmp_path_factory.mktemp("current") / "run"
     train_run(cfg, folder, progress=False)
-    return folder, tables.ExpectedRun(*COMMITTED, cfg.config_hash(), cfg.n_evaluations)
+    return folder, load.ExpectedRun(*COMMITTED, cfg.config_hash(), cfg.n_evaluations)
 
 
 def as_version_2(src: Path, dest: Path) -> Path:
@@ -68,7 +68,7 @@ def as_version_2(src: Path, dest: Path) -> Path:
 
 
 def tidy(folder: Path, variant: str, seed: int, registry: schema.RunFile) -> pd.DataFrame:
-    t = tables.read_run_csv(folder / registry.name, registry)
+    t = load.read_run_csv(folder / registry.name, registry)
     t.insert(0, "seed", seed)
     t.insert(0, "variant", variant)
     return t
@@ -242,16 +242,16 @@ def test_a_new_diagnostic_is_written_validated_skipped_where_missing_and_drawn(c
 
     folder = current[0]  # trained before the schema grew: it lacks the new column
     frames = [tidy(folder, *COMMITTED, schema.train()), tidy(out, "core", 3, schema.train())]
-    train = tables.stack_runs(frames, schema.train())
+    train = load.stack_runs(frames, schema.train())
     assert list(train.columns) == ["variant", "seed", *schema.train().names]
-    assert tables.runs_lacking(train, extended.name) == [COMMITTED]
-    kept, skipped = tables.with_column(train, extended.name, "the batch-reward analysis")
+    assert load.runs_lacking(train, extended.name) == [COMMITTED]
+    kept, skipped = load.with_column(train, extended.name, "the batch-reward analysis")
     assert set(zip(kept["variant"], kept["seed"], strict=True)) == {("core", 3)}
     assert skipped.runs == (COMMITTED,)
     assert str(skipped) == (
         "the batch-reward analysis needs the column 'batch_reward_mean', which 1 runs lack: core seed 42"
     )
-    assert tables.with_column(kept, extended.name, "x") == (kept, None)
+    assert load.with_column(kept, extended.name, "x") == (kept, None)
 
     # the analysis lists take it up: late means, event windows, figure panels, the data dictionary
     assert extended.name in cmp.late_means(train, schema.train().role("late")).columns
@@ -277,12 +277,11 @@ def test_a_new_diagnostic_is_written_validated_skipped_where_missing_and_drawn(c
 
 def test_the_data_dictionary_documents_the_run_columns_a_report_csv_holds(tmp_path):
     evaluations = pd.DataFrame(columns=["variant", "seed", "episode", "env_steps", "success_rate"])
-    evaluations.to_csv(tmp_path / "evaluations.csv", index=False)
-    datadict.write_readme(tmp_path / "README.md", ["evaluations.csv"])
+    datadict.write_readme(tmp_path / "README.md", ["evaluations.csv"], {"evaluations.csv": list(evaluations.columns)})
     text = (tmp_path / "README.md").read_text()
     assert "`success_rate`" in text and "`initial_q`" not in text and "`mean_final_distance`" not in text
-    evaluations.assign(initial_q=1.0).to_csv(tmp_path / "evaluations.csv", index=False)
-    datadict.write_readme(tmp_path / "README.md", ["evaluations.csv"])
+    held = {"evaluations.csv": list(evaluations.assign(initial_q=1.0).columns)}
+    datadict.write_readme(tmp_path / "README.md", ["evaluations.csv"], held)
     assert "`initial_q`" in (tmp_path / "README.md").read_text()
 
 

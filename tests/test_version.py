@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 import synthetic as sy
 
-from study.analysis import appendix, version
+from study.analysis import appendix, load, version
 from study.analysis.analyze import Results
 from study.prefix import COLUMNS, first_difference
 
@@ -28,22 +28,22 @@ def write_check(d, check: str, retrained: dict[str, str], cpu: str = "Test CPU",
     w = csv.DictWriter(buf, fieldnames=list(COLUMNS), lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
-    path = version.check_file(d, check)
+    path = load.check_file(d, check)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(buf.getvalue())
 
 
 def test_the_registered_columns_are_the_check_and_the_prefix_tools_own():
-    assert version.COLUMNS == ("check", *COLUMNS)
+    assert load.VERSION_COLUMNS == ("check", *COLUMNS)
 
 
 def test_checks_stack_in_their_order_and_are_put_in_words(tmp_path):
     d = sy.synthetic_design(tmp_path)
-    assert version.version_table(d).empty
+    assert load.version_table(d).empty
     write_check(d, "pin_on", {"core": CHANGED, "no_her": CHANGED}, pinned=True)
     write_check(d, "pin_off", {"core": SAME, "no_her": CHANGED})
-    t = version.version_table(d)
-    assert list(t.columns) == list(version.COLUMNS)
+    t = load.version_table(d)
+    assert list(t.columns) == list(load.VERSION_COLUMNS)
     assert list(dict.fromkeys(t["check"])) == ["pin_off", "pin_on"]  # CHECKS order, not the order written
     c = version.counts(t)
     assert "previous_code" not in c
@@ -58,7 +58,7 @@ def test_checks_stack_in_their_order_and_are_put_in_words(tmp_path):
 def test_the_report_paragraph_counts_each_check_and_tables_every_variant(tmp_path):
     d = sy.synthetic_design(tmp_path)
     write_check(d, "pin_off", {"core": SAME, "no_her": CHANGED}, cpu="Vendor X")
-    res = Results(variants=[], reps=1, window=(0, 1), tables={"version_check": version.version_table(d)})
+    res = Results(variants=[], reps=1, window=(0, 1), tables={"version_check": load.version_table(d)})
     ctx = appendix.version_context(d, res)
     [line] = ctx["lines"]
     assert line.startswith("`pin_off`, ") and "1 of 2 variants equal" in line and "on Vendor X" in line
@@ -70,8 +70,8 @@ def test_the_report_paragraph_counts_each_check_and_tables_every_variant(tmp_pat
 
 def test_a_check_file_without_the_tools_columns_names_the_file_and_the_command(tmp_path):
     d = sy.synthetic_design(tmp_path)
-    path = version.check_file(d, "pin_on")
+    path = load.check_file(d, "pin_on")
     path.parent.mkdir(parents=True)
     path.write_text("variant,seed\ncore,42\n")
     with pytest.raises(ValueError, match=r"pin_on\.csv lacks the columns .*python -m study\.prefix --first"):
-        version.version_table(d)
+        load.version_table(d)

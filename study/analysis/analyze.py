@@ -1,4 +1,4 @@
-"""Every table of the report, computed from the tidy run tables of :mod:`study.analysis.tables` and the stage
+"""Every table of the report, computed from the tidy run tables of :mod:`study.analysis.load` and the stage
 outputs.
 
 :func:`analyze` is the one place where the statistics of the other modules are applied to the study's data; the
@@ -15,13 +15,13 @@ import pandas as pd
 from study import schema
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import compute, margin, mechanism, noise, previous, version
+from study.analysis import compute, margin, mechanism, noise, previous
 from study.analysis import events as ev_mod
 from study.analysis import implementation as impl
 from study.analysis import oscillation as osc
 from study.analysis import reachability as reach
 from study.analysis import stats as st
-from study.analysis.tables import StageData, StudyData, curve_array
+from study.analysis.load import StageData, StudyData, curve_array, run_curves
 from study.analysis.tablespec import columns
 from study.design import BASE_VARIANT
 
@@ -56,6 +56,8 @@ class Results:
     """The equivalence margin of the short-term risk (the design's rules)."""
     post_hoc: bool = True
     """The equivalence margins were fixed after these runs were trained."""
+    differences: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """The known differences between this implementation and Stable-Baselines3, as loaded (quoted, not computed)."""
     bootstrap_coverage: float = float("nan")
     """Simulated coverage of the nominal 95% percentile-bootstrap interval of a mean from as many normal runs as
     the design has seeds (:func:`bootstrap_coverage`; NaN with fewer than two seeds)."""
@@ -87,14 +89,15 @@ def evaluations_table(data: StudyData, window: tuple[int, int]) -> pd.DataFrame:
 
 
 def per_run_table(data: StudyData) -> pd.DataFrame:
-    """One row per usable run: final success (last, last5), episodes to THRESHOLD, normalized AUC."""
+    """One row per usable run, in numeric seed order within each variant: final success (last, last5), episodes
+    to THRESHOLD, normalized AUC, each from that run's own evaluations."""
     rows = []
     for v in data.variants:
-        episodes, c = curve_array(data.evals, v)
+        seeds, episodes, c = run_curves(data.evals, v)
         fs = st.final_scores(c)
         ett = st.episodes_to_threshold(episodes, c[:, 0, :])
         auc = st.normalized_auc(episodes, c[:, 0, :])
-        for i, seed in enumerate(data.seeds(v)):
+        for i, seed in enumerate(seeds.tolist()):
             rows.append(
                 {
                     "variant": v,
@@ -282,11 +285,14 @@ def analyze(data: StudyData, stage: StageData, reps: int, random_state: int = RE
     rows += cl.claim_reachability(summary)
     t["claims"] = pd.DataFrame(rows, columns=list(cl.COLUMNS))
     t["rollouts"] = stage.rollouts
-    t["implementations"] = impl.implementation_table(per_run, o, data.variants, reps, seed("implementations"))
-    t["compute"] = compute.compute_table(design, data.runs)
-    t["version_check"] = version.version_table(design)
+    t["implementations"] = impl.implementation_table(
+        per_run, o, data.variants, reps, seed("implementations"), design.implementation
+    )
+    t["compute"] = compute.compute_table(data)
+    t["version_check"] = data.version_checks
     now = {name: t[name] for name in previous.FILES}
-    t["previous_verdicts"] = previous.verdict_changes(previous.previous_tables(design), now)
+    t["previous_verdicts"] = previous.verdict_changes(data.previous, now)
+    res.differences = data.differences
     n = len(design.seeds)
     if n >= 2:
         res.bootstrap_coverage = bootstrap_coverage(n, np.random.default_rng(random_state + 1))

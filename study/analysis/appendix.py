@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import platform
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -15,24 +14,15 @@ import pandas as pd
 from study import design as design_mod
 from study.analysis import version, views
 from study.analysis.analyze import REPORT_SEED, Results
-from study.analysis.markdown import listing, md_table
+from study.analysis.load import StageData, StudyData
+from study.analysis.markdown import listing
 from study.analysis.mechanism import WAITING
 from study.analysis.sections import agg_ci
-from study.analysis.tables import StageData, StudyData
 from study.design import BASE_VARIANT, Design
 from study.runs import code_commit, package_versions
 
 
 # -- claims and appendix ----------------------------------------------------------------------------------
-def _description(variant: str) -> str:
-    """The ``description`` of a variant file (read as TOML: the report resolves no config)."""
-    path = design_mod.variant_file(variant)
-    try:
-        return str(tomllib.loads(path.read_text()).get("description", ""))
-    except (OSError, tomllib.TOMLDecodeError):
-        return "(no variant file yet)"
-
-
 def setup_context(data: StudyData) -> dict[str, Any]:
     """The protocol's settings as recorded in the runs' run.json (the core run of the first seed)."""
     runs = data.runs
@@ -40,8 +30,7 @@ def setup_context(data: StudyData) -> dict[str, Any]:
     if len(runs):
         first = runs[runs["variant"] == BASE_VARIANT] if (runs["variant"] == BASE_VARIANT).any() else runs
         r = first.iloc[0]
-        meta = json.loads((data.design.run_dir(r["variant"], int(r["seed"])) / "run.json").read_text())
-        cfg = meta.get("config", {})
+        cfg = data.config(str(r["variant"]), int(r["seed"]))
     variants = views.table(
         pd.DataFrame([{"variant": v, "description": _variant_text(data, v)} for v in data.design.variants]), "variants"
     )
@@ -50,13 +39,8 @@ def setup_context(data: StudyData) -> dict[str, Any]:
 
 def _variant_text(data: StudyData, v: str) -> str:
     """The variant's description from its run.json (the config it trained with), else from its variant file."""
-    rows = data.runs[data.runs["variant"] == v] if len(data.runs) else data.runs
-    if len(rows):
-        meta = json.loads((data.design.run_dir(v, int(rows.iloc[0]["seed"])) / "run.json").read_text())
-        desc = meta.get("config", {}).get("description")
-        if desc:
-            return str(desc)
-    return _description(v)
+    desc = data.config(v).get("description")
+    return str(desc) if desc else data.descriptions.get(v, "(no variant file yet)")
 
 
 def whole_curve_table(res: Results) -> str:
@@ -69,7 +53,7 @@ def whole_curve_table(res: Results) -> str:
         ]
         for v in res.variants
     ]
-    return md_table(
+    return views.render_rows(
         ["variant", "short-term risk", "drops per interval", "long-term risk", "std", "dispersion (IQR)"], rows
     )
 
@@ -387,4 +371,4 @@ def progress_table(data: StudyData) -> str:
         n = len(data.design.seeds_of(v))
         gone = missing.get(v, [])
         rows.append([f"`{v}`", str(n - len(gone)), str(n), ", ".join(map(str, gone)) or "none"])
-    return md_table(["variant", "runs in the report", "runs of the design", "seeds missing or rejected"], rows)
+    return views.render_rows(["variant", "runs in the report", "runs of the design", "seeds missing or rejected"], rows)

@@ -20,13 +20,13 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
+from study.analysis.judge import DESCRIPTIVE, INCONCLUSIVE, NOT_SUPPORTED, SUPPORTED
 from study.analysis.oscillation import DROP, EXCESS_SD, PRIMARY_SEGMENT
 from study.analysis.reachability import wilson_arrays
 from study.analysis.stats import LAST_K, THRESHOLD, RandomState, mean_intervals
 from study.analysis.tablespec import columns
 from study.design import BASE_VARIANT
 
-SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE, DESCRIPTIVE = "supported", "not supported", "inconclusive", "descriptive"
 COLUMNS = columns("claims")
 TIME_TOLERANCE = 60
 """Claim 2's 'about': within three evaluation intervals (60 episodes) of the stated episode, or earlier."""

@@ -27,16 +27,26 @@ import pandas as pd
 
 from study import schema
 from study.analysis import inference as inf
+from study.analysis import judge, metrics
+from study.analysis.judge import (
+    HIGHER,
+    LOWER,
+    NO_DIFFERENCE,
+    NO_RUNS_YET,
+    NOT_AFTER_CORRECTION,
+    NOT_IN_STUDY,
+    NOT_MEASURED,
+)
 from study.analysis.oscillation import PRIMARY_SEGMENT, SENSITIVITY_SEGMENT
 from study.analysis.stats import RandomState, interval_estimates, sub_state
 from study.analysis.tablespec import columns
 from study.design import Rules
 
-PRIMARY_METRIC = "short_term_risk"
+PRIMARY_METRIC = metrics.PRIMARY
 """The oscillation metric on which every verdict rests: the CVaR of the worst 20% of drops between evaluations."""
-METRICS = ("short_term_risk", "drop_rate", "long_term_risk", "std")
-"""Metrics tested for every comparison (the primary first); the dispersion IQR is not among them (it misses
-rare crashes)."""
+METRICS = metrics.TESTED
+"""Metrics tested for every comparison (the primary first: :mod:`study.analysis.metrics`); the dispersion IQR is not
+among them (it misses rare crashes)."""
 EQUIVALENCE_MARGIN = 0.05
 """The default equivalence margin of the short-term risk (the design file's ``[rules.margins]`` decides): 5 points
 of success, about 1.7 binomial standard errors of a 100-goal success rate at 0.9."""
@@ -57,8 +67,6 @@ MANIPULATION_RULE = (
     "constant across seeds. The comparison passes when every listed diagnostic passes; otherwise its verdict is "
     "*untested*."
 )
-NOT_IN_STUDY = "not in this study yet"
-NO_RUNS_YET = "no usable runs yet"
 """The status of a comparison or factorial row whose variants are in the design but one has no usable run."""
 DIAGNOSTIC_NAMES = schema.diagnostic_names()
 """A train.csv diagnostic's name in the text: the ``phrase`` of its column in :mod:`study.schema`."""
@@ -69,21 +77,24 @@ def _hypotheses(c: Any) -> str:
 
 
 # -- late diagnostics and manipulation checks --------------------------------------------------------------
-def late_means(train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPISODES) -> pd.DataFrame:
+def late_means(
+    train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPISODES, keep_missing: bool = False
+) -> pd.DataFrame:
     """Per run, the mean of each of ``columns`` over its last ``last`` training episodes.
 
     Columns: variant, seed, then those of ``columns`` that some run logs (NaN where a run never logs the
-    diagnostic; a column with no value in any of the runs is left out)."""
+    diagnostic; a column with no value in any of the runs is left out, or with ``keep_missing`` kept as NaN)."""
     cols = [
         c
         for c in columns
-        if c in train.columns and (train.empty or pd.to_numeric(train[c], errors="coerce").notna().any())
+        if keep_missing
+        or (c in train.columns and (train.empty or pd.to_numeric(train[c], errors="coerce").notna().any()))
     ]
     rows = []
     for (variant, seed), g in train.groupby(["variant", "seed"], sort=False):
         tail = g[g["episode"] > g["episode"].max() - last]
         row: dict[str, Any] = {"variant": variant, "seed": int(seed)}
-        row.update({c: float(pd.to_numeric(tail[c], errors="coerce").mean()) for c in cols})
+        row.update({c: float(pd.to_numeric(tail[c], errors="coerce").mean()) if c in tail else math.nan for c in cols})
         rows.append(row)
     return pd.DataFrame(rows, columns=["variant", "seed", *cols])
 
@@ -289,12 +300,11 @@ def evaluate_comparisons(
             v, why = inf.verdict(t, str(out.at[i, "_untested"]) or "in no family")
             out.at[i, "verdict"], out.at[i, "reason"] = v, why
     out["survives"] = out["survives"].astype(bool) & (out["verdict"].isin([inf.SUPPORTED, inf.REVERSED]))
+    out["rule"] = judge.comparison_rules(out)
     return out.drop(columns=["_untested"]).reindex(columns=list(COMPARISON_COLUMNS))
 
 
 SCREEN_COLUMNS = columns("screen")
-LOWER, HIGHER, NO_DIFFERENCE, NOT_MEASURED = "lower", "higher", "no significant difference", "not measured"
-NOT_AFTER_CORRECTION = "p < 0.05, not after correction"
 SCREEN_SEGMENTS = (PRIMARY_SEGMENT, SENSITIVITY_SEGMENT)
 
 
@@ -363,7 +373,9 @@ def screen(
             else:
                 r["effect"] = NO_DIFFERENCE
         rows += seg_rows
-    return pd.DataFrame(rows, columns=list(SCREEN_COLUMNS))
+    base = [c for c in SCREEN_COLUMNS if c not in ("verdict", "rule")]
+    margin = rules.margins.get(PRIMARY_METRIC, EQUIVALENCE_MARGIN)
+    return judge.screen_verdicts(pd.DataFrame(rows, columns=base), margin).reindex(columns=list(SCREEN_COLUMNS))
 
 
 # -- the 2x2 factorial -----------------------------------------------------------------------------------

@@ -11,15 +11,14 @@ group of ``n`` runs sharing one core counts ``wall_s / n``) and every study invo
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from study.analysis.load import StudyData
 from study.analysis.tablespec import columns
-from study.design import BASE_VARIANT, Design
+from study.design import BASE_VARIANT
 
 COLUMNS = columns("compute")
 
@@ -34,23 +33,6 @@ def run_floor_s(cfg: Any, env_step_s: float, update_s: float) -> float:
     """Seconds one run of ``cfg`` needs at the physics floor per step and the matmul floor per update."""
     steps, updates = run_steps(cfg)
     return steps * env_step_s + updates * update_s
-
-
-def read_floor(path: Path) -> dict[str, Any] | None:
-    """The floors measured by ``bench/bench.py --floor`` (None when the file is missing)."""
-    if not path.exists():
-        return None
-    floor = json.loads(path.read_text())
-    for key in ("env_step_floor_s", "update_floor_s", "cores"):
-        if key not in floor:
-            raise ValueError(f"{path} lacks {key!r}: rerun `.venv/bin/python bench/bench.py --floor {path}`")
-    return floor
-
-
-def read_log(path: Path) -> pd.DataFrame:
-    """The study log (one row per invocation that had runs to train, written by :mod:`study.schedule`); an empty
-    table when there is none."""
-    return pd.read_csv(path) if path.exists() else pd.DataFrame()
 
 
 def current_invocations(log: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
@@ -73,19 +55,15 @@ class _Steps:
     total_updates: int
 
 
-def variant_configs(design: Design, runs: pd.DataFrame) -> dict[str, dict[str, Any]]:
-    """Per variant with a finished run, the resolved config in its first run's run.json."""
-    out: dict[str, dict[str, Any]] = {}
-    for v in dict.fromkeys(runs["variant"]) if len(runs) else ():
-        seed = int(runs.loc[runs["variant"] == v, "seed"].iloc[0])
-        out[v] = json.loads((design.run_dir(v, seed) / "run.json").read_text()).get("config", {})
-    return out
+def variant_configs(data: StudyData) -> dict[str, dict[str, Any]]:
+    """Per variant with a finished run, the resolved config of its first run (numeric seed order), as loaded."""
+    return {v: data.config(v) for v in dict.fromkeys(data.runs["variant"])} if len(data.runs) else {}
 
 
-def run_configs(design: Design, runs: pd.DataFrame) -> dict[str, _Steps]:
-    """Per variant with a finished run, the step counts of its config, read from that run's run.json."""
+def run_configs(data: StudyData) -> dict[str, _Steps]:
+    """Per variant with a finished run, the step counts of its config (that run's run.json, as loaded)."""
     out: dict[str, _Steps] = {}
-    for v, c in variant_configs(design, runs).items():
+    for v, c in variant_configs(data).items():
         episodes, interval = int(c["episodes"]), int(c["eval_interval"])
         out[v] = _Steps(
             episodes=episodes,
@@ -101,10 +79,10 @@ IGNORED_IN_PAIRING = ("variant", "seed", "description", "implementation", "check
 """Config keys two variants may differ in and still be the same protocol in two implementations."""
 
 
-def implementation_pairs(design: Design, runs: pd.DataFrame) -> list[tuple[str, str]]:
+def implementation_pairs(data: StudyData) -> list[tuple[str, str]]:
     """``(sb3 variant, our variant)`` with finished runs whose configs (run.json) differ only in
     :data:`IGNORED_IN_PAIRING`: the same protocol trained by Stable-Baselines3 and by this project's code."""
-    configs = variant_configs(design, runs)
+    configs = variant_configs(data)
 
     def core_of(c: dict[str, Any]) -> dict[str, Any]:
         return {k: val for k, val in c.items() if k not in IGNORED_IN_PAIRING}
@@ -118,10 +96,10 @@ def implementation_pairs(design: Design, runs: pd.DataFrame) -> list[tuple[str, 
     ]
 
 
-def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
-    """The rows of ``compute.csv`` for ``design`` and its finished ``runs`` (the report's runs table)."""
-    floor = read_floor(design.bench_floor)
-    log = current_invocations(read_log(design.study_log), runs)
+def compute_table(data: StudyData) -> pd.DataFrame:
+    """The rows of ``compute.csv`` for the design of ``data``, its finished runs, the loaded floors and study log."""
+    design, runs, floor = data.design, data.runs, data.floor
+    log = current_invocations(data.log, runs)
     rows: list[dict[str, Any]] = []
 
     def add(quantity: str, value: Any, unit: str, how: str) -> None:
@@ -147,7 +125,7 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
         "s",
         "the longest run (a lower bound of any study time)",
     )
-    for sb3_variant, ours in implementation_pairs(design, runs):
+    for sb3_variant, ours in implementation_pairs(data):
         ours_s = float(walls[runs["variant"] == ours].mean())
         sb3_s = float(walls[runs["variant"] == sb3_variant].mean())
         sizes = sorted(set(runs.loc[runs["variant"] == ours, "group_size"])) if "group_size" in runs else [1]
@@ -160,7 +138,7 @@ def compute_table(design: Design, runs: pd.DataFrame) -> pd.DataFrame:
             "the same protocol in this project's code and in Stable-Baselines3, both trained by the study's jobs",
         )
     if floor is not None:
-        cfgs = run_configs(design, runs)
+        cfgs = run_configs(data)
         env_s, upd_s, cores = float(floor["env_step_floor_s"]), float(floor["update_floor_s"]), int(floor["cores"])
         per_run = {v: run_floor_s(c, env_s, upd_s) for v, c in cfgs.items()}
         add("floor_env_step_s", env_s, "s", "mujoco.mj_step with the env's substeps (bench/bench.py --floor)")

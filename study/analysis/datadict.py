@@ -7,12 +7,14 @@ the files.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import pandas as pd
 
 from study import schema
 from study.analysis import views
+from study.analysis.abstract import SOURCES
 from study.analysis.tablespec import FROM_RUN_FILES, OUTPUT_TABLES, run_columns
 
 FILES = {f"{name}.csv": entry for name, entry in OUTPUT_TABLES.items()}
@@ -47,10 +49,16 @@ def check_documented(name: str, df: pd.DataFrame) -> None:
         raise KeyError(f"{name}: columns {missing} are not in the data dictionary (study/analysis/tablespec.py)")
 
 
-def write_readme(path: Path, written: list[str]) -> None:
-    """``report/data/README.md`` for the CSVs in ``written`` (in that order)."""
+def write_readme(path: Path, written: list[str], held: Mapping[str, Sequence[str]] | None = None) -> None:
+    """``report/data/README.md`` for the CSVs in ``written`` (in that order). ``held``: file name -> the columns
+    that file was written with (a run-file column no run has yet is not in it); a file without an entry is
+    documented with every registered column."""
     lines = [
         "# Data dictionary",
+        "",
+        "Where each number of the abstract and of the README's table lives:",
+        "",
+        views.render_rows(["number", "file", "row, column"], [[k, f"`{f}`", w] for k, (f, w) in SOURCES.items()]),
         "",
         "Every file here is rebuilt from `results/` (the run folders `runs/**`, `study_log.csv`, `bench_floor.json`, "
         "the version checks `version/*.csv`, the previous study's verdict tables `previous/*.csv` and the stages' "
@@ -61,10 +69,8 @@ def write_readme(path: Path, written: list[str]) -> None:
     ]
     for name in written:
         desc, cols = OUTPUT_TABLES[name.removesuffix(".csv")][0], file_columns(name.removesuffix(".csv"))
-        csv = Path(path).parent / name
-        if csv.exists():  # the columns the file holds (a run-file column no run has yet is not in it)
-            held = set(pd.read_csv(csv, nrows=0).columns)
-            cols = {c: v for c, v in cols.items() if c in held}
+        if held is not None and name in held:  # the columns the file holds
+            cols = {c: v for c, v in cols.items() if c in set(held[name])}
         lines += [f"## `{name}`", "", desc, ""]
         rows = pd.DataFrame([{"column": c, "unit": u, "meaning": m} for c, (u, m) in cols.items()])
         lines.append(views.table(rows, "data_dictionary"))

@@ -6,13 +6,18 @@ axes; they compute nothing (rolling means, intervals and score matrices come fro
 as one figure of the report. The backend is the caller's (the report's entry points select Agg); :func:`style`
 holds the report's font sizes.
 
-Colours are fixed per variant across every figure (:func:`variant_colors`, in the design's order); seeds within
-a variant are told apart by line style and marker. :func:`save` writes PNG (for the Markdown) and PDF.
+Colours are fixed per variant across every figure (:func:`variant_colors`, in the design's order, no two variants
+of one factor alike; core near black); seeds within a variant are told apart by line style and marker. A panel
+holds at most about six variants in their own colours: where a figure would put more in one panel it splits into
+small multiples (one panel per factor: :func:`curve_panels`) or draws the variants its question does not name in
+grey (:func:`study.analysis.plotkit.panel_colors`); a figure of one row per variant (labelled on its axis) marks
+each row by the screen's verdict against core (:data:`SCREEN_STYLES`) and draws core's level as a reference line.
+Every figure lays itself out so that no two texts overlap and none reaches past its edge
+(:func:`study.analysis.plotkit.figure`). :func:`save` writes PNG (for the Markdown) and PDF.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import textwrap
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -20,81 +25,155 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-import matplotlib
+import matplotlib.lines
+import matplotlib.patches
 import matplotlib.pyplot as plt
-import matplotlib.ticker
 import numpy as np
 import pandas as pd
-from rliable import plot_utils
 
 from study import design as design_mod
 from study import schema
+from study.analysis import judge, mechanism_figures
+from study.analysis import mechanism as mech
 from study.analysis.analyze import SMOOTH, Results
-from study.analysis.implementation import IMPLEMENTATION_BASELINES, IMPLEMENTATION_VARIANT
-from study.analysis.oscillation import DROP
+from study.analysis.load import StageData, StudyData
+from study.analysis.oscillation import DROP, PRIMARY_SEGMENT
+from study.analysis.plotkit import (  # noqa: F401  (the notebooks and tests draw with them)
+    BASE_COLOR,
+    CONTEXT_COLOR,
+    DPI,
+    PALETTE,
+    RC,
+    WIDTH,
+    figure,
+    is_grey,
+    log_ticks,
+    outside_legend,
+    panel_colors,
+    save,
+    small_multiples,
+    style,
+)
 from study.analysis.stats import THRESHOLD
-from study.analysis.tables import StageData, StudyData
 
-WIDTH = 10.0
-"""Figure width in inches: the PNGs are rendered at page width of a code host (1500 px at 150 dpi)."""
-DPI = 150
 SEED_STYLES = ("-", "--", "-.", ":", (0, (3, 1, 1, 1, 1, 1)))
 SEED_MARKERS = ("o", "s", "^", "D", "v")
 MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "h", "<", ">", "p", "8", "d")
-PALETTE = (
-    "#332288",
-    "#999999",
-    "#117733",
-    "#CC6677",
-    "#AA4499",
-    "#DDAA33",
-    "#44AA99",
-    "#88CCEE",
-    "#999933",
-    "#882255",
-    "#EE7733",
-    "#0077BB",
-    "#EE3377",
-    "#000000",
-)
-"""Colour-blind-safe colours (Paul Tol's muted and vibrant schemes), neighbours far apart in hue."""
 VERDICT_COLORS = {
-    "supported": "#117733",
-    "reversed": "#AA4499",
-    "equivalent": "#0077BB",
-    "equivalent (post hoc)": "#77AADD",
-    "no information": "#DDCC77",
-    "inconclusive": "#999999",
-    "untested": "#CCCCCC",
+    judge.SUPPORTED: "#117733",
+    judge.REVERSED: "#AA4499",
+    judge.EQUIVALENT: "#0077BB",
+    f"{judge.EQUIVALENT} (post hoc)": "#33BBEE",
+    judge.NO_INFORMATION: "#DDCC77",
+    judge.INCONCLUSIVE: "#555555",
+    judge.UNTESTED: "#EE7733",
 }
-"""A verdict's colour says how the test came out, not whether it is good: a reversed effect is as clear as a
-supported one."""
+"""A hypothesis verdict's colour says how the test came out, not whether it is good: a reversed effect is as clear
+as a supported one. One grey only (inconclusive, dark); untested is orange, not a second grey."""
+VERDICT_MARKERS = {
+    judge.SUPPORTED: "D",
+    judge.REVERSED: "s",
+    judge.EQUIVALENT: "h",
+    f"{judge.EQUIVALENT} (post hoc)": "p",
+    judge.NO_INFORMATION: "P",
+    judge.INCONCLUSIVE: "o",
+    judge.UNTESTED: "X",
+}
+"""Each hypothesis verdict's marker: a verdict is told apart by its shape as well as its colour."""
+MDE_STYLE = {"facecolor": "white", "edgecolor": "#999999", "hatch": "////", "lw": 0}
+"""The minimum-detectable-effect band of the hypotheses figure: hatched, unlike any verdict's solid colour."""
+SCREEN_STYLES: dict[str, tuple[str, str, str]] = {
+    judge.REMOVES: ("#0077BB", "D", "removes it (lower than core, mean under the equivalence margin)"),
+    judge.REDUCES: ("#33BBEE", "v", "reduces it (lower than core, mean at or over the margin)"),
+    judge.WORSENS: ("#CC3311", "^", "worsens it (higher than core)"),
+    judge.NOT_AFTER_CORRECTION: ("#DDAA33", "s", "p < 0.05, not after the correction"),
+    judge.NO_DIFFERENCE: ("#888888", "o", "no significant difference"),
+    judge.NOT_MEASURED: ("#BBBBBB", "X", "not measured (fewer than two converged runs)"),
+}
+"""The screen's verdicts (``screen`` table, ``verdict`` column, primary segment) -> (colour, marker, what the
+legend says): how each variant's short-term risk compares with core's."""
+BASELINE_STYLE = (BASE_COLOR, "p", "core (the baseline)")
+"""The baseline's row in the figures marked by the screen's verdict."""
+NEUTRAL_COLOR = "#555555"
+"""The rows of a per-variant dot plot whose question is not the oscillation (final success): one dark grey."""
 SUCCESS_COLOR, FAILURE_COLOR = "#117733", "#CC3311"
 DROP_COLOR = "#CC3311"
 NO_DROP_COLOR = "#0077BB"
 """The evaluations without a drop in the event-aligned figures: blue against the drops' red, whatever the variant."""
-RC = {
-    "font.size": 11,
-    "axes.titlesize": 11,
-    "axes.labelsize": 11,
-    "legend.fontsize": 9.5,
-    "xtick.labelsize": 10,
-    "ytick.labelsize": 10,
-    "axes.spines.top": False,
-    "axes.spines.right": False,
-}
 
 
-@contextlib.contextmanager
-def style() -> Iterator[None]:
-    """The report's font sizes and spines for the figures made inside the block."""
-    with plt.rc_context(RC):
-        yield
+def variant_colors(
+    variants: Sequence[str], groups: Sequence[Sequence[str]] = (), base: str | None = design_mod.BASE_VARIANT
+) -> dict[str, str]:
+    """One colour per variant, in the order of ``variants`` (the design's), the same in every figure: ``base``
+    :data:`BASE_COLOR`, the others :data:`PALETTE` in turn; a variant that would take the colour of a variant it
+    shares a group of ``groups`` with (the panels of a factor, a dose family, a factorial) takes the next palette
+    colour none of them has, so that the variants of one factor always differ."""
+    out: dict[str, str] = {}
+    k = 0
+    for v in variants:
+        if v == base:
+            out[v] = BASE_COLOR
+            continue
+        taken = {out[u] for g in groups if v in g for u in g if u in out}
+        order = [PALETTE[(k + j) % len(PALETTE)] for j in range(len(PALETTE))]
+        out[v] = next((c for c in order if c not in taken), order[0])
+        k += 1
+    return out
 
 
-def variant_colors(variants: Sequence[str]) -> dict[str, str]:
-    """One colour per variant, in the order of ``variants`` (the design's), the same in every figure."""
-    return {v: PALETTE[i % len(PALETTE)] for i, v in enumerate(variants)}
+def colour_groups(design: design_mod.Design, variants: Sequence[str]) -> list[list[str]]:
+    """The groups of variants that share a panel (:func:`variant_colors`): the panels of the curves figure over
+    every variant, the dose families and the declared factorials of ``design``."""
+    impl = getattr(design, "implementation", None)
+    groups = [shown for _, shown in curve_panels(design.comparisons, variants, variants, impl)]
+    groups += [list(f.variants) for f in getattr(design, "dose_families", ())]
+    groups += [list(f.variants) for f in getattr(design, "declared_factorials", ())]
+    return groups
+
+
+def screen_verdicts(screen: pd.DataFrame | None, segment: str = PRIMARY_SEGMENT) -> dict[str, str]:
+    """Variant -> its verdict in the screen table (``verdict`` column) on ``segment``: a look-up, no test."""
+    if screen is None or screen.empty or "verdict" not in screen.columns:
+        return {}
+    d = screen[screen["segment"] == segment]
+    return {str(v): str(x) for v, x in zip(d["variant"], d["verdict"], strict=True)}
+
+
+def verdict_styles(
+    variants: Sequence[str], verdicts: Mapping[str, str], base: str = design_mod.BASE_VARIANT
+) -> tuple[dict[str, str], dict[str, str]]:
+    """Per variant the colour and the marker of its screen verdict (:data:`SCREEN_STYLES`; ``base``:
+    :data:`BASELINE_STYLE`; a variant the screen has no row for: as not measured)."""
+    colors, markers = {}, {}
+    for v in variants:
+        style_ = BASELINE_STYLE if v == base else SCREEN_STYLES.get(verdicts.get(v, ""), None)
+        c, m, _ = style_ or SCREEN_STYLES[judge.NOT_MEASURED]
+        colors[v], markers[v] = c, m
+    return colors, markers
+
+
+def verdict_handles(
+    variants: Sequence[str], verdicts: Mapping[str, str], base: str = design_mod.BASE_VARIANT
+) -> list[plt.Line2D]:
+    """Legend handles for the verdicts that ``variants`` have (in :data:`SCREEN_STYLES` order), the baseline
+    first."""
+    present = {verdicts.get(v, judge.NOT_MEASURED) for v in variants if v != base}
+    styles = [BASELINE_STYLE] if base in variants else []
+    styles += [SCREEN_STYLES[k] for k in SCREEN_STYLES if k in present]
+    return [plt.Line2D([], [], color=c, marker=m, mec="k", ls="none", ms=7, label=label) for c, m, label in styles]
+
+
+def table_value(table: pd.DataFrame | None, **where: object) -> float:
+    """The ``value`` of the first row of ``table`` whose columns equal ``where`` (NaN when there is none): the
+    look-up of a computed number (core's level for a reference line), no statistic."""
+    if table is None or table.empty:
+        return math.nan
+    mask = np.ones(len(table), bool)
+    for col, want in where.items():
+        mask &= (table[col] == want).to_numpy()
+    rows = table.loc[mask, "value"]
+    return float(rows.iloc[0]) if len(rows) else math.nan
 
 
 def variant_markers(variants: Sequence[str]) -> dict[str, str]:
@@ -106,17 +185,6 @@ def no_data(ax, text: str):
     """Write ``text`` in the middle of an empty panel."""
     ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4", fontsize=10, wrap=True)
     return ax
-
-
-def save(fig: plt.Figure, figures_dir: Path, name: str) -> Path:
-    """Write ``<name>.png`` and ``<name>.pdf``; return the PNG path. The PDF carries no creation date, so that
-    rebuilding the report from the same runs writes the same bytes."""
-    figures_dir.mkdir(parents=True, exist_ok=True)
-    png = figures_dir / f"{name}.png"
-    fig.savefig(png, dpi=DPI, bbox_inches="tight", metadata={"Software": None})
-    fig.savefig(figures_dir / f"{name}.pdf", bbox_inches="tight", metadata={"CreationDate": None})
-    plt.close(fig)
-    return png
 
 
 def _band(lo: np.ndarray, hi: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -137,7 +205,13 @@ class FigureInput:
 
     @cached_property
     def colors(self) -> dict[str, str]:
-        return variant_colors(list(self.data.design.variants))
+        variants = list(self.data.design.variants)
+        return variant_colors(variants, colour_groups(self.data.design, variants))
+
+    @cached_property
+    def verdicts(self) -> dict[str, str]:
+        """Variant -> the screen's verdict against core on the primary segment (:func:`screen_verdicts`)."""
+        return screen_verdicts(self.res.tables.get("screen"))
 
     @cached_property
     def markers(self) -> dict[str, str]:
@@ -236,6 +310,81 @@ def build_rollouts(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
         yield "rollouts", fig_rollouts(rows)
 
 
+@register("answer")
+def build_answer(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    """The answer in one figure: the collection x objective cells with every run's short-term risk, beside every
+    change against core by its screen verdict (drawn only when the design has the 2x2)."""
+    md = mech.mechanism_design(f.data.design, f.res.margin)
+    if md is None:
+        return
+    o = f.res.tables["oscillation_per_run"]
+    agg = f.res.tables["oscillation_aggregate"]
+    yield "answer", fig_answer(o[o["segment"] == PRIMARY_SEGMENT], agg, md.factorial, f.verdicts, f.res.variants)
+
+
+def fig_answer(
+    runs: pd.DataFrame,
+    agg: pd.DataFrame,
+    factorial: design_mod.Factorial,
+    verdicts: Mapping[str, str],
+    variants: Sequence[str],
+    base: str = design_mod.BASE_VARIANT,
+) -> plt.Figure:
+    """Left: the four cells of ``factorial`` (collection levels in two colours, objective levels side by side), each
+    run's short-term risk over the common window as a dot (``runs``: the per-run table's primary segment) and the
+    cell's mean as a bar (its row of ``agg``). Right: every variant's mean risk with its 95% interval (``agg``), in
+    the colour and marker of its screen verdict (``verdicts``), core's level dashed. Nothing is computed here."""
+    fig = figure(WIDTH, 4.6)
+    left, right = fig.subplots(1, 2, width_ratios=(1, 1.6))
+    risk = agg[(agg["segment"] == PRIMARY_SEGMENT) & (agg["metric"] == "short_term_risk")].set_index("variant")
+    a_levels = list(dict.fromkeys(a for a, _ in factorial.cells))
+    b_levels = list(dict.fromkeys(b for _, b in factorial.cells))
+    colors = dict(zip(a_levels, (PALETTE[0], PALETTE[5]), strict=False))
+    ticks, labels = [], []
+    for j, b in enumerate(b_levels):
+        for i, a in enumerate(a_levels):
+            v = factorial.cells[(a, b)]
+            x = j * 2.6 + i
+            y = runs.loc[runs["variant"] == v, "short_term_risk"].to_numpy(float)
+            y = y[np.isfinite(y)]
+            jitter = np.linspace(-0.18, 0.18, len(y)) if len(y) > 1 else np.zeros(len(y))
+            left.scatter(x + jitter, y, s=22, color=colors[a], alpha=0.8, zorder=3, label=a if j == 0 else None)
+            if v in risk.index and math.isfinite(float(risk.loc[v, "value"])):
+                left.hlines(float(risk.loc[v, "value"]), x - 0.32, x + 0.32, color=BASE_COLOR, lw=2, zorder=4)
+            ticks.append(x)
+            labels.append(f"{v}\n({len(y)} runs)")
+    left.set_xticks(ticks, labels, rotation=30, ha="right", fontsize=8.5)
+    for j, b in enumerate(b_levels):
+        left.text(
+            j * 2.6 + 0.5, 1.02, f"objective: {b}", transform=left.get_xaxis_transform(), ha="center", fontsize=8.5
+        )
+    left.set_ylabel("short-term risk, common window")
+    left.set_ylim(-0.03, max(0.75, float(np.nanmax(runs["short_term_risk"].to_numpy(float), initial=0)) + 0.05))
+    left.legend(title="collection", fontsize=8, title_fontsize=8.5, loc="upper right", frameon=False)
+    shown = [v for v in variants if v in risk.index and math.isfinite(float(risk.loc[v, "value"]))]
+    order = sorted(shown, key=lambda v: float(risk.loc[v, "value"]))
+    for k, v in enumerate(order):
+        r = risk.loc[v]
+        color, marker, _ = SCREEN_STYLES.get(verdicts.get(v, ""), (BASE_COLOR, "o", ""))
+        if v == base:
+            color, marker = BASE_COLOR, "o"
+        lo, hi = float(r["ci_low"]), float(r["ci_high"])
+        val = float(r["value"])
+        err = [[val - lo], [hi - val]] if math.isfinite(lo) and math.isfinite(hi) else None
+        right.errorbar([val], [k], xerr=err, fmt=marker, color=color, capsize=2, ms=5)
+    right.set_yticks(range(len(order)), order, fontsize=7.5)
+    if base in risk.index:
+        right.axvline(float(risk.loc[base, "value"]), color=BASE_COLOR, ls="--", lw=1)
+    right.set_xlabel("short-term risk, mean [95% CI] (dashed: core)")
+    handles = [
+        matplotlib.lines.Line2D([], [], color=c, marker=m, ls="", label=text)
+        for key, (c, m, text) in SCREEN_STYLES.items()
+        if key in {verdicts.get(v) for v in order}
+    ]
+    outside_legend(fig, handles, "lower center", ncols=2, fontsize=8)
+    return fig
+
+
 @register("summary")
 def build_summary(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     fp = f.res.tables["final_performance"]
@@ -245,8 +394,7 @@ def build_summary(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
             fp[fp["metric"] == "last5"],
             f.res.tables["oscillation_aggregate"],
             f.res.variants,
-            f.colors,
-            f.markers,
+            f.verdicts,
             THRESHOLD,
             f.res.window,
         ),
@@ -262,39 +410,28 @@ def fig_curve_panels(
     y_low: float,
     left_out: Sequence[str] = (),
     ncols: int = 2,
+    colors: Mapping[str, str] | None = None,
 ) -> plt.Figure:
     """The success curves as small multiples: one panel per ``(title, variants)`` of ``panels`` (the factor it
     varies and the variants that vary it, the baseline first), IQM over seeds with a shaded pointwise 95% interval,
-    the same axes in every panel, y from ``y_low`` (where the oscillation is), each panel's legend beside it.
+    the same axes in every panel, y from ``y_low`` (where the oscillation is), each panel's legend beside it (the
+    layout makes room for its longest name).
 
     ``curve_df``: the ``curves`` table (variant, episode, iqm, ci_low, ci_high, n_runs); ``left_out``: the
-    variants off the scale, named in the title."""
-    n = max(1, len(panels))
-    nrows = math.ceil(n / ncols)
-    fig = plt.figure(figsize=(1.1 * WIDTH, 2.6 * nrows + 0.9))
-    grid = fig.add_gridspec(nrows, 2 * ncols, width_ratios=[3.0, 2.0] * ncols, wspace=0.12, hspace=0.55)
-    first = None
+    variants off the scale, named in the title; ``colors``: the fixed colour of each variant (None: a colour per
+    place in the panel)."""
+    fig, axes = small_multiples(len(panels), ncols, 2.6, 1.1 * WIDTH, 1.0, sharex=True, sharey=True)
     x_max = float(curve_df["episode"].max()) if len(curve_df) else 1.0
-    for i in range(nrows * ncols):
-        r, c = divmod(i, ncols)
-        if i >= len(panels):
-            for k in (2 * c, 2 * c + 1):
-                fig.add_subplot(grid[r, k]).set_visible(False)
-            continue
-        title, variants = panels[i]
-        ax = fig.add_subplot(grid[r, 2 * c], sharex=first, sharey=first)
-        first = first or ax
-        legend_ax = fig.add_subplot(grid[r, 2 * c + 1])
-        legend_ax.axis("off")
-        panel_curves_ax(ax, curve_df, variants, threshold, window)
+    for i, (ax, (title, variants)) in enumerate(zip(axes, panels, strict=False)):
+        c = i % ncols
+        panel_curves_ax(ax, curve_df, variants, threshold, window, colors)
         ax.set_title(title, fontsize=11, loc="left")
         ax.set_ylim(y_low, 1.015)
         ax.set_xlim(0, x_max)
         ax.set_ylabel("IQM success" if c == 0 else "")
         ax.tick_params(labelleft=c == 0)  # the same y axis in every panel: labelled on the left only
-        ax.set_xlabel("Training episode" if r == nrows - 1 or i + ncols >= len(panels) else "")
-        handles, labels = ax.get_legend_handles_labels()
-        legend_ax.legend(handles, labels, loc="center left", frameon=False, fontsize=10, handlelength=2.2)
+        ax.set_xlabel("Training episode" if i + ncols >= len(panels) else "")
+        ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), frameon=False, fontsize=10, handlelength=2.2)
     note = f"; not shown: {', '.join(left_out)} (never reaches 0.5)" if left_out else ""
     fig.suptitle(
         f"Success rate over training, by factor: IQM over seeds, shaded 95% CI, y from {y_low:g};\ngrey: common "
@@ -307,12 +444,15 @@ def fig_curve_panels(
 
 
 def curve_panels(
-    comparisons: Sequence[design_mod.Comparison], variants: Sequence[str], learners: Sequence[str]
+    comparisons: Sequence[design_mod.Comparison],
+    variants: Sequence[str],
+    learners: Sequence[str],
+    implementation: design_mod.Implementation | None = None,
 ) -> list[tuple[str, list[str]]]:
     """The panels of the curves figure: ``(title, variants)``, core first in each, the others in the design's order.
 
     One panel per question of the comparisons (the factor a hypothesis names: every variant and baseline of its
-    comparisons), one for the other implementation when it has runs, and one for the variants in no comparison; a
+    comparisons), one for the other ``implementation`` when it has runs, and one for the variants in no comparison; a
     panel whose variants all appear in another panel joins it (its title too). Only ``learners`` are drawn."""
     groups: dict[str, tuple[list[str], set[str]]] = {}
     for c in comparisons:
@@ -320,8 +460,8 @@ def curve_panels(
         if c.hypothesis not in titles:
             titles.append(c.hypothesis)
         members.update(c.variants)
-    if IMPLEMENTATION_VARIANT in variants:
-        impl_members = {IMPLEMENTATION_VARIANT, *IMPLEMENTATION_BASELINES} & set(variants)
+    if implementation is not None and implementation.variant in variants:
+        impl_members = {implementation.variant, *implementation.baselines} & set(variants)
         groups["implementation"] = (["another implementation"], impl_members)
     named = set().union(*(m for _, m in groups.values())) if groups else set()
     others = {v for v in variants if v not in named and v != design_mod.BASE_VARIANT}
@@ -370,31 +510,47 @@ def _window_low(curves: pd.DataFrame, learn: list[str], window: tuple[int, int])
 @register("curves")
 def build_curves(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     c, v, learn = f.res.tables["curves"], f.res.variants, f.learn
-    panels = curve_panels(f.data.design.comparisons, v, learn)
+    panels = curve_panels(f.data.design.comparisons, v, learn, f.data.design.implementation)
     yield (
         "curves",
         fig_curve_panels(
-            c, panels, THRESHOLD, f.res.window, _window_low(c, learn, f.res.window), [x for x in v if x not in learn]
+            c,
+            panels,
+            THRESHOLD,
+            f.res.window,
+            _window_low(c, learn, f.res.window),
+            [x for x in v if x not in learn],
+            colors=f.colors,
         ),
     )
 
 
-PANEL_BASE_COLOR = "#222222"
-PANEL_COLORS = ("#0077BB", "#EE7733", "#009988", "#CC3311", "#AA3377", "#BBBBBB")
-"""The variants of one small-multiple panel after its baseline (black): Paul Tol's vibrant scheme, far apart."""
+PANEL_BASE_COLOR = BASE_COLOR
+PANEL_COLORS = ("#0077BB", "#EE7733", "#009988", "#CC3311", "#AA3377", "#DDAA33")
+"""The variants of one small-multiple panel after its baseline (black) when no fixed colours are given: Paul Tol's
+vibrant scheme, far apart, no grey."""
 PANEL_STYLES = ("-", "--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1)), (0, (3, 1)))
 
 
-def panel_curves_ax(ax, curve_df: pd.DataFrame, variants: Sequence[str], threshold: float, window: tuple[int, int]):
-    """One panel of :func:`fig_curve_panels`: the first variant black and solid, the others in colours and line
-    styles that differ within the panel; the common window shaded, the threshold dotted."""
+def panel_curves_ax(
+    ax,
+    curve_df: pd.DataFrame,
+    variants: Sequence[str],
+    threshold: float,
+    window: tuple[int, int],
+    colors: Mapping[str, str] | None = None,
+):
+    """One panel of :func:`fig_curve_panels`: the first variant (the baseline) black and solid, the others in
+    their fixed ``colors`` (:func:`study.analysis.plotkit.panel_colors`: no two alike; None: a colour per place)
+    and line styles that differ within the panel; the common window shaded, the threshold dotted."""
     ax.axvspan(window[0], window[1], color="0.94", zorder=0, lw=0)
     ax.axhline(threshold, color="0.45", lw=0.9, ls=":", zorder=1)
+    fixed = panel_colors(variants, colors, base=variants[0]) if colors is not None and len(variants) else {}
     for k, v in enumerate(variants):
         c = curve_df[curve_df["variant"] == v].sort_values("episode")
         if c.empty:
             continue
-        color = PANEL_BASE_COLOR if k == 0 else PANEL_COLORS[(k - 1) % len(PANEL_COLORS)]
+        color = fixed.get(v) or (PANEL_BASE_COLOR if k == 0 else PANEL_COLORS[(k - 1) % len(PANEL_COLORS)])
         style = "-" if k == 0 else PANEL_STYLES[(k - 1) % len(PANEL_STYLES)]
         ep, y = c["episode"].to_numpy(float), c["iqm"].to_numpy(float)
         band = _band(c["ci_low"], c["ci_high"], y)
@@ -468,20 +624,23 @@ def fig_final(
     colors: Mapping,
     markers: Mapping,
     xlims: Mapping[str, tuple[float, float]],
+    base: str = design_mod.BASE_VARIANT,
 ) -> plt.Figure:
     """IQM, mean, median and optimality gap of final success, zoomed to where the variants differ (``xlims``
-    per aggregate); ``left_out`` names the variants off that scale."""
-    fig, axes = plt.subplots(1, len(FINAL_NAMES), figsize=(WIDTH, 0.42 * len(variants) + 1.7), sharey=True)
+    per aggregate), one row per variant (labelled on the axis), core's level dashed (its row of the table);
+    ``left_out`` names the variants off that scale."""
+    fig = figure(WIDTH, 0.42 * len(variants) + 2.1)
+    axes = fig.subplots(1, len(FINAL_NAMES), sharey=True)
     for ax, (agg, title) in zip(axes, FINAL_NAMES.items(), strict=True):
         final_ax(ax, final_df, agg, variants, colors, markers)
+        reference_line(ax, table_value(final_df, variant=base, metric="last5", aggregate=agg))
         ax.set_title(title)
         ax.set_xlim(*xlims[agg])
         ax.xaxis.set_major_locator(plt.MaxNLocator(nbins=3))
     axes[0].set_yticklabels(list(variants))
     note = f" ({', '.join(left_out)}: below the scale, see the table)" if left_out else ""
     fig.suptitle(f"Final success rate (mean of the last five evaluations), 95% CI over seeds{note}", fontsize=11)
-    fig.supxlabel("Success rate (optimality gap: 1 - mean of min(score, 1))", fontsize=10)
-    fig.tight_layout()
+    fig.supxlabel("Success rate (optimality gap: 1 - mean of min(score, 1)); dashed: core's level", fontsize=10)
     return fig
 
 
@@ -496,39 +655,68 @@ def build_final(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
         hi = float(np.nanmax(d[["ci_high", "value"]].to_numpy(float)))
         pad = max(0.01, 0.08 * (hi - lo))
         xlims[agg] = (lo - pad, hi + pad)
-    yield "final_performance", fig_final(fp, shown, [x for x in v if x not in shown], f.colors, f.markers, xlims)
+    neutral = {x: BASE_COLOR if x == design_mod.BASE_VARIANT else NEUTRAL_COLOR for x in v}
+    left_out = [x for x in v if x not in shown]
+    yield "final_performance", fig_final(fp, shown, left_out, neutral, dict.fromkeys(v, "o"), xlims)
 
 
-def fig_profiles(profiles_: Mapping, cis: Mapping, taus: np.ndarray, colors: Mapping, zoom_from: float) -> plt.Figure:
-    """rliable performance profiles of final success with 95% bands: the whole range, and zoomed from
-    ``zoom_from`` (line styles tell apart variants whose profiles coincide)."""
-    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(WIDTH, 4.3))
+def profiles_ax(ax, profiles_: Mapping, cis: Mapping, taus: np.ndarray, variants: Sequence[str], colors: Mapping):
+    """The performance profiles of ``variants`` (the first, the baseline, black and solid) with their 95% bands,
+    in line styles that differ within the panel."""
     styles = ("-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 1)))
-    clean = {v: _band(c[0], c[1], profiles_[v]) for v, c in cis.items()}
-    for a, sel in ((ax, slice(None)), (zoom, taus >= zoom_from)):
-        plot_utils.plot_performance_profiles(
-            {v: p[sel] for v, p in profiles_.items()},
+    for k, v in enumerate(variants):
+        if v not in profiles_:
+            continue
+        p = np.asarray(profiles_[v], float)
+        if v in cis:
+            band = _band(cis[v][0], cis[v][1], p)
+            ax.fill_between(taus, band[0], band[1], color=colors[v], alpha=0.13, lw=0)
+        ax.plot(taus, p, color=colors[v], ls=styles[k % len(styles)], lw=2, label=v, zorder=3 + k)
+    ax.grid(True, alpha=0.25)
+    return ax
+
+
+def fig_profiles(
+    profiles_: Mapping,
+    cis: Mapping,
+    taus: np.ndarray,
+    colors: Mapping,
+    zoom_from: float,
+    panels: Sequence[tuple[str, Sequence[str]]] | None = None,
+    ncols: int = 2,
+) -> plt.Figure:
+    """Performance profiles of final success (rliable's, computed by the analysis) with 95% bands, as small
+    multiples: one panel per ``(title, variants)`` of ``panels`` (the factors of the curves figure, the baseline
+    first and black; None: one panel of every variant), from ``zoom_from`` to 1, each panel's legend beside it."""
+    panels = list(panels) if panels is not None else [("all variants", list(profiles_))]
+    fig, axes = small_multiples(len(panels), ncols, 2.5, 1.1 * WIDTH, 1.0, sharex=True, sharey=True)
+    sel = taus >= zoom_from
+    for i, (ax, (title, variants)) in enumerate(zip(axes, panels, strict=False)):
+        shown = [v for v in variants if v in profiles_]
+        pc = panel_colors(shown, colors, base=shown[0] if shown else None)
+        profiles_ax(
+            ax,
+            {v: profiles_[v][sel] for v in shown},
+            {v: cis[v][:, sel] for v in shown if v in cis},
             taus[sel],
-            performance_profile_cis={v: c[:, sel] for v, c in clean.items()},
-            colors=dict(colors),
-            xlabel=r"Final success rate $\tau$ (mean of the last five evaluations)",
-            ylabel=r"Fraction of runs with score > $\tau$",
-            ax=a,
-            labelsize="large",
-            ticklabelsize="medium",
+            shown,
+            pc,
         )
-        for line, st in zip(a.get_lines(), styles * 3, strict=False):
-            line.set_linestyle(st)
-            line.set_linewidth(2)
-    for a in (ax, zoom):
-        if a.get_legend() is not None:
-            a.get_legend().remove()
-    zoom.set_title(rf"$\tau \geq$ {zoom_from:g} (zoomed)")
-    zoom.set_xlabel(r"Final success rate $\tau$", fontsize="large")
-    fig.suptitle("Score distributions over runs (performance profiles), shaded 95% CI")
-    fig.tight_layout()
-    handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, frameon=False, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=5, fontsize=9.5)
+        ax.set_title(title, fontsize=11, loc="left")
+        ax.set_xlim(zoom_from, 1.0)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_ylabel(r"runs with score > $\tau$" if i % ncols == 0 else "")
+        ax.tick_params(labelleft=i % ncols == 0)
+        ax.set_xlabel(r"final success rate $\tau$" if i + ncols >= len(panels) else "")
+        ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), frameon=False, fontsize=10, handlelength=2.2)
+    zoom = f", from {zoom_from:g}" if zoom_from > 0 else ""
+    fig.suptitle(
+        "Score distributions over runs (performance profiles of the final success rate, the mean of the last five "
+        f"evaluations{zoom}),\nby factor: the fraction of runs above each score, shaded 95% CI",
+        fontsize=11,
+        x=0.02,
+        ha="left",
+    )
     return fig
 
 
@@ -538,7 +726,9 @@ def build_profiles(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     taus = np.asarray(res.tables["performance_profiles"]["tau"].unique())
     drops = [float(taus[np.argmax(res.profiles[x] < 1)]) for x in f.learn if (res.profiles[x] < 1).any()]
     zoom_from = max(0.0, math.floor((min(drops, default=0.0) - 0.05) * 20) / 20)
-    yield "performance_profiles", fig_profiles(res.profiles, res.profile_cis, taus, f.colors, zoom_from)
+    have = [v for v in res.variants if v in res.profiles]
+    panels = curve_panels(f.data.design.comparisons, have, have, f.data.design.implementation)
+    yield "performance_profiles", fig_profiles(res.profiles, res.profile_cis, taus, f.colors, zoom_from, panels)
 
 
 def improvement_ax(ax, poi: pd.DataFrame, colors: Mapping):
@@ -560,8 +750,9 @@ def improvement_ax(ax, poi: pd.DataFrame, colors: Mapping):
 
 
 def fig_improvement(poi: pd.DataFrame, colors: Mapping) -> plt.Figure:
-    """Probability of improvement over the baseline, one row per variant."""
-    fig, ax = plt.subplots(figsize=(WIDTH, 0.5 * max(len(poi), 1) + 1.2))
+    """Probability of improvement over the baseline, one row per variant (labelled on the axis)."""
+    fig = figure(WIDTH, 0.5 * max(len(poi), 1) + 1.4)
+    ax = fig.subplots()
     improvement_ax(ax, poi, colors)
     ax.set_title("Probability of improvement over core (final success, mean of the last five evaluations)")
     return fig
@@ -571,7 +762,8 @@ def fig_improvement(poi: pd.DataFrame, colors: Mapping) -> plt.Figure:
 def build_improvement(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     poi = f.res.tables["probability_of_improvement"]
     if len(poi):
-        yield "probability_of_improvement", fig_improvement(poi, f.colors)
+        neutral = {v: NEUTRAL_COLOR for v in poi["variant"]}  # one row per variant, named on its axis
+        yield "probability_of_improvement", fig_improvement(poi, neutral)
 
 
 # -- oscillation ------------------------------------------------------------------------------------------
@@ -609,7 +801,7 @@ def oscillation_ax(ax, agg: pd.DataFrame, metric: str, variants: Sequence[str], 
             face = cols[k] if filled[k] else "white"
             ax.plot(vals[k], yy, mk[k], color=cols[k], mfc=face, mec="k", mew=0.7, ms=6, zorder=3)
         if not any(np.isfinite(vals[k]) for k in (2 * i, 2 * i + 1)):
-            ax.text(0.02, y, "not measured", transform=ax.get_yaxis_transform(), va="center", color="0.5", fontsize=8)
+            ax.text(0.02, y, "not measured", transform=ax.get_yaxis_transform(), va="center", color="0.4", fontsize=8.5)
     ax.set_yticks(range(n)[::-1])
     ax.set_ylim(-0.7, n - 0.3)
     ax.grid(True, axis="x", alpha=0.3)
@@ -617,39 +809,50 @@ def oscillation_ax(ax, agg: pd.DataFrame, metric: str, variants: Sequence[str], 
 
 
 def fig_oscillation(
-    agg: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping, window: tuple[int, int]
+    agg: pd.DataFrame,
+    variants: Sequence[str],
+    verdicts: Mapping[str, str],
+    window: tuple[int, int],
+    threshold: float = THRESHOLD,
+    base: str = design_mod.BASE_VARIANT,
 ) -> plt.Figure:
-    """The verdict metrics per variant, mean over runs with 95% intervals, on both windows."""
-    fig, axes = plt.subplots(1, len(OSC_PANELS), figsize=(WIDTH * 1.15, 0.45 * len(variants) + 2.2), sharey=True)
+    """The verdict metrics per variant, mean over runs with 95% intervals, on both windows: each row in the colour
+    and marker of its screen verdict against core (``verdicts``, on the short-term risk), a dashed line at core's
+    level of each metric on the common window (its row of the table)."""
+    fig = figure(WIDTH * 1.15, 0.45 * len(variants) + 3.0)
+    axes = fig.subplots(1, len(OSC_PANELS), sharey=True)
+    colors, markers = verdict_styles(variants, verdicts, base)
     for ax, (metric, (title, unit)) in zip(axes, OSC_PANELS.items(), strict=True):
         oscillation_ax(ax, agg, metric, variants, colors, markers)
+        reference_line(ax, table_value(agg, variant=base, segment="window", metric=metric))
         ax.set_title(title)
         ax.set_xlabel(unit, fontsize=9.5)
         ax.xaxis.set_major_locator(plt.MaxNLocator(nbins=4))
     axes[0].set_yticklabels(list(variants))
-    handles = [
-        plt.Line2D(
-            [], [], color="0.3", marker="o", mec="k", ls="none", ms=7, label=f"episodes {window[0]}-{window[1]}"
-        ),
-        plt.Line2D(
-            [], [], color="0.3", marker="o", mfc="white", mec="k", ls="none", ms=7, label="from the first >= 0.9"
-        ),
-    ]
     fig.suptitle("Oscillation after convergence: mean over runs, bar = 95% CI")
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
-    fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False)
+    outside_legend(
+        fig,
+        verdict_handles(variants, verdicts, base) + segment_handles(window, threshold),
+        ncol=2,
+        fontsize=9.5,
+        title=f"Colour and marker: the screen's verdict on the short-term risk against core's (episodes "
+        f"{window[0]}-{window[1]}, corrected over the screen)",
+        title_fontsize=9.5,
+    )
     return fig
 
 
 @register("oscillation")
 def build_oscillation(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     agg = f.res.tables["oscillation_aggregate"]
-    yield "oscillation", fig_oscillation(agg, f.res.variants, f.colors, f.markers, f.res.window)
+    yield "oscillation", fig_oscillation(agg, f.res.variants, f.verdicts, f.res.window)
 
 
 def noise_floor_ax(ax, points: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping, floor: float):
     """Observed SD of success over the window against the binomial SD, one point per run, log-log with equal
-    aspect; runs with no variation at all sit on the axes' floor ``floor``."""
+    aspect; runs with no variation at all sit on the axes' floor ``floor``. ``colors``, ``markers``: per variant
+    (the report's figure: its screen verdict's, :func:`verdict_styles`); a point is labelled with its variant only
+    where its colour is the variant's own (not shared with another variant of the panel)."""
     for v in variants:
         d = points[points["variant"] == v]
         if d.empty:
@@ -657,7 +860,10 @@ def noise_floor_ax(ax, points: pd.DataFrame, variants: Sequence[str], colors: Ma
         x = np.maximum(d["noise_sd"].to_numpy(float), floor)
         y = np.maximum(d["observed_sd"].to_numpy(float), floor)
         f = d["flagged"].to_numpy(bool)
-        ax.scatter(x[f], y[f], color=colors[v], marker=markers[v], s=45, edgecolor="k", zorder=3, label=v)
+        own = sum(colors[u] == colors[v] for u in variants) == 1
+        ax.scatter(
+            x[f], y[f], color=colors[v], marker=markers[v], s=45, edgecolor="k", zorder=3, label=v if own else "_"
+        )
         ax.scatter(x[~f], y[~f], facecolor="white", edgecolor=colors[v], marker=markers[v], s=45, lw=1.6, zorder=3)
     lo, hi = floor / 1.5, 0.6
     grid = np.array([lo, hi])
@@ -673,18 +879,38 @@ def noise_floor_ax(ax, points: pd.DataFrame, variants: Sequence[str], colors: Ma
     return ax
 
 
-def fig_noise_floor(points: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping, floor: float):
-    """The noise-floor figure: filled markers for runs flagged as oscillating beyond noise."""
-    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+def fig_noise_floor(
+    points: pd.DataFrame,
+    variants: Sequence[str],
+    colors: Mapping,
+    markers: Mapping,
+    floor: float,
+    verdicts: Mapping[str, str] | None = None,
+    base: str = design_mod.BASE_VARIANT,
+):
+    """The noise-floor figure: filled markers for runs flagged as oscillating beyond noise. With ``verdicts``
+    (variant -> the screen's verdict) each run is in its variant's verdict style (:data:`SCREEN_STYLES`) and the
+    legend says what each style means; without, in ``colors`` and ``markers`` with one legend entry per variant."""
+    fig = figure(WIDTH, 5.4)
+    ax = fig.subplots()
     if points.empty:
+        ax.axis("off")
         no_data(ax, "no run converged by the window")
         return fig
+    if verdicts is not None:
+        colors, markers = verdict_styles(variants, verdicts, base)
     noise_floor_ax(ax, points, variants, colors, markers, floor)
     handles, labels = ax.get_legend_handles_labels()
+    if verdicts is not None:  # one entry per verdict, none per variant
+        shown = [v for v in variants if v in set(points["variant"])]
+        kept = [(h, lb) for h, lb in zip(handles, labels, strict=True) if lb not in set(variants)]
+        vh = verdict_handles(shown, verdicts, base)
+        handles = vh + [h for h, _ in kept]
+        labels = [h.get_label() for h in vh] + [lb for _, lb in kept]
     handles.append(plt.Line2D([], [], color="0.3", marker="o", mec="k", ls="none", label="filled: beyond noise"))
     labels.append("filled: beyond noise (p < 0.05 and >= 5 points)")
     ax.legend(handles, labels, frameon=False, fontsize=9, loc="upper left", bbox_to_anchor=(1.03, 1.0))
-    ax.set_title(
+    fig.suptitle(
         "Is the oscillation more than the goal sample explains?\n"
         f"One point per run; runs with no variation on the floor ({floor:g})",
         fontsize=10,
@@ -698,7 +924,7 @@ def build_noise_floor(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     positive = pts[["observed_sd", "noise_sd"]].to_numpy(float)
     positive = positive[positive > 0]
     floor = float(10 ** math.floor(math.log10(positive.min()))) if len(positive) else 0.001
-    yield "noise_floor", fig_noise_floor(pts, f.res.variants, f.colors, f.markers, floor)
+    yield "noise_floor", fig_noise_floor(pts, f.res.variants, f.colors, f.markers, floor, f.verdicts)
 
 
 def fresh_goals_ax(ax, gaps: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping):
@@ -713,18 +939,39 @@ def fresh_goals_ax(ax, gaps: pd.DataFrame, variants: Sequence[str], colors: Mapp
         d = gaps[gaps["variant"] == v]
         if d.empty:
             continue
-        ax.scatter(d["fresh_success_rate"], d["gap"], color=colors[v], marker=markers[v], s=40, edgecolor="k", label=v)
+        own = sum(colors[u] == colors[v] for u in variants) == 1
+        z = 2 if colors[v] == CONTEXT_COLOR else 3  # the named variants over the grey context
+        ax.scatter(
+            d["fresh_success_rate"],
+            d["gap"],
+            color=colors[v],
+            marker=markers[v],
+            s=40,
+            edgecolor="k",
+            label=v if own else "_",
+            zorder=z,
+        )
     ax.set_xlabel("success on fresh goals (the policy's success over the goal distribution)")
     ax.set_ylabel("success on the 100 fixed goals - on fresh goals")
     return ax
 
 
-def fig_fresh_goals(gaps: pd.DataFrame, variants: Sequence[str], colors: Mapping, markers: Mapping) -> plt.Figure:
-    """The fresh-goal re-evaluation: one point per final actor."""
-    fig, ax = plt.subplots(figsize=(WIDTH * 0.8, 4.6))
+def fig_fresh_goals(
+    gaps: pd.DataFrame,
+    variants: Sequence[str],
+    colors: Mapping,
+    markers: Mapping,
+    context: tuple[str, str, str] | None = None,
+) -> plt.Figure:
+    """The fresh-goal re-evaluation: one point per final actor; the legend beside the panel. ``context``: (label,
+    colour, marker) of one legend entry for the variants drawn alike (in grey), which get no entry each."""
+    fig = figure(WIDTH, 5.0)
+    ax = fig.subplots()
     fresh_goals_ax(ax, gaps, variants, colors, markers)
-    ax.legend(frameon=False, fontsize=8.5, ncol=2, loc="lower left")
-    ax.set_title("The fixed test goals as a sample of the goal distribution: final actors on fresh goals")
+    if context is not None:
+        ax.scatter([], [], color=context[1], marker=context[2], edgecolor="k", s=40, label=context[0])
+    ax.legend(frameon=False, fontsize=9, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.set_title("The fixed test goals as a sample of the goal distribution:\nfinal actors on fresh goals")
     return fig
 
 
@@ -732,7 +979,13 @@ def fig_fresh_goals(gaps: pd.DataFrame, variants: Sequence[str], colors: Mapping
 def build_fresh_goals(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     gaps = f.res.tables["fresh_goals"]
     if len(gaps):
-        yield "fresh_goals", fig_fresh_goals(gaps, f.res.variants, f.colors, f.markers)
+        base = design_mod.BASE_VARIANT
+        v = f.res.variants
+        # every final actor in grey, core's black: the question is the goal sample, not the variants
+        colors = {x: BASE_COLOR if x == base else CONTEXT_COLOR for x in v}
+        markers = {x: "o" if x == base else "s" for x in v}
+        context = ("the other variants", CONTEXT_COLOR, "s")
+        yield "fresh_goals", fig_fresh_goals(gaps, v, colors, markers, context)
 
 
 # -- per-seed curves ---------------------------------------------------------------------------------------
@@ -895,20 +1148,29 @@ def build_seeds(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
 PREDICTION_TEXT = {"higher": "predicted > 0", "lower": "predicted < 0", "two-sided": "predicted != 0"}
 
 
+def verdict_style(verdict: str) -> tuple[str, str]:
+    """The colour and marker of a hypothesis verdict (:data:`VERDICT_COLORS`, :data:`VERDICT_MARKERS`; a verdict
+    not listed there: inconclusive's)."""
+    return (
+        VERDICT_COLORS.get(verdict, VERDICT_COLORS[judge.INCONCLUSIVE]),
+        VERDICT_MARKERS.get(verdict, VERDICT_MARKERS[judge.INCONCLUSIVE]),
+    )
+
+
 def comparisons_ax(ax, rows: pd.DataFrame):
     """One row per comparison (variant - baseline of the primary metric): the 95% interval and the point in the
-    verdict's colour, the minimum detectable effect as a grey band around 0, and the predicted sign as an arrow
-    on the side the hypothesis expects."""
+    verdict's colour and marker, the minimum detectable effect as a hatched band around 0 (:data:`MDE_STYLE`), and
+    the predicted sign as an arrow on the side the hypothesis expects."""
     n = len(rows)
     for i, (_, r) in enumerate(rows.iterrows()):
         y = n - 1 - i
-        c = VERDICT_COLORS.get(r["verdict"], "#999999")
+        c, m = verdict_style(str(r["verdict"]))
         if np.isfinite(r["mde"]):
-            ax.fill_betweenx([y - 0.35, y + 0.35], -r["mde"], r["mde"], color="0.9", lw=0, zorder=0)
+            ax.fill_betweenx([y - 0.32, y + 0.32], -r["mde"], r["mde"], zorder=0, **MDE_STYLE)
         if np.isfinite(r["ci_low"]):
-            ax.plot([r["ci_low"], r["ci_high"]], [y, y], color=c, lw=5, alpha=0.75, solid_capstyle="butt")
+            ax.plot([r["ci_low"], r["ci_high"]], [y, y], color=c, lw=5, alpha=0.85, solid_capstyle="butt", zorder=2)
         if np.isfinite(r["difference"]):
-            ax.plot(r["difference"], y, "o", color=c, mec="k", ms=7, zorder=3)
+            ax.plot(r["difference"], y, m, color=c, mec="k", ms=8, zorder=3)
         arrow = {"higher": "\u2192 > 0", "lower": "< 0 \u2190", "two-sided": "\u2260 0"}[r["predicted"]]
         ax.text(1.01, y, arrow, transform=ax.get_yaxis_transform(), va="center", fontsize=9, color="0.25")
     ax.axvline(0, color="0.3", lw=0.8)
@@ -917,21 +1179,33 @@ def comparisons_ax(ax, rows: pd.DataFrame):
     return ax
 
 
+def comparison_handles(verdicts: Sequence[str]) -> list:
+    """Legend handles for the hypothesis verdicts among ``verdicts`` (in :data:`VERDICT_COLORS` order, each its
+    colour and marker) and for the hatched minimum-detectable-effect band."""
+    present = set(verdicts)
+    handles: list = [
+        plt.Line2D([], [], color=c, lw=5, marker=VERDICT_MARKERS[v], mec="k", ms=8, label=v)
+        for v, c in VERDICT_COLORS.items()
+        if v in present
+    ]
+    handles.append(matplotlib.patches.Patch(label="\u00b1 minimum detectable effect", **MDE_STYLE))
+    return handles
+
+
 def fig_comparisons(rows: pd.DataFrame, labels: Sequence[str], metric_label: str) -> plt.Figure:
-    """The tested comparisons (primary metric): one row each, coloured by verdict."""
-    fig, ax = plt.subplots(figsize=(WIDTH, 0.62 * max(len(rows), 1) + 1.9))
+    """The tested comparisons (primary metric): one row each, coloured and marked by verdict."""
+    fig = figure(WIDTH, 0.62 * max(len(rows), 1) + 2.6)
+    ax = fig.subplots()
     if rows.empty:
+        ax.axis("off")
         no_data(ax, "no comparison of this study has both of its variants yet")
         return fig
     comparisons_ax(ax, rows)
     ax.set_yticklabels(labels, fontsize=9.5)
-    ax.set_xlabel(f"variant - baseline, {metric_label} (mean over runs, 95% CI)")
-    handles = [plt.Line2D([], [], color=c, lw=5, label=v) for v, c in VERDICT_COLORS.items()]
-    handles.append(plt.Rectangle((0, 0), 1, 1, color="0.9", label="+- minimum detectable effect"))
-    ax.text(1.01, 1.0, "prediction", transform=ax.transAxes, fontsize=9, va="bottom", color="0.25")
-    fig.suptitle("The hypotheses' comparisons: difference of post-convergence oscillation, verdict by colour")
-    fig.tight_layout(rect=(0, 0, 0.93, 1))
-    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=3, frameon=False)
+    ax.set_xlabel(f"variant - baseline, {metric_label}\n(mean over runs, 95% CI)")
+    ax.set_title("prediction", loc="right", fontsize=9, color="0.25")
+    fig.suptitle("The hypotheses' comparisons: difference of post-convergence oscillation, by verdict")
+    outside_legend(fig, comparison_handles(list(rows["verdict"].astype(str))), ncol=3, title="verdict")
     return fig
 
 
@@ -965,18 +1239,6 @@ def dose_ax(ax, per: pd.DataFrame, agg: pd.DataFrame, x: str, color: str, xlabel
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     return ax
-
-
-def log_ticks(axis, values: np.ndarray, min_ratio: float = 1.25) -> None:
-    """A log axis labelled at ``values`` (the doses, shape (n,)) in plain numbers, dropping a value within
-    ``min_ratio`` of the previous label so that no two labels overlap; no minor labels."""
-    kept: list[float] = []
-    for v in sorted(float(x) for x in values if np.isfinite(x) and x > 0):
-        if not kept or v / kept[-1] >= min_ratio:
-            kept.append(v)
-    axis.set_major_locator(matplotlib.ticker.FixedLocator(kept))
-    axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:,.0f}" if x >= 10 else f"{x:.2g}"))
-    axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 
 
 def fig_dose_response(per: pd.DataFrame, agg: pd.DataFrame, dose_label: str, metric_label: str) -> plt.Figure:
@@ -1019,9 +1281,11 @@ PANEL_COLUMNS = 3
 def panel_grid(n: int, width: float, row_height: float, **kwargs) -> tuple[plt.Figure, np.ndarray]:
     """A figure of ``ceil(n / PANEL_COLUMNS)`` rows of :data:`PANEL_COLUMNS` axes, ``row_height`` inches each;
     the axes beyond the ``n``-th are hidden and the one above each hidden axis shows its x tick labels.
-    Returns ``(fig, axes (rows, PANEL_COLUMNS))``."""
+    Returns ``(fig, axes (rows, PANEL_COLUMNS))``; the figure lays itself out (:func:`figure`), so a legend goes
+    outside the panels with :func:`outside_legend`."""
     rows = max(1, math.ceil(n / PANEL_COLUMNS))
-    fig, axes = plt.subplots(rows, PANEL_COLUMNS, figsize=(width, row_height * rows), squeeze=False, **kwargs)
+    fig = figure(width, row_height * rows + 0.9)
+    axes = fig.subplots(rows, PANEL_COLUMNS, squeeze=False, **kwargs)
     for k in range(n, rows * PANEL_COLUMNS):
         axes.flat[k].set_visible(False)
         if k >= PANEL_COLUMNS:
@@ -1071,9 +1335,8 @@ def fig_events(curves: pd.DataFrame, variant: str, interval: int, n_drop: int, n
     for ax in axes[-1]:
         ax.set_xlabel("episodes relative to the evaluation")
     fig.supylabel("within-run z-score: SDs from the run's own mean over the window", fontsize=10)
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.tight_layout(rect=(0, 0.05, 1, 0.93))
-    fig.legend(handles, labels, loc="lower center", ncol=2, frameon=False)
+    handles, _ = axes.flat[0].get_legend_handles_labels()
+    outside_legend(fig, handles, ncol=2)
     fig.suptitle(
         f"{variant}: training diagnostics around the window's evaluations (mean over events, 95% band resampling "
         f"its {n_runs} runs);\ngrey: the training episodes that produced the evaluated policy",
@@ -1111,32 +1374,77 @@ def train_panels() -> dict[str, tuple[str, str]]:
 TRAIN_PANELS = train_panels()
 
 
-def training_ax(ax, series: pd.DataFrame, variants: Sequence[str], colors: Mapping, scale: str):
-    """One diagnostic: the mean over seeds per variant and the band between the lowest and the highest seed."""
-    for v in variants:
+def training_ax(
+    ax,
+    series: pd.DataFrame,
+    variants: Sequence[str],
+    colors: Mapping,
+    scale: str,
+    labels: Mapping[str, str] | None = None,
+    base: str | None = None,
+):
+    """One diagnostic: the mean over seeds per variant and the band between the lowest and the highest seed.
+    ``labels``: each variant's legend label (a variant whose label repeats an earlier one gets none: the variants
+    of one verdict share an entry); None: its name. ``base``: drawn last, thicker, over the others."""
+    seen: set[str] = set()
+    order = [v for v in variants if v != base] + ([base] if base in variants else [])
+    for v in order:
         d = series[series["variant"] == v].sort_values("episode")
         if d.empty:
             continue
-        ax.plot(d["episode"], d["mean"], color=colors[v], lw=1.3, label=v)
-        ax.fill_between(d["episode"], d["low"], d["high"], color=colors[v], alpha=0.15, lw=0)
+        label = v if labels is None else labels.get(v, v)
+        shown = label if label not in seen else "_"
+        seen.add(label)
+        lw, alpha = (2.0, 0.15) if v == base else (1.3, 0.15 if labels is None else 0.07)
+        ax.plot(d["episode"], d["mean"], color=colors[v], lw=lw, label=shown, zorder=4 if v == base else 3)
+        ax.fill_between(d["episode"], d["low"], d["high"], color=colors[v], alpha=alpha, lw=0)
     if scale == "log":
         ax.set_yscale("log")
     return ax
 
 
-def fig_training(series: pd.DataFrame, variants: Sequence[str], colors: Mapping, smooth: int) -> plt.Figure:
-    """Training diagnostics per variant, one panel per diagnostic."""
+def fig_training(
+    series: pd.DataFrame,
+    variants: Sequence[str],
+    colors: Mapping,
+    smooth: int,
+    verdicts: Mapping[str, str] | None = None,
+    base: str = design_mod.BASE_VARIANT,
+) -> plt.Figure:
+    """Training diagnostics per variant, one panel per diagnostic. With ``verdicts`` (variant -> the screen's
+    verdict) every variant is drawn in its verdict's colour (:data:`SCREEN_STYLES`; core black, over the others)
+    and the legend names the verdicts, so that a panel of many variants shows which training goes with removing
+    the oscillation; without, in ``colors`` with one entry per variant."""
     panels = train_panels()
     fig, axes = panel_grid(len(panels), WIDTH, 3.1, sharex=True)
+    labels = None
+    if verdicts is not None:
+        colors, _ = verdict_styles(variants, verdicts, base)
+        labels = {
+            v: (
+                BASELINE_STYLE
+                if v == base
+                else SCREEN_STYLES.get(verdicts.get(v, ""), SCREEN_STYLES[judge.NOT_MEASURED])
+            )[2]
+            for v in variants
+        }
     for ax, (col, (title, scale)) in zip(axes.flat, panels.items(), strict=False):
-        training_ax(ax, series[series["diagnostic"] == col], variants, colors, scale)
+        training_ax(ax, series[series["diagnostic"] == col], variants, colors, scale, labels, base)
         ax.set_title(title, fontsize=10)
         ax.tick_params(labelsize=9)
     for ax in bottom_axes(axes, len(panels)):
         ax.set_xlabel("Training episode")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
-    fig.legend(handles, labels, loc="lower center", ncol=min(7, len(variants)), frameon=False)
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    if labels is not None:  # the verdicts in the screen's order, core first
+        rank = [BASELINE_STYLE[2]] + [st[2] for st in SCREEN_STYLES.values()]
+        pairs = sorted(zip(handles, names, strict=True), key=lambda hn: rank.index(hn[1]) if hn[1] in rank else 99)
+        handles = [h for h, _ in pairs]
+    outside_legend(
+        fig,
+        handles,
+        ncol=2 if labels is not None else min(5, max(1, len(variants))),
+        title="line colour: the variant's short-term risk against core's (the screen)" if labels is not None else None,
+    )
     fig.suptitle(
         "Training diagnostics: mean over seeds (line) and the range of the seeds (band), rolling mean over "
         f"{smooth} episodes",
@@ -1147,35 +1455,83 @@ def fig_training(series: pd.DataFrame, variants: Sequence[str], colors: Mapping,
 
 @register("training")
 def build_training(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
-    yield "training", fig_training(f.res.figure_data["training"], f.res.variants, f.colors, SMOOTH)
+    yield "training", fig_training(f.res.figure_data["training"], f.res.variants, f.colors, SMOOTH, f.verdicts)
 
 
 # -- summary figure ---------------------------------------------------------------------------------------
+def segment_handles(window: tuple[int, int], threshold: float) -> list[plt.Line2D]:
+    """Legend handles for the two windows of the oscillation dot plots: filled = the common window, hollow = from
+    the first evaluation at ``threshold``; and for core's level (the dashed reference line)."""
+    return [
+        plt.Line2D(
+            [],
+            [],
+            color="0.45",
+            marker="o",
+            mec="k",
+            ls="none",
+            ms=7,
+            label=f"filled: episodes {window[0]}-{window[1]}",
+        ),
+        plt.Line2D(
+            [],
+            [],
+            color="0.45",
+            marker="o",
+            mfc="white",
+            mec="k",
+            ls="none",
+            ms=7,
+            label=f"hollow: from the first >= {threshold:g}",
+        ),
+        plt.Line2D([], [], color=BASE_COLOR, ls="--", lw=1.2, label="dashed: core's level"),
+    ]
+
+
+def reference_line(ax, value: float, label: str = "_core") -> None:
+    """Core's level on a dot plot: a dashed vertical line at ``value`` (nothing when it is NaN)."""
+    if np.isfinite(value):
+        ax.axvline(value, color=BASE_COLOR, ls="--", lw=1.2, zorder=1, label=label)
+
+
 def fig_summary(
     final_df: pd.DataFrame,
     agg: pd.DataFrame,
     variants: Sequence[str],
-    colors: Mapping,
-    markers: Mapping,
+    verdicts: Mapping[str, str],
     threshold: float,
     window: tuple[int, int],
+    base: str = design_mod.BASE_VARIANT,
 ) -> plt.Figure:
-    """The summary's figure, one row per variant (labelled on the axis, so no legend): final success (IQM of
-    the last five evaluations, 95% CI) and the short-term risk on both windows (95% CI)."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(WIDTH, 0.36 * len(variants) + 1.6), sharey=True)
-    final_ax(a, final_df, "iqm", variants, colors, markers)
+    """The summary's figure, one row per variant (labelled on the axis): final success (IQM of the last five
+    evaluations, 95% CI; core black, the others dark grey) and the short-term risk on both windows (95% CI), each
+    row in the colour and marker of its screen verdict against core (``verdicts``: variant -> the ``screen``
+    table's ``verdict``); a dashed line at core's level in each panel (its row of the table); the legend below
+    says what each style means."""
+    fig = figure(WIDTH, 0.36 * len(variants) + 2.9)
+    a, b = fig.subplots(1, 2, sharey=True)
+    neutral = {v: BASE_COLOR if v == base else NEUTRAL_COLOR for v in variants}
+    final_ax(a, final_df, "iqm", variants, neutral, dict.fromkeys(variants, "o"))
+    reference_line(a, table_value(final_df, variant=base, metric="last5", aggregate="iqm"))
     a.set_yticklabels(list(variants))
     a.set_xlim(-0.02, 1.02)
     a.set_xlabel("final success rate, IQM over seeds")
     a.set_title("How well each variant learns", fontsize=11, loc="left")
+    colors, markers = verdict_styles(variants, verdicts, base)
     oscillation_ax(b, agg, "short_term_risk", variants, colors, markers)
+    reference_line(b, table_value(agg, variant=base, segment="window", metric="short_term_risk"))
     b.set_xlabel("short-term risk (mean of the worst 20% of falls)")
-    b.set_title(
-        f"How much it oscillates: filled {window[0]}-{window[1]},\nhollow from its first >= {threshold:g}",
-        fontsize=11,
-        loc="left",
+    b.set_title("How much it oscillates, and the screen's verdict", fontsize=11, loc="left")
+    handles = verdict_handles(variants, verdicts, base) + segment_handles(window, threshold)
+    outside_legend(
+        fig,
+        handles,
+        ncol=2,
+        fontsize=9.5,
+        title=f"Colour and marker: the variant's short-term risk against core's (episodes {window[0]}-{window[1]}, "
+        "corrected over the screen)",
+        title_fontsize=9.5,
     )
-    fig.tight_layout()
     return fig
 
 
@@ -1329,5 +1685,7 @@ def plot_final_comparison(points: dict, intervals: dict, ax=None):
     return ax
 
 
-# the figures registered by their own modules (imported last: they draw with the helpers above)
-from study.analysis import mechanism_figures  # noqa: E402, F401
+@register("mechanism", draws=mechanism_figures.FIGURE_FILES)
+def build_mechanism(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
+    """The mechanism section's figures of the report (:func:`study.analysis.mechanism_figures.build`)."""
+    yield from mechanism_figures.build(f.res.tables, f.res.variants, f.colors, design_mod.BASE_VARIANT)

@@ -17,14 +17,14 @@ import pandas as pd
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
+from study.analysis import judge
 from study.analysis import mechanism as mech
 from study.analysis import previous as prev
 from study.analysis import primary as prim
-from study.analysis.implementation import IMPLEMENTATION_VARIANT
+from study.analysis.judge import UNDECIDED
 from study.analysis.markdown import finite, fmt, listing, number_word, pvalue, signed_ci
 from study.design import BASE_VARIANT
 
-UNDECIDED = "undecided"
 """A hypothesis none of whose one-factor comparisons came out supported, reversed or without effect."""
 
 TEMPLATES: dict[str, dict[str, str]] = {
@@ -180,16 +180,21 @@ def _plural(n: int, one: str, many: str) -> str:
 
 
 def oscillation_findings(
-    screen: pd.DataFrame, core_risk: float, n_seeds: int, margin: float = cmp.EQUIVALENCE_MARGIN
+    screen: pd.DataFrame,
+    core_risk: float,
+    n_seeds: int,
+    margin: float = cmp.EQUIVALENCE_MARGIN,
+    implementation: str = "",
 ) -> list[str]:
-    """Two findings from the screen against core (variant, variant_mean, p_two_sided, effect): what lowers the
-    oscillation, and what does not. ``core_risk``: core's short-term risk over the common window; ``margin``: the
-    design's equivalence margin of the short-term risk (a variant below it "removes" the oscillation)."""
-    sc = screen[screen["variant"] != IMPLEMENTATION_VARIANT]
-    lower = sc[sc["effect"] == cmp.LOWER]
-    removes = lower.loc[lower["variant_mean"] < margin, "variant"].tolist()
-    reduces = lower.loc[lower["variant_mean"] >= margin, "variant"].tolist()
-    worsens = sc.loc[sc["effect"] == cmp.HIGHER, "variant"].tolist()
+    """Two findings from the screen against core (variant, variant_mean, p_two_sided, effect, verdict): what
+    lowers the oscillation, and what does not. ``core_risk``: core's short-term risk over the common window;
+    ``margin``: the design's equivalence margin of the short-term risk, by which the screen's verdict says
+    "removes" (:func:`study.analysis.judge.screen_verdict`); ``implementation``: the variant trained by another
+    implementation (the design's), which is not a change to the agent."""
+    sc = screen[screen["variant"] != implementation]
+    removes = sc.loc[sc["verdict"] == judge.REMOVES, "variant"].tolist()
+    reduces = sc.loc[sc["verdict"] == judge.REDUCES, "variant"].tolist()
+    worsens = sc.loc[sc["verdict"] == judge.WORSENS, "variant"].tolist()
     same = sc.loc[sc["effect"] == cmp.NO_DIFFERENCE, "variant"].tolist()
     unmeasured = sc.loc[sc["effect"] == cmp.NOT_MEASURED, "variant"].tolist()
     not_after = sc.loc[sc["effect"] == cmp.NOT_AFTER_CORRECTION, "variant"].tolist()
@@ -234,15 +239,16 @@ def _most_runs(rows: pd.DataFrame, n_seeds: int) -> int:
     return int(rows[cols].max().max())
 
 
-def implementation_finding(screen: pd.DataFrame, core_risk: float) -> list[str]:
-    """The other implementation against core (its screen row), or nothing when it has no runs in the study."""
-    row = screen[screen["variant"] == IMPLEMENTATION_VARIANT]
+def implementation_finding(screen: pd.DataFrame, core_risk: float, implementation: str) -> list[str]:
+    """The other implementation (the variant ``implementation``) against core (its screen row), or nothing when it
+    has no runs in the study."""
+    row = screen[screen["variant"] == implementation]
     if row.empty:
         return []
     r = row.iloc[0]
     return [
         select("implementation", str(r["effect"])).format(
-            variant=IMPLEMENTATION_VARIANT,
+            variant=implementation,
             value=fmt(r["variant_mean"], 2),
             core=fmt(core_risk, 2),
             value_pts=_points(r["variant_mean"]),
@@ -283,12 +289,14 @@ def hypotheses_finding(comparisons: pd.DataFrame) -> list[str]:
     for h, (q, v) in verdicts.items():
         by.setdefault(v, []).append(f"{h} ({q})")
     supported = by.pop(inf.SUPPORTED, [])
-    details = "; ".join(
+    supported_hyps = [h for h, (_, v) in verdicts.items() if v == inf.SUPPORTED]
+    details = "; ".join(  # only the supported hypotheses' own comparisons, not another family's
         f"`{r['variant']}` vs `{r['baseline']}`: {r['factor']}" if "factor" in r else f"`{r['variant']}`"
         for _, r in comparisons[
             comparisons["primary"]
             & (comparisons["verdict"] == inf.SUPPORTED)
             & (comparisons["also_moves"].fillna("") == "")
+            & comparisons["hypothesis"].astype(str).isin(supported_hyps)
         ].iterrows()
     )
     verbs = {"are": ("is", "are"), "show": ("shows", "show"), "stay": ("stays", "stay")}
@@ -310,12 +318,23 @@ def hypotheses_finding(comparisons: pd.DataFrame) -> list[str]:
 
 
 def _claim_texts(c: pd.DataFrame) -> str:
-    out = []
+    """The claims' texts as a list, each once: two rows of one claim with the same text (two readings of it) are
+    one item naming both readings."""
+    texts: dict[str, list[str]] = {}
     for n, t in zip(c["claim"], c["text"], strict=True):
-        t = str(t).rstrip(".")
+        texts.setdefault(str(t), []).append(str(n))
+    out = []
+    for t, ns in texts.items():
+        t = t.rstrip(".")
         t = t[0].lower() + t[1:] if len(t) > 1 and t[1].islower() else t
-        n = str(n).replace(" (", ", ").rstrip(")")  # "2 (mean, first crossing)" -> "2, mean, first crossing"
-        out.append(f"{t[:-1]}; claim {n})" if t.endswith(")") else f"{t} (claim {n})")
+        # "2 (mean, first crossing)" -> "2, mean, first crossing"; two readings of claim 2 -> "2, mean: stays above
+        # and first crossing"
+        parts = [n.replace(" (", ", ").rstrip(")") for n in ns]
+        if len(parts) > 1 and len({p.rsplit(", ", 1)[0] for p in parts}) == 1 and all(", " in p for p in parts):
+            label = f"{parts[0].rsplit(', ', 1)[0]}: {listing([p.rsplit(', ', 1)[1] for p in parts])}"
+        else:
+            label = "; ".join(parts)
+        out.append(f"{t[:-1]}; claim {label})" if t.endswith(")") else f"{t} (claim {label})")
     return listing(out)
 
 
@@ -331,8 +350,8 @@ def claims_finding(claims: pd.DataFrame) -> list[str]:
     key = "mixed" if len(sup) and len(nots) else "all" if len(sup) else "none" if len(nots) else "open"
     return [
         select("claims", key).format(
-            n_sup=number_word(len(sup)),
-            n_not=number_word(len(nots)),
+            n_sup=number_word(sup["text"].nunique()),
+            n_not=number_word(nots["text"].nunique()),
             supported=_claim_texts(sup),
             not_supported=_claim_texts(nots),
             rest=rest,
@@ -348,12 +367,17 @@ def previous_finding(changes: pd.DataFrame) -> list[str]:
     compared = changes[changes["status"] == prev.COMPARED]
     changed = compared[compared["changed"].astype(bool)]
     n_wait = len(changes) - len(compared)
-    what = (
-        "none of them changed"
-        if changed.empty
-        else f"{number_word(len(changed))} changed: "
-        + listing([f"{r.item} ({r.previous_verdict} -> {r.verdict})" for r in changed.itertuples()])
+    kinds = {"hypothesis": "hypotheses", "screen": "the screen against core", "claim": "the claims"}
+    groups = (
+        [
+            f"{kinds.get(str(k), str(k))}: "
+            + listing([f"{r.item} ({r.previous_verdict} -> {r.verdict})" for r in g.itertuples()])
+            for k, g in changed.groupby("kind", sort=False)
+        ]
+        if "kind" in changed
+        else [listing([f"{r.item} ({r.previous_verdict} -> {r.verdict})" for r in changed.itertuples()])]
     )
+    what = "none of them changed" if changed.empty else f"{number_word(len(changed))} changed ({'; '.join(groups)})"
     wait = f"; {number_word(n_wait)} {'waits' if n_wait == 1 else 'wait'} for runs" if n_wait else ""
     are = "is" if len(compared) == 1 else "are"
     return [
@@ -414,7 +438,8 @@ def _margin_clause(predictors: pd.DataFrame) -> str:
         return ""
     r = row.iloc[0]
     return (
-        f" Within a variant, a run's mean final distance to the goal and its short-term risk have Spearman rho "
+        f" Within a variant, a run's final-distance margin (5 cm minus its mean final distance to the goal) and its "
+        f"short-term risk have Spearman rho "
         f"{fmt(r['rho'], 2)} (Holm p = {pvalue(r['p_holm'])} over the predictors, {int(r['n_runs'])} runs)."
     )
 
@@ -463,21 +488,27 @@ def mechanism_finding(tables: Mapping[str, pd.DataFrame]) -> list[str]:
     ]
 
 
-def findings(tables: Mapping[str, pd.DataFrame], n_seeds: int, margin: float = cmp.EQUIVALENCE_MARGIN) -> list[str]:
+def findings(
+    tables: Mapping[str, pd.DataFrame],
+    n_seeds: int,
+    margin: float = cmp.EQUIVALENCE_MARGIN,
+    implementation: str = "",
+) -> list[str]:
     """The findings, in order: what lowers the oscillation, what does not, the other implementation, the paper's
     hypotheses, how the oscillation arises (the mechanism accounts), the paper's other claims, the previous study's
     verdicts. ``tables``: the result tables (screen, oscillation_aggregate, comparisons, claims, and the
     mechanism's arms, primary and predictors tables and previous_verdicts where the design has them) of
     :func:`study.analysis.analyze.analyze`; ``margin``: the design's equivalence margin of the short-term risk
-    (``Results.margin``)."""
+    (``Results.margin``); ``implementation``: the variant trained by another implementation (the design's), '' for
+    none."""
     agg = tables["oscillation_aggregate"]
     base = agg[(agg["variant"] == BASE_VARIANT) & (agg["segment"] == "window") & (agg["metric"] == "short_term_risk")]
     core_risk = float(base["value"].iloc[0]) if len(base) else float("nan")
     screen = tables["screen"]
     if "segment" in screen:  # the primary window only: the every-run sensitivity rows are the report's, not these
         screen = screen[screen["segment"] == "window"]
-    out = oscillation_findings(screen, core_risk, n_seeds, margin) if len(screen) else []
-    out += implementation_finding(screen, core_risk) if len(screen) else []
+    out = oscillation_findings(screen, core_risk, n_seeds, margin, implementation) if len(screen) else []
+    out += implementation_finding(screen, core_risk, implementation) if len(screen) and implementation else []
     out += hypotheses_finding(tables["comparisons"]) if len(tables["comparisons"]) else []
     out += mechanism_finding(tables)
     out += claims_finding(tables["claims"])

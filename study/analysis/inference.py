@@ -19,6 +19,16 @@ from scipy import stats as sps
 from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.power import TTestIndPower
 
+from study.analysis.judge import (
+    EQUIVALENT,
+    FAMILY_SIZE,
+    INCONCLUSIVE,
+    NO_INFORMATION,
+    REVERSED,
+    SUPPORTED,
+    TOO_FEW_RUNS,
+    UNTESTED,
+)
 from study.analysis.stats import CI_SIZE, RandomState, as_generator, interval_estimates
 
 ALPHA = 0.05
@@ -28,11 +38,6 @@ POWER = 0.8
 EXACT_LIMIT = 200_000
 """Permutation tests enumerate every split when there are at most this many; beyond, random splits."""
 PREDICTIONS = ("higher", "lower", "two-sided")
-
-SUPPORTED = "supported"
-REVERSED = "reversed"
-INCONCLUSIVE = "inconclusive"
-UNTESTED = "untested"
 
 
 def _finite(a: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -76,24 +81,58 @@ def permutation_p(x: np.ndarray, y: np.ndarray, alternative: str, random_state: 
     return _scipy_p(x, y, alternative, _rng(random_state))
 
 
+GRID_DIGITS = 9
+"""Finest decimal grid (10^-9) on which :func:`on_grid` looks for the data's resolution."""
+
+
+def on_grid(values: np.ndarray) -> np.ndarray | None:
+    """``values (k,)`` as integers on the coarsest decimal grid ``10^-d`` (d <= :data:`GRID_DIGITS`) that holds
+    every one of them to within 1e-6 of a grid step, or None when none does.
+
+    The per-run statistics of this study are averages over fixed counts (a short-term risk is a multiple of
+    0.005), so their sums over a split, computed in integers, tie exactly where they are equal, which floating-point
+    sums in different orders do not promise (they differ by about 1e-16)."""
+    for d in range(GRID_DIGITS + 1):
+        scaled = values * 10.0**d
+        ints = np.rint(scaled)
+        if np.all(np.abs(scaled - ints) <= 1e-6) and np.all(np.abs(ints) < 2**40):
+            return ints.astype(np.int64)
+    return None
+
+
 @functools.lru_cache(maxsize=1024)
 def _exact_p(x: tuple[float, ...], y: tuple[float, ...], alternative: str) -> float:
     """The exact test of :func:`permutation_p`, remembered by its data: it draws nothing, and the report asks
     for the same contrast from several tables.
 
-    It computes what ``scipy.stats.permutation_test`` computes with ``n_resamples=np.inf`` (the same splits in
-    the same order, the same statistic on the same arrays, the same relative tolerance of 100 machine epsilons
-    for ties), with the splits enumerated once per ``(n, m)`` as index arrays instead of one Python object per
-    split: an exact 10 vs 10 test has 184,756 splits, which scipy's generator takes seconds to walk.
+    It enumerates every split of the pooled runs (what ``scipy.stats.permutation_test`` does with
+    ``n_resamples=np.inf``), with the splits built once per ``(n, m)`` as index arrays instead of one Python object
+    per split: an exact 10 vs 10 test has 184,756 splits, which scipy's generator takes seconds to walk.
+
+    Ties are counted exactly. With the pooled total ``S`` fixed, ``mean(x) - mean(y)`` is an increasing function
+    of a split's first-group sum ``T``: ``(T (n + m) - S n) / (n m)``. When the data lie on a decimal grid
+    (:func:`on_grid`), every split's ``T (n + m) - S n`` is computed in integers and compared with the observed
+    one exactly; otherwise in floating point with scipy's relative tolerance of 100 machine epsilons.
     """
     xs, ys = np.asarray(x, float), np.asarray(y, float)
-    two = alternative == "two-sided"
-    statistic = _abs_mean_difference if two else _mean_difference
+    n, m = len(xs), len(ys)
     pooled = np.concatenate([xs, ys])
-    batch = pooled[_split_indices(len(xs), len(ys))]  # (C(n + m, n), n + m): x's runs first, then y's
-    null = statistic(batch[:, : len(xs)], batch[:, len(xs) :], axis=-1)
-    observed = statistic(xs, ys)
-    gamma = abs(np.finfo(float).eps * 100 * observed)
+    splits = _split_indices(n, m)[:, :n]  # (C(n + m, n), n): the first group's indices of every split
+    ints = on_grid(pooled)
+    if ints is not None:
+        total = int(ints.sum())
+        null = ints[splits].sum(axis=1) * (n + m) - total * n  # (C(n + m, n),) int64: n m times the difference
+        observed = int(ints[:n].sum()) * (n + m) - total * n
+        if alternative == "two-sided":
+            null, observed = np.abs(null), abs(observed)
+        gamma = 0
+    else:
+        two = alternative == "two-sided"
+        statistic = _abs_mean_difference if two else _mean_difference
+        batch = pooled[_split_indices(n, m)]  # (C(n + m, n), n + m): x's runs first, then y's
+        null = statistic(batch[:, :n], batch[:, n:], axis=-1)
+        observed = statistic(xs, ys)
+        gamma = abs(np.finfo(float).eps * 100 * observed)
     if alternative == "less":
         count = np.count_nonzero(null <= observed + gamma)
     elif alternative in ("greater", "two-sided"):
@@ -163,6 +202,16 @@ def tost_p(x: np.ndarray, y: np.ndarray, margin: float, random_state: RandomStat
     p_low = permutation_p(x + margin, y, "greater", random_state)
     p_high = permutation_p(x - margin, y, "less", random_state)
     return float(max(p_low, p_high))
+
+
+def holm(p: Sequence[float]) -> np.ndarray:
+    """Holm-adjusted p-values ``(k,)`` (statsmodels; NaN stays NaN and takes no place in the family)."""
+    p = np.asarray(p, float)
+    out = np.full(len(p), np.nan)
+    ok = np.isfinite(p)
+    if ok.any():
+        out[ok] = multipletests(p[ok], alpha=ALPHA, method="holm")[1]
+    return out
 
 
 # -- families of tests -----------------------------------------------------------------------------------
@@ -403,11 +452,7 @@ VERDICT_RULE = (
     "and decides nothing."
 )
 """The verdict rule in words (the report states it; :func:`verdict` applies it)."""
-EQUIVALENT = "equivalent"
-NO_INFORMATION = "no information"
 VERDICTS = (SUPPORTED, REVERSED, EQUIVALENT, NO_INFORMATION, INCONCLUSIVE, UNTESTED)
-TOO_FEW_RUNS = "too few runs"
-FAMILY_SIZE = "untested at this family size"
 
 
 def verdict(

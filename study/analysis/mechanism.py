@@ -13,8 +13,9 @@ temperature changes the objective itself and smooths the critic whatever the dat
   :data:`FACTORIAL_NAME`; :func:`mechanism_design`) on the primary metric, its main effects and interaction, and
   per account the predictions declared in the comparisons file (``accounts`` of each arm's comparison) beside the
   observed contrasts, with a verdict by :data:`ACCOUNT_RULE`;
-- :func:`dose_tables`: the short-term risk against each arm family's own factor (:data:`DOSE_FAMILIES`: the fixed
-  temperature, the target entropy, the history held in episodes), the dose read from each run's config;
+- :func:`dose_tables`: the short-term risk against each arm family's own factor (the design's dose families, the
+  ``[[dose_family]]`` entries of designs/comparisons.toml: the fixed temperature, the target entropy, the history
+  held in episodes), the dose read from each run's config;
 - :func:`threshold_tables`: from the per-goal file (:data:`EVAL_GOALS_FILE`), success and short-term risk at
   every threshold of :data:`THRESHOLDS_CM` and "success at any step", on the runs converged at the protocol's 5 cm;
 - :func:`drop_anatomy`: at every drop of the common window (:data:`study.analysis.oscillation.DROP`), the share of
@@ -30,11 +31,9 @@ Every analysis skips a run that lacks a column or file it needs; :func:`skipped_
 from __future__ import annotations
 
 import itertools
-import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
-from pathlib import Path
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -46,20 +45,18 @@ from study.analysis import inference as inf
 from study.analysis import margin as mg
 from study.analysis import oscillation as osc
 from study.analysis import primary as prim
+from study.analysis.judge import CONTRADICTED, NOT_JUDGED, NOT_MEASURED, NOT_SEPARATED, SUPPORTED, WAITING
+from study.analysis.load import EVAL_GOALS_FILE, TRAIN_INSTRUMENTS, Instruments
 from study.analysis.stats import RandomState, as_generator, interval_estimates, sub_state
-from study.design import Factorial, Primary
+from study.design import DOSE_KINDS, DoseFamily, Factorial, Primary
+from study.seeding import test_seeds
 
 # -- the instruments ------------------------------------------------------------------------------------------
-TRAIN_INSTRUMENTS = schema.TRAIN.since(2)
-"""train.csv columns logged by the instrumented runs (training-code version 3 on); older runs lack them."""
 LATE_INSTRUMENTS = tuple(c for c in schema.TRAIN.role("late") if schema.TRAIN.column(c).since > 2)
 """The instrument columns the late diagnostics and the manipulation checks average (where some run logs them):
 the late-mean columns of :mod:`study.schema` that the version-2 runs do not have."""
 EVAL_INSTRUMENTS = schema.EVALS.since(2)
 """evals.csv columns of the instrumented runs."""
-EVAL_GOALS_FILE = "eval_goals.csv"
-"""The per-run file of per-goal outcomes: one row per (evaluation, test goal)."""
-GOAL_COLUMNS = ("episode", "goal", "final_distance", "min_distance")
 SUCCESS_M = 0.05
 """The env's success threshold (``distance_threshold``), in m."""
 THRESHOLDS_CM = (2.5, 3.0, 4.0, 5.0, 6.0, 7.0, 10.0)
@@ -69,8 +66,6 @@ ANY_STEP = "any step"
 FINAL = "final step"
 TARGET_RANGE_M = 0.15
 """FetchReach samples a goal uniformly in a cube of +-0.15 m around the gripper's initial position."""
-TEST_SEED_TAG = 0xE7A1
-"""The evaluation derives its test episodes' reset seeds from the run seed and this tag (``study.envs``)."""
 DEFAULT_TARGET_ENTROPY = -4.0
 """The automatic temperature's target entropy when the config leaves it unset: minus the action dimension."""
 LEVEL = 0.05
@@ -154,31 +149,8 @@ ACCOUNT_RULE = (
     "has no short-term risk to compare: it is *not measured* and judges nothing, and an account with only such "
     "contrasts is not measured. 'follows margin' predictions are judged by the predictor table, not here"
 )
-SUPPORTED, CONTRADICTED, NOT_SEPARATED, NOT_JUDGED = "supported", "contradicted", "not separated", "not judged here"
-WAITING = "waiting for runs"
-NOT_MEASURED = cmp.NOT_MEASURED
-"""A contrast whose runs are in but leave fewer than two converged runs on a side, and an account with only such
-(the screen's label for a variant with too few converged runs)."""
 
 # -- the dose-responses -------------------------------------------------------------------------------------------
-DOSE_FAMILIES: dict[str, tuple[str, ...]] = {
-    "fixed temperature alpha": (
-        "fixed_alpha_low",
-        "fixed_alpha_003",
-        "fixed_alpha_006",
-        "fixed_alpha_01",
-        "fixed_alpha",
-    ),
-    "target entropy (nats)": ("core", "target_entropy_m2", "target_entropy_0", "auto_alpha_high"),
-    "history held (episodes)": ("buffer_5k", "buffer_20k", "core", "large_buffer"),
-}
-"""Each family's variants; the dose of a run is read from its config (:func:`dose_of`)."""
-DOSE_LATE = {
-    "fixed temperature alpha": "alpha",
-    "target entropy (nats)": "entropy",
-    "history held (episodes)": "sample_age_mean",
-}
-"""The late train.csv diagnostic shown beside each family's dose (what the dose did)."""
 
 # -- the drop anatomy -------------------------------------------------------------------------------------------
 SHIFT_RATIO = 0.5
@@ -211,67 +183,6 @@ LATE_EPISODES = 100
 PERMUTATIONS = mg.PERMUTATIONS
 
 
-# -- reading the run folders ------------------------------------------------------------------------------------
-@dataclass
-class Instruments:
-    """What the run folders of the usable runs hold beyond the tidy tables.
-
-    ``train``: variant, seed, episode and every column of :data:`TRAIN_INSTRUMENTS` the run logs; ``goals``:
-    variant, seed and :data:`GOAL_COLUMNS`; ``configs``: (variant, seed) -> the run's config (run.json);
-    ``missing``: (variant, seed) -> the instruments (columns or files) the run lacks."""
-
-    train: pd.DataFrame
-    goals: pd.DataFrame
-    configs: dict[tuple[str, int], dict[str, Any]] = field(default_factory=dict)
-    missing: dict[tuple[str, int], set[str]] = field(default_factory=dict)
-
-    def has(self, variant: str, seed: int, name: str) -> bool:
-        return name not in self.missing.get((variant, int(seed)), set())
-
-
-def read_instruments(run_dirs: Mapping[tuple[str, int], Path]) -> Instruments:
-    """The instruments of the runs ``(variant, seed) -> folder``: train.csv's instrument columns, the per-goal
-    file (its columns checked: a file without them counts as missing) and run.json's config."""
-    trains, goals, configs, missing = [], [], {}, {}
-    for (variant, seed), folder in run_dirs.items():
-        key = (variant, int(seed))
-        lacks: set[str] = set()
-        folder = Path(folder)
-        try:
-            configs[key] = json.loads((folder / "run.json").read_text()).get("config", {})
-        except (OSError, ValueError):
-            configs[key] = {}
-        try:
-            header = pd.read_csv(folder / "train.csv", nrows=0).columns
-        except (OSError, ValueError):
-            header = pd.Index([])
-        present = [c for c in TRAIN_INSTRUMENTS if c in header]
-        t = pd.read_csv(folder / "train.csv", usecols=["episode", *present]) if present else None
-        # a column written empty in every row (code that does not compute it) counts as lacking
-        have = [c for c in present if t is not None and pd.to_numeric(t[c], errors="coerce").notna().any()]
-        lacks |= set(TRAIN_INSTRUMENTS) - set(have)
-        if have:
-            trains.append(t[["episode", *have]].assign(variant=variant, seed=int(seed)))
-        path = folder / EVAL_GOALS_FILE
-        g = None
-        if path.exists():
-            try:
-                g = pd.read_csv(path)
-            except (OSError, ValueError):
-                g = None
-        if g is None or not set(GOAL_COLUMNS) <= set(g.columns) or g.empty:
-            lacks.add(EVAL_GOALS_FILE)
-        else:
-            goals.append(g[list(GOAL_COLUMNS)].assign(variant=variant, seed=int(seed)))
-        missing[key] = lacks
-    train_cols = ["variant", "seed", "episode", *TRAIN_INSTRUMENTS]
-    train = pd.concat(trains, ignore_index=True) if trains else pd.DataFrame(columns=train_cols)
-    train = train.reindex(columns=train_cols)
-    goal_cols = ["variant", "seed", *GOAL_COLUMNS]
-    gl = pd.concat(goals, ignore_index=True)[goal_cols] if goals else pd.DataFrame(columns=goal_cols)
-    return Instruments(train, gl, configs, missing)
-
-
 # -- shared pieces ------------------------------------------------------------------------------------------------
 def _window_values(osc_per_run: pd.DataFrame, variant: str, metric: str = "short_term_risk") -> np.ndarray:
     d = osc_per_run[(osc_per_run["variant"] == variant) & (osc_per_run["segment"] == osc.PRIMARY_SEGMENT)]
@@ -286,26 +197,12 @@ def converged_runs(osc_per_run: pd.DataFrame) -> set[tuple[str, int]]:
 
 
 def late_means(train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPISODES) -> pd.DataFrame:
-    """Per run, the mean of each of ``columns`` over its last ``last`` training episodes (NaN where absent)."""
-    rows = []
-    for (variant, seed), g in train.groupby(["variant", "seed"], sort=False):
-        tail = g[g["episode"] > g["episode"].max() - last]
-        row: dict[str, Any] = {"variant": variant, "seed": int(seed)}
-        for c in columns:
-            row[c] = float(pd.to_numeric(tail[c], errors="coerce").mean()) if c in tail else math.nan
-        rows.append(row)
-    return pd.DataFrame(rows, columns=["variant", "seed", *columns])
+    """Per run, the mean of each of ``columns`` over its last ``last`` training episodes, every column kept (NaN
+    where absent): :func:`study.analysis.comparisons.late_means` with ``keep_missing``."""
+    return cmp.late_means(train, columns, last, keep_missing=True)
 
 
-def holm(p: Sequence[float]) -> np.ndarray:
-    """Holm-adjusted p-values ``(k,)`` (NaN stays NaN and takes no place in the family)."""
-    p = np.asarray(p, float)
-    out = np.full(len(p), np.nan)
-    ok = np.isfinite(p)
-    if ok.any():
-        fo = inf.judge_family(p[ok], np.zeros(int(ok.sum())), "holm", LEVEL)
-        out[ok] = fo.adjusted
-    return out
+holm = inf.holm
 
 
 # -- the 2x2 ------------------------------------------------------------------------------------------------------
@@ -556,26 +453,27 @@ def accounts_2x2(
 DOSE_COLUMNS = ("family", "variant", "dose", "late_diagnostic", "late_value", "value", "ci_low", "ci_high", "n_runs")
 
 
-def dose_of(family: str, cfg: Mapping[str, Any]) -> float:
-    """A run's dose in ``family``'s own unit, from its config: the fixed temperature (``alpha_init`` with
-    ``learn_alpha`` false), the target entropy (unset: :data:`DEFAULT_TARGET_ENTROPY`) with a learned temperature,
-    or the episodes of history the buffer holds (capacity / entries per episode, at most the run's episodes;
-    'final' relabeling with stored copies puts two entries per collected step). NaN when the config does not fit."""
-    if family.startswith("fixed temperature"):
+def dose_of(kind: str, cfg: Mapping[str, Any]) -> float:
+    """A run's dose of the ``kind`` (:data:`study.design.DOSE_KINDS`) in the factor's own unit, from its config:
+    the fixed temperature (``alpha_init`` with ``learn_alpha`` false), the target entropy (unset:
+    :data:`DEFAULT_TARGET_ENTROPY`) with a learned temperature, or the episodes of history the buffer holds
+    (capacity / entries per episode, at most the run's episodes; 'final' relabeling with stored copies puts two
+    entries per collected step). NaN when the config does not fit."""
+    if kind == "fixed_alpha":
         return float(cfg["alpha_init"]) if cfg.get("learn_alpha") is False and "alpha_init" in cfg else math.nan
-    if family.startswith("target entropy"):
+    if kind == "target_entropy":
         if cfg.get("learn_alpha") is not True:
             return math.nan
         te = cfg.get("target_entropy")
         return DEFAULT_TARGET_ENTROPY if te is None else float(te)
-    if family.startswith("history"):
+    if kind == "history_episodes":
         try:
             per_step = 2 if cfg.get("her") == "final" and not cfg.get("her_sampling", False) else 1
             held = float(cfg["buffer_size"]) / (float(cfg["max_episode_steps"]) * per_step)
             return min(held, float(cfg["episodes"]))
         except (KeyError, TypeError, ValueError):
             return math.nan
-    raise ValueError(f"unknown dose family {family!r}; use one of {sorted(DOSE_FAMILIES)}")
+    raise ValueError(f"unknown dose kind {kind!r}; use one of {list(DOSE_KINDS)}")
 
 
 def dose_tables(
@@ -584,20 +482,20 @@ def dose_tables(
     configs: Mapping[tuple[str, int], Mapping[str, Any]],
     reps: int,
     random_state: RandomState,
-    families: Mapping[str, Sequence[str]] = DOSE_FAMILIES,
+    families: Sequence[DoseFamily] = (),
 ) -> pd.DataFrame:
     """Per family and variant with runs: its dose (the median over its runs' configs), the late mean of the
-    family's diagnostic (:data:`DOSE_LATE`), and the mean short-term risk over the common window with its 95%
+    family's diagnostic (``late``), and the mean short-term risk over the common window with its 95%
     interval (rliable). Columns :data:`DOSE_COLUMNS`; variants without runs are left out."""
     rows = []
     w = osc_per_run[osc_per_run["segment"] == osc.PRIMARY_SEGMENT]
-    for fam, variants in families.items():
-        diag = DOSE_LATE.get(fam, "")
+    for family in families:
+        fam, variants, diag = family.name, family.variants, family.late
         for v in variants:
             seeds = [s for (vv, s) in configs if vv == v]
             if not seeds:
                 continue
-            doses = [dose_of(fam, configs[(v, s)]) for s in seeds]
+            doses = [dose_of(family.dose, configs[(v, s)]) for s in seeds]
             vals = w.loc[w["variant"] == v, "short_term_risk"].to_numpy(float)
             finite = vals[np.isfinite(vals)]
             lo = hi = math.nan
@@ -722,12 +620,6 @@ def threshold_tables(
 
 
 # -- drop anatomy -------------------------------------------------------------------------------------------------
-def test_seeds(run_seed: int, n: int) -> list[int]:
-    """The reset seeds of a run's ``n`` fixed test episodes: the rule of ``study.envs.test_seeds`` (the analysis
-    reads files only and does not import the environment)."""
-    return [int(s) for s in np.random.SeedSequence([run_seed, TEST_SEED_TAG]).generate_state(n)]
-
-
 def goal_offsets(run_seed: int, n: int) -> np.ndarray:
     """``(n, 3)`` positions (m) of a run's test goals relative to the gripper's initial position: FetchReach's
     reset draws the goal's offset uniformly in +-:data:`TARGET_RANGE_M` from a generator seeded with the reset
@@ -972,16 +864,17 @@ def tables(
     margin: float,
     instruments: Instruments | None = None,
 ) -> dict[str, pd.DataFrame]:
-    """Every table of :data:`TABLES` for the usable runs of ``data`` (a :class:`study.analysis.tables.StudyData`),
+    """Every table of :data:`TABLES` for the usable runs of ``data`` (a :class:`study.analysis.load.StudyData`),
     from the report's evaluations and per-run oscillation tables. ``seed(name)`` gives each table's random state
     (``analyze``'s :func:`study.analysis.stats.table_seed`); ``margin``: the equivalence margin of the short-term
     risk (the 2x2's when the design names no ``[primary]``; :func:`mechanism_design`). The primary family's table
-    (:func:`study.analysis.primary.primary_table`) draws from ``seed("primary")``. The instruments are read from the
-    run folders unless given."""
+    (:func:`study.analysis.primary.primary_table`) draws from ``seed("primary")``. The instruments are the loaded
+    ones (``data.instruments``) unless given."""
     design = data.design
     md = mechanism_design(design, margin)
-    keys = [(str(v), int(s)) for v, s in data.runs[["variant", "seed"]].itertuples(index=False)]
-    inst = instruments or read_instruments({k: design.run_dir(*k) for k in keys})
+    inst = instruments or data.instruments
+    if inst is None:
+        raise ValueError("the study data carries no instruments: load it with study.analysis.load.load_study")
     window = tuple(int(e) for e in design.window)
     conv = converged_runs(osc_per_run)
     train = data.train
@@ -990,7 +883,7 @@ def tables(
         train = train.merge(
             inst.train[["variant", "seed", "episode", *new]], on=["variant", "seed", "episode"], how="left"
         )
-    cols = sorted({c for c in (*PREDICTORS.values(), *DOSE_LATE.values()) if c in train.columns})
+    cols = sorted({c for c in (*PREDICTORS.values(), *(f.late for f in design.dose_families)) if c in train.columns})
     late = late_means(train, cols)
     level = float(getattr(getattr(design, "rules", None), "level", LEVEL))
     out = {
@@ -1013,7 +906,9 @@ def tables(
             margin,
             [(c.variant, c.baseline) for c in design.declared_comparisons if c.accounts],
         ),
-        "mechanism_doses": dose_tables(osc_per_run, late, inst.configs, reps, seed("mechanism_doses")),
+        "mechanism_doses": dose_tables(
+            osc_per_run, late, inst.configs, reps, seed("mechanism_doses"), design.dose_families
+        ),
     }
     keep = np.array([k in conv for k in zip(inst.goals["variant"], inst.goals["seed"], strict=True)], bool)
     goals = inst.goals[keep]
@@ -1026,263 +921,3 @@ def tables(
     out["mechanism_predictors"] = predictor_tables(pr, seed("mechanism_predictors"))
     out["mechanism_skipped"] = skipped_table(inst, list(data.variants))
     return {k: out[k] for k in TABLES}
-
-
-# -- the report section -------------------------------------------------------------------------------------------
-def _ci(value: float, lo: float, hi: float, digits: int = 3) -> str:
-    from study.analysis.markdown import fmt
-
-    if not math.isfinite(value):
-        return "n/a"
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        return fmt(value, digits)
-    return f"{fmt(value, digits)} [{fmt(lo, digits)}, {fmt(hi, digits)}]"
-
-
-COLLECTION_PREDICTOR = "behaviour entropy"
-"""The predictor that measures the collection a run reached (:data:`PREDICTORS`)."""
-
-
-def collection_levels(predictor_runs: pd.DataFrame, factorial: Any) -> str | None:
-    """The collection each cell of ``factorial`` (a :class:`study.design.Factorial`) reached, in words: per level
-    of its first factor, each cell's median over its runs of the late behaviour entropy (``predictor_runs``:
-    the ``mechanism_predictor_runs`` table) and how far apart the cells of that level are. None when no cell has a
-    run with the value."""
-    from study.analysis.markdown import fmt, listing
-
-    col = COLLECTION_PREDICTOR
-    have = predictor_runs if col in predictor_runs else pd.DataFrame(columns=["variant", col])
-    parts = []
-    for level in dict.fromkeys(a for a, _ in factorial.cells):
-        cells = [v for (a, _), v in factorial.cells.items() if a == level]
-        med = {v: float(have.loc[have["variant"] == v, col].dropna().median()) for v in cells}
-        shown = [f"`{v}` {fmt(m, 2)}" for v, m in med.items() if math.isfinite(m)]
-        if not shown:
-            continue
-        done = [m for m in med.values() if math.isfinite(m)]
-        apart = f" ({fmt(max(done) - min(done), 2)} apart)" if len(done) == len(cells) and len(done) > 1 else ""
-        parts.append(f"{level}: {listing(shown)} nats{apart}")
-    if not parts:
-        return None
-    return (
-        "The collection each cell reached (train.csv's `behaviour_entropy`, mean over the last "
-        f"{LATE_EPISODES} training episodes, median over the cell's runs): " + "; ".join(parts) + ". A "
-        f"{factorial.factor_a} effect is an effect of the levels as reached, not as named."
-    )
-
-
-def _waiting(variants: Sequence[str], present: set[str]) -> list[str]:
-    return [f"`{v}`" for v in variants if v not in present]
-
-
-def primary_context(table: pd.DataFrame, design: Any = None) -> dict[str, Any] | None:
-    """The words around the primary family's table (``table``: :func:`study.analysis.primary.primary_table`):
-    its name, metric, margin, correction and rule, the version before which it was fixed, the tests waiting for
-    runs, the planned runs per side of its first contrast and the smallest exact two-sided p-value they allow
-    (from ``design``'s seeds, when given). None when the design names no primary family (an empty table)."""
-    from study.analysis.markdown import listing, pvalue
-
-    if table is None or table.empty:
-        return None
-    first = table.iloc[0]
-    planned = None
-    if design is not None and getattr(design, "seeds", None):
-        n, m = len(design.seeds_of(first["variant"])), len(design.seeds_of(first["baseline"]))
-        planned = {"n": n, "m": m, "p_min": pvalue(inf.smallest_p(n, m, "two-sided"))}
-    waiting = table[table["verdict"] == prim.WAITING]
-    return {
-        "family": first["family"],
-        "metric": first["metric"],
-        "margin": f"{float(first['margin']):g}",
-        "correction": inf.CORRECTIONS.get(first["correction"], first["correction"]),
-        "level": f"{float(first['level']):g}",
-        "rule": prim.primary_rule(first["correction"], float(first["level"])),
-        "version": int(first["fixed_from_version"]),
-        "post_hoc": bool(table["post_hoc"].astype(bool).any()),
-        "n_tests": len(table),
-        "waiting": listing([f"{r['label']}" for _, r in waiting.iterrows()]),
-        "planned": planned,
-        "small_effects": prim.SMALL_EFFECTS,
-    }
-
-
-def report_context(
-    tables: Mapping[str, pd.DataFrame], variants: Sequence[str], figures: set[str], design: Any = None
-) -> dict[str, Any]:
-    """What the report's mechanism section shows: its tables as Markdown (None where nothing is computable yet),
-    the variants each part waits for, the rules, and the figures drawn (``figures``: their names). ``design``
-    gives the 2x2's cells (:func:`mechanism_design`; without it, or without a 2x2, the 2x2 parts are None) and the
-    primary family's planned runs."""
-    from study.analysis.markdown import fmt, listing, md_table, pvalue
-
-    present = set(variants)
-    eff, acc = tables["mechanism_effects"], tables["mechanism_accounts"]
-    md = mechanism_design(design, math.nan) if design is not None else None
-    cells = list(md.cells) if md is not None else []
-    tested = bool(len(eff)) and (eff["status"] == "tested").all()
-    effects = (
-        md_table(
-            ["effect", "value [95% CI]", "p (two-sided permutation; interaction: Freedman-Lane)"],
-            [[r["label"], _ci(r["value"], r["ci_low"], r["ci_high"]), pvalue(r["p_value"])] for _, r in eff.iterrows()],
-        )
-        if tested
-        else None
-    )
-    accounts = (
-        None
-        if acc.empty
-        else md_table(
-            ["account", "contrast", "predicted", "difference [95% CI]", "outcome", "verdict"],
-            [
-                [
-                    r["account"],
-                    r["contrast"],
-                    r["predicted"],
-                    _ci(r["difference"], r["ci_low"], r["ci_high"]),
-                    r["outcome"],
-                    f"**{r['verdict']}**",
-                ]
-                for _, r in acc.iterrows()
-            ],
-        )
-    )
-    arms = tables["mechanism_arms"]
-    arm_rows = []
-    for (v, b), g in arms.groupby(["variant", "baseline"], sort=False):
-        first = g.iloc[0]
-        by = {r["account"]: r for _, r in g.iterrows()}
-        arm_rows.append(
-            [f"`{v}` - `{b}`", f"{int(first['n_runs'])} / {int(first['n_runs_baseline'])}"]
-            + [_ci(first["difference"], first["ci_low"], first["ci_high"])]
-            + [
-                f"{by[a]['predicted']} ({by[a]['outcome']})"
-                if a in by and by[a]["predicted"] != "not declared"
-                else "-"
-                for a in ACCOUNTS
-            ]
-        )
-    arm_verdicts = {a: str(g["verdict"].iloc[0]) for a, g in arms.groupby("account", sort=False)}
-    doses = tables["mechanism_doses"]
-    dose_rows = [
-        [
-            r["family"],
-            f"`{r['variant']}`",
-            fmt(r["dose"], 3),
-            f"{r['late_diagnostic']} {fmt(r['late_value'], 3)}",
-            _ci(r["value"], r["ci_low"], r["ci_high"]),
-            str(int(r["n_runs"])),
-        ]
-        for _, r in doses.iterrows()
-    ]
-    dose_waiting = [
-        f"{fam}: {listing(w)}" for fam, vs in DOSE_FAMILIES.items() if (w := _waiting(vs, set(doses["variant"])))
-    ]
-    thr = tables["mechanism_thresholds"]
-    thr_table = None
-    if len(thr):
-        keys = list(dict.fromkeys(zip(thr["criterion"], thr["threshold_cm"], strict=True)))
-        header = ["variant", "runs"] + [f"{t:g} cm" if c == FINAL else f"{c} ({t:g} cm)" for c, t in keys]
-        rows = []
-        for v in variants:
-            d = thr[thr["variant"] == v]
-            if d.empty:
-                continue
-            vals = {(c, t): r for c, t, r in zip(d["criterion"], d["threshold_cm"], d["short_term_risk"], strict=True)}
-            rows.append([f"`{v}`", str(int(d["n_runs"].max()))] + [fmt(vals.get(k, math.nan), 3) for k in keys])
-        thr_table = md_table(header, rows)
-    drops = tables["mechanism_drops"]
-    drop_table = None
-    if len(drops):
-        rows = []
-        for v in variants:
-            d = drops[drops["variant"] == v]
-            if d.empty:
-                continue
-            rows.append(
-                [
-                    f"`{v}`",
-                    str(len(d)),
-                    str(int((d["kind"] == SHIFT).sum())),
-                    str(int((d["kind"] == FEW).sum())),
-                    fmt(float(d["frac_changed"].median()), 2),
-                    fmt(float(d["median_shift_cm"].median()), 2),
-                    fmt(float(d["shift_ratio"].median()), 2),
-                    fmt(float(d["lost_near_frac"].median()), 2),
-                    fmt(float(d["lost_spread_ratio"].median()), 2),
-                ]
-            )
-        drop_table = md_table(
-            [
-                "variant",
-                "drops",
-                SHIFT,
-                FEW,
-                "goals changing success (median share)",
-                "median distance shift (cm)",
-                "kept / lost rise (median)",
-                "lost goals that are near misses",
-                "lost goals' spread / all goals'",
-            ],
-            rows,
-        )
-    pred = tables["mechanism_predictors"]
-    pred_table = md_table(
-        ["predictor", "computed from", "scope", "n", "Spearman rho", "p", "p (Holm)", "runs without a value"],
-        [
-            [
-                r["predictor"],
-                f"`{r['column']}`",
-                r["scope"],
-                str(int(r["n"])),
-                fmt(r["rho"], 2),
-                pvalue(r["p_value"]),
-                pvalue(r["p_holm"]),
-                str(int(r["n_runs_skipped"])),
-            ]
-            for _, r in pred.iterrows()
-        ],
-    )
-    sk = tables["mechanism_skipped"]
-    skipped = None
-    if len(sk):
-        rows = []
-        for (analysis, needs), g in sk.groupby(["analysis", "needs"], sort=False):
-            used = int(g["n_used"].sum())
-            rows.append(
-                [
-                    analysis,
-                    f"`{needs}`",
-                    f"{int(g['n_skipped'].sum())} of {int(g['n_skipped'].sum()) + used}",
-                    "every variant"
-                    if set(g["variant"]) >= present and not used
-                    else listing([f"`{v}`" for v in g["variant"]]),
-                ]
-            )
-        skipped = md_table(["analysis", "needs", "runs skipped", "variants"], rows)
-    return {
-        "primary": primary_context(tables.get("primary", pd.DataFrame()), design),
-        "has_2x2": bool(cells),
-        "source_2x2": md.source if md is not None else "",
-        "cells": listing([f"`{v}`" for v in cells]),
-        "waiting_2x2": listing(_waiting(cells, present)),
-        "collection_2x2": collection_levels(tables["mechanism_predictor_runs"], md.factorial) if cells else None,
-        "effects": effects,
-        "accounts": accounts,
-        "account_rule": ACCOUNT_RULE,
-        "arms": md_table(["arm - baseline", "runs", "difference [95% CI]", *ACCOUNTS], arm_rows) if arm_rows else None,
-        "arm_verdicts": listing([f"{a} **{arm_verdicts[a]}**" for a in ACCOUNTS if a in arm_verdicts]),
-        "doses": md_table(
-            ["factor", "variant", "dose", "late diagnostic", "short-term risk [95% CI]", "runs"], dose_rows
-        )
-        if dose_rows
-        else None,
-        "dose_waiting": dose_waiting,
-        "thresholds": thr_table,
-        "thresholds_cm": listing([f"{t:g}" for t in THRESHOLDS_CM]),
-        "drops": drop_table,
-        "drop_rule": DROP_RULE,
-        "predictors": pred_table,
-        "skipped": skipped,
-        "goals_file": EVAL_GOALS_FILE,
-        "figures": figures,
-    }

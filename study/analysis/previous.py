@@ -14,59 +14,17 @@ while a run it rests on is not in yet; an item this study adds is not listed (it
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pandas as pd
 
 from study.analysis import comparisons as cmp
+from study.analysis.judge import COMPARED, WAITING
+from study.analysis.load import PREVIOUS_FILES as FILES
 from study.analysis.markdown import fmt, pvalue, signed_ci
 from study.analysis.tablespec import columns
-from study.design import Design
 
 COLUMNS = columns("previous_verdicts")
-FILES = ("comparisons", "screen", "claims")
-"""The previous report's tables compared (``report/data/<name>.csv``), one kind of item each."""
 KIND = {"comparisons": "hypothesis", "screen": "screen", "claims": "claim"}
-WAITING = "waiting for runs"
-COMPARED = "compared"
-
-
-def previous_file(d: Design, name: str) -> Path:
-    """``<results>/previous/<name>.csv``."""
-    return d.previous_dir / f"{name}.csv"
-
-
-def previous_tables(d: Design) -> dict[str, pd.DataFrame]:
-    """The previous study's tables of :data:`FILES` that are committed (name -> table; a missing file is left
-    out). A file that lacks the columns this module reads is an error naming it and the command that rewrites it."""
-    out = {}
-    for name in FILES:
-        path = previous_file(d, name)
-        if not path.is_file():
-            continue
-        df = pd.read_csv(path)
-        lacking = [c for c in _READ[name] if c not in df.columns]
-        if lacking:
-            raise ValueError(
-                f"{path} lacks the columns {lacking} of a report's data/{name}.csv: copy it again with "
-                f"git show {d.previous_report or '<previous_report>'}:report/data/{name}.csv > {path}"
-            )
-        out[name] = df
-    return out
-
-
-_READ = {
-    "comparisons": (
-        "hypothesis", "variant", "baseline", "segment", "metric", "primary", "status", "n_runs", "n_runs_baseline",
-        "difference", "ci_low", "ci_high", "p_two_sided", "p_adjusted", "correction", "verdict",
-    ),
-    "screen": (
-        "segment", "variant", "baseline", "n_runs", "n_runs_baseline", "difference", "ci_low", "ci_high",
-        "p_two_sided", "p_adjusted", "effect",
-    ),
-    "claims": ("claim", "text", "measured", "value", "ci_low", "ci_high", "verdict"),
-}  # fmt: skip
-"""The columns read from each table (every one a column of this study's table of the same name)."""
 
 
 def _headline(name: str, df: pd.DataFrame) -> pd.DataFrame:

@@ -29,6 +29,7 @@ import pandas as pd
 
 from study.analysis import comparisons as cmp
 from study.analysis import inference as inf
+from study.analysis.judge import DIFFERS, EQUIVALENT_WITHIN, NOT_SEPARATED, WAITING
 from study.analysis.oscillation import PRIMARY_SEGMENT
 from study.analysis.stats import RandomState, as_generator, sub_state
 from study.analysis.tablespec import columns
@@ -38,11 +39,8 @@ INTERACTION_PERMUTATIONS = 100_000
 """Random permutations of the interaction's test when its distinct assignments exceed
 :data:`study.analysis.inference.EXACT_LIMIT` (every one is enumerated otherwise)."""
 CONTRAST, INTERACTION = "contrast", "interaction"
-DIFFERS = "differs"
-EQUIVALENT = "equivalent within"
+EQUIVALENT = EQUIVALENT_WITHIN
 """The verdict of an equivalent test starts with this and ends with the margin: 'equivalent within ±0.05'."""
-NOT_SEPARATED = "not separated"
-WAITING = "waiting for runs"
 MIN_RUNS = 2
 """A test is computed when every cell it uses has at least this many runs with a value."""
 PRIMARY_RULE = (

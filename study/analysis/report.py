@@ -9,41 +9,43 @@ same tables written to ``data/``; every verdict comes from a rule in code. The p
 
 from __future__ import annotations
 
+import base64
 import math
+import mimetypes
 import re
-import shutil
 import time
 from dataclasses import dataclass
+from html import escape
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 import jinja2
 import numpy as np
 import pandas as pd
 
 from study import design as design_mod
+from study.analysis import abstract, datadict, figures, tablespec, views
 from study.analysis import appendix as ap
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import datadict, figures, tablespec, views
 from study.analysis import findings as fi
 from study.analysis import inference as inf
-from study.analysis import mechanism as mech
 from study.analysis import mechanism_figures as mech_fig
+from study.analysis import mechanism_section as mech_sec
 from study.analysis import oscillation as osc
 from study.analysis import sections as sec
 from study.analysis.analyze import SMOOTH, Results, analyze
+from study.analysis.load import StageData, StudyData, load_stage_outputs, load_study
 from study.analysis.markdown import (
     figure,
     fmt,
     listing,
-    md_table,
     number_word,
     pct,
     pvalue,
 )
 from study.analysis.stats import LAST_K, THRESHOLD
-from study.analysis.tables import StageData, StudyData, load_stage_outputs, load_study
 from study.design import BASE_VARIANT, Design
 
 TEMPLATES = Path(__file__).with_name("templates")
@@ -125,6 +127,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "last_k": LAST_K,
         "toc_marker": TOC_MARKER,
         "findings": [],
+        "abstract": "",
     }
     if not res.variants:
         return ctx | {
@@ -137,10 +140,16 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
             "impl": None,
             "previous": None,
         }
+    a = abstract.abstract_context(t, design)
     ctx |= {
-        "headline": md_table(sec.HEADLINE_HEADER, sec.headline_rows(res)),
+        "abstract": environment().get_template("abstract.md.j2").render(a=a).strip() if a is not None else "",
+        "screen_short": views.table(abstract.screen_rows(t), "screen_short"),
+        "primary_short": views.table(t["primary"], "primary_short") if len(t.get("primary", [])) else "",
+        "headline": views.render_rows(sec.HEADLINE_HEADER, sec.headline_rows(res)),
         "summary": sec.summary_lines(res),
-        "findings": fi.findings(t, len(design.seeds), res.margin),
+        "findings": fi.findings(
+            t, len(design.seeds), res.margin, design.implementation.variant if design.implementation else ""
+        ),
         "claim_lists": sec.claim_lists(t["claims"]),
         "final_table": sec.final_table(res, "last5"),
         "last_table": sec.final_table(res, "last"),
@@ -166,7 +175,7 @@ def context(design: Design, data: StudyData, stage: StageData, res: Results, rep
         "reach": ap.reachability_context(res, stage),
         "provenance": ap.provenance_context(design, data, res, reps),
         "has_fresh_stage": not t["fresh_goals"].empty,
-        "mechanism": mech.report_context(t, data.variants, mech_fig.figure_names(t), design),
+        "mechanism": mech_sec.report_context(t, data.variants, mech_fig.figure_names(t), design),
         "previous": sec.previous_context(res, design),
     }
     return ctx
@@ -223,13 +232,128 @@ def table_of_contents(text: str) -> str:
     return "**Contents**\n\n" + "\n".join(lines) if lines else ""
 
 
+# -- pages: REPORT.md and its appendix ---------------------------------------------------------------------
+MAIN_PAGE = "REPORT.md"
+APPENDIX_PAGE = "REPORT-appendix.md"
+APPENDIX_MARKER = "<!-- appendix -->"
+"""The line of the template before the sections that go to :data:`APPENDIX_PAGE` (everything after it)."""
+APPENDIX_TITLE = "Appendix: per-seed curves and per-run tables"
+"""The appendix's entry in the main page's contents (its link names the file: ``(REPORT-appendix.md)``)."""
+LINK = re.compile(r"(\]\(|href=\")#([^)\"\s]+)([)\"])")
+"""A link to an anchor of the same page: Markdown ``](#anchor)`` or HTML ``href="#anchor"``."""
+
+
+@dataclass(frozen=True)
+class Pages:
+    """The text of REPORT.md and, when the rendered report has :data:`APPENDIX_MARKER`, of REPORT-appendix.md."""
+
+    main: str
+    appendix: str | None = None
+
+
+def split_pages(text: str) -> Pages:
+    """The rendered report ``text`` as its pages: all of it on one page without :data:`APPENDIX_MARKER` (a line
+    of its own); with it, what comes before on the main page, its contents' entries for the sections after it
+    replaced by one entry for the appendix (:func:`appendix_entry`; at the end of the page when it has no
+    contents), and what comes after on the appendix page, under its own title, a link back and its own
+    contents. A link to an anchor that ends up on the other page names that page (``REPORT-appendix.md#anchor``,
+    ``REPORT.md#anchor``), with the anchor the heading has there (a code host numbers repeated headings per
+    file)."""
+    lines = text.split("\n")
+    cut = next((i for i, line in enumerate(lines) if line.strip() == APPENDIX_MARKER), None)
+    if cut is None:
+        return Pages(text)
+    head = "\n".join(lines[:cut]).strip("\n") + "\n"
+    body = "\n".join(line for line in lines[cut + 1 :] if line.strip() != APPENDIX_MARKER).strip("\n") + "\n"
+    old_toc = table_of_contents(text)
+    title = next((t for level, t, _ in headings(head) if level == 1), "Report")
+    top = f"# {title}: appendix\n\n"
+    partial = " The report is PARTIAL: its first line lists the runs missing." if text.startswith(PARTIAL_MARK) else ""
+    intro = (
+        f"The appendix of the report, [{MAIN_PAGE}]({MAIN_PAGE}) (the findings, the summary and every verdict are "
+        f"there): the per-seed curves and the long per-run tables.{partial}\n\n"
+    )
+    # where every anchor of the whole text is now: (page, anchor on that page)
+    whole = [a for _, _, a in headings(text)]
+    on_main = [(MAIN_PAGE, a) for _, _, a in headings(head)]
+    on_appendix = [(APPENDIX_PAGE, a) for _, _, a in headings(top + body)[1:]]
+    if len(whole) != len(on_main) + len(on_appendix):  # a heading inside the marker's line: cannot happen
+        raise ValueError("the report's headings differ once split at the appendix marker")
+    where = dict(zip(whole, on_main + on_appendix, strict=True))
+    if old_toc and old_toc in head:
+        head = head.replace(old_toc, table_of_contents(head) + "\n" + appendix_entry(body), 1)
+    else:  # a report without contents: the link at the end of the main page
+        head += "\n" + appendix_entry(body).removeprefix("- ") + "\n"
+    main = relink(head, MAIN_PAGE, where)
+    body = relink(body, APPENDIX_PAGE, where)
+    toc = page_contents(top + body)
+    appendix = top + intro + (toc + "\n\n" if toc else "") + body
+    return Pages(main, appendix)
+
+
+def page_contents(text: str) -> str:
+    """The contents of a page as :func:`table_of_contents` writes them, except that subsections (``###``) before
+    the page's first section (``##``), as at the top of the appendix page, get a line each instead of being
+    left out."""
+    lines: list[str] = []
+    sections = False
+    for level, title, anchor in headings(text):
+        link = f"[{title}](#{anchor})"
+        if level == 2:
+            lines.append(f"- **{link}**")
+            sections = True
+        elif level == 3 and not sections:
+            lines.append(f"- {link}")
+        elif level == 3:
+            lines[-1] += (": " if lines[-1].endswith("**") else " · ") + link
+    return "**Contents**\n\n" + "\n".join(lines) if lines else ""
+
+
+def appendix_entry(body: str) -> str:
+    """The main page's contents entry for the appendix: a link to the page, then its sections (its ``##``
+    headings, or its ``###`` ones when it has none), linked by their anchors in the whole report (which
+    :func:`relink` turns into the appendix page's)."""
+    found = headings(body)
+    top = min((level for level, _, _ in found if level >= 2), default=2)
+    sections = " · ".join(f"[{t}](#{a})" for level, t, a in found if level == top)
+    entry = f"- **[{APPENDIX_TITLE} ({APPENDIX_PAGE})]({APPENDIX_PAGE})**"
+    return entry + (f": {sections}" if sections else "")
+
+
+def relink(text: str, page: str, where: dict[str, tuple[str, str]]) -> str:
+    """``text`` (a part of page ``page``) with every link to an anchor of the whole report pointing where that
+    heading is now: ``#anchor`` on its own page, ``<other page>#anchor`` on the other; other links unchanged."""
+
+    def target(m: re.Match[str]) -> str:
+        if m.group(2) not in where:
+            return m.group(0)
+        to, anchor = where[m.group(2)]
+        return f"{m.group(1)}{'' if to == page else to}#{anchor}{m.group(3)}"
+
+    return LINK.sub(target, text)
+
+
+def write_pages(out: Path, text: str) -> Path:
+    """Write the pages of the rendered report ``text`` (:func:`split_pages`) to ``out`` (atomically), removing an
+    appendix page of an earlier build when this one has none. Returns the path of REPORT.md."""
+    pages = split_pages(text)
+    appendix = out / APPENDIX_PAGE
+    for path, content in ((out / MAIN_PAGE, pages.main), (appendix, pages.appendix)):
+        if content is None:
+            path.unlink(missing_ok=True)
+            continue
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(content)
+        tmp.replace(path)
+    return out / MAIN_PAGE
+
+
 # -- figures and files -------------------------------------------------------------------------------------
 def copy_rollouts(stage: StageData, figdir: Path) -> None:
-    """The rollout GIFs of the stage, next to the report's figures."""
-    for _, r in stage.rollouts.iterrows():
-        if r["gif"] and (stage.rollouts_dir / r["gif"]).exists():
-            figdir.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(stage.rollouts_dir / r["gif"], figdir / r["gif"])
+    """The rollout GIFs of the stage (as loaded), next to the report's figures."""
+    for name, content in stage.gifs.items():
+        figdir.mkdir(parents=True, exist_ok=True)
+        (figdir / name).write_bytes(content)
 
 
 CSV_FLOAT_FORMAT = "%.6g"
@@ -257,7 +381,9 @@ def write_csvs(res: Results, data: StudyData, datadir: Path) -> list[str]:
         datadict.check_documented(fname, tables[name])
         (datadir / fname).write_text(csv_text(tables[name]))
         written.append(fname)
-    datadict.write_readme(datadir / "README.md", written)
+    datadict.write_readme(
+        datadir / "README.md", written, {f: list(tables[f.removesuffix(".csv")].columns) for f in written}
+    )
     return written
 
 
@@ -265,9 +391,10 @@ def write_report(design: Design, allow_partial: bool = False, reps: int | None =
     """Write ``design.report_dir``: REPORT.md, figures/ and data/ from the design's run folders and stage
     outputs (files only: nothing here plays a policy or steps the simulator).
 
-    Raises :class:`study.analysis.tables.StudyIncomplete` when runs are missing or rejected, unless
+    Raises :class:`study.analysis.load.StudyIncomplete` when runs are missing or rejected, unless
     ``allow_partial`` (then REPORT.md's first line says PARTIAL and lists them). ``reps`` defaults to
-    ``design.bootstrap_reps``. Returns the path of REPORT.md.
+    ``design.bootstrap_reps``. When the template has :data:`APPENDIX_MARKER`, what follows it goes to
+    REPORT-appendix.md (:func:`write_pages`). Returns the path of REPORT.md.
     """
     reps = int(reps or design.bootstrap_reps)
     data = load_study(design, allow_partial)
@@ -281,12 +408,7 @@ def write_report(design: Design, allow_partial: bool = False, reps: int | None =
     figures.make_figures(res, data, stage, figdir)
     copy_rollouts(stage, figdir)
     write_csvs(res, data, out / "data")
-    report = out / "REPORT.md"
-    tmp = report.with_name(".REPORT.md.tmp")
-    text = render(design, data, stage, res, reps)
-    tmp.write_text(text)
-    tmp.replace(report)
-    return report
+    return write_pages(out, render(design, data, stage, res, reps))
 
 
 def publishes_readme(design: Design) -> bool:
@@ -308,12 +430,12 @@ def publish_readme(design: Design, readme: Path | None = None) -> bool:
 HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
 FINDINGS_START, FINDINGS_END = "<!-- findings:start -->", "<!-- findings:end -->"
 FIGURE_START, FIGURE_END = "<!-- figure:start -->", "<!-- figure:end -->"
-README_FIGURE = "curves"
-"""The report figure the README shows (``report/figures/curves.png``), once the report has drawn it."""
+README_FIGURE = "answer"
+"""The report figure the README shows (``report/figures/answer.png``), once the report has drawn it."""
 README_FIGURE_ALT = (
-    "Small multiples of the success rate over training, one panel per factor the study varies: core in black in "
-    "every panel, the variants of that factor in colour, IQM over the seeds with shaded 95% intervals, zoomed to "
-    "where the curves oscillate"
+    "Left: the four cells of the collection x objective 2x2, each run's short-term risk over the common window as a "
+    "dot and the cell's mean as a bar; right: every variant's mean short-term risk with its 95% interval, coloured "
+    "and marked by its verdict against core, core's level dashed"
 )
 PARTIAL_MARK = "**PARTIAL REPORT: "
 
@@ -351,6 +473,48 @@ def report_findings(report_text: str, report_link: str = "report/REPORT.md") -> 
     return [line.replace("](#", f"]({report_link}#") for line in body.splitlines() if line.startswith("- ")]
 
 
+ABSTRACT_HEADING = "## Abstract"
+
+
+def report_abstract(report_text: str, report_link: str = "report/REPORT.md") -> list[str]:
+    """The bullets of the report's Abstract (with their continuation lines), links into the report made relative to
+    the README; empty when the report has no abstract (no converged core run yet)."""
+    if ABSTRACT_HEADING not in report_text:
+        return []
+    body = report_text.split(ABSTRACT_HEADING, 1)[1].split("\n## ", 1)[0]
+    out = []
+    for line in body.splitlines():
+        if line.startswith("- ") or (out and line.startswith("  ") and line.strip()):
+            out.append(line.replace("](#", f"]({report_link}#"))
+        elif out and not line.strip():
+            break
+    return out
+
+
+def _tables(text: str) -> list[list[str]]:
+    """The Markdown tables of ``text``, each as its lines."""
+    tables: list[list[str]] = []
+    current: list[str] = []
+    for line in text.splitlines():
+        if line.startswith("|"):
+            current.append(line.rstrip())
+        elif current:
+            tables.append(current)
+            current = []
+    return tables + ([current] if current else [])
+
+
+def headline_table(report_text: str) -> list[str]:
+    """The README's headline table: the last table of the report's Abstract (every change against core) when it
+    has one, else the first table of its Summary."""
+    if ABSTRACT_HEADING in report_text:
+        found = _tables(report_text.split(ABSTRACT_HEADING, 1)[1].split("\n## ", 1)[0])
+        if found:
+            return found[-1]
+    found = _tables(report_text.split("## Summary", 1)[-1])
+    return found[0] if found else []
+
+
 def _region(text: str, start: str, end: str, lines: list[str]) -> str:
     """``text`` with the lines between the markers ``start`` and ``end`` replaced (unchanged without them)."""
     if start not in text or end not in text:
@@ -361,24 +525,19 @@ def _region(text: str, start: str, end: str, lines: list[str]) -> str:
 
 
 def refresh_headline(readme: Path, report_text: str, figure_lines: list[str] | None = None) -> bool:
-    """Replace the table between README's headline markers with the report summary's first table, the bullets
-    between its findings markers with the report's findings (after the PARTIAL note of :func:`partial_note`, when
-    the report is partial) and, given ``figure_lines``, the lines between its figure markers (atomically).
+    """Replace the table between README's headline markers with the report's headline table
+    (:func:`headline_table`), the bullets between its findings markers with the report's abstract, or its findings
+    while it has none (after the PARTIAL note of :func:`partial_note`, when the report is partial) and, given
+    ``figure_lines``, the lines between its figure markers (atomically).
 
     Returns whether the README changed; a region without its markers is left alone.
     """
     if not readme.exists():
         return False
     old = readme.read_text()
-    summary = report_text.split("## Summary", 1)[-1]
-    table: list[str] = []
-    for line in summary.splitlines():
-        if line.startswith("|"):
-            table.append(line.rstrip())
-        elif table:
-            break
-    new = _region(old, HEADLINE_START, HEADLINE_END, table)
-    new = _region(new, FINDINGS_START, FINDINGS_END, partial_note(report_text) + report_findings(report_text))
+    new = _region(old, HEADLINE_START, HEADLINE_END, headline_table(report_text))
+    bullets = report_abstract(report_text) or report_findings(report_text)
+    new = _region(new, FINDINGS_START, FINDINGS_END, partial_note(report_text) + bullets)
     if figure_lines is not None:
         new = _region(new, FIGURE_START, FIGURE_END, figure_lines)
     if new == old:
@@ -398,19 +557,116 @@ def timed_write(design: Design, **kwargs: Any) -> BuildInfo:
 
 NOTEBOOK_ONLY = "notebook-only"
 """The tag of the report notebook's cells that only the notebook shows (its own heading, what it built)."""
+APPENDIX_CELL = "appendix"
+"""The tag of the report notebook's cell that shows REPORT-appendix.md: REPORT-appendix.html is made of that cell,
+REPORT.html of the others."""
+IMAGE = re.compile(r"!\[((?:[^\[\]]|\[[^\[\]]*\])*)\]\(([^()\s]+)\)")
+"""A Markdown image ``![alt](path)`` (its alt text may hold one level of brackets)."""
 
 
-def write_html(notebook: Path, html: Path, title: str | None = None) -> Path:
+def html_name(page: str) -> str:
+    """The HTML file of a report page: ``REPORT.html`` for ``REPORT.md``."""
+    return page.removesuffix(".md") + ".html"
+
+
+def is_local(ref: str) -> bool:
+    """Whether a link or image source is a path relative to the page (no scheme, no host, no bare anchor)."""
+    return bool(ref) and not re.match(r"^(?:[a-z][a-z0-9+.-]*:|//|#|/)", ref, re.IGNORECASE)
+
+
+def data_uri(path: Path) -> str:
+    """The file ``path`` as a ``data:`` URI (its type from its suffix), to embed it in a page."""
+    mime = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+    return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode()}"
+
+
+def media_html(line: str, folder: Path) -> str | None:
+    """A Markdown line of nothing but images of files under ``folder`` (a figure, or the rollout GIFs side by
+    side) as HTML with the images embedded, each remembering its file in ``data-file``; None for any other line.
+    A lone PNG is a figure (``class="figure"``: the column's width)."""
+    s = line.strip()
+    found = [(m.group(1), m.group(2)) for m in IMAGE.finditer(s)]
+    if (
+        not found
+        or IMAGE.sub("", s).strip()
+        or not all(is_local(r) and (folder / unquote(r)).is_file() for _, r in found)
+    ):
+        return None
+    figure_class = ' class="figure"' if len(found) == 1 and found[0][1].lower().endswith(".png") else ""
+    images = [
+        f'<img src="{data_uri(folder / unquote(ref))}" alt="{escape(alt)}" data-file="{escape(ref)}"{figure_class}>'
+        for alt, ref in found
+    ]
+    return images[0] if len(images) == 1 else "<p>" + " ".join(images) + "</p>"
+
+
+def page_outputs(page: Path) -> list[dict[str, str]]:
+    """What the report notebook displays for one page (REPORT.md or REPORT-appendix.md): its Markdown in chunks,
+    each line of images between them as HTML with the images embedded (:func:`media_html`), so that the notebook
+    and the HTML made from it show every figure and GIF without the files beside them. Each item is a display
+    bundle (``IPython.display.display(item, raw=True)``)."""
+    out: list[dict[str, str]] = []
+    chunk: list[str] = []
+    for line in page.read_text().splitlines():
+        media = media_html(line, page.parent)
+        if media is None:
+            chunk.append(line)
+            continue
+        if chunk:
+            out.append({"text/markdown": "\n".join(chunk)})
+            chunk = []
+        out.append({"text/html": media})
+    if chunk:
+        out.append({"text/markdown": "\n".join(chunk)})
+    return out
+
+
+def embed_media(soup: Any, folder: Path) -> None:
+    """Embed in the page every image it shows from a file under ``folder`` (a ``data:`` URI), and point every
+    link to such a file at the image on the page (``#media-...``), so that a copy of the page alone shows them
+    all. A link to a file the page does not show (a figure's PDF) stays as it is."""
+    shown: dict[str, Any] = {}
+    for img in soup.find_all("img", src=True):
+        src = str(img["src"])
+        if is_local(src) and (folder / unquote(src)).is_file():
+            img["data-file"] = src
+            img["src"] = data_uri(folder / unquote(src))
+        if img.get("data-file"):
+            shown.setdefault(str(img["data-file"]), img)
+    for link in soup.find_all("a", href=True):
+        img = shown.get(str(link["href"]))
+        if img is None:
+            continue
+        if not img.get("id"):
+            img["id"] = "media-" + re.sub(r"[^\w-]+", "-", str(img["data-file"])).strip("-")
+        link["href"] = f"#{img['id']}"
+
+
+def relink_html(soup: Any) -> None:
+    """Point the page's links to the other report page at its HTML: ``REPORT-appendix.md#x`` becomes
+    ``REPORT-appendix.html#x`` and ``REPORT.md#x`` ``REPORT.html#x``."""
+    for link in soup.find_all("a", href=True):
+        path, sep, anchor = str(link["href"]).partition("#")
+        if path in (MAIN_PAGE, APPENDIX_PAGE):
+            link["href"] = html_name(path) + sep + anchor
+
+
+def write_html(notebook: Path, html: Path, title: str | None = None, appendix: bool = False) -> Path:
     """An HTML rendering of an executed notebook that works offline: the code cells and the cells tagged
-    :data:`NOTEBOOK_ONLY` hidden, no script loaded from the network, the page titled ``title`` (default: the
-    first level-1 heading), and every heading's anchor the one a code host gives it in REPORT.md, so that the
-    table of contents links work in both."""
+    :data:`NOTEBOOK_ONLY` hidden, no script loaded from the network, every image embedded and the links to its
+    files pointed at the images (:func:`embed_media`, files under the folder of ``html``), the page titled
+    ``title`` (default: the first level-1 heading), every heading's anchor the one a code host gives it in the
+    page's Markdown, so that the table of contents links work in both, and links to the other report page
+    pointed at its HTML. ``appendix``: the page of the cell tagged :data:`APPENDIX_CELL` (REPORT-appendix.html),
+    else of all the other cells (REPORT.html). The reading measure is the template's CSS
+    (``templates/report.html.j2``)."""
     import nbformat
     from bs4 import BeautifulSoup
     from nbconvert import HTMLExporter
     from traitlets.config import Config
 
     nb = nbformat.read(str(notebook), as_version=4)
+    nb.cells = [c for c in nb.cells if (APPENDIX_CELL in c.get("metadata", {}).get("tags", [])) == appendix]
     config = Config()
     config.TagRemovePreprocessor.enabled = True
     config.TagRemovePreprocessor.remove_cell_tags = {NOTEBOOK_ONLY}
@@ -427,6 +683,8 @@ def write_html(notebook: Path, html: Path, title: str | None = None) -> Path:
         for link in h.select("a.anchor-link"):
             link.decompose()
         h["id"] = heading_slug(h.get_text().strip(), seen)
+    embed_media(soup, html.parent)
+    relink_html(soup)
     first = soup.find("h1")
     name = title or (first.get_text().strip() if first is not None else html.stem)
     if soup.title is not None:
@@ -437,10 +695,24 @@ def write_html(notebook: Path, html: Path, title: str | None = None) -> Path:
     return html
 
 
+def write_html_pages(notebook: Path, folder: Path) -> Path:
+    """REPORT.html from the executed report ``notebook`` and, when ``folder`` has REPORT-appendix.md,
+    REPORT-appendix.html from its appendix cell (an appendix page of an earlier build is removed when there is
+    none now). Returns the path of REPORT.html."""
+    html = write_html(notebook, folder / html_name(MAIN_PAGE))
+    appendix = folder / html_name(APPENDIX_PAGE)
+    if (folder / APPENDIX_PAGE).exists():
+        write_html(notebook, appendix, appendix=True)
+    else:
+        appendix.unlink(missing_ok=True)
+    return html
+
+
 def render_notebook(design: Design, allow_partial: bool = False, reps: int | None = None) -> tuple[Path, Path]:
     """Execute ``notebooks/report.py`` for ``design`` (which writes the report) to ``<report_dir>/report.ipynb``,
-    then write ``<report_dir>/REPORT.html`` with the code hidden, and, for the repository's own report, the
-    README's summary and findings (:func:`publish_readme`).
+    then write ``<report_dir>/REPORT.html`` (and REPORT-appendix.html when the report has an appendix page) with
+    the code hidden (:func:`write_html_pages`), and, for the repository's own report, the README's summary and
+    findings (:func:`publish_readme`).
 
     Checks the runs first, so that a missing run stops here with the list (unless ``allow_partial``).
     """
@@ -456,7 +728,7 @@ def render_notebook(design: Design, allow_partial: bool = False, reps: int | Non
         "reps": reps,
     }
     execute_notebook("report", out, params)
-    html = write_html(out, design.report_dir / "REPORT.html")
+    html = write_html_pages(out, design.report_dir)
     if publishes_readme(design):
         publish_readme(design)
     return out, html

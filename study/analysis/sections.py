@@ -15,23 +15,18 @@ import pandas as pd
 from study import design as design_mod
 from study.analysis import claims as cl
 from study.analysis import comparisons as cmp
-from study.analysis import figures, views
+from study.analysis import figures, judge, metrics, views
 from study.analysis import inference as inf
 from study.analysis import previous as prev
 from study.analysis.analyze import Results
-from study.analysis.implementation import DIFFERENCES_DOC, known_differences
-from study.analysis.markdown import ci, fmt, listing, md_table, number_word, pct, pvalue, signed, signed_ci
+from study.analysis.load import DIFFERENCES_DOC, StudyData
+from study.analysis.markdown import ci, fmt, listing, number_word, pct, pvalue, signed, signed_ci
 from study.analysis.stats import THRESHOLD
-from study.analysis.tables import StudyData
 from study.analysis.views import SEGMENT_LABELS
 from study.design import BASE_VARIANT
 
-METRIC_LABELS = {
-    "short_term_risk": "short-term risk",
-    "drop_rate": "drop rate",
-    "long_term_risk": "long-term risk",
-    "std": "standard deviation",
-}
+METRIC_LABELS = metrics.LABELS
+"""The report's label of each tested metric (:mod:`study.analysis.metrics`)."""
 
 
 def rows_where(df: pd.DataFrame, **eq: Any) -> pd.DataFrame:
@@ -71,7 +66,7 @@ HEADLINE_HEADER = [
     f"episodes to {THRESHOLD:g}, IQM [95% CI]",
     "short-term risk, common window, mean [95% CI], runs",
     "drop rate, common window",
-    "vs core: p (two-sided; BH over the screen)",
+    "vs core: p BH-adjusted over the screen (raw p), two-sided",
 ]
 
 
@@ -84,7 +79,11 @@ def headline_rows(res: Results) -> list[list[str]]:
         f = one_row(fp, variant=v, metric="last5", aggregate="iqm")
         e = one_row(se, variant=v, metric="episodes_to_threshold")
         s = one_row(sc, variant=v, segment="window")
-        vs = "(baseline)" if v == BASE_VARIANT else (pvalue(s["p_two_sided"]) if s is not None else "n/a")
+        vs = (
+            "(baseline)"
+            if v == BASE_VARIANT
+            else (f"{pvalue(s['p_adjusted'])} ({pvalue(s['p_two_sided'])})" if s is not None else "n/a")
+        )
         if s is not None and s["effect"] in (cmp.LOWER, cmp.HIGHER):
             vs += f" ({s['effect']}, survives)"
         elif s is not None and s["effect"] == cmp.NOT_AFTER_CORRECTION:
@@ -133,9 +132,9 @@ def summary_lines(res: Results) -> dict[str, list[str]]:
             f"`{r['variant']}` ({fmt(r['variant_mean'], 2)} against core's {base_v}, p = {pvalue(r['p_two_sided'])}, "
             f"adjusted {pvalue(r['p_adjusted'])})"
         )
-        if r["effect"] == cmp.LOWER:
-            out["removes" if r["variant_mean"] < res.margin else "reduces"].append(what)
-        elif r["effect"] == cmp.HIGHER:
+        if r["verdict"] in (judge.REMOVES, judge.REDUCES):
+            out["removes" if r["verdict"] == judge.REMOVES else "reduces"].append(what)
+        elif r["verdict"] == judge.WORSENS:
             out["worsens"].append(what)
         elif r["effect"] == cmp.NOT_AFTER_CORRECTION:
             out["uncorrected"].append(
@@ -282,7 +281,7 @@ def final_table(res: Results, measure: str) -> str:
     for v in res.variants:
         d = rows_where(fp, variant=v, metric=measure).set_index("aggregate")
         rows.append([v] + [ci(d.loc[a, "value"], d.loc[a, "ci_low"], d.loc[a, "ci_high"]) for a in figures.FINAL_NAMES])
-    return md_table(["variant", *figures.FINAL_NAMES.values()], rows)
+    return views.render_rows(["variant", *figures.FINAL_NAMES.values()], rows)
 
 
 def efficiency_table(res: Results) -> str:
@@ -294,7 +293,7 @@ def efficiency_table(res: Results) -> str:
         rows.append(
             [v, ett_text(e), f"{int(e['n_reached'])}/{int(e['n_runs'])}", ci(a["value"], a["ci_low"], a["ci_high"])]
         )
-    return md_table(
+    return views.render_rows(
         ["variant", f"episodes to {THRESHOLD:g}, IQM [95% CI]", "runs reaching it", "normalized AUC, IQM [95% CI]"],
         rows,
     )
@@ -341,7 +340,7 @@ def oscillation_table(res: Results) -> str:
                 agg_ci(agg, v, "window_all", "short_term_risk", runs=True),
             ]
         )
-    return md_table(
+    return views.render_rows(
         [
             "variant",
             "runs converged by the window",
@@ -383,7 +382,7 @@ def screen_table(res: Results) -> str:
                 else "n/a",
             ]
         )
-    return md_table(
+    return views.render_rows(
         [
             "variant",
             "runs",
@@ -454,7 +453,7 @@ def comparisons_table(res: Results) -> str:
                 sens,
             ]
         )
-    return md_table(
+    return views.render_rows(
         [
             "H",
             "comparison",
@@ -509,7 +508,7 @@ def family_table(res: Results) -> str:
                 listing([f"`{v}`" for v in w.loc[w["survives"].astype(bool), "variant"]]) or "none",
             ]
         )
-    return md_table(["family", "tests", "correction", "smallest attainable p", "survive"], rows)
+    return views.render_rows(["family", "tests", "correction", "smallest attainable p", "survive"], rows)
 
 
 def robustness_table(res: Results) -> str:
@@ -527,7 +526,7 @@ def robustness_table(res: Results) -> str:
                     else "n/a"
                 )
             rows.append(row)
-    return md_table(["H", "comparison", "segment", *[METRIC_LABELS[m] for m in cmp.METRICS]], rows)
+    return views.render_rows(["H", "comparison", "segment", *[METRIC_LABELS[m] for m in cmp.METRICS]], rows)
 
 
 def weak_checks(res: Results) -> list[str]:
@@ -570,7 +569,7 @@ def late_table(res: Results) -> str:
     rows = []
     for v, d in g:
         rows.append([v, str(len(d))] + [f"{d[c].mean():.4g}" if d[c].notna().any() else "n/a" for c in cols])
-    return md_table(["variant", "runs", *[cmp.DIAGNOSTIC_NAMES.get(c, c) for c in cols]], rows)
+    return views.render_rows(["variant", "runs", *[cmp.DIAGNOSTIC_NAMES.get(c, c) for c in cols]], rows)
 
 
 def entropy_sentence(res: Results) -> str:
@@ -611,7 +610,9 @@ def factorial_context(res: Results) -> list[dict[str, str]]:
             rows.append(
                 [r["label"], signed_ci(r["value"], r["ci_low"], r["ci_high"]) + (f" ({note})" if note else ""), every]
             )
-        table = md_table(["effect", "value [95% CI], runs converged by the window", "over every run's window"], rows)
+        table = views.render_rows(
+            ["effect", "value [95% CI], runs converged by the window", "over every run's window"], rows
+        )
         out.append(
             {
                 "name": name,
@@ -649,7 +650,7 @@ def margin_context(res: Results) -> dict[str, Any] | None:
                 str(int(np.isfinite(g["short_term_risk"]).sum())),
             ]
         )
-    per_variant = md_table(
+    per_variant = views.render_rows(
         [
             "variant",
             "runs",
@@ -755,7 +756,7 @@ def implementation_context(res: Results) -> dict[str, str] | None:
     if t is None or t.empty:
         return None
     table = views.table(t, "implementations")
-    diffs = known_differences()
+    diffs = res.differences
     doc = views.render(diffs, [views.Col(h, h) for h in diffs.columns]) if len(diffs.columns) else ""
     return {"table": table, "differences": doc, "doc": design_mod.rel_path(DIFFERENCES_DOC)}
 

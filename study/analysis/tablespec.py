@@ -10,6 +10,7 @@ A new output table is one entry here (and the code that computes it in ``analyze
 from __future__ import annotations
 
 from study import schema
+from study.analysis import metrics
 
 _V = ("-", "variant name (a file in `ablations/`)")
 _S = ("-", "run seed")
@@ -160,13 +161,7 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
             "end_episode": ("episodes", "last episode of the segment; empty when the segment is empty"),
             "converged_at": ("episodes", "episode of the run's first evaluation with success >= 0.9; empty if never"),
             "n_points": ("evaluations", "evaluations in the segment (metrics need >= 3; else empty)"),
-            "short_term_risk": (
-                "fraction",
-                "CVaR of the drops -diff(x): mean of the worst 20% (at least one); positive = a fall",
-            ),
-            "drop_rate": ("per interval", "falls of >= 10 points between consecutive evaluations / (n_points - 1)"),
-            "long_term_risk": ("fraction", "CVaR of the drawdown (running peak - value): mean of its largest 20%"),
-            "std": ("fraction", "standard deviation of the success rates (ddof = 1)"),
+            **{name: metrics.column_doc(name) for name in metrics.TESTED},
             "min": ("fraction", "lowest success rate"),
             "max": ("fraction", "highest success rate"),
             "n_drops": ("count", "falls of >= 10 points between consecutive evaluations"),
@@ -241,6 +236,12 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                 "`lower` / `higher` (survives), `p < 0.05, not after correction`, `no significant difference` or "
                 "`not measured`",
             ),
+            "verdict": (
+                "-",
+                "`removes` (lower and the variant's mean risk below the equivalence margin), `reduces` (lower, mean "
+                "at or above it), `worsens` (higher), else the effect",
+            ),
+            "rule": ("-", "the rule that gave the verdict, with the family's correction and the margin"),
         },
     ),
     "comparisons": (
@@ -286,6 +287,7 @@ OUTPUT_TABLES: dict[str, tuple[str, dict[str, tuple[str, str]]]] = {
                 "REPORT.md)",
             ),
             "reason": ("-", "what the verdict rests on"),
+            "rule": ("-", "the rule that gave the verdict, with the family's correction"),
         },
     ),
     "manipulation_checks": (

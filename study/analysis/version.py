@@ -21,57 +21,9 @@ Reads files only; a check whose file is missing is reported as not measured.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pandas as pd
 
-from study.analysis.tablespec import columns
-from study.design import Design
-
-COLUMNS = columns("version_check")
-CHECKS: dict[str, tuple[str, str]] = {
-    "previous_code": (
-        "the previous version's code, retrained here, against its committed runs",
-        "python -m study.prefix --episodes 100 --keep <kept> --out <this file>   # in a worktree at previous_report",
-    ),
-    "pin_off": (
-        "this code, pin off, against the previous code's prefix retrained here",
-        "STUDY_PIN_NUMERICS=0 python -m study.prefix --results <kept> --variants ... --episodes 100 --out <this file>",
-    ),
-    "pin_on_here": (
-        "this code, pin on, against the previous code's prefix retrained here, to the first difference",
-        "python -m study.prefix --first --results <kept> --variants ... --out <this file>",
-    ),
-    "pin_on": (
-        "this code, pin on, against the committed runs, to the first difference",
-        "python -m study.prefix --first --results <previous results> --variants ... --out <this file>",
-    ),
-}
-"""check -> (what it compares, the command that writes its file)."""
-
-
-def check_file(d: Design, check: str) -> Path:
-    """``<results>/version/<check>.csv``."""
-    return d.version_dir / f"{check}.csv"
-
-
-def version_table(d: Design) -> pd.DataFrame:
-    """Every row of the checks' files (:data:`COLUMNS`: ``check`` first, then ``python -m study.prefix``'s
-    columns), in :data:`CHECKS` order; empty when none was measured. A file without those columns is an error
-    that names it and the command that rewrites it."""
-    frames = []
-    for check, (_, command) in CHECKS.items():
-        path = check_file(d, check)
-        if not path.is_file():
-            continue
-        df = pd.read_csv(path, dtype=str, keep_default_na=False)
-        missing = [c for c in COLUMNS[1:] if c not in df.columns]
-        if missing:
-            raise ValueError(f"{path} lacks the columns {missing} of python -m study.prefix: rewrite it with {command}")
-        frames.append(df[list(COLUMNS[1:])].assign(check=check)[list(COLUMNS)])
-    if not frames:
-        return pd.DataFrame(columns=list(COLUMNS))
-    return pd.concat(frames, ignore_index=True)
+from study.analysis.load import VERSION_CHECKS as CHECKS
 
 
 def _cell(rows: pd.DataFrame) -> str:

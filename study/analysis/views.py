@@ -52,6 +52,13 @@ def render(df: pd.DataFrame, view: View | Sequence[Col], **params: object) -> st
     return md_table(header, [[c.value(r) for c in v.columns] for _, r in rows.iterrows()])
 
 
+def render_rows(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A table whose cells are already worded (``rows``: one sequence of cells per row, in ``header``'s order),
+    through :func:`render`: every Markdown table of the report comes from that one function."""
+    df = pd.DataFrame([list(r) for r in rows], columns=range(len(header)), dtype=object)
+    return render(df, [Col(h, lambda r, i=i: r[i]) for i, h in enumerate(header)])
+
+
 def table(df: pd.DataFrame, name: str, **params: object) -> str:
     """The ``table`` filter of the template: ``df`` through the view ``name`` of :data:`VIEWS`."""
     if name not in VIEWS:
@@ -103,6 +110,15 @@ def _primary_test(r: pd.Series) -> str:
     return f"`{r['variant']}` - `{r['baseline']}`"
 
 
+def _screen_p(r: pd.Series) -> str:
+    """The screen's BH-adjusted p-value with the raw one beside it; core is the baseline."""
+    if not r["verdict"]:
+        return "(baseline)"
+    if not math.isfinite(float(r["p_two_sided"])):
+        return "n/a"
+    return f"{pvalue(r['p_adjusted'])} ({pvalue(r['p_two_sided'])})"
+
+
 VIEWS: dict[str, View] = {
     "primary": View(
         (
@@ -115,6 +131,24 @@ VIEWS: dict[str, View] = {
             Col("p (TOST, ±margin)", lambda r: pvalue(r["p_tost"])),
             Col("p (TOST, corrected)", lambda r: pvalue(r["p_tost_adjusted"])),
             Col("verdict", lambda r: f"**{r['verdict']}**" + (" (post hoc)" if r["post_hoc"] else "")),
+        )
+    ),
+    "primary_short": View(
+        (
+            Col("test", _primary_test),
+            Col("runs", "runs"),
+            Col("difference [95% CI]", lambda r: signed_ci(r["difference"], r["ci_low"], r["ci_high"])),
+            Col("p, Holm-adjusted", lambda r: pvalue(r["p_adjusted"])),
+            Col("verdict", lambda r: f"**{r['verdict']}**" + (" (post hoc)" if r["post_hoc"] else "")),
+        )
+    ),
+    "screen_short": View(
+        (
+            Col("variant", lambda r: f"`{r['variant']}`"),
+            Col("short-term risk [95% CI]", lambda r: ci(r["value"], r["ci_low"], r["ci_high"], 3)),
+            Col("runs", lambda r: str(int(r["n_runs"])) if math.isfinite(float(r["n_runs"])) else "0"),
+            Col("vs core: p BH-adjusted (raw)", _screen_p),
+            Col("verdict", lambda r: r["verdict"] if r["verdict"] else "(baseline)"),
         )
     ),
     "claims": View(

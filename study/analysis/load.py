@@ -1,15 +1,24 @@
-"""Run folders of a design -> tidy DataFrames, with every missing or rejected run and the reason.
+"""The load stage of the analysis: every file the report reads, read here into :class:`StudyData` and
+:class:`StageData`; no other module of ``study.analysis`` reads a file (the page renderer only writes its pages).
 
-One function, :func:`check_run`, decides whether a run folder can be used; :func:`load_study` applies it to
-every (variant, seed) of a design. By default any problem stops the build with a message naming the run;
-with ``allow_partial`` the usable runs are returned with the list of problems, so that the report can say
-PARTIAL and name what is missing.
+Run folders of a design -> tidy DataFrames, with every missing or rejected run and the reason. One function,
+:func:`check_run`, decides whether a run folder can be used; :func:`load_study` applies it to every (variant, seed)
+of a design. By default any problem stops the build with a message naming the run; with ``allow_partial`` the
+usable runs are returned with the list of problems, so that the report can say PARTIAL and name what is missing.
+Every per-run table is indexed by ``(variant, seed)``, each variant's runs in numeric seed order.
+
+Besides the runs, :func:`load_study` reads the instruments (train.csv's instrument columns, the per-goal files),
+each run's config (run.json), the previous study's verdict tables, the version checks, the known differences of
+docs/implementations.md, the machine floors, the study log and the variant files' descriptions;
+:func:`load_stage_outputs` reads what the pipeline stages wrote (fresh goals, rollouts, reachability).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +27,9 @@ import numpy as np
 import pandas as pd
 
 from study import schema, stages
-from study.design import Design, rel_path
+from study.analysis.markdown import parse_tables
+from study.analysis.tablespec import columns
+from study.design import REPO_ROOT, Design, rel_path, variant_file
 from study.runs import RunFolder, validate_run
 
 
@@ -107,6 +118,74 @@ def check_run(folder: Path, expected: ExpectedRun) -> list[str]:
     return problems
 
 
+# -- the instruments: what the run folders hold beyond the tidy tables ---------------------------------
+TRAIN_INSTRUMENTS = schema.TRAIN.since(2)
+"""train.csv columns logged by the instrumented runs (training-code version 3 on); older runs lack them."""
+EVAL_GOALS_FILE = "eval_goals.csv"
+"""The per-run file of per-goal outcomes: one row per (evaluation, test goal)."""
+GOAL_COLUMNS = ("episode", "goal", "final_distance", "min_distance")
+
+
+@dataclass
+class Instruments:
+    """What the run folders of the usable runs hold beyond the tidy tables.
+
+    ``train``: variant, seed, episode and every column of :data:`TRAIN_INSTRUMENTS` the run logs; ``goals``:
+    variant, seed and :data:`GOAL_COLUMNS`; ``configs``: (variant, seed) -> the run's config (run.json);
+    ``missing``: (variant, seed) -> the instruments (columns or files) the run lacks."""
+
+    train: pd.DataFrame
+    goals: pd.DataFrame
+    configs: dict[tuple[str, int], dict[str, Any]] = field(default_factory=dict)
+    missing: dict[tuple[str, int], set[str]] = field(default_factory=dict)
+
+    def has(self, variant: str, seed: int, name: str) -> bool:
+        return name not in self.missing.get((variant, int(seed)), set())
+
+
+def read_instruments(run_dirs: Mapping[tuple[str, int], Path]) -> Instruments:
+    """The instruments of the runs ``(variant, seed) -> folder``: train.csv's instrument columns, the per-goal
+    file (its columns checked: a file without them counts as missing) and run.json's config."""
+    trains, goals, configs, missing = [], [], {}, {}
+    for (variant, seed), folder in run_dirs.items():
+        key = (variant, int(seed))
+        lacks: set[str] = set()
+        folder = Path(folder)
+        try:
+            configs[key] = json.loads((folder / "run.json").read_text()).get("config", {})
+        except (OSError, ValueError):
+            configs[key] = {}
+        try:
+            header = pd.read_csv(folder / "train.csv", nrows=0).columns
+        except (OSError, ValueError):
+            header = pd.Index([])
+        present = [c for c in TRAIN_INSTRUMENTS if c in header]
+        t = pd.read_csv(folder / "train.csv", usecols=["episode", *present]) if present else None
+        # a column written empty in every row (code that does not compute it) counts as lacking
+        have = [c for c in present if t is not None and pd.to_numeric(t[c], errors="coerce").notna().any()]
+        lacks |= set(TRAIN_INSTRUMENTS) - set(have)
+        if have:
+            trains.append(t[["episode", *have]].assign(variant=variant, seed=int(seed)))
+        path = folder / EVAL_GOALS_FILE
+        g = None
+        if path.exists():
+            try:
+                g = pd.read_csv(path)
+            except (OSError, ValueError):
+                g = None
+        if g is None or not set(GOAL_COLUMNS) <= set(g.columns) or g.empty:
+            lacks.add(EVAL_GOALS_FILE)
+        else:
+            goals.append(g[list(GOAL_COLUMNS)].assign(variant=variant, seed=int(seed)))
+        missing[key] = lacks
+    train_cols = ["variant", "seed", "episode", *TRAIN_INSTRUMENTS]
+    train = pd.concat(trains, ignore_index=True) if trains else pd.DataFrame(columns=train_cols)
+    train = train.reindex(columns=train_cols)
+    goal_cols = ["variant", "seed", *GOAL_COLUMNS]
+    gl = pd.concat(goals, ignore_index=True)[goal_cols] if goals else pd.DataFrame(columns=goal_cols)
+    return Instruments(train, gl, configs, missing)
+
+
 @dataclass
 class StudyData:
     """The usable runs of a design as tidy tables, and the runs left out."""
@@ -121,6 +200,32 @@ class StudyData:
     runs: pd.DataFrame
     """One row per usable run: variant, seed and provenance from run.json (see ``RUN_FIELDS``)."""
     problems: list[RunProblem] = field(default_factory=list)
+    configs: dict[tuple[str, int], dict[str, Any]] = field(default_factory=dict)
+    """(variant, seed) -> the resolved config each usable run trained with (its run.json)."""
+    instruments: Instruments | None = None
+    """The instrument columns, per-goal files and configs of the usable runs (:func:`read_instruments`)."""
+    previous: dict[str, pd.DataFrame] = field(default_factory=dict)
+    """The previous study's verdict tables (:func:`previous_tables`)."""
+    version_checks: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=list(VERSION_COLUMNS)))
+    """The training-code version checks (:func:`version_table`)."""
+    differences: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """The known differences between this implementation and Stable-Baselines3 (:func:`known_differences`)."""
+    floor: dict[str, Any] | None = None
+    """The machine floors of ``bench/bench.py --floor`` (:func:`read_floor`), None when not measured."""
+    log: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """The study log: one row per invocation that trained runs (:func:`read_log`)."""
+    descriptions: dict[str, str] = field(default_factory=dict)
+    """variant -> the ``description`` of its variant file (:func:`variant_description`)."""
+
+    def config(self, variant: str, seed: int | None = None) -> dict[str, Any]:
+        """The config a usable run of ``variant`` trained with (seed ``seed``, else its first in numeric order);
+        empty when it has none."""
+        if seed is None:
+            seeds = self.seeds(variant)
+            if not seeds:
+                return {}
+            seed = seeds[0]
+        return self.configs.get((variant, int(seed)), {})
 
     @property
     def partial(self) -> bool:
@@ -133,9 +238,10 @@ class StudyData:
         return [v for v in self.design.variants if v in present]
 
     def seeds(self, variant: str) -> list[int]:
-        """Seeds of ``variant`` with a usable run, in design order (its extra seeds last)."""
+        """Seeds of ``variant`` with a usable run, in numeric order: the row order of every per-run table and of
+        :func:`run_curves` (a design lists its extra seeds after its first ones, not in numeric order)."""
         present = set(self.runs.loc[self.runs["variant"] == variant, "seed"])
-        return [s for s in self.design.seeds_of(variant) if s in present]
+        return sorted(int(s) for s in self.design.seeds_of(variant) if s in present)
 
 
 RUN_FIELDS = (
@@ -210,10 +316,12 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
     """Read every run folder of ``design``; raise :class:`StudyIncomplete` on any problem unless allowed.
 
     The returned tables hold only runs that pass the checks (:func:`run_problems`); ``problems`` lists the others.
+    Runs come variant by variant in design order, each variant's in numeric seed order.
     """
     evals, train, runs, problems = [], [], [], []
+    configs: dict[tuple[str, int], dict[str, Any]] = {}
     bad = run_problems(design)
-    for variant, seed in design.runs():
+    for variant, seed in sorted(design.runs(), key=lambda r: (design.variants.index(r[0]), r[1])):
         folder = design.run_dir(variant, seed)
         if (variant, seed) in bad:
             problems.append(bad[(variant, seed)])
@@ -231,6 +339,7 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
         evals.append(e)
         train.append(t)
         runs.append(_run_row(variant, seed, meta))
+        configs[(variant, seed)] = meta.get("config", {})
     if problems and not allow_partial:
         lines = "\n  ".join(str(p) for p in problems)
         raise StudyIncomplete(
@@ -244,6 +353,14 @@ def load_study(design: Design, allow_partial: bool = False) -> StudyData:
         train=stack_runs(train, schema.train()),
         runs=pd.DataFrame(runs) if runs else pd.DataFrame(columns=["variant", "seed", *RUN_FIELDS, "eval_episodes"]),
         problems=problems,
+        configs=configs,
+        instruments=read_instruments({k: design.run_dir(*k) for k in configs}),
+        previous=previous_tables(design),
+        version_checks=version_table(design),
+        differences=known_differences(),
+        floor=read_floor(design.bench_floor),
+        log=read_log(design.study_log),
+        descriptions={v: variant_description(v) for v in design.variants},
     )
 
 
@@ -299,14 +416,25 @@ def with_column(table: pd.DataFrame, column: str, analysis: str) -> tuple[pd.Dat
     return kept, Skipped(analysis, column, tuple(lacking))
 
 
-def curve_array(evals: pd.DataFrame, variant: str, column: str = "success_rate") -> tuple[np.ndarray, np.ndarray]:
-    """``(episodes (E,), scores (runs, 1, E))`` of one variant, runs in seed order (rliable's layout).
+def run_curves(
+    evals: pd.DataFrame, variant: str, column: str = "success_rate"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(seeds (runs,), episodes (E,), scores (runs, 1, E))`` of one variant (rliable's layout), ``scores[i]``
+    being the run of ``seeds[i]``; runs in numeric seed order.
 
-    Only evaluation episodes that every run of the variant has are kept (all of them for validated runs).
+    Only evaluation episodes that every run of the variant has are kept (all of them for validated runs). A
+    caller that labels the rows takes the seeds from here, never from a list of its own.
     """
     sub = evals[evals["variant"] == variant]
-    wide = sub.pivot(index="seed", columns="episode", values=column).dropna(axis=1)
-    return wide.columns.to_numpy(), wide.to_numpy(float)[:, None, :]
+    wide = sub.pivot(index="seed", columns="episode", values=column).dropna(axis=1).sort_index()
+    return wide.index.to_numpy(int), wide.columns.to_numpy(), wide.to_numpy(float)[:, None, :]
+
+
+def curve_array(evals: pd.DataFrame, variant: str, column: str = "success_rate") -> tuple[np.ndarray, np.ndarray]:
+    """``(episodes (E,), scores (runs, 1, E))`` of one variant, runs in numeric seed order: :func:`run_curves`
+    without the seeds, for the aggregates that do not label runs."""
+    _, episodes, scores = run_curves(evals, variant, column)
+    return episodes, scores
 
 
 # -- one run, and the variants of a design (the train and ablation notebooks) ------------------------------
@@ -347,6 +475,8 @@ class StageData:
     rollouts_dir: Path
     stills: dict[str, tuple[np.ndarray, np.ndarray, bool]] = field(default_factory=dict)
     """variant -> (frames (k, H, W, 3) uint8, steps (k,), success of the episode) of the first test episode."""
+    gifs: dict[str, bytes] = field(default_factory=dict)
+    """file name -> the bytes of each rollout GIF the rollouts table names and the stage wrote."""
 
 
 def _current(table: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
@@ -387,4 +517,151 @@ def load_stage_outputs(design: Design, data: StudyData) -> StageData:
         if r["stills"] and (rdir / r["stills"]).exists():
             with np.load(rdir / r["stills"]) as z:
                 stills[r["variant"]] = (z["frames"], z["steps"], bool(z["success"]))
-    return StageData(fresh, ro.reset_index(drop=True), goals, params, rdir, stills)
+    gifs = {str(g): (rdir / g).read_bytes() for g in ro["gif"] if g and (rdir / g).is_file()}
+    return StageData(fresh, ro.reset_index(drop=True), goals, params, rdir, stills, gifs)
+
+
+# -- the inputs besides the run folders: the previous study, the version checks, the docs, the compute logs ----
+PREVIOUS_FILES = ("comparisons", "screen", "claims")
+"""The previous report's tables compared (``report/data/<name>.csv``), one kind of item each."""
+
+
+def previous_file(d: Design, name: str) -> Path:
+    """``<results>/previous/<name>.csv``."""
+    return d.previous_dir / f"{name}.csv"
+
+
+def previous_tables(d: Design) -> dict[str, pd.DataFrame]:
+    """The previous study's tables of :data:`PREVIOUS_FILES` that are committed (name -> table; a missing file is left
+    out). A file that lacks the columns this module reads is an error naming it and the command that rewrites it."""
+    out = {}
+    for name in PREVIOUS_FILES:
+        path = previous_file(d, name)
+        if not path.is_file():
+            continue
+        df = pd.read_csv(path)
+        lacking = [c for c in PREVIOUS_COLUMNS[name] if c not in df.columns]
+        if lacking:
+            raise ValueError(
+                f"{path} lacks the columns {lacking} of a report's data/{name}.csv: copy it again with "
+                f"git show {d.previous_report or '<previous_report>'}:report/data/{name}.csv > {path}"
+            )
+        out[name] = df
+    return out
+
+
+PREVIOUS_COLUMNS = {
+    "comparisons": (
+        "hypothesis", "variant", "baseline", "segment", "metric", "primary", "status", "n_runs", "n_runs_baseline",
+        "difference", "ci_low", "ci_high", "p_two_sided", "p_adjusted", "correction", "verdict",
+    ),
+    "screen": (
+        "segment", "variant", "baseline", "n_runs", "n_runs_baseline", "difference", "ci_low", "ci_high",
+        "p_two_sided", "p_adjusted", "effect",
+    ),
+    "claims": ("claim", "text", "measured", "value", "ci_low", "ci_high", "verdict"),
+}  # fmt: skip
+"""The columns read from each table (every one a column of this study's table of the same name)."""
+
+
+VERSION_COLUMNS = columns("version_check")
+VERSION_CHECKS: dict[str, tuple[str, str]] = {
+    "previous_code": (
+        "the previous version's code, retrained here, against its committed runs",
+        "python -m study.prefix --episodes 100 --keep <kept> --out <this file>   # in a worktree at previous_report",
+    ),
+    "pin_off": (
+        "this code, pin off, against the previous code's prefix retrained here",
+        "STUDY_PIN_NUMERICS=0 python -m study.prefix --results <kept> --variants ... --episodes 100 --out <this file>",
+    ),
+    "pin_on_here": (
+        "this code, pin on, against the previous code's prefix retrained here, to the first difference",
+        "python -m study.prefix --first --results <kept> --variants ... --out <this file>",
+    ),
+    "pin_on": (
+        "this code, pin on, against the committed runs, to the first difference",
+        "python -m study.prefix --first --results <previous results> --variants ... --out <this file>",
+    ),
+}
+"""check -> (what it compares, the command that writes its file)."""
+
+
+def check_file(d: Design, check: str) -> Path:
+    """``<results>/version/<check>.csv``."""
+    return d.version_dir / f"{check}.csv"
+
+
+def version_table(d: Design) -> pd.DataFrame:
+    """Every row of the checks' files (:data:`VERSION_COLUMNS`: ``check`` first, then ``python -m study.prefix``'s
+    columns), in :data:`VERSION_CHECKS` order; empty when none was measured. A file without those columns is an error
+    that names it and the command that rewrites it."""
+    frames = []
+    for check, (_, command) in VERSION_CHECKS.items():
+        path = check_file(d, check)
+        if not path.is_file():
+            continue
+        df = pd.read_csv(path, dtype=str, keep_default_na=False)
+        missing = [c for c in VERSION_COLUMNS[1:] if c not in df.columns]
+        if missing:
+            raise ValueError(f"{path} lacks the columns {missing} of python -m study.prefix: rewrite it with {command}")
+        frames.append(df[list(VERSION_COLUMNS[1:])].assign(check=check)[list(VERSION_COLUMNS)])
+    if not frames:
+        return pd.DataFrame(columns=list(VERSION_COLUMNS))
+    return pd.concat(frames, ignore_index=True)
+
+
+DIFFERENCES_DOC = REPO_ROOT / "docs" / "implementations.md"
+"""The page that lists every known difference between the two implementations (written by hand from reading
+both codes); the report quotes its table."""
+DIFFERENCES_HEADING = "## Every known difference"
+
+
+def known_differences(doc: Path = DIFFERENCES_DOC) -> pd.DataFrame:
+    """The table of the section :data:`DIFFERENCES_HEADING` of ``doc``: one row per difference, its columns the
+    table's header (empty without the file or the section). A row whose cell count differs from the header's is
+    an error naming the line, so that the report never quotes a mangled table."""
+    if not doc.exists():
+        return pd.DataFrame()
+    text = doc.read_text()
+    if DIFFERENCES_HEADING not in text:
+        return pd.DataFrame()
+    head, section = text.split(DIFFERENCES_HEADING, 1)
+    section = section.split("\n## ", 1)[0]
+    tables = parse_tables(section)
+    if not tables:
+        return pd.DataFrame()
+    line, header, rows = tables[0]
+    first = head.count("\n") + line
+    for i, r in enumerate(rows):
+        if len(r) != len(header):
+            raise ValueError(
+                f"{rel_path(doc)} line {first + 2 + i}: {len(r)} cells, its table's header has "
+                f"{len(header)}: escape a | inside a cell as \\|"
+            )
+    return pd.DataFrame(rows, columns=header)
+
+
+def read_floor(path: Path) -> dict[str, Any] | None:
+    """The floors measured by ``bench/bench.py --floor`` (None when the file is missing)."""
+    if not path.exists():
+        return None
+    floor = json.loads(path.read_text())
+    for key in ("env_step_floor_s", "update_floor_s", "cores"):
+        if key not in floor:
+            raise ValueError(f"{path} lacks {key!r}: rerun `.venv/bin/python bench/bench.py --floor {path}`")
+    return floor
+
+
+def read_log(path: Path) -> pd.DataFrame:
+    """The study log (one row per invocation that had runs to train, written by :mod:`study.schedule`); an empty
+    table when there is none."""
+    return pd.read_csv(path) if path.exists() else pd.DataFrame()
+
+
+def variant_description(variant: str) -> str:
+    """The ``description`` of a variant file (read as TOML: the report resolves no config)."""
+    path = variant_file(variant)
+    try:
+        return str(tomllib.loads(path.read_text()).get("description", ""))
+    except (OSError, tomllib.TOMLDecodeError):
+        return "(no variant file yet)"
