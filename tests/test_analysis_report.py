@@ -80,17 +80,25 @@ def test_partial_report_says_so_first_and_lists_the_missing_run(study):
     text = report.read_text()
     first = text.splitlines()[0]
     assert "PARTIAL" in first and "fixed_alpha seed 10 (missing)" in first
-    assert "| fixed_alpha | 10 | missing |" in text
+    assert "| fixed_alpha | 10 | missing |" in pages(report)
     missing = pd.read_csv(d.report_dir / "data" / "missing_runs.csv")
     assert missing[["variant", "seed"]].values.tolist() == [list(MISSING)]
     per_run = pd.read_csv(d.report_dir / "data" / "per_run.csv")
     assert len(per_run) == len(d.runs()) - 1
 
 
+def pages(report) -> str:
+    """REPORT.md and, after it, its appendix page REPORT-appendix.md (when the report has one)."""
+    appendix = report.with_name("REPORT-appendix.md")
+    return report.read_text() + ("\n" + appendix.read_text() if appendix.exists() else "")
+
+
 def test_sections_in_order_summary_first_and_an_appendix(study):
     _, report = study
-    text = report.read_text()
-    heads = [h for h in text.splitlines() if h.startswith("## ")]
+    text = pages(report)
+    heads = [h for h in text.splitlines() if h.startswith("## ") and h != "## Abstract"]
+    assert report.read_text().index("## Abstract") < report.read_text().index("## Findings")  # the answer first
+    assert "## Appendix" not in report.read_text()  # the appendix is a page of its own
     assert heads == [
         "## Findings",
         "## Summary",
@@ -154,7 +162,7 @@ def test_the_previous_study_section_names_each_changed_verdict(study):
 def test_runs_without_a_shipped_policy_are_not_shown(study):
     d, report = study
     assert pd.read_csv(d.report_dir / "data" / "rollouts.csv").empty  # synthetic runs ship no actor
-    assert "### Shipped policies" not in report.read_text()
+    assert "### Shipped policies" not in pages(report)
 
 
 def test_compute_section_states_the_run_time(study):
@@ -162,7 +170,7 @@ def test_compute_section_states_the_run_time(study):
     c = pd.read_csv(d.report_dir / "data" / "compute.csv")
     q = dict(zip(c["quantity"], c["value"], strict=True))
     assert int(q["runs_finished"]) == len(d.runs()) - 1
-    assert "### Provenance and compute" in report.read_text() and "No floor measurement" in report.read_text()
+    assert "### Provenance and compute" in pages(report) and "No floor measurement" in pages(report)
 
 
 def test_the_study_floor_counts_every_run_of_the_design_also_in_a_partial_study(ablations):
@@ -210,9 +218,10 @@ def test_headline_table_agrees_with_the_csvs(study):
         o = oa[(oa.variant == v) & (oa.segment == "window") & (oa.metric == "short_term_risk")].iloc[0]
         n = int(o["n_runs"])
         assert r[4] == _fmt(o["value"], o["ci_low"], o["ci_high"], 3) + f", {n} run{'s' if n != 1 else ''}"
-        if v != "core":
-            p = sc[(sc.variant == v) & (sc.segment == "window")]["p_two_sided"].iloc[0]
-            assert r[6].startswith(f"{p:.3g}" if pd.notna(p) else "n/a")
+        if v != "core":  # the BH-adjusted p, the raw one beside it
+            row = sc[(sc.variant == v) & (sc.segment == "window")].iloc[0]
+            p, adj = row["p_two_sided"], row["p_adjusted"]
+            assert r[6].startswith(f"{adj:.3g} ({p:.3g})" if pd.notna(p) else "n/a")
 
 
 def test_claims_and_comparisons_tables_agree_with_the_csvs(study):
@@ -302,7 +311,7 @@ def test_every_csv_column_is_documented_and_figures_exist(study):
         df = pd.read_csv(csv)
         datadict.check_documented(csv.name, df)
         assert f"`{csv.name}`" in readme
-    links = re.findall(r"\(figures/([\w.-]+\.(?:png|pdf|gif))\)", report.read_text())
+    links = re.findall(r"\(figures/([\w.-]+\.(?:png|pdf|gif))\)", pages(report))
     assert "summary.png" in links and "hypotheses.png" in links
     for link in links:
         assert (report.parent / "figures" / link).stat().st_size > 1000, link
