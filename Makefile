@@ -85,8 +85,8 @@ study: $(BENCH_STAMP) ## train every missing or stale run of the design (STUDY=f
 	$(PY) -m study study --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG) $(DRY_ARG) $(FORCE_ARG)
 
 ablation: ## run one ablation notebook: NAME=<variant> (required) across the design's seeds, next to core
-	@test -n "$(NAME)" || { echo "make ablation needs NAME=<variant>, e.g. make ablation NAME=per; the variants:" \
-		$$(ls ablations/*.toml | sed 's|ablations/||; s|\.toml||' | tr '\n' ' '); exit 2; }
+	@test -n "$(NAME)" || { echo "error: name the variant: make ablation NAME=<variant>, one of:" \
+		$$(ls ablations/*.toml | sed 's|ablations/||; s|\.toml||' | tr '\n' ' ') >&2; exit 2; }
 	@$(MAKE) --no-print-directory $(BENCH_STAMP)
 	$(PY) -m study ablation $(NAME) --design $(STUDY) --jobs $(JOBS) --executor $(EXECUTOR) $(GROUP_ARG) $(DRY_ARG) $(FORCE_ARG)
 

@@ -374,7 +374,7 @@ def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):
     path.write_text(text)
     full = design_mod.read_design(designs / "full.toml")
     planned = [c for c in full.declared_comparisons if c.planned]
-    assert [c.variant for c in planned] == ["wide_collect_v4"]
+    assert {"wide_collect_v4", "reward_40mm", "td3_narrow", "td3_narrow_reservoir"} <= {c.variant for c in planned}
     assert all(c not in full.reported_comparisons for c in planned)  # its variant is not in the design
     assert [c for c in full.reported_comparisons if not c.planned] == [
         c for c in full.declared_comparisons if not c.planned
@@ -397,7 +397,8 @@ def test_the_accounts_and_planned_keys_of_a_comparison(tmp_path, monkeypatch):
         with pytest.raises(design_mod.DesignError, match=msg):
             design_mod.read_design(designs / "full.toml")
     # an unplanned comparison of a variant without a file is refused (the planned one above is accepted)
-    path.write_text(text.replace("planned = true", "planned = false", 1))
+    at = text.index('variant = "wide_collect_v4"')
+    path.write_text(text[:at] + text[at:].replace("planned = true", "planned = false", 1))
     with pytest.raises(design_mod.DesignError, match="variant 'wide_collect_v4' .*has no file"):
         design_mod.read_design(designs / "full.toml")
 
@@ -455,7 +456,11 @@ def test_the_mechanism_section_opens_with_the_primary_family(tmp_path, monkeypat
     assert section.index("### The primary family") < section.index("### The collection x objective 2x2")
     assert "before any run of training-code version 3" in primary and "±0.05" in primary
     assert prim.primary_rule("holm", 0.05) in primary and prim.SMALL_EFFECTS in primary
-    assert "3 vs 3 runs; the smallest exact\ntwo-sided p-value they allow is 0.1." in primary  # 2 / C(6, 3)
+    flat = " ".join(primary.split())  # the run counts and the smallest p are the table's (2 / C(6, 3))
+    assert (
+        "compares 3 vs 3 runs with a value" in flat
+        and "the smallest exact two-sided p-value those allow is 0.1." in flat
+    )
     rows = [r for r in primary.splitlines() if r.startswith("| ")][1:]
     assert len(rows) == 3 and rows[0].startswith("| `wide_collect` - `core` | 3 vs 3 |")
     assert f"**{prim.NOT_SEPARATED}**" in rows[0]  # 3 vs 3: the smallest p, 0.1, cannot pass

@@ -261,7 +261,7 @@ def test_another_implementation_gets_its_section_only_with_its_runs(tmp_path, mo
     monkeypatch.setattr(design_mod, "ABLATIONS_DIR", folder)
     d = sy.synthetic_design(tmp_path, variants=("core", "final_k1", "sb3_core"), seeds=(3, 10))
     sy.write_study(d)
-    text = write_report(d, reps=30).read_text()
+    text = pages(write_report(d, reps=30))
     assert "## The same protocol in another implementation" in text
     impl = pd.read_csv(d.report_dir / "data" / "implementations.csv")
     assert set(impl["baseline"]) == {"final_k1", "core"} and (impl["variant"] == "sb3_core").all()
@@ -277,7 +277,7 @@ def test_another_implementation_gets_its_section_only_with_its_runs(tmp_path, mo
 
 def test_runs_of_more_than_one_training_identity_are_named_in_the_summary(study, tmp_path, monkeypatch):
     d, report = study
-    text = report.read_text()
+    text = pages(report)
     assert "Training-code identity: `5e7e7e7e7e7e7e7e` (" in text and "Not one code state" not in text
     monkeypatch.setattr(design_mod, "ABLATIONS_DIR", d.results_root.parent / "ablations")
     other = sy.synthetic_design(tmp_path, variants=("core", "no_her"), seeds=(3, 10))
@@ -455,7 +455,7 @@ def retrain_design(tmp_path, monkeypatch, trained: tuple[str, ...]):
     for v, s in d.runs():
         if v in trained:
             sy.write_run(d, v, s)
-    text = write_report(d, allow_partial=True, reps=50).read_text()
+    text = pages(write_report(d, allow_partial=True, reps=50))  # the main page, then its appendix page
     readme = tmp_path / "README.md"
     readme.write_text(README_TEXT)
     publish_readme(d, readme)
@@ -504,9 +504,9 @@ def test_a_report_of_the_2x2_alone_tests_it_and_names_what_waits(tmp_path, monke
     assert not re.search(r"\bnan\b", text, re.IGNORECASE), "a number of no run is printed as nan"
     per_run = pd.read_csv(d.report_dir / "data" / "per_run.csv")
     assert set(per_run["variant"]) == set(CELLS) and len(per_run) == n_in
-    assert (d.report_dir / "figures" / "curves.png").exists() and (d.report_dir / "figures" / "answer.png").exists()
+    assert (d.report_dir / "figures" / "curves.png").exists()  # the design names no [primary]: no answer figure
     figure = readme.split("<!-- figure:start -->\n", 1)[1].split("<!-- figure:end -->", 1)[0]
-    assert figure.startswith("![") and figure.rstrip().endswith("figures/answer.png)")
+    assert figure.startswith("![") and figure.rstrip().endswith("figures/curves.png)")
     headline = [ln for ln in readme.split("<!-- headline:start -->", 1)[1].splitlines() if ln.startswith("| ")]
     assert [ln.split(" | ")[0].removeprefix("| ").strip("`") for ln in headline[1:]] == list(CELLS)
 

@@ -216,3 +216,12 @@ def test_the_report_names_no_absolute_path_of_the_machine_that_built_it():
     for path in [D.report_dir / "REPORT.md", *sorted(DATA.glob("*.csv"))]:
         hits = re.findall(r"/\S*results/runs\S*", path.read_text())
         assert not hits, f"{path.name} names {hits[0]} (write paths relative to the repository)"
+
+
+def test_the_mechanism_arms_are_the_comparisons_the_report_shows():
+    """A planned arm (declared with its predictions before its runs, its variant not yet in the design) is not an
+    arm of the committed report's accounts: it would leave them waiting for runs the design does not train."""
+    arms = pd.read_csv(DATA / "mechanism_arms.csv")
+    shown = {(c.variant, c.baseline) for c in D.reported_comparisons if c.accounts}
+    assert set(zip(arms["variant"], arms["baseline"], strict=True)) == shown
+    assert any(c.planned and c.accounts for c in D.declared_comparisons)  # the v4 arms are declared, not shown

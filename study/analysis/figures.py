@@ -315,7 +315,7 @@ def build_answer(f: FigureInput) -> Iterator[tuple[str, plt.Figure]]:
     """The answer in one figure: the collection x objective cells with every run's short-term risk, beside every
     change against core by its screen verdict (drawn only when the design has the 2x2)."""
     md = mech.mechanism_design(f.data.design, f.res.margin)
-    if md is None:
+    if md is None or md.factorial is None:  # the design has no collection x objective 2x2
         return
     o = f.res.tables["oscillation_per_run"]
     agg = f.res.tables["oscillation_aggregate"]

@@ -904,7 +904,8 @@ def tables(
             reps,
             seed("mechanism_arms"),
             margin,
-            [(c.variant, c.baseline) for c in design.declared_comparisons if c.accounts],
+            # the arms the report shows: a planned arm joins once its variant is in the design
+            [(c.variant, c.baseline) for c in design.reported_comparisons if c.accounts],
         ),
         "mechanism_doses": dose_tables(
             osc_per_run, late, inst.configs, reps, seed("mechanism_doses"), design.dose_families

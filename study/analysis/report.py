@@ -454,14 +454,22 @@ def partial_note(report_text: str, report_link: str = "report/REPORT.md") -> lis
     ]
 
 
+README_FALLBACK = ("curves", "success curves, one panel per factor the study varies, core in every panel")
+"""The figure the README shows where the design draws no :data:`README_FIGURE` (no collection x objective 2x2)."""
+
+
 def readme_figure(design: Design) -> list[str]:
-    """The README's figure line: the report's :data:`README_FIGURE` where it exists, else a sentence saying it
-    comes with the first runs."""
+    """The README's figure line: the report's :data:`README_FIGURE` where it exists, else its
+    :data:`README_FALLBACK`, else a sentence saying it comes with the first runs."""
     png = design.report_dir / "figures" / f"{README_FIGURE}.png"
     rel = design_mod.rel_path(png)
     if png.exists():
         return [f"![{README_FIGURE_ALT}]({rel})"]
-    return [f"The success curves (`{rel}`) are drawn once the report has runs to draw them from."]
+    name, alt = README_FALLBACK
+    other = design.report_dir / "figures" / f"{name}.png"
+    if other.exists():
+        return [f"![{alt}]({design_mod.rel_path(other)})"]
+    return [f"The answer figure (`{rel}`) is drawn once the report has runs to draw it from."]
 
 
 def report_findings(report_text: str, report_link: str = "report/REPORT.md") -> list[str]:
