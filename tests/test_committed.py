@@ -63,11 +63,12 @@ def test_every_committed_run_is_complete_current_and_valid():
         assert (folder / "actor.safetensors").stat().st_size < 1_000_000  # shipped policies stay small
 
 
-def test_every_committed_run_carries_a_training_identity_proven_equivalent(data):
-    """The study's runs were trained by code proven to compute their bytes, whatever the commits: each run's
-    training identity is in the committed list of identities whose retrains gave the committed bytes (the pinned
-    fixture and the first 40 episodes of core seed 42: results/training_identities.toml,
-    :func:`study.runs.proven_identities`). A refactor of the training code changes the identity, not the bytes."""
+def test_every_committed_run_carries_one_training_identity(data):
+    """One training identity up to proven equivalence: the study's runs were trained by code proven to compute their
+    bytes, whatever the commits. Each run's training identity is in the committed list of identities whose retrains
+    gave the committed bytes (the pinned fixture and the first 40 episodes of core seed 42:
+    results/training_identities.toml, :func:`study.runs.proven_identities`). A refactor of the training code changes
+    the identity, not the bytes."""
     assert len(data.runs) == len(committed_folders())
     ids = set(data.runs["training_identity"]) if len(data.runs) else set()
     proven = proven_identities()
