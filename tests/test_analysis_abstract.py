@@ -146,3 +146,15 @@ def test_a_sign_agrees_with_its_number(design):
     text = flat(words(tables(), design))
     assert "`wide` - `core` -0.307" in text and "`narrow` - `fixed` +0.202" in text
     assert "interaction +0.11 (not separated)" in text
+
+
+def test_the_run_counts_and_the_correction_are_the_designs(design):
+    """The abstract's run counts and the screen's correction come from the design, not from the text."""
+    import dataclasses
+
+    assert "Five to ten runs a variant" in flat(words(tables(), design))  # five seeds, ten for the 2x2's cells
+    five = dataclasses.replace(
+        design, extra_seeds={}, rules=dataclasses.replace(design.rules, screen_correction="holm")
+    )
+    text = flat(words(tables(), five))
+    assert "Five runs a variant" in text and "each against core after Holm:" in text

@@ -17,7 +17,8 @@ import pandas as pd
 from study.analysis import inference as inf
 from study.analysis import judge
 from study.analysis.markdown import fmt, listing, number_word, pvalue, signed, signed_ci
-from study.analysis.oscillation import PRIMARY_SEGMENT
+from study.analysis.oscillation import PRIMARY_SEGMENT, TAIL
+from study.analysis.sections import one_row
 from study.design import BASE_VARIANT, Design
 
 MAX_WORDS = 200
@@ -43,21 +44,21 @@ SOURCES = {
 """Where each number the abstract prints lives: a description -> (file under report/data/, row key and columns)."""
 
 
-def _row(df: pd.DataFrame, **eq: Any) -> pd.Series | None:
-    m = pd.Series(True, index=df.index)
-    for k, v in eq.items():
-        if k not in df:
-            return None
-        m &= df[k] == v
-    return df[m].iloc[0] if m.any() else None
-
-
 def _correction(prim: pd.DataFrame) -> str:
     """The primary family's correction in words ('Holm over 3 tests'), '' without a family."""
     if prim.empty:
         return ""
     method = str(prim["correction"].iloc[0])
     return f"{inf.CORRECTIONS.get(method, method)} over {len(prim)} tests"
+
+
+def _runs_range(design: Design) -> str:
+    """How many runs a variant of the design has: 'five' or 'five to ten' (from its seeds and extra seeds)."""
+    counts = sorted({len(design.seeds_of(v)) for v in design.variants})
+    if not counts:
+        return ""
+    low, high = number_word(counts[0]), number_word(counts[-1])
+    return low if low == high else f"{low} to {high}"
 
 
 def _names(variants: list[str]) -> str:
@@ -71,7 +72,7 @@ def abstract_context(tables: Mapping[str, pd.DataFrame], design: Design) -> dict
     """What ``templates/abstract.md.j2`` words: formatted cells of the result ``tables`` and the verdicts that
     choose its sentences; None while core has no oscillation to report (no converged core run)."""
     agg = tables["oscillation_aggregate"]
-    core = _row(agg, variant=BASE_VARIANT, segment=PRIMARY_SEGMENT, metric="short_term_risk")
+    core = one_row(agg, variant=BASE_VARIANT, segment=PRIMARY_SEGMENT, metric="short_term_risk")
     if core is None or not math.isfinite(float(core["value"])):
         return None
     prim = tables.get("primary", pd.DataFrame())
@@ -90,7 +91,7 @@ def abstract_context(tables: Mapping[str, pd.DataFrame], design: Design) -> dict
     )
     inter = prim[prim["test"] == "interaction"].iloc[0] if len(prim) and (prim["test"] == "interaction").any() else None
     eff = tables.get("mechanism_effects", pd.DataFrame())
-    objective = _row(eff, effect="objective") if len(eff) else None
+    objective = one_row(eff, effect="objective") if len(eff) else None
     sc = tables["screen"]
     sc = sc[sc["segment"] == PRIMARY_SEGMENT] if "segment" in sc else sc
     impl = design.implementation.variant if design.implementation is not None else ""
@@ -99,7 +100,7 @@ def abstract_context(tables: Mapping[str, pd.DataFrame], design: Design) -> dict
     reduces = changes.loc[changes["verdict"] == judge.REDUCES, "variant"].tolist()
     worsens = changes.loc[changes["verdict"] == judge.WORSENS, "variant"].tolist()
     unmeasured = changes.loc[changes["verdict"] == judge.NOT_MEASURED, "variant"].tolist()
-    other = _row(sc, variant=impl) if impl else None
+    other = one_row(sc, variant=impl) if impl else None
     claims = tables["claims"]
     verdicts = claims["verdict"].astype(str) if len(claims) else pd.Series(dtype=str)
     return {
@@ -107,6 +108,9 @@ def abstract_context(tables: Mapping[str, pd.DataFrame], design: Design) -> dict
         "core_ci": f"[{fmt(core['ci_low'], 2)}, {fmt(core['ci_high'], 2)}]",
         "core_points": f"{100 * float(core['value']):.0f}",
         "core_runs": int(core["n_runs"]),
+        "tail": f"{100 * TAIL:.0f}%",
+        "runs_range": _runs_range(design),
+        "screen_correction": inf.CORRECTIONS.get(design.rules.screen_correction, design.rules.screen_correction),
         "w0": int(design.window[0]),
         "w1": int(design.window[1]),
         "family": str(prim["family"].iloc[0]).removesuffix(" (primary)") if len(prim) else "",

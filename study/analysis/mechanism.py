@@ -196,15 +196,6 @@ def converged_runs(osc_per_run: pd.DataFrame) -> set[tuple[str, int]]:
     return {(str(v), int(s)) for v, s in w[["variant", "seed"]].itertuples(index=False)}
 
 
-def late_means(train: pd.DataFrame, columns: Sequence[str], last: int = LATE_EPISODES) -> pd.DataFrame:
-    """Per run, the mean of each of ``columns`` over its last ``last`` training episodes, every column kept (NaN
-    where absent): :func:`study.analysis.comparisons.late_means` with ``keep_missing``."""
-    return cmp.late_means(train, columns, last, keep_missing=True)
-
-
-holm = inf.holm
-
-
 # -- the 2x2 ------------------------------------------------------------------------------------------------------
 EFFECT_COLUMNS = ("effect", "label", "value", "ci_low", "ci_high", "p_value", "cells", "status")
 ACCOUNT_COLUMNS = (
@@ -400,8 +391,8 @@ def accounts_2x2(
         judged = [r for r in acc_rows if r["predicted"] in ("higher", "lower", "same")]
         for r, pa, pg in zip(
             judged,
-            holm([r["p_deciding"] for r in judged]),
-            holm([r["p_against"] for r in judged]),
+            inf.holm([r["p_deciding"] for r in judged]),
+            inf.holm([r["p_against"] for r in judged]),
             strict=True,
         ):
             r["p_holm"], r["p_against_holm"] = pa, pg
@@ -799,7 +790,7 @@ def predictor_tables(runs: pd.DataFrame, random_state: RandomState) -> pd.DataFr
     out = pd.DataFrame(rows)
     out["p_holm"] = np.nan
     for _, g in out.groupby("scope", sort=False):
-        out.loc[g.index, "p_holm"] = holm(g["p_value"].to_numpy(float))
+        out.loc[g.index, "p_holm"] = inf.holm(g["p_value"].to_numpy(float))
     return out[list(PREDICTOR_COLUMNS)]
 
 
@@ -884,7 +875,7 @@ def tables(
             inst.train[["variant", "seed", "episode", *new]], on=["variant", "seed", "episode"], how="left"
         )
     cols = sorted({c for c in (*PREDICTORS.values(), *(f.late for f in design.dose_families)) if c in train.columns})
-    late = late_means(train, cols)
+    late = cmp.late_means(train, cols, LATE_EPISODES, keep_missing=True)
     level = float(getattr(getattr(design, "rules", None), "level", LEVEL))
     out = {
         "primary": prim.primary_table(osc_per_run, md.primary, md.factorial, reps, seed("primary"), level, data.runs),
